@@ -1,0 +1,299 @@
+"""The wire contract of pushpick: key expressions, message models, encodings, liveliness.
+
+This module imports pydantic and the standard library only, never the rest of the project:
+every process (orchestrator, workers, cells, dashboard, a real hardware driver) depends on it
+and on nothing else of ours.
+
+Conventions (DESIGN.md): SI units (m, s, rad, N, kg); world frame W has z up and the table at
+z = 0; poses are ``X_AB`` (pose of B in A); a planar pose is (x, y, θ) of a body in W.
+Messages are JSON on the wire (``encode``/``decode``); bulk arrays travel as raw little-endian
+bytes with a small JSON header in the attachment (``ArrayHeader``).
+"""
+
+from __future__ import annotations
+
+from enum import StrEnum
+from typing import Annotated, Any, Literal, TypeVar
+
+from pydantic import BaseModel, ConfigDict, Field
+
+SCHEMA_VERSION = 1
+
+# ---------------------------------------------------------------------------------------------
+# Key expressions: pushpick/<cell>/<role>/<topic>; liveliness pushpick/alive/<cell>/<role>/<id>
+# ---------------------------------------------------------------------------------------------
+
+ROOT = "pushpick"
+ROLES = ("cell", "perception", "control", "orchestrator", "dashboard")
+
+
+def key(cell: str, role: str, topic: str) -> str:
+    """The key of ``topic`` served by ``role`` in ``cell`` (``*`` wildcards allowed)."""
+    return f"{ROOT}/{cell}/{role}/{topic}"
+
+
+def alive_key(cell: str, role: str, ident: str) -> str:
+    """Liveliness token of one process (no ``@`` chunk, so ``**`` matches it)."""
+    return f"{ROOT}/alive/{cell}/{role}/{ident}"
+
+
+ALIVE_ALL = f"{ROOT}/alive/**"
+
+
+def parse_alive_key(k: str) -> tuple[str, str, str] | None:
+    """(cell, role, id) of a liveliness key, or None when it is not one."""
+    parts = k.split("/")
+    if len(parts) != 5 or parts[0] != ROOT or parts[1] != "alive":
+        return None
+    return parts[2], parts[3], parts[4]
+
+
+# ---------------------------------------------------------------------------------------------
+# Base message
+# ---------------------------------------------------------------------------------------------
+
+
+class Msg(BaseModel):
+    """Base of every wire message: carries the schema version, forbids unknown fields."""
+
+    model_config = ConfigDict(extra="forbid", populate_by_name=True, frozen=True)
+    schema_version: int = Field(default=SCHEMA_VERSION, alias="schema")
+
+
+M = TypeVar("M", bound=BaseModel)
+
+
+class SchemaMismatch(ValueError):
+    """A message of a schema version this process does not know."""
+
+
+def encode(msg: BaseModel) -> bytes:
+    return msg.model_dump_json(by_alias=True).encode()
+
+
+def decode(model: type[M], payload: bytes | str) -> M:
+    """Parse ``payload`` as ``model``; refuse an unknown schema version with a clear error."""
+    out = model.model_validate_json(payload)
+    version = getattr(out, "schema_version", SCHEMA_VERSION)
+    if version != SCHEMA_VERSION:
+        raise SchemaMismatch(f"{model.__name__}: schema {version}, this process speaks {SCHEMA_VERSION}")
+    return out
+
+
+class ArrayHeader(Msg):
+    """JSON header (in the attachment) of a raw little-endian array payload."""
+
+    dtype: Literal["uint8", "uint16", "float32", "float64"]
+    shape: list[int]
+    encoding: str = Field(description="e.g. 'rgb8', 'depth_m_f32'")
+    stamp_s: float
+    frame: str = Field(description="frame of the data, e.g. 'C' for the camera")
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry
+# ---------------------------------------------------------------------------------------------
+
+Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+
+
+class Pose2D(BaseModel):
+    """Planar pose (x, y in m, θ in rad) of a body in the world frame W."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    x: float
+    y: float
+    theta: float
+
+
+class Pose3D(BaseModel):
+    """Pose X_WB: position in m and unit quaternion (w, x, y, z)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    p: Vec3
+    q_wxyz: Annotated[list[float], Field(min_length=4, max_length=4)]
+
+
+# ---------------------------------------------------------------------------------------------
+# Perception
+# ---------------------------------------------------------------------------------------------
+
+ObjectKind = Literal["apple", "brick", "crate"]
+
+
+class ObjectEstimateMsg(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    id: str
+    kind: ObjectKind
+    X_WO: Pose3D
+    size_m: Vec3 = Field(description="extents of the object's box in its own frame, m")
+    confidence: float = Field(ge=0.0, le=1.0)
+    success: bool = True
+    reason: str = ""
+    refined: bool = False
+
+
+class SceneEstimateMsg(Msg):
+    cell: str
+    stamp_s: float
+    objects: list[ObjectEstimateMsg]
+    success: bool
+    reason: str = ""
+    X_WC: Pose3D | None = Field(default=None, description="camera pose used for this estimate")
+
+
+# ---------------------------------------------------------------------------------------------
+# Plans
+# ---------------------------------------------------------------------------------------------
+
+
+class GraspCandidateMsg(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    X_WG: Pose3D = Field(description="pre-grasp pose of the gripper G")
+    azimuth_rad: float
+    elevation_rad: float
+    feasible: bool
+    clearance_m: float
+    blocked_by: list[str] = Field(default_factory=list)
+    reason: str = ""
+
+
+class GraspPlanMsg(Msg):
+    target_id: str
+    candidates: list[GraspCandidateMsg]
+    chosen: int | None = Field(default=None, description="index into candidates, None if blocked")
+    width_m: float | None = None
+    success: bool
+    reason: str = ""
+
+
+class OutcomeBand(BaseModel):
+    """Monte-Carlo predictions of a push: slider trajectories and the fraction that succeeds."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    trajectories: list[list[Pose2D]]
+    success_fraction: float = Field(ge=0.0, le=1.0)
+    runs: int
+    collides_with: list[str] = Field(default_factory=list)
+
+
+class PushPlanMsg(Msg):
+    object_id: str
+    start: Pose2D
+    target: Pose2D
+    pusher_start_W: Vec2
+    waypoints_W: list[Vec2]
+    pusher_path_W: list[Vec2]
+    predicted: list[Pose2D]
+    band: OutcomeBand | None = None
+    push_length_m: float
+    expected_duration_s: float
+    flagged: bool = False
+    flag_reason: str = ""
+    success: bool
+    reason: str = ""
+
+
+class PickPlanMsg(Msg):
+    """What an operator approves: a grasp, or a push that makes one feasible."""
+
+    target_id: str
+    grasp: GraspPlanMsg
+    push: PushPlanMsg | None = None
+    success: bool
+    reason: str = ""
+
+
+# ---------------------------------------------------------------------------------------------
+# Execution
+# ---------------------------------------------------------------------------------------------
+
+Mode = Literal["ST", "SL", "SR"]
+
+
+class TelemetryMsg(Msg):
+    """One MPC control period (published every period during a push)."""
+
+    job_id: str
+    seq: int
+    t_s: float
+    x: list[float] = Field(description="[x, y, θ, p_y] measured")
+    x_ref: list[float]
+    u: Vec2 = Field(description="[v_n, v_t] slider-frame pusher velocity, m/s")
+    mode: Mode
+    costs: dict[str, float | None]
+    statuses: dict[str, str]
+    solve_ms: float
+    progress: float = Field(ge=0.0, le=1.0)
+
+
+class ExecResultMsg(Msg):
+    job_id: str
+    success: bool
+    reason: str
+    duration_s: float
+    final: Pose2D | None = None
+    details: dict[str, Any] = Field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------------------------------
+# Jobs (REST and bus)
+# ---------------------------------------------------------------------------------------------
+
+
+class JobState(StrEnum):
+    queued = "queued"
+    perceiving = "perceiving"
+    planning = "planning"
+    awaiting_approval = "awaiting_approval"
+    executing = "executing"
+    succeeded = "succeeded"
+    failed = "failed"
+    cancelled = "cancelled"
+    rejected = "rejected"
+    estopped = "estopped"
+
+
+TERMINAL_STATES = frozenset(
+    {JobState.succeeded, JobState.failed, JobState.cancelled, JobState.rejected, JobState.estopped}
+)
+
+ApprovalPolicy = Literal["operator", "auto"]
+
+
+class PickJobSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    kind: Literal["pick"] = "pick"
+    target: str = Field(default="auto", description="fruit id from the scene estimate, or 'auto'")
+    max_pushes: int = Field(default=3, ge=0, le=10)
+
+
+class PushJobSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    kind: Literal["push"] = "push"
+    object_id: str
+    target: Pose2D | None = Field(default=None, description="target planar pose of the object")
+    waypoints_W: list[Vec2] | None = Field(default=None, description="world waypoints, m")
+
+
+class AssembleJobSpec(BaseModel):
+    """The meso-scale peg-in-slot task; SI units (the seed's 2060.4 µm is 2.0604e-3 m)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    kind: Literal["assemble"] = "assemble"
+    start: Pose2D = Pose2D(x=2.0604e-3, y=92e-6, theta=0.0872664626)
+    tol_position_m: float = Field(default=76e-6, gt=0.0)
+    tol_theta_rad: float = Field(default=0.0872664626, gt=0.0)
+
+
+JobSpec = Annotated[PickJobSpec | PushJobSpec | AssembleJobSpec, Field(discriminator="kind")]
+
+
+class JobRequest(BaseModel):
+    """Body of POST /jobs."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    cell: str = Field(default="cell0", pattern=r"^[A-Za-z0-9_\-]{1,32}$")
+    approval: ApprovalPolicy = "operator"
+    spec: JobSpec
