@@ -195,6 +195,14 @@ class PushPlanMsg(Msg):
     reason: str = ""
 
 
+class AssemblyPlanMsg(Msg):
+    """A meso-scale peg-in-slot plan: the planner's ``.as_dict()`` (SI units) for approval."""
+
+    success: bool
+    reason: str = ""
+    plan: dict[str, Any] = Field(default_factory=dict)
+
+
 class PickPlanMsg(Msg):
     """What an operator approves: a grasp, or a push that makes one feasible."""
 
