@@ -180,8 +180,8 @@ class _Run:
         plan: Any = self.call("plan", lambda: self.io.plan(self.ctx, scene, spec, self.pushes))
         if not isinstance(plan, expect):
             raise _End(JobState.failed, f"plan: returned {type(plan).__name__}, expected {expect.__name__}")
-        if not plan.success:
-            raise _End(JobState.failed, f"no plan: {plan.reason or 'no reason given'}")
+        if not getattr(plan, "success", False):
+            raise _End(JobState.failed, f"no plan: {getattr(plan, 'reason', '') or 'no reason given'}")
         return plan
 
     def approve(self, plan: BaseModel, what: str) -> None:
