@@ -38,6 +38,34 @@ def alive_key(cell: str, role: str, ident: str) -> str:
 
 
 ALIVE_ALL = f"{ROOT}/alive/**"
+ESTOP_ALL = f"{ROOT}/all/estop"
+
+
+def estop_key(cell: str) -> str:
+    """Broadcast e-stop of one cell (``estop_key("all")`` is every cell); never dropped."""
+    return f"{ROOT}/{cell}/estop"
+
+
+def alive_selector(cell: str = "*", role: str = "*") -> str:
+    """Liveliness selector for the tokens of ``role`` in ``cell`` (wildcards by default)."""
+    return f"{ROOT}/alive/{cell}/{role}/*"
+
+
+# Topics per role (the full key is key(cell, role, topic)). Every key of the bus is here.
+CELL_INFO = "info"  # query -> CellInfo
+CELL_STATE = "state"  # pub, latest wins -> CellState
+CELL_CMD = "cmd"  # pub, never dropped <- CellCommand
+CELL_FRAME = "frame"  # query -> one payload of raw arrays, FrameHeader in the attachment
+CELL_ESTOP = "estop"  # query <- EstopRequest, answered once motion is latched off -> EstopReply
+CELL_ESTOP_RELEASE = "estop/release"  # query <- EstopReleaseRequest -> EstopReply
+PERCEPTION_ESTIMATE = "estimate"  # query <- EstimateRequest -> SceneEstimateMsg
+PERCEPTION_TRACK = "track"  # pub at the camera rate during a push -> TrackMsg
+CONTROL_PLAN = "plan"  # query <- PlanRequest -> PlanReply
+CONTROL_EXECUTE = "execute"  # query <- ExecuteRequest -> ExecuteAck (at once)
+CONTROL_TELEMETRY = "telemetry"  # pub -> TelemetryMsg, every control period
+CONTROL_RESULT = "result"  # pub -> ExecResultMsg, once per execution
+CONTROL_STOP = "stop"  # query <- StopRequest -> ExecuteAck
+HEALTH = "health"  # query (every role) -> HealthMsg
 
 
 def parse_alive_key(k: str) -> tuple[str, str, str] | None:
@@ -88,6 +116,7 @@ class ArrayHeader(Msg):
     encoding: str = Field(description="e.g. 'rgb8', 'depth_m_f32'")
     stamp_s: float
     frame: str = Field(description="frame of the data, e.g. 'C' for the camera")
+    offset: int = Field(default=0, ge=0, description="byte offset of this array in the payload")
 
 
 # ---------------------------------------------------------------------------------------------
@@ -305,3 +334,201 @@ class JobRequest(BaseModel):
     cell: str = Field(default="cell0", pattern=r"^[A-Za-z0-9_\-]{1,32}$")
     approval: ApprovalPolicy = "operator"
     spec: JobSpec
+
+
+# ---------------------------------------------------------------------------------------------
+# The cell contract (DESIGN.md): what any driver, simulated or real, serves
+# ---------------------------------------------------------------------------------------------
+
+ClockMode = Literal["lockstep", "realtime"]
+
+
+class CameraInfo(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    name: str
+    width: int = Field(gt=0)
+    height: int = Field(gt=0)
+    K: list[list[float]] = Field(description="3x3 intrinsics, OpenCV convention, pixels")
+    encodings: list[str] = Field(description="e.g. ['rgb8', 'depth_m_f32']")
+    rate_hz: float = Field(gt=0.0, description="frame rate tracking is published at")
+    X_WC: Pose3D | None = Field(default=None, description="nominal camera pose (frames carry the actual one)")
+
+
+class CellLimits(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    workspace_min_W: Vec2 = Field(description="pusher workspace, lower corner (x, y), m")
+    workspace_max_W: Vec2
+    max_pusher_speed_m_s: float = Field(gt=0.0)
+    max_gripper_width_m: float = Field(gt=0.0)
+    max_grip_force_n: float = Field(gt=0.0)
+
+
+class CellInfo(Msg):
+    """Answer of ``cell/info``: read before the first command; valid while disconnected."""
+
+    cell: str
+    driver: str
+    driver_version: str
+    clock: ClockMode
+    period_s: float = Field(gt=0.0)
+    watchdog_periods: int = Field(ge=1)
+    frames: list[str] = Field(description="frame names the cell reports in, e.g. ['W', 'C']")
+    limits: CellLimits
+    cameras: list[CameraInfo]
+    capabilities: list[str] = Field(description="e.g. ['push', 'grasp', 'rgbd', 'tactile']")
+    objects: list[str] = Field(default_factory=list, description="ids of the objects the cell tracks")
+
+
+CommandKind = Literal["velocity", "place", "gripper", "hold"]
+
+
+class CellCommand(Msg):
+    """One command on ``cell/cmd``. The cell ignores a repeated ``cmd_id`` and one received
+    after ``valid_until_s`` (cell clock). In lockstep every accepted command advances one tick."""
+
+    cmd_id: str = Field(min_length=1, max_length=128)
+    valid_until_s: float = Field(description="cell clock time after which the command is void")
+    kind: CommandKind
+    source: str = Field(default="", description="sender, e.g. 'control/<id>'")
+    job_id: str = ""
+    v_WP: Vec2 | None = Field(default=None, description="planar pusher tip velocity in W, m/s (velocity)")
+    p_WP: Vec2 | None = Field(default=None, description="pusher tip start point in W, m (place)")
+    width_m: float | None = Field(default=None, ge=0.0, description="gripper opening (gripper)")
+    force_n: float | None = Field(default=None, ge=0.0, description="grip force target (gripper)")
+    lift_m: float | None = Field(default=None, description="gripper height above the table (gripper)")
+    sent_wall_s: float = Field(default=0.0, description="sender's wall clock, for latency only")
+
+
+class AppliedCommand(BaseModel):
+    """What the cell actually did with the last command (after clipping), and why."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    cmd_id: str
+    kind: CommandKind
+    v_WP: Vec2 = Field(default_factory=lambda: [0.0, 0.0])
+    clipped: bool = False
+    reason: str = ""
+    received_wall_s: float = 0.0
+    sent_wall_s: float = 0.0
+
+
+class CellState(Msg):
+    """``cell/state`` (latest wins). Consumers treat a state older than a few periods as a fault."""
+
+    cell: str
+    seq: int = Field(ge=0)
+    t_s: float = Field(description="cell clock, s")
+    stamp_wall_s: float
+    clock: ClockMode
+    applied: AppliedCommand | None = None
+    p_WP: Vec3 = Field(description="pusher tip position in W, m")
+    v_WP: Vec2 = Field(description="pusher tip velocity being executed, m/s")
+    contact: bool = False
+    objects: dict[str, Pose2D] = Field(default_factory=dict, description="tracked planar poses in W")
+    gripper_width_m: float = 0.0
+    gripper_force_n: float = 0.0
+    gripper_z_m: float = 0.0
+    tactile: list[float] = Field(default_factory=list, description="tactile sensor readings")
+    estopped: bool = False
+    stopped_reason: str = Field(default="", description="why motion was last stopped (watchdog, e-stop…)")
+    faults: list[str] = Field(default_factory=list)
+
+
+class FrameHeader(Msg):
+    """Attachment of a ``cell/frame`` reply: the payload holds the arrays back to back."""
+
+    cell: str
+    camera: str
+    stamp_s: float
+    K: list[list[float]]
+    X_WC: Pose3D
+    arrays: list[ArrayHeader]
+
+
+class EstopRequest(Msg):
+    source: str = ""
+    reason: str = ""
+
+
+class EstopReleaseRequest(Msg):
+    source: str = Field(min_length=1, description="who releases the latch (logged)")
+    reason: str = ""
+
+
+class EstopReply(Msg):
+    cell: str
+    latched: bool
+    t_s: float
+    v_WP: Vec2 = Field(description="pusher velocity after the request, m/s")
+
+
+# ---------------------------------------------------------------------------------------------
+# Worker requests and replies
+# ---------------------------------------------------------------------------------------------
+
+
+class HealthMsg(Msg):
+    cell: str
+    role: str
+    ident: str
+    pid: int
+    ok: bool
+    status: str = Field(description="'idle', 'busy', 'degraded', 'estopped'…")
+    uptime_s: float
+    job_id: str = ""
+    detail: dict[str, Any] = Field(default_factory=dict)
+
+
+class EstimateRequest(Msg):
+    job_id: str = ""
+
+
+class TrackMsg(Msg):
+    """Slider pose from the perception worker's tracker (``perception/track``)."""
+
+    cell: str
+    job_id: str = ""
+    seq: int
+    stamp_s: float = Field(description="cell clock of the frame")
+    object_id: str
+    pose: Pose2D | None = None
+    success: bool
+    reason: str = ""
+
+
+class PlanRequest(Msg):
+    job_id: str
+    spec: JobSpec
+    scene: SceneEstimateMsg | None = None
+    pushes_done: int = Field(default=0, ge=0)
+
+
+class PlanReply(Msg):
+    """Exactly one of ``pick``/``push``/``assembly`` when ``success``; else the reason."""
+
+    job_id: str
+    success: bool
+    reason: str = ""
+    pick: PickPlanMsg | None = None
+    push: PushPlanMsg | None = None
+    assembly: AssemblyPlanMsg | None = None
+
+
+class ExecuteRequest(Msg):
+    """Execute one plan: exactly one of ``push``/``grasp``/``assembly``."""
+
+    job_id: str
+    push: PushPlanMsg | None = None
+    grasp: GraspPlanMsg | None = None
+    assembly: AssemblyPlanMsg | None = None
+
+
+class ExecuteAck(Msg):
+    job_id: str
+    accepted: bool
+    reason: str = ""
+
+
+class StopRequest(Msg):
+    job_id: str = Field(default="", description="empty: whatever runs")
+    reason: str
