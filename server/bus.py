@@ -161,6 +161,11 @@ class Bus:
         return str(self.session.info.zid())
 
     # -- callbacks only enqueue -------------------------------------------------------------
+    @staticmethod
+    def inbox(maxsize: int = 0) -> Inbox:
+        """A new queue for ``subscribe``/``serve`` (the caller drains it on its own thread)."""
+        return Inbox(maxsize)
+
     def subscribe(self, keyexpr: str, inbox: Inbox, tag: str) -> Any:
         """Subscriber whose callback only enqueues ``Item(tag, ...)`` into ``inbox``."""
 
@@ -195,6 +200,16 @@ class Bus:
             else:
                 item.query.reply(item.key, encode(msg))
         except Exception:  # the querier timed out and left: nothing to answer
+            pass
+
+    @staticmethod
+    def reply_error(item: Item, text: str) -> None:
+        """Answer a queued query with an error (the querier's ``BusError`` carries ``text``)."""
+        if item.query is None:
+            return
+        try:
+            item.query.reply_err(text.encode())
+        except Exception:
             pass
 
     def publisher(self, keyexpr: str, never_drop: bool = False) -> Publisher:
@@ -244,12 +259,20 @@ class Bus:
 
     def request_raw(self, keyexpr: str, msg: BaseModel | None, timeout_s: float = 5.0) -> tuple[bytes, bytes | None]:
         """(payload, attachment) of the first good reply to a query on ``keyexpr``."""
-        for got in self._get(keyexpr, msg, timeout_s, first=True):
+        errors: list[str] = []
+        for got in self._get(keyexpr, msg, timeout_s, first=True, errors=errors):
             return got
+        if errors:
+            raise BusError(f"{keyexpr}: {errors[0]}")
         raise BusError(f"no answer on {keyexpr} within {timeout_s:g} s")
 
     def _get(
-        self, keyexpr: str, msg: BaseModel | None, timeout_s: float, first: bool = False
+        self,
+        keyexpr: str,
+        msg: BaseModel | None,
+        timeout_s: float,
+        first: bool = False,
+        errors: list[str] | None = None,
     ) -> Iterator[tuple[bytes, bytes | None]]:
         import zenoh
 
@@ -261,6 +284,8 @@ class Bus:
                 yield r.ok.payload.to_bytes(), _bytes(r.ok.attachment)
                 if first:
                     return
+            elif errors is not None and r.err is not None:
+                errors.append(r.err.payload.to_string())
 
     # -- liveliness -------------------------------------------------------------------------
     def declare_alive(self, alive_keyexpr: str) -> Any:

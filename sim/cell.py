@@ -1,0 +1,483 @@
+"""The shared cell runtime: one ``CellDriver`` (simulated or real) behind the cell keys.
+
+What lives here and not in a driver (DESIGN.md, "The cell contract"): the clock (``lockstep``:
+one tick per accepted command, deterministic and faster than real time; ``realtime``: one tick
+per wall period), command de-duplication and expiry, the watchdog, the e-stop latch, stopping
+motion when the cell's control worker disappears (liveliness), and serving ``cell/info``,
+``cell/state``, ``cell/cmd``, ``cell/frame``, ``cell/estop``, ``cell/estop/release``,
+``cell/health`` and the liveliness token. A driver only connects, reads, applies (clipping to its
+limits, saying why), stops, and (a simulator) advances its world by one period.
+
+The runtime gets a bus object from its entry function (``server.cli.processes.run_cell``); it
+never imports the orchestrator side. All bus callbacks only enqueue; one thread (``run``) does
+everything, so the driver is never called concurrently.
+"""
+
+from __future__ import annotations
+
+import importlib
+import logging
+import os
+import time
+from abc import ABC, abstractmethod
+from collections import deque
+from dataclasses import dataclass, field
+from typing import Any, Literal
+
+import numpy as np
+
+from server.protocol import (
+    CELL_CMD,
+    CELL_ESTOP,
+    CELL_ESTOP_RELEASE,
+    CELL_FRAME,
+    CELL_INFO,
+    CELL_STATE,
+    ESTOP_ALL,
+    HEALTH,
+    AppliedCommand,
+    ArrayHeader,
+    CellCommand,
+    CellInfo,
+    CellState,
+    EstopReleaseRequest,
+    EstopReply,
+    EstopRequest,
+    FrameHeader,
+    HealthMsg,
+    Pose2D,
+    Pose3D,
+    alive_key,
+    alive_selector,
+    decode,
+    estop_key,
+    key,
+)
+
+log = logging.getLogger("pushpick.cell")
+
+# ---------------------------------------------------------------------------------------------
+# The driver interface
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class DriverConfig:
+    """What every driver is built from; ``options`` carries driver-specific settings."""
+
+    cell: str = "cell0"
+    seed: int = 0
+    period_s: float | None = None  # None: the driver's own period
+    options: dict[str, Any] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class Applied:
+    """What a driver did with a command: the velocity it executes, whether and why it clipped."""
+
+    v_WP: tuple[float, float] = (0.0, 0.0)
+    clipped: bool = False
+    reason: str = ""
+
+
+@dataclass(frozen=True)
+class Reading:
+    """One read of the cell's sensors, in SI units and the world frame W."""
+
+    p_WP: tuple[float, float, float]
+    v_WP: tuple[float, float]
+    contact: bool = False
+    objects: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # tracked (x, y, θ)
+    gripper_width_m: float = 0.0
+    gripper_force_n: float = 0.0
+    gripper_z_m: float = 0.0
+    tactile: tuple[float, ...] = ()
+    faults: tuple[str, ...] = ()
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One RGB-D frame: ``rgb`` uint8 H×W×3, ``depth_m`` float32 H×W (0 = invalid)."""
+
+    rgb: np.ndarray
+    depth_m: np.ndarray
+    K: np.ndarray
+    X_WC: np.ndarray  # 4×4
+    camera: str = "wrist"
+
+
+class DriverError(RuntimeError):
+    """A driver could not be created or connected (unknown name, missing SDK, no device)."""
+
+
+class CellDriver(ABC):
+    """One cell's hardware (or simulator). Called from a single thread only."""
+
+    name: str = "driver"
+    version: str = "0"
+
+    def __init__(self, config: DriverConfig) -> None:
+        self.config = config
+
+    @abstractmethod
+    def info(self) -> CellInfo:
+        """Capabilities, limits, cameras, period: must work before ``connect``. The runtime
+        overrides ``cell``, ``clock`` and ``watchdog_periods`` with its own settings."""
+
+    @abstractmethod
+    def connect(self) -> None: ...
+
+    @abstractmethod
+    def disconnect(self) -> None: ...
+
+    @abstractmethod
+    def read(self) -> Reading: ...
+
+    @abstractmethod
+    def apply(self, cmd: CellCommand) -> Applied:
+        """Execute ``cmd`` (velocity, place, gripper or hold), clipped to the limits."""
+
+    @abstractmethod
+    def stop(self) -> None:
+        """Stop all motion now (zero pusher velocity, hold the gripper)."""
+
+    def advance(self, period_s: float) -> None:  # noqa: B027 - optional: hardware moves on its own
+        """Advance a simulated world by one period (a hardware driver does nothing)."""
+
+    def frame(self) -> Frame | None:
+        """The latest RGB-D frame, or None when the cell has no camera."""
+        return None
+
+
+# Drivers by name, imported lazily so a missing hardware SDK fails only when chosen.
+DRIVERS: dict[str, str] = {"sim": "sim.sim_driver:SimDriver"}
+
+
+def make_driver(
+    name: str,
+    cell: str = "cell0",
+    seed: int = 0,
+    period_s: float | None = None,
+    options: dict[str, Any] | None = None,
+) -> CellDriver:
+    """Build the driver ``name`` (a key of ``DRIVERS`` or ``package.module:Class``)."""
+    target = DRIVERS.get(name, name)
+    if ":" not in target:
+        raise DriverError(f"unknown cell driver {name!r} (known: {', '.join(sorted(DRIVERS))})")
+    mod_name, _, cls_name = target.partition(":")
+    try:
+        cls = getattr(importlib.import_module(mod_name), cls_name)
+    except (ImportError, AttributeError) as exc:
+        raise DriverError(f"cell driver {name!r} cannot be loaded: {exc}") from exc
+    if not (isinstance(cls, type) and issubclass(cls, CellDriver)):
+        raise DriverError(f"{target} is not a CellDriver")
+    return cls(DriverConfig(cell=cell, seed=seed, period_s=period_s, options=dict(options or {})))
+
+
+# ---------------------------------------------------------------------------------------------
+# The runtime
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CellRuntimeConfig:
+    cell: str = "cell0"
+    clock: Literal["lockstep", "realtime"] = "lockstep"
+    watchdog_periods: int = 5  # realtime: stop after this many periods without a valid command
+    lockstep_watchdog_s: float = 0.5  # lockstep: stop after this wall time without one
+    idle_publish_s: float = 0.1  # republish the latest state this often when nothing ticks
+    dedup_window: int = 4096  # how many recent command ids are remembered
+
+
+def _pose3d(X: np.ndarray) -> Pose3D:
+    from scipy.spatial.transform import Rotation
+
+    x, y, z, w = Rotation.from_matrix(np.asarray(X)[:3, :3]).as_quat()
+    return Pose3D(p=[float(v) for v in np.asarray(X)[:3, 3]], q_wxyz=[float(w), float(x), float(y), float(z)])
+
+
+class CellRuntime:
+    """Serves one driver on the bus; ``run(stop)`` blocks until ``stop`` is set."""
+
+    def __init__(self, driver: CellDriver, cfg: CellRuntimeConfig, bus: Any) -> None:
+        self.driver = driver
+        self.cfg = cfg
+        self.bus = bus
+        base = driver.info()
+        self.period_s = float(driver.config.period_s or base.period_s)
+        self.info = base.model_copy(
+            update={
+                "cell": cfg.cell,
+                "clock": cfg.clock,
+                "period_s": self.period_s,
+                "watchdog_periods": cfg.watchdog_periods,
+            }
+        )
+        CellInfo.model_validate(self.info.model_dump())  # the driver's answer must be valid
+        self.t_s = 0.0
+        self.seq = 0
+        self.estopped = False
+        self.stopped_reason = ""
+        self.applied: AppliedCommand | None = None
+        self.moving = False
+        self.periods_since_cmd = 0
+        self.last_cmd_wall = time.monotonic()
+        self._seen: set[str] = set()
+        self._seen_order: deque[str] = deque()
+        self.counters = {"accepted": 0, "duplicate": 0, "expired": 0, "invalid": 0, "watchdog": 0, "estop": 0}
+        self._started = time.monotonic()
+
+    # -- commands -----------------------------------------------------------------------------
+    def _remember(self, cmd_id: str) -> bool:
+        """False when ``cmd_id`` was seen before (a duplicate)."""
+        if cmd_id in self._seen:
+            return False
+        self._seen.add(cmd_id)
+        self._seen_order.append(cmd_id)
+        if len(self._seen_order) > self.cfg.dedup_window:
+            self._seen.discard(self._seen_order.popleft())
+        return True
+
+    def handle_command(self, payload: bytes, received_wall_s: float) -> bool:
+        """Validate and apply one command; True when it was accepted (lockstep: tick)."""
+        try:
+            cmd = decode(CellCommand, payload)
+        except ValueError:
+            self.counters["invalid"] += 1
+            return False
+        if not self._remember(cmd.cmd_id):
+            self.counters["duplicate"] += 1
+            return False
+        if cmd.valid_until_s < self.t_s - 1e-9:
+            self.counters["expired"] += 1
+            return False
+        self.counters["accepted"] += 1
+        self.periods_since_cmd = 0
+        self.last_cmd_wall = time.monotonic()
+        if self.estopped:
+            # Latched: nothing moves, but time still passes in lockstep so a sender never hangs.
+            self.driver.stop()
+            done = Applied((0.0, 0.0), cmd.kind == "velocity" or cmd.kind == "place", "estopped")
+        else:
+            done = self.driver.apply(cmd)
+        self.moving = abs(done.v_WP[0]) + abs(done.v_WP[1]) > 0.0
+        self.applied = AppliedCommand(
+            cmd_id=cmd.cmd_id,
+            kind=cmd.kind,
+            v_WP=[float(done.v_WP[0]), float(done.v_WP[1])],
+            clipped=done.clipped,
+            reason=done.reason,
+            received_wall_s=received_wall_s,
+            sent_wall_s=cmd.sent_wall_s,
+        )
+        if self.moving:
+            self.stopped_reason = ""
+        return True
+
+    def stop_motion(self, reason: str) -> None:
+        self.driver.stop()
+        if self.moving or not self.stopped_reason:
+            log.warning("cell %s: motion stopped: %s", self.cfg.cell, reason)
+        self.moving = False
+        self.stopped_reason = reason
+
+    def latch_estop(self, reason: str) -> None:
+        if not self.estopped:
+            self.counters["estop"] += 1
+        self.estopped = True
+        self.stop_motion(f"estop: {reason}" if reason else "estop")
+
+    def release_estop(self, req: EstopReleaseRequest) -> None:
+        log.warning("cell %s: e-stop released by %s (%s)", self.cfg.cell, req.source, req.reason)
+        self.estopped = False
+        self.stopped_reason = f"estop released by {req.source}"
+
+    # -- clock --------------------------------------------------------------------------------
+    def tick(self) -> None:
+        """One period: watchdog, advance the world, publish the state."""
+        self.periods_since_cmd += 1
+        if self.cfg.clock == "realtime" and self.moving and self.periods_since_cmd > self.cfg.watchdog_periods:
+            self.counters["watchdog"] += 1
+            self.stop_motion(f"watchdog: no valid command for {self.cfg.watchdog_periods} periods")
+        self.driver.advance(self.period_s)
+        self.t_s = round(self.t_s + self.period_s, 9)
+        self.seq += 1
+
+    def state(self) -> CellState:
+        r = self.driver.read()
+        return CellState(
+            cell=self.cfg.cell,
+            seq=self.seq,
+            t_s=self.t_s,
+            stamp_wall_s=time.time(),
+            clock=self.cfg.clock,
+            applied=self.applied,
+            p_WP=[float(v) for v in r.p_WP],
+            v_WP=[float(v) for v in r.v_WP],
+            contact=r.contact,
+            objects={k: Pose2D(x=v[0], y=v[1], theta=v[2]) for k, v in r.objects.items()},
+            gripper_width_m=r.gripper_width_m,
+            gripper_force_n=r.gripper_force_n,
+            gripper_z_m=r.gripper_z_m,
+            tactile=[float(v) for v in r.tactile],
+            estopped=self.estopped,
+            stopped_reason=self.stopped_reason,
+            faults=list(r.faults),
+        )
+
+    # -- queries ------------------------------------------------------------------------------
+    def frame_reply(self) -> tuple[FrameHeader, bytes] | None:
+        f = self.driver.frame()
+        if f is None:
+            return None
+        rgb = np.ascontiguousarray(f.rgb, dtype=np.uint8)
+        depth = np.ascontiguousarray(f.depth_m, dtype="<f4")
+        arrays = [
+            ArrayHeader(dtype="uint8", shape=list(rgb.shape), encoding="rgb8", stamp_s=self.t_s, frame="C", offset=0),
+            ArrayHeader(
+                dtype="float32",
+                shape=list(depth.shape),
+                encoding="depth_m_f32",
+                stamp_s=self.t_s,
+                frame="C",
+                offset=rgb.nbytes,
+            ),
+        ]
+        header = FrameHeader(
+            cell=self.cfg.cell,
+            camera=f.camera,
+            stamp_s=self.t_s,
+            K=np.asarray(f.K, dtype=float).tolist(),
+            X_WC=_pose3d(f.X_WC),
+            arrays=arrays,
+        )
+        return header, rgb.tobytes() + depth.tobytes()
+
+    def health(self, ident: str) -> HealthMsg:
+        status = "estopped" if self.estopped else ("busy" if self.moving else "idle")
+        return HealthMsg(
+            cell=self.cfg.cell,
+            role="cell",
+            ident=ident,
+            pid=os.getpid(),
+            ok=True,
+            status=status,
+            uptime_s=time.monotonic() - self._started,
+            detail={
+                "driver": self.info.driver,
+                "clock": self.cfg.clock,
+                "t_s": self.t_s,
+                "seq": self.seq,
+                "stopped_reason": self.stopped_reason,
+                **self.counters,
+            },
+        )
+
+    # -- the loop -----------------------------------------------------------------------------
+    def run(self, stop: Any, ident: str | None = None) -> None:
+        """Connect the driver, serve the cell keys until ``stop.is_set()``, then disconnect."""
+        cell = self.cfg.cell
+        ident = ident or f"cell-{os.getpid()}"
+        inbox = self.bus.inbox()
+        self.driver.connect()
+        try:
+            self.bus.subscribe(key(cell, "cell", CELL_CMD), inbox, "cmd")
+            self.bus.subscribe(estop_key(cell), inbox, "estop_bc")
+            self.bus.subscribe(ESTOP_ALL, inbox, "estop_bc")
+            for topic, tag in (
+                (CELL_INFO, "info"),
+                (CELL_FRAME, "frame"),
+                (CELL_ESTOP, "estop"),
+                (CELL_ESTOP_RELEASE, "release"),
+                (HEALTH, "health"),
+            ):
+                self.bus.serve(key(cell, "cell", topic), inbox, tag)
+            state_pub = self.bus.publisher(key(cell, "cell", CELL_STATE))
+            controllers = self.bus.presence(alive_selector(cell, "control"))
+            self.bus.declare_alive(alive_key(cell, "cell", ident))
+            log.info("cell %s serving driver %s (%s clock, %.3f s)", cell, self.info.driver, self.cfg.clock, self.period_s)
+            state_pub.put(self.state())
+            self._loop(stop, inbox, state_pub, controllers, ident)
+        finally:
+            try:
+                self.driver.stop()
+            finally:
+                self.driver.disconnect()
+
+    def _loop(self, stop: Any, inbox: Any, state_pub: Any, controllers: Any, ident: str) -> None:
+        realtime = self.cfg.clock == "realtime"
+        next_tick = time.monotonic() + self.period_s
+        last_pub = time.monotonic()
+        while not stop.is_set():
+            now = time.monotonic()
+            wait = max(0.0, next_tick - now) if realtime else 0.02
+            item = inbox.get(timeout=wait)
+            publish = False
+            if item is not None:
+                publish = self._handle(item, state_pub, ident)
+            if controllers.lost():
+                self.stop_motion("control worker lost")
+                publish = True
+            now = time.monotonic()
+            if realtime:
+                if now >= next_tick:
+                    self.tick()
+                    publish = True
+                    next_tick += self.period_s
+                    if now - next_tick > 10 * self.period_s:  # far behind (suspended): resync
+                        next_tick = now + self.period_s
+            elif self.moving and now - self.last_cmd_wall > self.cfg.lockstep_watchdog_s:
+                self.counters["watchdog"] += 1
+                self.stop_motion(f"watchdog: no valid command for {self.cfg.lockstep_watchdog_s:g} s")
+                publish = True
+            if publish or now - last_pub > self.cfg.idle_publish_s:
+                state_pub.put(self.state())
+                last_pub = now
+
+    def _handle(self, item: Any, state_pub: Any, ident: str) -> bool:
+        """Handle one queued item; True when the state changed and should be published."""
+        tag = item.tag
+        if tag == "cmd":
+            accepted = self.handle_command(item.payload, item.received_wall_s)
+            if accepted and self.cfg.clock == "lockstep":
+                self.tick()
+            return accepted
+        if tag == "estop_bc":
+            try:
+                reason = decode(EstopRequest, item.payload).reason if item.payload else ""
+            except ValueError:
+                reason = "broadcast"
+            self.latch_estop(reason or "broadcast")
+            return True
+        if tag == "estop":
+            try:
+                reason = decode(EstopRequest, item.payload).reason if item.payload else ""
+            except ValueError:
+                reason = ""
+            self.latch_estop(reason or "requested")
+            # Answer only once motion is latched off, with the state that proves it.
+            state_pub.put(self.state())
+            v = self.driver.read().v_WP
+            self.bus.reply(item, EstopReply(cell=self.cfg.cell, latched=True, t_s=self.t_s, v_WP=[v[0], v[1]]))
+            return False
+        if tag == "release":
+            try:
+                req = decode(EstopReleaseRequest, item.payload)
+            except ValueError as exc:
+                self.bus.reply_error(item, f"bad e-stop release request: {exc}")
+                return False
+            self.release_estop(req)
+            v = self.driver.read().v_WP
+            self.bus.reply(item, EstopReply(cell=self.cfg.cell, latched=False, t_s=self.t_s, v_WP=[v[0], v[1]]))
+            return True
+        if tag == "info":
+            self.bus.reply(item, self.info)
+        elif tag == "health":
+            self.bus.reply(item, self.health(ident))
+        elif tag == "frame":
+            got = self.frame_reply()
+            if got is None:
+                self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
+            else:
+                self.bus.reply(item, got[0], payload=got[1])
+        return False

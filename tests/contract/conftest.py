@@ -1,0 +1,130 @@
+"""Harness of the cell contract suite: a cell runtime with a driver, served on loopback Zenoh.
+
+The suite runs against every driver in ``DRIVERS_UNDER_TEST`` (the sim driver and the fake one
+in ``tests/fake_driver.py``). To certify a real driver, point the suite at it:
+
+    PUSHPICK_CONTRACT_DRIVER=mypkg.mydriver:MyDriver pytest tests/contract
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import os
+import threading
+import time
+from collections.abc import Iterator
+from typing import Any
+
+import pytest
+
+from server.bus import Bus, BusConfig, free_endpoint
+from server.protocol import (
+    CELL_CMD,
+    CELL_STATE,
+    CellCommand,
+    CellState,
+    alive_selector,
+    decode,
+    key,
+)
+from sim.cell import CellRuntime, CellRuntimeConfig, make_driver
+
+
+def _drivers() -> list[Any]:
+    env = os.environ.get("PUSHPICK_CONTRACT_DRIVER")
+    if env:
+        return [env]
+    sim_ok = importlib.util.find_spec("sim.world") is not None and importlib.util.find_spec("sim.sim_driver") is not None
+    return [
+        "tests.fake_driver:FakeDriver",
+        pytest.param("sim", marks=pytest.mark.skipif(not sim_ok, reason="sim.world not available yet")),
+    ]
+
+
+class CellClient:
+    """The worker's side of the contract, written against the keys only."""
+
+    def __init__(self, bus: Bus, cell: str) -> None:
+        self.bus = bus
+        self.cell = cell
+        self.inbox = bus.inbox()
+        bus.subscribe(key(cell, "cell", CELL_STATE), self.inbox, "state")
+        self.cmd_pub = bus.publisher(key(cell, "cell", CELL_CMD), never_drop=True)
+        self.latest: CellState | None = None
+        self.n = 0
+
+    def poll(self) -> CellState | None:
+        for item in self.inbox.drain():
+            s = decode(CellState, item.payload)
+            if self.latest is None or s.seq >= self.latest.seq:
+                self.latest = s
+        return self.latest
+
+    def wait_state(self, pred: Any = lambda s: True, timeout_s: float = 5.0) -> CellState:
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            item = self.inbox.get(timeout=0.05)
+            if item is not None:
+                s = decode(CellState, item.payload)
+                if self.latest is None or s.seq >= self.latest.seq:
+                    self.latest = s
+                if pred(s):
+                    return s
+        raise AssertionError(f"no matching cell state within {timeout_s} s (latest {self.latest})")
+
+    def send(self, kind: str = "velocity", cmd_id: str | None = None, valid_for_s: float = 1.0, **kw: Any) -> str:
+        self.n += 1
+        cmd_id = cmd_id or f"test-{self.n}"
+        t = self.latest.t_s if self.latest else 0.0
+        self.cmd_pub.put(
+            CellCommand(cmd_id=cmd_id, valid_until_s=t + valid_for_s, kind=kind, sent_wall_s=time.time(), **kw)  # type: ignore[arg-type]
+        )
+        return cmd_id
+
+
+class RunningCell:
+    def __init__(self, driver_name: str, clock: str, watchdog_periods: int = 3, lockstep_watchdog_s: float = 0.3) -> None:
+        self.cell = "ct" + str(os.getpid())
+        endpoint = free_endpoint()
+        self.server_bus = Bus.open(BusConfig(listen=(endpoint,)))
+        self.client_bus = Bus.open(BusConfig(connect=(endpoint,)))
+        self.driver = make_driver(driver_name, cell=self.cell, seed=1)
+        self.runtime = CellRuntime(
+            self.driver,
+            CellRuntimeConfig(
+                cell=self.cell, clock=clock, watchdog_periods=watchdog_periods, lockstep_watchdog_s=lockstep_watchdog_s  # type: ignore[arg-type]
+            ),
+            self.server_bus,
+        )
+        self.stop = threading.Event()
+        self.thread = threading.Thread(target=self.runtime.run, args=(self.stop,), daemon=True)
+        presence = self.client_bus.presence(alive_selector(self.cell, "cell"))
+        self.thread.start()
+        assert presence.wait_for(self.cell, "cell", timeout_s=10.0), "the cell never announced itself"
+        self.client = CellClient(self.client_bus, self.cell)
+        self.client.wait_state()
+
+    def close(self) -> None:
+        self.stop.set()
+        self.thread.join(10)
+        self.client_bus.close()
+        self.server_bus.close()
+
+
+@pytest.fixture(params=_drivers())
+def driver_name(request: pytest.FixtureRequest) -> str:
+    return str(request.param)
+
+
+@pytest.fixture
+def lockstep_cell(driver_name: str) -> Iterator[RunningCell]:
+    c = RunningCell(driver_name, "lockstep")
+    yield c
+    c.close()
+
+
+@pytest.fixture
+def realtime_cell(driver_name: str) -> Iterator[RunningCell]:
+    c = RunningCell(driver_name, "realtime")
+    yield c
+    c.close()
