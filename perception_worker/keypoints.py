@@ -1,0 +1,404 @@
+"""Keypoint sources: anything that returns DOPE-ordered 9 × 2 image keypoints with scores.
+
+Behind the one interface (``KeypointSource.detect``):
+
+- ``decode_dope_maps`` / ``DopeNetworkSource``: DOPE's post-processing of its 9 belief and 16
+  affinity maps (smoothing, peaks, 5 × 5 sub-pixel mean, the 0.4395 up-sampling offset, × 8,
+  greedy assembly of corners to centroids by affinity direction), for a user's trained network
+  — we cannot ship weights. ``synthesize_dope_maps`` builds maps from known keypoints (as
+  DOPE's training targets), which is how the decoder is tested.
+- ``SimulatedDopeDetector``: behaves as DOPE does on fruit in simulation — it sees the real
+  object's image keypoints (with pixel noise) but knows only the CAD dimensions, so PnP puts a
+  larger apple too close and a smaller one too far. It needs the frame's ground truth.
+- ``RedFruitDetector``, ``BoxDetector`` and ``WeightFreeDetector``: weight-free sources for real
+  images (HSV + depth + spheroid fit for a red fruit; table-plane RANSAC + clustering +
+  table-aligned footprint for boxes), each emitting the keypoints of the cuboid it measured.
+
+Every detection carries ``cuboid_size``, the CAD cuboid PnP must use.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import cv2
+import numpy as np
+from scipy.ndimage import gaussian_filter
+from scipy.optimize import least_squares
+
+from perception_worker.cuboid import CENTER, N_KEYPOINTS, project_cuboid
+from perception_worker.footprint import fit_footprint
+from perception_worker.models import APPLE_CAD_SIZE, BRICK_SIZE
+
+# DOPE post-processing defaults (config_pose.yaml / detector.py).
+DOPE_STRIDE = 8
+DOPE_OFFSET = 0.4395  # OFFSET_DUE_TO_UPSAMPLING, in map pixels
+DOPE_SIGMA = 3.0
+DOPE_THRESH_MAP = 0.01
+DOPE_THRESH_POINTS = 0.1
+DOPE_THRESH_ANGLE = 0.5
+
+
+@dataclass(frozen=True, eq=False)
+class KeypointDetection:
+    kind: str
+    keypoints_px: np.ndarray  # 9 × 2, DOPE order, NaN where missing
+    scores: np.ndarray  # (9,)
+    cuboid_size: np.ndarray  # (3,) the CAD cuboid that PnP must use, m
+    source: str
+    truth_id: str | None = None  # set by the simulated detector only
+    measured_size: np.ndarray | None = None  # weight-free sources measure the object
+
+
+class KeypointSource(Protocol):
+    def detect(
+        self, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, X_WC: np.ndarray | None = None
+    ) -> tuple[KeypointDetection, ...]: ...
+
+
+# ----------------------------------------------------------------------------- DOPE maps
+
+
+def synthesize_dope_maps(
+    keypoint_sets: Sequence[np.ndarray],
+    image_shape: tuple[int, int],
+    *,
+    sigma_map: float = 1.0,
+    affinity_radius: float = 2.0,
+    stride: int = DOPE_STRIDE,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Belief (9 × h × w) and affinity (16 × h × w) maps of objects with known keypoints.
+
+    Like DOPE's training targets: a Gaussian per keypoint (max over instances) and, in a disc
+    around each corner, the unit vector corner → centroid (averaged over instances, then
+    renormalised). Keypoints are placed at map coordinates k/stride − 0.4395 so that DOPE's
+    decoder, which adds the up-sampling offset back, returns them.
+    """
+    h, w = -(-image_shape[0] // stride), -(-image_shape[1] // stride)
+    yy, xx = np.mgrid[0:h, 0:w].astype(float)
+    belief = np.zeros((N_KEYPOINTS, h, w))
+    aff = np.zeros((2 * (N_KEYPOINTS - 1), h, w))
+    count = np.zeros((N_KEYPOINTS - 1, h, w))
+    for kp in keypoint_sets:
+        m = np.asarray(kp, float).reshape(N_KEYPOINTS, 2) / stride - DOPE_OFFSET
+        for j in range(N_KEYPOINTS):
+            if np.all(np.isfinite(m[j])):
+                g = np.exp(-((xx - m[j, 0]) ** 2 + (yy - m[j, 1]) ** 2) / (2 * sigma_map**2))
+                belief[j] = np.maximum(belief[j], g)
+        c = m[CENTER]
+        for j in range(N_KEYPOINTS - 1):
+            if not (np.all(np.isfinite(m[j])) and np.all(np.isfinite(c))):
+                continue
+            v = c - m[j]
+            nv = np.linalg.norm(v)
+            if nv < 1e-9:
+                continue
+            disc = (xx - m[j, 0]) ** 2 + (yy - m[j, 1]) ** 2 <= affinity_radius**2
+            aff[2 * j][disc] += v[0] / nv
+            aff[2 * j + 1][disc] += v[1] / nv
+            count[j][disc] += 1
+    for j in range(N_KEYPOINTS - 1):
+        n = np.hypot(aff[2 * j], aff[2 * j + 1])
+        nz = n > 0
+        aff[2 * j][nz] /= n[nz]
+        aff[2 * j + 1][nz] /= n[nz]
+    return belief, aff
+
+
+def _peaks(belief_map: np.ndarray, sigma: float, thresh: float) -> list[tuple[float, float, float]]:
+    """DOPE's peaks of one map: (x, y, score) in map pixels, offset included."""
+    sm = gaussian_filter(belief_map, sigma=sigma)
+    p = np.pad(sm, 1, mode="constant", constant_values=-np.inf)
+    c = p[1:-1, 1:-1]
+    is_peak = (c >= p[:-2, 1:-1]) & (c >= p[2:, 1:-1]) & (c >= p[1:-1, :-2]) & (c >= p[1:-1, 2:]) & (c > thresh)
+    out = []
+    H, W = belief_map.shape
+    for r, q in zip(*np.nonzero(is_peak)):
+        r0, r1, q0, q1 = max(r - 2, 0), min(r + 3, H), max(q - 2, 0), min(q + 3, W)
+        win = belief_map[r0:r1, q0:q1]
+        wsum = win.sum()
+        if wsum <= 0:
+            continue
+        yy, xx = np.mgrid[r0:r1, q0:q1]
+        out.append((float((win * xx).sum() / wsum) + DOPE_OFFSET, float((win * yy).sum() / wsum) + DOPE_OFFSET, float(belief_map[r, q])))
+    return out
+
+
+def decode_dope_maps(
+    belief: np.ndarray,
+    affinity: np.ndarray,
+    *,
+    sigma: float = DOPE_SIGMA,
+    thresh_map: float = DOPE_THRESH_MAP,
+    thresh_points: float = DOPE_THRESH_POINTS,
+    thresh_angle: float = DOPE_THRESH_ANGLE,
+    stride: int = DOPE_STRIDE,
+) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Objects decoded from DOPE maps: a list of (keypoints 9 × 2 image px, scores 9)."""
+    belief = np.asarray(belief, float)
+    affinity = np.asarray(affinity, float)
+    if belief.ndim != 3 or belief.shape[0] != N_KEYPOINTS or affinity.shape != (2 * (N_KEYPOINTS - 1), *belief.shape[1:]):
+        raise ValueError("expected belief 9 × h × w and affinity 16 × h × w")
+    peaks = [_peaks(belief[j], sigma, thresh_map) for j in range(N_KEYPOINTS)]
+    centers = [(x, y, s) for x, y, s in peaks[CENTER] if s > thresh_points]
+    objs = []
+    for x, y, s in centers:
+        kp = np.full((N_KEYPOINTS, 2), np.nan)
+        sc = np.zeros(N_KEYPOINTS)
+        kp[CENTER], sc[CENTER] = (x, y), s
+        objs.append((kp, sc, np.full(N_KEYPOINTS, np.inf), np.full(N_KEYPOINTS, np.inf)))
+    H, W = belief.shape[1:]
+    for j in range(N_KEYPOINTS - 1):
+        for x, y, s in peaks[j]:
+            if s <= thresh_points:
+                continue
+            r = min(max(int(round(y - DOPE_OFFSET)), 0), H - 1)
+            q = min(max(int(round(x - DOPE_OFFSET)), 0), W - 1)
+            va = np.array([affinity[2 * j, r, q], affinity[2 * j + 1, r, q]]) * 10
+            na = np.linalg.norm(va)
+            if na < 1e-9:
+                continue
+            va /= na
+            best, best_ang, best_dist = -1, np.inf, np.inf
+            for k, (kp, _, _, _) in enumerate(objs):
+                vc = kp[CENTER] - (x, y)
+                dist = float(np.linalg.norm(vc))
+                if dist < 1e-9:
+                    continue
+                ang = float(np.linalg.norm(vc / dist - va))
+                if ang < thresh_angle and ang < best_ang:
+                    best, best_ang, best_dist = k, ang, dist
+            if best < 0:
+                continue
+            kp, sc, angs, dists = objs[best]
+            if np.isinf(angs[j]) or (best_ang < angs[j] and best_dist < dists[j]):
+                kp[j], sc[j], angs[j], dists[j] = (x, y), s, best_ang, best_dist
+    return [(kp * stride, sc) for kp, sc, _, _ in objs]
+
+
+class DopeNetworkSource:
+    """A trained DOPE network behind the keypoint interface: ``network(rgb) -> (belief, affinity)``."""
+
+    def __init__(self, network: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], kind: str, cuboid_size: np.ndarray, min_points: int = 4) -> None:
+        self.network, self.kind, self.cuboid_size, self.min_points = network, kind, np.asarray(cuboid_size, float), min_points
+
+    def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
+        belief, aff = self.network(rgb)
+        out = []
+        for kp, sc in decode_dope_maps(belief, aff):
+            if np.all(np.isfinite(kp), axis=1).sum() >= self.min_points:
+                out.append(KeypointDetection(self.kind, kp, sc, self.cuboid_size, "dope"))
+        return tuple(out)
+
+
+# ----------------------------------------------------------------------------- simulated DOPE
+
+
+@dataclass(frozen=True, eq=False)
+class TruthObject:
+    """Ground truth of one object in a frame (what only a simulator knows)."""
+
+    id: str
+    kind: str
+    X_CO: np.ndarray
+    size: np.ndarray  # real extents, m
+    visible_px: int
+
+
+@dataclass
+class SimulatedDopeDetector:
+    """DOPE as it behaves on fruit: true image keypoints + noise, CAD dimensions for PnP."""
+
+    truth: Sequence[TruthObject]
+    cad_sizes: Mapping[str, np.ndarray] = field(default_factory=lambda: {"apple": APPLE_CAD_SIZE, "brick": BRICK_SIZE})
+    pixel_sigma: float = 1.5
+    min_visible_px: int = 150  # DOPE misses objects that are mostly hidden
+    rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
+
+    def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
+        H, W = np.asarray(depth_m).shape[:2]
+        out = []
+        for t in self.truth:
+            if t.kind not in self.cad_sizes or t.visible_px < self.min_visible_px or t.X_CO[2, 3] <= 0:
+                continue
+            kp = project_cuboid(t.X_CO[:3, :3], t.X_CO[:3, 3], t.size, K)
+            kp = kp + self.rng.normal(0.0, self.pixel_sigma, kp.shape)
+            inside = (kp[:, 0] >= 0) & (kp[:, 0] < W) & (kp[:, 1] >= 0) & (kp[:, 1] < H)
+            kp[~inside] = np.nan
+            if inside.sum() < 4:
+                continue
+            out.append(KeypointDetection(t.kind, kp, inside.astype(float), np.asarray(self.cad_sizes[t.kind], float), "sim_dope", t.id))
+        return tuple(out)
+
+
+# ----------------------------------------------------------------------------- weight-free
+
+
+def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+    """Camera-frame points (N × 3) of valid depth pixels, and their flat pixel indices."""
+    d = np.asarray(depth_m, float)
+    H, W = d.shape
+    vv, uu = np.mgrid[0:H:stride, 0:W:stride]
+    z = d[vv, uu]
+    ok = np.isfinite(z) & (z > 0)
+    if mask is not None:
+        ok &= mask[vv, uu]
+    u, v, z = uu[ok].astype(float), vv[ok].astype(float), z[ok]
+    Ki = np.linalg.inv(K)
+    pts = np.stack([u, v, np.ones_like(u)], axis=1) @ Ki.T * z[:, None]
+    return pts, (vv[ok] * W + uu[ok])
+
+
+def red_mask(rgb: np.ndarray) -> np.ndarray:
+    """Red pixels (HSV, red wraps at H = 180), opened with a 5 × 5 kernel."""
+    hsv = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2HSV)
+    m = cv2.bitwise_or(cv2.inRange(hsv, (0, 120, 60), (10, 255, 255)), cv2.inRange(hsv, (170, 120, 60), (180, 255, 255)))
+    return np.asarray(cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))) > 0
+
+
+def _up_in_camera(X_WC: np.ndarray | None) -> np.ndarray:
+    # World z seen from the camera; without X_WC assume the camera looks straight down.
+    return np.array([0.0, 0.0, -1.0]) if X_WC is None else np.asarray(X_WC, float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+
+
+def _frame_from_up(up: np.ndarray) -> np.ndarray:
+    """R_CO with object z along ``up`` and object x as close as possible to camera x."""
+    z = up / np.linalg.norm(up)
+    x = np.array([1.0, 0.0, 0.0]) - z[0] * z
+    if np.linalg.norm(x) < 1e-6:
+        x = np.array([0.0, 1.0, 0.0]) - z[1] * z
+    x /= np.linalg.norm(x)
+    return np.column_stack([x, np.cross(z, x), z])
+
+
+def _sphere_residual(x: np.ndarray, q: np.ndarray) -> np.ndarray:
+    return np.linalg.norm(q - x[:3], axis=1) - x[3]
+
+
+@dataclass(frozen=True)
+class RedFruitDetector:
+    """HSV segmentation + depth + a spheroid fit with the CAD's aspect (symmetry axis up)."""
+
+    cad_size: np.ndarray = field(default_factory=lambda: APPLE_CAD_SIZE.copy())
+    kind: str = "apple"
+    min_area_px: int = 300
+    depth_gate_m: float = 0.05
+    erode_px: int = 3
+
+    def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
+        mask = red_mask(rgb)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        up = _up_in_camera(X_WC)
+        R_CO = _frame_from_up(up)
+        a_cad = 0.25 * (self.cad_size[0] + self.cad_size[1])  # horizontal semi-axis
+        c_cad = 0.5 * self.cad_size[2]
+        k = a_cad / c_cad  # stretch of the vertical axis that turns the spheroid into a sphere
+        out = []
+        for lab in range(1, n):
+            if stats[lab, cv2.CC_STAT_AREA] < self.min_area_px:
+                continue
+            blob = (labels == lab).astype(np.uint8)
+            if self.erode_px:
+                blob = cv2.erode(blob, np.ones((2 * self.erode_px + 1,) * 2, np.uint8))
+            pts, _ = backproject(depth_m, K, blob > 0)
+            if len(pts) < 30:
+                continue
+            zmed = np.median(pts[:, 2])
+            pts = pts[np.abs(pts[:, 2] - zmed) < self.depth_gate_m]
+            if len(pts) < 30:
+                continue
+            q = pts @ R_CO  # object-aligned axes (z up)
+            q[:, 2] *= k
+            # Algebraic sphere fit |q|² = 2 c·q + (r² − |c|²), then a robust geometric fit.
+            A = np.column_stack([2 * q, np.ones(len(q))])
+            sol, *_ = np.linalg.lstsq(A, (q**2).sum(axis=1), rcond=None)
+            c0 = sol[:3]
+            r0 = float(np.sqrt(max(sol[3] + c0 @ c0, 1e-8)))
+            fit = least_squares(_sphere_residual, np.r_[c0, r0], args=(q,), loss="soft_l1", f_scale=0.003)
+            c_q, r = fit.x[:3], float(fit.x[3])
+            if not (np.all(np.isfinite(fit.x)) and 0.01 < r < 0.2):
+                continue
+            c_q[2] /= k
+            center = R_CO @ c_q
+            s = r / a_cad
+            size = self.cad_size * s
+            kp = project_cuboid(R_CO, center, size, K)
+            out.append(KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "hsv_spheroid", None, size))
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class BoxDetector:
+    """Table-plane RANSAC + DBSCAN clusters + table-aligned footprint, for boxes of a known size."""
+
+    cad_size: np.ndarray = field(default_factory=lambda: BRICK_SIZE.copy())
+    kind: str = "brick"
+    stride: int = 2
+    plane_dist_m: float = 0.006
+    min_height_m: float = 0.01
+    max_height_m: float = 0.30
+    cluster_eps_m: float = 0.01
+    min_cluster_points: int = 40
+    size_tolerance: float = 0.25  # relative; clusters that do not look like the box are dropped
+
+    def detect(self, rgb, depth_m, K, X_WC=None, exclude: np.ndarray | None = None) -> tuple[KeypointDetection, ...]:
+        import open3d as o3d
+
+        keep = None if exclude is None else ~np.asarray(exclude, bool)
+        pts, _ = backproject(depth_m, K, keep, self.stride)
+        if len(pts) < 100:
+            return ()
+        pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
+        o3d.utility.random.seed(0)  # Open3D's RANSAC is random: keep runs reproducible
+        plane, inl = pc.segment_plane(self.plane_dist_m, 3, 300)
+        n, d0 = np.asarray(plane[:3], float), float(plane[3])
+        nn = float(np.linalg.norm(n))
+        n, d0 = n / nn, d0 / nn
+        if d0 < 0:  # orient the normal toward the camera (the origin is above the table)
+            n, d0 = -n, -d0
+        hgt = pts @ n + d0
+        sel = (hgt > self.min_height_m) & (hgt < self.max_height_m)
+        P, Hh = pts[sel], hgt[sel]
+        if len(P) < self.min_cluster_points:
+            return ()
+        labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P)).cluster_dbscan(self.cluster_eps_m, 10))
+        R_CT = _frame_from_up(n)  # table frame axes in the camera frame
+        origin = -d0 * n  # the foot of the camera centre on the plane
+        out = []
+        for lab in range(labels.max() + 1 if len(labels) else 0):
+            m = labels == lab
+            if m.sum() < self.min_cluster_points:
+                continue
+            local = (P[m] - origin) @ R_CT
+            fp = fit_footprint(local[:, :2], Hh[m])
+            if fp is None:
+                continue
+            model_xy = self.cad_size[:2]
+            dims = fp.dims
+            swap = abs(dims[0] - model_xy[1]) + abs(dims[1] - model_xy[0]) < abs(dims[0] - model_xy[0]) + abs(dims[1] - model_xy[1])
+            yaw = fp.yaw + (np.pi / 2 if swap else 0.0)
+            dims_o = dims[::-1] if swap else dims
+            size = np.array([dims_o[0], dims_o[1], fp.height])
+            if np.any(np.abs(size / self.cad_size - 1) > self.size_tolerance):
+                continue  # merged or partial cluster: better no detection than a wrong box
+            c, s = np.cos(yaw), np.sin(yaw)
+            R_TO = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+            R_CO = R_CT @ R_TO
+            center = origin + R_CT @ np.array([fp.center_xy[0], fp.center_xy[1], fp.height / 2])
+            kp = project_cuboid(R_CO, center, size, K)
+            out.append(KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "plane_footprint", None, size))
+        return tuple(out)
+
+
+@dataclass(frozen=True)
+class WeightFreeDetector:
+    """Red fruit first, then boxes among the remaining (non-red) points."""
+
+    fruit: RedFruitDetector = field(default_factory=RedFruitDetector)
+    box: BoxDetector = field(default_factory=BoxDetector)
+
+    def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
+        red = cv2.dilate(red_mask(rgb).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
+        return self.fruit.detect(rgb, depth_m, K, X_WC) + self.box.detect(rgb, depth_m, K, X_WC, exclude=red)

@@ -1,0 +1,192 @@
+"""Slider tracking for the pushing loop: the planar pose (x, y, θ) of a brick in the world.
+
+The seed tracks the pushed juice brick with ViSP's depth model-based tracker and reduces it to
+(x, y, yaw) on the table (reference/perception.md §4.3). Here, per frame:
+
+- **marker** (when the box carries an ArUco/AprilTag and it is decoded): corners from
+  ``cv2.aruco.ArucoDetector``, pose from ``solvePnP(SOLVEPNP_IPPE_SQUARE)``; the marker's
+  yaw gives θ, and (x, y) comes from the ray through the marker centre cut with the plane of the
+  top face (the slider's height is known), which removes the marker PnP's depth error;
+- **depth footprint** otherwise: the depth pixels in a window around the previous pose,
+  back-projected to the world, the top face selected by the known height, and a table-aligned
+  rectangle fitted to it (``fit_footprint``). A rectangle's yaw is known only modulo π (π/2
+  for a square footprint), so θ is unwrapped against the previous frame.
+
+The table is the world plane z = 0 (the cell's calibration); the caller gives X_WC per frame.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from perception_worker.footprint import fit_footprint, wrap_half_turn
+
+
+@dataclass(frozen=True)
+class MarkerSpec:
+    dictionary: int = cv2.aruco.DICT_4X4_50
+    marker_id: int = 0
+    length_m: float = 0.04  # black square side
+    offset_xy: tuple[float, float] = (0.0, 0.0)  # marker centre in the box's top face, m
+
+
+@dataclass(frozen=True)
+class TrackerParams:
+    roi_margin_m: float = 0.04  # search window beyond the previous footprint
+    top_band_m: float = 0.008
+    max_dim_error: float = 0.25  # relative; a worse footprint means occlusion or a lost box
+    max_step_m: float = 0.05  # largest plausible motion between two frames
+    min_points: int = 40
+
+
+@dataclass(frozen=True, eq=False)
+class SliderPose:
+    success: bool
+    reason: str
+    x: float  # m, world
+    y: float
+    theta: float  # rad, unwrapped
+    source: str  # "marker" | "depth" | ""
+    n_points: int
+    seconds: float
+
+    @property
+    def pose(self) -> np.ndarray:
+        return np.array([self.x, self.y, self.theta])
+
+
+def _unwrap(theta: float, prev: float, period: float) -> float:
+    return float(theta + period * np.round((prev - theta) / period))
+
+
+class SliderTracker:
+    """Tracks one box of extents ``size`` (a, b, h) from an initial planar pose."""
+
+    def __init__(
+        self,
+        size: np.ndarray,
+        initial_pose: np.ndarray,
+        *,
+        marker: MarkerSpec | None = None,
+        params: TrackerParams | None = None,
+    ) -> None:
+        self.size = np.asarray(size, float).reshape(3)
+        self.pose = np.asarray(initial_pose, float).reshape(3).copy()
+        self.marker = marker
+        self.params = TrackerParams() if params is None else params
+        self._square = abs(self.size[0] - self.size[1]) < 0.1 * max(self.size[0], self.size[1])
+        if marker is not None:
+            p = cv2.aruco.DetectorParameters()
+            p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
+            self._aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(marker.dictionary), p)
+
+    def update(self, depth_m: np.ndarray | None, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray) -> SliderPose:
+        """One frame; on failure the pose is kept and ``success`` is False with the reason."""
+        t0 = time.perf_counter()
+        K, X_WC = np.asarray(K, float), np.asarray(X_WC, float)
+        reasons = []
+        if self.marker is not None and rgb is not None:
+            res = self._from_marker(np.asarray(rgb), K, X_WC)
+            if isinstance(res, str):
+                reasons.append(res)
+            else:
+                return self._accept(res, "marker", 4, t0)
+        if depth_m is not None:
+            res2 = self._from_depth(np.asarray(depth_m, float), K, X_WC)
+            if isinstance(res2, str):
+                reasons.append(res2)
+            else:
+                return self._accept(res2[0], "depth", res2[1], t0)
+        else:
+            reasons.append("no depth image")
+        return SliderPose(False, "; ".join(reasons), *self.pose, "", 0, time.perf_counter() - t0)
+
+    def _accept(self, pose: np.ndarray, source: str, n: int, t0: float) -> SliderPose:
+        if np.hypot(*(pose[:2] - self.pose[:2])) > self.params.max_step_m:
+            return SliderPose(False, f"{source}: jump of {np.hypot(*(pose[:2] - self.pose[:2])) * 1000:.0f} mm rejected", *self.pose, source, n, time.perf_counter() - t0)
+        self.pose = np.asarray(pose, float)
+        return SliderPose(True, "ok", *self.pose, source, n, time.perf_counter() - t0)
+
+    # ------------------------------------------------------------------ depth footprint
+
+    def _from_depth(self, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, int] | str:
+        a, b, h = self.size
+        x, y, th = self.pose
+        r = 0.5 * np.hypot(a, b) + self.params.roi_margin_m
+        # Window: the projection of a cylinder around the previous pose, table to top face.
+        ang = np.linspace(0, 2 * np.pi, 16, endpoint=False)
+        ring = np.stack([x + r * np.cos(ang), y + r * np.sin(ang)], axis=1)
+        pts_W = np.vstack([np.c_[ring, np.zeros(16)], np.c_[ring, np.full(16, h)]])
+        X_CW = np.linalg.inv(X_WC)
+        p_C = pts_W @ X_CW[:3, :3].T + X_CW[:3, 3]
+        if np.any(p_C[:, 2] <= 0.01):
+            return "depth: slider not in front of the camera"
+        uv = (p_C @ K.T)[:, :2] / p_C[:, 2:3]
+        H, W = depth.shape
+        u0, v0 = np.floor(uv.min(axis=0)).astype(int)
+        u1, v1 = np.ceil(uv.max(axis=0)).astype(int)
+        u0, v0, u1, v1 = max(u0, 0), max(v0, 0), min(u1, W - 1), min(v1, H - 1)
+        if u1 <= u0 or v1 <= v0:
+            return "depth: slider out of view"
+        z = depth[v0 : v1 + 1, u0 : u1 + 1]
+        vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
+        ok = np.isfinite(z) & (z > 0)
+        if ok.sum() < self.params.min_points:
+            return "depth: no valid depth around the slider"
+        zz = z[ok]
+        rays = np.stack([uu[ok], vv[ok], np.ones(zz.size)], axis=1) @ np.linalg.inv(K).T
+        q = (rays * zz[:, None]) @ X_WC[:3, :3].T + X_WC[:3, 3]
+        near = (np.hypot(q[:, 0] - x, q[:, 1] - y) < r) & (np.abs(q[:, 2] - h) < self.params.top_band_m)
+        if near.sum() < self.params.min_points:
+            return "depth: top face not found"
+        fp = fit_footprint(q[near, :2], q[near, 2], top_band_m=self.params.top_band_m, top_height_m=h)
+        if fp is None:
+            return "depth: top face not found"
+        # Which side is a? Match the measured side lengths to (a, b).
+        d = fp.dims
+        swap = abs(d[0] - b) + abs(d[1] - a) < abs(d[0] - a) + abs(d[1] - b)
+        dims = d[::-1] if swap else d
+        if np.any(np.abs(dims / self.size[:2] - 1) > self.params.max_dim_error):
+            return f"depth: footprint {dims[0] * 1000:.0f} × {dims[1] * 1000:.0f} mm does not match the slider (occluded?)"
+        yaw = wrap_half_turn(fp.yaw + (np.pi / 2 if swap else 0.0))
+        theta = _unwrap(yaw, th, np.pi / 2 if self._square else np.pi)
+        return np.array([fp.center_xy[0], fp.center_xy[1], theta]), fp.n_top
+
+    # ------------------------------------------------------------------ marker
+
+    def _from_marker(self, rgb: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> np.ndarray | str:
+        assert self.marker is not None
+        gray = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+        corners, ids, _ = self._aruco.detectMarkers(gray)
+        if ids is None or self.marker.marker_id not in ids.ravel():
+            return "marker: not detected"
+        c = np.asarray(corners[int(np.flatnonzero(ids.ravel() == self.marker.marker_id)[0])], float).reshape(4, 2)
+        L = self.marker.length_m
+        obj = np.array([[-L / 2, L / 2, 0], [L / 2, L / 2, 0], [L / 2, -L / 2, 0], [-L / 2, -L / 2, 0]], float)
+        ok, rvec, _ = cv2.solvePnP(obj, c, K, np.zeros(4), flags=cv2.SOLVEPNP_IPPE_SQUARE)
+        if not ok:
+            return "marker: pose not solvable"
+        R_CM, _ = cv2.Rodrigues(rvec)
+        R_WM = X_WC[:3, :3] @ R_CM
+        if R_WM[2, 2] < 0.8:  # the marker lies on the top face: its normal must point up
+            return "marker: not on a horizontal face"
+        yaw = float(np.arctan2(R_WM[1, 0], R_WM[0, 0]))
+        # Centre: the ray through the marker's image centre (diagonals' intersection) ∩ top plane.
+        p0, p1, p2, p3 = c
+        A = np.column_stack([p2 - p0, p1 - p3])
+        s = np.linalg.solve(A, p1 - p0)[0] if abs(np.linalg.det(A)) > 1e-9 else 0.5
+        ctr = p0 + s * (p2 - p0)
+        ray_W = X_WC[:3, :3] @ (np.linalg.inv(K) @ np.array([ctr[0], ctr[1], 1.0]))
+        o = X_WC[:3, 3]
+        if abs(ray_W[2]) < 1e-6:
+            return "marker: viewing ray parallel to the table"
+        lam = (self.size[2] - o[2]) / ray_W[2]
+        m = o + lam * ray_W
+        off = np.asarray(self.marker.offset_xy, float)
+        cy, sy = np.cos(yaw), np.sin(yaw)
+        xy = m[:2] - np.array([cy * off[0] - sy * off[1], sy * off[0] + cy * off[1]])
+        return np.array([xy[0], xy[1], _unwrap(yaw, self.pose[2], 2 * np.pi)])

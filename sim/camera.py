@@ -1,0 +1,235 @@
+"""A simulated RGB-D camera (RealSense D435-like) rendered with Open3D's RaycastingScene.
+
+Rays go through OpenCV pixel centres (pixel (u, v) looks along K⁻¹ [u, v, 1]) with a unit
+camera-z component, so ``t_hit`` is z-depth, as RealSense aligned depth is (Open3D's own
+``create_rays_pinhole`` is half a pixel off; reference/perception.md §3.2). Colour: per-object
+albedo with Lambert shading and Gaussian pixel noise; markers are painted on top faces.
+Depth noise (``DepthNoise``): σ growing with z², flying pixels at depth edges, holes at
+grazing incidence and at random, and the sensor's 1 mm quantisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import open3d as o3d
+
+from sim.scene import ALBEDO, Scene, SceneObject
+
+# D435 colour intrinsics at 640 × 480 used by the seed authors (reference/perception.md §2.2).
+D435_K = np.array(
+    [[610.59326171875, 0.0, 317.7075500488281], [0.0, 610.605712890625, 238.1421356201172], [0.0, 0.0, 1.0]]
+)
+WIDTH, HEIGHT = 640, 480
+
+
+def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (1.0, 0.0, 0.0)) -> np.ndarray:
+    """X_WC of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``.
+
+    ``up`` is the world direction that should appear at the top of the image.
+    """
+    eye, target, up_ = np.asarray(eye, float), np.asarray(target, float), np.asarray(up, float)
+    z = target - eye
+    z /= np.linalg.norm(z)
+    y = -(up_ - np.dot(up_, z) * z)
+    if np.linalg.norm(y) < 1e-9:
+        raise ValueError("up is parallel to the viewing direction")
+    y /= np.linalg.norm(y)
+    X = np.eye(4)
+    X[:3, :3] = np.column_stack([np.cross(y, z), y, z])
+    X[:3, 3] = eye
+    return X
+
+
+def wrist_pose(target: tuple[float, float, float] = (0.0, 0.0, 0.0), height: float = 0.50, back: float = 0.16) -> np.ndarray:
+    """The default observation pose: wrist camera 0.5 m above the table, tilted ~18° forward."""
+    t = np.asarray(target, float)
+    return look_at(t + np.array([-back, 0.0, height]), t)
+
+
+@dataclass(frozen=True)
+class DepthNoise:
+    sigma_z2: float = 0.0035  # σ = sigma_z2 · z² (m⁻¹): ~0.9 mm at 0.5 m, like a D435 at 640 × 480
+    hole_prob: float = 0.01  # random dropouts
+    grazing_cos: float = 0.12  # no return when |cos(incidence)| is below this
+    edge_jump_m: float = 0.015  # a depth step larger than this is an edge
+    flying_prob: float = 0.5  # probability that an edge pixel is a flying pixel
+    quantum_m: float = 0.001  # z16 at 1 mm per unit
+    rgb_sigma: float = 2.5  # colour noise, in 8-bit levels
+
+    @staticmethod
+    def none() -> DepthNoise:
+        return DepthNoise(0.0, 0.0, 0.0, 0.015, 0.0, 0.0, 0.0)
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One RGB-D frame with its ground truth (poses, sizes, instance masks)."""
+
+    rgb: np.ndarray  # H × W × 3 uint8
+    depth_m: np.ndarray  # H × W float32, 0 = invalid
+    K: np.ndarray
+    X_WC: np.ndarray
+    object_ids: tuple[str, ...]
+    kinds: tuple[str, ...]
+    X_WO: tuple[np.ndarray, ...]
+    sizes: tuple[np.ndarray, ...]
+    instance: np.ndarray  # H × W int16: index into object_ids, −1 = table/crate/background
+    depth_true_m: np.ndarray  # noise-free z-depth, 0 where nothing is hit
+
+    def index(self, obj_id: str) -> int:
+        return self.object_ids.index(obj_id)
+
+    def mask(self, obj_id: str) -> np.ndarray:
+        return self.instance == self.index(obj_id)
+
+    def X_CO(self, obj_id: str) -> np.ndarray:
+        return np.linalg.inv(self.X_WC) @ self.X_WO[self.index(obj_id)]
+
+    def truth(self) -> tuple:
+        """Ground truth in the form the simulated DOPE detector takes."""
+        from perception_worker.keypoints import TruthObject
+
+        return tuple(
+            TruthObject(i, k, self.X_CO(i), s, int(np.count_nonzero(self.instance == n)))
+            for n, (i, k, s) in enumerate(zip(self.object_ids, self.kinds, self.sizes))
+        )
+
+
+def _marker_bitmap(obj: SceneObject) -> np.ndarray | None:
+    if obj.marker is None:
+        return None
+    import cv2
+
+    d = cv2.aruco.getPredefinedDictionary(obj.marker.dictionary)
+    return cv2.aruco.generateImageMarker(d, obj.marker.marker_id, 240, borderBits=1)
+
+
+class RgbdCamera:
+    """A pinhole RGB-D camera; ``X_WC`` is settable (it rides on the wrist)."""
+
+    def __init__(
+        self,
+        K: np.ndarray = D435_K,
+        width: int = WIDTH,
+        height: int = HEIGHT,
+        X_WC: np.ndarray | None = None,
+        noise: DepthNoise = DepthNoise(),
+        z_max: float = 3.0,
+    ) -> None:
+        self.K = np.array(K, float)
+        self.width, self.height = int(width), int(height)
+        self.noise = noise
+        self.z_max = float(z_max)
+        self.X_WC = wrist_pose() if X_WC is None else X_WC
+        u, v = np.meshgrid(np.arange(self.width, dtype=float), np.arange(self.height, dtype=float))
+        pix = np.stack([u, v, np.ones_like(u)], axis=-1)
+        d = pix @ np.linalg.inv(self.K).T
+        self._dirs_C = d / d[..., 2:3]  # unit camera-z component: t_hit is z-depth
+
+    @property
+    def X_WC(self) -> np.ndarray:
+        return self._X_WC
+
+    @X_WC.setter
+    def X_WC(self, X: np.ndarray) -> None:
+        X = np.array(X, float)
+        if X.shape != (4, 4) or not np.allclose(X[:3, :3] @ X[:3, :3].T, np.eye(3), atol=1e-6):
+            raise ValueError("X_WC must be a rigid 4 × 4 transform")
+        self._X_WC = X
+
+    @staticmethod
+    def scaled(factor: float, **kw) -> RgbdCamera:
+        """A smaller (or larger) image of the same field of view (fast tests)."""
+        K = D435_K.copy()
+        K[:2] *= factor
+        return RgbdCamera(K, round(WIDTH * factor), round(HEIGHT * factor), **kw)
+
+    def render(self, scene: Scene, rng: np.random.Generator | None = None) -> Frame:
+        """Render ``scene``; with ``rng`` None the frame is noise-free."""
+        bodies = scene.bodies()
+        rc = o3d.t.geometry.RaycastingScene()
+        tx, ty = scene.table_extent
+        table_v = np.array([[-tx / 2, -ty / 2, 0], [tx / 2, -ty / 2, 0], [tx / 2, ty / 2, 0], [-tx / 2, ty / 2, 0]], np.float32)
+        rc.add_triangles(table_v, np.array([[0, 1, 2], [0, 2, 3]], np.uint32))  # type: ignore[call-overload]
+        for b in bodies:
+            rc.add_triangles(b.vertices_W().astype(np.float32), b.faces.astype(np.uint32))  # type: ignore[call-overload]
+        R, p = self.X_WC[:3, :3], self.X_WC[:3, 3]
+        dirs_W = self._dirs_C @ R.T
+        rays = np.concatenate([np.broadcast_to(p, dirs_W.shape), dirs_W], axis=-1).astype(np.float32)
+        ans = rc.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]
+        t = ans["t_hit"].numpy()
+        gid = ans["geometry_ids"].numpy().astype(np.int64)
+        n_W = ans["primitive_normals"].numpy()
+        hit = np.isfinite(t) & (t < self.z_max)
+        z_true = np.where(hit, t, 0.0).astype(np.float32)
+        # Geometry 0 is the table, 1.. are bodies; only scene.objects get instance ids.
+        instance = np.where(hit & (gid >= 1) & (gid <= len(scene.objects)), gid - 1, -1).astype(np.int16)
+
+        # Colour: albedo × (ambient + Lambert) with the light above and behind the camera.
+        albedo = np.zeros((*t.shape, 3))
+        albedo[hit & (gid == 0)] = ALBEDO["table"]
+        for k, b in enumerate(bodies):
+            albedo[hit & (gid == k + 1)] = b.albedo
+        dir_unit = dirs_W / np.linalg.norm(dirs_W, axis=-1, keepdims=True)
+        cos_in = np.abs(np.sum(n_W * dir_unit, axis=-1))
+        light = np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])
+        shade = 0.35 + 0.65 * np.clip(np.abs(n_W @ light), 0.0, 1.0)
+        img = albedo * shade[..., None]
+        for k, b in enumerate(bodies):
+            bmp = _marker_bitmap(b)
+            if bmp is None:
+                continue
+            self._paint_marker(img, b, bmp, hit & (gid == k + 1), p, dirs_W, t, shade)
+        rng_ = rng
+        if rng_ is not None and self.noise.rgb_sigma > 0:
+            img = img * 255.0 + rng_.normal(0.0, self.noise.rgb_sigma, img.shape)
+        else:
+            img = img * 255.0
+        rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
+
+        depth = z_true.copy() if rng_ is None else self._noisy_depth(z_true, cos_in, hit, rng_)
+        return Frame(
+            rgb, depth, self.K.copy(), self.X_WC.copy(), scene.ids,
+            tuple(o.kind for o in scene.objects), tuple(o.X_WO.copy() for o in scene.objects),
+            tuple(o.size.copy() for o in scene.objects), instance, z_true,
+        )
+
+    @staticmethod
+    def _paint_marker(img, b: SceneObject, bmp, sel, p, dirs_W, t, shade) -> None:
+        assert b.marker is not None
+        L = b.marker.length_m
+        X_OW = np.linalg.inv(b.X_WO)
+        pts_W = p + dirs_W[sel] * t[sel, None]
+        q = pts_W @ X_OW[:3, :3].T + X_OW[:3, 3]
+        on_top = np.abs(q[:, 2] - b.size[2] / 2) < 1e-4
+        # A white quiet zone of a quarter marker around the black border.
+        quiet = on_top & (np.abs(q[:, 0]) < 0.75 * L) & (np.abs(q[:, 1]) < 0.75 * L)
+        inside = on_top & (np.abs(q[:, 0]) < L / 2) & (np.abs(q[:, 1]) < L / 2)
+        n = bmp.shape[0]
+        col = np.clip(((q[:, 0] + L / 2) / L * n).astype(int), 0, n - 1)
+        row = np.clip(((L / 2 - q[:, 1]) / L * n).astype(int), 0, n - 1)
+        val = np.where(inside, bmp[row, col] / 255.0, 1.0)
+        idx = np.flatnonzero(sel)
+        rr, cc = np.unravel_index(idx[quiet], sel.shape)
+        img[rr, cc] = (0.05 + 0.9 * val[quiet])[:, None] * shade[rr, cc, None]
+
+    def _noisy_depth(self, z: np.ndarray, cos_in: np.ndarray, hit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+        nz = self.noise
+        out = z.astype(np.float64).copy()
+        # Flying pixels: at a depth step, a pixel takes a value between the two surfaces.
+        pad = np.pad(out, 1, mode="edge")
+        neigh = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
+        jump = np.abs(neigh - out[None])
+        far = np.argmax(jump, axis=0)
+        edge = hit & (jump.max(axis=0) > nz.edge_jump_m) & (rng.random(out.shape) < nz.flying_prob)
+        other = np.take_along_axis(neigh, far[None], axis=0)[0]
+        w = rng.random(out.shape)
+        out = np.where(edge & (other > 0), (1 - w) * out + w * other, out)
+        out = out + rng.normal(0.0, 1.0, out.shape) * nz.sigma_z2 * out**2
+        holes = (rng.random(out.shape) < nz.hole_prob) | (cos_in < nz.grazing_cos)
+        out[~hit | holes] = 0.0
+        if nz.quantum_m > 0:
+            out = np.rint(out / nz.quantum_m) * nz.quantum_m
+        return out.astype(np.float32)
