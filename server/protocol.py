@@ -527,6 +527,7 @@ class ExecuteAck(Msg):
     job_id: str
     accepted: bool
     reason: str = ""
+    worker: str = Field(default="", description="liveliness id of the worker that runs it")
 
 
 class StopRequest(Msg):
