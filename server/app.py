@@ -1,0 +1,472 @@
+"""The REST API of the orchestrator (FastAPI, served by uvicorn on 127.0.0.1:8000 by default).
+
+Every route except ``/healthz`` needs ``X-API-Key``; the key is generated on first start and
+stored with the data (``<data_dir>/api_key``, mode 0600) unless the config sets one, and is
+compared in constant time. ``/openapi.json`` is protected like the rest (it lists the
+operations); the interactive docs pages are off because they could not send the key.
+
+Errors: 401 missing or wrong key; 404 unknown job; 409 a transition the job's state does not
+allow (approve when not awaiting approval, cancel of a finished job, a job for an e-stopped
+cell); 422 a bad body or parameter, or an ``Idempotency-Key`` reused with another body; 503 a
+worker did not answer. Every status is declared in the OpenAPI schema.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import os
+import secrets
+from collections.abc import AsyncIterator, Callable
+from contextlib import asynccontextmanager
+from typing import Any, Literal
+
+from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Query, Request
+from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.security import APIKeyHeader
+from fastapi.sse import EventSourceResponse, ServerSentEvent
+from pydantic import BaseModel, ConfigDict, Field
+
+from server.config import Config
+from server.metrics import CONTENT_TYPE, Metrics
+from server.orchestrator import Backend, Conflict, Orchestrator, OrchestratorSettings
+from server.protocol import JobRequest, JobSpec, JobState, SceneEstimateMsg
+from server.store import IdempotencyConflict, JobNotFound, JobRecord, JobStore
+
+API_KEY_FILE = "api_key"
+VERSION = "0.1.0"
+
+# -- API key ----------------------------------------------------------------------------------
+
+
+def api_key_for(cfg: Config) -> str:
+    """The service's API key: from the config, else the stored one, else a new one (stored)."""
+    if cfg.orchestrator.api_key:
+        return cfg.orchestrator.api_key
+    d = cfg.data_path
+    d.mkdir(parents=True, exist_ok=True)
+    p = d / API_KEY_FILE
+    if p.is_file():
+        key = p.read_text().strip()
+        if key:
+            return key
+    key = secrets.token_urlsafe(32)
+    # O_EXCL: when two processes start at once, one writes and the other reads its key.
+    try:
+        fd = os.open(p, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600)
+    except FileExistsError:
+        return p.read_text().strip()
+    with os.fdopen(fd, "w") as f:
+        f.write(key + "\n")
+    return key
+
+
+# -- response models --------------------------------------------------------------------------
+
+
+class ErrorBody(BaseModel):
+    detail: str
+
+
+class JobView(BaseModel):
+    """A job as the API shows it: state, plan, progress, result, reason, timestamps (Unix s)."""
+
+    model_config = ConfigDict(extra="forbid")
+    id: str
+    kind: Literal["pick", "push", "assemble"]
+    cell: str
+    approval: Literal["operator", "auto"]
+    spec: JobSpec
+    state: JobState
+    reason: str = Field(description="why the job ended (empty while it runs)")
+    plan: dict[str, Any] | None = Field(description="the latest plan (what an operator approves)")
+    progress: float = Field(ge=0.0, le=1.0)
+    result: dict[str, Any] | None
+    created_at: float
+    updated_at: float
+    started_at: float | None
+    ended_at: float | None
+
+
+class EventView(BaseModel):
+    seq: int
+    ts: float
+    state: JobState
+    message: str
+    data: dict[str, Any]
+
+
+class WorkerView(BaseModel):
+    cell: str
+    role: str
+    id: str
+    health: dict[str, Any] | None = None
+
+
+class EstopBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    cell: str | None = Field(default=None, pattern=r"^[A-Za-z0-9_\-]{1,32}$", description="None: every cell")
+    source: str = Field(default="operator", min_length=1, max_length=64, description="who asks (logged)")
+
+
+class EstopResult(BaseModel):
+    cells: dict[str, bool] = Field(description="cell -> the cell confirmed the latch (or its release)")
+    all_confirmed: bool
+
+
+class EstopStatus(BaseModel):
+    all: bool
+    cells: list[str]
+
+
+class Health(BaseModel):
+    ok: bool
+    version: str
+
+
+def _view(job: JobRecord) -> JobView:
+    return JobView(
+        id=job.id,
+        kind=job.kind,  # type: ignore[arg-type]
+        cell=job.cell,
+        approval=job.approval,  # type: ignore[arg-type]
+        spec=JobRequest.model_validate(job.request).spec,
+        state=job.state,
+        reason=job.reason,
+        plan=job.plan,
+        progress=job.progress,
+        result=job.result,
+        created_at=job.created_at,
+        updated_at=job.updated_at,
+        started_at=job.started_at,
+        ended_at=job.ended_at,
+    )
+
+
+def _event(ev: Any) -> dict[str, Any]:
+    return EventView(seq=ev.seq, ts=ev.ts, state=ev.state, message=ev.message, data=ev.data).model_dump(mode="json")
+
+
+_E401: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody, "description": "missing or wrong X-API-Key"}}
+_E404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody, "description": "no job with this id"}}
+_E409: dict[int | str, dict[str, Any]] = {409: {"model": ErrorBody, "description": "not allowed in the job's current state"}}
+_E503: dict[int | str, dict[str, Any]] = {503: {"model": ErrorBody, "description": "no worker or cell answered"}}
+
+JobId = Path(min_length=1, max_length=64, description="job id")
+
+
+def create_app(
+    cfg: Config,
+    backend: Backend | Callable[[], Backend] | None = None,
+    api_key: str | None = None,
+) -> FastAPI:
+    """The app; its lifespan opens the store (recovering it), the backend and the job threads.
+
+    ``backend`` defaults to the Zenoh bus (``server.bus_backend.ZenohBackend``) built from
+    ``cfg``; tests pass a fake or a factory of one.
+    """
+    key = api_key or api_key_for(cfg)
+    key_bytes = key.encode()
+    header = APIKeyHeader(name="X-API-Key", auto_error=False, description="the key printed by `pushpick up`")
+
+    def require_key(x_api_key: str | None = Depends(header)) -> None:
+        if x_api_key is None or not secrets.compare_digest(x_api_key.encode(), key_bytes):
+            raise HTTPException(401, "missing or wrong X-API-Key", headers={"WWW-Authenticate": "APIKey"})
+
+    @asynccontextmanager
+    async def lifespan(app: FastAPI) -> AsyncIterator[None]:
+        data = cfg.data_path
+        data.mkdir(parents=True, exist_ok=True)
+        store = JobStore(data / "jobs.sqlite3")
+        if backend is None:
+            from server.bus_backend import ZenohBackend
+
+            be: Backend = ZenohBackend.from_config(cfg)
+        elif callable(backend) and not hasattr(backend, "io"):
+            be = backend()
+        else:
+            be = backend  # type: ignore[assignment]
+        metrics = Metrics(store.count_by, lambda: _alive_counts(be))
+        orch = Orchestrator(
+            store,
+            be,
+            metrics,
+            OrchestratorSettings(
+                recordings_dir=(data / "recordings") if cfg.recording.enabled else None,
+                max_image_width=cfg.recording.max_image_width,
+                approval_timeout_s=cfg.orchestrator.approval_timeout_s,
+            ),
+        )
+        app.state.orch = orch
+        app.state.store = store
+        app.state.metrics = metrics
+        orch.start()
+        try:
+            yield
+        finally:
+            await asyncio.to_thread(orch.shutdown)
+            be.close()
+            store.close()
+
+    app = FastAPI(
+        title="pushpick orchestrator",
+        version=VERSION,
+        description=__doc__,
+        lifespan=lifespan,
+        openapi_url=None,
+        docs_url=None,
+        redoc_url=None,
+    )
+    api = APIRouter(dependencies=[Depends(require_key)], responses=_E401)
+
+    def orch_of(request: Request) -> Orchestrator:
+        return request.app.state.orch
+
+    async def existing_job(request: Request, job_id: str = JobId) -> str:
+        """404 before a streaming response starts (a generator cannot change its status)."""
+        await asyncio.to_thread(request.app.state.store.get, job_id)
+        return job_id
+
+    @app.exception_handler(JobNotFound)
+    async def _not_found(request: Request, exc: JobNotFound) -> JSONResponse:
+        return JSONResponse({"detail": f"no job {exc.args[0]}"}, status_code=404)
+
+    @app.exception_handler(Conflict)
+    async def _conflict(request: Request, exc: Conflict) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=409)
+
+    @app.exception_handler(IdempotencyConflict)
+    async def _idem(request: Request, exc: IdempotencyConflict) -> JSONResponse:
+        return JSONResponse(
+            {"detail": f"Idempotency-Key {exc.args[0]!r} was used with a different request body"}, status_code=422
+        )
+
+    # -- public -----------------------------------------------------------------------------
+
+    @app.get("/healthz", response_model=Health, tags=["service"], summary="liveness (no API key needed)")
+    async def healthz() -> Health:
+        return Health(ok=True, version=VERSION)
+
+    # -- jobs -------------------------------------------------------------------------------
+
+    @api.post(
+        "/jobs",
+        status_code=201,
+        response_model=JobView,
+        tags=["jobs"],
+        summary="submit a pick, push or assemble job",
+        responses={
+            200: {"model": JobView, "description": "replay: this Idempotency-Key created the job before"},
+            409: {"model": ErrorBody, "description": "the cell is e-stopped"},
+            422: {"description": "bad body, or the Idempotency-Key was used with another body"},
+        },
+    )
+    async def submit(
+        body: JobRequest,
+        request: Request,
+        response: Response,
+        idempotency_key: str | None = Header(
+            default=None, alias="Idempotency-Key", min_length=1, max_length=200,
+            description="resubmitting with the same key and body returns the first job, unchanged",
+        ),
+    ) -> JobView:
+        job, created = await asyncio.to_thread(orch_of(request).submit, body, idempotency_key)
+        response.headers["Location"] = f"/jobs/{job.id}"
+        if not created:
+            response.status_code = 200
+            response.headers["Idempotent-Replayed"] = "true"
+        return _view(job)
+
+    @api.get("/jobs", response_model=list[JobView], tags=["jobs"], summary="list jobs, newest first")
+    async def list_jobs(
+        request: Request,
+        state: JobState | None = None,
+        kind: Literal["pick", "push", "assemble"] | None = None,
+        cell: str | None = Query(default=None, pattern=r"^[A-Za-z0-9_\-]{1,32}$"),
+        limit: int = Query(default=100, ge=1, le=1000),
+        offset: int = Query(default=0, ge=0, le=1_000_000_000),
+    ) -> list[JobView]:
+        store: JobStore = request.app.state.store
+        jobs = await asyncio.to_thread(
+            store.list_jobs, state.value if state else None, kind, cell, limit, offset
+        )
+        return [_view(j) for j in jobs]
+
+    @api.get("/jobs/{job_id}", response_model=JobView, tags=["jobs"], responses=_E404, summary="one job")
+    async def get_job(request: Request, job_id: str = JobId) -> JobView:
+        return _view(await asyncio.to_thread(request.app.state.store.get, job_id))
+
+    for action, doc in (
+        ("approve", "approve the plan awaiting approval (execution starts)"),
+        ("reject", "reject the plan awaiting approval (the job ends rejected)"),
+        ("cancel", "cancel a queued or running job (motion is stopped first)"),
+    ):
+        _add_transition(api, orch_of, action, doc)
+
+    @api.get(
+        "/jobs/{job_id}/events",
+        response_class=EventSourceResponse,
+        tags=["jobs"],
+        responses={
+            **_E404,
+            200: {
+                "description": "server-sent events: `job` (id = event seq, data = EventView) for every "
+                "stored event, `telemetry` (data = TelemetryMsg) every control period; the stream ends "
+                "after the terminal event. Resume with Last-Event-ID.",
+                "content": {"text/event-stream": {"schema": {"type": "string"}}},
+            },
+        },
+        summary="stream the job's events (SSE)",
+    )
+    async def events(
+        request: Request,
+        job_id: str = Depends(existing_job),
+        last_event_id: str | None = Header(default=None, alias="Last-Event-ID", max_length=20),
+        after: int = Query(default=0, ge=0, description="replay events with seq > after"),
+    ) -> AsyncIterator[ServerSentEvent]:
+        orch = orch_of(request)
+        store: JobStore = request.app.state.store
+        last = after
+        if last_event_id is not None and last_event_id.isdigit():
+            last = max(last, int(last_event_id))
+        lst = orch.listen(job_id, asyncio.get_running_loop())
+        try:
+            for ev in await asyncio.to_thread(store.events, job_id, last):
+                last = ev.seq
+                yield ServerSentEvent(data=_event(ev), event="job", id=str(ev.seq))
+            if (await asyncio.to_thread(store.get, job_id)).terminal:
+                return
+            while True:
+                kind, item = await lst.queue.get()
+                if kind == "telemetry":
+                    yield ServerSentEvent(data=item, event="telemetry")
+                    continue
+                if item.seq <= last:
+                    continue
+                last = item.seq
+                yield ServerSentEvent(data=_event(item), event="job", id=str(item.seq))
+                if (await asyncio.to_thread(store.get, job_id)).terminal:
+                    return
+        finally:
+            orch.unlisten(job_id, lst)
+
+    @api.get(
+        "/jobs/{job_id}/recording",
+        tags=["jobs"],
+        response_class=FileResponse,
+        responses={
+            200: {
+                "description": "the job's MCAP file (opens in Foxglove)",
+                "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+            },
+            **_E404,
+            409: {"model": ErrorBody, "description": "the job is still running (the file is not finished)"},
+        },
+        summary="download the job's MCAP recording",
+    )
+    async def recording(request: Request, job_id: str = JobId) -> FileResponse:
+        job = await asyncio.to_thread(request.app.state.store.get, job_id)
+        rec_dir = orch_of(request).settings.recordings_dir
+        path = None if rec_dir is None else rec_dir / f"{job_id}.mcap"
+        if not job.terminal:
+            raise Conflict(f"job {job_id} is {job.state.value}; the recording is finished when it ends")
+        if path is None or not path.is_file():
+            raise HTTPException(404, f"job {job_id} has no recording")
+        return FileResponse(path, media_type="application/octet-stream", filename=f"{job_id}.mcap")
+
+    # -- cells, workers, scene --------------------------------------------------------------
+
+    @api.get("/workers", response_model=list[WorkerView], tags=["service"], summary="live processes (liveliness)")
+    async def workers(request: Request) -> list[WorkerView]:
+        ws = await asyncio.to_thread(orch_of(request).backend.workers)
+        return [WorkerView(**w) for w in ws]
+
+    @api.get(
+        "/scene",
+        response_model=SceneEstimateMsg,
+        tags=["service"],
+        responses={**_E503, 404: {"model": ErrorBody, "description": "no estimate of this cell yet"}},
+        summary="the latest scene estimate of a cell",
+    )
+    async def scene(
+        request: Request,
+        cell: str = Query(default="cell0", pattern=r"^[A-Za-z0-9_\-]{1,32}$"),
+        refresh: bool = Query(default=False, description="ask perception for a new estimate (idle cell only)"),
+    ) -> SceneEstimateMsg:
+        try:
+            got = await asyncio.to_thread(orch_of(request).scene, cell, refresh)
+        except Exception as exc:  # noqa: BLE001 - a worker that does not answer is a 503, not a 500
+            raise HTTPException(503, f"no scene estimate from {cell}: {exc}") from None
+        if got is None:
+            raise HTTPException(404, f"no scene estimate of {cell} yet")
+        return got
+
+    @api.post("/estop", response_model=EstopResult, tags=["safety"], responses=_E503, summary="e-stop one or every cell")
+    async def estop(request: Request, body: EstopBody | None = None) -> EstopResult:
+        b = body or EstopBody()
+        try:
+            res = await asyncio.to_thread(orch_of(request).estop, b.cell, b.source)
+        except Exception as exc:  # noqa: BLE001
+            raise HTTPException(503, f"e-stop not confirmed: {exc}") from None
+        return EstopResult(**res)
+
+    @api.post(
+        "/estop/release", response_model=EstopResult, tags=["safety"], responses=_E503, summary="release the e-stop latch"
+    )
+    async def estop_release(request: Request, body: EstopBody | None = None) -> EstopResult:
+        b = body or EstopBody()
+        try:
+            res = await asyncio.to_thread(orch_of(request).release, b.cell, b.source)
+        except Exception as exc:  # noqa: BLE001
+            raise HTTPException(503, f"release not confirmed: {exc}") from None
+        return EstopResult(**res)
+
+    @api.get("/estop", response_model=EstopStatus, tags=["safety"], summary="cells the orchestrator holds e-stopped")
+    async def estop_status(request: Request) -> EstopStatus:
+        return EstopStatus(**orch_of(request).estopped_cells())
+
+    @api.get(
+        "/metrics",
+        tags=["service"],
+        response_class=Response,
+        responses={200: {"content": {CONTENT_TYPE.split(";")[0]: {"schema": {"type": "string"}}}, "description": "Prometheus text format"}},
+        summary="Prometheus metrics",
+    )
+    async def metrics(request: Request) -> Response:
+        body = await asyncio.to_thread(request.app.state.metrics.render)
+        return Response(body, media_type=CONTENT_TYPE)
+
+    @api.get("/openapi.json", include_in_schema=False)
+    async def openapi(request: Request) -> JSONResponse:
+        return JSONResponse(request.app.openapi())
+
+    app.include_router(api)
+    return app
+
+
+def _add_transition(api: APIRouter, orch_of: Callable[[Request], Orchestrator], action: str, doc: str) -> None:
+    async def transition(request: Request, job_id: str = JobId) -> JobView:
+        orch = orch_of(request)
+        job = await asyncio.to_thread(getattr(orch, action), job_id)
+        return _view(job)
+
+    transition.__name__ = f"{action}_job"
+    api.add_api_route(
+        f"/jobs/{{job_id}}/{action}",
+        transition,
+        methods=["POST"],
+        response_model=JobView,
+        tags=["jobs"],
+        responses={**_E404, **_E409},
+        summary=doc,
+    )
+
+
+def _alive_counts(backend: Backend) -> dict[tuple[str, str], int]:
+    out: dict[tuple[str, str], int] = {}
+    try:
+        for w in backend.workers():
+            k = (w["cell"], w["role"])
+            out[k] = out.get(k, 0) + 1
+    except Exception:  # noqa: BLE001 - a scrape never fails on presence
+        pass
+    return out

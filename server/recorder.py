@@ -1,0 +1,236 @@
+"""One MCAP file per job: JSON-schema channels that Foxglove opens as they are.
+
+Topics (one channel each, the schema taken from the pydantic model that travels on the bus):
+
+    /job/events            every job event (state, message, data)
+    /perception/estimate   SceneEstimateMsg
+    /plan/<kind>           PickPlanMsg, PushPlanMsg, GraspPlanMsg, AssemblyPlanMsg ...
+    /control/telemetry     TelemetryMsg, one per MPC period
+    /control/result        ExecResultMsg
+    /cell/cmd              the commands the cell received (JSON as on the bus)
+    /camera/rgb            foxglove.CompressedImage, downsampled JPEG
+
+Messages are JSON; images are shrunk to at most ``max_image_width`` pixels wide and JPEG
+encoded (base64 in the JSON, as Foxglove's JSON encoding of ``bytes`` expects), so an hour of
+recording stays small. Chunks are small and flushed as they fill, so a crash loses at most one
+chunk; ``repair()`` rewrites a file whose writer died before ``finish`` (no footer) into a
+complete one.
+"""
+
+from __future__ import annotations
+
+import base64
+import json
+import math
+import threading
+import time
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.writer import Writer
+from pydantic import BaseModel
+
+LIBRARY = "pushpick-recorder"
+_CHUNK_BYTES = 64 * 1024
+
+# Foxglove's well-known schema for compressed images (JSON encoding: bytes as base64).
+_COMPRESSED_IMAGE_SCHEMA = {
+    "title": "foxglove.CompressedImage",
+    "type": "object",
+    "properties": {
+        "timestamp": {
+            "type": "object",
+            "properties": {"sec": {"type": "integer"}, "nsec": {"type": "integer"}},
+        },
+        "frame_id": {"type": "string"},
+        "data": {"type": "string", "contentEncoding": "base64"},
+        "format": {"type": "string"},
+    },
+}
+
+
+def _finite(obj: Any) -> Any:
+    """NaN/inf are not JSON: Foxglove would refuse the message; write null."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): _finite(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [_finite(v) for v in obj]
+    return obj
+
+
+class JobRecorder:
+    """Writes one job's MCAP file; thread-safe (job thread, bus callbacks' consumers)."""
+
+    def __init__(
+        self, path: str | Path, metadata: dict[str, str] | None = None, max_image_width: int = 320
+    ) -> None:
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.max_image_width = max_image_width
+        self._lock = threading.Lock()
+        self._file: IO[bytes] = open(self.path, "wb")  # noqa: SIM115 - closed in close()
+        self._writer = Writer(self._file, chunk_size=_CHUNK_BYTES)
+        self._writer.start(profile="", library=LIBRARY)
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+        self._seq: dict[int, int] = {}
+        self._closed = False
+        if metadata:
+            self._writer.add_metadata("job", {k: str(v) for k, v in metadata.items()})
+
+    # -- writing ---------------------------------------------------------------------------
+
+    def log(self, topic: str, msg: BaseModel | dict[str, Any], stamp_s: float | None = None) -> None:
+        """Record ``msg`` on ``topic``; the schema comes from the model class on first use.
+
+        ``stamp_s`` (the message's own time, e.g. the simulated time of a telemetry period)
+        becomes the publish time; the log time is the wall clock of the recording.
+        """
+        if isinstance(msg, BaseModel):
+            schema_name = type(msg).__name__
+            data = msg.model_dump(mode="json", by_alias=True)
+            schema: dict[str, Any] | None = None  # built lazily, only for a new channel
+        else:
+            schema_name = str(msg.get("__schema__", topic.strip("/").replace("/", ".")))
+            data = {k: v for k, v in msg.items() if k != "__schema__"}
+            schema = {"title": schema_name, "type": "object"}
+        with self._lock:
+            if self._closed:
+                return
+            cid = self._channels.get(topic)
+            if cid is None:
+                if schema is None:
+                    assert isinstance(msg, BaseModel)
+                    schema = type(msg).model_json_schema(by_alias=True)
+                cid = self._channel(topic, schema_name, schema)
+            self._write(cid, json.dumps(_finite(data), allow_nan=False).encode(), stamp_s)
+
+    def log_image(
+        self, topic: str, rgb: Any, stamp_s: float | None = None, frame_id: str = "C"
+    ) -> None:
+        """Record an RGB image (H×W×3 uint8) downsampled to ``max_image_width`` and JPEG-coded."""
+        import cv2
+        import numpy as np
+
+        img = np.asarray(rgb)
+        if img.ndim != 3 or img.shape[2] != 3 or img.size == 0:
+            raise ValueError(f"expected an H×W×3 RGB image, got shape {img.shape}")
+        h, w = img.shape[:2]
+        if w > self.max_image_width:
+            scale = self.max_image_width / w
+            img = cv2.resize(img, (self.max_image_width, max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
+        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80])
+        if not ok:
+            raise ValueError("JPEG encoding failed")
+        t = time.time() if stamp_s is None else stamp_s
+        sec = int(math.floor(t))
+        msg = {
+            "timestamp": {"sec": sec, "nsec": int((t - sec) * 1e9)},
+            "frame_id": frame_id,
+            "data": base64.b64encode(buf.tobytes()).decode(),
+            "format": "jpeg",
+        }
+        with self._lock:
+            if self._closed:
+                return
+            cid = self._channels.get(topic)
+            if cid is None:
+                cid = self._channel(topic, "foxglove.CompressedImage", _COMPRESSED_IMAGE_SCHEMA)
+            self._write(cid, json.dumps(msg).encode(), stamp_s)
+
+    def close(self) -> None:
+        """Finish the file (summary, footer); further logs are ignored."""
+        with self._lock:
+            if self._closed:
+                return
+            self._closed = True
+            self._writer.finish()
+            self._file.close()
+
+    # -- internals (lock held) -------------------------------------------------------------
+
+    def _channel(self, topic: str, schema_name: str, schema: dict[str, Any]) -> int:
+        sid = self._schemas.get(schema_name)
+        if sid is None:
+            sid = self._writer.register_schema(
+                name=schema_name, encoding="jsonschema", data=json.dumps(schema).encode()
+            )
+            self._schemas[schema_name] = sid
+        cid = self._writer.register_channel(topic=topic, message_encoding="json", schema_id=sid)
+        self._channels[topic] = cid
+        return cid
+
+    def _write(self, cid: int, data: bytes, stamp_s: float | None) -> None:
+        now = time.time_ns()
+        pub = now if stamp_s is None else int(stamp_s * 1e9)
+        seq = self._seq.get(cid, 0)
+        self._seq[cid] = seq + 1
+        self._writer.add_message(channel_id=cid, log_time=now, data=data, publish_time=pub, sequence=seq)
+        self._file.flush()
+
+
+def is_complete(path: str | Path) -> bool:
+    """True when the file ends with the MCAP magic (its writer called ``finish``)."""
+    from mcap.stream_reader import MAGIC_SIZE
+
+    p = Path(path)
+    if p.stat().st_size < 2 * MAGIC_SIZE:
+        return False
+    with open(p, "rb") as f:
+        f.seek(-MAGIC_SIZE, 2)
+        return f.read() == b"\x89MCAP0\r\n"
+
+
+def repair(path: str | Path) -> int:
+    """Rewrite an unfinished MCAP file (writer killed) as a complete one; return messages kept.
+
+    Reads records in order until the first truncated one; a file that is complete already is
+    left alone.
+    """
+    from mcap.records import Channel, Message, Metadata, Schema
+    from mcap.stream_reader import StreamReader
+
+    p = Path(path)
+    if is_complete(p):
+        return -1
+    kept: list[Any] = []
+    try:
+        for rec in StreamReader(str(p), emit_chunks=False).records:
+            if isinstance(rec, Schema | Channel | Message | Metadata):
+                kept.append(rec)
+    except Exception:  # noqa: BLE001 - a truncated tail is what we are repairing
+        pass
+    tmp = p.with_suffix(".repair")
+    n = 0
+    with open(tmp, "wb") as f:
+        w = Writer(f, chunk_size=_CHUNK_BYTES)
+        w.start(profile="", library=LIBRARY)
+        sids: dict[int, int] = {}
+        cids: dict[int, int] = {}
+        for rec in kept:
+            if isinstance(rec, Schema):
+                sids[rec.id] = w.register_schema(name=rec.name, encoding=rec.encoding, data=rec.data)
+            elif isinstance(rec, Channel) and rec.schema_id in sids:
+                cids[rec.id] = w.register_channel(
+                    topic=rec.topic,
+                    message_encoding=rec.message_encoding,
+                    schema_id=sids[rec.schema_id],
+                    metadata=dict(rec.metadata),
+                )
+            elif isinstance(rec, Message) and rec.channel_id in cids:
+                w.add_message(
+                    channel_id=cids[rec.channel_id],
+                    log_time=rec.log_time,
+                    data=rec.data,
+                    publish_time=rec.publish_time,
+                    sequence=rec.sequence,
+                )
+                n += 1
+            elif isinstance(rec, Metadata):
+                w.add_metadata(rec.name, dict(rec.metadata))
+        w.add_metadata("repair", {"reason": "writer stopped before finish", "messages": str(n)})
+        w.finish()
+    tmp.replace(p)
+    return n

@@ -1,0 +1,366 @@
+"""REST API of the orchestrator against the in-memory fake world (no bus, no processes)."""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+from fastapi.testclient import TestClient
+from test_api_fakes import FakeBackend
+
+from server.app import create_app
+from server.config import load_config
+
+KEY = "test-key-0123456789"
+TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
+
+
+def make_client(tmp: Path, backend: FakeBackend, key: str | None = KEY) -> TestClient:
+    cfg = load_config(env={}, overrides={"orchestrator.data_dir": str(tmp)})
+    return TestClient(create_app(cfg, backend, api_key=key), headers={"X-API-Key": key} if key else {})
+
+
+@pytest.fixture
+def world() -> FakeBackend:
+    return FakeBackend(cells=("cell0", "cell1"), periods=5, period_s=0.005)
+
+
+@pytest.fixture
+def client(tmp_path: Path, world: FakeBackend) -> Iterator[TestClient]:
+    with make_client(tmp_path, world) as c:
+        yield c
+
+
+def wait_state(c: TestClient, job_id: str, states: set[str], timeout_s: float = 10.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job = c.get(f"/jobs/{job_id}").json()
+        if job["state"] in states:
+            return job
+        if time.monotonic() > deadline:
+            raise AssertionError(f"job {job_id} stuck in {job['state']} (wanted {states})")
+        time.sleep(0.01)
+
+
+def submit(c: TestClient, spec: dict, approval: str = "auto", cell: str = "cell0", **kw) -> dict:
+    r = c.post("/jobs", json={"cell": cell, "approval": approval, "spec": spec}, **kw)
+    assert r.status_code in (200, 201), r.text
+    return r.json()
+
+
+PUSH = {"kind": "push", "object_id": "brick_0", "target": {"x": 0.5, "y": 0.05, "theta": 0.0}}
+
+
+def test_auth_everywhere_but_healthz(client: TestClient) -> None:
+    assert client.get("/healthz", headers={"X-API-Key": ""}).status_code == 200
+    schema = client.get("/openapi.json").json()
+    routes = [(m, p.replace("{job_id}", "0" * 16)) for p, ops in schema["paths"].items() for m in ops]
+    assert len(routes) >= 14
+    for method, path in [*routes, ("get", "/openapi.json")]:
+        for headers in ({"X-API-Key": ""}, {"X-API-Key": KEY + "x"}):
+            r = client.request(method, path, headers=headers)
+            if path == "/healthz":
+                assert r.status_code == 200
+            else:
+                assert r.status_code == 401, (method, path, r.status_code)
+                assert r.json()["detail"] == "missing or wrong X-API-Key"
+    # Without the header at all (TestClient's default header removed)
+    bare = TestClient(client.app)
+    assert bare.get("/jobs").status_code == 401
+    assert bare.get("/healthz").status_code == 200
+
+
+def test_generated_key_is_stored_and_reused(tmp_path: Path, world: FakeBackend) -> None:
+    from server.app import api_key_for
+
+    cfg = load_config(env={}, overrides={"orchestrator.data_dir": str(tmp_path)})
+    k1 = api_key_for(cfg)
+    assert len(k1) >= 32 and api_key_for(cfg) == k1
+    assert (tmp_path / "api_key").stat().st_mode & 0o777 == 0o600
+    with TestClient(create_app(cfg, world)) as c:
+        assert c.get("/jobs", headers={"X-API-Key": k1}).status_code == 200
+        assert c.get("/jobs", headers={"X-API-Key": "nope"}).status_code == 401
+
+
+def test_push_job_auto_succeeds_with_the_full_event_log(client: TestClient, world: FakeBackend) -> None:
+    job = submit(client, PUSH)
+    assert job["state"] == "queued" and job["kind"] == "push" and job["spec"]["object_id"] == "brick_0"
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "succeeded", done
+    assert done["reason"] == "done" and done["progress"] == 1.0
+    assert done["plan"]["object_id"] == "brick_0"
+    assert done["result"]["final"]["success"] is True
+    assert done["started_at"] >= done["created_at"] and done["ended_at"] >= done["started_at"]
+    states = [e["data"]["state"] for e in _sse(client, job["id"]) if e["event"] == "job"]
+    assert states == ["queued", "perceiving", "planning", "awaiting_approval", "executing", "succeeded"]
+    assert len([c for c in world.commands if c[1] == job["id"]]) == world.periods
+
+
+def test_operator_approval_waits_then_approve_executes(client: TestClient) -> None:
+    job = submit(client, PUSH, approval="operator")
+    wait_state(client, job["id"], {"awaiting_approval"})
+    time.sleep(0.1)
+    assert client.get(f"/jobs/{job['id']}").json()["state"] == "awaiting_approval"  # still waiting
+    assert client.post(f"/jobs/{job['id']}/approve").status_code == 200
+    assert wait_state(client, job["id"], TERMINAL)["state"] == "succeeded"
+    r = client.post(f"/jobs/{job['id']}/approve")
+    assert r.status_code == 409 and "not awaiting_approval" in r.json()["detail"]
+    assert client.post(f"/jobs/{job['id']}/cancel").status_code == 409
+
+
+def test_pick_with_a_push_needs_two_approvals(client: TestClient, world: FakeBackend) -> None:
+    world.pushes_needed = 1
+    job = submit(client, {"kind": "pick", "target": "apple_0"}, approval="operator")
+    wait_state(client, job["id"], {"awaiting_approval"})
+    assert client.get(f"/jobs/{job['id']}").json()["plan"]["push"]["object_id"] == "brick_0"
+    client.post(f"/jobs/{job['id']}/approve")
+    # the second approval is for the grasp, after the push and a new perception
+    deadline = time.monotonic() + 10
+    while True:
+        events = [e for e in _events_now(client, job["id"]) if e["state"] == "awaiting_approval"]
+        if len(events) == 2:
+            break
+        assert time.monotonic() < deadline
+        time.sleep(0.01)
+    j = wait_state(client, job["id"], {"awaiting_approval"})
+    assert j["plan"]["push"] is None and j["plan"]["grasp"]["target_id"] == "apple_0"
+    client.post(f"/jobs/{job['id']}/approve")
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "succeeded" and done["result"]["pushes"] == 1
+
+
+def test_reject_and_cancel(client: TestClient, world: FakeBackend) -> None:
+    a = submit(client, PUSH, approval="operator")
+    wait_state(client, a["id"], {"awaiting_approval"})
+    assert client.post(f"/jobs/{a['id']}/reject").status_code == 200
+    ra = wait_state(client, a["id"], TERMINAL)
+    assert ra["state"] == "rejected" and "rejected" in ra["reason"]
+
+    b = submit(client, PUSH, approval="operator")
+    wait_state(client, b["id"], {"awaiting_approval"})
+    queued = submit(client, PUSH, approval="operator")  # waits behind b (one job per cell)
+    assert client.get(f"/jobs/{queued['id']}").json()["state"] == "queued"
+    assert client.post(f"/jobs/{queued['id']}/cancel").status_code == 200
+    rq = wait_state(client, queued["id"], TERMINAL)
+    assert rq["state"] == "cancelled" and "before it started" in rq["reason"]
+    client.post(f"/jobs/{b['id']}/cancel")
+    rb = wait_state(client, b["id"], TERMINAL)
+    assert rb["state"] == "cancelled"
+    assert client.post(f"/jobs/{b['id']}/cancel").status_code == 409
+
+
+def test_cancel_during_execution_stops_motion(client: TestClient, world: FakeBackend) -> None:
+    world.periods, world.period_s = 2000, 0.005
+    job = submit(client, PUSH)
+    wait_state(client, job["id"], {"executing"})
+    client.post(f"/jobs/{job['id']}/cancel")
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "cancelled" and done["reason"] == "cancelled by the operator"
+    assert any(s[1] == job["id"] for s in world.stops)  # io.stop reached the cell
+    assert len([c for c in world.commands if c[1] == job["id"]]) < 2000
+
+
+def test_estop_ends_running_and_queued_jobs_and_latches(client: TestClient, world: FakeBackend) -> None:
+    world.periods, world.period_s = 2000, 0.005
+    running = submit(client, PUSH)
+    wait_state(client, running["id"], {"executing"})
+    queued = submit(client, PUSH)
+    waiting = submit(client, PUSH, approval="operator", cell="cell1")
+    wait_state(client, waiting["id"], {"awaiting_approval"})
+    r = client.post("/estop", json={"source": "test"})
+    assert r.status_code == 200 and r.json()["all_confirmed"] is True
+    assert world.latched == {"cell0", "cell1"}
+    for j in (running, queued, waiting):
+        end = wait_state(client, j["id"], TERMINAL)
+        assert end["state"] == "estopped", end
+        assert end["reason"].startswith("estop")
+    r = client.post("/jobs", json={"cell": "cell0", "approval": "auto", "spec": PUSH})
+    assert r.status_code == 409 and "e-stopped" in r.json()["detail"]
+    assert client.get("/estop").json()["all"] is True
+    assert client.post("/estop/release", json={"source": "test"}).json()["all_confirmed"] is True
+    world.periods = 3
+    again = submit(client, PUSH)
+    assert wait_state(client, again["id"], TERMINAL)["state"] == "succeeded"
+
+
+def test_lost_control_worker_fails_the_running_job(client: TestClient, world: FakeBackend) -> None:
+    world.periods, world.period_s = 2000, 0.005
+    job = submit(client, PUSH)
+    wait_state(client, job["id"], {"executing"})
+    world.kill("cell0", "control")
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "failed" and done["reason"] == "control worker lost"
+    assert {w["role"] for w in client.get("/workers").json() if w["cell"] == "cell0"} == {"cell", "perception"}
+
+
+def test_io_failure_fails_the_job_with_the_reason(client: TestClient, world: FakeBackend) -> None:
+    world.fail_perceive = True
+    job = submit(client, PUSH)
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "failed" and "perception worker did not answer" in done["reason"]
+    world.fail_perceive, world.fail_execute = False, True
+    job = submit(client, {"kind": "assemble"})
+    done = wait_state(client, job["id"], TERMINAL)
+    assert done["state"] == "failed" and "slider lost" in done["reason"]
+
+
+def test_idempotency_key(client: TestClient) -> None:
+    h = {"Idempotency-Key": "abc-1"}
+    r1 = client.post("/jobs", json={"approval": "operator", "spec": PUSH}, headers=h)
+    r2 = client.post("/jobs", json={"spec": PUSH, "approval": "operator"}, headers=h)  # same body, other order
+    assert r1.status_code == 201 and r2.status_code == 200
+    assert r1.json()["id"] == r2.json()["id"] and r2.headers["Idempotent-Replayed"] == "true"
+    r3 = client.post("/jobs", json={"approval": "auto", "spec": PUSH}, headers=h)
+    assert r3.status_code == 422 and "different request body" in r3.json()["detail"]
+    assert len(client.get("/jobs").json()) == 1
+
+
+def test_not_found_and_bad_bodies(client: TestClient) -> None:
+    for method, path in [("get", "/jobs/nope"), ("post", "/jobs/nope/approve"), ("get", "/jobs/nope/events"), ("get", "/jobs/nope/recording")]:
+        assert client.request(method, path).status_code == 404
+    for body in [{}, {"spec": {"kind": "fly"}}, {"spec": PUSH, "cell": "bad cell!"}, {"spec": {"kind": "pick", "max_pushes": 99}}, {"spec": PUSH, "extra": 1}]:
+        r = client.post("/jobs", json=body)
+        assert r.status_code == 422 and r.json()["detail"], body
+    assert client.get("/jobs?limit=0").status_code == 422
+
+
+def test_list_filters_and_scene_and_workers(client: TestClient, world: FakeBackend) -> None:
+    a = submit(client, PUSH)
+    b = submit(client, {"kind": "assemble"}, cell="cell1")
+    wait_state(client, a["id"], TERMINAL)
+    wait_state(client, b["id"], TERMINAL)
+    assert [j["id"] for j in client.get("/jobs").json()] == [b["id"], a["id"]]  # newest first
+    assert [j["id"] for j in client.get("/jobs?kind=push").json()] == [a["id"]]
+    assert [j["id"] for j in client.get("/jobs?cell=cell1&state=succeeded").json()] == [b["id"]]
+    scene = client.get("/scene?cell=cell0").json()
+    assert {o["id"] for o in scene["objects"]} == {"apple_0", "brick_0"}
+    assert client.get("/scene?cell=nowhere").status_code == 503
+    roles = {(w["cell"], w["role"]) for w in client.get("/workers").json()}
+    assert ("cell1", "control") in roles and len(roles) == 6
+
+
+def test_sse_streams_telemetry_and_resumes(client: TestClient, world: FakeBackend) -> None:
+    job = submit(client, PUSH, approval="operator")
+    wait_state(client, job["id"], {"awaiting_approval"})
+    got: list[dict] = []
+    with client.stream("GET", f"/jobs/{job['id']}/events") as r:
+        assert r.status_code == 200 and r.headers["content-type"].startswith("text/event-stream")
+        lines = r.iter_lines()
+        got += _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] == "awaiting_approval")
+        client.post(f"/jobs/{job['id']}/approve")
+        got += _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] in TERMINAL)
+    tele = [e for e in got if e["event"] == "telemetry"]
+    assert len(tele) == world.periods and tele[-1]["data"]["progress"] == 1.0
+    assert tele[0]["data"]["costs"]["SR"] is None  # NaN became null on the wire
+    ids = [int(e["id"]) for e in got if e["event"] == "job"]
+    assert ids == list(range(1, len(ids) + 1))
+    resumed = _sse(client, job["id"], headers={"Last-Event-ID": "3"})
+    assert [int(e["id"]) for e in resumed] == ids[3:]
+
+
+def test_recording_is_a_complete_mcap(client: TestClient) -> None:
+    from mcap.reader import make_reader
+
+    job = submit(client, PUSH, approval="operator")
+    wait_state(client, job["id"], {"awaiting_approval"})
+    assert client.get(f"/jobs/{job['id']}/recording").status_code == 409  # still running
+    client.post(f"/jobs/{job['id']}/approve")
+    wait_state(client, job["id"], TERMINAL)
+    r = client.get(f"/jobs/{job['id']}/recording")
+    assert r.status_code == 200 and r.headers["content-type"] == "application/octet-stream"
+    import io
+
+    reader = make_reader(io.BytesIO(r.content))
+    summary = reader.get_summary()
+    topics = {ch.topic for ch in summary.channels.values()}
+    assert {"/job/events", "/perception/estimate", "/plan/push", "/control/telemetry", "/control/result", "/cell/cmd", "/camera/rgb"} <= topics
+    schemas = {s.name: s for s in summary.schemas.values()}
+    assert schemas["SceneEstimateMsg"].encoding == "jsonschema"
+    assert "properties" in json.loads(schemas["PushPlanMsg"].data)
+    msgs = {}
+    for _, ch, m in reader.iter_messages():
+        msgs.setdefault(ch.topic, []).append(json.loads(m.data))
+    assert [e["state"] for e in msgs["/job/events"]][-1] == "succeeded"
+    assert len(msgs["/control/telemetry"]) == 5
+    img = msgs["/camera/rgb"][0]
+    assert img["format"] == "jpeg"
+    import base64
+
+    import cv2
+    import numpy as np
+
+    dec = cv2.imdecode(np.frombuffer(base64.b64decode(img["data"]), np.uint8), cv2.IMREAD_COLOR)
+    assert dec.shape == (240, 320, 3)  # 640x480 downsampled to the configured 320 wide
+    assert {m.name for m in reader.iter_metadata()} >= {"job"}
+
+
+def test_metrics(client: TestClient) -> None:
+    job = submit(client, PUSH)
+    wait_state(client, job["id"], TERMINAL)
+    r = client.get("/metrics")
+    assert r.status_code == 200 and r.headers["content-type"].startswith("text/plain")
+    text = r.text
+    assert 'pushpick_jobs{kind="push",state="succeeded"} 1.0' in text
+    assert 'pushpick_job_duration_seconds_count{kind="push",state="succeeded"} 1.0' in text
+    assert 'pushpick_mpc_solve_seconds_count{cell="cell0"} 5.0' in text
+    assert 'pushpick_workers_alive{cell="cell1",role="control"} 1.0' in text
+    assert "pushpick_bus_latency_seconds" in text
+
+
+def test_restart_keeps_jobs_and_events(tmp_path: Path) -> None:
+    """A stopped orchestrator's finished jobs and events are all there after a restart; the
+    one it was running ends failed (graceful stop) — the SIGKILL case is in test_up."""
+    w = FakeBackend(periods=3, period_s=0.001)
+    with make_client(tmp_path, w) as c:
+        done = submit(c, PUSH)
+        wait_state(c, done["id"], TERMINAL)
+        pending = submit(c, PUSH, approval="operator")
+        wait_state(c, pending["id"], {"awaiting_approval"})
+        before = _events_now(c, done["id"])
+    with make_client(tmp_path, FakeBackend()) as c:
+        assert _events_now(c, done["id"]) == before
+        p = c.get(f"/jobs/{pending['id']}").json()
+        assert p["state"] == "failed" and p["reason"] == "orchestrator shutting down"
+        assert c.get(f"/jobs/{done['id']}/recording").status_code == 200
+
+
+def _events_now(c: TestClient, job_id: str) -> list[dict]:
+    return [e["data"] for e in _sse(c, job_id) if e["event"] == "job"] if _terminal(c, job_id) else _stored(c, job_id)
+
+
+def _terminal(c: TestClient, job_id: str) -> bool:
+    return c.get(f"/jobs/{job_id}").json()["state"] in TERMINAL
+
+
+def _stored(c: TestClient, job_id: str) -> list[dict]:
+    store = c.app.state.store  # type: ignore[attr-defined]
+    return [{"seq": e.seq, "ts": e.ts, "state": e.state.value, "message": e.message, "data": e.data} for e in store.events(job_id)]
+
+
+def _sse(c: TestClient, job_id: str, headers: dict | None = None) -> list[dict]:
+    """All events of a finished job's stream (it closes after the terminal event)."""
+    with c.stream("GET", f"/jobs/{job_id}/events", headers=headers or {}) as r:
+        assert r.status_code == 200
+        return _read_until(r.iter_lines(), lambda ev: False)
+
+
+def _read_until(lines: Iterator[str], stop) -> list[dict]:
+    out: list[dict] = []
+    cur: dict = {}
+    for line in lines:
+        if line == "":
+            if "data" in cur:
+                ev = {"event": cur.get("event", "message"), "id": cur.get("id"), "data": json.loads(cur["data"])}
+                out.append(ev)
+                if stop(ev):
+                    return out
+            cur = {}
+            continue
+        if line.startswith(":"):
+            continue
+        k, _, v = line.partition(":")
+        cur[k] = v[1:] if v.startswith(" ") else v
+    return out
