@@ -1,0 +1,419 @@
+"""The control worker process: plans on request, and runs pushes, grasps and assembly plans
+against one cell over the bus.
+
+Keys served (``server.protocol``): ``control/plan`` (``PlanRequest`` → ``PlanReply``),
+``control/execute`` (``ExecuteRequest`` → ``ExecuteAck`` at once; then ``control/telemetry``
+every control period and one ``control/result``), ``control/stop``, ``control/health`` and the
+liveliness token ``pushpick/alive/<cell>/control/<id>``.
+
+The sequences are not written here: planning is ``control_worker.pick_planning`` and the
+per-period push and grasp steps are ``control_worker.push_exec.PushSession`` and
+``control_worker.grasp_exec.GraspSession`` (the same code the in-process experiment runs).
+This module only moves their inputs and outputs over the bus: it reads ``cell/state`` (never
+trusting a state older than a few periods), sends ``cell/cmd`` with ids and deadlines, and
+stops motion (a zero command, then nothing: the cell's watchdog does the rest) when it is
+asked to, on an e-stop, or when it loses the cell.
+
+Threads: the bus callbacks only enqueue; the main thread answers queries; one planning thread
+(plans take seconds: Monte-Carlo outcome bands) and one execution thread (one execution at a
+time per cell) do the work. The worker is handed a bus object by its entry function
+(``server.cli.processes.run_control_worker``) and imports only ``server.protocol`` from server.
+"""
+
+from __future__ import annotations
+
+import logging
+import os
+import queue
+import threading
+import time
+import traceback
+from dataclasses import dataclass
+from typing import Any
+
+from server.protocol import (
+    CELL_CMD,
+    CELL_INFO,
+    CELL_STATE,
+    CONTROL_EXECUTE,
+    CONTROL_PLAN,
+    CONTROL_RESULT,
+    CONTROL_STOP,
+    CONTROL_TELEMETRY,
+    ESTOP_ALL,
+    HEALTH,
+    AssembleJobSpec,
+    CellCommand,
+    CellInfo,
+    CellState,
+    ExecResultMsg,
+    ExecuteAck,
+    ExecuteRequest,
+    HealthMsg,
+    PickJobSpec,
+    PlanReply,
+    PlanRequest,
+    Pose2D,
+    PushJobSpec,
+    PushPlanMsg,
+    StopRequest,
+    alive_key,
+    alive_selector,
+    decode,
+    estop_key,
+    key,
+)
+
+log = logging.getLogger("pushpick.control")
+
+
+@dataclass(frozen=True)
+class ControlWorkerSettings:
+    cell: str = "cell0"
+    state_timeout_periods: int = 10  # realtime: a state older than this many periods is a fault
+    lockstep_state_timeout_s: float = 2.0  # lockstep: wall time to wait for the tick's state
+    cell_wait_s: float = 10.0  # wait this long for the cell's info before giving up
+    mc_runs: int | None = None  # outcome-band Monte-Carlo runs (None: the planner's default)
+    ident: str | None = None  # liveliness id (default: control-<host>-<pid>)
+
+
+class ExecutionStopped(Exception):
+    """An execution ended early (stop request, e-stop, cell lost): the reason is the message."""
+
+
+class _Execution:
+    """One running execution: its job id and the flag the main thread raises to stop it."""
+
+    def __init__(self, job_id: str) -> None:
+        self.job_id = job_id
+        self.stop_reason: str | None = None
+
+
+class ControlWorker:
+    def __init__(self, bus: Any, settings: ControlWorkerSettings) -> None:
+        self.bus = bus
+        self.s = settings
+        self.cell = settings.cell
+        self.ident = settings.ident or f"control-{os.uname().nodename}-{os.getpid()}".replace("/", "_")
+        self.info: CellInfo | None = None
+        self.current: _Execution | None = None
+        self._lock = threading.Lock()
+        self._plans: queue.Queue[Any] = queue.Queue()
+        self._execs: queue.Queue[tuple[_Execution, ExecuteRequest]] = queue.Queue()
+        self._started = time.monotonic()
+        self._cmd_n = 0
+        self.estopped = False
+        self.cell_alive = False
+
+    # -- cell access ------------------------------------------------------------------------
+    def fetch_info(self, timeout_s: float) -> CellInfo:
+        """The cell's ``CellInfo`` (refusing an unknown schema: ``decode`` raises)."""
+        deadline = time.monotonic() + timeout_s
+        last = "no answer"
+        while time.monotonic() < deadline:
+            try:
+                return self.bus.request(key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=1.0)
+            except Exception as exc:  # noqa: BLE001 - retried until the deadline
+                last = str(exc)
+                time.sleep(0.1)
+        raise ExecutionStopped(f"cell {self.cell} not available: {last}")
+
+    def _command(self, pub: Any, state: CellState | None, job_id: str, kind: str, **kw: Any) -> str:
+        assert self.info is not None
+        self._cmd_n += 1
+        cmd_id = f"{self.ident}-{self._cmd_n}"
+        t = state.t_s if state is not None else 0.0
+        # Valid for a couple of periods: a late command must not move the cell after the fact.
+        valid_until = t + 2.0 * self.info.period_s
+        pub.put(
+            CellCommand(
+                cmd_id=cmd_id,
+                valid_until_s=valid_until,
+                kind=kind,  # type: ignore[arg-type]
+                source=f"control/{self.ident}",
+                job_id=job_id,
+                sent_wall_s=time.time(),
+                **kw,
+            )
+        )
+        return cmd_id
+
+    # -- main loop ---------------------------------------------------------------------------
+    def run(self, stop: Any) -> None:
+        cell = self.cell
+        inbox = self.bus.inbox()
+        for topic, tag in ((CONTROL_PLAN, "plan"), (CONTROL_EXECUTE, "execute"), (CONTROL_STOP, "stop"), (HEALTH, "health")):
+            self.bus.serve(key(cell, "control", topic), inbox, tag)
+        self.bus.subscribe(estop_key(cell), inbox, "estop")
+        self.bus.subscribe(ESTOP_ALL, inbox, "estop")
+        cells = self.bus.presence(alive_selector(cell, "cell"))
+        self.telemetry_pub = self.bus.publisher(key(cell, "control", CONTROL_TELEMETRY))
+        self.result_pub = self.bus.publisher(key(cell, "control", CONTROL_RESULT), never_drop=True)
+        self.cmd_pub = self.bus.publisher(key(cell, "cell", CELL_CMD), never_drop=True)
+        self.state_inbox = self.bus.inbox()
+        self.bus.subscribe(key(cell, "cell", CELL_STATE), self.state_inbox, "state")
+        self.cells = cells
+        workers = [
+            threading.Thread(target=self._plan_loop, args=(stop,), daemon=True, name="control-plan"),
+            threading.Thread(target=self._exec_loop, args=(stop,), daemon=True, name="control-exec"),
+        ]
+        for w in workers:
+            w.start()
+        self.bus.declare_alive(alive_key(cell, "control", self.ident))
+        log.info("control worker %s serving cell %s", self.ident, cell)
+        while not stop.is_set():
+            item = inbox.get(timeout=0.1)
+            self.cell_alive = bool(cells.alive(cell, "cell"))
+            if item is None:
+                continue
+            try:
+                self._handle(item)
+            except Exception:  # noqa: BLE001 - a bad request must not take the worker down
+                log.exception("control worker: request on %s failed", item.key)
+        with self._lock:
+            if self.current is not None:
+                self.current.stop_reason = "control worker shutting down"
+        for w in workers:
+            w.join(timeout=5.0)
+
+    def _handle(self, item: Any) -> None:
+        if item.tag == "plan":
+            self._plans.put(item)  # answered by the planning thread
+        elif item.tag == "execute":
+            self.bus.reply(item, self._accept(item.payload))
+        elif item.tag == "stop":
+            try:
+                req = decode(StopRequest, item.payload)
+            except ValueError as exc:
+                self.bus.reply_error(item, f"bad stop request: {exc}")
+                return
+            with self._lock:
+                cur = self.current
+                if cur is not None and (not req.job_id or req.job_id == cur.job_id):
+                    cur.stop_reason = req.reason or "stop requested"
+                    self.bus.reply(item, ExecuteAck(job_id=cur.job_id, accepted=True, reason="stopping", worker=self.ident))
+                else:
+                    self.bus.reply(item, ExecuteAck(job_id=req.job_id, accepted=False, reason="nothing running", worker=self.ident))
+        elif item.tag == "estop":
+            self.estopped = True
+            with self._lock:
+                if self.current is not None:
+                    self.current.stop_reason = "estop"
+        elif item.tag == "health":
+            with self._lock:
+                job = self.current.job_id if self.current else ""
+            status = "estopped" if self.estopped else ("busy" if job else "idle")
+            self.bus.reply(
+                item,
+                HealthMsg(
+                    cell=self.cell,
+                    role="control",
+                    ident=self.ident,
+                    pid=os.getpid(),
+                    ok=self.cell_alive,
+                    status=status if self.cell_alive else "degraded",
+                    uptime_s=time.monotonic() - self._started,
+                    job_id=job,
+                    detail={"cell_alive": self.cell_alive},
+                ),
+            )
+
+    def _accept(self, payload: bytes) -> ExecuteAck:
+        try:
+            req = decode(ExecuteRequest, payload)
+        except ValueError as exc:
+            return ExecuteAck(job_id="", accepted=False, reason=f"bad execute request: {exc}", worker=self.ident)
+        plans = [p for p in (req.push, req.grasp, req.assembly) if p is not None]
+        if len(plans) != 1:
+            return ExecuteAck(job_id=req.job_id, accepted=False, reason="exactly one plan expected", worker=self.ident)
+        with self._lock:
+            if self.current is not None:
+                return ExecuteAck(
+                    job_id=req.job_id, accepted=False, reason=f"busy with job {self.current.job_id}", worker=self.ident
+                )
+            if not self.cell_alive and not self.cells.alive(self.cell, "cell"):
+                return ExecuteAck(job_id=req.job_id, accepted=False, reason=f"cell {self.cell} not alive", worker=self.ident)
+            ex = _Execution(req.job_id)
+            self.current = ex
+        self.estopped = False  # a new execution is an explicit operator decision after a release
+        self._execs.put((ex, req))
+        return ExecuteAck(job_id=req.job_id, accepted=True, reason="started", worker=self.ident)
+
+    # -- planning ------------------------------------------------------------------------------
+    def _plan_loop(self, stop: Any) -> None:
+        while not stop.is_set():
+            try:
+                item = self._plans.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            self.bus.reply(item, self.plan(item.payload))
+
+    def plan(self, payload: bytes) -> PlanReply:
+        try:
+            req = decode(PlanRequest, payload)
+        except ValueError as exc:
+            return PlanReply(job_id="", success=False, reason=f"bad plan request: {exc}")
+        try:
+            spec = req.spec
+            if isinstance(spec, AssembleJobSpec):
+                return PlanReply(job_id=req.job_id, success=True, assembly=_plan_assembly(spec))
+            if req.scene is None:
+                return PlanReply(job_id=req.job_id, success=False, reason=f"a {spec.kind} plan needs a scene estimate")
+            from control_worker import pick_planning
+
+            kwargs: dict[str, Any] = {} if self.s.mc_runs is None else {"mc_runs": self.s.mc_runs}
+            if isinstance(spec, PickJobSpec):
+                pick = pick_planning.plan_pick(req.scene, spec, **kwargs)
+                return PlanReply(job_id=req.job_id, success=pick.success, reason=pick.reason, pick=pick)
+            if isinstance(spec, PushJobSpec):
+                push = pick_planning.plan_push_job(req.scene, spec, **kwargs)
+                return PlanReply(job_id=req.job_id, success=push.success, reason=push.reason, push=push)
+            return PlanReply(job_id=req.job_id, success=False, reason=f"unknown job kind {type(spec).__name__}")
+        except Exception as exc:  # noqa: BLE001 - the job fails with the reason, the worker lives on
+            log.error("planning failed: %s", traceback.format_exc())
+            return PlanReply(job_id=req.job_id, success=False, reason=f"planning failed: {type(exc).__name__}: {exc}")
+
+    # -- execution -------------------------------------------------------------------------
+    def _exec_loop(self, stop: Any) -> None:
+        while not stop.is_set():
+            try:
+                ex, req = self._execs.get(timeout=0.2)
+            except queue.Empty:
+                continue
+            t0 = time.monotonic()
+            try:
+                if req.push is not None:
+                    result = self.execute_push(ex, req.push)
+                elif req.grasp is not None:
+                    result = self.execute_grasp(ex, req.grasp)
+                else:
+                    assert req.assembly is not None
+                    result = self.execute_assembly(ex, req.assembly)
+            except ExecutionStopped as exc:
+                result = ExecResultMsg(job_id=ex.job_id, success=False, reason=str(exc), duration_s=time.monotonic() - t0)
+            except Exception as exc:  # noqa: BLE001
+                log.error("execution failed: %s", traceback.format_exc())
+                result = ExecResultMsg(
+                    job_id=ex.job_id,
+                    success=False,
+                    reason=f"execution failed: {type(exc).__name__}: {exc}",
+                    duration_s=time.monotonic() - t0,
+                )
+            with self._lock:
+                self.current = None
+            self.result_pub.put(result)
+
+    def _fresh_state(self, ex: _Execution, after_seq: int) -> CellState:
+        """The next cell state newer than ``after_seq``; raises ``ExecutionStopped`` on a stop
+        request, an e-stop, or a cell that went silent or away."""
+        assert self.info is not None
+        lockstep = self.info.clock == "lockstep"
+        wait_s = self.s.lockstep_state_timeout_s if lockstep else self.s.state_timeout_periods * self.info.period_s
+        deadline = time.monotonic() + max(wait_s, 0.05)
+        while True:
+            if ex.stop_reason:
+                raise ExecutionStopped(ex.stop_reason)
+            item = self.state_inbox.get(timeout=0.01)
+            if item is not None:
+                try:
+                    s = decode(CellState, item.payload)
+                except ValueError:
+                    continue
+                # drain to the newest: latest wins
+                for more in self.state_inbox.drain():
+                    try:
+                        s2 = decode(CellState, more.payload)
+                    except ValueError:
+                        continue
+                    if s2.seq >= s.seq:
+                        s = s2
+                if s.estopped:
+                    raise ExecutionStopped("estop: the cell is latched")
+                if s.seq > after_seq:
+                    return s
+            if time.monotonic() > deadline:
+                if not self.cells.alive(self.cell, "cell"):
+                    raise ExecutionStopped("cell lost")
+                raise ExecutionStopped(f"cell lost: no fresh state for {wait_s:g} s")
+
+    def _latest_state(self, ex: _Execution) -> CellState:
+        return self._fresh_state(ex, after_seq=-1)
+
+    def _hold(self, state: CellState | None, job_id: str) -> None:
+        """Zero velocity now (best effort: the cell's watchdog covers a lost command)."""
+        try:
+            self._command(self.cmd_pub, state, job_id, "hold")
+        except Exception:  # noqa: BLE001
+            pass
+
+    def execute_push(self, ex: _Execution, plan: PushPlanMsg) -> ExecResultMsg:
+        from control_worker.push_exec import PushSession
+
+        self.info = self.fetch_info(self.s.cell_wait_s)
+        t_wall = time.monotonic()
+        state = self._latest_state(ex)
+        # Approach: put the pusher tip on the plan's start point (one lockstep tick).
+        cid = self._command(self.cmd_pub, state, ex.job_id, "place", p_WP=list(plan.pusher_start_W))
+        state = self._wait_applied(ex, state, cid)
+        slider_id = _match_object(state.objects, plan.object_id, plan.start)
+        if slider_id is None:
+            raise ExecutionStopped(f"the cell does not track an object near {plan.object_id}'s start pose")
+        session = PushSession(plan, ex.job_id)
+        try:
+            while not session.done:
+                pose = state.objects.get(slider_id)
+                if pose is None:
+                    raise ExecutionStopped(f"the cell stopped tracking {slider_id}")
+                v_WP, telemetry = session.step((pose.x, pose.y, pose.theta), (state.p_WP[0], state.p_WP[1]), state.t_s)
+                self._command(self.cmd_pub, state, ex.job_id, "velocity", v_WP=[float(v_WP[0]), float(v_WP[1])])
+                self.telemetry_pub.put(telemetry)
+                state = self._fresh_state(ex, state.seq)
+        except ExecutionStopped:
+            self._hold(state, ex.job_id)
+            raise
+        self._hold(state, ex.job_id)
+        result = session.result()
+        details = dict(result.details)
+        details.update({"wall_s": time.monotonic() - t_wall, "cell_t_s": state.t_s, "slider_id": slider_id})
+        return result.model_copy(update={"details": details})
+
+    def _wait_applied(self, ex: _Execution, state: CellState, cmd_id: str) -> CellState:
+        while state.applied is None or state.applied.cmd_id != cmd_id:
+            state = self._fresh_state(ex, state.seq)
+        return state
+
+    def execute_grasp(self, ex: _Execution, plan: Any) -> ExecResultMsg:
+        raise ExecutionStopped("grasp execution over the bus is not available yet")
+
+    def execute_assembly(self, ex: _Execution, plan: Any) -> ExecResultMsg:
+        raise ExecutionStopped("this cell has no meso-scale probes: assembly plans are not executable here")
+
+
+def _match_object(objects: dict[str, Pose2D], wanted: str, start: Pose2D, tol_m: float = 0.05) -> str | None:
+    """The cell's id of the object the plan pushes: the tracked object nearest the plan's start.
+
+    Perception names objects by detection order and the cell by its own ids, so the ids need not
+    agree; positions do."""
+    best, best_d = None, tol_m
+    for oid, p in objects.items():
+        d = ((p.x - start.x) ** 2 + (p.y - start.y) ** 2) ** 0.5
+        if d <= best_d:
+            best, best_d = oid, d
+    if best is None and wanted in objects:
+        return wanted
+    return best
+
+
+def _plan_assembly(spec: AssembleJobSpec) -> Any:
+    from server.protocol import AssemblyPlanMsg
+
+    try:
+        from control_worker import meso
+    except ImportError as exc:
+        return AssemblyPlanMsg(success=False, reason=f"meso planner not available: {exc}")
+    plan_fn = getattr(meso, "plan_assembly", None)
+    if plan_fn is None:
+        return AssemblyPlanMsg(success=False, reason="meso planner not available (control_worker.meso.plan_assembly)")
+    task = meso.MesoTask.from_spec(spec) if hasattr(meso.MesoTask, "from_spec") else meso.MesoTask()
+    plan = plan_fn(task, meso.MesoUncertainty())
+    return AssemblyPlanMsg(success=bool(plan.success), reason=str(plan.reason), plan=plan.as_dict())
