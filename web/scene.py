@@ -1,0 +1,364 @@
+"""What the dashboard draws in 3D: the table and estimated objects, a plan, the live push, and
+the meso-scale assembly (scaled up). Every function takes viser's ``SceneApi`` and wire
+messages from ``server.protocol``; names are scene-tree paths so a redraw replaces a node.
+
+Geometry helpers are pure (numpy) and tested on their own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+import viser
+
+from server import protocol as P
+
+# Colours (RGB) in one place.
+FRUIT = (200, 40, 40)
+FRUIT_SELECTED = (255, 215, 0)
+BRICK = (150, 110, 80)
+CRATE = (120, 120, 140)
+OBSTACLE = (255, 140, 0)
+FEASIBLE = (40, 190, 70)
+BLOCKED = (220, 40, 40)
+PUSHER = (255, 160, 0)
+PREDICTED = (30, 120, 255)
+BAND = (150, 150, 170)
+GHOST = (30, 200, 255)
+ESTIMATE = (255, 60, 200)
+REFERENCE = (60, 220, 120)
+TABLE = (235, 232, 225)
+
+PUSHER_Z_M = 0.02  # height at which the pusher path is drawn above the table
+
+
+@dataclass(frozen=True)
+class SceneStyle:
+    """Drawing parameters that are not colours."""
+
+    camera_fov_rad: float = math.radians(60.0)  # vertical FoV when the cell does not say
+    camera_aspect: float = 4.0 / 3.0
+    table_margin_m: float = 0.15
+    table_min_m: float = 0.6
+    meso_scale: float = 100.0  # meso parts are ~2 mm: drawn 100x larger beside the table
+
+
+def wxyz_from_theta(theta: float) -> tuple[float, float, float, float]:
+    """Quaternion (w, x, y, z) of a rotation by ``theta`` about world z."""
+    return (math.cos(theta / 2.0), 0.0, 0.0, math.sin(theta / 2.0))
+
+
+def yaw_of(q_wxyz: Sequence[float]) -> float:
+    """Rotation about z of a quaternion (w, x, y, z): the planar heading of an object."""
+    w, x, y, z = q_wxyz
+    return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
+
+
+def table_extent(objects: Sequence[P.ObjectEstimateMsg], margin: float, minimum: float
+                 ) -> tuple[tuple[float, float], tuple[float, float]]:
+    """(centre xy, size xy) of a table rectangle that holds every object with ``margin``."""
+    if not objects:
+        return (0.0, 0.0), (minimum, minimum)
+    pts = np.array([o.X_WO.p[:2] for o in objects])
+    half = np.array([max(o.size_m[:2]) / 2.0 for o in objects])
+    lo = (pts - half[:, None]).min(axis=0) - margin
+    hi = (pts + half[:, None]).max(axis=0) + margin
+    size = np.maximum(hi - lo, minimum)
+    c = (lo + hi) / 2.0
+    return (float(c[0]), float(c[1])), (float(size[0]), float(size[1]))
+
+
+def polyline_3d(xy: Sequence[Sequence[float]], z: float) -> np.ndarray:
+    """(N, 3) points at height ``z`` from planar (x, y) points."""
+    a = np.asarray(xy, dtype=float).reshape(-1, 2)
+    return np.column_stack([a, np.full(len(a), z)])
+
+
+def segments(points: np.ndarray) -> np.ndarray:
+    """(N-1, 2, 3) consecutive segments of an (N, 3) polyline."""
+    return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def v3(a: Sequence[float]) -> tuple[float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]))
+
+
+def q4(a: Sequence[float]) -> tuple[float, float, float, float]:
+    return (float(a[0]), float(a[1]), float(a[2]), float(a[3]))
+
+
+def object_label(o: P.ObjectEstimateMsg) -> str:
+    return f"{o.id} {o.confidence:.2f}" + ("" if o.success else f" ✗ {o.reason}")
+
+
+class SceneView:
+    """The 3D scene of one dashboard (shared by every browser)."""
+
+    def __init__(self, scene: viser.SceneApi, style: SceneStyle | None = None,
+                 on_object_click: Callable[[str, int], None] | None = None) -> None:
+        self.scene = scene
+        self.style = style or SceneStyle()
+        self._on_click = on_object_click
+        self._objects: dict[str, Any] = {}  # id -> handle
+        self._kinds: dict[str, P.ObjectEstimateMsg] = {}
+        self._selected: str | None = None
+        self._scene_key: tuple = ()
+        scene.set_up_direction("+z")
+        scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5,
+                       position=(0.0, 0.0, -0.002))
+        scene.add_frame("/world", axes_length=0.1, axes_radius=0.004)
+
+    # -- perception ---------------------------------------------------------------------------
+    def show_scene(self, est: P.SceneEstimateMsg) -> bool:
+        """Draw the table, objects (with labels) and camera of ``est``; False if nothing changed."""
+        key = tuple((o.id, tuple(o.X_WO.p), tuple(o.X_WO.q_wxyz), o.confidence) for o in est.objects)
+        if key == self._scene_key:
+            return False
+        self._scene_key = key
+        st = self.style
+        (cx, cy), (sx, sy) = table_extent(est.objects, st.table_margin_m, st.table_min_m)
+        self.scene.add_box("/table", color=TABLE, dimensions=(sx, sy, 0.01), position=(cx, cy, -0.005),
+                           receive_shadow=True, cast_shadow=False)
+        seen = set()
+        for o in est.objects:
+            seen.add(o.id)
+            name = f"/objects/{o.id}"
+            h: Any
+            if o.kind == "apple":
+                h = self.scene.add_icosphere(name, radius=max(o.size_m) / 2.0, color=self._fruit_color(o.id),
+                                             subdivisions=3, position=v3(o.X_WO.p), wxyz=q4(o.X_WO.q_wxyz))
+                if self._on_click is not None:
+                    h.on_click(self._clicked(o.id))
+            else:
+                h = self.scene.add_box(name, color=BRICK if o.kind == "brick" else CRATE,
+                                       dimensions=v3(o.size_m), position=v3(o.X_WO.p),
+                                       wxyz=q4(o.X_WO.q_wxyz), opacity=None if o.success else 0.5)
+            self.scene.add_label(f"{name}/label", object_label(o), position=(0.0, 0.0, o.size_m[2] / 2.0 + 0.03),
+                                 anchor="bottom-center", font_screen_scale=0.8)
+            self._objects[o.id] = h
+            self._kinds[o.id] = o
+        for gone in set(self._objects) - seen:
+            self.scene.remove_by_name(f"/objects/{gone}")
+            self._objects.pop(gone)
+            self._kinds.pop(gone)
+        if est.X_WC is not None:
+            self.scene.add_camera_frustum("/camera", fov=st.camera_fov_rad, aspect=st.camera_aspect, scale=0.08,
+                                          color=(40, 40, 40), position=v3(est.X_WC.p),
+                                          wxyz=q4(est.X_WC.q_wxyz), thickness=0.003)
+        return True
+
+    def show_points(self, points_W: np.ndarray | None, colors: np.ndarray | None = None) -> None:
+        """The depth point cloud in W (None hides it)."""
+        if points_W is None or len(points_W) == 0:
+            self.scene.remove_by_name("/depth")
+            return
+        self.scene.add_point_cloud("/depth", points=points_W.astype(np.float32),
+                                   colors=colors if colors is not None else (90, 90, 255), point_size=0.004)
+
+    def fruit_ids(self) -> list[str]:
+        return sorted(i for i, o in self._kinds.items() if o.kind == "apple")
+
+    def object(self, ident: str) -> P.ObjectEstimateMsg | None:
+        return self._kinds.get(ident)
+
+    def _fruit_color(self, ident: str) -> tuple[int, int, int]:
+        return FRUIT_SELECTED if ident == self._selected else FRUIT
+
+    def _clicked(self, ident: str) -> Callable[[viser.SceneNodePointerEvent], None]:
+        def cb(ev: viser.SceneNodePointerEvent) -> None:
+            assert self._on_click is not None
+            self._on_click(ident, ev.client_id)  # enqueue only (viser's thread pool)
+        return cb
+
+    def select(self, ident: str | None) -> None:
+        """Highlight fruit ``ident`` (None: no highlight)."""
+        self._selected = ident
+        for i, h in self._objects.items():
+            if self._kinds[i].kind == "apple":
+                h.color = self._fruit_color(i)
+
+    @property
+    def selected(self) -> str | None:
+        return self._selected
+
+    # -- plans ---------------------------------------------------------------------------------
+    def clear_plan(self) -> None:
+        self.scene.remove_by_name("/plan")
+
+    def show_plan(self, plan: Any) -> None:
+        """Draw a pick, push or assembly plan (the wire models of ``server.protocol``)."""
+        self.clear_plan()
+        if isinstance(plan, P.PickPlanMsg):
+            self._grasps(plan.grasp)
+            if plan.push is not None:
+                self._push(plan.push)
+        elif isinstance(plan, P.PushPlanMsg):
+            self._push(plan)
+        elif isinstance(plan, P.GraspPlanMsg):
+            self._grasps(plan)
+
+    def _grasps(self, g: P.GraspPlanMsg) -> None:
+        target = self._kinds.get(g.target_id)
+        if not g.candidates:
+            return
+        c_W = np.array(target.X_WO.p) if target else np.array(g.candidates[0].X_WG.p)
+        pts = np.array([[c.X_WG.p, c_W] for c in g.candidates], dtype=float)
+        cols = np.array([[FEASIBLE if c.feasible else BLOCKED] * 2 for c in g.candidates], dtype=np.uint8)
+        self.scene.add_line_segments("/plan/grasps", points=pts, colors=cols, thickness=0.004)
+        for k, c in enumerate(g.candidates):
+            self.scene.add_icosphere(f"/plan/grasp_tips/{k}", radius=0.008 if k != g.chosen else 0.014,
+                                     color=FEASIBLE if c.feasible else BLOCKED, position=v3(c.X_WG.p))
+
+    def _push(self, push: P.PushPlanMsg) -> None:
+        o = self._kinds.get(push.object_id)
+        size = o.size_m if o else [0.08, 0.08, 0.05]
+        z = size[2] / 2.0
+        if o is not None:  # the obstacle chosen for pushing, outlined
+            self.scene.add_box("/plan/obstacle", color=OBSTACLE, dimensions=v3([s + 0.01 for s in size]),
+                               wireframe=True, position=v3(o.X_WO.p), wxyz=q4(o.X_WO.q_wxyz))
+        if len(push.pusher_path_W) >= 2:
+            self.scene.add_spline_catmull_rom("/plan/pusher_path", points=polyline_3d(push.pusher_path_W, PUSHER_Z_M),
+                                              color=PUSHER, thickness=0.006)
+        if len(push.predicted) >= 2:
+            self.scene.add_spline_catmull_rom("/plan/predicted",
+                                              points=polyline_3d([(p.x, p.y) for p in push.predicted], 0.003),
+                                              color=PREDICTED, thickness=0.008)
+        if push.band is not None and push.band.trajectories:
+            segs = [segments(polyline_3d([(p.x, p.y) for p in tr], 0.002)) for tr in push.band.trajectories if len(tr) >= 2]
+            if segs:
+                self.scene.add_line_segments("/plan/band", points=np.concatenate(segs), colors=BAND, thickness=0.0015)
+        t = push.target
+        self.scene.add_box("/plan/target", color=GHOST, dimensions=v3(size), opacity=0.35,
+                           position=(t.x, t.y, z), wxyz=wxyz_from_theta(t.theta), cast_shadow=False)
+
+    # -- live execution --------------------------------------------------------------------------
+    def show_live(self, tel: P.TelemetryMsg, size_m: Sequence[float] | None) -> None:
+        """The slider's estimated pose and its reference (from one telemetry period)."""
+        size = v3(size_m) if size_m else (0.08, 0.08, 0.05)
+        x, y, th = tel.x[:3]
+        xr, yr, thr = tel.x_ref[:3]
+        self.scene.add_box("/live/estimate", color=ESTIMATE, dimensions=size, wireframe=True,
+                           position=(x, y, size[2] / 2.0), wxyz=wxyz_from_theta(th))
+        self.scene.add_box("/live/reference", color=REFERENCE, dimensions=size, opacity=0.3,
+                           position=(xr, yr, size[2] / 2.0), wxyz=wxyz_from_theta(thr), cast_shadow=False)
+
+    def clear_live(self) -> None:
+        self.scene.remove_by_name("/live")
+
+    # -- meso-scale --------------------------------------------------------------------------------
+    def show_meso(self, plan: dict[str, Any], step: int, origin: Sequence[float] = (0.0, -0.6, 0.0)) -> int:
+        """Peg, slot and probes of an assembly plan's ``step`` (scaled up, beside the table).
+        Returns the number of steps. Reads the meso planner's ``as_dict()`` geometry (SI)."""
+        geo = meso_geometry(plan)
+        s = self.style.meso_scale
+        ox, oy, _ = origin
+        root = "/meso"
+        self.scene.add_frame(root, show_axes=False, position=v3(origin))
+        px, py = geo.part_size_m
+        for i, (cx, cy, w, h) in enumerate(geo.slot_rects_m):
+            self.scene.add_box(f"{root}/slot/{i}", color=(90, 90, 100), dimensions=(w * s, h * s, 0.01),
+                               position=(cx * s, cy * s, 0.005))
+        if not geo.steps:
+            return 0
+        k = int(np.clip(step, 0, len(geo.steps) - 1))
+        x, y, th = geo.steps[k].pose
+        self.scene.add_box(f"{root}/peg", color=(230, 190, 60), dimensions=(px * s, py * s, 0.02),
+                           position=(x * s, y * s, 0.02), wxyz=wxyz_from_theta(th))
+        self.scene.remove_by_name(f"{root}/probes")
+        for j, (qx, qy) in enumerate(geo.steps[k].probes):
+            self.scene.add_cylinder(f"{root}/probes/{j}", radius=0.004, height=0.06, color=(60, 60, 60),
+                                    position=(qx * s, qy * s, 0.03))
+        path = np.array([[st.pose[0] * s, st.pose[1] * s, 0.031] for st in geo.steps[: k + 1]])
+        if len(path) >= 2:
+            self.scene.add_line_segments(f"{root}/path", points=segments(path), colors=PUSHER, thickness=0.003)
+        else:
+            self.scene.remove_by_name(f"{root}/path")
+        return len(geo.steps)
+
+    def clear_meso(self) -> None:
+        self.scene.remove_by_name("/meso")
+
+
+@dataclass(frozen=True)
+class MesoStep:
+    name: str
+    pose: tuple[float, float, float]  # part (x, y, θ) after the step, m / rad
+    probes: tuple[tuple[float, float], ...]  # probe tip positions during the step, m
+
+
+@dataclass(frozen=True)
+class MesoGeometry:
+    part_size_m: tuple[float, float]
+    slot_rects_m: tuple[tuple[float, float, float, float], ...]  # (cx, cy, w, h) of the slot walls
+    steps: tuple[MesoStep, ...]
+
+
+def _pose(v: Any) -> tuple[float, float, float] | None:
+    if isinstance(v, dict):
+        if "x" in v and "y" in v:
+            return float(v["x"]), float(v["y"]), float(_g(v, "theta", "th", default=0.0))
+        return None
+    if isinstance(v, list | tuple) and len(v) >= 3 and all(isinstance(a, int | float) for a in v[:3]):
+        return float(v[0]), float(v[1]), float(v[2])
+    return None
+
+
+def _points(v: Any) -> tuple[tuple[float, float], ...]:
+    if not isinstance(v, list | tuple):
+        return ()
+    out = []
+    for p in v:
+        if isinstance(p, dict) and "x" in p:
+            out.append((float(p["x"]), float(p["y"])))
+        elif isinstance(p, list | tuple) and len(p) >= 2:
+            out.append((float(p[0]), float(p[1])))
+    return tuple(out)
+
+
+def _g(d: Any, *keys: str, default: Any = None) -> Any:
+    """The first of ``keys`` present in dict ``d`` (the planners name things differently)."""
+    if isinstance(d, dict):
+        for k in keys:
+            if k in d and d[k] is not None:
+                return d[k]
+    return default
+
+
+def meso_geometry(plan: dict[str, Any]) -> MesoGeometry:
+    """The drawable geometry of an assembly plan dict (tolerant of the key names used)."""
+    d = plan.get("plan", plan) if isinstance(plan.get("plan"), dict) else plan
+    geo = d.get("geometry", d)
+    part = geo.get("part", geo.get("peg", {}))
+    size = part.get("size_m", part.get("size", (geo.get("part_length_m", 2e-3), geo.get("part_width_m", 1e-3))))
+    if isinstance(size, dict):
+        size = (_g(size, "length", "x", default=2e-3), _g(size, "width", "y", default=1e-3))
+    slot = geo.get("slot", {})
+    rects: list[tuple[float, float, float, float]] = []
+    for r in _g(slot, "walls", "rects", default=[]):
+        if isinstance(r, dict):
+            rects.append((float(_g(r, "cx", "x", default=0.0)), float(_g(r, "cy", "y", default=0.0)),
+                          float(_g(r, "w", "width", default=0.0)), float(_g(r, "h", "height", default=0.0))))
+        elif isinstance(r, list | tuple) and len(r) == 4:
+            rects.append(tuple(float(a) for a in r))  # type: ignore[arg-type]
+    steps = []
+    for st in d.get("steps", []):
+        if not isinstance(st, dict):
+            continue
+        pose = None
+        for k in ("predicted", "pose_after", "config", "configuration", "q_after", "pose"):
+            pose = _pose(st.get(k))
+            if pose is not None:
+                break
+        if pose is None:
+            continue
+        probes: tuple[tuple[float, float], ...] = ()
+        for k in ("probes_m", "probes", "probe_positions", "probe_positions_m"):
+            probes = _points(st.get(k))
+            if probes:
+                break
+        steps.append(MesoStep(str(st.get("primitive", st.get("name", ""))), pose, probes))
+    return MesoGeometry((float(size[0]), float(size[1])), tuple(rects), tuple(steps))
