@@ -19,7 +19,7 @@ see the reference note §8.1).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Literal
 
 import numpy as np
@@ -57,7 +57,7 @@ def rot_WS(theta: float) -> Array:
     return np.array([[c, -s], [s, c]])
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, init=False)
 class PusherSlider:
     """The model: geometry a × b (m), pusher–slider friction μ_p, limit-surface constant c (m).
 
@@ -68,17 +68,19 @@ class PusherSlider:
     a: float
     b: float
     mu_p: float
-    c: float = field(default=None)  # type: ignore[assignment]
+    c: float
 
-    def __post_init__(self) -> None:
-        if self.a <= 0 or self.b <= 0:
-            raise ValueError(f"slider sides must be positive, got a={self.a}, b={self.b}")
-        if self.mu_p < 0:
-            raise ValueError(f"mu_p must be >= 0, got {self.mu_p}")
-        if self.c is None:
-            object.__setattr__(self, "c", rectangle_mean_distance(self.a, self.b))
-        elif self.c <= 0:
-            raise ValueError(f"c must be positive, got {self.c}")
+    def __init__(self, a: float, b: float, mu_p: float, c: float | None = None) -> None:
+        if a <= 0 or b <= 0:
+            raise ValueError(f"slider sides must be positive, got a={a}, b={b}")
+        if mu_p < 0:
+            raise ValueError(f"mu_p must be >= 0, got {mu_p}")
+        if c is not None and c <= 0:
+            raise ValueError(f"c must be positive, got {c}")
+        object.__setattr__(self, "a", float(a))
+        object.__setattr__(self, "b", float(b))
+        object.__setattr__(self, "mu_p", float(mu_p))
+        object.__setattr__(self, "c", float(c) if c is not None else rectangle_mean_distance(a, b))
 
     # ---------------------------------------------------------------- geometry, cone
     @property

@@ -1,0 +1,71 @@
+"""Explicit delay compensation (seed 001 §3.3): a FIFO of the commands in flight + a predictor.
+
+Timing convention (the one the plant in ``sim/pusher_plant.py`` implements): the command
+computed at period k is executed during period k + d. So at period k, after measuring
+x(k), the commands still to be executed before the new one are exactly the last d commands,
+u(k−d) … u(k−1), oldest first. The predictor integrates those, with the nonlinear model
+and as world-frame pusher velocities held over each period (as a robot executes them),
+from the measured state to obtain x̂(k+d | k). The new command u(k) is then pushed and the
+oldest one drops out: the buffer always holds d entries.
+
+(The reference code integrated the command already executed and missed the newest one,
+an off-by-one; see the reference note §4.2. ``tests/test_delay.py`` checks the arithmetic
+against a delayed plant: with a perfect model the prediction is exact.)
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from collections.abc import Iterable
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control_worker.pusher_slider import PusherSlider
+
+Array = NDArray[np.float64]
+
+
+class DelayCompensator:
+    """FIFO of the d world-frame pusher velocities in flight, and the d-step predictor."""
+
+    def __init__(
+        self,
+        model: PusherSlider,
+        d: int,
+        Ts: float,
+        substeps: int = 5,
+        initial: Iterable[Iterable[float]] | None = None,
+    ):
+        if d < 0:
+            raise ValueError(f"delay must be >= 0 periods, got {d}")
+        self.model, self.d, self.Ts, self.substeps = model, int(d), float(Ts), int(substeps)
+        self.buffer: deque[Array] = deque(maxlen=max(self.d, 1))
+        self.reset(initial)
+
+    def reset(self, initial: Iterable[Iterable[float]] | None = None) -> None:
+        """Fill the buffer with `initial` (oldest first) or with zeros (robot at rest)."""
+        self.buffer.clear()
+        items = [np.asarray(v, dtype=float) for v in initial] if initial is not None else []
+        if self.d and items and len(items) != self.d:
+            raise ValueError(f"need {self.d} initial commands, got {len(items)}")
+        for i in range(self.d):
+            self.buffer.append(items[i] if items else np.zeros(2))
+
+    @property
+    def in_flight(self) -> list[Array]:
+        """Commands still to be executed, oldest first (length d)."""
+        return list(self.buffer) if self.d else []
+
+    def predict(self, x_measured, model: PusherSlider | None = None) -> Array:
+        """x̂(k+d | k): the measured world state pushed through the d commands in flight."""
+        m = model if model is not None else self.model
+        x = np.asarray(x_measured, dtype=float).copy()
+        for v_WP in self.in_flight:
+            x = m.integrate(x, v_WP, self.Ts, self.substeps, world=True)
+        return x
+
+    def push(self, v_WP) -> None:
+        """Record the command just sent (it will be executed d periods from now)."""
+        if self.d:
+            self.buffer.append(np.asarray(v_WP, dtype=float).copy())  # maxlen drops the oldest

@@ -1,0 +1,331 @@
+"""Family-of-modes MPC for the pusher–slider (seed 001 §3.2, problem (8) and family (9)).
+
+Three QPs per control period, one per mode schedule of family (9):
+
+* ``ST``: sticking over the whole horizon;
+* ``SL``: sliding left for the first H_m steps, then sticking;
+* ``SR``: sliding right for the first H_m steps, then sticking.
+
+Each QP, over ``z = [δu_0 … δu_{H-1}, δx_1 … δx_H]``::
+
+    min  δx_Hᵀ W_H δx_H + Σ_{n=1}^{H-1} δx_nᵀ W δx_n + Σ_{n=0}^{H-1} δu_nᵀ R δu_n
+    s.t. δx_1     = δx_0 + T_s (G_j(x_0)(ū + δu_0) − ẋ*_0)     first step: nonlinear model at x_0
+         δx_{n+1} = Ā_j δx_n + B̄_j δu_n + T_s (f_j(x*, ū) − ẋ*_n)   n ≥ 1, forward Euler (6)
+         cone rows of mode σ_n (exact γ(p_y0) at n = 0, linearised (7) for n ≥ 1)
+         u_min ≤ ū + δu_n ≤ u_max,   |p_y,n| ≤ λ b/2
+
+The nominal is the straight line of the seed (x* = 0 in the reference frame, ū); ẋ*_n is
+the velocity of the reference in its own frame (it changes along the horizon when a segment
+ends or during a rotation). The affine term ``f_j(x*, ū) − ẋ*_n`` is zero for sticking on a
+straight line; for the sliding schedules it is the nominal sliding motion, kept so that the
+sliding predictions are first-order exact.
+
+Speed: the three OSQP problems are built once. Per period only the first-step entries of A
+(G_j(x_0) and the exact cone row), and the vectors l, u change; they are updated in place
+and the solve is warm-started. Internally lengths are in mm (variables scaled by 1000) so
+that OSQP's absolute tolerances mean something for millimetre-sized deviations.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+import osqp
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from control_worker.push_params import PushControlParams
+from control_worker.pusher_slider import MODES, Mode, PusherSlider
+
+Array = NDArray[np.float64]
+
+_SCALE = 1000.0  # variables in mm and mm/s inside OSQP
+_COST_SCALE = 1.0e4  # OSQP objective = _COST_SCALE · J  (keeps P entries O(0.1–10))
+_OK = {"solved", "solved inaccurate"}
+
+
+@dataclass(frozen=True)
+class MPCSolution:
+    """One period's decision. ``u`` is the slider-frame command [v_n, v_t] (m/s)."""
+
+    u: Array
+    du: Array
+    mode: Mode | None  # first-step mode of the winning family; None if all infeasible
+    costs: tuple[float | None, float | None, float | None]  # J per family (ST, SL, SR)
+    statuses: tuple[str, str, str]
+    solve_ms: float
+    predicted_dx: Array | None  # (H, 4) winner's δx_1..δx_H
+    status: str  # "ok" | "infeasible"
+    reason: str
+
+    @property
+    def feasible(self) -> bool:
+        return self.mode is not None
+
+
+class _FamilyQP:
+    """One schedule's QP, built once; `solve` updates only what changes."""
+
+    def __init__(self, model: PusherSlider, p: PushControlParams, schedule: tuple[Mode, ...]):
+        self.model, self.p, self.schedule = model, p, schedule
+        H, h = p.H, p.Ts
+        self.u_nom = np.asarray(p.u_nom, dtype=float)
+        x_nom = np.zeros(4)
+        nu, nx = 2 * H, 4 * H
+        self.n = nu + nx
+        iu = lambda n: 2 * n  # noqa: E731 - column of δu_n
+        ix = lambda n: nu + 4 * (n - 1)  # noqa: E731 - column of δx_n, n = 1..H
+
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+
+        def add(r: int, c: int, v: float, keep: bool = False) -> None:
+            if keep or v != 0.0:
+                rows.append(r)
+                cols.append(c)
+                vals.append(v)
+
+        # per-mode constant data
+        lin = {m: model.linearize(x_nom, self.u_nom, m) for m in set(schedule)}
+        disc = {m: model.discretize(*lin[m], h) for m in lin}
+        self.f_nom = {m: model.xdot_mode(x_nom, self.u_nom, m) for m in lin}
+        cone = {m: model.cone_constraints(x_nom, self.u_nom, m, p.cone_margin) for m in lin}
+
+        r = 0
+        # dynamics equalities, 4 rows per step
+        self.first_G_pos: list[tuple[int, int]] = []
+        for n in range(H):
+            for i in range(4):
+                add(r + i, ix(n + 1) + i, 1.0)
+            if n == 0:
+                for i in range(4):
+                    for k in range(2):
+                        add(r + i, iu(0) + k, 1.0, keep=True)
+                        self.first_G_pos.append((r + i, iu(0) + k))
+            else:
+                Ad, Bd = disc[schedule[n]]
+                for i in range(4):
+                    for j in range(4):
+                        add(r + i, ix(n) + j, -Ad[i, j])
+                    for k in range(2):
+                        add(r + i, iu(n) + k, -Bd[i, k])
+            r += 4
+        self.n_dyn = r
+        # motion-cone rows
+        self.first_cone_pos: list[tuple[int, int]] = []
+        cone_u: list[float] = []
+        m0 = schedule[0]
+        n_first = 2 if m0 == "ST" else 1
+        for i in range(n_first):
+            for k in range(2):
+                add(r + i, iu(0) + k, 1.0, keep=True)
+                self.first_cone_pos.append((r + i, iu(0) + k))
+            cone_u.append(0.0)  # set per period
+        r += n_first
+        self.cone_first_rows = n_first
+        for n in range(1, H):
+            E, D, g = cone[schedule[n]]
+            for i in range(E.shape[0]):
+                for j in range(4):
+                    add(r, ix(n) + j, E[i, j])
+                for k in range(2):
+                    add(r, iu(n) + k, D[i, k])
+                cone_u.append(g[i] * _SCALE)
+                r += 1
+        self.n_cone = r - self.n_dyn
+        # input bounds
+        lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
+        hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
+        self.r_bounds = r
+        for n in range(H):
+            for k in range(2):
+                add(r, iu(n) + k, 1.0)
+                r += 1
+        # contact-position bounds
+        self.r_py = r
+        for n in range(1, H + 1):
+            add(r, ix(n) + 3, 1.0)
+            r += 1
+        self.m = r
+
+        A = sp.csc_matrix((vals, (rows, cols)), shape=(self.m, self.n))
+        A.sort_indices()
+        self.A_data = A.data.copy()
+        self.idx_G = np.array([_csc_pos(A, rr, cc) for rr, cc in self.first_G_pos])
+        self.idx_cone = np.array([_csc_pos(A, rr, cc) for rr, cc in self.first_cone_pos])
+        self.idx_changing = np.concatenate([self.idx_G, self.idx_cone])
+
+        self.l = np.zeros(self.m)
+        self.u = np.zeros(self.m)
+        self.l[self.n_dyn : self.n_dyn + self.n_cone] = -np.inf
+        self.u[self.n_dyn : self.n_dyn + self.n_cone] = cone_u
+        self.l[self.r_bounds : self.r_py] = np.tile(lo, H) * _SCALE
+        self.u[self.r_bounds : self.r_py] = np.tile(hi, H) * _SCALE
+        self.py_bound = p.lam * p.b / 2.0
+        self.l[self.r_py :] = -self.py_bound * _SCALE
+        self.u[self.r_py :] = self.py_bound * _SCALE
+        # constant affine part of the dynamics for n ≥ 1: T_s f_j(x*, ū)
+        self.f_aff = np.zeros((H, 4))
+        for n in range(1, H):
+            self.f_aff[n] = h * self.f_nom[schedule[n]]
+
+        wdiag = np.concatenate(
+            [np.tile(p.R, H), np.tile(p.W, H - 1), np.asarray(p.W_H, dtype=float)]
+        )
+        self.P = sp.diags(2.0 * wdiag * _COST_SCALE / _SCALE**2, format="csc")
+        self.solver = osqp.OSQP()
+        self.solver.setup(
+            self.P,
+            np.zeros(self.n),
+            A,
+            np.where(np.isfinite(self.l), self.l, -1e30),
+            self.u,
+            verbose=False,
+            eps_abs=1e-5,
+            eps_rel=1e-5,
+            polishing=True,
+            warm_starting=True,
+            max_iter=4000,
+            check_termination=10,
+        )
+        self.H = H
+
+    def solve(self, dx0: Array, x0_local: Array, xdot_ref: Array, py_bound: float):
+        p, h = self.p, self.p.Ts
+        m0 = self.schedule[0]
+        G0 = self.model.input_matrix(x0_local, m0)
+        # first-step entries of A: −T_s G_j(x_0)
+        Ax = np.empty(self.idx_changing.size)
+        Ax[: self.idx_G.size] = (-h * G0).ravel()
+        g_l, g_r = self.model.gamma(float(x0_local[3]))
+        un, ut = self.u_nom
+        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t   (exact at the measured p_y)
+            D0 = np.array([[-g_l, 1.0], [g_r, -1.0]])
+            g0 = np.array([-ut + g_l * un, ut - g_r * un])
+        elif m0 == "SL":
+            D0 = np.array([[g_l, -1.0]])
+            g0 = np.array([ut - g_l * un - p.cone_margin])
+        else:
+            D0 = np.array([[-g_r, 1.0]])
+            g0 = np.array([-ut + g_r * un - p.cone_margin])
+        Ax[self.idx_G.size :] = D0.ravel()
+        # right-hand sides
+        rhs = self.f_aff - h * xdot_ref
+        rhs[0] = dx0 + h * (G0 @ self.u_nom - xdot_ref[0])
+        rhs_s = rhs.ravel() * _SCALE
+        self.l[: self.n_dyn] = rhs_s
+        self.u[: self.n_dyn] = rhs_s
+        nc = self.cone_first_rows
+        self.u[self.n_dyn : self.n_dyn + nc] = g0 * _SCALE
+        self.l[self.r_py :] = -py_bound * _SCALE
+        self.u[self.r_py :] = py_bound * _SCALE
+        self.solver.update(Ax=Ax, Ax_idx=self.idx_changing, l=self.l, u=self.u)
+        res = self.solver.solve()
+        status = str(res.info.status)
+        if status not in _OK or res.x is None or not np.all(np.isfinite(res.x)):
+            return None, status
+        z = res.x / _SCALE
+        cost = float(z @ (self.P @ z)) * _SCALE**2 / (2.0 * _COST_SCALE)
+        return (cost, z), status
+
+
+def _csc_pos(A: sp.csc_matrix, r: int, c: int) -> int:
+    start, end = A.indptr[c], A.indptr[c + 1]
+    hit = np.nonzero(A.indices[start:end] == r)[0]
+    if hit.size != 1:
+        raise RuntimeError(f"entry ({r}, {c}) missing from the sparsity pattern")
+    return int(start + hit[0])
+
+
+def family_schedules(H: int, H_m: int) -> tuple[tuple[Mode, ...], ...]:
+    """Family (9): all-sticking; H_m sliding-left then sticking; H_m sliding-right then sticking."""
+    def run(mode: Mode, n: int) -> tuple[Mode, ...]:
+        return tuple(mode for _ in range(n))
+
+    return (run("ST", H), run("SL", H_m) + run("ST", H - H_m), run("SR", H_m) + run("ST", H - H_m))
+
+
+class FamilyMPC:
+    """The controller of (8)–(9) with Algorithm 1 (chattering avoidance)."""
+
+    def __init__(self, params: PushControlParams, model: PusherSlider | None = None):
+        self.p = params
+        self.model = model if model is not None else params.model()
+        self.qps = [_FamilyQP(self.model, params, s) for s in family_schedules(params.H, params.H_m)]
+        self.prev_mode: Mode | None = None
+
+    def reset(self) -> None:
+        self.prev_mode = None
+
+    def solve(self, dx0, xdot_ref=None) -> MPCSolution:
+        """Decide δu from the deviation δx_0 = [δx, δy, δθ, p_y] in the reference frame.
+
+        ``xdot_ref`` (H × 4): the reference's velocity in its own frame at each step
+        (default: the straight line at ū, [ū_n, 0, 0, 0]).
+        """
+        t0 = time.perf_counter()
+        p = self.p
+        dx0 = np.asarray(dx0, dtype=float)
+        if xdot_ref is None:
+            xdot_ref = np.tile([p.u_nom[0], 0.0, 0.0, 0.0], (p.H, 1))
+        xdot_ref = np.asarray(xdot_ref, dtype=float)
+        if not np.all(np.isfinite(dx0)) or xdot_ref.shape != (p.H, 4):
+            return self._stop(t0, ("skipped",) * 3, "bad input: non-finite state or bad reference")
+        # the p_y bound cannot be met by a state already beyond it: relax it to the state
+        py_bound = max(p.lam * p.b / 2.0, abs(float(dx0[3])))
+        costs: list[float | None] = []
+        statuses: list[str] = []
+        sols = []
+        for qp in self.qps:
+            out, status = qp.solve(dx0, dx0, xdot_ref, py_bound)
+            statuses.append(status)
+            costs.append(None if out is None else out[0])
+            sols.append(None if out is None else out[1])
+        # Algorithm 1: the previous mode's cost lowered by ε
+        ranked = [
+            (c - (p.epsilon if MODES[j] == self.prev_mode else 0.0), j)
+            for j, c in enumerate(costs)
+            if c is not None
+        ]
+        if not ranked:
+            return self._stop(t0, tuple(statuses), "all families infeasible: safe stop")
+        _, best = min(ranked)
+        z = sols[best]
+        assert z is not None
+        du = z[:2].copy()
+        u = self.p_u_nom + du
+        # never command outside the hard bounds because of solver tolerance
+        u = np.clip(u, [p.u_n_min, p.u_t_min], [p.u_n_max, p.u_t_max])
+        self.prev_mode = MODES[best]
+        return MPCSolution(
+            u=u,
+            du=u - self.p_u_nom,
+            mode=MODES[best],
+            costs=(costs[0], costs[1], costs[2]),
+            statuses=(statuses[0], statuses[1], statuses[2]),
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+            predicted_dx=z[2 * p.H :].reshape(p.H, 4),
+            status="ok",
+            reason=f"{MODES[best]} family has the lowest cost",
+        )
+
+    @property
+    def p_u_nom(self) -> Array:
+        return np.asarray(self.p.u_nom, dtype=float)
+
+    def _stop(self, t0: float, statuses, reason: str) -> MPCSolution:
+        self.prev_mode = None
+        return MPCSolution(
+            u=np.zeros(2),
+            du=-self.p_u_nom,
+            mode=None,
+            costs=(None, None, None),
+            statuses=tuple(statuses),  # type: ignore[arg-type]
+            solve_ms=(time.perf_counter() - t0) * 1e3,
+            predicted_dx=None,
+            status="infeasible",
+            reason=reason,
+        )

@@ -1,0 +1,154 @@
+"""The pushing controller one control period at a time: trajectory → predictor → MPC.
+
+``PushController`` is what the pick pipeline and the control worker drive::
+
+    ctl = PushController(PushControlParams())
+    ctl.reset(x0, waypoints=[(0.30, 0.0)], t0=0.0)
+    while True:
+        step = ctl.step(x_measured, t)      # every T_s
+        send(step.v_WP)                     # world-frame planar pusher velocity (m/s)
+        if step.done: break
+
+Each period: switch segments on the measured state (re-anchoring the frame), predict the
+state d periods ahead through the commands in flight (§3.3), take the reference d periods
+ahead too, solve the three QPs (§3.2, Algorithm 1), and record the command in the FIFO.
+States are world-frame ``[x, y, θ, p_y]`` (slider pose in W, contact position in S).
+Nothing here raises on bad measurements: the step carries a safe-stop command and a reason.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control_worker.delay import DelayCompensator
+from control_worker.mpc import FamilyMPC
+from control_worker.push_params import PushControlParams
+from control_worker.pusher_slider import PusherSlider, rot_WS
+from control_worker.trajectory import Trajectory, error_in_frame
+
+Array = NDArray[np.float64]
+
+FAMILIES = ("ST", "SL", "SR")
+
+
+@dataclass(frozen=True)
+class ControlStep:
+    """One period's command and its telemetry (``as_dict()`` is JSON-ready)."""
+
+    t: float
+    u: Array  # [v_n, v_t] slider frame (m/s)
+    v_WP: Array  # the same as a world-frame planar pusher velocity (m/s)
+    mode: str | None  # "ST" | "SL" | "SR"; None when stopped
+    costs: tuple[float | None, float | None, float | None]  # per family ST, SL, SR
+    statuses: tuple[str, str, str]
+    solve_ms: float
+    x_measured: Array  # [x, y, θ, p_y]
+    x_predicted: Array  # x̂(k+d | k)
+    x_ref: Array  # reference [x*, y*, θ*, p_y*] in W at time t
+    error: Array  # measured deviation from x_ref in the reference frame
+    segment: int
+    done: bool
+    status: str  # "tracking" | "goal_reached" | "safe_stop" | "segment_timeout" | "contact_lost"
+    reason: str
+
+    def as_dict(self) -> dict[str, Any]:
+        def fl(a: Array) -> list[float]:
+            return [float(v) for v in a]
+
+        return {
+            "t": float(self.t),
+            "u": fl(self.u),
+            "v_WP": fl(self.v_WP),
+            "mode": self.mode,
+            "costs": dict(zip(FAMILIES, self.costs)),
+            "statuses": dict(zip(FAMILIES, self.statuses)),
+            "solve_ms": float(self.solve_ms),
+            "x_measured": fl(self.x_measured),
+            "x_predicted": fl(self.x_predicted),
+            "x_ref": fl(self.x_ref),
+            "error": fl(self.error),
+            "segment": int(self.segment),
+            "done": bool(self.done),
+            "status": self.status,
+            "reason": self.reason,
+        }
+
+
+class PushController:
+    def __init__(self, params: PushControlParams | None = None, model: PusherSlider | None = None):
+        self.params = params if params is not None else PushControlParams()
+        self.model = model if model is not None else self.params.model()
+        self.mpc = FamilyMPC(self.params, self.model)
+        p = self.params
+        self.delay = DelayCompensator(self.model, p.d, p.Ts, p.predictor_substeps)
+        self.trajectory: Trajectory | None = None
+        self._finished: tuple[str, str] | None = None
+
+    def reset(self, x0, waypoints: Sequence[Sequence[float]], t0: float = 0.0) -> None:
+        """Start a push from state x0 through `waypoints` (world (x, y) points, m)."""
+        p = self.params
+        self.trajectory = Trajectory(
+            waypoints, v=p.u_nom[0], alpha=p.alpha, goal_tol=p.goal_tol, rot_tol=p.rot_tol,
+            timeout_factor=p.timeout_factor, timeout_slack=p.timeout_slack,
+        )  # fmt: skip
+        self.trajectory.start(np.asarray(x0, dtype=float), t0)
+        self.delay.reset()
+        self.mpc.reset()
+        self._finished = None
+
+    def step(self, x_measured, t: float) -> ControlStep:
+        if self.trajectory is None:
+            raise RuntimeError("PushController.step() before reset()")
+        p, traj = self.params, self.trajectory
+        x = np.asarray(x_measured, dtype=float).reshape(-1)
+        if x.shape != (4,) or not np.all(np.isfinite(x)):
+            return self._stop(x, t, "safe_stop", "bad measurement (not 4 finite numbers)", False)
+        if self._finished is not None:
+            return self._stop(x, t, *self._finished, True)
+        if abs(x[3]) > p.b / 2.0:
+            self._finished = ("contact_lost", f"|p_y| = {abs(x[3]):.4f} m is beyond the face")
+            return self._stop(x, t, *self._finished, True)
+        event = traj.update(x, t)
+        if traj.done:
+            self._finished = (event.status, event.reason)
+            return self._stop(x, t, *self._finished, True)
+        x_hat = self.delay.predict(x)
+        t_pred = t + p.d * p.Ts
+        dx0 = error_in_frame(x_hat, traj.ref_pose(t_pred))
+        sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts))
+        if not sol.feasible:
+            self.delay.push(np.zeros(2))
+            return self._make(x, t, x_hat, np.zeros(2), np.zeros(2), sol.mode, sol.costs,
+                              sol.statuses, sol.solve_ms, False, "safe_stop", sol.reason)  # fmt: skip
+        v_WP = rot_WS(float(x_hat[2])) @ sol.u  # executed d periods from now, at θ̂
+        self.delay.push(v_WP)
+        status = "tracking"
+        reason = event.reason if event.status == "tracking" else f"{event.status}: {event.reason}"
+        return self._make(x, t, x_hat, sol.u, v_WP, sol.mode, sol.costs, sol.statuses,
+                          sol.solve_ms, False, status, reason)  # fmt: skip
+
+    # ------------------------------------------------------------------ helpers
+    def _make(self, x, t, x_hat, u, v_WP, mode, costs, statuses, solve_ms, done, status, reason):
+        traj = self.trajectory
+        assert traj is not None
+        ref = traj.ref_pose(t)
+        x_ref = np.array([ref[0], ref[1], ref[2], 0.0])
+        err = error_in_frame(x, ref) if np.all(np.isfinite(x)) and x.shape == (4,) else np.full(4, np.nan)
+        return ControlStep(
+            t=float(t), u=np.asarray(u, float), v_WP=np.asarray(v_WP, float), mode=mode,
+            costs=tuple(costs), statuses=tuple(statuses), solve_ms=float(solve_ms),
+            x_measured=x.copy(), x_predicted=np.asarray(x_hat, float), x_ref=x_ref, error=err,
+            segment=traj.segment, done=done, status=status, reason=reason,
+        )  # fmt: skip
+
+    def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:
+        self.delay.push(np.zeros(2))
+        self.mpc.reset()
+        xs = x if x.shape == (4,) else np.full(4, np.nan)
+        return self._make(xs, t, xs, np.zeros(2), np.zeros(2), None, (None, None, None),
+                          ("skipped",) * 3, 0.0, done, status, reason)  # fmt: skip

@@ -1,0 +1,87 @@
+"""Parameters of the pushing controller: the seed's Table 4, in one place.
+
+Every default below is the value of Table 4 of seed 001 unless its comment says otherwise.
+Override with ``dataclasses.replace(PushControlParams(), H=35, ...)`` or
+``PushControlParams.from_mapping({...})`` (config files, CLI flags).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, fields, replace
+from typing import Any
+
+from control_worker.pusher_slider import PusherSlider
+
+
+@dataclass(frozen=True)
+class PushControlParams:
+    # --- dynamic model (Table 4): slider a × b (m), mass (kg), μ_ss, μ_sp
+    a: float = 0.062
+    b: float = 0.082
+    mass: float = 0.287
+    mu_g: float = 0.32
+    mu_p: float = 0.19
+    c: float | None = None  # limit-surface constant; None → exact uniform-pressure value
+    # --- controller (Table 4)
+    Ts: float = 0.050  # control period (s)
+    d: int = 3  # delay to compensate, in periods (0 = no compensation)
+    H: int = 20  # horizon
+    H_m: int = 3  # steps the sliding families keep their sliding mode, family (9)
+    epsilon: float = 0.001  # Algorithm 1: cost bonus of the previous mode (0 = off)
+    u_n_min: float = 0.001  # m/s, u_xm
+    u_n_max: float = 0.02  # m/s, u_xM
+    u_t_min: float = -0.05  # m/s, u_ym
+    u_t_max: float = 0.05  # m/s, u_yM
+    lam: float = 0.75  # |p_y| ≤ λ b/2
+    u_nom: tuple[float, float] = (0.005, 0.0)  # ū (m/s)
+    W: tuple[float, float, float, float] = (10.0, 10.0, 0.05, 0.1)  # 10 diag(1,1,0.005,0.01)
+    W_H: tuple[float, float, float, float] = (600.0, 600.0, 6.0, 0.0)  # 200 diag(3,3,0.03,0)
+    R: tuple[float, float] = (10.0, 10.0)  # 10 diag(1,1)
+    # --- not in Table 4 (our choices; see docs/control.md)
+    cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
+    alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
+    predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
+    goal_tol: float = 0.001  # m: a translation ends this short of its end point
+    rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
+    timeout_factor: float = 2.0  # a segment times out after factor × nominal duration + slack
+    timeout_slack: float = 5.0  # s
+
+    def __post_init__(self) -> None:
+        problems = []
+        if self.Ts <= 0:
+            problems.append("Ts must be > 0")
+        if self.d < 0:
+            problems.append("d must be >= 0")
+        if self.H < 2:
+            problems.append("H must be >= 2")
+        if not 1 <= self.H_m <= self.H:
+            problems.append("H_m must be in [1, H]")
+        if self.epsilon < 0:
+            problems.append("epsilon must be >= 0")
+        if not (0 < self.u_n_min < self.u_n_max):
+            problems.append("need 0 < u_n_min < u_n_max")
+        if not self.u_t_min < self.u_t_max:
+            problems.append("need u_t_min < u_t_max")
+        if not self.u_n_min <= self.u_nom[0] <= self.u_n_max:
+            problems.append("u_nom[0] must lie within [u_n_min, u_n_max]")
+        if not 0 < self.lam <= 1:
+            problems.append("lam must be in (0, 1]")
+        if self.alpha <= 0:
+            problems.append("alpha must be > 0")
+        if problems:
+            raise ValueError("; ".join(problems))
+
+    def model(self) -> PusherSlider:
+        return PusherSlider(self.a, self.b, self.mu_p, c=self.c)
+
+    @classmethod
+    def from_mapping(cls, values: Mapping[str, Any]) -> PushControlParams:
+        """Defaults overridden by `values` (unknown keys are an error)."""
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"unknown push-control parameters: {', '.join(unknown)}")
+        conv = {k: tuple(v) if isinstance(v, list) else v for k, v in values.items()}
+        return replace(cls(), **conv)  # type: ignore[arg-type]

@@ -1,0 +1,241 @@
+"""Trajectory generation by frame switching (seed 001 §3.4, equations (12)–(14)).
+
+Waypoints P_1 … P_N become the pose matrix X of (12): alternating pure translations and
+pure rotations. Each row is tracked as a straight line (or an angular ramp) in a segment
+frame F_I^ℓ that is re-anchored at the *measured* pose when the segment starts: for a
+translation its x axis points from the slider's actual position to the target point, so
+the controller always sees the straight line it was linearised about.
+
+References (in world coordinates, with the velocity in the reference's own frame):
+
+* translation, (13): p*(t) = o + e_ψ · min(v (t − t0), L), θ* = ψ; ẋ* = [v, 0, 0, 0]
+  until the end point, then 0;
+* rotation, (14): p* = o, θ*(t) = θ_0 + sign(Δ) · min(α (t − t0), |Δ|); ẋ* = [0, 0, ±α, 0].
+
+Segments switch on the state, not on the clock: a translation ends when the slider has
+covered its length (to ``goal_tol``), a rotation when the heading is within ``rot_tol`` of
+its target; a segment that takes longer than ``timeout_factor`` × its nominal duration +
+``timeout_slack`` is abandoned with status ``segment_timeout``.
+
+Note on (12): the seed writes Θ_ℓ = Θ_{ℓ−1} + atan2(Δp_y, Δp_x); that is the absolute
+heading only for two points. We use the absolute heading of each segment, unwrapped so
+that each rotation takes the short way (the seed's example (16) is reproduced exactly).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+from numpy.typing import NDArray
+
+Array = NDArray[np.float64]
+Kind = Literal["translate", "rotate"]
+
+
+def wrap_angle(a: float) -> float:
+    """Angle wrapped to (−π, π]."""
+    return float(math.atan2(math.sin(a), math.cos(a)))
+
+
+def pose_matrix(
+    waypoints: Sequence[Sequence[float]],
+    start_xy: Sequence[float] = (0.0, 0.0),
+    start_heading: float | None = None,
+    min_turn: float = math.radians(10.0),
+) -> Array:
+    """The matrix X of (12): one row (x, y, Θ) per pure translation or pure rotation.
+
+    ``start_heading``: the slider's heading; if given and it differs from the first
+    segment's direction by more than ``min_turn``, X starts with a rotation in place.
+    Turns smaller than ``min_turn`` are not split out: the controller absorbs them as a
+    heading error of the next straight line (which is re-anchored at the measured pose).
+    """
+    pts = [np.asarray(start_xy, dtype=float)] + [np.asarray(p, dtype=float) for p in waypoints]
+    if len(pts) < 2:
+        raise ValueError("need at least one waypoint")
+    rows: list[tuple[float, float, float]] = []
+    heading = None if start_heading is None else float(start_heading)
+    for i in range(1, len(pts)):
+        delta = pts[i] - pts[i - 1]
+        if float(np.hypot(*delta)) < 1e-9:
+            raise ValueError(f"waypoint {i} coincides with the previous point")
+        seg = math.atan2(delta[1], delta[0])
+        if heading is None:
+            heading = seg  # Θ_0: the first segment's direction (the seed's P_1 on the x axis)
+        else:
+            seg = heading + wrap_angle(seg - heading)  # unwrap: turn the short way
+            if abs(seg - heading) > min_turn:
+                rows.append((float(pts[i - 1][0]), float(pts[i - 1][1]), seg))  # pure rotation
+            heading = seg
+        rows.append((float(pts[i][0]), float(pts[i][1]), heading))  # pure translation
+    return np.array(rows)
+
+
+@dataclass(frozen=True)
+class Segment:
+    kind: Kind
+    target: tuple[float, float, float]  # the row of X: (x, y, Θ) in the world
+
+
+def segments_from_pose_matrix(X: Array, start_xy: Sequence[float]) -> list[Segment]:
+    """Classify each row of X as a translation (position changes) or a rotation."""
+    out: list[Segment] = []
+    prev = np.asarray(start_xy, dtype=float)
+    for row in np.asarray(X, dtype=float):
+        moved = float(np.hypot(row[0] - prev[0], row[1] - prev[1])) > 1e-9
+        out.append(Segment("translate" if moved else "rotate", (row[0], row[1], row[2])))
+        prev = row[:2]
+    return out
+
+
+@dataclass(frozen=True)
+class SegmentFrame:
+    """F_I^ℓ: where a segment started (measured) and how its reference evolves."""
+
+    index: int
+    kind: Kind
+    t0: float
+    origin: tuple[float, float]
+    heading0: float  # translation: direction of travel; rotation: measured start heading
+    length: float  # m (translation) or |Δθ| rad (rotation)
+    sign: float  # rotation direction (+1 CCW); 1 for translations
+    speed: float  # v (m/s) or α (rad/s)
+
+    @property
+    def duration(self) -> float:
+        return self.length / self.speed
+
+    def progress(self, t: float) -> float:
+        return min(max(t - self.t0, 0.0) * self.speed, self.length)
+
+    def ref_pose(self, t: float) -> Array:
+        """Reference pose (x, y, θ) in the world at time t."""
+        s = self.progress(t)
+        if self.kind == "translate":
+            c, sn = math.cos(self.heading0), math.sin(self.heading0)
+            return np.array([self.origin[0] + c * s, self.origin[1] + sn * s, self.heading0])
+        return np.array([self.origin[0], self.origin[1], self.heading0 + self.sign * s])
+
+    def ref_velocity(self, t: float) -> Array:
+        """ẋ* in the reference's own frame: [v_x, v_y, ω, ṗ_y]."""
+        moving = (t - self.t0) * self.speed < self.length
+        if not moving:
+            return np.zeros(4)
+        if self.kind == "translate":
+            return np.array([self.speed, 0.0, 0.0, 0.0])
+        return np.array([0.0, 0.0, self.sign * self.speed, 0.0])
+
+
+def error_in_frame(x_world: Array, pose_ref: Array) -> Array:
+    """δx = [R(θ*)ᵀ(p − p*), θ − θ*, p_y]: the deviation the MPC sees (p_y* = 0)."""
+    c, s = math.cos(pose_ref[2]), math.sin(pose_ref[2])
+    dx, dy = x_world[0] - pose_ref[0], x_world[1] - pose_ref[1]
+    return np.array(
+        [c * dx + s * dy, -s * dx + c * dy, wrap_angle(x_world[2] - pose_ref[2]), x_world[3]]
+    )
+
+
+@dataclass(frozen=True)
+class TrajectoryEvent:
+    status: str  # "tracking" | "segment_done" | "segment_timeout" | "goal_reached"
+    reason: str
+
+
+class Trajectory:
+    """State-based tracker of the segments of X, re-anchoring each frame at the measured pose."""
+
+    def __init__(
+        self,
+        waypoints: Sequence[Sequence[float]],
+        v: float,
+        alpha: float,
+        goal_tol: float = 0.001,
+        rot_tol: float = math.radians(1.0),
+        timeout_factor: float = 2.0,
+        timeout_slack: float = 5.0,
+    ):
+        if v <= 0 or alpha <= 0:
+            raise ValueError("reference speeds must be positive")
+        self.waypoints = [tuple(float(c) for c in p) for p in waypoints]
+        if not self.waypoints:
+            raise ValueError("need at least one waypoint")
+        self.v, self.alpha = float(v), float(alpha)
+        self.goal_tol, self.rot_tol = float(goal_tol), float(rot_tol)
+        self.timeout_factor, self.timeout_slack = float(timeout_factor), float(timeout_slack)
+        self.X: Array = np.zeros((0, 3))
+        self.segments: list[Segment] = []
+        self.frame: SegmentFrame | None = None
+        self.done = False
+
+    # ------------------------------------------------------------------ lifecycle
+    def start(self, x_measured, t: float) -> None:
+        x = np.asarray(x_measured, dtype=float)
+        start = (float(x[0]), float(x[1]))
+        self.X = pose_matrix(self.waypoints, start, start_heading=float(x[2]))
+        self.segments = segments_from_pose_matrix(self.X, start)
+        self.done = False
+        self._anchor(0, x, t)
+
+    def _anchor(self, i: int, x: Array, t: float) -> None:
+        seg = self.segments[i]
+        tx, ty, th = seg.target
+        if seg.kind == "translate":
+            dx, dy = tx - x[0], ty - x[1]
+            self.frame = SegmentFrame(
+                i, "translate", t, (float(x[0]), float(x[1])), math.atan2(dy, dx),
+                float(math.hypot(dx, dy)), 1.0, self.v,
+            )  # fmt: skip
+        else:
+            delta = wrap_angle(th - x[2])
+            self.frame = SegmentFrame(
+                i, "rotate", t, (float(x[0]), float(x[1])), float(x[2]), abs(delta),
+                1.0 if delta >= 0 else -1.0, self.alpha,
+            )  # fmt: skip
+
+    @property
+    def segment(self) -> int:
+        return -1 if self.frame is None else self.frame.index
+
+    def update(self, x_measured, t: float) -> TrajectoryEvent:
+        """Switch segments on the measured state (or a time-out); re-anchor the new frame."""
+        if self.frame is None:
+            raise RuntimeError("call start() first")
+        if self.done:
+            return TrajectoryEvent("goal_reached", "trajectory finished")
+        x = np.asarray(x_measured, dtype=float)
+        f = self.frame
+        e = error_in_frame(x, f.ref_pose(f.t0))  # relative to the segment's start pose
+        if f.kind == "translate":
+            finished = e[0] >= f.length - self.goal_tol
+        else:
+            target = f.heading0 + f.sign * f.length
+            finished = abs(wrap_angle(x[2] - target)) <= self.rot_tol
+        timed_out = (t - f.t0) > self.timeout_factor * f.duration + self.timeout_slack
+        if not (finished or timed_out):
+            return TrajectoryEvent("tracking", f"segment {f.index} ({f.kind})")
+        status = "segment_done" if finished else "segment_timeout"
+        if f.index + 1 >= len(self.segments):
+            self.done = True
+            if finished:
+                return TrajectoryEvent("goal_reached", "last segment finished")
+            return TrajectoryEvent("segment_timeout", f"last segment {f.index} timed out")
+        self._anchor(f.index + 1, x, t)
+        what = "finished" if finished else "timed out"
+        return TrajectoryEvent(status, f"segment {f.index} {what}; now {self.frame.kind}")
+
+    # ------------------------------------------------------------------ references
+    def ref_pose(self, t: float) -> Array:
+        assert self.frame is not None
+        return self.frame.ref_pose(t)
+
+    def horizon_velocities(self, t: float, H: int, Ts: float) -> Array:
+        """ẋ*_n for n = 0..H−1 at t + n·Ts, within the current segment."""
+        assert self.frame is not None
+        return np.array([self.frame.ref_velocity(t + n * Ts) for n in range(H)])
+
+    def error(self, x_world, t: float) -> Array:
+        return error_in_frame(np.asarray(x_world, dtype=float), self.ref_pose(t))

@@ -1,0 +1,296 @@
+"""The seed's pushing experiments (seed 001 §5.1–5.3) reproduced against the simulated plant.
+
+Every scenario runs under the same realistic conditions: pose noise σ = 1 mm and 0.5°,
+an actuation delay of d = 3 periods, and a plant μ_sp 20 % below the controller's model.
+``run_scenario`` returns the per-period log and ``metrics``; ``write_figures`` draws the
+seed's layout (x, y, θ, p_y against their references; u_n, u_t; the chosen mode).
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control_worker.push_control import PushController
+from control_worker.push_params import PushControlParams
+from control_worker.trajectory import error_in_frame
+from sim.pusher_plant import PlantParams, PusherSliderPlant
+
+Array = NDArray[np.float64]
+
+SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "trajectory")
+MODE_CODE = {"ST": 0, "SL": 1, "SR": -1}
+
+
+@dataclass(frozen=True)
+class Conditions:
+    """The realistic conditions shared by all scenarios (overridable for tests)."""
+
+    pose_noise_xy: float = 0.001  # m
+    pose_noise_theta: float = math.radians(0.5)
+    plant_delay: int = 3  # periods
+    mu_p_mismatch: float = -0.20  # plant μ_sp = (1 + this) · model μ_sp
+    process_noise_v: float = 0.0002  # m/s per period
+    # initial state [x, y, θ, p_y]: the pusher placed by hand 2 cm off the face centre, as in
+    # the seed's Fig. 12, and a small heading error
+    x0: tuple[float, float, float, float] = (0.0, 0.0, math.radians(2.0), 0.02)
+    line_length: float = 0.30  # m, straight-line scenarios (P1 = [0.30, 0])
+    trajectory_points: tuple[tuple[float, float], ...] = ((0.07, 0.0), (0.12, 0.10))
+    shoves: tuple[tuple[float, float], ...] = ((6.0, 0.024), (36.0, 0.020))  # (t, Δy)
+    t_max_factor: float = 1.6  # run at most this × the nominal duration (+10 s)
+
+
+@dataclass(frozen=True)
+class ScenarioRun:
+    name: str
+    seed: int
+    log: dict[str, Array]
+    metrics: dict[str, Any]
+    waypoints: tuple[tuple[float, float], ...]
+    controller_params: dict[str, Any] = field(default_factory=dict)
+
+
+def scenario_params(name: str, base: PushControlParams | None = None) -> PushControlParams:
+    """Controller configuration of a scenario (seed §5.1: STD-MPC d=0, H_m=1, ε=0 …)."""
+    p = base if base is not None else PushControlParams()
+    if name == "std-mpc":
+        return replace(p, d=0, H_m=1, epsilon=0.0)
+    if name == "dc-mpc":
+        return replace(p, H_m=1, epsilon=0.0)
+    if name in ("proposed", "disturbance", "trajectory", "open-loop"):
+        return p
+    raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
+
+
+def run_scenario(
+    name: str,
+    seed: int = 0,
+    conditions: Conditions | None = None,
+    params: PushControlParams | None = None,
+    progress: Callable[[Iterable[int], int], Iterable[int]] | None = None,
+) -> ScenarioRun:
+    cond = conditions if conditions is not None else Conditions()
+    p = scenario_params(name, params)
+    waypoints = cond.trajectory_points if name == "trajectory" else ((cond.line_length, 0.0),)
+    plant = PusherSliderPlant(
+        PlantParams(
+            a=p.a, b=p.b, c=p.c, mu_g=p.mu_g, mass=p.mass, Ts=p.Ts,
+            mu_p=p.mu_p * (1.0 + cond.mu_p_mismatch), d=cond.plant_delay,
+            pose_noise_xy=cond.pose_noise_xy, pose_noise_theta=cond.pose_noise_theta,
+            process_noise_v=cond.process_noise_v,
+            shoves=cond.shoves if name == "disturbance" else (),
+        ),
+        x0=cond.x0, seed=seed,
+    )  # fmt: skip
+    ctl = PushController(p)
+    x_meas = plant.measure()
+    ctl.reset(x_meas, waypoints, t0=0.0)
+    traj = ctl.trajectory
+    assert traj is not None
+    # nominal duration: path length at ū plus rotations at α
+    pts = [np.asarray(cond.x0[:2])] + [np.asarray(w) for w in waypoints]
+    nominal = sum(float(np.hypot(*(pts[i + 1] - pts[i]))) for i in range(len(pts) - 1)) / p.u_nom[0]
+    nominal += sum(abs(traj.X[i, 2] - traj.X[i - 1, 2]) for i in range(1, len(traj.X))) / p.alpha
+    n_max = int((cond.t_max_factor * nominal + 10.0) / p.Ts)
+    rows: dict[str, list[Any]] = {
+        k: []
+        for k in (
+            "t", "x_true", "x_meas", "x_ref", "err_true", "u", "v_WP", "mode", "costs",
+            "solve_ms", "segment", "in_contact",
+        )
+    }  # fmt: skip
+    status, reason = "running", ""
+    it: Iterable[int] = range(n_max)
+    if progress is not None:
+        it = progress(it, n_max)
+    for k in it:
+        t = k * p.Ts
+        if name == "open-loop":
+            step = None
+            u = np.array(p.u_nom)  # no feedback: the nominal push along the initial line
+            v_WP = np.array(p.u_nom)
+            mode: str | None = None
+            costs: tuple[float | None, ...] = (None, None, None)
+            solve_ms = 0.0
+            ref = traj.ref_pose(t)
+            seg = 0
+            done = float(plant.true_state[0]) >= cond.line_length
+            if done:
+                status, reason = "goal_reached", "pushed the full length open loop"
+        else:
+            step = ctl.step(x_meas, t)
+            u, v_WP, mode, costs, solve_ms = step.u, step.v_WP, step.mode, step.costs, step.solve_ms
+            ref = step.x_ref[:3]
+            seg = step.segment
+            done = step.done
+            if step.status != "tracking":
+                status, reason = step.status, step.reason
+        x_true = plant.true_state
+        rows["t"].append(t)
+        rows["x_true"].append(x_true)
+        rows["x_meas"].append(x_meas)
+        rows["x_ref"].append(np.array([ref[0], ref[1], ref[2], 0.0]))
+        rows["err_true"].append(error_in_frame(x_true, np.asarray(ref)))
+        rows["u"].append(np.asarray(u, float))
+        rows["v_WP"].append(np.asarray(v_WP, float))
+        rows["mode"].append(MODE_CODE.get(mode, np.nan) if mode else np.nan)
+        rows["costs"].append([np.nan if c is None else c for c in costs])
+        rows["solve_ms"].append(solve_ms if mode is not None else np.nan)
+        rows["segment"].append(seg)
+        rows["in_contact"].append(plant.in_contact)
+        if done:
+            break
+        if plant.failed:
+            status, reason = "failed", plant.reason
+            break
+        plant.apply(v_WP)
+        plant.step()
+        x_meas = plant.measure()
+    else:
+        status, reason = "time_limit", f"not finished after {n_max * p.Ts:.0f} s"
+    log = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
+    metrics = compute_metrics(name, log, status, reason, cond, waypoints, traj.X, p)
+    wps = tuple((float(w[0]), float(w[1])) for w in waypoints)
+    return ScenarioRun(name, seed, log, metrics, wps,
+                       {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon})  # fmt: skip
+
+
+def _switches(modes: Array) -> int:
+    m = modes[np.isfinite(modes)]
+    return int(np.count_nonzero(np.diff(m) != 0)) if m.size > 1 else 0
+
+
+def recovery_times(t: Array, y: Array, shoves, threshold: float = 0.005) -> list[dict[str, Any]]:
+    """Per shove: the |y| peak after it, and the time from that peak back to |y| < threshold."""
+    out = []
+    times = [s[0] for s in shoves] + [float("inf")]
+    for i, (ts, dy) in enumerate(shoves):
+        win = (t >= ts) & (t < times[i + 1])
+        if not np.any(win):
+            out.append({"t_shove": ts, "dy": dy, "peak_m": None, "recovery_s": None})
+            continue
+        tw, yw = t[win], np.abs(y[win])
+        k = int(np.argmax(yw))
+        after = np.nonzero(yw[k:] < threshold)[0]
+        rec = float(tw[k + after[0]] - tw[k]) if after.size else None
+        out.append(
+            {"t_shove": ts, "dy": dy, "t_peak": float(tw[k]), "peak_m": float(yw[k]),
+             "recovery_s": rec, "recovered": rec is not None}
+        )  # fmt: skip
+    return out
+
+
+def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p) -> dict[str, Any]:
+    t = log["t"]
+    err = log["err_true"]
+    y, th = err[:, 1], err[:, 2]
+    last10 = t >= t[-1] - 10.0
+    u = log["u"]
+    solve = log["solve_ms"][np.isfinite(log["solve_ms"])]
+    modes = log["mode"]
+    m: dict[str, Any] = {
+        "scenario": name,
+        "completed": status == "goal_reached",
+        "status": status,
+        "reason": reason,
+        "duration_s": float(t[-1]),
+        "rms_y_m": float(np.sqrt(np.mean(y**2))),
+        "rms_y_last10s_m": float(np.sqrt(np.mean(y[last10] ** 2))),
+        "final_y_m": float(y[-1]),
+        "rms_theta_rad": float(np.sqrt(np.mean(th**2))),
+        "final_theta_rad": float(th[-1]),
+        "max_abs_py_m": float(np.max(np.abs(log["x_true"][:, 3]))),
+        "mode_switches": _switches(modes),
+        "mode_switches_after_2s": _switches(modes[t >= 2.0]),
+        "u_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))) if len(u) > 1 else 0.0,
+        "solve_ms_p50": float(np.percentile(solve, 50)) if solve.size else None,
+        "solve_ms_p99": float(np.percentile(solve, 99)) if solve.size else None,
+        "controller": {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon},
+        "conditions": {
+            "pose_noise_xy_m": cond.pose_noise_xy,
+            "pose_noise_theta_rad": cond.pose_noise_theta,
+            "plant_delay_periods": cond.plant_delay,
+            "plant_mu_p": p.mu_p * (1 + cond.mu_p_mismatch),
+            "model_mu_p": p.mu_p,
+            "process_noise_v": cond.process_noise_v,
+            "x0": list(cond.x0),
+        },
+    }
+    if name == "open-loop":
+        # open loop tracks nothing: errors are against the initial straight line (world x axis)
+        xt = log["x_true"]
+        m["final_y_m"] = float(xt[-1, 1] - cond.x0[1])
+        m["final_theta_rad"] = float(xt[-1, 2])
+    if name == "disturbance":
+        m["recovery"] = recovery_times(t, y, cond.shoves)
+    if name == "trajectory":
+        goal = np.asarray(waypoints[-1])
+        xt = log["x_true"][-1]
+        m["final_position_error_m"] = float(np.hypot(*(xt[:2] - goal)))
+        m["final_heading_rad"] = float(xt[2])
+        m["planned_final_heading_rad"] = float(X[-1, 2])
+        m["final_heading_error_rad"] = float(
+            math.atan2(math.sin(xt[2] - X[-1, 2]), math.cos(xt[2] - X[-1, 2]))
+        )
+        m["final_heading_error_vs_segment_rad"] = float(th[-1])
+        m["pose_matrix_X"] = np.asarray(X).tolist()
+    return m
+
+
+def write_figures(run: ScenarioRun, out: Path) -> list[Path]:
+    """The seed's layout: (a) x (b) y (c) θ (d) p_y vs references, (e) u, (f) mode."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    log = run.log
+    t, xt, xr = log["t"], log["x_true"], log["x_ref"]
+    fig, ax = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
+    labels = [("x (m)", 0), ("y (m)", 1), ("θ (deg)", 2), ("p_y (mm)", 3)]
+    scale = [1.0, 1.0, 180 / math.pi, 1000.0]
+    for (lab, i), a in zip(labels, ax.flat[:4]):
+        a.plot(t, xt[:, i] * scale[i], label="true")
+        a.plot(t, log["x_meas"][:, i] * scale[i], lw=0.5, alpha=0.5, label="measured")
+        a.plot(t, xr[:, i] * scale[i], "k--", lw=1, label="reference")
+        a.set_ylabel(lab)
+        a.grid(alpha=0.3)
+    ax[0, 0].legend(fontsize=7)
+    ax[2, 0].plot(t, log["u"][:, 0] * 1000, label="u_n")
+    ax[2, 0].plot(t, log["u"][:, 1] * 1000, label="u_t")
+    ax[2, 0].set_ylabel("u (mm/s)")
+    ax[2, 0].legend(fontsize=7)
+    ax[2, 0].grid(alpha=0.3)
+    ax[2, 1].step(t, log["mode"], where="post")
+    ax[2, 1].set_yticks([-1, 0, 1], ["SR", "ST", "SL"])
+    ax[2, 1].set_ylabel("mode")
+    ax[2, 1].grid(alpha=0.3)
+    for a in ax[2]:
+        a.set_xlabel("t (s)")
+    fig.suptitle(f"{run.name} (seed {run.seed}): {run.metrics['status']}")
+    fig.tight_layout()
+    paths = [out / "figure.png"]
+    fig.savefig(paths[0], dpi=110)
+    plt.close(fig)
+    # the path in the plane, with the waypoints
+    fig, a = plt.subplots(figsize=(6, 5))
+    a.plot(xt[:, 0], xt[:, 1], label="slider (true)")
+    a.plot(xr[:, 0], xr[:, 1], "k--", lw=1, label="reference")
+    w = np.array(run.waypoints)
+    a.plot(w[:, 0], w[:, 1], "ro", label="waypoints")
+    a.set_aspect("equal", adjustable="datalim")
+    a.set_xlabel("x (m)")
+    a.set_ylabel("y (m)")
+    a.legend(fontsize=8)
+    a.grid(alpha=0.3)
+    fig.tight_layout()
+    paths.append(out / "path.png")
+    fig.savefig(paths[1], dpi=110)
+    plt.close(fig)
+    return paths
