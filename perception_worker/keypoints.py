@@ -30,7 +30,7 @@ from scipy.optimize import least_squares
 
 from perception_worker.cuboid import CENTER, N_KEYPOINTS, project_cuboid
 from perception_worker.footprint import fit_footprint
-from perception_worker.models import APPLE_CAD_SIZE, BRICK_SIZE
+from perception_worker.models import APPLE_CAD_SIZE, BRICK_SIZE, ObjectModel, apple_model
 
 # DOPE post-processing defaults (config_pose.yaml / detector.py).
 DOPE_STRIDE = 8
@@ -279,25 +279,36 @@ def _sphere_residual(x: np.ndarray, q: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class RedFruitDetector:
-    """HSV segmentation + depth + a spheroid fit with the CAD's aspect (symmetry axis up)."""
+    """HSV segmentation + depth + spheroid fit, emitting DOPE-like keypoints of the CAD fruit.
 
-    cad_size: np.ndarray = field(default_factory=lambda: APPLE_CAD_SIZE.copy())
+    The direction of the fruit comes from a robust fit of a spheroid with the CAD's aspect
+    (symmetry axis along the table normal) to the blob's depth points; its apparent size from
+    the blob's area: the CAD model is placed along that ray at the distance where its rendered
+    silhouette covers as many pixels as the blob. That is what DOPE + PnP does with a fruit of
+    unknown size (right image, wrong scale), so the depth refinement downstream recovers the
+    real size and distance. ``measured_size`` is the spheroid fit's own size estimate.
+    """
+
+    model: ObjectModel = field(default_factory=apple_model)
     kind: str = "apple"
     min_area_px: int = 300
     depth_gate_m: float = 0.05
     erode_px: int = 3
 
     def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
+        from perception_worker.refine import silhouette_px
+
         mask = red_mask(rgb)
+        shape = np.asarray(depth_m).shape[:2]
         n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
-        up = _up_in_camera(X_WC)
-        R_CO = _frame_from_up(up)
-        a_cad = 0.25 * (self.cad_size[0] + self.cad_size[1])  # horizontal semi-axis
-        c_cad = 0.5 * self.cad_size[2]
+        R_CO = _frame_from_up(_up_in_camera(X_WC))
+        cad = self.model.size
+        a_cad, c_cad = 0.25 * (cad[0] + cad[1]), 0.5 * cad[2]
         k = a_cad / c_cad  # stretch of the vertical axis that turns the spheroid into a sphere
         out = []
         for lab in range(1, n):
-            if stats[lab, cv2.CC_STAT_AREA] < self.min_area_px:
+            area = int(stats[lab, cv2.CC_STAT_AREA])
+            if area < self.min_area_px:
                 continue
             blob = (labels == lab).astype(np.uint8)
             if self.erode_px:
@@ -305,8 +316,7 @@ class RedFruitDetector:
             pts, _ = backproject(depth_m, K, blob > 0)
             if len(pts) < 30:
                 continue
-            zmed = np.median(pts[:, 2])
-            pts = pts[np.abs(pts[:, 2] - zmed) < self.depth_gate_m]
+            pts = pts[np.abs(pts[:, 2] - np.median(pts[:, 2])) < self.depth_gate_m]
             if len(pts) < 30:
                 continue
             q = pts @ R_CO  # object-aligned axes (z up)
@@ -317,62 +327,81 @@ class RedFruitDetector:
             c0 = sol[:3]
             r0 = float(np.sqrt(max(sol[3] + c0 @ c0, 1e-8)))
             fit = least_squares(_sphere_residual, np.r_[c0, r0], args=(q,), loss="soft_l1", f_scale=0.003)
-            c_q, r = fit.x[:3], float(fit.x[3])
+            c_q, r = fit.x[:3].copy(), float(fit.x[3])
             if not (np.all(np.isfinite(fit.x)) and 0.01 < r < 0.2):
                 continue
             c_q[2] /= k
             center = R_CO @ c_q
-            s = r / a_cad
-            size = self.cad_size * s
-            kp = project_cuboid(R_CO, center, size, K)
-            out.append(KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "hsv_spheroid", None, size))
+            ray = center / np.linalg.norm(center)
+            # Distance at which the CAD silhouette has the blob's area (area ∝ 1/z², twice).
+            t = center * (a_cad / r)
+            for _ in range(2):
+                a_model = silhouette_px(self.model, R_CO, t, K, shape)
+                if a_model == 0:
+                    break
+                t = t * np.sqrt(a_model / area)
+            t = ray * np.linalg.norm(t)
+            kp = project_cuboid(R_CO, t, cad, K)
+            out.append(KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), cad.copy(), "hsv_spheroid", None, cad * (r / a_cad)))
         return tuple(out)
 
 
 @dataclass(frozen=True)
 class BoxDetector:
-    """Table-plane RANSAC + DBSCAN clusters + table-aligned footprint, for boxes of a known size."""
+    """Table-plane RANSAC + connected regions above it + table-aligned footprint, for boxes.
+
+    The plane comes from Open3D's RANSAC on a subsampled cloud (normal turned toward the
+    camera); pixels 1–30 cm above it (minus ``exclude``, e.g. the fruit's pixels) are split
+    into connected image regions (as fast as DBSCAN on the cloud, and objects that touch merge
+    either way); each region's footprint must match the box's CAD size, else it is dropped:
+    no detection is better than a wrong box.
+    """
 
     cad_size: np.ndarray = field(default_factory=lambda: BRICK_SIZE.copy())
     kind: str = "brick"
-    stride: int = 2
+    plane_stride: int = 4
     plane_dist_m: float = 0.006
+    plane_iterations: int = 200
     min_height_m: float = 0.01
     max_height_m: float = 0.30
-    cluster_eps_m: float = 0.01
-    min_cluster_points: int = 40
-    size_tolerance: float = 0.25  # relative; clusters that do not look like the box are dropped
+    min_region_px: int = 150
+    size_tolerance: float = 0.25  # relative
 
     def detect(self, rgb, depth_m, K, X_WC=None, exclude: np.ndarray | None = None) -> tuple[KeypointDetection, ...]:
         import open3d as o3d
 
-        keep = None if exclude is None else ~np.asarray(exclude, bool)
-        pts, _ = backproject(depth_m, K, keep, self.stride)
+        depth = np.asarray(depth_m, float)
+        pts, _ = backproject(depth, K, None, self.plane_stride)
         if len(pts) < 100:
             return ()
         pc = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(pts))
         o3d.utility.random.seed(0)  # Open3D's RANSAC is random: keep runs reproducible
-        plane, inl = pc.segment_plane(self.plane_dist_m, 3, 300)
+        plane, _ = pc.segment_plane(self.plane_dist_m, 3, self.plane_iterations)
         n, d0 = np.asarray(plane[:3], float), float(plane[3])
         nn = float(np.linalg.norm(n))
         n, d0 = n / nn, d0 / nn
         if d0 < 0:  # orient the normal toward the camera (the origin is above the table)
             n, d0 = -n, -d0
-        hgt = pts @ n + d0
-        sel = (hgt > self.min_height_m) & (hgt < self.max_height_m)
-        P, Hh = pts[sel], hgt[sel]
-        if len(P) < self.min_cluster_points:
-            return ()
-        labels = np.asarray(o3d.geometry.PointCloud(o3d.utility.Vector3dVector(P)).cluster_dbscan(self.cluster_eps_m, 10))
+        H, W = depth.shape
+        vv, uu = np.mgrid[0:H, 0:W]
+        rays = np.stack([uu, vv, np.ones_like(uu)], axis=-1).astype(float) @ np.linalg.inv(K).T
+        valid = np.isfinite(depth) & (depth > 0)
+        P = rays * np.where(valid, depth, 0.0)[..., None]
+        hgt = P @ n + d0
+        above = valid & (hgt > self.min_height_m) & (hgt < self.max_height_m)
+        if exclude is not None:
+            above &= ~np.asarray(exclude, bool)
+        above = cv2.morphologyEx(above.astype(np.uint8), cv2.MORPH_OPEN, np.ones((3, 3), np.uint8))
+        n_lab, labels, stats, _ = cv2.connectedComponentsWithStats(above, connectivity=8)
         R_CT = _frame_from_up(n)  # table frame axes in the camera frame
         origin = -d0 * n  # the foot of the camera centre on the plane
         out = []
-        for lab in range(labels.max() + 1 if len(labels) else 0):
-            m = labels == lab
-            if m.sum() < self.min_cluster_points:
+        for lab in range(1, n_lab):
+            if stats[lab, cv2.CC_STAT_AREA] < self.min_region_px:
                 continue
+            m = labels == lab
             local = (P[m] - origin) @ R_CT
-            fp = fit_footprint(local[:, :2], Hh[m])
+            fp = fit_footprint(local[:, :2], hgt[m])
             if fp is None:
                 continue
             model_xy = self.cad_size[:2]
@@ -382,7 +411,7 @@ class BoxDetector:
             dims_o = dims[::-1] if swap else dims
             size = np.array([dims_o[0], dims_o[1], fp.height])
             if np.any(np.abs(size / self.cad_size - 1) > self.size_tolerance):
-                continue  # merged or partial cluster: better no detection than a wrong box
+                continue  # merged or partial region
             c, s = np.cos(yaw), np.sin(yaw)
             R_TO = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
             R_CO = R_CT @ R_TO

@@ -154,6 +154,16 @@ def _render(scene: o3d.t.geometry.RaycastingScene, roi: _Roi, R: np.ndarray, p: 
     return ans["t_hit"].numpy().astype(float)
 
 
+def silhouette_px(mesh: MeshLike, R_CO: np.ndarray, t_CO: np.ndarray, K: np.ndarray, shape: tuple[int, int]) -> int:
+    """Number of image pixels the mesh covers at pose (R_CO, t_CO) (0 if out of view)."""
+    V, F = mesh_arrays(mesh)
+    R, t = np.asarray(R_CO, float), np.asarray(t_CO, float).reshape(3)
+    roi = _roi(V, R, t, np.asarray(K, float), shape, 1, 1 << 30)
+    if isinstance(roi, str):
+        return 0
+    return int(np.isfinite(_render(_CACHE.get(V, F), roi, R, t, 1.0)).sum())
+
+
 def _robust_mu(d: np.ndarray, z0: np.ndarray, trim: float, iters: int) -> tuple[float, np.ndarray]:
     """Trimmed least squares for d ≈ μ z₀, started from the median ratio."""
     mu = float(np.median(d / z0))

@@ -36,7 +36,7 @@ class MarkerSpec:
 
 @dataclass(frozen=True)
 class TrackerParams:
-    roi_margin_m: float = 0.04  # search window beyond the previous footprint
+    roi_margin_m: float = 0.02  # search window beyond the previous footprint (per side)
     top_band_m: float = 0.008
     max_dim_error: float = 0.25  # relative; a worse footprint means occlusion or a lost box
     max_step_m: float = 0.05  # largest plausible motion between two frames
@@ -137,13 +137,26 @@ class SliderTracker:
         ok = np.isfinite(z) & (z > 0)
         if ok.sum() < self.params.min_points:
             return "depth: no valid depth around the slider"
-        zz = z[ok]
-        rays = np.stack([uu[ok], vv[ok], np.ones(zz.size)], axis=1) @ np.linalg.inv(K).T
-        q = (rays * zz[:, None]) @ X_WC[:3, :3].T + X_WC[:3, 3]
-        near = (np.hypot(q[:, 0] - x, q[:, 1] - y) < r) & (np.abs(q[:, 2] - h) < self.params.top_band_m)
+        rays = np.stack([uu, vv, np.ones_like(uu)], axis=-1).astype(float) @ np.linalg.inv(K).T
+        q = (rays * np.where(ok, z, 0.0)[..., None]) @ X_WC[:3, :3].T + X_WC[:3, 3]
+        band = ok & (np.abs(q[..., 2] - h) < self.params.top_band_m)
+        # Other boxes of the same height and the apple's flank cross the same height band: keep
+        # the connected top-face region that overlaps the previous footprint the most.
+        c, s_ = np.cos(th), np.sin(th)
+        dx, dy = q[..., 0] - x, q[..., 1] - y
+        m = self.params.roi_margin_m
+        in_prev = (np.abs(c * dx + s_ * dy) < a / 2 + m) & (np.abs(-s_ * dx + c * dy) < b / 2 + m)
+        n_lab, labels = cv2.connectedComponents(band.astype(np.uint8), connectivity=8)
+        if n_lab < 2:
+            return "depth: top face not found"
+        overlap = np.bincount(labels[band & in_prev], minlength=n_lab)
+        overlap[0] = 0
+        best = int(np.argmax(overlap))
+        near = (labels == best) & in_prev
         if near.sum() < self.params.min_points:
             return "depth: top face not found"
-        fp = fit_footprint(q[near, :2], q[near, 2], top_band_m=self.params.top_band_m, top_height_m=h)
+        q = q[near]
+        fp = fit_footprint(q[:, :2], q[:, 2], top_band_m=self.params.top_band_m, top_height_m=h)
         if fp is None:
             return "depth: top face not found"
         # Which side is a? Match the measured side lengths to (a, b).
