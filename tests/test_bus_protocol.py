@@ -58,3 +58,13 @@ def test_session_config_is_loopback_without_multicast() -> None:
     r = zenoh_config(BusConfig(mode="router", listen=("tcp/127.0.0.1:7999",), connect=("tcp/127.0.0.1:7998",)))
     assert json.loads(r.get_json("mode")) == "router"
     assert json.loads(r.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7998"]
+
+
+def test_the_shipped_zenoh_configs_load_and_keep_multicast_off() -> None:
+    from pathlib import Path
+
+    import zenoh
+
+    for f in sorted((Path(__file__).resolve().parents[1] / "docker" / "zenoh").glob("*.json5")):
+        c = zenoh.Config.from_file(str(f))
+        assert json.loads(c.get_json("scouting/multicast/enabled")) is False, f
