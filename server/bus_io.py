@@ -198,6 +198,11 @@ class ZenohPipelineIO:
                 with self._lock:
                     self._lost[ctx.job_id] = reason
                 log.warning("job %s: %s", ctx.job_id, reason)
+                # The orchestrator sees the same liveliness DELETE; give its stop reason a moment
+                # to land so the pipeline ends the job with that reason, not a wrapped one.
+                grace = time.monotonic() + 0.5
+                while ctx.stop_reason() is None and time.monotonic() < grace:
+                    time.sleep(0.02)
                 return ExecResultMsg(job_id=ctx.job_id, success=False, reason=reason, duration_s=now - started)
             if stop_sent is None:
                 why = ctx.stop_reason()
