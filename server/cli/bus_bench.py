@@ -1,0 +1,161 @@
+"""``pushpick bench bus``: what the bus costs during a push.
+
+Two runs of the same push job (perceive → plan → execute, auto-approved, through
+``server.pipeline.run_job`` and ``ZenohPipelineIO``), each with a cell, a control worker and a
+perception worker spawned as separate processes on loopback:
+
+1. a ``realtime`` cell: every velocity command of the push is stamped by the control worker when
+   sent and by the cell when its callback receives it (same host, same wall clock); the figure is
+   the median and p99 of that command-to-cell latency at the control rate (1 / period);
+2. a ``lockstep`` cell: the cell advances only when the tick's command arrives, so the push runs
+   as fast as the loop (MPC solve + bus round trip + plant step) allows; the figure is simulated
+   seconds per wall second over the execution.
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import statistics
+import time
+from typing import Any
+
+from server.cli._common import CliError, emit_json, info
+
+
+def _percentile(xs: list[float], q: float) -> float:
+    ys = sorted(xs)
+    if not ys:
+        return float("nan")
+    k = (len(ys) - 1) * q
+    lo, hi = int(k), min(int(k) + 1, len(ys) - 1)
+    return ys[lo] + (ys[hi] - ys[lo]) * (k - lo)
+
+
+class Embedded:
+    """A hub session (this process) plus a cell and both workers spawned as peers of it."""
+
+    def __init__(self, cell: str, driver: str, clock: str, seed: int) -> None:
+        from server.bus import Bus, BusConfig, free_endpoint
+        from server.cli import processes as pr
+
+        hub = free_endpoint()
+        self.bus = Bus.open(BusConfig(listen=(hub,)))
+        peer = BusConfig(connect=(hub,))
+        ctx = mp.get_context("spawn")
+        self.procs = [
+            ctx.Process(target=pr.run_cell, args=(pr.CellProcessConfig(cell=cell, bus=peer, driver=driver, clock=clock, seed=seed),), daemon=True),  # type: ignore[arg-type]
+            ctx.Process(target=pr.run_control_worker, args=(pr.ControlWorkerConfig(cell=cell, bus=peer),), daemon=True),
+            ctx.Process(target=pr.run_perception_worker, args=(pr.PerceptionWorkerConfig(cell=cell, bus=peer),), daemon=True),
+        ]
+        for p in self.procs:
+            p.start()
+        from server.protocol import alive_selector
+
+        presence = self.bus.presence(alive_selector(cell, "*"))
+        for role in ("cell", "control", "perception"):
+            if not presence.wait_for(cell, role, timeout_s=120.0):
+                self.close()
+                raise CliError(f"the {role} process of {cell} did not start")
+
+    def close(self) -> None:
+        for p in self.procs:
+            if p.is_alive():
+                p.terminate()
+        for p in self.procs:
+            p.join(10)
+            if p.is_alive():
+                p.kill()
+        self.bus.close()
+
+
+def push_job(bus: Any, cell: str, push_length_m: float) -> dict[str, Any]:
+    """Run one push job of the first box the perception worker sees; what the cell applied."""
+    from server.bus_io import ZenohPipelineIO
+    from server.pipeline import AutoApprover, JobContext, run_job
+    from server.protocol import CELL_STATE, CellState, JobState, Pose2D, PushJobSpec, decode, key
+
+    io = ZenohPipelineIO(bus, cell)
+    job = f"bench-{time.time_ns()}"
+    ctx = JobContext(job_id=job, cell=cell, approval="auto", emit=lambda s, m, d: None, stop_reason=lambda: io.stop_reason(job))
+    scene = io.perceive(ctx)
+    boxes = [o for o in scene.objects if o.success and o.kind != "apple"]
+    if not boxes:
+        raise CliError(f"the perception worker found no box to push in {cell}: {scene.reason}")
+    box = boxes[0]
+    x, y = box.X_WO.p[0], box.X_WO.p[1]
+    spec = PushJobSpec(object_id=box.id, target=Pose2D(x=x + push_length_m, y=y, theta=0.0))
+    inbox = bus.inbox()
+    bus.subscribe(key(cell, "cell", CELL_STATE), inbox, "state")
+    telemetry_wall: list[tuple[float, float]] = []
+
+    def emit(state: JobState, msg: str, data: dict) -> None:
+        t = data.get("telemetry")
+        if t is not None:
+            telemetry_wall.append((time.monotonic(), float(t["t_s"])))
+
+    ctx = JobContext(job_id=job, cell=cell, approval="auto", emit=emit, stop_reason=lambda: io.stop_reason(job))
+    outcome = run_job(ctx, spec, io, AutoApprover())
+    latencies, seen = [], set()
+    for item in inbox.drain():
+        s = decode(CellState, item.payload)
+        a = s.applied
+        if a is not None and a.kind == "velocity" and a.cmd_id not in seen and a.sent_wall_s > 0:
+            seen.add(a.cmd_id)
+            latencies.append((a.received_wall_s - a.sent_wall_s) * 1e3)
+    io.close()
+    return {
+        "state": str(outcome.state),
+        "reason": outcome.reason,
+        "object": box.id,
+        "latencies_ms": latencies,
+        "telemetry_wall": telemetry_wall,
+    }
+
+
+def run_bench(args: argparse.Namespace) -> int:
+    from server.protocol import CELL_INFO, CellInfo, key
+
+    if not 0 < args.push_length <= 0.5:
+        raise CliError("--push-length must be in (0, 0.5] m")
+    out: dict[str, Any] = {"driver": args.driver, "seed": args.seed, "push_length_m": args.push_length}
+    for clock in ("realtime", "lockstep"):
+        info(f"bench bus: {clock} cell, spawning cell + workers …")
+        emb = Embedded("bench0", args.driver, clock, args.seed)
+        try:
+            cinfo = emb.bus.request(key("bench0", "cell", CELL_INFO), None, CellInfo, timeout_s=10.0)
+            info(f"bench bus: {clock}: push job …")
+            r = push_job(emb.bus, "bench0", args.push_length)
+        finally:
+            emb.close()
+        tw = r["telemetry_wall"]
+        run: dict[str, Any] = {"job_state": r["state"], "job_reason": r["reason"], "period_s": cinfo.period_s}
+        if clock == "realtime":
+            lat = r["latencies_ms"]
+            run.update(
+                {
+                    "control_rate_hz": 1.0 / cinfo.period_s,
+                    "commands": len(lat),
+                    "cmd_to_cell_latency_ms_median": statistics.median(lat) if lat else None,
+                    "cmd_to_cell_latency_ms_p99": _percentile(lat, 0.99) if lat else None,
+                    "cmd_to_cell_latency_ms_max": max(lat) if lat else None,
+                }
+            )
+        else:
+            if len(tw) >= 2:
+                wall = tw[-1][0] - tw[0][0]
+                sim = tw[-1][1] - tw[0][1]
+                run.update({"periods": len(tw), "sim_s": sim, "wall_s": wall, "sim_s_per_wall_s": sim / wall if wall > 0 else None})
+            else:
+                run.update({"periods": len(tw), "sim_s_per_wall_s": None})
+        out[clock] = run
+    if args.json:
+        emit_json(out)
+    else:
+        rt, ls = out["realtime"], out["lockstep"]
+        print(
+            f"command→cell latency at {rt.get('control_rate_hz', 0):.0f} Hz: median {rt.get('cmd_to_cell_latency_ms_median')} ms, "
+            f"p99 {rt.get('cmd_to_cell_latency_ms_p99')} ms ({rt.get('commands')} commands); "
+            f"lockstep push: {ls.get('sim_s_per_wall_s')} simulated s per wall s"
+        )
+    return 0
