@@ -146,10 +146,25 @@ def _event(ev: Any) -> dict[str, Any]:
     return EventView(seq=ev.seq, ts=ev.ts, state=ev.state, message=ev.message, data=ev.data).model_dump(mode="json")
 
 
-_E401: dict[int | str, dict[str, Any]] = {401: {"model": ErrorBody, "description": "missing or wrong X-API-Key"}}
-_E404: dict[int | str, dict[str, Any]] = {404: {"model": ErrorBody, "description": "no job with this id"}}
-_E409: dict[int | str, dict[str, Any]] = {409: {"model": ErrorBody, "description": "not allowed in the job's current state"}}
-_E503: dict[int | str, dict[str, Any]] = {503: {"model": ErrorBody, "description": "no worker or cell answered"}}
+def _err(description: str) -> dict[str, Any]:
+    """An error response documented as JSON explicitly: on streaming and file routes FastAPI
+    would otherwise document it with the route's own media type."""
+    return {
+        "description": description,
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/ErrorBody"}}},
+    }
+
+
+_E401: dict[int | str, dict[str, Any]] = {401: _err("missing or wrong X-API-Key")}
+_E404: dict[int | str, dict[str, Any]] = {404: _err("no job with this id")}
+_E409: dict[int | str, dict[str, Any]] = {409: _err("not allowed in the job's current state")}
+_E503: dict[int | str, dict[str, Any]] = {503: _err("no worker or cell answered")}
+_E422: dict[int | str, dict[str, Any]] = {
+    422: {
+        "description": "Validation Error",
+        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/HTTPValidationError"}}},
+    }
+}
 
 JobId = Path(min_length=1, max_length=64, description="job id")
 
@@ -256,7 +271,7 @@ def create_app(
         summary="submit a pick, push or assemble job",
         responses={
             200: {"model": JobView, "description": "replay: this Idempotency-Key created the job before"},
-            409: {"model": ErrorBody, "description": "the cell is e-stopped"},
+            409: _err("the cell is e-stopped"),
             422: {"description": "bad body, or the Idempotency-Key was used with another body"},
         },
     )
@@ -308,6 +323,7 @@ def create_app(
         tags=["jobs"],
         responses={
             **_E404,
+            **_E422,
             200: {
                 "description": "server-sent events: `job` (id = event seq, data = EventView) for every "
                 "stored event, `telemetry` (data = TelemetryMsg) every control period; the stream ends "
@@ -359,7 +375,8 @@ def create_app(
                 "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
             },
             **_E404,
-            409: {"model": ErrorBody, "description": "the job is still running (the file is not finished)"},
+            409: _err("the job is still running (the file is not finished)"),
+            **_E422,
         },
         summary="download the job's MCAP recording",
     )
@@ -384,7 +401,7 @@ def create_app(
         "/scene",
         response_model=SceneEstimateMsg,
         tags=["service"],
-        responses={**_E503, 404: {"model": ErrorBody, "description": "no estimate of this cell yet"}},
+        responses={**_E503, 404: _err("no estimate of this cell yet")},
         summary="the latest scene estimate of a cell",
     )
     async def scene(
@@ -440,7 +457,51 @@ def create_app(
         return JSONResponse(request.app.openapi())
 
     app.include_router(api)
+    base_openapi = app.openapi
+
+    def openapi_with_required_tags() -> dict[str, Any]:
+        if app.openapi_schema is None:
+            doc = _require_discriminators(base_openapi())
+            doc.setdefault("components", {}).setdefault("schemas", {})["ErrorBody"] = ErrorBody.model_json_schema()
+            # A body that is not even text (bad UTF-8) is answered 400 by FastAPI before validation.
+            for item in doc.get("paths", {}).values():
+                for op in item.values():
+                    if isinstance(op, dict) and "requestBody" in op:
+                        op["responses"].setdefault("400", _err("the body could not be parsed"))
+            app.openapi_schema = doc
+        return app.openapi_schema
+
+    app.openapi = openapi_with_required_tags  # type: ignore[method-assign]
     return app
+
+
+def _require_discriminators(doc: dict[str, Any]) -> dict[str, Any]:
+    """Mark each discriminated union's tag (``kind``) required in its member schemas.
+
+    pydantic refuses a union member without its tag even when the member model gives the tag
+    a default, but the generated schema does not list it as required; clients generated from
+    the schema (and schemathesis) would send bodies the API then rejects.
+    """
+    comps = doc.get("components", {}).get("schemas", {})
+
+    def walk(node: Any) -> None:
+        if isinstance(node, dict):
+            disc = node.get("discriminator")
+            if isinstance(disc, dict) and "propertyName" in disc:
+                for ref in disc.get("mapping", {}).values():
+                    member = comps.get(ref.rsplit("/", 1)[-1])
+                    if member is not None:
+                        req = member.setdefault("required", [])
+                        if disc["propertyName"] not in req:
+                            req.append(disc["propertyName"])
+            for v in node.values():
+                walk(v)
+        elif isinstance(node, list):
+            for v in node:
+                walk(v)
+
+    walk(doc)
+    return doc
 
 
 def _add_transition(api: APIRouter, orch_of: Callable[[Request], Orchestrator], action: str, doc: str) -> None:

@@ -342,7 +342,10 @@ class Orchestrator:
         """The latest scene of ``cell``; a fresh estimate when asked and the cell is idle."""
         with self._lock:
             busy = cell in self._running
-        if (refresh or cell not in self._scenes) and not busy:
+        # Only a perception worker that is alive is asked: an unknown cell is "no estimate"
+        # (404), not a failure of the service; a live worker that does not answer raises (503).
+        alive = any(w["cell"] == cell and w["role"] == "perception" for w in self.backend.workers())
+        if (refresh or cell not in self._scenes) and not busy and alive:
             scene = self.backend.estimate(cell)
             self._scenes[cell] = scene
         return self._scenes.get(cell)

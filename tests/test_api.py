@@ -237,7 +237,7 @@ def test_list_filters_and_scene_and_workers(client: TestClient, world: FakeBacke
     assert [j["id"] for j in client.get("/jobs?cell=cell1&state=succeeded").json()] == [b["id"]]
     scene = client.get("/scene?cell=cell0").json()
     assert {o["id"] for o in scene["objects"]} == {"apple_0", "brick_0"}
-    assert client.get("/scene?cell=nowhere").status_code == 503
+    assert client.get("/scene?cell=nowhere").status_code == 404
     roles = {(w["cell"], w["role"]) for w in client.get("/workers").json()}
     assert ("cell1", "control") in roles and len(roles) == 6
 
