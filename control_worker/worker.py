@@ -414,6 +414,7 @@ def _plan_assembly(spec: AssembleJobSpec) -> Any:
     plan_fn = getattr(meso, "plan_assembly", None)
     if plan_fn is None:
         return AssemblyPlanMsg(success=False, reason="meso planner not available (control_worker.meso.plan_assembly)")
-    task = meso.MesoTask.from_spec(spec) if hasattr(meso.MesoTask, "from_spec") else meso.MesoTask()
-    plan = plan_fn(task, meso.MesoUncertainty())
+    task_cls, bounds_cls = getattr(meso, "MesoTask"), getattr(meso, "MesoUncertainty")  # noqa: B009
+    task = task_cls.from_spec(spec) if hasattr(task_cls, "from_spec") else task_cls()
+    plan = plan_fn(task, bounds_cls())
     return AssemblyPlanMsg(success=bool(plan.success), reason=str(plan.reason), plan=plan.as_dict())
