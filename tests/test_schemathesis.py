@@ -14,11 +14,11 @@ from pathlib import Path
 import httpx
 import pytest
 import schemathesis
-from schemathesis import GenerationMode
-from schemathesis.checks import missing_required_header, negative_data_rejection
 import uvicorn
 from hypothesis import HealthCheck, given, settings
 from hypothesis.errors import Unsatisfiable
+from schemathesis import GenerationMode
+from schemathesis.checks import missing_required_header, negative_data_rejection
 from test_api_fakes import FakeBackend
 
 from server.app import create_app
@@ -59,9 +59,27 @@ def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
         yield s
 
 
+def _checker(op, mode: GenerationMode, url: str, counter: itertools.count):
+    # Negative cases: the server may ignore what HTTP lets it ignore (an unknown query
+    # parameter, a header it does not need); what must hold is no 5xx and only documented
+    # statuses, content types and bodies.
+    excluded = [negative_data_rejection, missing_required_header] if mode == GenerationMode.NEGATIVE else []
+
+    @given(case=op.as_strategy(generation_mode=mode))
+    @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
+    def check(case) -> None:
+        if case.headers and "Idempotency-Key" in case.headers:
+            # A key generated twice with two bodies is a (correct, documented) 422 that
+            # depends on history; keep keys unique so every case is judged on its own.
+            case.headers["Idempotency-Key"] = f"{case.headers['Idempotency-Key']}-{next(counter)}"
+        case.call_and_validate(base_url=url, headers={"X-API-Key": KEY}, timeout=30, excluded_checks=excluded)
+
+    return check
+
+
 def test_api_conforms(server: ServerThread) -> None:
     # schemathesis' pytest plugin (from_fixture) does not run under pytest 9 yet; drive its
-    # hypothesis strategies directly, one operation after the other.
+    # hypothesis strategies directly, one operation and generation mode after the other.
     schema = schemathesis.openapi.from_url(f"{server.url}/openapi.json", headers={"X-API-Key": KEY})
     failures: list[str] = []
     n_ops = 0
@@ -69,23 +87,8 @@ def test_api_conforms(server: ServerThread) -> None:
     for result, mode in itertools.product(schema.get_all_operations(), GenerationMode):
         op = result.ok()
         n_ops += mode == GenerationMode.POSITIVE
-
-        @given(case=op.as_strategy(generation_mode=mode))
-        @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
-        def check(case) -> None:
-            if case.headers and "Idempotency-Key" in case.headers:
-                # A key generated twice with two bodies is a (correct, documented) 422 that
-                # depends on history; keep keys unique so every case is judged on its own.
-                case.headers["Idempotency-Key"] = f"{case.headers['Idempotency-Key']}-{next(counter)}"
-            # Negative cases: the server may ignore what HTTP lets it ignore (an unknown query
-            # parameter); what must hold is no 5xx and only documented statuses and bodies.
-            excluded = [negative_data_rejection, missing_required_header] if mode == GenerationMode.NEGATIVE else []
-            case.call_and_validate(
-                base_url=server.url, headers={"X-API-Key": KEY}, timeout=30, excluded_checks=excluded
-            )
-
         try:
-            check()
+            _checker(op, mode, server.url, counter)()
         except Unsatisfiable:
             assert mode == GenerationMode.NEGATIVE, op.label  # nothing to break in a bare GET
         except Exception as exc:  # noqa: BLE001 - collect every operation's failure, then report
