@@ -44,6 +44,7 @@ from server.protocol import (
     alive_key,
     decode,
     key,
+    split_arrays,
 )
 
 log = logging.getLogger("pushpick.perception")
@@ -74,10 +75,8 @@ def pose3d_matrix(p: Pose3D) -> np.ndarray:
 def decode_frame(payload: bytes, header: FrameHeader) -> dict[str, np.ndarray]:
     """The arrays of a ``cell/frame`` reply by encoding (``rgb8``, ``depth_m_f32``), plus K, X_WC."""
     out: dict[str, np.ndarray] = {"K": np.asarray(header.K, float), "X_WC": pose3d_matrix(header.X_WC)}
-    for a in header.arrays:
-        count = int(np.prod(a.shape))
-        arr = np.frombuffer(payload, dtype=_DTYPES[a.dtype], count=count, offset=a.offset)
-        out[a.encoding] = arr.reshape(a.shape)
+    for encoding, (a, raw) in split_arrays(payload, header).items():
+        out[encoding] = np.frombuffer(raw, dtype=_DTYPES[a.dtype]).reshape(a.shape)
     return out
 
 

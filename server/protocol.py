@@ -445,6 +445,27 @@ class FrameHeader(Msg):
     arrays: list[ArrayHeader]
 
 
+_ITEMSIZE = {"uint8": 1, "uint16": 2, "float32": 4, "float64": 8}
+
+
+def split_arrays(payload: bytes, header: FrameHeader) -> dict[str, tuple[ArrayHeader, memoryview]]:
+    """The raw little-endian bytes of each array of a frame reply, by encoding.
+
+    Turning a view into an array (``np.frombuffer(view, "<f4").reshape(a.shape)``) is the
+    consumer's business; this checks the layout (offsets and sizes inside the payload) so a bad
+    reply fails here, with a clear error, and not in the consumer's reshape."""
+    out: dict[str, tuple[ArrayHeader, memoryview]] = {}
+    view = memoryview(payload)
+    for a in header.arrays:
+        n = _ITEMSIZE[a.dtype]
+        for d in a.shape:
+            n *= d
+        if a.offset + n > len(payload):
+            raise ValueError(f"array {a.encoding} ({n} bytes at {a.offset}) exceeds the {len(payload)}-byte payload")
+        out[a.encoding] = (a, view[a.offset : a.offset + n])
+    return out
+
+
 class EstopRequest(Msg):
     source: str = ""
     reason: str = ""

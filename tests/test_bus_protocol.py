@@ -68,3 +68,22 @@ def test_the_shipped_zenoh_configs_load_and_keep_multicast_off() -> None:
     for f in sorted((Path(__file__).resolve().parents[1] / "docker" / "zenoh").glob("*.json5")):
         c = zenoh.Config.from_file(str(f))
         assert json.loads(c.get_json("scouting/multicast/enabled")) is False, f
+
+
+def test_frame_payload_layout_is_checked() -> None:
+    import numpy as np
+
+    rgb = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    depth = np.linspace(0.1, 0.6, 6, dtype="<f4").reshape(2, 3)
+    arrays = [
+        p.ArrayHeader(dtype="uint8", shape=[2, 3, 3], encoding="rgb8", stamp_s=0.0, frame="C"),
+        p.ArrayHeader(dtype="float32", shape=[2, 3], encoding="depth_m_f32", stamp_s=0.0, frame="C", offset=rgb.nbytes),
+    ]
+    h = p.FrameHeader(cell="c", camera="wrist", stamp_s=0.0, K=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], X_WC=p.Pose3D(p=[0, 0, 1], q_wxyz=[1, 0, 0, 0]), arrays=arrays)
+    h = p.decode(p.FrameHeader, p.encode(h))
+    payload = rgb.tobytes() + depth.tobytes()
+    parts = p.split_arrays(payload, h)
+    assert np.array_equal(np.frombuffer(parts["depth_m_f32"][1], "<f4").reshape(2, 3), depth)
+    assert np.array_equal(np.frombuffer(parts["rgb8"][1], np.uint8).reshape(2, 3, 3), rgb)
+    with pytest.raises(ValueError, match="exceeds"):
+        p.split_arrays(payload[:-1], h)
