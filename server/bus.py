@@ -299,6 +299,17 @@ class Bus:
         self._declared.append(p)
         return p
 
+    def undeclare(self, declared: Any) -> None:
+        """Undeclare one subscriber/queryable/publisher/token made here (e.g. per job)."""
+        try:
+            self._declared.remove(declared)
+        except ValueError:
+            pass
+        try:
+            (declared.close if isinstance(declared, Presence) else declared.undeclare)()
+        except Exception:
+            pass
+
     def close(self) -> None:
         """Undeclare everything (subscribers first, known to hang a close otherwise), close."""
         for d in reversed(self._declared):

@@ -156,10 +156,7 @@ class ZenohPipelineIO:
             return self._wait(ctx, ack, inbox, on_telemetry, time.monotonic() + 4 * expected + self.exec_margin_s)
         finally:
             for s in subs:
-                try:
-                    s.undeclare()
-                except Exception:
-                    pass
+                self.bus.undeclare(s)
 
     def _wait(
         self,
