@@ -49,6 +49,10 @@ class RefineParams:
     min_inlier_fraction: float = 0.25
     max_residual_m: float = 0.01  # RMS over inliers; the authors' test (MSE ≤ 0.1 m²) never fails
     mu_range: tuple[float, float] = (0.2, 1.8)
+    # The model must explain this fraction of the measured depth relief over its inlier pixels
+    # (R²); a model pushed onto a background surface fits its depth level but not its shape.
+    min_explained: float = 0.85
+    min_relief_m: float = 0.002  # below this depth spread the shape test cannot judge
     roi_margin_px: int = 2
     max_rays: int = 8000  # ROI subsampled to about this many rays (the estimate is a mean)
 
@@ -263,6 +267,13 @@ def refine_pose(
         return out(False, f"only {ni} of {n} pixels agree with the model (occluded or wrong pose)", mu, resid, n, ni, renders)
     if not lo <= mu <= hi:
         return out(False, f"scale μ = {mu:.3f} outside [{lo}, {hi}]", mu, resid, n, ni, renders)
+    if ni >= 3:
+        dd = d[inl]
+        spread = float(np.sum((dd - dd.mean()) ** 2))
+        if spread > ni * params.min_relief_m**2:
+            explained = 1.0 - float(np.sum((dd - mu * z0[inl]) ** 2)) / spread
+            if explained < params.min_explained:
+                return out(False, f"the model explains only {explained:.0%} of the depth relief (wrong object or place)", mu, resid, n, ni, renders)
     if not resid <= params.max_residual_m:
         return out(False, f"depth residual {resid * 1000:.1f} mm above {params.max_residual_m * 1000:.1f} mm", mu, resid, n, ni, renders)
     return out(True, "ok", mu, resid, n, ni, renders)

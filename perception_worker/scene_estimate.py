@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import time
 from collections.abc import Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 
@@ -65,8 +65,15 @@ def estimate_scene(
     models: Mapping[str, ObjectModel] | None = None,
     refine: bool = True,
     refine_params: RefineParams = DEFAULT_REFINE,
+    table_z: float | None = 0.0,
+    table_tolerance_m: float = 0.015,
 ) -> SceneEstimate:
-    """World-frame poses and sizes of the objects in one RGB-D frame; never raises on bad data."""
+    """World-frame poses and sizes of the objects in one RGB-D frame; never raises on bad data.
+
+    ``table_z``: height of the support plane in the world (the cell's calibration); a refined
+    object that would sink more than ``table_tolerance_m`` into it is rejected as a wrong match.
+    None disables the check.
+    """
     t_all = time.perf_counter()
     timings = {"detect": 0.0, "pnp": 0.0, "refine": 0.0, "total": 0.0}
     models = default_models() if models is None else models
@@ -111,6 +118,11 @@ def estimate_scene(
         ref = refine_pose(depth, K, pnp.R_CO, pnp.t_CO, cad, refine_params)
         timings["refine"] += time.perf_counter() - t
         X_ref = _pose(ref.R_CO, ref.t_CO)
+        if ref.success and table_z is not None:
+            X_WO_ref = X_WC @ X_ref
+            z_min = float(np.min((cad.vertices * ref.mu) @ X_WO_ref[:3, 2] + X_WO_ref[2, 3]))
+            if z_min < table_z - table_tolerance_m:
+                ref = replace(ref, success=False, reason=f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm into the table")
         if ref.success:
             out.append(ObjectEstimate(oid, det.kind, X_WC @ X_ref, ref.size, conf, True, "ok", True, ref.residual_m, X_ref, X_CO, det.truth_id, pnp.reprojection_px))
         else:

@@ -103,13 +103,18 @@ class SliderTracker:
                 return self._accept(res2[0], "depth", res2[1], t0)
         else:
             reasons.append("no depth image")
-        return SliderPose(False, "; ".join(reasons), *self.pose, "", 0, time.perf_counter() - t0)
+        return self._result(False, "; ".join(reasons), "", 0, t0)
 
     def _accept(self, pose: np.ndarray, source: str, n: int, t0: float) -> SliderPose:
         if np.hypot(*(pose[:2] - self.pose[:2])) > self.params.max_step_m:
-            return SliderPose(False, f"{source}: jump of {np.hypot(*(pose[:2] - self.pose[:2])) * 1000:.0f} mm rejected", *self.pose, source, n, time.perf_counter() - t0)
+            jump = np.hypot(*(pose[:2] - self.pose[:2])) * 1000
+            return self._result(False, f"{source}: jump of {jump:.0f} mm rejected", source, n, t0)
         self.pose = np.asarray(pose, float)
-        return SliderPose(True, "ok", *self.pose, source, n, time.perf_counter() - t0)
+        return self._result(True, "ok", source, n, t0)
+
+    def _result(self, ok: bool, reason: str, source: str, n: int, t0: float) -> SliderPose:
+        x, y, th = (float(v) for v in self.pose)
+        return SliderPose(ok, reason, x, y, th, source, n, time.perf_counter() - t0)
 
     # ------------------------------------------------------------------ depth footprint
 

@@ -32,6 +32,7 @@ from sim.scene import Marker, Scene, SceneObject, make_apple, planar_pose, rando
 TABLE_SCALES = (1.00, 0.93, 1.03, 0.86, 0.80)
 TABLE_LOCATIONS = ((0.0, 0.0), (0.10, 0.08), (0.10, -0.08), (-0.08, 0.10), (-0.08, -0.10))
 TABLE_ATTEMPTS = 3
+GRIPPER = GripperModel()  # the seed's WSG 32 with tactile fingers (control_worker.gripper)
 
 
 # ----------------------------------------------------------------------------- grasp outcome
@@ -48,7 +49,7 @@ def grasp_outcome(
     est_width: float,
     true: SceneObject,
     closing_yaw: float,
-    gripper: GripperModel = GripperModel(),
+    gripper: GripperModel = GRIPPER,
 ) -> GraspCheck:
     """Would a top-down parallel grasp, planned at the estimated pose, hold the apple?
 
@@ -94,7 +95,7 @@ def run_table(
     attempts: int = TABLE_ATTEMPTS,
     camera: RgbdCamera | None = None,
     pixel_sigma: float = 1.5,
-    gripper: GripperModel = GripperModel(),
+    gripper: GripperModel = GRIPPER,
     progress: Callable[[Any], Any] = iter,
 ) -> dict[str, Any]:
     """Grasp success rate per (apple, location) without and with pose refinement."""
@@ -291,11 +292,11 @@ def run_accuracy(
             "brick_position_mm": mm["wf_brick_pos"], "brick_dimension_pct": pct["wf_brick_dim"],
         } if weight_free else None,
     }
-    r = out["position_error_mm"]["apple_refined"], out["dimension_error_pct"]
+    ap, br = mm["apple_refined"], mm["brick_refined"]
     out["targets"] = {
-        "refined_median_le_5mm": bool(max(r[0]["median"], out["position_error_mm"]["brick_refined"]["median"]) <= 5.0),
-        "refined_p95_le_10mm": bool(max(r[0]["p95"], out["position_error_mm"]["brick_refined"]["p95"]) <= 10.0),
-        "dimensions_within_3pct_p95": bool(max(r[1]["apple_dim"]["p95"], r[1]["brick_dim"]["p95"]) <= 3.0),
+        "refined_median_le_5mm": bool(max(ap["median"], br["median"]) <= 5.0),
+        "refined_p95_le_10mm": bool(max(ap["p95"], br["p95"]) <= 10.0),
+        "dimensions_within_3pct_p95": bool(max(pct["apple_dim"]["p95"], pct["brick_dim"]["p95"]) <= 3.0),
         "tracking_depth_median_le_2mm_1deg": bool(mm["track_depth_pos"]["median"] <= 2.0 and deg["track_depth_deg"]["median"] <= 1.0),
     }
     out["_raw_mm"] = {k: [v * 1000 for v in err[k]] for k in ("apple_pnp", "apple_refined", "brick_pnp", "brick_refined")}
