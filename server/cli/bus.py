@@ -72,7 +72,10 @@ def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of -
     )
 
 
-def _run(fn, cfg) -> int:  # noqa: ANN001 - an entry function and its config
+def _run(fn, cfg, role: str, cell: str | None = None) -> int:  # noqa: ANN001 - entry function, config
+    from server.logs import setup_logging
+
+    setup_logging(role, cell=cell)  # one JSON object a line on stderr, like `pushpick up`'s children
     try:
         fn(cfg)
     except Exception as exc:
@@ -105,22 +108,25 @@ def _cmd_cell(args: argparse.Namespace) -> int:
         watchdog_periods=args.watchdog_periods,
         seed=args.seed,
     )
-    return _run(run_cell, cfg)
+    return _run(run_cell, cfg, "cell", cfg.cell)
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:
     from server.cli import processes as pr
 
     if args.role == "control":
-        return _run(pr.run_control_worker, pr.ControlWorkerConfig(cell=_cell(args.cell), bus=_bus_config(args)))
-    return _run(pr.run_perception_worker, pr.PerceptionWorkerConfig(cell=_cell(args.cell), bus=_bus_config(args)))
+        cfg = pr.ControlWorkerConfig(cell=_cell(args.cell), bus=_bus_config(args))
+        return _run(pr.run_control_worker, cfg, "control", cfg.cell)
+    pcfg = pr.PerceptionWorkerConfig(cell=_cell(args.cell), bus=_bus_config(args))
+    return _run(pr.run_perception_worker, pcfg, "perception", pcfg.cell)
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
     from server.cli.processes import RouterConfig, run_router
 
     listen = _endpoints(args.listen, "listen") or ("tcp/127.0.0.1:7447",)
-    return _run(run_router, RouterConfig(listen=listen, connect=_endpoints(args.connect, "connect"), config_file=args.zenoh_config))
+    cfg = RouterConfig(listen=listen, connect=_endpoints(args.connect, "connect"), config_file=args.zenoh_config)
+    return _run(run_router, cfg, "router")
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
