@@ -201,6 +201,8 @@ def create_app(
         else:
             be = backend  # type: ignore[assignment]
         metrics = Metrics(store.count_by, lambda: _alive_counts(be))
+        if hasattr(be, "latency_sink"):
+            be.latency_sink = lambda c, r, op, sec: metrics.bus_latency.labels(cell=c, role=r, op=op).observe(sec)
         orch = Orchestrator(
             store,
             be,

@@ -24,7 +24,7 @@ from typing import Any, TextIO
 _JOB_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar("pushpick_job_id", default=None)
 
 # Attributes every LogRecord has; anything else a caller passed through ``extra`` is logged too.
-_STANDARD = set(vars(logging.LogRecord("x", 0, "x", 0, "x", None, None))) | {"message", "asctime"}
+_STANDARD = set(vars(logging.LogRecord("x", 0, "x", 0, "x", None, None))) | {"message", "asctime", "color_message"}
 
 
 class JsonFormatter(logging.Formatter):
@@ -74,6 +74,8 @@ def setup_logging(
         lg = logging.getLogger(name)
         lg.handlers = []
         lg.propagate = True
+    # One line per HTTP request of our own clients (launcher readiness polls) is noise.
+    logging.getLogger("httpx").setLevel(max(logging.WARNING, root.level))
 
 
 @contextmanager

@@ -455,7 +455,13 @@ class Orchestrator:
                 rec.log("/job/events", {"__schema__": "pushpick.JobEvent", "seq": ev.seq, "state": ev.state.value, "message": ev.message, "data": ev.data}, ev.ts)
             self._broadcast(job_id, ev)
 
-        ctx = JobContext(job_id=job_id, cell=job.cell, approval=request.approval, emit=emit, stop_reason=ctl.stop_reason)
+        backend_reason = getattr(self.backend, "stop_reason", None)
+
+        def stop_reason() -> str | None:
+            # The operator's / e-stop's reason first; then a worker loss the bus IO noticed.
+            return ctl.stop_reason() or (backend_reason(job.cell, job_id) if backend_reason else None)
+
+        ctx = JobContext(job_id=job_id, cell=job.cell, approval=request.approval, emit=emit, stop_reason=stop_reason)
         approver = AutoApprover() if request.approval == "auto" else OperatorApprover(ctl, self.settings.approval_timeout_s)
         with job_context(job_id):
             log.info("job %s (%s) started on %s", job_id, job.kind, job.cell)

@@ -1,9 +1,162 @@
-"""CLI commands of this area (registered into the shared groups)."""
+"""The service commands: ``pushpick up`` (everything on one machine), ``pushpick serve`` (the
+orchestrator alone, joining an existing bus) and ``pushpick config`` (the effective settings)."""
 
 from __future__ import annotations
 
-from server.cli._common import Groups
+import argparse
+from typing import Any
+
+from server.cli._common import CliError, Groups, emit_json, info
+
+_COMMON_HELP = (
+    "Settings come from pushpick.toml (or --config / $PUSHPICK_CONFIG), PUSHPICK_<SECTION>_<KEY> "
+    "environment variables and these flags, in rising order."
+)
+
+
+def _add_common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--config", metavar="PATH", help="pushpick.toml to read (default ./pushpick.toml when present)")
+    p.add_argument("--host", help="REST API bind address (orchestrator.host)")
+    p.add_argument("--port", type=int, help="REST API port (orchestrator.port)")
+    p.add_argument("--data-dir", help="job store, API key and recordings folder (orchestrator.data_dir)")
+    p.add_argument("--api-key", help="use this API key instead of the stored/generated one")
+    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="extra Zenoh endpoint to join (repeatable)")
+    p.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging.level")
+
+
+def _load(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> Any:
+    from server.config import ConfigError, load_config
+
+    overrides = {
+        "orchestrator.host": args.host,
+        "orchestrator.port": args.port,
+        "orchestrator.data_dir": args.data_dir,
+        "orchestrator.api_key": args.api_key,
+        "bus.connect": args.connect,
+        "logging.level": args.log_level,
+        **(extra or {}),
+    }
+    try:
+        return load_config(args.config, overrides=overrides)
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+
+
+def _api_key(cfg: Any) -> str:
+    from server.app import api_key_for
+
+    try:
+        return api_key_for(cfg)
+    except OSError as exc:
+        raise CliError(f"cannot read or create the API key in {cfg.data_path}: {exc.strerror}") from None
+
+
+def _up(args: argparse.Namespace) -> int:
+    from server.launcher import Launcher, up
+    from server.logs import setup_logging
+
+    cfg = _load(
+        args,
+        {
+            "cells.count": args.cells,
+            "cells.clock": args.clock,
+            "bus.router": args.router,
+            "dashboard.enabled": False if args.no_dashboard else None,
+            "dashboard.port": args.dashboard_port,
+        },
+    )
+    if cfg.cells.count < 1:
+        raise CliError("--cells must be at least 1")
+    key = _api_key(cfg)
+    setup_logging("launcher", level=cfg.logging.level)
+
+    def ready(launcher: Launcher) -> None:
+        dash = next((c for c in launcher.children if c.role == "dashboard"), None)
+        urls = {
+            "api_url": cfg.api_url,
+            "api_key": key,
+            "dashboard_url": f"http://{cfg.dashboard.host}:{cfg.dashboard.port}" if dash else None,
+            "bus": list(cfg.bus_endpoints()),
+            "cells": cfg.cell_names,
+            "data_dir": str(cfg.data_path),
+            "state_file": str(launcher.state_file),
+        }
+        if args.json:
+            emit_json(urls)
+            return
+        lines = [
+            "pushpick is up",
+            f"  REST API   {cfg.api_url}   (header X-API-Key: {key})",
+            f"  dashboard  {urls['dashboard_url'] or 'not started'}",
+            f"  zenoh      {', '.join(urls['bus']) or 'peer-to-peer'}",
+            f"  cells      {', '.join(cfg.cell_names)} ({cfg.cells.clock} clock)",
+            f"  data       {cfg.data_path} (jobs.sqlite3, recordings/, up.json)",
+            "Ctrl-C stops everything.",
+        ]
+        print("\n".join(lines), flush=True)
+
+    info(f"pushpick: starting {cfg.cells.count} cell(s) on loopback ...")
+    return up(cfg, key, restart=not args.no_restart, on_ready=ready)
+
+
+def _serve(args: argparse.Namespace) -> int:
+    from server.launcher import run_orchestrator
+    from server.logs import setup_logging
+
+    cfg = _load(args)
+    key = _api_key(cfg)
+    setup_logging("orchestrator", level=cfg.logging.level)
+    info(f"pushpick: orchestrator on {cfg.api_url} (X-API-Key in {cfg.data_path / 'api_key'}); bus {list(cfg.bus_endpoints())}")
+    del key
+    run_orchestrator(cfg)
+    return 0
+
+
+def _config(args: argparse.Namespace) -> int:
+    from server.config import as_dict, example_toml
+
+    if args.example:
+        print(example_toml(), end="")
+        return 0
+    emit_json(as_dict(_load(args)))
+    return 0
 
 
 def register(groups: Groups) -> None:
-    """Add this area's commands to `groups` (filled by the area's issue)."""
+    p = groups.command(
+        None,
+        "up",
+        "start the whole service on this machine: a Zenoh router, N sim cells, a control and a "
+        "perception worker per cell, the orchestrator (REST API) and the dashboard, all on loopback; "
+        "prints the URLs and the API key; Ctrl-C stops everything. Writes <data_dir>/jobs.sqlite3, "
+        "<data_dir>/api_key, <data_dir>/recordings/<job>.mcap and <data_dir>/up.json (pids). " + _COMMON_HELP,
+        _up,
+    )
+    _add_common(p)
+    p.add_argument("--cells", type=int, help="number of independent sim cells (cells.count)")
+    p.add_argument("--clock", choices=("lockstep", "realtime"), help="sim clock mode (cells.clock)")
+    p.add_argument("--router", metavar="ENDPOINT", help="endpoint of the embedded Zenoh router (bus.router)")
+    p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
+    p.add_argument("--dashboard-port", type=int, help="dashboard port (dashboard.port)")
+    p.add_argument("--no-restart", action="store_true", help="do not restart children that die")
+    p.add_argument("--json", action="store_true", help="print one JSON object (URLs, API key) once ready")
+
+    p = groups.command(
+        None,
+        "serve",
+        "run the orchestrator (REST API, job store, recorder) alone, joining an existing Zenoh "
+        "network (--connect tcp/HOST:PORT); for headless, multi-host deployments. Writes the job "
+        "store, the API key and the recordings under <data_dir>. " + _COMMON_HELP,
+        _serve,
+    )
+    _add_common(p)
+
+    p = groups.command(
+        None,
+        "config",
+        "print the effective configuration as JSON (API key masked), or with --example the "
+        "documented pushpick.example.toml; writes nothing. " + _COMMON_HELP,
+        _config,
+    )
+    _add_common(p)
+    p.add_argument("--example", action="store_true", help="print the documented example pushpick.toml")
