@@ -405,16 +405,15 @@ def _match_object(objects: dict[str, Pose2D], wanted: str, start: Pose2D, tol_m:
 
 
 def _plan_assembly(spec: AssembleJobSpec) -> Any:
+    """The meso planner's plan for the spec (SI in, SI out), as the wire message."""
+    from control_worker.meso.params import MesoUncertainty
+    from control_worker.meso.planner import MesoTask, plan_assembly
     from server.protocol import AssemblyPlanMsg
 
-    try:
-        from control_worker import meso
-    except ImportError as exc:
-        return AssemblyPlanMsg(success=False, reason=f"meso planner not available: {exc}")
-    plan_fn = getattr(meso, "plan_assembly", None)
-    if plan_fn is None:
-        return AssemblyPlanMsg(success=False, reason="meso planner not available (control_worker.meso.plan_assembly)")
-    task_cls, bounds_cls = getattr(meso, "MesoTask"), getattr(meso, "MesoUncertainty")  # noqa: B009
-    task = task_cls.from_spec(spec) if hasattr(task_cls, "from_spec") else task_cls()
-    plan = plan_fn(task, bounds_cls())
+    task = MesoTask(
+        start=(spec.start.x, spec.start.y, spec.start.theta),
+        tol_position=spec.tol_position_m,
+        tol_theta=spec.tol_theta_rad,
+    )
+    plan = plan_assembly(task, MesoUncertainty())
     return AssemblyPlanMsg(success=bool(plan.success), reason=str(plan.reason), plan=plan.as_dict())
