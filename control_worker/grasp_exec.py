@@ -1,0 +1,141 @@
+"""Executing a grasp: close, lift, transport, place, release under tactile force control.
+
+``GraspSession`` is the one place the grasp sequence is written; the control worker (over the
+bus) and the in-process experiment both step it once per control period with the two fingers'
+tactile readings and get back the gripper command: grip force and the gripper's commanded
+motion (position, velocity, acceleration in W along minimum-jerk segments).
+
+Phases (times in ``GraspMotionParams``): ``close`` (fingers close to the contact force),
+``lift`` (straight up), ``transport`` (horizontal, to the place point), ``place`` (down),
+``release`` (open), then done. The grip force comes from ``GraspForceController`` (f_ns + f_nd)
+or, for the baseline, a fixed force.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from control_worker.grasp_force import (
+    GraspForceCommand,
+    GraspForceController,
+    GraspForceParams,
+    TactileReading,
+)
+from server.protocol import ExecResultMsg, GraspPlanMsg
+
+PHASES = ("close", "lift", "transport", "place", "release", "done")
+
+
+@dataclass(frozen=True)
+class GraspMotionParams:
+    close_s: float = 0.25
+    lift_m: float = 0.15
+    lift_s: float = 0.8  # minimum jerk: peak acceleration 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
+    transport_W: tuple[float, float] = (0.30, 0.0)  # m, horizontal displacement to the place point
+    transport_s: float = 1.0  # peak acceleration 5.77 · 0.30 / 1.0² ≈ 1.7 m/s²
+    place_s: float = 0.8
+    release_s: float = 0.2
+    control_period_s: float = 0.002  # tactile sensor / force loop rate (500 Hz)
+
+
+def min_jerk(s: float) -> tuple[float, float, float]:
+    """Position, velocity, acceleration of the unit minimum-jerk profile at s ∈ [0, 1] (per unit time)."""
+    s = min(max(s, 0.0), 1.0)
+    p = 10 * s**3 - 15 * s**4 + 6 * s**5
+    v = 30 * s**2 - 60 * s**3 + 30 * s**4
+    a = 60 * s - 180 * s**2 + 120 * s**3
+    return p, v, a
+
+
+@dataclass(frozen=True)
+class GripperCommand:
+    force_n: float  # commanded grip force (0 = open)
+    p_WG: tuple[float, float, float]  # gripper displacement from the grasp pose, m
+    v_WG: tuple[float, float, float]
+    a_WG: tuple[float, float, float]
+    phase: str
+    force: GraspForceCommand | None
+
+
+class GraspSession:
+    def __init__(
+        self,
+        plan: GraspPlanMsg | None = None,
+        job_id: str = "",
+        motion: GraspMotionParams | None = None,
+        force: GraspForceParams | None = None,
+        fixed_force_n: float | None = None,
+        contact_force_n: float | None = None,
+    ) -> None:
+        self.plan = plan  # the approved grasp (pose, width): kept for the result and telemetry
+        self.job_id = job_id
+        self.m = motion or GraspMotionParams()
+        self.fixed = fixed_force_n
+        self.ctrl = GraspForceController(force, self.m.control_period_s)
+        self.contact_force = contact_force_n if contact_force_n is not None else self.ctrl.p.f_min
+        m = self.m
+        self._bounds = np.cumsum([m.close_s, m.lift_s, m.transport_s, m.place_s, m.release_s])
+        self.t = 0.0
+        self.peak_force = 0.0
+        self.peak_slip_hat = 0.0
+        self._last: GripperCommand | None = None
+
+    @property
+    def duration_s(self) -> float:
+        return float(self._bounds[-1])
+
+    @property
+    def done(self) -> bool:
+        return self.t >= self.duration_s
+
+    def phase_at(self, t: float) -> str:
+        i = int(np.searchsorted(self._bounds, t, side="right"))
+        return PHASES[min(i, len(PHASES) - 1)]
+
+    def motion_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Commanded gripper displacement, velocity, acceleration (W) at time t."""
+        m, b = self.m, self._bounds
+        lift = np.array([0.0, 0.0, m.lift_m])
+        trans = np.array([m.transport_W[0], m.transport_W[1], 0.0])
+        p, v, a = np.zeros(3), np.zeros(3), np.zeros(3)
+        for start, dur, d in ((b[0], m.lift_s, lift), (b[1], m.transport_s, trans), (b[2], m.place_s, -lift)):
+            s = (t - start) / dur
+            pp, vv, aa = min_jerk(s)
+            p += pp * d
+            if 0.0 <= s <= 1.0:
+                v += vv / dur * d
+                a += aa / dur**2 * d
+        return p, v, a
+
+    def step(self, left: TactileReading, right: TactileReading) -> GripperCommand:
+        """One control period: the readings of this period → the command for the next one."""
+        phase = self.phase_at(self.t)
+        p, v, a = self.motion_at(self.t)
+        fc: GraspForceCommand | None = None
+        if phase == "close":
+            # ramp to the contact force: load still on the table
+            force = self.contact_force * min(1.0, self.t / (0.5 * self.m.close_s))
+        elif phase in ("release", "done"):
+            force = 0.0
+        elif self.fixed is not None:
+            force = self.fixed
+        else:
+            fc = self.ctrl.step(left, right)
+            force = fc.f_n
+            self.peak_slip_hat = max(self.peak_slip_hat, fc.v_slip_hat)
+        self.peak_force = max(self.peak_force, force)
+        cmd = GripperCommand(force, tuple(p), tuple(v), tuple(a), phase, fc)  # type: ignore[arg-type]
+        self.t += self.m.control_period_s
+        self._last = cmd
+        return cmd
+
+    def result(self, held: bool, reason: str, details: dict | None = None) -> ExecResultMsg:
+        return ExecResultMsg(
+            job_id=self.job_id,
+            success=held,
+            reason=reason,
+            duration_s=self.t,
+            details={"peak_force_n": self.peak_force, **(details or {})},
+        )
