@@ -184,9 +184,11 @@ class _FamilyQP:
             np.where(np.isfinite(self.l), self.l, -1e30),
             self.u,
             verbose=False,
-            eps_abs=1e-5,
-            eps_rel=1e-5,
-            polishing=True,
+            # in mm units: 1e-4 mm residuals; without polishing the decision differs from
+            # a 1e-9 solve by < 1e-5 m/s and the costs by < 1e-5 (≪ ε), at ~30 % less time
+            eps_abs=1e-4,
+            eps_rel=1e-4,
+            polishing=False,
             warm_starting=True,
             max_iter=4000,
             check_termination=10,
@@ -223,7 +225,7 @@ class _FamilyQP:
         self.l[self.r_py :] = -py_bound * _SCALE
         self.u[self.r_py :] = py_bound * _SCALE
         self.solver.update(Ax=Ax, Ax_idx=self.idx_changing, l=self.l, u=self.u)
-        res = self.solver.solve()
+        res = self.solver.solve(raise_error=False)  # infeasible families are expected
         status = str(res.info.status)
         if status not in _OK or res.x is None or not np.all(np.isfinite(res.x)):
             return None, status

@@ -19,6 +19,7 @@ see the reference note §8.1).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Literal
 
@@ -148,17 +149,39 @@ class PusherSlider:
         return self.input_matrix(x, mode) @ np.asarray(u)
 
     def xdot(self, x, u) -> Array:
-        """ẋ = f(x, u) in the mode chosen by the motion cone; zero motion for v_n ≤ 0."""
-        u = np.asarray(u, dtype=float)
-        if u[0] <= 0.0:
+        """ẋ = f(x, u) in the mode chosen by the motion cone; zero motion for v_n ≤ 0.
+
+        Scalar arithmetic on purpose: this is the inner loop of the plant, the delay
+        predictor and the data replay (``input_matrix`` is the same maths, vectorised,
+        and the tests check that both agree).
+        """
+        v_n, v_t = float(u[0]), float(u[1])
+        if v_n <= 0.0:
             # No normal force: the slider stays, the pusher slides along the face.
-            return np.array([0.0, 0.0, 0.0, u[1]])
-        return self.xdot_mode(np.asarray(x, dtype=float), u, self.mode(x, u))
+            return np.array([0.0, 0.0, 0.0, v_t])
+        theta, p_y = float(x[2]), float(x[3])
+        c2, px, mu = self.c * self.c, -self.a / 2.0, self.mu_p
+        den = c2 + px * px + p_y * p_y
+        g_l = (mu * c2 - px * p_y + mu * px * px) / (c2 + p_y * p_y - mu * px * p_y)
+        g_r = (-mu * c2 - px * p_y - mu * px * px) / (c2 + p_y * p_y + mu * px * p_y)
+        if v_t > g_l * v_n:
+            vx, vy, dpy = v_n, g_l * v_n, v_t - g_l * v_n  # slider sees the cone edge
+        elif v_t < g_r * v_n:
+            vx, vy, dpy = v_n, g_r * v_n, v_t - g_r * v_n
+        else:
+            vx, vy, dpy = v_n, v_t, 0.0
+        # Q [vx, vy] is the slider's velocity in S; θ̇ = (p_x v_y − p_y v_x) / den
+        bx = ((c2 + px * px) * vx + px * p_y * vy) / den
+        by = (px * p_y * vx + (c2 + p_y * p_y) * vy) / den
+        w = (px * vy - p_y * vx) / den
+        ct, st = math.cos(theta), math.sin(theta)
+        return np.array([ct * bx - st * by, st * bx + ct * by, w, dpy])
 
     def xdot_world(self, x, v_WP) -> Array:
         """ẋ for a world-frame pusher velocity (what a robot is commanded): u = C(θ) v_WP."""
-        u = rot_WS(float(x[2])).T @ np.asarray(v_WP, dtype=float)
-        return self.xdot(x, u)
+        ct, st = math.cos(float(x[2])), math.sin(float(x[2]))
+        vx, vy = float(v_WP[0]), float(v_WP[1])
+        return self.xdot(x, (ct * vx + st * vy, -st * vx + ct * vy))
 
     # ---------------------------------------------------------------- integration
     def integrate(self, x, u, dt: float, substeps: int = 25, world: bool = False) -> Array:

@@ -212,3 +212,20 @@ def test_bad_parameters_raise():
         PusherSlider(-0.1, 0.1, 0.2)
     with pytest.raises(ValueError):
         PusherSlider(0.1, 0.1, 0.2, c=0.0)
+
+
+@settings(max_examples=80, deadline=None)
+@given(
+    theta=st.floats(-3.0, 3.0),
+    p_y=st.floats(-0.04, 0.04),
+    v_n=st.floats(-0.01, 0.05),
+    v_t=st.floats(-0.05, 0.05),
+)
+def test_fast_xdot_equals_matrix_form(theta, p_y, v_n, v_t):
+    x = np.array([0.3, -0.1, theta, p_y])
+    u = np.array([v_n, v_t])
+    if v_n <= 0:
+        expected = np.array([0, 0, 0, v_t])
+    else:
+        expected = UCLV.xdot_mode(x, u, UCLV.mode(x, u))
+    np.testing.assert_allclose(UCLV.xdot(x, u), expected, atol=1e-12)

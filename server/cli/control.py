@@ -1,9 +1,220 @@
-"""CLI commands of this area (registered into the shared groups)."""
+"""CLI commands of the pushing-control area: ``sim push``, ``bench mpc``, ``validate mit-push``."""
 
 from __future__ import annotations
 
-from server.cli._common import Groups
+import argparse
+import math
+from pathlib import Path
+from typing import Any
+
+from server.cli._common import CliError, Groups, emit_json, info, out_dir, progress, write_json
+
+SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "trajectory")
 
 
 def register(groups: Groups) -> None:
-    """Add this area's commands to `groups` (filled by the area's issue)."""
+    p = groups.command(
+        "sim",
+        "push",
+        "closed-loop pushing experiment of seed 001 §5 against the simulated plant "
+        "(pose noise 1 mm/0.5°, d=3 delay, plant μ_sp −20 %); writes DIR/metrics.json, "
+        "DIR/figure.png (x, y, θ, p_y vs references; u_n, u_t; mode), DIR/path.png and "
+        "DIR/log.npz (per-period arrays); with --scenario all, one subfolder per scenario",
+        _sim_push,
+    )
+    p.add_argument("--scenario", required=True, choices=SCENARIOS + ("all",))
+    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--seed", type=int, default=0, help="seed of the plant's noise (default 0)")
+    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+
+    b = groups.command(
+        "bench",
+        "mpc",
+        "time one control period of the family-of-modes MPC (three OSQP QPs, updates "
+        "included) over a closed-loop run of the 'proposed' scenario; writes nothing",
+        _bench_mpc,
+    )
+    b.add_argument("--horizon", type=int, default=20, help="prediction horizon H (default 20)")
+    b.add_argument("--steps", type=int, default=600, help="control periods to time (default 600)")
+    b.add_argument("--seed", type=int, default=0)
+    b.add_argument("--json", action="store_true", help="print one JSON object (default: also)")
+
+    v = groups.command(
+        "validate",
+        "mit-push",
+        "replay real MIT Push recordings through the quasi-static model (contact found "
+        "geometrically, probe radius included), fit μ_p and c, and report final position/"
+        "orientation errors against the object-stays-still baseline; writes nothing "
+        "unless --out is given (DIR/mit_push.json)",
+        _validate_mit_push,
+    )
+    v.add_argument("files", nargs="+", help="MIT Push JSON files or folders holding them")
+    v.add_argument("--mu-p", type=float, default=0.3, help="μ_p before fitting (default 0.3)")
+    v.add_argument("--no-fit", action="store_true", help="only replay with --mu-p and exact c")
+    v.add_argument("--out", help="also write the report to DIR/mit_push.json")
+    v.add_argument("--json", action="store_true", help="print the report as one JSON object")
+
+
+# ---------------------------------------------------------------------- sim push
+def _sim_push(args: argparse.Namespace) -> int:
+    from sim.push_experiments import run_scenario, write_figures
+
+    root = out_dir(args.out)
+    names = SCENARIOS if args.scenario == "all" else (args.scenario,)
+    summary: dict[str, Any] = {}
+    for name in names:
+        folder = root / name if args.scenario == "all" else root
+        folder.mkdir(parents=True, exist_ok=True)
+
+        def bar(it, total, _name=name):
+            return progress(it, desc=f"sim push {_name}", total=total)
+
+        run = run_scenario(name, seed=args.seed, progress=bar)
+        write_json(folder / "metrics.json", run.metrics)
+        write_figures(run, folder)
+        _save_log(run, folder / "log.npz")
+        m = run.metrics
+        info(
+            f"{name}: {m['status']} after {m['duration_s']:.1f} s; final y {m['final_y_m'] * 1e3:+.2f} mm, "
+            f"RMS y (last 10 s) {m['rms_y_last10s_m'] * 1e3:.2f} mm, final θ "
+            f"{math.degrees(m['final_theta_rad']):+.2f}°, mode switches after 2 s "
+            f"{m['mode_switches_after_2s']}, input TV {m['u_total_variation']:.3f} m/s → {folder}"
+        )
+        summary[name] = m
+    if args.json:
+        emit_json(summary[names[0]] if len(names) == 1 else summary)
+    return 0
+
+
+def _save_log(run, path: Path) -> None:
+    import numpy as np
+
+    np.savez_compressed(path, **run.log)
+
+
+# ---------------------------------------------------------------------- bench mpc
+def _bench_mpc(args: argparse.Namespace) -> int:
+    import time
+    from dataclasses import replace
+
+    import numpy as np
+
+    from control_worker.push_control import PushController
+    from control_worker.push_params import PushControlParams
+    from sim.push_experiments import Conditions
+    from sim.pusher_plant import PlantParams, PusherSliderPlant
+
+    if args.horizon < 2 or args.horizon > 200:
+        raise CliError("--horizon must be in [2, 200]")
+    if args.steps < 10:
+        raise CliError("--steps must be >= 10")
+    try:
+        p = replace(PushControlParams(), H=args.horizon)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    cond = Conditions()
+    plant = PusherSliderPlant(
+        PlantParams(mu_p=p.mu_p * (1 + cond.mu_p_mismatch), d=cond.plant_delay,
+                    pose_noise_xy=cond.pose_noise_xy, pose_noise_theta=cond.pose_noise_theta,
+                    process_noise_v=cond.process_noise_v),
+        x0=cond.x0, seed=args.seed,
+    )  # fmt: skip
+    ctl = PushController(p)
+    # time the three QPs (updates included) inside the controller's real closed loop
+    mpc_ms: list[float] = []
+    inner = ctl.mpc.solve
+
+    def timed(*a, **k):
+        t0 = time.perf_counter()
+        out = inner(*a, **k)
+        mpc_ms.append((time.perf_counter() - t0) * 1e3)
+        return out
+
+    ctl.mpc.solve = timed  # type: ignore[method-assign]
+    x = plant.measure()
+    length = args.steps * p.Ts * p.u_nom[0] * 1.5 + 0.05  # long enough never to finish early
+    ctl.reset(x, [(length, 0.0)], 0.0)
+    step_ms: list[float] = []
+    statuses: dict[str, int] = {}
+    for k in progress(range(args.steps), desc=f"bench mpc H={p.H}", total=args.steps):
+        t0 = time.perf_counter()
+        s = ctl.step(x, k * p.Ts)
+        step_ms.append((time.perf_counter() - t0) * 1e3)
+        for st in s.statuses:
+            statuses[st] = statuses.get(st, 0) + 1
+        if s.done:
+            break
+        plant.apply(s.v_WP)
+        plant.step()
+        x = plant.measure()
+    a, b = np.asarray(mpc_ms), np.asarray(step_ms)
+    emit_json(
+        {
+            "horizon": p.H,
+            "families": 3,
+            "step_ms_p50": float(np.percentile(a, 50)),
+            "step_ms_p99": float(np.percentile(a, 99)),
+            "step_ms_max": float(a.max()),
+            "steps": int(a.size),
+            "period_ms": p.Ts * 1e3,
+            "controller_step_ms_p50": float(np.percentile(b, 50)),
+            "controller_step_ms_p99": float(np.percentile(b, 99)),
+            "qp_statuses": statuses,
+            "note": "step_ms = the three QPs with their updates; controller_step_ms adds the "
+            "delay predictor and the trajectory bookkeeping",
+        }
+    )
+    return 0
+
+
+# ---------------------------------------------------------------------- validate mit-push
+def _validate_mit_push(args: argparse.Namespace) -> int:
+    from control_worker import mit_push
+
+    paths: list[Path] = []
+    for f in args.files:
+        p = Path(f)
+        if p.is_dir():
+            found = sorted(p.glob("*.json"))
+            if not found:
+                raise CliError(f"{p}: no .json files in this folder")
+            paths.extend(found)
+        elif p.is_file():
+            paths.append(p)
+        else:
+            raise CliError(f"{p}: no such file")
+    if not 0 < args.mu_p < 2:
+        raise CliError("--mu-p must be in (0, 2)")
+    recs = []
+    for p in paths:
+        try:
+            recs.append(mit_push.load_recording(p))
+        except ValueError as exc:
+            raise CliError(str(exc)) from exc
+    report: dict[str, Any] = {"object": "rect1 0.09 × 0.09 m", "probe_radius_m": mit_push.PROBE_RADIUS}
+    c_exact = mit_push.rectangle_mean_distance(*mit_push.RECT1)
+    base = [mit_push.replay(r, args.mu_p) for r in progress(recs, desc="replay", total=len(recs))]
+    report["initial"] = {"mu_p": args.mu_p, "c_m": c_exact, "aggregate": mit_push.aggregate(base)}
+    final = base
+    if not args.no_fit:
+        info(f"fitting μ_p and c on {len(recs)} files …")
+        fr = mit_push.fit(recs, mu_p0=args.mu_p)
+        final = [mit_push.replay(r, fr.mu_p, fr.c) for r in recs]
+        report["fitted"] = {
+            "mu_p": fr.mu_p, "c_m": fr.c, "loss_m2": fr.loss, "evaluations": fr.evaluations,
+            "aggregate": mit_push.aggregate(final),
+            "note": "fitted and evaluated on the same files (no held-out split)",
+        }  # fmt: skip
+    report["per_file"] = [r.as_dict() for r in final]
+    agg = (report.get("fitted") or report["initial"])["aggregate"]
+    info(
+        f"{len(recs)} files: median final position error {agg['final_position_error_m']['median'] * 1e3:.1f} mm "
+        f"(baseline {agg['baseline_position_error_m']['median'] * 1e3:.1f} mm), median orientation error "
+        f"{math.degrees(agg['final_orientation_error_rad']['median']):.1f}° (baseline "
+        f"{math.degrees(agg['baseline_orientation_error_rad']['median']):.1f}°)"
+    )
+    if args.out:
+        write_json(out_dir(args.out) / "mit_push.json", report)
+    if args.json:
+        emit_json(report)
+    return 0

@@ -1,0 +1,58 @@
+"""PushController: the per-period surface the pick pipeline and the worker drive."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+
+import numpy as np
+
+from control_worker.push_control import PushController
+from control_worker.push_params import PushControlParams
+from sim.pusher_plant import PlantParams, PusherSliderPlant
+
+
+def _params():
+    return replace(PushControlParams(), H=10)
+
+
+def test_step_telemetry_is_json_ready():
+    ctl = PushController(_params())
+    ctl.reset(np.array([0, 0, 0, 0.01]), [(0.05, 0.0)], 0.0)
+    s = ctl.step(np.array([0, 0, 0, 0.01]), 0.0)
+    d = s.as_dict()
+    json.dumps(d)
+    assert set(d["costs"]) == {"ST", "SL", "SR"} and s.mode in ("ST", "SL", "SR")
+    assert s.status == "tracking" and not s.done
+    # world command = the slider-frame command rotated by the predicted heading (θ = 0 here)
+    np.testing.assert_allclose(s.v_WP, s.u, atol=1e-12)
+
+
+def test_closed_loop_reaches_a_short_goal_with_delay():
+    p = _params()
+    plant = PusherSliderPlant(PlantParams(d=p.d), x0=(0, 0, 0.02, 0.01))
+    ctl = PushController(p)
+    x = plant.measure()
+    ctl.reset(x, [(0.04, 0.0)], 0.0)
+    for k in range(400):
+        s = ctl.step(x, k * p.Ts)
+        if s.done:
+            break
+        plant.apply(s.v_WP)
+        plant.step()
+        x = plant.measure()
+    assert s.done and s.status == "goal_reached"
+    assert abs(plant.true_state[0] - 0.04) < 0.003
+    # the 2 cm push from a 1 cm off-centre contact: the lateral error stays bounded (at ū
+    # = 5 mm/s the slider cannot move sideways faster than ~1 mm/s, see docs/control.md)
+    assert abs(plant.true_state[1]) < 0.015 and plant.in_contact
+
+
+def test_bad_measurement_and_contact_loss_give_safe_stops():
+    ctl = PushController(_params())
+    ctl.reset(np.zeros(4), [(0.05, 0.0)], 0.0)
+    s = ctl.step(np.array([np.nan, 0, 0, 0]), 0.0)
+    assert s.status == "safe_stop" and not s.done and np.all(s.v_WP == 0)
+    s = ctl.step(np.array([0, 0, 0, 0.06]), 0.05)  # beyond the face (b/2 = 0.041)
+    assert s.status == "contact_lost" and s.done and np.all(s.u == 0)
+    assert ctl.step(np.zeros(4), 0.1).done  # stays stopped
