@@ -51,7 +51,7 @@ class RefineParams:
     mu_range: tuple[float, float] = (0.2, 1.8)
     # The model must explain this fraction of the measured depth relief over its inlier pixels
     # (R²); a model pushed onto a background surface fits its depth level but not its shape.
-    min_explained: float = 0.85
+    min_explained: float = 0.7
     min_relief_m: float = 0.002  # below this depth spread the shape test cannot judge
     roi_margin_px: int = 2
     max_rays: int = 8000  # ROI subsampled to about this many rays (the estimate is a mean)
