@@ -7,8 +7,20 @@ import numpy as np
 import pytest
 
 from perception_worker.cuboid import cuboid_points, project_cuboid
-from perception_worker.keypoints import SimulatedDopeDetector, TruthObject, decode_dope_maps, synthesize_dope_maps
-from perception_worker.metrics import accuracy_at, add, add_s, auc_add, rotation_error_deg, translation_error
+from perception_worker.keypoints import (
+    SimulatedDopeDetector,
+    TruthObject,
+    decode_dope_maps,
+    synthesize_dope_maps,
+)
+from perception_worker.metrics import (
+    accuracy_at,
+    add,
+    add_s,
+    auc_add,
+    rotation_error_deg,
+    translation_error,
+)
 from perception_worker.models import APPLE_CAD_SIZE
 from perception_worker.pnp import solve_cuboid_pnp
 

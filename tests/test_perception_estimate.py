@@ -4,8 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 
-from perception_worker.keypoints import DopeNetworkSource, SimulatedDopeDetector, synthesize_dope_maps
 from perception_worker.cuboid import project_cuboid
+from perception_worker.keypoints import (
+    DopeNetworkSource,
+    SimulatedDopeDetector,
+    synthesize_dope_maps,
+)
 from perception_worker.models import BRICK_SIZE
 from perception_worker.scene_estimate import estimate_scene
 from sim.camera import RgbdCamera

@@ -8,7 +8,15 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from perception_worker.models import APPLE_CAD_SIZE, BRICK_SIZE, apple_mesh
-from sim.scene import R_APPLE, R_JUICE, _footprint_corners, _rects_overlap, make_apple, planar_pose, random_pick_scene
+from sim.scene import (
+    R_APPLE,
+    R_JUICE,
+    _footprint_corners,
+    _rects_overlap,
+    make_apple,
+    planar_pose,
+    random_pick_scene,
+)
 
 
 @settings(max_examples=25, deadline=None)
