@@ -59,7 +59,6 @@ CREATE TABLE IF NOT EXISTS events (
     data     TEXT NOT NULL,                           -- JSON object
     PRIMARY KEY (job_id, seq)
 );
-CREATE TABLE IF NOT EXISTS meta (k TEXT PRIMARY KEY, v TEXT NOT NULL);
 """
 
 
@@ -149,18 +148,10 @@ class JobStore:
         with self._lock:
             self._db.close()
 
-    # -- meta ------------------------------------------------------------------------------
-
-    def get_meta(self, k: str) -> str | None:
+    def db_mode(self) -> str:
+        """SQLite's journal mode (``wal``)."""
         with self._lock:
-            row = self._db.execute("SELECT v FROM meta WHERE k=?", (k,)).fetchone()
-        return None if row is None else str(row["v"])
-
-    def set_meta_once(self, k: str, v: str) -> str:
-        """Store ``v`` under ``k`` unless a value is there already; return the stored value."""
-        with self._lock:
-            self._db.execute("INSERT OR IGNORE INTO meta(k, v) VALUES (?, ?)", (k, v))
-            return str(self._db.execute("SELECT v FROM meta WHERE k=?", (k,)).fetchone()["v"])
+            return str(self._db.execute("PRAGMA journal_mode").fetchone()[0])
 
     # -- jobs ------------------------------------------------------------------------------
 
