@@ -47,7 +47,9 @@ def lemke(M: np.ndarray, q: np.ndarray, max_pivots: int | None = None) -> LcpRes
     M = np.asarray(M, dtype=float)
     q = np.asarray(q, dtype=float)
     n = q.size
-    if q.min(initial=0.0) >= 0.0:
+    # rounding-level negatives (e.g. a tangential rate of 1e-12 from θ = 1e-17) count as zero:
+    # starting Lemke on them only walks a degenerate path
+    if q.min(initial=0.0) >= -1e-12 * max(1.0, float(np.abs(q).max(initial=0.0))):
         return LcpResult(True, "trivial", np.zeros(n), q.copy(), 0, (False,) * n)
     max_pivots = max_pivots or 50 * (n + 1)
     # columns: w (0..n-1), z (n..2n-1), z0 (2n), rhs.  The tableau B^-1 [I -M -1 q] is rebuilt
