@@ -413,6 +413,10 @@ class ViserClient:
                 self.scene[m["name"]] = {"type": t, "props": dict(m["props"]), "visible": True}
             elif t == "SceneNodeUpdateMessage" and m["name"] in self.scene:
                 self.scene[m["name"]]["props"].update(m["updates"])
+            elif t == "SetPositionMessage" and m["name"] in self.scene:
+                self.scene[m["name"]]["position"] = tuple(m["position"])
+            elif t == "SetOrientationMessage" and m["name"] in self.scene:
+                self.scene[m["name"]]["wxyz"] = tuple(m["wxyz"])
             elif t == "SetSceneNodeVisibilityMessage" and m["name"] in self.scene:
                 self.scene[m["name"]]["visible"] = m["visible"]
             elif t == "RemoveSceneNodeMessage":

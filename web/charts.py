@@ -81,6 +81,11 @@ class TelemetryBuffer:
         if name not in CHARTS:
             raise KeyError(f"no chart {name!r} (have {sorted(CHARTS)})")
         msgs = list(self._msgs)
+        if len(msgs) < 2:
+            # uPlot keeps the x range of its first data; a unit span with gaps draws nothing
+            # yet keeps the chart's zoom logic sane until telemetry arrives.
+            n = len(CHARTS[name].labels)
+            return (np.array([0.0, 1.0]), *(np.full(2, np.nan) for _ in range(n)))
         t = np.array([m.t_s for m in msgs], dtype=float)
         if name in ("x", "y", "theta", "py"):
             i = ("x", "y", "theta", "py").index(name)

@@ -274,8 +274,8 @@ class Dashboard:
     # -- GUI -------------------------------------------------------------------------------------------
     def _build_gui(self, server: viser.ViserServer) -> None:
         gui = server.gui
-        gui.configure_theme(control_layout="fixed", control_width="large", show_share_button=False,
-                            dark_mode=False, show_logo=False)
+        gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False, show_logo=False)
+        gui.main_panel.dock_right()
         server.initial_camera.position = (0.55, -0.85, 0.75)
         server.initial_camera.look_at = (0.3, 0.0, 0.0)
         self.view = SceneView(server.scene, self.cfg.style, on_object_click=self._enqueue_select)
@@ -311,8 +311,14 @@ class Dashboard:
             self.progress = gui.add_progress_bar(0.0, animated=False, color="blue")
             self.cancel_btn = gui.add_button("Cancel job", color="gray", disabled=True)
             self.cancel_btn.on_click(lambda ev: self._actions.put(("cancel", None, ev.client_id)))
-            self.charts: dict[str, Any] = {}
-            colors = ("#1f77b4", "#2ca02c", "#d62728")
+
+        # The live MPC charts get their own panel on the left so they stay in view during a push.
+        self.chart_panel = gui.add_panel()
+        self.chart_panel.dock_left()
+        self.chart_panel.set_width(430)
+        self.charts: dict[str, Any] = {}
+        colors = ("#1f77b4", "#2ca02c", "#d62728")
+        with self.chart_panel.add_tab("Live MPC", icon=viser.Icon.CHART_LINE):
             for name, spec in CHARTS.items():
                 series = [viser.uplot.Series(label="t (s)")]
                 for i, lab in enumerate(spec.labels):
@@ -321,7 +327,8 @@ class Dashboard:
                         s["dash"] = (6.0, 4.0)
                     series.append(s)
                 self.charts[name] = gui.add_uplot(
-                    data=self.buffer.chart(name), series=tuple(series), title=spec.title, aspect=2.5,
+                    data=self.buffer.chart(name), series=tuple(series), title=spec.title, aspect=2.6,
+                    scales={"x": viser.uplot.Scale(time=False, auto=True), "y": viser.uplot.Scale(auto=True)},
                 )
 
         with gui.add_folder("Jobs and workers"):
@@ -358,10 +365,10 @@ class Dashboard:
                  "ok": None if res is None else res.ok, "status": None if res is None else res.status,
                  "error": "" if res is None else res.error}
         log.info(json.dumps(entry))
-        mark = "" if res is None else (" ✓" if res.ok else f" ✗ ({res.error})")
+        mark = "" if res is None else (" (ok)" if res.ok else f" (failed: {res.error})")
         self.activity.insert(0, f"{time.strftime('%H:%M:%S')} client {client_id}: {action} {detail}{mark}")
         del self.activity[8:]
-        self.activity_md.content = "**Activity**\n\n" + "\n\n".join(f"- {a}" for a in self.activity)
+        _text(self.activity_md, "**Activity**\n\n" + "\n\n".join(f"- {a}" for a in self.activity))
 
     # -- the E-STOP path (own thread) ---------------------------------------------------------------------
     def _estop_loop(self) -> None:
@@ -491,7 +498,7 @@ class Dashboard:
         if tuple(cells) != tuple(self.cell_dd.options):
             self.cell_dd.options = tuple(cells)
         cell = self.cell_dd.value
-        self.workers_md.content = _workers_md(workers, w.error if not w.ok else "")
+        _text(self.workers_md, _workers_md(workers, w.error if not w.ok else ""))
         sc = self.api.scene(cell)
         if sc.ok and sc.data is not None and self.view.show_scene(sc.data):
             opts = ("auto", *self.view.fruit_ids())
@@ -507,7 +514,7 @@ class Dashboard:
             self.jobs = sorted(jr.data, key=lambda j: (j.created, j.id), reverse=True)
             self._job_ends()
         self.focus = self._focus_job(cell)
-        if self.focus is not None and (self.focus.plan is None or self.focus.progress is None) and self.focus.waiting:
+        if self.focus is not None and not self.focus.terminal and self.focus.plan is None:
             one = self.api.job(self.focus.id)  # the list may carry summaries only
             if one.ok:
                 self.focus = one.data
@@ -537,19 +544,19 @@ class Dashboard:
 
     def _render_status(self, error: str = "") -> None:
         up = self._orchestrator_up
-        s = ("🟢 up" if up else f"🔴 unreachable — {error}" if up is False else "…")
-        estop = "\n\n**🛑 E-STOP ACTIVE** — release it to run jobs." if self._estopped else ""
-        self.status_md.content = f"**Orchestrator** `{self.cfg.orchestrator_url}`: {s}{estop}"
+        s = ("**up**" if up else f"**UNREACHABLE** — {error}" if up is False else "connecting…")
+        estop = "\n\n**E-STOP ACTIVE** — release it to run jobs." if self._estopped else ""
+        _text(self.status_md, f"**Orchestrator** `{self.cfg.orchestrator_url}`: {s}{estop}")
 
     def _render_jobs(self) -> None:
         if not self.jobs:
-            self.jobs_md.content = "No jobs yet."
+            _text(self.jobs_md, "No jobs yet.")
         else:
             rows = ["| job | kind | target | state | reason | recording |", "|---|---|---|---|---|---|"]
             for j in self.jobs[: self.cfg.max_jobs_listed]:
                 rec = f"[mcap]({self.api.recording_url(j.id)})" if j.terminal or j.state == "executing" else ""
                 rows.append(f"| `{j.id}` | {j.kind} | {j.target} | **{j.state}** | {_short(j.reason)} | {rec} |")
-            self.jobs_md.content = "\n".join(rows)
+            _text(self.jobs_md, "\n".join(rows))
         opts = tuple(j.id for j in self.jobs[: self.cfg.max_jobs_listed]) or ("-",)
         if tuple(self.job_dd.options) != opts:
             keep = self.job_dd.value
@@ -560,13 +567,15 @@ class Dashboard:
     def _render_focus(self) -> None:
         job = self.focus
         if job is None:
-            self.plan_md.content = "No plan is waiting."
-            self.live_md.content = "No job is running."
+            _text(self.plan_md, "No plan is waiting.")
+            _text(self.live_md, "No job is running.")
             self._set_enabled(approve=False, reject=False, cancel=False)
             return
         plan = parse_plan(job.plan)
         key = (job.id, job.state, json.dumps(job.plan, sort_keys=True) if job.plan else None)
         if key != self._plan_key:
+            if self._plan_key is None or self._plan_key[0] != job.id:
+                self.view.clear_live()  # a new job: the last one's slider boxes go
             self._plan_key = key
             if job.waiting or job.state == "executing":
                 self.view.show_plan(plan)
@@ -576,19 +585,19 @@ class Dashboard:
         if job.waiting:
             chk = check_plan(plan)
             figs = "\n".join(f"- **{k}**: {v}" for k, v in chk.figures)
-            verdict = "✅ passed its checks" if chk.ok else f"⚠️ **cannot be approved**: {chk.reason}"
-            self.plan_md.content = f"Job `{job.id}` ({job.kind} {job.target}) waits for approval — {verdict}\n\n{figs}"
+            verdict = "passed its checks" if chk.ok else f"**cannot be approved**: {chk.reason}"
+            _text(self.plan_md, f"Job `{job.id}` ({job.kind} {job.target}) waits for approval — {verdict}\n\n{figs}")
             self._set_enabled(approve=chk.ok, reject=True, cancel=True)
         else:
-            self.plan_md.content = "No plan is waiting." if job.terminal else f"Job `{job.id}`: {job.state}"
+            _text(self.plan_md, "No plan is waiting." if job.terminal else f"Job `{job.id}`: {job.state}")
             self._set_enabled(approve=False, reject=False, cancel=not job.terminal)
         tel = self.buffer.last if self.buffer.job_id == job.id else None
         prog = tel.progress if tel is not None and job.state == "executing" else job.progress
         if job.state == "succeeded":
             prog = 1.0
         _set(self.progress, float(100.0 * (prog or 0.0)))
-        self.live_md.content = (f"Job `{job.id}` **{job.state}**" + (f" — {job.reason}" if job.reason else "")
-                                + (f"\n\nmode **{tel.mode}**, solve {tel.solve_ms:.1f} ms, t = {tel.t_s:.2f} s" if tel else ""))
+        _text(self.live_md, (f"Job `{job.id}` **{job.state}**" + (f" — {job.reason}" if job.reason else "")
+                                + (f"\n\nmode **{tel.mode}**, solve {tel.solve_ms:.1f} ms, t = {tel.t_s:.2f} s" if tel else "")))
 
     def _drain_telemetry(self) -> None:
         changed = False
@@ -640,7 +649,7 @@ class Dashboard:
             self.meso_slider.max = n - 1
         steps = self._meso_plan.get("steps", [])
         name = steps[self._meso_step].get("primitive", "") if 0 <= self._meso_step < len(steps) and isinstance(steps[self._meso_step], dict) else ""
-        self.meso_md.content = f"{n} steps (drawn ×{self.view.style.meso_scale:g}); step {self._meso_step}: {name}"
+        _text(self.meso_md, f"{n} steps (drawn ×{self.view.style.meso_scale:g}); step {self._meso_step}: {name}")
 
     def _advance_meso(self) -> None:
         if self._meso_step >= self.meso_slider.max:
@@ -650,9 +659,17 @@ class Dashboard:
         _set(self.meso_slider, self._meso_step)  # fires meso_step -> render
 
 
+def _text(handle: Any, content: str) -> None:
+    # Only send a change: unchanged markdown re-sent every poll would be websocket noise.
+    if handle.content != content:
+        handle.content = content
+
+
 def _set(handle: Any, value: Any) -> None:
-    # viser's handles have a ``value`` setter its type stubs do not show.
-    handle.value = value
+    # viser's handles have a ``value`` setter its type stubs do not show; unchanged values
+    # are not re-sent.
+    if handle.value != value:
+        handle.value = value
 
 
 def _cid(ev: Any) -> int | None:

@@ -92,7 +92,7 @@ def q4(a: Sequence[float]) -> tuple[float, float, float, float]:
 
 
 def object_label(o: P.ObjectEstimateMsg) -> str:
-    return f"{o.id} {o.confidence:.2f}" + ("" if o.success else f" ✗ {o.reason}")
+    return f"{o.id} {o.confidence:.2f}" + ("" if o.success else f" (failed: {o.reason})")
 
 
 class SceneView:
@@ -107,6 +107,8 @@ class SceneView:
         self._kinds: dict[str, P.ObjectEstimateMsg] = {}
         self._selected: str | None = None
         self._scene_key: tuple = ()
+        self._live: tuple[Any, ...] = ()
+        self._live_size: tuple[float, float, float] | None = None
         scene.set_up_direction("+z")
         scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5,
                        position=(0.0, 0.0, -0.002))
@@ -146,8 +148,8 @@ class SceneView:
             self._objects.pop(gone)
             self._kinds.pop(gone)
         if est.X_WC is not None:
-            self.scene.add_camera_frustum("/camera", fov=st.camera_fov_rad, aspect=st.camera_aspect, scale=0.08,
-                                          color=(40, 40, 40), position=v3(est.X_WC.p),
+            self.scene.add_camera_frustum("/camera", fov=st.camera_fov_rad, aspect=st.camera_aspect, scale=0.05,
+                                          color=(110, 110, 120), position=v3(est.X_WC.p),
                                           wxyz=q4(est.X_WC.q_wxyz), thickness=0.003)
         return True
 
@@ -237,17 +239,25 @@ class SceneView:
 
     # -- live execution --------------------------------------------------------------------------
     def show_live(self, tel: P.TelemetryMsg, size_m: Sequence[float] | None) -> None:
-        """The slider's estimated pose and its reference (from one telemetry period)."""
+        """The slider's estimated pose and its reference (from one telemetry period). The two
+        boxes are created once per size and then only moved: re-creating nodes at the control
+        rate would flood every browser."""
         size = v3(size_m) if size_m else (0.08, 0.08, 0.05)
         x, y, th = tel.x[:3]
         xr, yr, thr = tel.x_ref[:3]
-        self.scene.add_box("/live/estimate", color=ESTIMATE, dimensions=size, wireframe=True,
-                           position=(x, y, size[2] / 2.0), wxyz=wxyz_from_theta(th))
-        self.scene.add_box("/live/reference", color=REFERENCE, dimensions=size, opacity=0.3,
-                           position=(xr, yr, size[2] / 2.0), wxyz=wxyz_from_theta(thr), cast_shadow=False)
+        if self._live_size != size:
+            self._live_size = size
+            self._live = (
+                self.scene.add_box("/live/estimate", color=ESTIMATE, dimensions=size, wireframe=True),
+                self.scene.add_box("/live/reference", color=REFERENCE, dimensions=size, opacity=0.3, cast_shadow=False),
+            )
+        for h, (px, py, pth) in zip(self._live, ((x, y, th), (xr, yr, thr))):
+            h.position = (px, py, size[2] / 2.0)
+            h.wxyz = wxyz_from_theta(pth)
 
     def clear_live(self) -> None:
         self.scene.remove_by_name("/live")
+        self._live_size = None
 
     # -- meso-scale --------------------------------------------------------------------------------
     def show_meso(self, plan: dict[str, Any], step: int, origin: Sequence[float] = (0.0, -0.6, 0.0)) -> int:

@@ -1,0 +1,189 @@
+"""The dashboard driven through viser's websocket protocol against a fake orchestrator.
+
+A Python client (``ViserClient``) plays the browser: it clicks a fruit, submits the job, sees
+the plan arrive, approves it, watches telemetry and checks what the dashboard shows against the
+REST API. The fake serves the documented endpoints with schema-valid data (``test_web_fakes``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+
+import httpx
+import numpy as np
+import pytest
+from test_web_fakes import API_KEY, FakeOrchestrator, ViserClient, wait_until
+
+from web import scene as S
+from web.dashboard import Dashboard, DashboardConfig
+
+
+@pytest.fixture(scope="module")
+def fake() -> Iterator[FakeOrchestrator]:
+    f = FakeOrchestrator(period_s=0.02, periods=60)
+    yield f
+    f.close()
+
+
+@pytest.fixture(scope="module")
+def dash(fake: FakeOrchestrator) -> Iterator[Dashboard]:
+    d = Dashboard(DashboardConfig(orchestrator_url=fake.url, api_key=API_KEY, port=0,
+                                  zenoh_connect=(fake.zenoh_endpoint,), poll_s=0.1)).start()
+    yield d
+    d.stop()
+
+
+@pytest.fixture
+def client(dash: Dashboard, fake: FakeOrchestrator) -> Iterator[ViserClient]:
+    c = ViserClient(dash.port)
+    wait_until(lambda: "/objects/apple_0" in c.scene)
+    yield c
+    c.close()
+    # Leave no job waiting or running for the next test.
+    for j in list(fake.jobs.values()):
+        if j["state"] not in ("succeeded", "failed", "cancelled", "rejected", "estopped"):
+            httpx.post(f"{fake.url}/jobs/{j['id']}/cancel", headers={"X-API-Key": API_KEY})
+
+
+def rest(fake: FakeOrchestrator, path: str) -> object:
+    r = httpx.get(fake.url + path, headers={"X-API-Key": API_KEY})
+    r.raise_for_status()
+    return r.json()
+
+
+def job_row(c: ViserClient, job_id: str) -> str | None:
+    md = c.markdown_containing("| job |") or ""
+    return next((line for line in md.splitlines() if f"`{job_id}`" in line), None)
+
+
+def test_binds_loopback_on_a_runtime_port(dash: Dashboard) -> None:
+    assert dash.cfg.host == "127.0.0.1" and dash.port > 0
+    assert httpx.get(f"http://127.0.0.1:{dash.port}/").status_code == 200  # the pinned client build
+
+
+def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestrator) -> None:
+    est = rest(fake, "/scene?cell=cell0")
+    assert isinstance(est, dict)
+    for o in est["objects"]:
+        node = client.scene[f"/objects/{o['id']}"]
+        assert node["type"] == ("IcosphereMessage" if o["kind"] == "apple" else "BoxMessage")
+        label = client.scene[f"/objects/{o['id']}/label"]["props"]["text"]
+        assert label.startswith(o["id"]) and f"{o['confidence']:.2f}" in label
+    assert client.scene["/camera"]["type"] == "CameraFrustumMessage"
+    assert "/table" in client.scene
+    fruit = sorted(o["id"] for o in est["objects"] if o["kind"] == "apple")
+    assert list(client.find("Target fruit")["props"]["options"]) == ["auto", *fruit]
+    assert "Workers (liveliness)" in (client.markdown_containing("Workers") or "")
+
+
+def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrator, dash: Dashboard) -> None:
+    client.click_node("/objects/apple_0")
+    wait_until(lambda: client.find("Target fruit")["value"] == "apple_0")
+    wait_until(lambda: tuple(client.scene["/objects/apple_0"]["props"]["color"]) == S.FRUIT_SELECTED)
+    assert tuple(client.scene["/objects/apple_1"]["props"]["color"]) == S.FRUIT
+
+    before = set(fake.jobs)
+    client.click("Submit pick job")
+    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    assert fake.jobs[job_id]["request"]["spec"]["target"] == "apple_0"
+
+    # The plan arrives: figures, geometry, and Approve enabled only now.
+    md = wait_until(lambda: client.markdown_containing("waits for approval"))
+    assert job_id in md and "passed its checks" in md and "92% of 12 runs" in md and "12.0 cm" in md
+    for node in ("/plan/grasps", "/plan/obstacle", "/plan/pusher_path", "/plan/predicted", "/plan/band", "/plan/target"):
+        assert node in client.scene, node
+    assert client.scene["/plan/target"]["props"]["opacity"] == pytest.approx(0.35)  # ghost box
+    wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
+
+    client.click("Approve")
+    wait_until(lambda: fake.jobs[job_id]["state"] in ("executing", "succeeded"))
+    # Who approved is logged with the viser client id (orchestrator header and dashboard log).
+    assert fake.audit[-1][:2] == ("approve", job_id) and fake.audit[-1][2].startswith("dashboard-client-")
+    assert any(f"approve job {job_id}" in a for a in dash.activity)
+
+    wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
+    wait_until(lambda: f"Job {job_id} succeeded" in client.titles())
+    # Live charts received every control period of the push (60 messages over Zenoh).
+    t, x, x_ref = wait_until(lambda: d if len((d := client.uplot("x (m)"))[0]) == 60 else None)
+    assert np.all(np.diff(t) > 0) and np.max(np.abs(x - x_ref)) < 0.01
+    t_m, m = client.uplot("mode (SR=-1, ST=0, SL=1)")
+    assert set(np.unique(m)) == {-1.0, 0.0, 1.0}
+    # The slider's estimate and reference in 3D sit where the last telemetry put them.
+    est, ref = client.scene["/live/estimate"], client.scene["/live/reference"]
+    assert est["position"][:2] == pytest.approx(tuple(x[-1:]) + (client.uplot("y (m)")[1][-1],), abs=1e-9)
+    assert ref["position"][:2] == pytest.approx((x_ref[-1], client.uplot("y (m)")[2][-1]), abs=1e-9)
+    # What the dashboard shows agrees with the REST API.
+    state = rest(fake, f"/jobs/{job_id}")["state"]  # type: ignore[index]
+    wait_until(lambda: (row := job_row(client, job_id)) and f"**{state}**" in row)
+    wait_until(lambda: client.find("Approve")["props"]["disabled"] is True)
+
+
+def test_flagged_plan_cannot_be_approved_and_can_be_rejected(client: ViserClient, fake: FakeOrchestrator) -> None:
+    client.set_value("Target fruit", "apple_2")
+    wait_until(lambda: tuple(client.scene["/objects/apple_2"]["props"]["color"]) == S.FRUIT_SELECTED)
+    before = set(fake.jobs)
+    client.click("Submit pick job")
+    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    md = wait_until(lambda: client.markdown_containing(f"Job `{job_id}` (pick apple_2) waits"))
+    assert "cannot be approved" in md and "below 80%" in md
+    wait_until(lambda: client.find("Reject")["props"]["disabled"] is False)
+    assert client.find("Approve")["props"]["disabled"] is True
+    client.click("Reject")
+    wait_until(lambda: fake.jobs[job_id]["state"] == "rejected")
+
+
+def test_stale_approve_and_second_operator_get_a_notification(dash: Dashboard, fake: FakeOrchestrator) -> None:
+    a, b = ViserClient(dash.port), ViserClient(dash.port)
+    try:
+        wait_until(lambda: "/objects/apple_1" in b.scene)
+        a.set_value("Target fruit", "apple_1")
+        before = set(fake.jobs)
+        a.click("Submit pick job")
+        job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+        # Both browsers see the same waiting job.
+        for c in (a, b):
+            wait_until(lambda c=c: c.markdown_containing(f"Job `{job_id}`"))
+        wait_until(lambda: b.find("Approve")["props"]["disabled"] is False)
+        # Two operators press Approve: the second is told the job is no longer waiting.
+        uuid = b.find("Approve")["uuid"]
+        a.click("Approve")
+        wait_until(lambda: fake.jobs[job_id]["state"] != "awaiting_approval")
+        b.send({"type": "GuiUpdateMessage", "uuid": uuid, "updates": {"value": True}})
+        wait_until(lambda: any(t.startswith(f"Cannot approve job {job_id}") for t in b.titles()))
+        assert not any(t.startswith("Cannot approve") for t in a.titles())
+        wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
+    finally:
+        a.close()
+        b.close()
+
+
+def test_estop_ends_the_running_push(client: ViserClient, fake: FakeOrchestrator) -> None:
+    client.set_value("Target fruit", "apple_0")
+    before = set(fake.jobs)
+    client.click("Submit pick job")
+    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
+    client.click("Approve")
+    wait_until(lambda: fake.last_seq.get(job_id, -1) >= 5)
+    client.click("E-STOP")
+    wait_until(lambda: fake.jobs[job_id]["state"] == "estopped")
+    # The push ended between two control periods: none was published after the latch.
+    assert fake.last_seq[job_id] == fake.estop_seq[job_id] < 59
+    wait_until(lambda: "E-STOP ACTIVE" in (client.markdown_containing("Orchestrator") or ""))
+    wait_until(lambda: f"Job {job_id} estopped" in client.titles())
+    client.click("Release E-STOP")
+    wait_until(lambda: not fake.estop.is_set())
+    wait_until(lambda: "E-STOP ACTIVE" not in (client.markdown_containing("Orchestrator") or "x E-STOP ACTIVE"))
+
+
+def test_orchestrator_down_is_a_visible_notification(client: ViserClient, fake: FakeOrchestrator) -> None:
+    fake.http.stop()
+    try:
+        wait_until(lambda: "unreachable" in (client.markdown_containing("Orchestrator") or ""))
+        client.click("Submit pick job")
+        wait_until(lambda: "Submit failed" in client.titles())
+        body = next(n["body"] for n in client.notifications if n["title"] == "Submit failed")
+        assert "unreachable" in body
+    finally:
+        fake.restart_http()
+    wait_until(lambda: "**up**" in (client.markdown_containing("Orchestrator") or ""))
