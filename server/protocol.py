@@ -222,6 +222,7 @@ class PushPlanMsg(Msg):
     flag_reason: str = ""
     success: bool
     reason: str = ""
+    size_m: Vec2 | None = Field(default=None, description="footprint (x, y extents in the object's frame) the MPC uses")
 
 
 class AssemblyPlanMsg(Msg):
