@@ -104,6 +104,7 @@ class ControlWorker:
         self._cmd_n = 0
         self.estopped = False
         self.cell_alive = False
+        self._sizes: dict[str, tuple[float, float]] = {}  # footprints (x, y) of the last planned scene
 
     # -- cell access ------------------------------------------------------------------------
     def fetch_info(self, timeout_s: float) -> CellInfo:
@@ -259,6 +260,8 @@ class ControlWorker:
                 return PlanReply(job_id=req.job_id, success=True, assembly=_plan_assembly(spec))
             if req.scene is None:
                 return PlanReply(job_id=req.job_id, success=False, reason=f"a {spec.kind} plan needs a scene estimate")
+            # The push controller needs the pushed box's footprint: keep the estimated sizes.
+            self._sizes = {o.id: (o.size_m[0], o.size_m[1]) for o in req.scene.objects if o.success}
             from control_worker import pick_planning
 
             kwargs: dict[str, Any] = {} if self.s.mc_runs is None else {"mc_runs": self.s.mc_runs}
@@ -347,7 +350,7 @@ class ControlWorker:
             pass
 
     def execute_push(self, ex: _Execution, plan: PushPlanMsg) -> ExecResultMsg:
-        from control_worker.push_exec import PushSession
+        from control_worker.push_exec import PushExecParams, PushSession
 
         self.info = self.fetch_info(self.s.cell_wait_s)
         t_wall = time.monotonic()
@@ -358,7 +361,8 @@ class ControlWorker:
         slider_id = _match_object(state.objects, plan.object_id, plan.start)
         if slider_id is None:
             raise ExecutionStopped(f"the cell does not track an object near {plan.object_id}'s start pose")
-        session = PushSession(plan, ex.job_id)
+        size = self._sizes.get(plan.object_id)
+        session = PushSession(plan, ex.job_id, PushExecParams(size_m=size) if size else None)
         try:
             while not session.done:
                 pose = state.objects.get(slider_id)
