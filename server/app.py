@@ -338,8 +338,9 @@ def create_app(
     async def events(
         request: Request,
         job_id: str = Depends(existing_job),
-        last_event_id: str | None = Header(default=None, alias="Last-Event-ID", max_length=20),
-        after: int = Query(default=0, ge=0, description="replay events with seq > after"),
+        last_event_id: str | None = Header(default=None, alias="Last-Event-ID", max_length=18),
+        after: int = Query(default=0, ge=0, le=2**62, description="replay events with seq > after"),
+        follow: bool = Query(default=True, description="false: send the stored events and end"),
     ) -> AsyncIterator[ServerSentEvent]:
         orch = orch_of(request)
         store: JobStore = request.app.state.store
@@ -351,7 +352,7 @@ def create_app(
             for ev in await asyncio.to_thread(store.events, job_id, last):
                 last = ev.seq
                 yield ServerSentEvent(data=_event(ev), event="job", id=str(ev.seq))
-            if (await asyncio.to_thread(store.get, job_id)).terminal:
+            if not follow or (await asyncio.to_thread(store.get, job_id)).terminal:
                 return
             while True:
                 kind, item = await lst.queue.get()

@@ -254,6 +254,9 @@ class Orchestrator:
             self._observe_duration(job)
         if running_before:
             log.warning("%d job(s) left running by a previous orchestrator failed: %s", len(running_before), RESTART_REASON)
+            # A worker may still be executing one of them: ask it to stop (best effort, off the
+            # start-up path; the job is failed already).
+            threading.Thread(target=self._stop_orphans, args=(running_before,), name="stop-orphans", daemon=True).start()
         self._watcher = threading.Thread(target=self._watch_presence, name="presence-watch", daemon=True)
         self._watcher.start()
 
@@ -504,6 +507,15 @@ class Orchestrator:
             self.metrics.job_duration.labels(kind=job.kind, state=job.state.value).observe(
                 max(0.0, job.ended_at - job.created_at)
             )
+
+    def _stop_orphans(self, job_ids: list[str]) -> None:
+        for job_id in job_ids:
+            job = self.store.get(job_id)
+            ctx = JobContext(job_id, job.cell, job.approval, lambda *_: None, lambda: RESTART_REASON)  # type: ignore[arg-type]
+            try:
+                self.backend.io(job.cell).stop(ctx, RESTART_REASON)
+            except Exception as exc:  # noqa: BLE001
+                log.info("could not stop the execution of %s on %s: %s", job_id, job.cell, exc)
 
     def _repair_recording(self, job_id: str) -> None:
         if self.settings.recordings_dir is None:

@@ -328,21 +328,13 @@ def test_restart_keeps_jobs_and_events(tmp_path: Path) -> None:
 
 
 def _events_now(c: TestClient, job_id: str) -> list[dict]:
-    return [e["data"] for e in _sse(c, job_id) if e["event"] == "job"] if _terminal(c, job_id) else _stored(c, job_id)
+    """The stored events of a job, finished or not (follow=false ends the stream)."""
+    return [e["data"] for e in _sse(c, job_id, follow=False) if e["event"] == "job"]
 
 
-def _terminal(c: TestClient, job_id: str) -> bool:
-    return c.get(f"/jobs/{job_id}").json()["state"] in TERMINAL
-
-
-def _stored(c: TestClient, job_id: str) -> list[dict]:
-    store = c.app.state.store  # type: ignore[attr-defined]
-    return [{"seq": e.seq, "ts": e.ts, "state": e.state.value, "message": e.message, "data": e.data} for e in store.events(job_id)]
-
-
-def _sse(c: TestClient, job_id: str, headers: dict | None = None) -> list[dict]:
+def _sse(c: TestClient, job_id: str, headers: dict | None = None, follow: bool = True) -> list[dict]:
     """All events of a finished job's stream (it closes after the terminal event)."""
-    with c.stream("GET", f"/jobs/{job_id}/events", headers=headers or {}) as r:
+    with c.stream("GET", f"/jobs/{job_id}/events?follow={str(follow).lower()}", headers=headers or {}) as r:
         assert r.status_code == 200
         return _read_until(r.iter_lines(), lambda ev: False)
 
@@ -364,3 +356,24 @@ def _read_until(lines: Iterator[str], stop) -> list[dict]:
         k, _, v = line.partition(":")
         cur[k] = v[1:] if v.startswith(" ") else v
     return out
+
+
+def test_jobs_of_a_dead_orchestrator_fail_and_their_motion_is_stopped(tmp_path: Path) -> None:
+    from server.protocol import JobState
+    from server.store import JobStore
+
+    s = JobStore(tmp_path / "jobs.sqlite3")  # what a SIGKILLed orchestrator leaves behind
+    req = {"cell": "cell0", "approval": "auto", "spec": PUSH}
+    running, _ = s.create_job(req)
+    s.transition(running.id, JobState.executing, "executing the push")
+    queued, _ = s.create_job(req)
+    s.close()
+    w = FakeBackend(periods=2, period_s=0.001)
+    with make_client(tmp_path, w) as c:
+        r = c.get(f"/jobs/{running.id}").json()
+        assert r["state"] == "failed" and r["reason"] == "orchestrator restarted"
+        assert wait_state(c, queued.id, TERMINAL)["state"] == "succeeded"  # queued jobs still run
+        deadline = time.monotonic() + 5
+        while not any(st[1] == running.id for st in w.stops):
+            assert time.monotonic() < deadline, "the orphaned execution was not stopped"
+            time.sleep(0.01)

@@ -1,0 +1,295 @@
+"""End to end: a scripted httpx client against a real ``pushpick up --cells 4`` on free ports.
+
+One instance serves every test of this module (starting 4 cells × 3 processes is the slow
+part); the tests run in file order and the orchestrator-restart test comes last.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import httpx
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
+CELLS = 4
+pytestmark = pytest.mark.timeout(600)
+
+
+def _free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class Service:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.port, self.router, self.dash = _free_port(), _free_port(), _free_port()
+        self.log = open(tmp / "up.log", "wb")  # noqa: SIM115 - closed in stop()
+        env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
+        self.proc = subprocess.Popen(
+            [
+                str(Path(sys.executable).parent / "pushpick"), "up", "--cells", str(CELLS), "--json",
+                "--port", str(self.port), "--router", f"tcp/127.0.0.1:{self.router}",
+                "--dashboard-port", str(self.dash), "--data-dir", str(tmp / "data"),
+            ],
+            cwd=tmp, stdout=subprocess.PIPE, stderr=self.log, env=env,
+        )
+        self.ready: dict = {}
+
+    def wait_ready(self, timeout_s: float = 240.0) -> None:
+        box: list[bytes] = []
+        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+        t.start()
+        t.join(timeout_s)
+        if not box or not box[0].strip():
+            self.stop()
+            raise AssertionError("pushpick up did not become ready:\n" + (self.tmp / "up.log").read_text()[-5000:])
+        self.ready = json.loads(box[0])
+
+    @property
+    def state(self) -> dict:
+        return json.loads((self.tmp / "data" / "up.json").read_text())
+
+    def client(self, key: str | None = None) -> httpx.Client:
+        k = self.ready["api_key"] if key is None else key
+        return httpx.Client(base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.close()
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    s = Service(tmp_path_factory.mktemp("up"))
+    try:
+        s.wait_ready()
+        yield s
+    finally:
+        s.stop()
+        children = [c["pid"] for c in s.state["children"].values() if c["pid"]] if (s.tmp / "data" / "up.json").exists() else []
+        time.sleep(1.0)
+        leftover = [p for p in children if _alive(p)]
+        for p in leftover:
+            os.kill(p, signal.SIGKILL)
+        assert not leftover, f"children still running after the launcher stopped: {leftover}"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    try:  # a zombie of the (gone) launcher counts as stopped
+        return Path(f"/proc/{pid}/stat").read_text().split()[2] != "Z"
+    except OSError:
+        return False
+
+
+def wait_state(c: httpx.Client, job_id: str, states: set[str], timeout_s: float = 180.0) -> dict:
+    deadline = time.monotonic() + timeout_s
+    while True:
+        job = c.get(f"/jobs/{job_id}").json()
+        if job["state"] in states:
+            return job
+        assert time.monotonic() < deadline, f"job {job_id} stuck in {job['state']}: {job}"
+        time.sleep(0.1)
+
+
+def events(c: httpx.Client, job_id: str) -> list[dict]:
+    out, cur = [], {}
+    with c.stream("GET", f"/jobs/{job_id}/events", params={"follow": "false"}) as r:
+        assert r.status_code == 200
+        for line in r.iter_lines():
+            if not line:
+                if cur.get("event") == "job":
+                    out.append(json.loads(cur["data"]))
+                cur = {}
+            elif not line.startswith(":"):
+                k, _, v = line.partition(":")
+                cur[k] = v.lstrip(" ")
+    return out
+
+
+def submit(c: httpx.Client, cell: str, spec: dict, approval: str = "auto") -> dict:
+    r = c.post("/jobs", json={"cell": cell, "approval": approval, "spec": spec})
+    assert r.status_code == 201, r.text
+    return r.json()
+
+
+def test_up_prints_urls_key_and_starts_everything(svc: Service) -> None:
+    assert svc.ready["api_url"] == f"http://127.0.0.1:{svc.port}"
+    assert len(svc.ready["api_key"]) >= 32
+    assert svc.ready["api_key"] == (svc.tmp / "data" / "api_key").read_text().strip()
+    assert svc.ready["cells"] == [f"cell{i}" for i in range(CELLS)]
+    with svc.client() as c:
+        roles = {(w["cell"], w["role"]) for w in c.get("/workers").json()}
+    assert {(f"cell{i}", r) for i in range(CELLS) for r in ("cell", "control", "perception")} <= roles
+    if svc.ready["dashboard_url"]:
+        r = httpx.get(svc.ready["dashboard_url"], timeout=10)
+        assert r.status_code == 200
+
+
+def test_401_without_the_key_everywhere_but_healthz(svc: Service) -> None:
+    with svc.client() as c:
+        paths = c.get("/openapi.json").json()["paths"]
+    with svc.client(key="") as anon, svc.client(key="wrong-key") as wrong:
+        assert anon.get("/healthz").status_code == 200
+        for path, ops in paths.items():
+            p = path.replace("{job_id}", "0123456789abcdef")
+            for method in ops:
+                for cl in (anon, wrong):
+                    r = cl.request(method.upper(), p)
+                    if path == "/healthz":
+                        assert r.status_code == 200
+                    else:
+                        assert r.status_code == 401, (method, path, r.status_code)
+        assert anon.get("/openapi.json").status_code == 401
+
+
+def test_pick_auto_succeeds_in_the_sim(svc: Service) -> None:
+    with svc.client() as c:
+        job = submit(c, "cell0", {"kind": "pick", "target": "auto"})
+        done = wait_state(c, job["id"], TERMINAL)
+        assert done["state"] == "succeeded", done
+        states = [e["state"] for e in events(c, job["id"])]
+        assert states[0] == "queued" and states[-1] == "succeeded" and "executing" in states
+        scene = c.get("/scene", params={"cell": "cell0"}).json()
+        assert scene["cell"] == "cell0" and scene["objects"]
+        rec = c.get(f"/jobs/{job['id']}/recording")
+        assert rec.status_code == 200 and rec.content[:8] == b"\x89MCAP0\r\n"
+
+
+def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
+    with svc.client() as c:
+        job = submit(c, "cell1", {"kind": "pick", "target": "auto"}, approval="operator")
+        wait_state(c, job["id"], {"awaiting_approval"})
+        time.sleep(1.0)
+        assert c.get(f"/jobs/{job['id']}").json()["state"] == "awaiting_approval"
+        while True:  # a pick may ask for a push and then the grasp: approve each plan
+            j = wait_state(c, job["id"], TERMINAL | {"awaiting_approval"})
+            if j["state"] in TERMINAL:
+                break
+            r = c.post(f"/jobs/{job['id']}/approve")
+            assert r.status_code in (200, 409)  # 409: decided already, the job moved on
+            time.sleep(0.2)
+        assert j["state"] == "succeeded", j
+        assert c.post(f"/jobs/{job['id']}/approve").status_code == 409
+
+
+def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
+    with svc.client() as c:
+        targets = {}
+        for i in range(CELLS):
+            cell = f"cell{i}"
+            scene = c.get("/scene", params={"cell": cell, "refresh": "true"}).json()
+            movable = [o for o in scene["objects"] if o["kind"] in ("brick", "crate")] or scene["objects"]
+            o = movable[0]
+            x, y = o["X_WO"]["p"][:2]
+            targets[cell] = {"kind": "push", "object_id": o["id"], "target": {"x": x + 0.03, "y": y, "theta": 0.0}}
+        ids: list[str] = []
+        lock = threading.Lock()
+
+        def post(n: int) -> None:
+            cell = f"cell{n % CELLS}"
+            with svc.client() as cl:
+                j = submit(cl, cell, targets[cell])
+            with lock:
+                ids.append(j["id"])
+
+        threads = [threading.Thread(target=post, args=(n,)) for n in range(20)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        assert len(set(ids)) == 20
+        ends = {i: wait_state(c, i, TERMINAL, timeout_s=400) for i in ids}
+        listed = {j["id"] for j in c.get("/jobs", params={"kind": "push", "limit": 1000}).json()}
+        assert set(ids) <= listed
+        for i, job in ends.items():
+            ev = events(c, i)
+            assert [e["seq"] for e in ev] == list(range(1, len(ev) + 1))
+            assert ev[0]["state"] == "queued" and ev[-1]["state"] == job["state"]
+            assert job["reason"]
+        counts = {s: sum(1 for j in ends.values() if j["state"] == s) for s in TERMINAL}
+        print("push job ends:", counts)
+        metrics = c.get("/metrics").text
+        assert 'pushpick_jobs{kind="push"' in metrics and "pushpick_mpc_solve_seconds_count" in metrics
+
+
+def test_schemathesis_against_the_running_service(svc: Service) -> None:
+    import schemathesis
+    from hypothesis import HealthCheck, given, settings
+
+    key = svc.ready["api_key"]
+    schema = schemathesis.openapi.from_url(f"{svc.ready['api_url']}/openapi.json", headers={"X-API-Key": key})
+    failures = []
+    for result in schema.get_all_operations():
+        op = result.ok()
+        if op.path in ("/estop", "/estop/release"):
+            continue  # latching every cell would end the other tests' jobs; covered with the fake world
+
+        @given(case=op.as_strategy())
+        @settings(max_examples=8, deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
+        def check(case) -> None:
+            if case.headers and "Idempotency-Key" in case.headers:
+                case.headers["Idempotency-Key"] += f"-{time.monotonic_ns()}"
+            case.call_and_validate(base_url=svc.ready["api_url"], headers={"X-API-Key": key}, timeout=60)
+
+        try:
+            check()
+        except Exception as exc:  # noqa: BLE001
+            failures.append(f"{op.label}: {exc}")
+    assert not failures, "\n\n".join(failures)
+
+
+def test_killing_and_restarting_the_orchestrator_loses_no_job_and_no_event(svc: Service) -> None:
+    with svc.client() as c:
+        waiting = submit(c, "cell2", {"kind": "pick", "target": "auto"}, approval="operator")
+        wait_state(c, waiting["id"], {"awaiting_approval"})
+        jobs_before = {j["id"]: j for j in c.get("/jobs", params={"limit": 1000}).json()}
+        events_before = {i: events(c, i) for i in jobs_before}
+    pid = svc.state["children"]["orchestrator"]["pid"]
+    os.kill(pid, signal.SIGKILL)
+    deadline = time.monotonic() + 120
+    while True:
+        st = svc.state["children"]["orchestrator"]
+        if st["pid"] != pid:
+            try:
+                if httpx.get(f"{svc.ready['api_url']}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+        assert time.monotonic() < deadline, "the orchestrator did not come back"
+        time.sleep(0.2)
+    with svc.client() as c:
+        jobs_after = {j["id"]: j for j in c.get("/jobs", params={"limit": 1000}).json()}
+        assert set(jobs_before) <= set(jobs_after)
+        for i, before in jobs_before.items():
+            after = events(c, i)
+            assert after[: len(events_before[i])] == events_before[i], i  # nothing lost or changed
+            if before["state"] in TERMINAL:
+                assert jobs_after[i]["state"] == before["state"] and after == events_before[i]
+        w = jobs_after[waiting["id"]]
+        assert w["state"] == "failed" and w["reason"] == "orchestrator restarted"
+        assert events(c, waiting["id"])[-1]["message"] == "orchestrator restarted"
+        # and it serves again
+        job = submit(c, "cell3", {"kind": "assemble"})
+        assert wait_state(c, job["id"], TERMINAL)["state"] in TERMINAL
