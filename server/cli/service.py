@@ -51,6 +51,20 @@ def _api_key(cfg: Any) -> str:
         raise CliError(f"cannot read or create the API key in {cfg.data_path}: {exc.strerror}") from None
 
 
+def _require_free(host: str, port: int, what: str) -> None:
+    import socket
+
+    if port == 0:
+        return
+    with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
+        # SO_REUSEADDR as the servers set it: a port in TIME_WAIT is free, one with a listener is not.
+        s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
+        try:
+            s.bind((host, port))
+        except OSError as exc:
+            raise CliError(f"{host}:{port} for {what} is not available: {exc.strerror}") from None
+
+
 def _up(args: argparse.Namespace) -> int:
     from server.launcher import Launcher, up
     from server.logs import setup_logging
@@ -67,6 +81,14 @@ def _up(args: argparse.Namespace) -> int:
     )
     if cfg.cells.count < 1:
         raise CliError("--cells must be at least 1")
+    _require_free(cfg.orchestrator.host, cfg.orchestrator.port, "the REST API (--port)")
+    if cfg.bus.router.startswith("tcp/"):
+        host, _, port = cfg.bus.router[4:].rpartition(":")
+        if port.isdigit():
+            _require_free(host.strip("[]"), int(port), "the Zenoh router (--router)")
+    if cfg.dashboard.enabled and cfg.dashboard.port:
+        # viser would silently move to the next free port; the printed URL would be wrong.
+        _require_free(cfg.dashboard.host, cfg.dashboard.port, "the dashboard (--dashboard-port)")
     key = _api_key(cfg)
     setup_logging("launcher", level=cfg.logging.level)
 
