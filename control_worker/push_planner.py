@@ -1,0 +1,450 @@
+"""Planning a push that clears a grasp (seed 001, Section 4 / Figure 5), with an outcome band.
+
+When no grasp of the fruit is feasible:
+
+1. **Obstacle.** The seed pushes the brick closest to the fruit's centre; that is the default
+   order. If no push of that brick helps, the next closest blocking brick is tried.
+2. **Target search.** For each face of the brick (push along the face normal, so the MPC
+   tracks the straight line it is linearised about) and each push length in
+   ``distances_m``, the target pose is checked in order of cost (shorter first): the pusher's
+   start point and the gripper above it clear of everything else, the slider's swept area
+   (its footprint along the straight path) clear of every other object by ``clearance_m``,
+   the target inside the workspace, and the grasp of the fruit re-selected with the brick at
+   its target. The first length that makes the grasp feasible wins (ties: the face with the
+   larger grasp clearance). If none makes it feasible, the push that frees the most room
+   around the fruit is returned as a partial step (another push will follow), or a reason.
+3. **Outcome band.** The plan is run in closed loop ``band_runs`` times: the real
+   ``PushController`` against the pusher–slider model with parameters and noise drawn from
+   the uncertainty bounds (pose noise, μ_p mismatch, limit-surface constant c mismatch — the
+   quasi-static kinematics depend on μ_ss only through c — and actuation delay). Runs end
+   collision-free within ``target_tol_m`` of the target or not; a band that touches another
+   object, or succeeds less than ``min_band_success``, flags the plan. To keep a plan at a
+   few seconds, the band's controller runs ``band_subsample`` × slower (T_s, H and d scaled).
+
+All geometry comes from ``control_worker.grasp`` (one obstacle model).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+from numpy.typing import NDArray
+
+from control_worker.grasp import (
+    GraspParams,
+    GraspSelection,
+    SceneGeometry,
+    clearance,
+    select_grasp,
+    yaw_of,
+)
+from control_worker.gripper import GripperModel
+from control_worker.push_control import PushController
+from control_worker.push_params import PushControlParams
+from control_worker.pusher_slider import PusherSlider, rot_WS
+from server.protocol import OutcomeBand, Pose2D, PushPlanMsg
+
+Array = NDArray[np.float64]
+
+
+@dataclass(frozen=True)
+class PushPlannerParams:
+    distances_m: tuple[float, ...] = (0.03, 0.05, 0.07, 0.09, 0.11)
+    clearance_m: float = 0.008  # pushed brick vs every other object, along the swept area
+    pusher_clearance_m: float = 0.006  # pusher tip (and gripper) vs other objects at the start
+    push_height_m: float = 0.02  # height of the pusher tip above the table while pushing
+    workspace_lo: tuple[float, float] = (-0.5, -0.4)  # slider centre must stay in this box (W)
+    workspace_hi: tuple[float, float] = (0.5, 0.4)
+    min_gain_m: float = 0.004  # a partial push must improve the best grasp clearance by this
+    # --- outcome band
+    band_runs: int = 6
+    band_subsample: int = 2
+    band_seed: int = 0
+    pose_noise_xy_m: float = 0.001  # σ of the tracked slider position
+    pose_noise_theta_rad: float = 0.01
+    mu_p_range: tuple[float, float] = (0.13, 0.25)  # around Table 4's 0.19
+    c_scale_range: tuple[float, float] = (0.85, 1.15)  # limit-surface constant mismatch
+    delay_periods: tuple[int, ...] = (2, 3, 4)  # true actuation delay (controller compensates 3)
+    target_tol_m: float = 0.012
+    min_band_success: float = 0.6
+    max_band_steps: int = 1200
+
+
+@dataclass(frozen=True)
+class PushCandidate:
+    object_id: str
+    face: int  # k: push along R(ψ + kπ/2) x̂; the pusher sits on the opposite face
+    distance_m: float
+    start: Array  # (x, y, ψ) of the object
+    target: Array
+    pusher_start_W: Array
+    grasp: GraspSelection
+    grasp_clearance_m: float
+    size: Array  # the object's box extents (x, y, z)
+
+
+@dataclass(frozen=True)
+class BandResult:
+    trajectories: list[Array]  # per run (N, 3) object poses
+    success: list[bool]
+    collides_with: list[str]
+    nominal: Array
+    nominal_pusher: Array
+    duration_s: float
+
+
+@dataclass(frozen=True)
+class PushPlan:
+    success: bool
+    reason: str
+    candidate: PushCandidate | None = None
+    band: BandResult | None = None
+    partial: bool = False
+    flagged: bool = False
+    flag_reason: str = ""
+    waypoints_W: list[Array] = field(default_factory=list)
+
+    def to_msg(self) -> PushPlanMsg:
+        c, b = self.candidate, self.band
+        if c is None:
+            z = Pose2D(x=0.0, y=0.0, theta=0.0)
+            return PushPlanMsg(
+                object_id="", start=z, target=z, pusher_start_W=[0.0, 0.0], waypoints_W=[], pusher_path_W=[],
+                predicted=[], push_length_m=0.0, expected_duration_s=0.0, success=False, reason=self.reason,
+            )  # fmt: skip
+        band = None
+        nominal: list[Pose2D] = []
+        pusher: list[list[float]] = []
+        duration = c.distance_m / PushControlParams().u_nom[0]
+        if b is not None:
+            band = OutcomeBand(
+                trajectories=[_poses(t) for t in b.trajectories],
+                success_fraction=float(np.mean(b.success)) if b.success else 0.0,
+                runs=len(b.success),
+                collides_with=b.collides_with,
+            )
+            nominal = _poses(b.nominal)
+            pusher = [[float(p[0]), float(p[1])] for p in b.nominal_pusher]
+            duration = b.duration_s
+        return PushPlanMsg(
+            object_id=c.object_id,
+            start=_pose(c.start),
+            target=_pose(c.target),
+            pusher_start_W=[float(v) for v in c.pusher_start_W],
+            waypoints_W=[[float(v) for v in w] for w in self.waypoints_W],
+            pusher_path_W=pusher,
+            predicted=nominal,
+            band=band,
+            push_length_m=float(c.distance_m),
+            expected_duration_s=float(duration),
+            flagged=self.flagged,
+            flag_reason=self.flag_reason,
+            success=self.success,
+            reason=self.reason,
+            size_m=[float(c.size[0]), float(c.size[1])],
+        )
+
+
+def _pose(p: Array) -> Pose2D:
+    return Pose2D(x=float(p[0]), y=float(p[1]), theta=float(p[2]))
+
+
+def _poses(traj: Array, max_points: int = 40) -> list[Pose2D]:
+    step = max(1, int(np.ceil(len(traj) / max_points)))
+    idx = list(range(0, len(traj), step))
+    if idx[-1] != len(traj) - 1:
+        idx.append(len(traj) - 1)
+    return [_pose(traj[i]) for i in idx]
+
+
+# ---------------------------------------------------------------------------------------------
+# Geometry helpers
+# ---------------------------------------------------------------------------------------------
+
+
+def face_frame(psi: float, size: Array, face: int) -> tuple[float, float, float]:
+    """(θ_S, a, b) of the slider frame for a push along R(ψ + kπ/2) x̂: a is the extent along
+    the push, b the width of the pushed face."""
+    theta = psi + face * np.pi / 2
+    a, b = (size[0], size[1]) if face % 2 == 0 else (size[1], size[0])
+    return float(theta), float(a), float(b)
+
+
+def footprint_points(xy: Array, psi: float, size: Array, n: int = 10) -> Array:
+    """Points on the sides of an upright box (for swept-area checks), in W."""
+    hx, hy, hz = size / 2
+    s = np.linspace(-1, 1, n)
+    ring = np.concatenate([
+        np.stack([s * hx, np.full(n, hy)], 1), np.stack([s * hx, np.full(n, -hy)], 1),
+        np.stack([np.full(n, hx), s * hy], 1), np.stack([np.full(n, -hx), s * hy], 1),
+    ])  # fmt: skip
+    R = rot_WS(psi)
+    ring_W = ring @ R.T + xy
+    zs = np.array([0.2, 0.5, 0.9]) * 2 * hz
+    return np.concatenate([np.column_stack([ring_W, np.full(len(ring_W), z)]) for z in zs])
+
+
+def _X(xy: Array, psi: float, z: float) -> Array:
+    X = np.eye(4)
+    X[:2, :2] = rot_WS(psi)
+    X[:3, 3] = (xy[0], xy[1], z)
+    return X
+
+
+# ---------------------------------------------------------------------------------------------
+# Planner
+# ---------------------------------------------------------------------------------------------
+
+
+class PushPlanner:
+    def __init__(
+        self,
+        params: PushPlannerParams | None = None,
+        control: PushControlParams | None = None,
+        gripper: GripperModel | None = None,
+        grasp: GraspParams | None = None,
+    ) -> None:
+        self.p = params or PushPlannerParams()
+        self.control = control or PushControlParams()
+        self.gripper = gripper or GripperModel()
+        self.grasp_params = grasp or GraspParams()
+
+    # -- which object ---------------------------------------------------------------------------
+
+    def obstacle_order(self, geom: SceneGeometry, target_id: str, blocked: GraspSelection) -> list[str]:
+        """Pushable objects, closest to the fruit's centre first (the seed's choice)."""
+        c = geom.X_WO[target_id][:3, 3]
+        pushable = [k for k, kind in geom.kinds.items() if kind == "brick" and k != target_id]
+        pushable.sort(key=lambda k: float(np.linalg.norm(geom.X_WO[k][:2, 3] - c[:2])))
+        return pushable
+
+    # -- checks ---------------------------------------------------------------------------------
+
+    def _swept_clear(self, geom: SceneGeometry, obj: str, start: Array, target: Array, size: Array) -> tuple[bool, str]:
+        others = [o for o in geom.without(obj) if o.shape != "table"]
+        for s in np.linspace(0.0, 1.0, 8):
+            xy = start[:2] + s * (target[:2] - start[:2])
+            d, per = clearance(footprint_points(xy, float(start[2]), size), others)
+            if d < self.p.clearance_m:
+                hit = min(per, key=lambda k: per[k])
+                return False, f"swept area of {obj} comes within {max(d, 0) * 1e3:.0f} mm of {hit}"
+        return True, ""
+
+    def _pusher_clear(self, geom: SceneGeometry, obj: str, p_tip: Array, push_dir: Array) -> tuple[bool, str]:
+        """Pusher tip at the start, with the gripper above it (vertical, extension down)."""
+        others = [o for o in geom.without(obj) if o.shape != "table"]
+        g = self.gripper
+        opening = g.min_opening_m
+        tip_G = g.pusher_tip_G(opening)
+        # G: z down, the extension's finger on the far side from the slider (y_G = -push_dir)
+        z = np.array([0.0, 0.0, -1.0])
+        y = np.array([-push_dir[0], -push_dir[1], 0.0])
+        x = np.cross(y, z)
+        R = np.column_stack([x, y, z])
+        p_G = np.array([p_tip[0], p_tip[1], self.p.push_height_m]) - R @ tip_G
+        pts = g.points_G(opening) @ R.T + p_G
+        # only the parts above the pushed object's top need to clear it; check against the others
+        d, per = clearance(pts, others)
+        if d < self.p.pusher_clearance_m:
+            hit = min(per, key=lambda k: per[k])
+            return False, f"the gripper at the pusher start hits {hit}"
+        return True, ""
+
+    # -- search ---------------------------------------------------------------------------------
+
+    def candidates(self, geom: SceneGeometry, target_id: str, obj: str, current_best: float) -> tuple[list[PushCandidate], str]:
+        """Helpful pushes of `obj`, best first; and the most informative reason when none helps."""
+        X = geom.X_WO[obj]
+        size = geom.size[obj]
+        psi = yaw_of(X)
+        start = np.array([X[0, 3], X[1, 3], psi])
+        lo, hi = np.asarray(self.p.workspace_lo), np.asarray(self.p.workspace_hi)
+        helpful: list[PushCandidate] = []
+        partial: list[PushCandidate] = []
+        reasons: list[str] = []
+        for face in range(4):
+            theta, a, _ = face_frame(psi, size, face)
+            u = rot_WS(theta)[:, 0]
+            p_tip = start[:2] - (a / 2) * u  # contact point: centre of the face behind
+            ok, why = self._pusher_clear(geom, obj, p_tip, u)
+            if not ok:
+                reasons.append(why)
+                continue
+            for dist in self.p.distances_m:
+                tgt = np.array([*(start[:2] + dist * u), psi])
+                if np.any(tgt[:2] < lo) or np.any(tgt[:2] > hi):
+                    reasons.append(f"{obj} would leave the workspace")
+                    break
+                ok, why = self._swept_clear(geom, obj, start, tgt, size)
+                if not ok:
+                    reasons.append(why)
+                    break  # longer pushes along this face sweep the same area and more
+                moved = geom.moved(obj, _X(tgt[:2], psi, float(X[2, 3])))
+                sel = select_grasp(moved, target_id, self.gripper, self.grasp_params)
+                best = max((c.clearance_m for c in sel.candidates), default=-np.inf)
+                cand = PushCandidate(obj, face, dist, start, tgt, p_tip, sel, best, size)
+                if sel.success:
+                    helpful.append(cand)
+                    break  # the shortest helpful length on this face
+                if best > current_best + self.p.min_gain_m:
+                    partial.append(cand)
+        helpful.sort(key=lambda c: (c.distance_m, -c.grasp.best.clearance_m if c.grasp.best else 0.0))
+        partial.sort(key=lambda c: -c.grasp_clearance_m)
+        reason = reasons[0] if reasons else "no push length frees a grasp"
+        return helpful or partial, reason
+
+    def plan(self, geom: SceneGeometry, target_id: str, blocked: GraspSelection) -> PushPlan:
+        order = self.obstacle_order(geom, target_id, blocked)
+        if not order:
+            return PushPlan(False, "no grasp and no pushable object in the scene")
+        current = max((c.clearance_m for c in blocked.candidates), default=-np.inf)
+        why: list[str] = []
+        fallback: PushCandidate | None = None
+        for obj in order:
+            cands, reason = self.candidates(geom, target_id, obj, current)
+            if cands and cands[0].grasp.success:
+                return self._finish(geom, cands[0], partial=False)
+            if cands and fallback is None:
+                fallback = cands[0]
+            why.append(f"{obj}: {reason}")
+        if fallback is not None:
+            return self._finish(geom, fallback, partial=True)
+        return PushPlan(False, "no push can help: " + "; ".join(why))
+
+    def plan_to(self, geom: SceneGeometry, obj: str, target_xy: Array | None, waypoints: list[Array] | None) -> PushPlan:
+        """A push of `obj` to a given target (a push job): face chosen from the direction."""
+        if obj not in geom.X_WO or geom.kinds.get(obj) != "brick":
+            return PushPlan(False, f"object {obj!r} is not a pushable object of the scene estimate")
+        X = geom.X_WO[obj]
+        size = geom.size[obj]
+        psi = yaw_of(X)
+        start = np.array([X[0, 3], X[1, 3], psi])
+        pts = [np.asarray(w, float) for w in (waypoints or [])]
+        if target_xy is not None:
+            pts.append(np.asarray(target_xy, float)[:2])
+        if not pts:
+            return PushPlan(False, "a push job needs a target or waypoints")
+        d0 = pts[0] - start[:2]
+        if float(np.linalg.norm(d0)) < 1e-3:
+            return PushPlan(False, "the target is where the object already is")
+        ang = np.arctan2(d0[1], d0[0]) - psi
+        face = int(np.round(ang / (np.pi / 2))) % 4
+        theta, a, _ = face_frame(psi, size, face)
+        u = rot_WS(theta)[:, 0]
+        p_tip = start[:2] - (a / 2) * u
+        tgt = np.array([pts[-1][0], pts[-1][1], psi])
+        ok, why = self._pusher_clear(geom, obj, p_tip, u)
+        if not ok:
+            return PushPlan(False, why)
+        legs = [start[:2], *pts]
+        for p0, p1 in zip(legs[:-1], legs[1:], strict=True):
+            ok, why = self._swept_clear(geom, obj, np.array([*p0, psi]), np.array([*p1, psi]), size)
+            if not ok:
+                return PushPlan(False, why)
+        dist = float(sum(np.linalg.norm(p1 - p0) for p0, p1 in zip(legs[:-1], legs[1:], strict=True)))
+        sel = GraspSelection("", (), None, None, False, "push job: no grasp")
+        cand = PushCandidate(obj, face, dist, start, tgt, p_tip, sel, 0.0, size)
+        return self._finish(geom, cand, partial=False, waypoints=pts)
+
+    # -- band -----------------------------------------------------------------------------------
+
+    def _finish(self, geom: SceneGeometry, cand: PushCandidate, partial: bool, waypoints: list[Array] | None = None) -> PushPlan:
+        wps = waypoints or [cand.target[:2]]
+        band = self.outcome_band(geom, cand, wps)
+        flagged, flag = False, ""
+        if band.collides_with:
+            flagged, flag = True, "outcome band touches " + ", ".join(band.collides_with)
+        elif band.success and float(np.mean(band.success)) < self.p.min_band_success:
+            flagged, flag = True, f"only {np.mean(band.success):.0%} of the Monte-Carlo runs reach the target"
+        reason = "partial: frees room, another push will be needed" if partial else ""
+        return PushPlan(True, reason, cand, band, partial, flagged, flag, [np.asarray(w, float) for w in wps])
+
+    def outcome_band(self, geom: SceneGeometry, cand: PushCandidate, waypoints: list[Array]) -> BandResult:
+        p = self.p
+        size = geom.size[cand.object_id]
+        psi = float(cand.start[2])
+        theta, a, b = face_frame(psi, size, cand.face)
+        k = max(1, int(p.band_subsample))
+        base = replace(self.control, a=a, b=b, Ts=self.control.Ts * k, H=max(2, self.control.H // k),
+                       d=int(round(self.control.d / k)), H_m=max(1, min(self.control.H_m, self.control.H // k)))  # fmt: skip
+        rng = np.random.default_rng(p.band_seed)
+        others = [o for o in geom.without(cand.object_id) if o.shape != "table"]
+        runs: list[Array] = []
+        ok: list[bool] = []
+        hits: set[str] = set()
+        nominal = np.zeros((0, 3))
+        nominal_pusher = np.zeros((0, 2))
+        duration = 0.0
+        for r in range(p.band_runs + 1):  # run 0: the nominal prediction, no noise
+            if r == 0:
+                mu_p, c_scale, delay, noise = self.control.mu_p, 1.0, self.control.d, (0.0, 0.0)
+            else:
+                mu_p = float(rng.uniform(*p.mu_p_range))
+                c_scale = float(rng.uniform(*p.c_scale_range))
+                delay = int(rng.choice(p.delay_periods))
+                noise = (p.pose_noise_xy_m, p.pose_noise_theta_rad)
+            traj, pusher, status, t_end = _closed_loop(base, a, b, mu_p, c_scale, max(0, round(delay / k)),
+                                                       noise, cand, theta, waypoints, rng, p.max_band_steps)  # fmt: skip
+            poses = traj.copy()
+            poses[:, 2] = poses[:, 2] - cand.face * np.pi / 2  # back to the object's yaw
+            step = max(1, len(poses) // 25)
+            hit_here: set[str] = set()
+            for q in poses[::step]:
+                d, per = clearance(footprint_points(q[:2], float(q[2]), size), others)
+                if d < 0.0:
+                    hit_here |= {k2 for k2, v in per.items() if v < 0.0}
+            end_err = float(np.linalg.norm(poses[-1, :2] - cand.target[:2]))
+            good = status == "goal_reached" and not hit_here and end_err <= p.target_tol_m
+            if r == 0:
+                nominal, nominal_pusher, duration = poses, pusher, t_end
+            else:
+                runs.append(poses)
+                ok.append(good)
+                hits |= hit_here
+        return BandResult(runs, ok, sorted(hits), nominal, nominal_pusher, duration)
+
+
+def _closed_loop(
+    params: PushControlParams,
+    a: float,
+    b: float,
+    mu_p: float,
+    c_scale: float,
+    delay: int,
+    noise: tuple[float, float],
+    cand: PushCandidate,
+    theta0: float,
+    waypoints: list[Array],
+    rng: np.random.Generator,
+    max_steps: int,
+) -> tuple[Array, Array, str, float]:
+    """The real controller against the pusher–slider model with the drawn parameters."""
+    nominal = PusherSlider(a, b, params.mu_p, params.c)
+    truth = PusherSlider(a, b, mu_p, nominal.c * c_scale)
+    ctl = PushController(params, nominal)
+    x = np.array([cand.start[0], cand.start[1], theta0, 0.0])
+    ctl.reset(x, [[float(w[0]), float(w[1])] for w in waypoints], 0.0)
+    fifo = [np.zeros(2)] * delay
+    traj, pusher = [x[:3].copy()], [truth.contact_point_W(x)]
+    status, t = "timeout", 0.0
+    for i in range(max_steps):
+        t = i * params.Ts
+        meas = x.copy()
+        meas[:2] += rng.normal(0.0, noise[0], 2) if noise[0] > 0 else 0.0
+        meas[2] += rng.normal(0.0, noise[1]) if noise[1] > 0 else 0.0
+        st = ctl.step(meas, t)
+        if st.done:
+            status = st.status
+            break
+        fifo.append(np.asarray(st.v_WP, float))
+        v = fifo.pop(0)
+        u = rot_WS(float(x[2])).T @ v
+        if u[0] > 0:
+            x = truth.integrate(x, v, params.Ts, substeps=5, world=True)
+        if abs(x[3]) > b / 2:
+            status = "contact_lost"
+            break
+        traj.append(x[:3].copy())
+        pusher.append(truth.contact_point_W(x))
+    return np.array(traj), np.array(pusher), status, t
