@@ -155,3 +155,18 @@ def test_repeatable():
     a = FamilyMPC(p).solve(np.array([0.0, 0.003, 0.01, 0.005]))
     b = FamilyMPC(p).solve(np.array([0.0, 0.003, 0.01, 0.005]))
     np.testing.assert_allclose(a.u, b.u, atol=1e-12)
+
+
+def test_cli_bench_prints_one_json_object():
+    import json
+    import subprocess
+    import sys
+
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "bench", "mpc", "--json", "--steps", "20", "--horizon", "8"],
+        capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert {"horizon", "families", "step_ms_p50", "step_ms_p99", "steps"} <= set(out)
+    assert out["horizon"] == 8 and out["families"] == 3 and out["steps"] == 20

@@ -1,0 +1,98 @@
+"""The seed's pushing experiments: scenario wiring, metrics, figures, the CLI command."""
+
+from __future__ import annotations
+
+import json
+import math
+import subprocess
+import sys
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from control_worker.push_params import PushControlParams
+from sim.push_experiments import (
+    Conditions,
+    recovery_times,
+    run_scenario,
+    scenario_params,
+    write_figures,
+)
+
+SHORT = Conditions(line_length=0.04, trajectory_points=((0.02, 0.0), (0.03, 0.02)),
+                   shoves=((3.0, 0.01),))  # fmt: skip
+FAST = replace(PushControlParams(), H=10)
+KEYS = {
+    "completed", "rms_y_m", "final_y_m", "rms_theta_rad", "final_theta_rad", "max_abs_py_m",
+    "mode_switches", "mode_switches_after_2s", "u_total_variation", "solve_ms_p50", "solve_ms_p99",
+}  # fmt: skip
+
+
+def test_scenario_controller_settings():
+    assert (scenario_params("std-mpc").d, scenario_params("std-mpc").H_m) == (0, 1)
+    assert scenario_params("std-mpc").epsilon == 0.0
+    dc = scenario_params("dc-mpc")
+    assert (dc.d, dc.H_m, dc.epsilon) == (3, 1, 0.0)
+    pr = scenario_params("proposed")
+    assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
+    with pytest.raises(ValueError):
+        scenario_params("nope")
+
+
+def test_proposed_short_run_metrics_and_figures(tmp_path):
+    run = run_scenario("proposed", seed=0, conditions=SHORT, params=FAST)
+    assert KEYS <= set(run.metrics)
+    assert run.metrics["completed"], run.metrics["reason"]
+    assert run.metrics["conditions"]["plant_delay_periods"] == 3
+    assert run.metrics["conditions"]["plant_mu_p"] == pytest.approx(0.19 * 0.8)
+    paths = write_figures(run, tmp_path)
+    assert all(p.stat().st_size > 10_000 for p in paths)
+    again = run_scenario("proposed", seed=0, conditions=SHORT, params=FAST)
+    assert again.metrics["final_y_m"] == run.metrics["final_y_m"]  # seeded, deterministic
+
+
+def test_open_loop_diverges_more_than_closed_loop():
+    cond = replace(SHORT, line_length=0.08)
+    ol = run_scenario("open-loop", seed=0, conditions=cond, params=FAST).metrics
+    cl = run_scenario("proposed", seed=0, conditions=cond, params=FAST).metrics
+    assert abs(ol["final_theta_rad"]) > 5 * abs(cl["final_theta_rad"])
+    assert ol["mode_switches"] == 0 and ol["solve_ms_p50"] is None
+
+
+def test_trajectory_and_disturbance_extras():
+    tr = run_scenario("trajectory", seed=0, conditions=SHORT, params=FAST).metrics
+    assert {"final_position_error_m", "final_heading_error_rad", "pose_matrix_X"} <= set(tr)
+    assert len(tr["pose_matrix_X"]) == 3
+    ds = run_scenario("disturbance", seed=0, conditions=SHORT, params=FAST).metrics
+    assert len(ds["recovery"]) == 1 and ds["recovery"][0]["peak_m"] > 0.005
+
+
+def test_recovery_times():
+    t = np.arange(0, 20, 0.05)
+    y = np.where(t < 5, 0.0, 0.02 * np.exp(-(t - 5)))
+    rec = recovery_times(t, y, [(5.0, 0.02)])
+    assert rec[0]["peak_m"] == pytest.approx(0.02)
+    assert rec[0]["recovery_s"] == pytest.approx(math.log(4), abs=0.06)
+
+
+def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "sim", "push", "--scenario", "open-loop",
+         "--out", str(tmp_path), "--json"],
+        capture_output=True, text=True, timeout=240,
+    )  # fmt: skip
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["scenario"] == "open-loop"
+    assert json.loads((tmp_path / "metrics.json").read_text())["scenario"] == "open-loop"
+    assert (tmp_path / "figure.png").exists() and (tmp_path / "log.npz").exists()
+
+
+def test_cli_rejects_bad_scenario():
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "sim", "push", "--scenario", "bogus", "--out", "/tmp/x"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert len(proc.stderr.strip().splitlines()) == 1
