@@ -108,3 +108,27 @@ def test_metrics_render_prometheus_text() -> None:
     assert 'pushpick_mpc_solve_seconds_bucket{cell="cell0",le="0.005"} 1.0' in text
     assert 'pushpick_bus_latency_seconds_bucket{cell="cell0",le="0.001",op="estop",role="cell"} 1.0' in text
     assert 'pushpick_job_duration_seconds_sum{kind="pick",state="succeeded"} 12.0' in text
+
+
+def test_service_commands_reject_bad_input_with_one_line(tmp_path: Path) -> None:
+    import socket
+    import subprocess
+    import sys
+
+    exe = str(Path(sys.executable).parent / "pushpick")
+    with socket.socket() as busy:
+        busy.bind(("127.0.0.1", 0))
+        busy.listen()
+        port = busy.getsockname()[1]
+        cases = [
+            ["up", "--cells", "0", "--data-dir", str(tmp_path)],
+            ["up", "--port", str(port), "--data-dir", str(tmp_path)],
+            ["up", "--config", str(tmp_path / "missing.toml")],
+            ["config", "--port", "99999"],
+        ]
+        for argv in cases:
+            r = subprocess.run([exe, *argv], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+            assert r.returncode == 2, (argv, r.stderr)
+            assert r.stderr.count("\n") == 1 and r.stderr.startswith("pushpick: error: "), r.stderr
+    r = subprocess.run([exe, "config", "--example"], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    assert r.returncode == 0 and r.stdout == example_toml()
