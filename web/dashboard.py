@@ -79,13 +79,13 @@ class DashboardConfig:
                 if v is not None:
                     values[f.name] = v
                     break
+        if isinstance(values.get("cells"), int):  # a cell count: the launcher's cell0, cell1, …
+            values["cells"] = tuple(f"cell{i}" for i in range(values["cells"]))
         for k in ("zenoh_connect", "cells"):
             if isinstance(values.get(k), str):
                 values[k] = (values[k],)
             elif k in values:
                 values[k] = tuple(values[k])
-        if isinstance(values.get("cells"), tuple) and values["cells"] and isinstance(values["cells"][0], int):
-            values["cells"] = tuple(f"cell{i}" for i in range(int(values["cells"][0])))
         return replace(cls(), **values)
 
 
@@ -645,11 +645,12 @@ class Dashboard:
         if self._meso_plan is None:
             return
         n = self.view.show_meso(self._meso_plan, self._meso_step)
-        if n > 1 and self.meso_slider.max != n - 1:
-            self.meso_slider.max = n - 1
-        steps = self._meso_plan.get("steps", [])
-        name = steps[self._meso_step].get("primitive", "") if 0 <= self._meso_step < len(steps) and isinstance(steps[self._meso_step], dict) else ""
-        _text(self.meso_md, f"{n} steps (drawn ×{self.view.style.meso_scale:g}); step {self._meso_step}: {name}")
+        if self.meso_slider.max != max(n, 1):
+            self.meso_slider.max = max(n, 1)
+        steps = self._meso_plan.get("steps") or []
+        k = self._meso_step
+        what = "start" if k == 0 or k > len(steps) else f"push {k}: {steps[k - 1].get('primitive', '')} ({steps[k - 1].get('phase', '')})"
+        _text(self.meso_md, f"{n} pushes, drawn ×{self.view.style.meso_scale:g} beside the table; showing {what}")
 
     def _advance_meso(self) -> None:
         if self._meso_step >= self.meso_slider.max:

@@ -260,33 +260,44 @@ class SceneView:
         self._live_size = None
 
     # -- meso-scale --------------------------------------------------------------------------------
-    def show_meso(self, plan: dict[str, Any], step: int, origin: Sequence[float] = (0.0, -0.6, 0.0)) -> int:
-        """Peg, slot and probes of an assembly plan's ``step`` (scaled up, beside the table).
-        Returns the number of steps. Reads the meso planner's ``as_dict()`` geometry (SI)."""
+    def show_meso(self, plan: dict[str, Any], step: int, origin: Sequence[float] = (0.0, -0.75, 0.0)) -> int:
+        """Peg, slot walls and probes of an assembly plan after ``step`` pushes (0: the start),
+        drawn ``meso_scale`` times larger beside the table. Returns the number of pushes."""
         geo = meso_geometry(plan)
         s = self.style.meso_scale
-        ox, oy, _ = origin
         root = "/meso"
         self.scene.add_frame(root, show_axes=False, position=v3(origin))
-        px, py = geo.part_size_m
-        for i, (cx, cy, w, h) in enumerate(geo.slot_rects_m):
-            self.scene.add_box(f"{root}/slot/{i}", color=(90, 90, 100), dimensions=(w * s, h * s, 0.01),
-                               position=(cx * s, cy * s, 0.005))
-        if not geo.steps:
-            return 0
-        k = int(np.clip(step, 0, len(geo.steps) - 1))
-        x, y, th = geo.steps[k].pose
-        self.scene.add_box(f"{root}/peg", color=(230, 190, 60), dimensions=(px * s, py * s, 0.02),
-                           position=(x * s, y * s, 0.02), wxyz=wxyz_from_theta(th))
+        if len(geo.walls_m):
+            self.scene.add_line_segments(f"{root}/slot", points=np.column_stack(
+                [geo.walls_m.reshape(-1, 2) * s, np.full(len(geo.walls_m) * 2, 0.01)]).reshape(-1, 2, 3),
+                colors=(70, 70, 80), thickness=0.006)
+        w, h = geo.part_m
+        if geo.goal is not None:
+            self.scene.add_box(f"{root}/goal", color=GHOST, dimensions=(w * s, h * s, 0.01), opacity=0.3,
+                               position=(geo.goal[0] * s, geo.goal[1] * s, 0.005), wxyz=wxyz_from_theta(geo.goal[2]),
+                               cast_shadow=False)
+        k = int(np.clip(step, 0, len(geo.poses) - 1)) if geo.poses else 0
+        if geo.poses:
+            x, y, th = geo.poses[k]
+            self.scene.add_box(f"{root}/peg", color=(230, 190, 60), dimensions=(w * s, h * s, 0.02),
+                               position=(x * s, y * s, 0.01), wxyz=wxyz_from_theta(th))
+            path = np.array([[px * s, py * s, 0.021] for px, py, _ in geo.poses[: k + 1]])
+            if len(path) >= 2:
+                self.scene.add_line_segments(f"{root}/path", points=segments(path), colors=PUSHER, thickness=0.003)
+            else:
+                self.scene.remove_by_name(f"{root}/path")
         self.scene.remove_by_name(f"{root}/probes")
-        for j, (qx, qy) in enumerate(geo.steps[k].probes):
-            self.scene.add_cylinder(f"{root}/probes/{j}", radius=0.004, height=0.06, color=(60, 60, 60),
-                                    position=(qx * s, qy * s, 0.03))
-        path = np.array([[st.pose[0] * s, st.pose[1] * s, 0.031] for st in geo.steps[: k + 1]])
-        if len(path) >= 2:
-            self.scene.add_line_segments(f"{root}/path", points=segments(path), colors=PUSHER, thickness=0.003)
-        else:
-            self.scene.remove_by_name(f"{root}/path")
+        if 1 <= k <= len(geo.steps):
+            st = geo.steps[k - 1]  # the push that led to pose k
+            for j, ((x0, y0), (x1, y1)) in enumerate(zip(st.dtp_start_m, st.dtp_end_m)):
+                self.scene.add_cylinder(f"{root}/probes/dtp{j}", radius=0.004, height=0.05, color=(60, 60, 60),
+                                        position=(x1 * s, y1 * s, 0.025))
+                self.scene.add_line_segments(f"{root}/probes/dtp{j}_travel",
+                                             points=np.array([[[x0 * s, y0 * s, 0.025], [x1 * s, y1 * s, 0.025]]]),
+                                             colors=(60, 60, 60), thickness=0.002)
+            if st.stp_m is not None:
+                self.scene.add_cylinder(f"{root}/probes/stp", radius=0.004, height=0.05, color=(160, 40, 160),
+                                        position=(st.stp_m[0] * s, st.stp_m[1] * s, 0.025))
         return len(geo.steps)
 
     def clear_meso(self) -> None:
@@ -295,80 +306,49 @@ class SceneView:
 
 @dataclass(frozen=True)
 class MesoStep:
-    name: str
-    pose: tuple[float, float, float]  # part (x, y, θ) after the step, m / rad
-    probes: tuple[tuple[float, float], ...]  # probe tip positions during the step, m
+    """One push of an assembly plan, as drawn (SI, world frame of the meso task)."""
+
+    primitive: str
+    phase: str
+    dtp_start_m: tuple[tuple[float, float], ...]  # dual-tip probe tips at the start of the push
+    dtp_end_m: tuple[tuple[float, float], ...]  # … and at its end
+    stp_m: tuple[float, float] | None  # the held single-tip probe, if any
 
 
 @dataclass(frozen=True)
 class MesoGeometry:
-    part_size_m: tuple[float, float]
-    slot_rects_m: tuple[tuple[float, float, float, float], ...]  # (cx, cy, w, h) of the slot walls
+    part_m: tuple[float, float]  # extent along the part's x (width) and y (length) axes
+    walls_m: np.ndarray  # (K, 2, 2) slot wall segments
+    poses: tuple[tuple[float, float, float], ...]  # start, then the predicted X_WP after each push
+    goal: tuple[float, float, float] | None
     steps: tuple[MesoStep, ...]
 
 
-def _pose(v: Any) -> tuple[float, float, float] | None:
-    if isinstance(v, dict):
-        if "x" in v and "y" in v:
-            return float(v["x"]), float(v["y"]), float(_g(v, "theta", "th", default=0.0))
+def _xyt(d: Any) -> tuple[float, float, float] | None:
+    if not isinstance(d, dict):
         return None
-    if isinstance(v, list | tuple) and len(v) >= 3 and all(isinstance(a, int | float) for a in v[:3]):
-        return float(v[0]), float(v[1]), float(v[2])
-    return None
+    return float(d["x_m"]), float(d["y_m"]), float(d["theta_rad"])
 
 
-def _points(v: Any) -> tuple[tuple[float, float], ...]:
-    if not isinstance(v, list | tuple):
-        return ()
-    out = []
-    for p in v:
-        if isinstance(p, dict) and "x" in p:
-            out.append((float(p["x"]), float(p["y"])))
-        elif isinstance(p, list | tuple) and len(p) >= 2:
-            out.append((float(p[0]), float(p[1])))
-    return tuple(out)
-
-
-def _g(d: Any, *keys: str, default: Any = None) -> Any:
-    """The first of ``keys`` present in dict ``d`` (the planners name things differently)."""
-    if isinstance(d, dict):
-        for k in keys:
-            if k in d and d[k] is not None:
-                return d[k]
-    return default
+def _pts(v: Any) -> tuple[tuple[float, float], ...]:
+    return tuple((float(p[0]), float(p[1])) for p in (v or ()))
 
 
 def meso_geometry(plan: dict[str, Any]) -> MesoGeometry:
-    """The drawable geometry of an assembly plan dict (tolerant of the key names used)."""
-    d = plan.get("plan", plan) if isinstance(plan.get("plan"), dict) else plan
-    geo = d.get("geometry", d)
-    part = geo.get("part", geo.get("peg", {}))
-    size = part.get("size_m", part.get("size", (geo.get("part_length_m", 2e-3), geo.get("part_width_m", 1e-3))))
-    if isinstance(size, dict):
-        size = (_g(size, "length", "x", default=2e-3), _g(size, "width", "y", default=1e-3))
-    slot = geo.get("slot", {})
-    rects: list[tuple[float, float, float, float]] = []
-    for r in _g(slot, "walls", "rects", default=[]):
-        if isinstance(r, dict):
-            rects.append((float(_g(r, "cx", "x", default=0.0)), float(_g(r, "cy", "y", default=0.0)),
-                          float(_g(r, "w", "width", default=0.0)), float(_g(r, "h", "height", default=0.0))))
-        elif isinstance(r, list | tuple) and len(r) == 4:
-            rects.append(tuple(float(a) for a in r))  # type: ignore[arg-type]
-    steps = []
-    for st in d.get("steps", []):
-        if not isinstance(st, dict):
-            continue
-        pose = None
-        for k in ("predicted", "pose_after", "config", "configuration", "q_after", "pose"):
-            pose = _pose(st.get(k))
-            if pose is not None:
-                break
-        if pose is None:
-            continue
-        probes: tuple[tuple[float, float], ...] = ()
-        for k in ("probes_m", "probes", "probe_positions", "probe_positions_m"):
-            probes = _points(st.get(k))
-            if probes:
-                break
-        steps.append(MesoStep(str(st.get("primitive", st.get("name", ""))), pose, probes))
-    return MesoGeometry((float(size[0]), float(size[1])), tuple(rects), tuple(steps))
+    """The drawable geometry of the meso planner's ``MesoPlan.as_dict()`` (SI units)."""
+    part = plan.get("part") or {}
+    walls = np.array(((plan.get("slot") or {}).get("walls_m")) or np.zeros((0, 2, 2)), dtype=float).reshape(-1, 2, 2)
+    steps, poses = [], []
+    start = _xyt(plan.get("start_X_WP"))
+    if start is not None:
+        poses.append(start)
+    for st in plan.get("steps") or ():
+        pr = st.get("probes") or {}
+        stp = pr.get("stp_m")
+        steps.append(MesoStep(str(st.get("primitive", "")), str(st.get("phase", "")), _pts(pr.get("dtp_tips_start_m")),
+                              _pts(pr.get("dtp_tips_end_m")), None if stp is None else (float(stp[0]), float(stp[1]))))
+        pose = _xyt(st.get("predicted_X_WP"))
+        if pose is not None:
+            poses.append(pose)
+    return MesoGeometry((float(part.get("width_m", 0.0)), float(part.get("length_m", 0.0))), walls, tuple(poses),
+                        _xyt(plan.get("goal_X_WP")), tuple(steps))

@@ -1,0 +1,229 @@
+"""Unit tests of the dashboard's pure parts: plan checks, charts, geometry, the REST client."""
+
+from __future__ import annotations
+
+import math
+
+import httpx
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from test_web_fakes import fake_plan, fake_scene, free_port
+
+from server import protocol as P
+from web.charts import CHARTS, MODE_LEVEL, TelemetryBuffer, step_series
+from web.client import ApiClient, parse_job, parse_plan
+from web.dashboard import DashboardConfig, check_plan, workers_from
+from web.scene import meso_geometry, table_extent, wxyz_from_theta, yaw_of
+
+RNG = np.random.default_rng(3)
+
+
+# -- plan checks -----------------------------------------------------------------------------------
+
+
+def test_plan_checks_pass_flag_and_fail_with_reasons() -> None:
+    ok = check_plan(fake_plan("apple_0", RNG))  # blocked grasp, good push
+    assert ok.ok and ok.reason == ""
+    figs = dict(ok.figures)
+    assert figs["predicted success"] == "92% of 12 runs" and figs["push length"] == "12.0 cm"
+    assert figs["expected duration"] == "2.4 s" and figs["grasp candidates feasible"] == "0 / 8"
+
+    flagged = check_plan(fake_plan("apple_2", RNG))
+    assert not flagged.ok and flagged.reason == "flagged: predicted success 40% is below 80%"
+
+    direct = fake_plan("apple_1", RNG)
+    assert check_plan(direct).ok and check_plan(direct.grasp).ok
+    blocked = fake_plan("apple_0", RNG).grasp  # every candidate blocked and no push
+    assert not check_plan(P.PickPlanMsg(target_id="apple_0", grasp=blocked, success=True)).ok
+    assert check_plan(blocked).reason == "every candidate blocked by brick_0"
+    failed_push = fake_plan("apple_0", RNG).push.model_copy(update={"success": False, "reason": "no contact face"})  # type: ignore[union-attr]
+    assert check_plan(failed_push) == check_plan(failed_push) and check_plan(failed_push).reason == "no contact face"
+    assert not check_plan(None).ok
+
+    asm = P.AssemblyPlanMsg(success=False, reason="start outside the workspace", plan={"steps": []})
+    assert check_plan(asm).reason == "start outside the workspace"
+    assert check_plan(asm.model_copy(update={"success": True, "reason": ""})).ok
+
+
+def test_parse_plan_finds_the_wire_model() -> None:
+    pick = fake_plan("apple_0", RNG)
+    assert parse_plan(pick.model_dump(mode="json", by_alias=True)) == pick
+    assert parse_plan(pick.push.model_dump(mode="json")) == pick.push  # type: ignore[union-attr]
+    assert parse_plan(pick.grasp.model_dump(mode="json")) == pick.grasp
+    asm = P.AssemblyPlanMsg(success=True, plan={"steps": [1]})
+    assert parse_plan(asm.model_dump(mode="json")) == asm
+    assert parse_plan({"nonsense": 1}) is None and parse_plan(None) is None
+
+
+def test_parse_job_reads_the_usual_names() -> None:
+    j = parse_job({"job_id": "a1", "status": "awaiting_approval", "request": {"cell": "cell3", "spec": {"kind": "pick", "target": "apple_2"}}})
+    assert (j.id, j.state, j.cell, j.kind, j.target, j.waiting, j.terminal) == ("a1", "awaiting_approval", "cell3", "pick", "apple_2", True, False)
+    j = parse_job({"id": "b", "state": "estopped", "kind": "push", "cell": "c", "spec": {"kind": "push", "object_id": "brick_1"},
+                   "progress": 0.4, "reason": "e-stop"})
+    assert j.target == "brick_1" and j.terminal and j.progress == 0.4 and j.reason == "e-stop"
+
+
+def test_workers_from_lists_maps_and_alive_keys() -> None:
+    want = [("cell0", "control", "c1"), ("cell0", "perception", "p1")]
+    assert workers_from([{"cell": "cell0", "role": "control", "id": "c1"}, {"cell": "cell0", "role": "perception", "id": "p1"}]) == want
+    assert workers_from({"workers": [P.alive_key("cell0", "control", "c1"), P.alive_key("cell0", "perception", "p1")]}) == want
+    assert workers_from({"cell0": [{"cell": "cell0", "role": "control", "id": "c1", "alive": True},
+                                   {"cell": "cell0", "role": "cell", "id": "x", "alive": False}]}) == want[:1]
+    assert workers_from("nothing") == []
+
+
+# -- charts ------------------------------------------------------------------------------------------
+
+
+def test_step_series_holds_each_value_until_the_next_sample() -> None:
+    t, v = step_series(np.array([0.0, 1.0, 2.0]), np.array([0.0, 1.0, -1.0]))
+    assert t.tolist() == [0.0, 1.0, 1.0, 2.0, 2.0] and v.tolist() == [0.0, 0.0, 1.0, 1.0, -1.0]
+
+
+def _tel(job: str, seq: int, mode: str = "ST", sr: float | None = 2.0) -> P.TelemetryMsg:
+    return P.TelemetryMsg(job_id=job, seq=seq, t_s=0.05 * seq, x=[0.1 * seq, 0.0, 0.01, 0.002], x_ref=[0.1 * seq, 0.0, 0.0, 0.0],
+                          u=[0.05, -0.01], mode=mode, costs={"ST": 1.0, "SL": 1.5, "SR": sr}, statuses={}, solve_ms=2.5,
+                          progress=min(1.0, seq / 10))
+
+
+def test_telemetry_buffer_orders_resets_and_fills_charts() -> None:
+    b = TelemetryBuffer(maxlen=5)
+    assert len(b.chart("x")[0]) == 2 and np.isnan(b.chart("x")[1]).all()  # placeholder: nothing drawn
+    assert b.append(_tel("j", 0)) and b.append(_tel("j", 1, "SL", None))
+    assert not b.append(_tel("j", 1)) and not b.append(_tel("j", 0))  # repeated / late
+    for k in range(2, 8):
+        b.append(_tel("j", k, "SR"))
+    assert len(b) == 5 and b.last is not None and b.last.seq == 7
+    t, x, xr = b.chart("x")
+    assert np.allclose(t, 0.05 * np.arange(3, 8)) and np.allclose(x, xr)
+    _, th, th_ref = b.chart("theta")
+    assert np.allclose(th - th_ref, 0.01)
+    _, un, ut = b.chart("u")
+    assert np.allclose(un, 0.05) and np.allclose(ut, -0.01)
+    for name in CHARTS:
+        data = b.chart(name)
+        assert len(data) == 1 + len(CHARTS[name].labels) and len({len(a) for a in data}) == 1
+    b.append(_tel("k", 0, "SL", None))  # another job starts a new buffer
+    b.append(_tel("k", 1, "ST", None))
+    assert b.job_id == "k" and len(b) == 2
+    _, st_, sl, sr = b.chart("costs")
+    assert np.isnan(sr).all() and np.allclose(sl, 1.5)  # an infeasible family is a gap, not 0
+    _, m = b.chart("mode")
+    assert m.tolist() == [MODE_LEVEL["SL"], MODE_LEVEL["SL"], MODE_LEVEL["ST"]]
+    with pytest.raises(KeyError):
+        b.chart("nope")
+
+
+# -- geometry -------------------------------------------------------------------------------------------
+
+
+@given(st.floats(-math.pi + 1e-6, math.pi - 1e-6))
+def test_yaw_quaternion_round_trip(theta: float) -> None:
+    q = wxyz_from_theta(theta)
+    assert math.isclose(sum(c * c for c in q), 1.0, rel_tol=1e-12)
+    assert math.isclose(yaw_of(q), theta, abs_tol=1e-9)
+
+
+@settings(max_examples=50)
+@given(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.02, 0.2)), min_size=1, max_size=6))
+def test_table_holds_every_object(objs: list[tuple[float, float, float]]) -> None:
+    msgs = [P.ObjectEstimateMsg(id=f"o{i}", kind="brick", X_WO=P.Pose3D(p=[x, y, s / 2], q_wxyz=[1, 0, 0, 0]),
+                                size_m=[s, s, s], confidence=1.0) for i, (x, y, s) in enumerate(objs)]
+    (cx, cy), (sx, sy) = table_extent(msgs, margin=0.1, minimum=0.5)
+    assert sx >= 0.5 and sy >= 0.5
+    for x, y, s in objs:
+        assert cx - sx / 2 <= x - s / 2 and x + s / 2 <= cx + sx / 2
+        assert cy - sy / 2 <= y - s / 2 and y + s / 2 <= cy + sy / 2
+
+
+MESO_PLAN = {  # the shape of control_worker.meso.planner.MesoPlan.as_dict()
+    "success": True, "reason": "", "part": {"length_m": 2.0e-3, "width_m": 0.9e-3},
+    "slot": {"walls_m": [[[-0.5e-3, 1e-3], [-0.5e-3, -1e-3]], [[0.5e-3, 1e-3], [0.5e-3, -1e-3]]]},
+    "start_X_WP": {"x_m": 2.06e-3, "y_m": 92e-6, "theta_rad": 0.087},
+    "goal_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": math.pi / 2},
+    "steps": [
+        {"primitive": "y-translation", "phase": "tilt",
+         "probes": {"dtp_tips_start_m": [[3e-3, 1e-3], [3e-3, -1e-3]], "dtp_tips_end_m": [[2.5e-3, 1e-3], [2.5e-3, -1e-3]], "stp_m": None},
+         "predicted_X_WP": {"x_m": 1.6e-3, "y_m": 10e-6, "theta_rad": 0.5}},
+        {"primitive": "rotation", "phase": "rotate",
+         "probes": {"dtp_tips_start_m": [[2e-3, 1e-3], [2e-3, -1e-3]], "dtp_tips_end_m": [[1e-3, 1e-3], [1e-3, -1e-3]], "stp_m": [1e-3, -1e-3]},
+         "predicted_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": 1.5}},
+    ],
+}
+
+
+def test_meso_geometry_reads_the_planner_dict() -> None:
+    g = meso_geometry(MESO_PLAN)
+    assert g.part_m == (0.9e-3, 2.0e-3) and g.walls_m.shape == (2, 2, 2)
+    assert g.poses[0] == (2.06e-3, 92e-6, 0.087) and g.poses[-1] == (0.0, 0.0, 1.5) and len(g.poses) == 3
+    assert g.steps[1].stp_m == (1e-3, -1e-3) and g.steps[0].stp_m is None and len(g.steps[0].dtp_end_m) == 2
+    assert g.goal == (0.0, 0.0, math.pi / 2)
+
+
+def test_meso_playback_draws_peg_and_probes() -> None:
+    import viser
+
+    from web.scene import SceneView
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        view = SceneView(server.scene)
+        assert view.show_meso(MESO_PLAN, 0) == 2
+        peg = server.scene.get_handle_by_name("/meso/peg")
+        assert peg is not None and np.allclose(peg.position, (2.06e-3 * 100, 92e-6 * 100, 0.01))
+        assert server.scene.get_handle_by_name("/meso/probes/stp") is None
+        view.show_meso(MESO_PLAN, 2)
+        assert np.allclose(server.scene.get_handle_by_name("/meso/peg").position[:2], (0.0, 0.0))  # type: ignore[union-attr]
+        assert server.scene.get_handle_by_name("/meso/probes/stp") is not None
+    finally:
+        server.stop()
+
+
+# -- REST client and config -----------------------------------------------------------------------------
+
+
+def test_client_turns_failures_into_one_line_errors() -> None:
+    down = ApiClient(f"http://127.0.0.1:{free_port()}", "k", timeout_s=1.0)
+    res = down.jobs()
+    assert not res.ok and res.status is None and "unreachable" in res.error
+    seen: list[httpx.Request] = []
+
+    def handler(req: httpx.Request) -> httpx.Response:
+        seen.append(req)
+        if req.url.path.endswith("/approve"):
+            return httpx.Response(409, json={"detail": "job j1 is executing"})
+        if req.url.path == "/jobs" and req.method == "POST":
+            return httpx.Response(201, json={"id": "j2", "state": "queued", "spec": {"kind": "pick", "target": "apple_1"}})
+        if req.url.path == "/scene":
+            return httpx.Response(200, json=fake_scene("cell0").model_dump(mode="json", by_alias=True))
+        return httpx.Response(401, json={"detail": "missing or bad API key"})
+
+    api = ApiClient("http://orch", "secret", transport=httpx.MockTransport(handler))
+    res = api.transition("j1", "approve", client="dashboard-client-3")
+    assert not res.ok and res.status == 409 and res.error == "HTTP 409: job j1 is executing"
+    assert seen[-1].headers["X-API-Key"] == "secret" and seen[-1].headers["X-Operator"] == "dashboard-client-3"
+    sub = api.submit_pick("cell0", "apple_1")
+    assert sub.ok and sub.data.id == "j2" and sub.data.target == "apple_1"
+    assert P.JobRequest.model_validate_json(seen[-1].content).spec == P.PickJobSpec(target="apple_1")
+    sc = api.scene("cell0")
+    assert sc.ok and isinstance(sc.data, P.SceneEstimateMsg) and seen[-1].url.params["cell"] == "cell0"
+    assert api.workers().error == "HTTP 401: missing or bad API key"
+    with pytest.raises(ValueError):
+        api.transition("j1", "explode")
+
+
+def test_config_from_the_service_config(tmp_path) -> None:  # type: ignore[no-untyped-def]
+    config = pytest.importorskip("server.config")
+    (tmp_path / "api_key").write_text("stored-key\n")
+    cfg = config.Config()
+    cfg = cfg.__class__(orchestrator=cfg.orchestrator.__class__(data_dir=str(tmp_path), port=8123),
+                        dashboard=cfg.dashboard.__class__(port=0))
+    d = DashboardConfig.from_any(cfg)
+    assert d.api_key == "stored-key" and d.orchestrator_url.endswith(":8123") and d.port == 0 and d.host == "127.0.0.1"
+    assert d.cells == tuple(cfg.cell_names) and d.zenoh_connect == tuple(cfg.bus_endpoints())
+    m = DashboardConfig.from_any({"api_url": "http://x:1", "key": "k", "dashboard_port": 9, "cells": 3, "endpoints": "tcp/127.0.0.1:1"})
+    assert (m.orchestrator_url, m.api_key, m.port, m.cells, m.zenoh_connect) == (
+        "http://x:1", "k", 9, ("cell0", "cell1", "cell2"), ("tcp/127.0.0.1:1",))
+    assert DashboardConfig.from_any(None) == DashboardConfig()
