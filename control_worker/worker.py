@@ -232,8 +232,6 @@ class ControlWorker:
                 return ExecuteAck(
                     job_id=req.job_id, accepted=False, reason=f"busy with job {self.current.job_id}", worker=self.ident
                 )
-            if not self.cell_alive and not self.cells.alive(self.cell, "cell"):
-                return ExecuteAck(job_id=req.job_id, accepted=False, reason=f"cell {self.cell} not alive", worker=self.ident)
             ex = _Execution(req.job_id)
             self.current = ex
         self.estopped = False  # a new execution is an explicit operator decision after a release
@@ -352,7 +350,7 @@ class ControlWorker:
     def execute_push(self, ex: _Execution, plan: PushPlanMsg) -> ExecResultMsg:
         from control_worker.push_exec import PushExecParams, PushSession
 
-        self.info = self.fetch_info(self.s.cell_wait_s)
+        self.info = self.fetch_info(self.s.cell_wait_s)  # waits for a cell that is still joining
         t_wall = time.monotonic()
         state = self._latest_state(ex)
         # Approach: put the pusher tip on the plan's start point (one lockstep tick).
@@ -361,7 +359,7 @@ class ControlWorker:
         slider_id = _match_object(state.objects, plan.object_id, plan.start)
         if slider_id is None:
             raise ExecutionStopped(f"the cell does not track an object near {plan.object_id}'s start pose")
-        size = self._sizes.get(plan.object_id)
+        size = (plan.size_m[0], plan.size_m[1]) if plan.size_m else self._sizes.get(plan.object_id)
         session = PushSession(plan, ex.job_id, PushExecParams(size_m=size) if size else None)
         try:
             while not session.done:

@@ -1,0 +1,186 @@
+"""A push over the bus: `ZenohPipelineIO` → control worker (PushSession, MPC) → cell, spawned
+processes on loopback. The cell is the fake driver (a kinematic pusher dragging a box), so these
+tests exercise the bus path and its safety behaviour, not the physics."""
+
+from __future__ import annotations
+
+import threading
+import time
+from typing import Any
+
+import pytest
+
+from server.bus import Bus, BusConfig, free_endpoint
+from server.bus_io import ZenohPipelineIO, estop, release_estop
+from server.cli.processes import (
+    CellProcessConfig,
+    ControlWorkerConfig,
+    run_cell,
+    run_control_worker,
+)
+from server.pipeline import JobContext
+from server.protocol import (
+    CELL_STATE,
+    CellState,
+    Pose2D,
+    PushPlanMsg,
+    TelemetryMsg,
+    decode,
+    key,
+)
+from tests.bus_helpers import FAKE, procs
+
+PERIOD = 0.05  # the MPC's T_s (Table 4)
+
+
+def _plan(length: float) -> PushPlanMsg:
+    # The fake box (8 cm square) sits at the origin; push it along +x from its -x face.
+    return PushPlanMsg(
+        object_id="box_0",
+        start=Pose2D(x=0.0, y=0.0, theta=0.0),
+        target=Pose2D(x=length, y=0.0, theta=0.0),
+        pusher_start_W=[-0.04, 0.0],
+        waypoints_W=[[length, 0.0]],
+        pusher_path_W=[[-0.04, 0.0], [length - 0.04, 0.0]],
+        predicted=[],
+        push_length_m=length,
+        expected_duration_s=length / 0.005,
+        size_m=[0.08, 0.08],
+        success=True,
+    )
+
+
+class _Job:
+    def __init__(self, io: ZenohPipelineIO, job_id: str) -> None:
+        self.stop: str | None = None
+        self.ctx = JobContext(job_id=job_id, cell=io.cell, approval="auto", emit=lambda *a: None, stop_reason=lambda: self.stop or io.stop_reason(job_id))
+
+
+def _system(clock: str, ps: Any, hub: str, cell: str) -> tuple[Any, BusConfig]:
+    peer = BusConfig(connect=(hub,))
+    ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD))  # type: ignore[arg-type]
+    ctl = ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
+    return ctl, peer
+
+
+@pytest.fixture
+def hub():
+    ep = free_endpoint()
+    bus = Bus.open(BusConfig(listen=(ep,)))
+    yield bus, ep
+    bus.close()
+
+
+def test_lockstep_push_runs_the_mpc_over_the_bus(hub) -> None:
+    bus, ep = hub
+    cell = "pl0"
+    with procs() as ps:
+        _system("lockstep", ps, ep, cell)
+        io = ZenohPipelineIO(bus, cell)
+        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        tel: list[TelemetryMsg] = []
+        job = _Job(io, "push-1")
+        res = io.execute(job.ctx, _plan(0.03), tel.append)
+        assert res.success, res.reason
+        assert res.final is not None and abs(res.final.x - 0.03) < 0.012
+        # one telemetry message per control period, in order, with the MPC's figures
+        assert len(tel) >= 0.03 / 0.005 / PERIOD * 0.8
+        assert [t.seq for t in tel] == sorted(t.seq for t in tel)
+        assert all(abs(b.t_s - a.t_s - PERIOD) < 1e-6 for a, b in zip(tel, tel[1:]))
+        assert all(t.mode in ("ST", "SL", "SR") and t.solve_ms >= 0 for t in tel)
+        assert any(v is not None for t in tel for v in t.costs.values())
+        # a second job on the same worker (it is free again)
+        res2 = io.execute(_Job(io, "push-2").ctx, _plan(0.01), lambda t: None)
+        assert res2.job_id == "push-2"
+        io.close()
+
+
+def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) -> None:
+    bus, ep = hub
+    cell = "pk0"
+    with procs() as ps:
+        ctl, peer = _system("realtime", ps, ep, cell)
+        io = ZenohPipelineIO(bus, cell)
+        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        states = bus.inbox()
+        bus.subscribe(key(cell, "cell", CELL_STATE), states, "s")
+        first = threading.Event()
+        out: dict[str, Any] = {}
+        job = _Job(io, "kill-1")
+
+        def run() -> None:
+            out["res"] = io.execute(job.ctx, _plan(0.05), lambda t: first.set())
+            out["t_end"] = time.monotonic()
+
+        th = threading.Thread(target=run)
+        th.start()
+        assert first.wait(20), "the push never started"
+        time.sleep(0.5)  # mid-push
+        ps.kill(ctl)
+        t_kill = time.monotonic()
+        th.join(10)
+        res = out["res"]
+        assert res.reason == "control worker lost" and not res.success
+        assert out["t_end"] - t_kill < 2.0
+        assert io.stop_reason("kill-1") == "control worker lost"
+        # the cell stopped the pusher on its own (liveliness / watchdog)
+        stopped = None
+        while time.monotonic() - t_kill < 3.0:
+            item = states.get(timeout=0.1)
+            if item is None:
+                continue
+            s = decode(CellState, item.payload)
+            if s.v_WP == [0.0, 0.0] and (s.stopped_reason == "control worker lost" or s.stopped_reason.startswith("watchdog")):
+                stopped = s
+                break
+        assert stopped is not None, "the cell kept moving"
+        # a restarted worker serves the next job
+        ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
+        assert io.presence.wait_for(cell, "control", timeout_s=30)
+        res2 = io.execute(_Job(io, "kill-2").ctx, _plan(0.01), lambda t: None)
+        assert res2.job_id == "kill-2" and res2.reason != "control worker lost"
+        io.close()
+
+
+def test_estop_during_a_push_latches_the_cell_and_ends_the_execution(hub) -> None:
+    bus, ep = hub
+    cell = "pe0"
+    with procs() as ps:
+        _system("lockstep", ps, ep, cell)
+        io = ZenohPipelineIO(bus, cell)
+        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        first = threading.Event()
+        out: dict[str, Any] = {}
+        job = _Job(io, "es-1")
+        th = threading.Thread(target=lambda: out.setdefault("res", io.execute(job.ctx, _plan(0.05), lambda t: first.set())))
+        th.start()
+        assert first.wait(20)
+        replies = estop(bus, cell, "test")
+        job.stop = "estop: test"
+        assert [r.latched for r in replies] == [True] and replies[0].v_WP == [0.0, 0.0]
+        th.join(10)
+        res = out["res"]
+        assert not res.success and res.reason.startswith("estop")
+        assert [r.latched for r in release_estop(bus, cell, source="test")] == [False]
+        io.close()
+
+
+def test_busy_worker_refuses_a_second_execution(hub) -> None:
+    bus, ep = hub
+    cell = "pb0"
+    with procs() as ps:
+        _system("realtime", ps, ep, cell)
+        io = ZenohPipelineIO(bus, cell)
+        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        first = threading.Event()
+        job = _Job(io, "b-1")
+        out: dict[str, Any] = {}
+        th = threading.Thread(target=lambda: out.setdefault("res", io.execute(job.ctx, _plan(0.05), lambda t: first.set())))
+        th.start()
+        assert first.wait(20)
+        with pytest.raises(RuntimeError, match="busy with job b-1"):
+            io.execute(_Job(io, "b-2").ctx, _plan(0.01), lambda t: None)
+        job.stop = "cancelled by the operator"
+        th.join(10)
+        assert out["res"].reason == "cancelled by the operator"
+        io.close()
