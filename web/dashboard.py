@@ -14,6 +14,8 @@ Entry points: ``run_dashboard(cfg)`` (blocks; what ``pushpick up`` spawns) and
 
 from __future__ import annotations
 
+import contextlib
+import io
 import json
 import logging
 import math
@@ -221,7 +223,16 @@ class Dashboard:
         return self.server.get_port()
 
     def start(self) -> Dashboard:
-        self.server = viser.ViserServer(host=self.cfg.host, port=self.cfg.port, label=self.cfg.title, verbose=False)
+        with contextlib.redirect_stdout(io.StringIO()):
+            # viser 1.1.1 prints a banner to stdout even with verbose=False; stdout belongs to
+            # `pushpick up --json` (one JSON object) and logs are JSON lines, so swallow it.
+            self.server = viser.ViserServer(host=self.cfg.host, port=self.cfg.port, label=self.cfg.title,
+                                            verbose=False)
+        if self.cfg.port and self.server.get_port() != self.cfg.port:
+            # viser silently moves to the next free port; an operator URL must not change.
+            got = self.server.get_port()
+            self.server.stop()
+            raise RuntimeError(f"dashboard port {self.cfg.port} is busy (viser would have used {got})")
         self._build_gui(self.server)
         self._open_bus()
         for target, name in ((self._loop, "dashboard-loop"), (self._estop_loop, "dashboard-estop")):
@@ -243,7 +254,8 @@ class Dashboard:
             except Exception:  # closing a session that lost its peers must not block shutdown
                 log.exception("zenoh close")
         if self.server is not None:
-            self.server.stop()
+            with contextlib.redirect_stdout(io.StringIO()):
+                self.server.stop()
         self.api.close()
 
     def _open_bus(self) -> None:
