@@ -319,6 +319,8 @@ class RedFruitDetector:
             pts = pts[np.abs(pts[:, 2] - np.median(pts[:, 2])) < self.depth_gate_m]
             if len(pts) < 30:
                 continue
+            if len(pts) > 2000:  # a few thousand points pin a sphere; more only cost time
+                pts = pts[np.linspace(0, len(pts) - 1, 2000).astype(int)]
             q = pts @ R_CO  # object-aligned axes (z up)
             q[:, 2] *= k
             # Algebraic sphere fit |q|² = 2 c·q + (r² − |c|²), then a robust geometric fit.

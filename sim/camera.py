@@ -127,6 +127,19 @@ class RgbdCamera:
         pix = np.stack([u, v, np.ones_like(u)], axis=-1)
         d = pix @ np.linalg.inv(self.K).T
         self._dirs_C = d / d[..., 2:3]  # unit camera-z component: t_hit is z-depth
+        self._inv_norm = (1.0 / np.linalg.norm(self._dirs_C, axis=-1)).astype(np.float32)
+        self._rays_key = b""
+        self._rays = np.zeros((0, 6), np.float32)
+
+    def _rays_W(self) -> np.ndarray:
+        """World rays (H × W × 6, float32) of the current pose, cached while X_WC is unchanged."""
+        key = self._X_WC.tobytes()
+        if key != self._rays_key:
+            R, p = self._X_WC[:3, :3], self._X_WC[:3, 3]
+            dirs_W = self._dirs_C @ R.T
+            self._rays = np.concatenate([np.broadcast_to(p, dirs_W.shape), dirs_W], axis=-1).astype(np.float32)
+            self._rays_key = key
+        return self._rays
 
     @property
     def X_WC(self) -> np.ndarray:
@@ -155,12 +168,12 @@ class RgbdCamera:
         rc.add_triangles(table_v, np.array([[0, 1, 2], [0, 2, 3]], np.uint32))  # type: ignore[call-overload]
         for b in bodies:
             rc.add_triangles(b.vertices_W().astype(np.float32), b.faces.astype(np.uint32))  # type: ignore[call-overload]
-        R, p = self.X_WC[:3, :3], self.X_WC[:3, 3]
-        dirs_W = self._dirs_C @ R.T
-        rays = np.concatenate([np.broadcast_to(p, dirs_W.shape), dirs_W], axis=-1).astype(np.float32)
+        p = self.X_WC[:3, 3]
+        rays = self._rays_W()
+        dirs_W = rays[..., 3:]
         ans = rc.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]
         t = ans["t_hit"].numpy()
-        gid = ans["geometry_ids"].numpy().astype(np.int64)
+        gid = ans["geometry_ids"].numpy().astype(np.int32)
         n_W = ans["primitive_normals"].numpy()
         hit = np.isfinite(t) & (t < self.z_max)
         z_true = np.where(hit, t, 0.0).astype(np.float32)
@@ -168,13 +181,10 @@ class RgbdCamera:
         instance = np.where(hit & (gid >= 1) & (gid <= len(scene.objects)), gid - 1, -1).astype(np.int16)
 
         # Colour: albedo × (ambient + Lambert) with the light above and behind the camera.
-        albedo = np.zeros((*t.shape, 3))
-        albedo[hit & (gid == 0)] = ALBEDO["table"]
-        for k, b in enumerate(bodies):
-            albedo[hit & (gid == k + 1)] = b.albedo
-        dir_unit = dirs_W / np.linalg.norm(dirs_W, axis=-1, keepdims=True)
-        cos_in = np.abs(np.sum(n_W * dir_unit, axis=-1))
-        light = np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])
+        palette = np.array([(0.0, 0.0, 0.0), ALBEDO["table"], *(b.albedo for b in bodies)], np.float32)
+        albedo = palette[np.where(hit, gid + 1, 0)]
+        cos_in = np.abs(np.einsum("ijk,ijk->ij", n_W, dirs_W)) * self._inv_norm
+        light = (np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])).astype(np.float32)
         shade = 0.35 + 0.65 * np.clip(np.abs(n_W @ light), 0.0, 1.0)
         img = albedo * shade[..., None]
         for k, b in enumerate(bodies):
@@ -183,10 +193,9 @@ class RgbdCamera:
                 continue
             self._paint_marker(img, b, bmp, hit & (gid == k + 1), p, dirs_W, t, shade)
         rng_ = rng
+        img *= 255.0
         if rng_ is not None and self.noise.rgb_sigma > 0:
-            img = img * 255.0 + rng_.normal(0.0, self.noise.rgb_sigma, img.shape)
-        else:
-            img = img * 255.0
+            img += rng_.standard_normal(img.shape, dtype=np.float32) * np.float32(self.noise.rgb_sigma)
         rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
         depth = z_true.copy() if rng_ is None else self._noisy_depth(z_true, cos_in, hit, rng_)
@@ -217,19 +226,24 @@ class RgbdCamera:
 
     def _noisy_depth(self, z: np.ndarray, cos_in: np.ndarray, hit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         nz = self.noise
-        out = z.astype(np.float64).copy()
-        # Flying pixels: at a depth step, a pixel takes a value between the two surfaces.
+        out = z.astype(np.float32)
+        H, W = out.shape
+        # Flying pixels: at a depth step, a pixel takes a value between the two surfaces
+        # (its own and the 4-neighbour that differs most).
         pad = np.pad(out, 1, mode="edge")
-        neigh = np.stack([pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]])
-        jump = np.abs(neigh - out[None])
-        far = np.argmax(jump, axis=0)
-        edge = hit & (jump.max(axis=0) > nz.edge_jump_m) & (rng.random(out.shape) < nz.flying_prob)
-        other = np.take_along_axis(neigh, far[None], axis=0)[0]
-        w = rng.random(out.shape)
-        out = np.where(edge & (other > 0), (1 - w) * out + w * other, out)
-        out = out + rng.normal(0.0, 1.0, out.shape) * nz.sigma_z2 * out**2
-        holes = (rng.random(out.shape) < nz.hole_prob) | (cos_in < nz.grazing_cos)
+        other = out.copy()
+        jump = np.zeros_like(out)
+        for nb in (pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]):
+            j = np.abs(nb - out)
+            bigger = j > jump
+            jump = np.where(bigger, j, jump)
+            other = np.where(bigger, nb, other)
+        u = rng.random((3, H, W), dtype=np.float32)
+        edge = hit & (jump > nz.edge_jump_m) & (u[0] < nz.flying_prob) & (other > 0)
+        out = np.where(edge, (1 - u[1]) * out + u[1] * other, out)
+        out += rng.standard_normal((H, W), dtype=np.float32) * np.float32(nz.sigma_z2) * out * out
+        holes = (u[2] < nz.hole_prob) | (cos_in < nz.grazing_cos)
         out[~hit | holes] = 0.0
         if nz.quantum_m > 0:
-            out = np.rint(out / nz.quantum_m) * nz.quantum_m
+            out = np.rint(out / nz.quantum_m) * np.float32(nz.quantum_m)
         return out.astype(np.float32)
