@@ -1,0 +1,172 @@
+"""The dashboard against the real service: ``pushpick up --cells 1`` on free loopback ports.
+
+A Python client speaking viser's websocket protocol plays the operator: it clicks a fruit,
+submits the pick, approves each plan as it arrives, sees the job succeed and checks what the
+dashboard shows against the REST API. A push approved in the dashboard is then e-stopped from
+the dashboard, and the cell's own state shows motion latched off within one control period.
+One service instance serves the module.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import httpx
+import pytest
+from test_web_fakes import ViserClient, free_port, wait_until
+
+from server import protocol as P
+
+TERMINAL = {s.value for s in P.TERMINAL_STATES}
+pytestmark = pytest.mark.timeout(600)
+
+
+class Service:
+    def __init__(self, tmp: Path) -> None:
+        self.tmp = tmp
+        self.port, self.router, self.dash = free_port(), free_port(), free_port()
+        self.log = (tmp / "up.log").open("wb")
+        env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
+        self.proc = subprocess.Popen(
+            [str(Path(sys.executable).parent / "pushpick"), "up", "--cells", "1", "--json", "--port", str(self.port),
+             "--router", f"tcp/127.0.0.1:{self.router}", "--dashboard-port", str(self.dash),
+             "--data-dir", str(tmp / "data")],
+            cwd=tmp, stdout=subprocess.PIPE, stderr=self.log, env=env)
+        box: list[bytes] = []
+        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+        t.start()
+        t.join(240)
+        if not box or not box[0].strip():
+            self.stop()
+            raise AssertionError("pushpick up did not become ready:\n" + (tmp / "up.log").read_text()[-4000:])
+        self.ready: dict[str, Any] = json.loads(box[0])  # one JSON object: the dashboard printed nothing there
+        self.http = httpx.Client(base_url=self.ready["api_url"], headers={"X-API-Key": self.ready["api_key"]}, timeout=30)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.close()
+
+    def job(self, job_id: str) -> dict[str, Any]:
+        return self.http.get(f"/jobs/{job_id}").json()
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
+    s = Service(tmp_path_factory.mktemp("web-up"))
+    try:
+        yield s
+    finally:
+        s.http.close()
+        s.stop()
+
+
+@pytest.fixture
+def ui(svc: Service) -> Iterator[ViserClient]:
+    assert svc.ready.get("dashboard_url") == f"http://127.0.0.1:{svc.dash}"
+    c = ViserClient(svc.dash)
+    yield c
+    c.close()
+
+
+def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float = 240.0) -> dict[str, Any]:
+    """Approve every plan of ``job_id`` in the dashboard as it arrives; the final job."""
+    deadline = time.monotonic() + timeout_s
+    approved = 0
+    while True:
+        j = svc.job(job_id)
+        if j["state"] in TERMINAL:
+            return j | {"approvals": approved}
+        assert time.monotonic() < deadline, f"job stuck in {j['state']}"
+        if j["state"] == "awaiting_approval":
+            md = wait_until(lambda: ui.markdown_containing(f"Job `{job_id}`") if "waits for approval" in
+                            (ui.markdown_containing(f"Job `{job_id}`") or "") else None, timeout=20)
+            assert "passed its checks" in md, md  # the sim's plans must pass; if not, the dashboard says why
+            wait_until(lambda: ui.find("Approve")["props"]["disabled"] is False, timeout=10)
+            ui.click("Approve")
+            approved += 1
+            wait_until(lambda prev=j["updated_at"]: (k := svc.job(job_id))["state"] != "awaiting_approval"
+                       or k["updated_at"] != prev, timeout=30)
+        time.sleep(0.1)
+
+
+def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient) -> None:
+    scene = svc.http.get("/scene", params={"cell": "cell0"}).json()
+    fruit = sorted(o["id"] for o in scene["objects"] if o["kind"] == "apple")
+    assert fruit, scene
+    wait_until(lambda: all(f"/objects/{o['id']}" in ui.scene for o in scene["objects"]), timeout=30)
+    wait_until(lambda: list(ui.find("Target fruit")["props"]["options"]) == ["auto", *fruit], timeout=10)
+
+    target = fruit[0]
+    ui.click_node(f"/objects/{target}")
+    wait_until(lambda: ui.find("Target fruit")["value"] == target)
+    before = {j["id"] for j in svc.http.get("/jobs").json()}
+    ui.click("Submit pick job")
+    job_id = wait_until(lambda: next(iter({j["id"] for j in svc.http.get("/jobs").json()} - before), None), timeout=20)
+    req = svc.job(job_id)
+    assert req["state"] not in TERMINAL or req["state"] == "succeeded"
+
+    done = drive_approvals(svc, ui, job_id)
+    assert done["state"] == "succeeded", done
+    assert done["approvals"] >= 1
+    wait_until(lambda: f"Job {job_id} succeeded" in ui.titles(), timeout=20)
+    row = wait_until(lambda: next((ln for ln in (ui.markdown_containing("| job |") or "").splitlines() if f"`{job_id}`" in ln), None))
+    assert "**succeeded**" in row and target in row
+    activity = ui.markdown_containing("**Activity**") or ""
+    assert f"approve job {job_id} (ok)" in activity and "client " in activity
+
+
+def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClient) -> None:
+    import zenoh
+
+    scene = svc.http.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
+    brick = next(o for o in scene["objects"] if o["kind"] in ("brick", "crate"))
+    x, y = brick["X_WO"]["p"][:2]
+    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.06, "y": y, "theta": 0.0}}
+
+    tel: list[tuple[float, P.TelemetryMsg]] = []
+    states: list[tuple[float, P.CellState]] = []
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{svc.router}"]))
+    with zenoh.open(c) as z:
+        z.declare_subscriber(P.key("cell0", "control", P.CONTROL_TELEMETRY),
+                             lambda s: tel.append((time.monotonic(), P.decode(P.TelemetryMsg, s.payload.to_bytes()))))
+        z.declare_subscriber(P.key("cell0", "cell", P.CELL_STATE),
+                             lambda s: states.append((time.monotonic(), P.decode(P.CellState, s.payload.to_bytes()))))
+        r = svc.http.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})
+        assert r.status_code == 201, r.text
+        job_id = r.json()["id"]
+        wait_until(lambda: svc.job(job_id)["state"] == "awaiting_approval", timeout=120)
+        wait_until(lambda: ui.find("Approve")["props"]["disabled"] is False, timeout=20)
+        ui.click("Approve")
+        wait_until(lambda: sum(1 for _, m in tel if m.job_id == job_id) >= 5, timeout=60)
+        assert svc.job(job_id)["state"] == "executing"
+        ui.click("E-STOP")
+        end = wait_until(lambda: (j := svc.job(job_id))["state"] in TERMINAL and j, timeout=20)
+        assert end["state"] == "estopped", end
+        t_latch, latched = wait_until(lambda: next(((t, st) for t, st in states if st.estopped), None), timeout=10)
+        time.sleep(0.5)
+        late = [m for t, m in tel if m.job_id == job_id and t > t_latch]
+        after = [st for t, st in states if t > t_latch]
+    # Motion latched off within one control period: once the cell reports the latch, at most the
+    # one period already in flight is published, and the pusher stays still.
+    assert len(late) <= 1, [m.seq for m in late]
+    assert latched.v_WP == [0.0, 0.0] and all(st.estopped and st.v_WP == [0.0, 0.0] for st in after)
+    wait_until(lambda: "E-STOP ACTIVE" in (ui.markdown_containing("**Orchestrator**") or ""), timeout=10)
+    ui.click("Release E-STOP")
+    wait_until(lambda: "E-STOP ACTIVE" not in (ui.markdown_containing("**Orchestrator**") or "E-STOP ACTIVE"), timeout=20)
