@@ -380,7 +380,11 @@ class CellInfo(Msg):
     objects: list[str] = Field(default_factory=list, description="ids of the objects the cell tracks")
 
 
-CommandKind = Literal["velocity", "place", "gripper", "hold"]
+# velocity: planar pusher velocity; place: pusher tip to a start point (from above, then down);
+# retract: lift the pusher off; hold: zero velocity (advances a lockstep tick); grasp: approach and
+# close around a fruit; gripper: one period of the grasp force loop (force + motion); release:
+# open and end the grasp (placed or dropped, in ``applied``).
+CommandKind = Literal["velocity", "place", "retract", "hold", "grasp", "gripper", "release"]
 
 
 class CellCommand(Msg):
@@ -397,6 +401,16 @@ class CellCommand(Msg):
     width_m: float | None = Field(default=None, ge=0.0, description="gripper opening (gripper)")
     force_n: float | None = Field(default=None, ge=0.0, description="grip force target (gripper)")
     lift_m: float | None = Field(default=None, description="gripper height above the table (gripper)")
+    X_WG: Pose3D | None = Field(default=None, description="grasp pose of the gripper G (grasp)")
+    opening_m: float | None = Field(default=None, ge=0.0, description="finger opening for the approach (grasp)")
+    pre_distance_m: float | None = Field(default=None, ge=0.0, description="approach distance along z_G (grasp)")
+    p_WG: Vec3 | None = Field(default=None, description="gripper displacement from the grasp pose, m (gripper)")
+    v_WG: Vec3 | None = None
+    a_WG: Vec3 | None = None
+    phase: str = Field(default="", description="grasp phase: close, lift, transport, place (gripper)")
+    dt_s: float | None = Field(
+        default=None, gt=0.0, description="lockstep: advance this much instead of one period (the 500 Hz grasp loop)"
+    )
     sent_wall_s: float = Field(default=0.0, description="sender's wall clock, for latency only")
 
 
@@ -408,7 +422,9 @@ class AppliedCommand(BaseModel):
     kind: CommandKind
     v_WP: Vec2 = Field(default_factory=lambda: [0.0, 0.0])
     clipped: bool = False
+    ok: bool = Field(default=True, description="False when the command could not be carried out (reason says why)")
     reason: str = ""
+    details: dict[str, Any] = Field(default_factory=dict, description="e.g. what a release measured")
     received_wall_s: float = 0.0
     sent_wall_s: float = 0.0
 
@@ -429,7 +445,11 @@ class CellState(Msg):
     gripper_width_m: float = 0.0
     gripper_force_n: float = 0.0
     gripper_z_m: float = 0.0
-    tactile: list[float] = Field(default_factory=list, description="tactile sensor readings")
+    tactile: list[float] = Field(
+        default_factory=list, description="per finger (left, right): f_n, f_t x, f_t y, τ_n (N, N·m)"
+    )
+    touching: str = Field(default="", description="id of the object the pusher is pushing")
+    holding: str = Field(default="", description="id of the object in the gripper")
     estopped: bool = False
     stopped_reason: str = Field(default="", description="why motion was last stopped (watchdog, e-stop…)")
     faults: list[str] = Field(default_factory=list)

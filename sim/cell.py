@@ -78,6 +78,8 @@ class Applied:
     v_WP: tuple[float, float] = (0.0, 0.0)
     clipped: bool = False
     reason: str = ""
+    ok: bool = True  # False: the command could not be carried out (reason says why)
+    details: dict[str, Any] = field(default_factory=dict)
 
 
 @dataclass(frozen=True)
@@ -91,8 +93,10 @@ class Reading:
     gripper_width_m: float = 0.0
     gripper_force_n: float = 0.0
     gripper_z_m: float = 0.0
-    tactile: tuple[float, ...] = ()
+    tactile: tuple[float, ...] = ()  # per finger (left, right): f_n, f_t x, f_t y, τ_n
     faults: tuple[str, ...] = ()
+    touching: str = ""  # the object being pushed
+    holding: str = ""  # the object in the gripper
 
 
 @dataclass(frozen=True)
@@ -135,14 +139,16 @@ class CellDriver(ABC):
 
     @abstractmethod
     def apply(self, cmd: CellCommand) -> Applied:
-        """Execute ``cmd`` (velocity, place, gripper or hold), clipped to the limits."""
+        """Execute ``cmd`` (see ``server.protocol.CommandKind``), clipped to the limits; a kind the
+        driver cannot do comes back ``ok=False`` with the reason."""
 
     @abstractmethod
     def stop(self) -> None:
         """Stop all motion now (zero pusher velocity, hold the gripper)."""
 
     def advance(self, period_s: float) -> None:  # noqa: B027 - optional: hardware moves on its own
-        """Advance a simulated world by one period (a hardware driver does nothing)."""
+        """Advance a simulated world by ``period_s`` (one period, or a gripper command's
+        ``dt_s``); a hardware driver does nothing."""
 
     def frame(self) -> Frame | None:
         """The latest RGB-D frame, or None when the cell has no camera."""
@@ -238,26 +244,27 @@ class CellRuntime:
             self._seen.discard(self._seen_order.popleft())
         return True
 
-    def handle_command(self, payload: bytes, received_wall_s: float) -> bool:
-        """Validate and apply one command; True when it was accepted (lockstep: tick)."""
+    def handle_command(self, payload: bytes, received_wall_s: float) -> float | None:
+        """Validate and apply one command; the time step it asks for when accepted (lockstep
+        ticks by it: one period, or the command's shorter ``dt_s``), None when ignored."""
         try:
             cmd = decode(CellCommand, payload)
         except ValueError:
             self.counters["invalid"] += 1
-            return False
+            return None
         if not self._remember(cmd.cmd_id):
             self.counters["duplicate"] += 1
-            return False
+            return None
         if cmd.valid_until_s < self.t_s - 1e-9:
             self.counters["expired"] += 1
-            return False
+            return None
         self.counters["accepted"] += 1
         self.periods_since_cmd = 0
         self.last_cmd_wall = time.monotonic()
-        if self.estopped:
+        if self.estopped and cmd.kind != "hold":
             # Latched: nothing moves, but time still passes in lockstep so a sender never hangs.
             self.driver.stop()
-            done = Applied((0.0, 0.0), cmd.kind == "velocity" or cmd.kind == "place", "estopped")
+            done = Applied((0.0, 0.0), True, "estopped", ok=False)
         else:
             done = self.driver.apply(cmd)
         self.moving = abs(done.v_WP[0]) + abs(done.v_WP[1]) > 0.0
@@ -266,13 +273,15 @@ class CellRuntime:
             kind=cmd.kind,
             v_WP=[float(done.v_WP[0]), float(done.v_WP[1])],
             clipped=done.clipped,
+            ok=done.ok,
             reason=done.reason,
+            details=done.details,
             received_wall_s=received_wall_s,
             sent_wall_s=cmd.sent_wall_s,
         )
         if self.moving:
             self.stopped_reason = ""
-        return True
+        return min(cmd.dt_s, self.period_s) if cmd.dt_s else self.period_s
 
     def stop_motion(self, reason: str) -> None:
         self.driver.stop()
@@ -293,14 +302,15 @@ class CellRuntime:
         self.stopped_reason = f"estop released by {req.source}"
 
     # -- clock --------------------------------------------------------------------------------
-    def tick(self) -> None:
-        """One period: watchdog, advance the world, publish the state."""
+    def tick(self, dt: float | None = None) -> None:
+        """One period (or a shorter step ``dt``): watchdog, advance the world."""
+        dt = self.period_s if dt is None else dt
         self.periods_since_cmd += 1
         if self.cfg.clock == "realtime" and self.moving and self.periods_since_cmd > self.cfg.watchdog_periods:
             self.counters["watchdog"] += 1
             self.stop_motion(f"watchdog: no valid command for {self.cfg.watchdog_periods} periods")
-        self.driver.advance(self.period_s)
-        self.t_s = round(self.t_s + self.period_s, 9)
+        self.driver.advance(dt)
+        self.t_s = round(self.t_s + dt, 9)
         self.seq += 1
 
     def state(self) -> CellState:
@@ -320,6 +330,8 @@ class CellRuntime:
             gripper_force_n=r.gripper_force_n,
             gripper_z_m=r.gripper_z_m,
             tactile=[float(v) for v in r.tactile],
+            touching=r.touching,
+            holding=r.holding,
             estopped=self.estopped,
             stopped_reason=self.stopped_reason,
             faults=list(r.faults),
@@ -438,10 +450,10 @@ class CellRuntime:
         """Handle one queued item; True when the state changed and should be published."""
         tag = item.tag
         if tag == "cmd":
-            accepted = self.handle_command(item.payload, item.received_wall_s)
-            if accepted and self.cfg.clock == "lockstep":
-                self.tick()
-            return accepted
+            dt = self.handle_command(item.payload, item.received_wall_s)
+            if dt is not None and self.cfg.clock == "lockstep":
+                self.tick(dt)
+            return dt is not None
         if tag == "estop_bc":
             try:
                 reason = decode(EstopRequest, item.payload).reason if item.payload else ""

@@ -36,6 +36,14 @@ def _info(c: RunningCell) -> CellInfo:
     return c.client_bus.request(key(c.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=5.0)
 
 
+def _place_free(c: RunningCell) -> None:
+    """Put the pusher tip down near a workspace corner (free of objects) before moving it."""
+    lo = _info(c).limits.workspace_min_W
+    cid = c.client.send("place", p_WP=[lo[0] + 0.03, lo[1] + 0.03])
+    s = c.client.wait_state(lambda s: s.applied is not None and s.applied.cmd_id == cid)
+    assert s.applied is not None and s.applied.ok, s.applied
+
+
 def test_info_is_typed_and_matches_the_runtime(lockstep_cell: RunningCell) -> None:
     info = _info(lockstep_cell)
     assert info.schema_version == SCHEMA_VERSION
@@ -79,6 +87,7 @@ def test_duplicate_and_expired_commands_are_ignored(lockstep_cell: RunningCell) 
 
 def test_velocity_is_clipped_to_the_limit_with_a_reason(lockstep_cell: RunningCell) -> None:
     c, vmax = lockstep_cell.client, _info(lockstep_cell).limits.max_pusher_speed_m_s
+    _place_free(lockstep_cell)
     s0 = c.wait_state()
     c.send("velocity", v_WP=[3 * vmax, 0.0])
     s = c.wait_state(lambda s: s.seq > s0.seq)
@@ -93,6 +102,7 @@ def test_velocity_is_clipped_to_the_limit_with_a_reason(lockstep_cell: RunningCe
 def test_realtime_watchdog_stops_motion_without_commands(realtime_cell: RunningCell) -> None:
     c = realtime_cell.client
     c.wait_state()
+    _place_free(realtime_cell)
     c.send("velocity", v_WP=[0.02, 0.0], valid_for_s=10.0)
     moving = c.wait_state(lambda s: s.applied is not None and _speed(s.v_WP) > 0)
     stopped = c.wait_state(lambda s: s.stopped_reason.startswith("watchdog"), timeout_s=5.0)
@@ -104,6 +114,7 @@ def test_realtime_watchdog_stops_motion_without_commands(realtime_cell: RunningC
 def test_lockstep_watchdog_stops_motion_in_wall_time(lockstep_cell: RunningCell) -> None:
     c = lockstep_cell.client
     c.wait_state()
+    _place_free(lockstep_cell)
     c.send("velocity", v_WP=[0.02, 0.0])
     c.wait_state(lambda s: _speed(s.v_WP) > 0)
     s = c.wait_state(lambda s: s.stopped_reason.startswith("watchdog"), timeout_s=3.0)
@@ -114,6 +125,7 @@ def test_estop_latches_within_one_period_and_needs_a_release(realtime_cell: Runn
     cell, c = realtime_cell.cell, realtime_cell.client
     period = _info(realtime_cell).period_s
     c.wait_state()
+    _place_free(realtime_cell)
     for _ in range(3):
         c.send("velocity", v_WP=[0.02, 0.0])
         time.sleep(period)
@@ -179,6 +191,7 @@ def test_losing_the_control_worker_stops_motion(lockstep_cell: RunningCell) -> N
     c, cell = lockstep_cell.client, lockstep_cell.cell
     tok = lockstep_cell.client_bus.declare_alive(alive_key(cell, "control", "fake-ctl"))
     time.sleep(0.2)
+    _place_free(lockstep_cell)
     c.send("velocity", v_WP=[0.02, 0.0])
     c.wait_state(lambda s: _speed(s.v_WP) > 0)
     tok.undeclare()

@@ -1,0 +1,179 @@
+"""The simulator as a cell driver: ``sim.world.SimWorld`` behind the ``CellDriver`` interface.
+
+The world (scene, pusher–slider plant with its delay and noise, camera, grasp plant) is the
+pick engineer's ``SimWorld``; this module only maps the cell commands onto it and its state
+onto a ``Reading``. Driver options (``pushpick.toml`` / ``CellProcessConfig.options``):
+``camera_scale`` (1.0 = 640 × 480), ``n_bricks``.
+
+Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
+period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp_exec``). In a
+lockstep cell the world advances exactly ``dt_s`` per command; in a realtime cell the latest
+command is held over the cell period (the force loop then runs at the cell's rate).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from server.protocol import CameraInfo, CellCommand, CellInfo, CellLimits, Pose3D
+from sim.cell import Applied, CellDriver, DriverConfig, Frame, Reading
+
+TIP_Z = 0.02  # m, pusher tip height while pushing
+PARKED_Z = 0.30  # m, where an unplaced pusher waits
+
+
+def _X(p: Pose3D) -> np.ndarray:
+    from scipy.spatial.transform import Rotation
+
+    w, x, y, z = p.q_wxyz
+    X = np.eye(4)
+    X[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    X[:3, 3] = p.p
+    return X
+
+
+class SimDriver(CellDriver):
+    name = "sim"
+    version = "1"
+
+    def __init__(self, config: DriverConfig) -> None:
+        super().__init__(config)
+        from sim.scene import random_pick_scene
+        from sim.world import SimWorld, SimWorldConfig
+
+        opts = config.options
+        rng = np.random.default_rng(config.seed)
+        kw = {"n_bricks": int(opts["n_bricks"])} if "n_bricks" in opts else {}
+        scene = random_pick_scene(rng, **kw)
+        wcfg = SimWorldConfig(seed=config.seed, camera_scale=float(opts.get("camera_scale", 1.0)))
+        if config.period_s:
+            from dataclasses import replace
+
+            wcfg = replace(wcfg, period_s=float(config.period_s))
+        self.world = SimWorld(scene, wcfg)
+        self._gripper_cmd: CellCommand | None = None
+        self._holding = ""
+        self._z = 0.0
+
+    def info(self) -> CellInfo:
+        w = self.world
+        hx, hy = (e / 2 for e in w.scene.table_extent)
+        cam = w.camera
+        return CellInfo(
+            cell=self.config.cell,
+            driver=self.name,
+            driver_version=self.version,
+            clock="lockstep",
+            period_s=w.period_s,
+            watchdog_periods=1,
+            frames=["W", "C", "G"],
+            limits=CellLimits(
+                workspace_min_W=[-hx, -hy],
+                workspace_max_W=[hx, hy],
+                max_pusher_speed_m_s=w.cfg.v_max_m_s,
+                max_gripper_width_m=w.gripper.max_opening_m,
+                max_grip_force_n=45.0,
+            ),
+            cameras=[
+                CameraInfo(
+                    name="wrist",
+                    width=cam.width,
+                    height=cam.height,
+                    K=np.asarray(cam.K).tolist(),
+                    encodings=["rgb8", "depth_m_f32"],
+                    rate_hz=1.0 / w.period_s,
+                )
+            ],
+            capabilities=["push", "grasp", "rgbd", "tactile"],
+            objects=[o.id for o in w.scene.objects],
+        )
+
+    def connect(self) -> None:
+        pass  # nothing to open: the world lives in this process
+
+    def disconnect(self) -> None:
+        self.world.stop_motion()
+
+    def read(self) -> Reading:
+        w = self.world
+        st = w.state()
+        tracked = dict(st.tracked)
+        pushed = w.measured_slider()
+        if pushed is not None and st.contact is not None:
+            tracked[st.contact] = pushed  # the plant's own measurement (its noise and delay)
+        p = st.p_WP
+        tac: tuple[float, ...] = ()
+        if st.tactile is not None:
+            tac = tuple(v for r in st.tactile for v in (r.f_n, r.f_t[0], r.f_t[1], r.tau_n))
+        return Reading(
+            # placed: the tip at contact height; otherwise parked above the table (z = PARKED_Z)
+            p_WP=(p[0], p[1], TIP_Z) if p is not None else (0.0, 0.0, PARKED_Z),
+            v_WP=st.applied_v,
+            contact=st.contact is not None,
+            objects=tracked,
+            gripper_force_n=st.gripper_force_n,
+            gripper_z_m=self._z,
+            tactile=tac,
+            faults=st.faults,
+            touching=st.contact or "",
+            holding=st.holding or "",
+        )
+
+    def apply(self, cmd: CellCommand) -> Applied:
+        w = self.world
+        if cmd.kind == "velocity" and cmd.v_WP is not None:
+            if w.state().p_WP is None:
+                return Applied(ok=False, reason="the pusher is not placed")
+            v, reason = w.command_pusher(cmd.v_WP)
+            return Applied(v, bool(reason), reason)
+        if cmd.kind == "place" and cmd.p_WP is not None:
+            touched = w.place_pusher(cmd.p_WP)  # an object id, "free" or "inside <id>"
+            return Applied((0.0, 0.0), False, touched, ok=not touched.startswith("inside"))
+        if cmd.kind == "retract":
+            w.release_pusher()
+            return Applied(reason="retracted")
+        if cmd.kind == "grasp" and cmd.X_WG is not None:
+            ok, why = w.begin_grasp(_X(cmd.X_WG), float(cmd.opening_m or 0.0), float(cmd.pre_distance_m or 0.0))
+            self._gripper_cmd = None
+            return Applied(ok=ok, reason=why)
+        if cmd.kind == "gripper":
+            self._gripper_cmd = cmd
+            return Applied(reason=cmd.phase)
+        if cmd.kind == "release":
+            self._gripper_cmd = None
+            held, why, details = w.end_grasp()
+            return Applied(ok=held, reason=why, details=details)
+        if cmd.kind == "hold":
+            w.stop_motion()
+            return Applied()
+        return Applied(ok=False, reason=f"incomplete {cmd.kind} command")
+
+    def stop(self) -> None:
+        self.world.stop_motion()
+        self._gripper_cmd = None  # hold the grip as it is (no new motion)
+
+    def advance(self, period_s: float) -> None:
+        g = self._gripper_cmd
+        if g is not None and g.p_WG is not None:
+            from control_worker.grasp_exec import GripperCommand
+
+            gc = GripperCommand(
+                force_n=float(g.force_n or 0.0),
+                p_WG=tuple(g.p_WG),  # type: ignore[arg-type]
+                v_WG=tuple(g.v_WG or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                a_WG=tuple(g.a_WG or (0.0, 0.0, 0.0)),  # type: ignore[arg-type]
+                phase=g.phase,
+                force=None,
+            )
+            dt = float(g.dt_s or period_s)
+            steps = max(1, round(period_s / dt))
+            for _ in range(steps):  # realtime: hold the latest command over the cell period
+                self.world.command_gripper(gc, period_s / steps)
+            self._z = float(g.p_WG[2])
+            self.world.t += period_s
+            return
+        self.world.tick()
+
+    def frame(self) -> Frame:
+        f = self.world.camera_frame()
+        return Frame(rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist")
