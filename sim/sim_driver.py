@@ -3,7 +3,7 @@
 The world (scene, pusher–slider plant with its delay and noise, camera, grasp plant) is the
 pick engineer's ``SimWorld``; this module only maps the cell commands onto it and its state
 onto a ``Reading``. Driver options (``pushpick.toml`` / ``CellProcessConfig.options``):
-``camera_scale`` (1.0 = 640 × 480), ``n_bricks``.
+``camera_scale`` (1.0 = 640 × 480). The scene is the seed's section-6 layout drawn from ``seed``.
 
 Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
 period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp_exec``). In a
@@ -43,8 +43,7 @@ class SimDriver(CellDriver):
 
         opts = config.options
         rng = np.random.default_rng(config.seed)
-        kw = {"n_bricks": int(opts["n_bricks"])} if "n_bricks" in opts else {}
-        scene = random_pick_scene(rng, **kw)
+        scene = random_pick_scene(rng)
         wcfg = SimWorldConfig(seed=config.seed, camera_scale=float(opts.get("camera_scale", 1.0)))
         if config.period_s:
             from dataclasses import replace
