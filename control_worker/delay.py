@@ -65,7 +65,15 @@ class DelayCompensator:
             x = m.integrate(x, v_WP, self.Ts, self.substeps, world=True)
         return x
 
-    def push(self, v_WP) -> None:
-        """Record the command just sent (it will be executed d periods from now)."""
-        if self.d:
-            self.buffer.append(np.asarray(v_WP, dtype=float).copy())  # maxlen drops the oldest
+    def push(self, v_WP) -> Array:
+        """Record the command just sent (executed d periods from now).
+
+        Returns the command that runs during the coming period: the oldest one, which
+        leaves the buffer now (the new one itself when d = 0).
+        """
+        v = np.asarray(v_WP, dtype=float).copy()
+        if not self.d:
+            return v
+        oldest = self.buffer[0].copy()
+        self.buffer.append(v)  # maxlen drops the oldest
+        return oldest

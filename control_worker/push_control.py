@@ -9,7 +9,7 @@
         send(step.v_WP)                     # world-frame planar pusher velocity (m/s)
         if step.done: break
 
-Each period: switch segments on the measured state (re-anchoring the frame), predict the
+Each period: filter the measured pose (``pose_filter_gain``), switch segments on the state (re-anchoring the frame), predict the
 state d periods ahead through the commands in flight (§3.3), take the reference d periods
 ahead too, solve the three QPs (§3.2, Algorithm 1), and record the command in the FIFO.
 States are world-frame ``[x, y, θ, p_y]`` (slider pose in W, contact position in S).
@@ -18,6 +18,7 @@ Nothing here raises on bad measurements: the step carries a safe-stop command an
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -48,7 +49,7 @@ class ControlStep:
     statuses: tuple[str, str, str]
     solve_ms: float
     x_measured: Array  # [x, y, θ, p_y]
-    x_predicted: Array  # x̂(k+d | k)
+    x_predicted: Array  # x̂(k+d | k), from the filtered state
     x_ref: Array  # reference [x*, y*, θ*, p_y*] in W at time t
     error: Array  # measured deviation from x_ref in the reference frame
     segment: int
@@ -88,6 +89,8 @@ class PushController:
         self.delay = DelayCompensator(self.model, p.d, p.Ts, p.predictor_substeps)
         self.trajectory: Trajectory | None = None
         self._finished: tuple[str, str] | None = None
+        self._x_est: Array | None = None
+        self._executing = np.zeros(2)
 
     def reset(self, x0, waypoints: Sequence[Sequence[float]], t0: float = 0.0) -> None:
         """Start a push from state x0 through `waypoints` (world (x, y) points, m)."""
@@ -100,6 +103,20 @@ class PushController:
         self.delay.reset()
         self.mpc.reset()
         self._finished = None
+        self._x_est = None
+        self._executing = np.zeros(2)  # world command running during the current period
+
+    def _filter(self, z: Array) -> Array:
+        """Blend the measurement with the model's prediction from the last estimate."""
+        p = self.params
+        if self._x_est is None or p.pose_filter_gain >= 1.0:
+            self._x_est = z.copy()
+            return self._x_est
+        prior = self.model.integrate(self._x_est, self._executing, p.Ts, p.predictor_substeps, world=True)
+        r = z - prior
+        r[2] = math.atan2(math.sin(r[2]), math.cos(r[2]))
+        self._x_est = prior + p.pose_filter_gain * r
+        return self._x_est
 
     def step(self, x_measured, t: float) -> ControlStep:
         if self.trajectory is None:
@@ -113,20 +130,21 @@ class PushController:
         if abs(x[3]) > p.b / 2.0:
             self._finished = ("contact_lost", f"|p_y| = {abs(x[3]):.4f} m is beyond the face")
             return self._stop(x, t, *self._finished, True)
-        event = traj.update(x, t)
+        x_f = self._filter(x)
+        event = traj.update(x_f, t)
         if traj.done:
             self._finished = (event.status, event.reason)
             return self._stop(x, t, *self._finished, True)
-        x_hat = self.delay.predict(x)
+        x_hat = self.delay.predict(x_f)
         t_pred = t + p.d * p.Ts
         dx0 = error_in_frame(x_hat, traj.ref_pose(t_pred))
         sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts))
         if not sol.feasible:
-            self.delay.push(np.zeros(2))
+            self._executing = self.delay.push(np.zeros(2))
             return self._make(x, t, x_hat, np.zeros(2), np.zeros(2), sol.mode, sol.costs,
                               sol.statuses, sol.solve_ms, False, "safe_stop", sol.reason)  # fmt: skip
         v_WP = rot_WS(float(x_hat[2])) @ sol.u  # executed d periods from now, at θ̂
-        self.delay.push(v_WP)
+        self._executing = self.delay.push(v_WP)
         status = "tracking"
         reason = event.reason if event.status == "tracking" else f"{event.status}: {event.reason}"
         return self._make(x, t, x_hat, sol.u, v_WP, sol.mode, sol.costs, sol.statuses,
@@ -147,7 +165,7 @@ class PushController:
         )  # fmt: skip
 
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:
-        self.delay.push(np.zeros(2))
+        self._executing = self.delay.push(np.zeros(2))
         self.mpc.reset()
         xs = x if x.shape == (4,) else np.full(4, np.nan)
         return self._make(xs, t, xs, np.zeros(2), np.zeros(2), None, (None, None, None),

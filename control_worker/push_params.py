@@ -43,6 +43,10 @@ class PushControlParams:
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
+    # Pose filter gain K ∈ (0, 1]: x̂ = x̂⁻ + K (z − x̂⁻), x̂⁻ the model prediction with the
+    # command executed during the last period. 1 = raw measurements (the seed); 0.2 keeps
+    # the MPC from answering 1 mm / 0.5° tracker noise with input jitter (docs/control.md).
+    pose_filter_gain: float = 0.2
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
     timeout_factor: float = 2.0  # a segment times out after factor × nominal duration + slack
@@ -70,6 +74,8 @@ class PushControlParams:
             problems.append("lam must be in (0, 1]")
         if self.alpha <= 0:
             problems.append("alpha must be > 0")
+        if not 0 < self.pose_filter_gain <= 1:
+            problems.append("pose_filter_gain must be in (0, 1]")
         if problems:
             raise ValueError("; ".join(problems))
 
