@@ -70,8 +70,14 @@ class ZenohBackend:
     def io(self, cell: str) -> ZenohPipelineIO:
         with self._lock:
             io = self._ios.get(cell)
-            if io is None:
-                io = self._ios[cell] = ZenohPipelineIO(self.bus, cell)
+            if io is not None:
+                return io
+            io = ZenohPipelineIO(self.bus, cell)
+            # Its liveliness subscriber starts empty and replays the live tokens asynchronously:
+            # wait until it knows what ours knows, or its first step would see no workers.
+            for _, role, _ in self.presence.alive(cell=cell):
+                io.presence.wait_for(cell, role, present=True, timeout_s=2.0)
+            self._ios[cell] = io
             return io
 
     def estop(self, cell: str | None, reason: str) -> dict[str, bool]:

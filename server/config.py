@@ -56,6 +56,7 @@ class CellsConfig:
     count: int = _doc("number of independent sim cells `pushpick up` starts", 1)
     prefix: str = _doc("cell names are <prefix>0, <prefix>1, ...", "cell")
     clock: str = _doc("sim clock: lockstep (advances when the tick's command arrived) or realtime", "lockstep")
+    driver: str = _doc("cell driver: 'sim' or 'package.module:Class' of a CellDriver (sim.cell)", "sim")
     seed: int = _doc("seed of the first cell's scene (cell i uses seed + i)", 0)
 
 

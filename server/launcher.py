@@ -126,7 +126,7 @@ class Launcher:
             out.append(Child("router", "router", None, run_router, RouterConfig(listen=(cfg.bus.router,), connect=tuple(cfg.bus.connect))))
         for i, cell in enumerate(cfg.cell_names):
             out.append(
-                Child(f"cell@{cell}", "cell", cell, run_cell, CellProcessConfig(cell=cell, bus=bus, clock=cfg.cells.clock, seed=cfg.cells.seed + i))  # type: ignore[arg-type]
+                Child(f"cell@{cell}", "cell", cell, run_cell, CellProcessConfig(cell=cell, bus=bus, driver=cfg.cells.driver, clock=cfg.cells.clock, seed=cfg.cells.seed + i))  # type: ignore[arg-type]
             )
             out.append(Child(f"control@{cell}", "control", cell, run_control_worker, ControlWorkerConfig(cell=cell, bus=bus)))
             out.append(Child(f"perception@{cell}", "perception", cell, run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=bus)))

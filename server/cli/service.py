@@ -74,6 +74,7 @@ def _up(args: argparse.Namespace) -> int:
         {
             "cells.count": args.cells,
             "cells.clock": args.clock,
+            "cells.driver": args.driver,
             "bus.router": args.router,
             "dashboard.enabled": False if args.no_dashboard else None,
             "dashboard.port": args.dashboard_port,
@@ -157,6 +158,7 @@ def register(groups: Groups) -> None:
     _add_common(p)
     p.add_argument("--cells", type=int, help="number of independent sim cells (cells.count)")
     p.add_argument("--clock", choices=("lockstep", "realtime"), help="sim clock mode (cells.clock)")
+    p.add_argument("--driver", help="cell driver: sim or package.module:Class (cells.driver)")
     p.add_argument("--router", metavar="ENDPOINT", help="endpoint of the embedded Zenoh router (bus.router)")
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
     p.add_argument("--dashboard-port", type=int, help="dashboard port (dashboard.port)")
