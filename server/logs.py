@@ -22,6 +22,7 @@ from contextlib import contextmanager
 from typing import Any, TextIO
 
 _JOB_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar("pushpick_job_id", default=None)
+_CELL: contextvars.ContextVar[str | None] = contextvars.ContextVar("pushpick_cell", default=None)
 
 # Attributes every LogRecord has; anything else a caller passed through ``extra`` is logged too.
 _STANDARD = set(vars(logging.LogRecord("x", 0, "x", 0, "x", None, None))) | {"message", "asctime", "color_message"}
@@ -43,7 +44,7 @@ class JsonFormatter(logging.Formatter):
             "logger": record.name,
             "msg": record.getMessage(),
             "worker": getattr(record, "worker", self.worker),
-            "cell": getattr(record, "cell", self.cell),
+            "cell": getattr(record, "cell", None) or _CELL.get() or self.cell,
             "job_id": getattr(record, "job_id", None) or _JOB_ID.get(),
         }
         for k, v in vars(record).items():
@@ -79,10 +80,14 @@ def setup_logging(
 
 
 @contextmanager
-def job_context(job_id: str) -> Iterator[None]:
-    """Tag every log record emitted in this context (thread / task) with ``job_id``."""
+def job_context(job_id: str, cell: str | None = None) -> Iterator[None]:
+    """Tag every log record emitted in this context (thread / task) with ``job_id`` and, in a
+    process that serves several cells (the orchestrator), the job's ``cell``."""
     token = _JOB_ID.set(job_id)
+    ctoken = _CELL.set(cell) if cell is not None else None
     try:
         yield
     finally:
         _JOB_ID.reset(token)
+        if ctoken is not None:
+            _CELL.reset(ctoken)

@@ -466,7 +466,7 @@ class Orchestrator:
 
         ctx = JobContext(job_id=job_id, cell=job.cell, approval=request.approval, emit=emit, stop_reason=stop_reason)
         approver = AutoApprover() if request.approval == "auto" else OperatorApprover(ctl, self.settings.approval_timeout_s)
-        with job_context(job_id):
+        with job_context(job_id, job.cell):
             log.info("job %s (%s) started on %s", job_id, job.kind, job.cell)
             try:
                 io: PipelineIO = _ObservedIO(self.backend.io(job.cell), self, job_id, job.cell, rec)

@@ -80,7 +80,7 @@ def test_json_logs_carry_worker_cell_and_job() -> None:
     try:
         log = logging.getLogger("pushpick.test")
         log.info("outside")
-        with job_context("job-42"):
+        with job_context("job-42", cell="cell7"):
             log.warning("inside %d", 7, extra={"period": 3})
         try:
             raise ValueError("boom")
@@ -93,6 +93,7 @@ def test_json_logs_carry_worker_cell_and_job() -> None:
     assert len(lines) == 3
     assert lines[0]["worker"] == "control" and lines[0]["cell"] == "cell3" and lines[0]["job_id"] is None
     assert lines[1]["job_id"] == "job-42" and lines[1]["msg"] == "inside 7" and lines[1]["period"] == 3
+    assert lines[1]["cell"] == "cell7" and lines[2]["cell"] == "cell3"
     assert lines[1]["level"] == "WARNING" and lines[1]["ts"].endswith("Z")
     assert "ValueError: boom" in lines[2]["exc"]
 

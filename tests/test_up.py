@@ -291,5 +291,5 @@ def test_killing_and_restarting_the_orchestrator_loses_no_job_and_no_event(svc: 
         assert w["state"] == "failed" and w["reason"] == "orchestrator restarted"
         assert events(c, waiting["id"])[-1]["message"] == "orchestrator restarted"
         # and it serves again
-        job = submit(c, "cell3", {"kind": "assemble"})
-        assert wait_state(c, job["id"], TERMINAL)["state"] in TERMINAL
+        job = submit(c, "cell3", {"kind": "pick", "target": "auto"})
+        assert wait_state(c, job["id"], TERMINAL)["state"] == "succeeded"
