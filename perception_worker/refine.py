@@ -54,7 +54,7 @@ class RefineParams:
     min_explained: float = 0.7
     min_relief_m: float = 0.002  # below this depth spread the shape test cannot judge
     roi_margin_px: int = 2
-    max_rays: int = 8000  # ROI subsampled to about this many rays (the estimate is a mean)
+    max_rays: int = 4000  # ROI subsampled to about this many rays (μ* is a mean over them)
 
 
 DEFAULT_REFINE = RefineParams()

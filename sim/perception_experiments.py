@@ -192,9 +192,14 @@ def run_accuracy(
     camera: RgbdCamera | None = None,
     pixel_sigma: float = 1.5,
     weight_free: bool = True,
+    shape_jitter: float = 0.0,
     progress: Callable[[Any], Any] = iter,
 ) -> dict[str, Any]:
-    """Pose, size and tracking errors over random cluttered scenes (section 6 layout)."""
+    """Pose, size and tracking errors over random cluttered scenes (section 6 layout).
+
+    ``shape_jitter``: real apples differ from the CAD's proportions by up to this fraction per
+    axis (0: every apple is an exactly scaled CAD apple, the seed's assumption).
+    """
     rng = np.random.default_rng(seed)
     cam = RgbdCamera() if camera is None else camera
     models = default_models()
@@ -207,7 +212,7 @@ def run_accuracy(
     )}
     counts = {"objects": 0, "detected": 0, "refined_ok": 0, "wf_apples": 0, "wf_bricks": 0, "track_depth_ok": 0, "track_marker_ok": 0}
     for _ in progress(range(n_scenes)):
-        scene = random_pick_scene(rng)
+        scene = random_pick_scene(rng, shape_jitter=shape_jitter)
         b0 = scene["brick_0"]
         scene = Scene(tuple(replace(o, marker=marker) if o.id == "brick_0" else o for o in scene.objects))
         frame = cam.render(scene, rng)
@@ -272,6 +277,7 @@ def run_accuracy(
         "seed": seed,
         "n_scenes": n_scenes,
         "pixel_sigma_px": pixel_sigma,
+        "apple_shape_jitter": shape_jitter,
         "counts": counts,
         "position_error_mm": {k: mm[k] for k in ("apple_pnp", "apple_refined", "brick_pnp", "brick_refined")},
         "dimension_error_pct": {k: pct[k] for k in ("apple_dim", "brick_dim")},

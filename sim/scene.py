@@ -116,9 +116,17 @@ def planar_pose(x: float, y: float, theta: float, z: float = 0.0) -> np.ndarray:
     return X
 
 
-def make_apple(obj_id: str, xy: Sequence[float] | np.ndarray, scale: float, yaw: float = 0.0, cad_size: np.ndarray = APPLE_CAD_SIZE) -> SceneObject:
-    """A red apple = the CAD apple scaled by ``scale``, resting on the table."""
+def make_apple(
+    obj_id: str,
+    xy: Sequence[float] | np.ndarray,
+    scale: float | np.ndarray,
+    yaw: float = 0.0,
+    cad_size: np.ndarray = APPLE_CAD_SIZE,
+) -> SceneObject:
+    """A red apple = the CAD apple scaled by ``scale`` (a scalar, or per axis for an apple whose
+    proportions differ from the CAD's), resting on the table."""
     v, f = apple_mesh(size=cad_size)
+    scale = np.asarray(scale, float)
     size = np.asarray(cad_size, float) * scale
     return SceneObject(
         obj_id, "apple", planar_pose(xy[0], xy[1], yaw, size[2] / 2), size, v * scale, f, ALBEDO["apple"]
@@ -193,17 +201,22 @@ def random_pick_scene(
     sigma_xy: Sequence[float] | np.ndarray = BRICK_SIGMA,
     rect: Sequence[float] | np.ndarray = LAYOUT_RECT,
     crate: bool = False,
+    shape_jitter: float = 0.0,
     max_tries: int = 10_000,
 ) -> Scene:
     """A random cluttered scene as in section 6 of seed 001 (apple fixed, bricks around it).
 
     ``apple_scale`` defaults to a uniform draw in [0.8, 1.25] of the CAD apple.
+    ``shape_jitter`` > 0 also stretches each axis of the apple by a factor drawn uniformly in
+    [1 − j, 1 + j], so the real apple is no longer an exactly scaled CAD apple.
     """
     if n_bricks < 0 or len(brick_yaws) < n_bricks:
         raise ValueError(f"need {n_bricks} brick yaws, got {len(brick_yaws)}")
     s = float(rng.uniform(*APPLE_SCALE_RANGE)) if apple_scale is None else float(apple_scale)
     a_xy = np.asarray(apple_xy, float)
-    apple = make_apple("apple_0", a_xy, s, yaw=float(rng.uniform(-np.pi, np.pi)))
+    yaw = float(rng.uniform(-np.pi, np.pi))
+    axes = s * (1.0 + rng.uniform(-shape_jitter, shape_jitter, 3)) if shape_jitter > 0 else s
+    apple = make_apple("apple_0", a_xy, axes, yaw=yaw)
     r_apple = max(R_APPLE, 0.5 * max(apple.size[0], apple.size[1]))
     placed: list[tuple[np.ndarray, float]] = []
     tries = 0

@@ -20,6 +20,16 @@ def _positive(kind: type, lo: float):
     return parse
 
 
+def _fraction(text: str) -> float:
+    try:
+        v = float(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from exc
+    if not 0.0 <= v < 0.5:
+        raise argparse.ArgumentTypeError(f"must be in [0, 0.5), got {text}")
+    return v
+
+
 def _scales(text: str) -> tuple[float, ...]:
     try:
         vals = tuple(float(x) for x in text.split(","))
@@ -67,6 +77,7 @@ def _accuracy(args: argparse.Namespace) -> int:
 
     m = run_accuracy(
         n_scenes=args.scenes, seed=args.seed, pixel_sigma=args.pixel_sigma, weight_free=not args.no_weight_free,
+        shape_jitter=args.shape_jitter,
         progress=lambda it: progress(it, "scenes", args.scenes),
     )
     plot_accuracy(m, out / "perception_accuracy.png")
@@ -131,6 +142,8 @@ def register(groups: Groups) -> None:
     p.add_argument("--seed", type=int, default=0, help="random seed (default: %(default)s)")
     p.add_argument("--pixel-sigma", type=_positive(float, 0.0), default=1.5, help="keypoint noise of the simulated DOPE, px (default: %(default)s)")
     p.add_argument("--no-weight-free", action="store_true", help="skip the weight-free detectors (faster)")
+    p.add_argument("--shape-jitter", type=_fraction, default=0.0,
+                   help="real apples' proportions differ from the CAD's by up to this fraction per axis (default: %(default)s)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
 
     p = groups.command(
