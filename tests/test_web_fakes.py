@@ -143,6 +143,7 @@ class FakeOrchestrator:
         self.estop_seq: dict[str, int] = {}  # job -> last telemetry seq published before the latch
         self.last_seq: dict[str, int] = {}
         self.rng = np.random.default_rng(7)
+        self.refreshed: set[str] = set()
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
         c = zenoh.Config()
         c.insert_json5("mode", '"peer"')
@@ -283,10 +284,15 @@ class FakeOrchestrator:
                 return transition(job_id, _a, x_operator)
             app.post(f"/jobs/{{job_id}}/{action}")(route)
 
-        @app.post("/estop")
-        def estop(x_api_key: str | None = Header(None), x_operator: str | None = Header(None)) -> dict[str, Any]:
+        @app.get("/estop")
+        def estop_status(x_api_key: str | None = Header(None)) -> dict[str, Any]:
             auth(x_api_key)
-            self.audit.append(("estop", "", x_operator or ""))
+            return {"all": self.estop.is_set(), "cells": ["cell0"] if self.estop.is_set() else []}
+
+        @app.post("/estop")
+        def estop(body: dict[str, Any] | None = None, x_api_key: str | None = Header(None)) -> dict[str, Any]:
+            auth(x_api_key)
+            self.audit.append(("estop", "", (body or {}).get("source", "")))
             self.estop.set()
             running = [j for j in self.jobs.values() if j["state"] == "executing"]
             if running:  # answer once motion is latched off, like the cell's e-stop query
@@ -294,7 +300,7 @@ class FakeOrchestrator:
             return {"latched": True}
 
         @app.post("/estop/release")
-        def release(x_api_key: str | None = Header(None)) -> dict[str, Any]:
+        def release(body: dict[str, Any] | None = None, x_api_key: str | None = Header(None)) -> dict[str, Any]:
             auth(x_api_key)
             self.estop.clear()
             self.estop_latched.clear()
@@ -306,8 +312,12 @@ class FakeOrchestrator:
             return [{"cell": "cell0", "role": r, "id": f"{r}-1", "alive": True} for r in ("cell", "perception", "control")]
 
         @app.get("/scene")
-        def scene(cell: str = "cell0", x_api_key: str | None = Header(None)) -> dict[str, Any]:
+        def scene(cell: str = "cell0", refresh: bool = False, x_api_key: str | None = Header(None)) -> dict[str, Any]:
             auth(x_api_key)
+            if refresh:
+                self.refreshed.add(cell)
+            if cell not in self.refreshed:  # like the service: no estimate until perception ran
+                raise HTTPException(404, f"no scene estimate of {cell} yet")
             return fake_scene(cell).model_dump(mode="json", by_alias=True)
 
         @app.get("/jobs/{job_id}/recording")

@@ -104,7 +104,8 @@ def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float
 
 
 def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient) -> None:
-    scene = svc.http.get("/scene", params={"cell": "cell0"}).json()
+    scene = wait_until(lambda: (r := svc.http.get("/scene", params={"cell": "cell0"})).status_code == 200 and r.json(),
+                       timeout=60)  # the dashboard asks perception for the first estimate
     fruit = sorted(o["id"] for o in scene["objects"] if o["kind"] == "apple")
     assert fruit, scene
     wait_until(lambda: all(f"/objects/{o['id']}" in ui.scene for o in scene["objects"]), timeout=30)

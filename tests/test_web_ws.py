@@ -62,8 +62,8 @@ def test_binds_loopback_on_a_runtime_port(dash: Dashboard) -> None:
 
 
 def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestrator) -> None:
-    est = rest(fake, "/scene?cell=cell0")
-    assert isinstance(est, dict)
+    est = rest(fake, "/scene?cell=cell0")  # the dashboard asked for the first estimate itself
+    assert isinstance(est, dict) and "cell0" in fake.refreshed
     for o in est["objects"]:
         node = client.scene[f"/objects/{o['id']}"]
         assert node["type"] == ("IcosphereMessage" if o["kind"] == "apple" else "BoxMessage")

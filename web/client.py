@@ -169,18 +169,31 @@ class ApiClient:
             raise ValueError(f"unknown job action {action!r}")
         return self.request("POST", f"/jobs/{job_id}/{action}", headers=_who(client))
 
-    def estop(self, client: str = "") -> ApiResult:
-        return self.request("POST", "/estop", headers=_who(client))
+    def estop(self, client: str = "", cell: str | None = None) -> ApiResult:
+        """Latch every cell (or ``cell``) off; answered once the cells confirmed."""
+        return self.request("POST", "/estop", json=_estop_body(client, cell), headers=_who(client))
 
-    def estop_release(self, client: str = "") -> ApiResult:
-        return self.request("POST", "/estop/release", headers=_who(client))
+    def estop_release(self, client: str = "", cell: str | None = None) -> ApiResult:
+        return self.request("POST", "/estop/release", json=_estop_body(client, cell), headers=_who(client))
+
+    def estop_status(self) -> ApiResult:
+        """``data`` True when any cell is held e-stopped (``GET /estop``), None if unknown."""
+        res = self.request("GET", "/estop")
+        if not res.ok or not isinstance(res.data, dict):
+            return ApiResult(res.ok, res.status, data=None, error=res.error)
+        return ApiResult(True, res.status, data=bool(res.data.get("all")) or bool(res.data.get("cells")))
 
     def workers(self) -> ApiResult:
         return self.request("GET", "/workers")
 
-    def scene(self, cell: str) -> ApiResult:
-        """Latest estimate of ``cell`` as a ``SceneEstimateMsg`` (``data`` None when there is none yet)."""
-        res = self.request("GET", "/scene", params={"cell": cell} if cell else None)
+    def scene(self, cell: str, refresh: bool = False) -> ApiResult:
+        """Latest estimate of ``cell`` as a ``SceneEstimateMsg`` (``data`` None when there is none
+        yet); ``refresh`` asks perception for a new one (slow; the orchestrator refuses it while
+        the cell is busy)."""
+        params = {"cell": cell} if cell else {}
+        if refresh:
+            params["refresh"] = "true"
+        res = self.request("GET", "/scene", params=params or None)
         if res.status == 404:
             return ApiResult(True, 404, data=None)  # no estimate yet
         if not res.ok or res.data is None:
@@ -208,6 +221,13 @@ class ApiClient:
 
     def recording_url(self, job_id: str) -> str:
         return f"{self.base_url}/jobs/{job_id}/recording"
+
+
+def _estop_body(client: str, cell: str | None) -> dict[str, Any]:
+    body: dict[str, Any] = {"source": (client or "dashboard")[:64]}
+    if cell:
+        body["cell"] = cell
+    return body
 
 
 def _who(client: str) -> dict[str, str] | None:

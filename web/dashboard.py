@@ -211,6 +211,7 @@ class Dashboard:
         self._states: dict[str, str] = {}
         self._plan_key: Any = None
         self._orchestrator_up: bool | None = None
+        self._asked_refresh: set[str] = set()
         self._estopped = False
         self._meso_step = 0
         self._meso_playing = False
@@ -308,6 +309,9 @@ class Dashboard:
             self.approval_dd = gui.add_dropdown("Approval", options=("operator", "auto"), initial_value="operator")
             self.submit_btn = gui.add_button("Submit pick job", color="blue", icon=viser.Icon.SEND)
             self.submit_btn.on_click(lambda ev: self._actions.put(("submit", None, ev.client_id)))
+            self.refresh_btn = gui.add_button("Refresh scene", icon=viser.Icon.REFRESH,
+                                              hint="ask perception for a new estimate (idle cell only)")
+            self.refresh_btn.on_click(lambda ev: self._actions.put(("refresh", None, ev.client_id)))
 
         self.plan_folder = gui.add_folder("Plan awaiting approval")
         with self.plan_folder:
@@ -458,6 +462,12 @@ class Dashboard:
             else:
                 self.notify(f"{kind.capitalize()} failed", res.error, client_id)
             self._poll()
+        elif kind == "refresh":
+            res = self.api.scene(self.cell_dd.value, refresh=True)
+            if not res.ok:
+                self.notify("Scene not refreshed", res.error, client_id)
+            elif res.data is not None:
+                self._apply_scene(res.data)
         elif kind == "download":
             self._download(arg, client_id)
         elif kind == "meso_step":
@@ -498,12 +508,13 @@ class Dashboard:
             if up is False and self._orchestrator_up is not None:
                 self.notify("Orchestrator unreachable", health.error)
             self._orchestrator_up = up
-        if isinstance(health.data, dict) and "estop" in health.data:
-            self._estopped = bool(health.data["estop"])
         if not up:
             self._render_status(health.error)
             self._set_enabled(approve=False, reject=False, cancel=False)
             return
+        es = self.api.estop_status()
+        if es.ok and es.data is not None:
+            self._estopped = bool(es.data)  # shared: every operator sees another's e-stop
         w = self.api.workers()
         workers = workers_from(w.data) if w.ok else []
         cells = sorted(set(self.cfg.cells) | {c for c, _, _ in workers if c not in ("all", "*")})
@@ -512,15 +523,12 @@ class Dashboard:
         cell = self.cell_dd.value
         _text(self.workers_md, _workers_md(workers, w.error if not w.ok else ""))
         sc = self.api.scene(cell)
-        if sc.ok and sc.data is not None and self.view.show_scene(sc.data):
-            opts = ("auto", *self.view.fruit_ids())
-            if tuple(self.target_dd.options) != opts:
-                keep = self.target_dd.value
-                self.target_dd.options = opts
-                if keep in opts:
-                    _set(self.target_dd, keep)
-            if self.view.selected and self.view.selected not in opts:
-                self.view.select(None)
+        if sc.ok and sc.data is None and cell not in self._asked_refresh:
+            # No estimate yet (404): ask perception once per cell instead of waiting for a job.
+            self._asked_refresh.add(cell)
+            sc = self.api.scene(cell, refresh=True)
+        if sc.ok and sc.data is not None:
+            self._apply_scene(sc.data)
         jr = self.api.jobs()
         if jr.ok:
             self.jobs = sorted(jr.data, key=lambda j: (j.created, j.id), reverse=True)
@@ -533,6 +541,18 @@ class Dashboard:
         self._render_status()
         self._render_jobs()
         self._render_focus()
+
+    def _apply_scene(self, est: P.SceneEstimateMsg) -> None:
+        if not self.view.show_scene(est):
+            return
+        opts = ("auto", *self.view.fruit_ids())
+        if tuple(self.target_dd.options) != opts:
+            keep = self.target_dd.value
+            self.target_dd.options = opts
+            if keep in opts:
+                _set(self.target_dd, keep)
+        if self.view.selected and self.view.selected not in opts:
+            self.view.select(None)
 
     def _focus_job(self, cell: str) -> JobView | None:
         mine = [j for j in self.jobs if not j.cell or j.cell == cell]
