@@ -49,6 +49,7 @@ from server.protocol import (
     ExecResultMsg,
     ExecuteAck,
     ExecuteRequest,
+    GraspPlanMsg,
     HealthMsg,
     PickJobSpec,
     PlanReply,
@@ -75,6 +76,9 @@ class ControlWorkerSettings:
     cell_wait_s: float = 10.0  # wait this long for the cell's info before giving up
     mc_runs: int | None = None  # outcome-band Monte-Carlo runs (None: the planner's default)
     ident: str | None = None  # liveliness id (default: control-<host>-<pid>)
+    command_valid_periods: float = 5.0  # a velocity/gripper command expires this many periods on
+    oneshot_valid_s: float = 2.0  # place, retract, grasp, release expire after this (cell clock)
+    apply_timeout_s: float = 5.0  # wall time to wait for the cell to apply a one-shot command
 
 
 class ExecutionStopped(Exception):
@@ -124,8 +128,10 @@ class ControlWorker:
         self._cmd_n += 1
         cmd_id = f"{self.ident}-{self._cmd_n}"
         t = state.t_s if state is not None else 0.0
-        # Valid for a couple of periods: a late command must not move the cell after the fact.
-        valid_until = t + 2.0 * self.info.period_s
+        # A late command must not move the cell after the fact: a per-period command is void a
+        # few periods after the state it answers; one-shot moves (place, grasp…) live longer.
+        periodic = kind in ("velocity", "gripper", "hold")
+        valid_until = t + (self.s.command_valid_periods * self.info.period_s if periodic else self.s.oneshot_valid_s)
         pub.put(
             CellCommand(
                 cmd_id=cmd_id,
@@ -353,39 +359,106 @@ class ControlWorker:
         self.info = self.fetch_info(self.s.cell_wait_s)  # waits for a cell that is still joining
         t_wall = time.monotonic()
         state = self._latest_state(ex)
-        # Approach: put the pusher tip on the plan's start point (one lockstep tick).
-        cid = self._command(self.cmd_pub, state, ex.job_id, "place", p_WP=list(plan.pusher_start_W))
-        state = self._wait_applied(ex, state, cid)
-        slider_id = _match_object(state.objects, plan.object_id, plan.start)
-        if slider_id is None:
-            raise ExecutionStopped(f"the cell does not track an object near {plan.object_id}'s start pose")
         size = (plan.size_m[0], plan.size_m[1]) if plan.size_m else self._sizes.get(plan.object_id)
         session = PushSession(plan, ex.job_id, PushExecParams(size_m=size) if size else None)
+        faults_before = set(state.faults)
+        # Approach: put the pusher tip on the plan's start point (one lockstep tick).
+        cid = self._command(self.cmd_pub, state, ex.job_id, "place", p_WP=list(session.pusher_start_W))
+        state = self._wait_applied(ex, state, cid)
+        assert state.applied is not None
+        slider_id = state.touching or _match_object(state.objects, plan.object_id, plan.start)
+        if not state.applied.ok or slider_id is None or state.applied.reason == "free":
+            self._command(self.cmd_pub, state, ex.job_id, "retract")
+            raise ExecutionStopped(f"the pusher start touches no face ({state.applied.reason or 'no contact'})")
+        max_periods = int(3 * plan.expected_duration_s / self.info.period_s) + 400
+        periods = 0
         try:
-            while not session.done:
+            while not session.done and periods < max_periods:
                 pose = state.objects.get(slider_id)
                 if pose is None:
                     raise ExecutionStopped(f"the cell stopped tracking {slider_id}")
                 v_WP, telemetry = session.step((pose.x, pose.y, pose.theta), (state.p_WP[0], state.p_WP[1]), state.t_s)
-                self._command(self.cmd_pub, state, ex.job_id, "velocity", v_WP=[float(v_WP[0]), float(v_WP[1])])
                 self.telemetry_pub.put(telemetry)
+                if session.done:
+                    break
+                self._command(self.cmd_pub, state, ex.job_id, "velocity", v_WP=[float(v_WP[0]), float(v_WP[1])])
                 state = self._fresh_state(ex, state.seq)
-        except ExecutionStopped:
+                periods += 1
+        finally:
             self._hold(state, ex.job_id)
-            raise
-        self._hold(state, ex.job_id)
+            self._command(self.cmd_pub, state, ex.job_id, "retract")
         result = session.result()
+        new_faults = [f for f in state.faults if f not in faults_before]
         details = dict(result.details)
-        details.update({"wall_s": time.monotonic() - t_wall, "cell_t_s": state.t_s, "slider_id": slider_id})
+        details.update(
+            {"wall_s": time.monotonic() - t_wall, "periods": periods, "slider_id": slider_id, "faults": new_faults}
+        )
+        if new_faults:
+            return result.model_copy(update={"success": False, "reason": "; ".join(new_faults), "details": details})
+        if not session.done:
+            return result.model_copy(
+                update={"success": False, "reason": f"push not finished after {periods} periods", "details": details}
+            )
         return result.model_copy(update={"details": details})
 
     def _wait_applied(self, ex: _Execution, state: CellState, cmd_id: str) -> CellState:
+        deadline = time.monotonic() + self.s.apply_timeout_s
         while state.applied is None or state.applied.cmd_id != cmd_id:
+            if time.monotonic() > deadline:
+                raise ExecutionStopped(f"the cell did not apply command {cmd_id} (expired or lost)")
             state = self._fresh_state(ex, state.seq)
         return state
 
-    def execute_grasp(self, ex: _Execution, plan: Any) -> ExecResultMsg:
-        raise ExecutionStopped("grasp execution over the bus is not available yet")
+    def execute_grasp(self, ex: _Execution, plan: GraspPlanMsg) -> ExecResultMsg:
+        """Approach and close, then the tactile force loop (close, lift, transport, place), then
+        release; every period one ``gripper`` command with the loop's ``dt_s``."""
+        from control_worker.grasp import GraspParams, X_from_pose3d, pose3d_from_X
+        from control_worker.grasp_exec import GraspSession
+        from control_worker.grasp_force import TactileReading
+        from control_worker.gripper import GripperModel
+
+        if plan.chosen is None or plan.width_m is None:
+            raise ExecutionStopped("no grasp chosen")
+        self.info = self.fetch_info(self.s.cell_wait_s)
+        if "grasp" not in self.info.capabilities:
+            raise ExecutionStopped(f"cell {self.cell} cannot grasp (capabilities: {', '.join(self.info.capabilities)})")
+        # The grasp pose is the pre-grasp pose moved in along z_G by the approach distance.
+        X_pre = X_from_pose3d(plan.candidates[plan.chosen].X_WG)
+        r = GraspParams().sphere_radius_m
+        X_grasp = X_pre.copy()
+        X_grasp[:3, 3] = X_pre[:3, 3] + r * X_pre[:3, 2]
+        opening = GripperModel().opening_for(plan.width_m)
+        state = self._latest_state(ex)
+        cid = self._command(
+            self.cmd_pub, state, ex.job_id, "grasp", X_WG=pose3d_from_X(X_grasp), opening_m=opening, pre_distance_m=r
+        )
+        state = self._wait_applied(ex, state, cid)
+        assert state.applied is not None
+        if not state.applied.ok:
+            raise ExecutionStopped(state.applied.reason or "the grasp failed")
+        session = GraspSession(plan, ex.job_id)
+        dt = session.m.control_period_s
+
+        def reading(v: list[float], i: int) -> TactileReading:
+            if len(v) < 8:
+                return TactileReading(0.0, (0.0, 0.0), 0.0)
+            return TactileReading(v[4 * i], (v[4 * i + 1], v[4 * i + 2]), v[4 * i + 3])
+
+        try:
+            while not session.done:
+                cmd = session.step(reading(state.tactile, 0), reading(state.tactile, 1))
+                if cmd.phase in ("release", "done"):
+                    break
+                self._command(
+                    self.cmd_pub, state, ex.job_id, "gripper", force_n=max(0.0, float(cmd.force_n)),
+                    p_WG=list(cmd.p_WG), v_WG=list(cmd.v_WG), a_WG=list(cmd.a_WG), phase=cmd.phase, dt_s=dt,
+                )  # fmt: skip
+                state = self._fresh_state(ex, state.seq)
+        finally:
+            cid = self._command(self.cmd_pub, state, ex.job_id, "release")
+        state = self._wait_applied(ex, state, cid)
+        assert state.applied is not None
+        return session.result(state.applied.ok, state.applied.reason, dict(state.applied.details))
 
     def execute_assembly(self, ex: _Execution, plan: Any) -> ExecResultMsg:
         raise ExecutionStopped("this cell has no meso-scale probes: assembly plans are not executable here")

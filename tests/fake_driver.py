@@ -71,7 +71,8 @@ class FakeDriver(CellDriver):
             objects={"box_0": (float(self.box[0]), float(self.box[1]), float(self.box[2]))},
             gripper_width_m=self.width,
             gripper_force_n=self.force,
-            tactile=(self.force,),
+            tactile=(self.force, 0.0, 0.0, 0.0, self.force, 0.0, 0.0, 0.0),
+            touching="box_0" if contact else "",
         )
 
     def _contact(self) -> bool:
