@@ -99,8 +99,10 @@ class ZenohPipelineIO:
         with self._lock:
             return self._lost.get(job_id)
 
-    def _require(self, role: str) -> None:
-        if not self.presence.alive(self.cell, role):
+    def _require(self, role: str, wait_s: float = 2.0) -> None:
+        # A fresh liveliness subscriber replays the current tokens within milliseconds: wait a
+        # little rather than fail a job that was submitted right after start-up.
+        if not self.presence.wait_for(self.cell, role, timeout_s=wait_s):
             raise BusError(f"no {role} worker alive for cell {self.cell}")
 
     # -- PipelineIO ------------------------------------------------------------------------------
