@@ -240,8 +240,8 @@ class Dashboard:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
-        log.info(json.dumps({"event": "dashboard_started", "url": f"http://{self.cfg.host}:{self.port}",
-                             "orchestrator": self.cfg.orchestrator_url}))
+        log.info("dashboard on http://%s:%d (orchestrator %s)", self.cfg.host, self.port, self.cfg.orchestrator_url,
+                 extra={"event": "dashboard_started", "url": f"http://{self.cfg.host}:{self.port}"})
         return self
 
     def stop(self) -> None:
@@ -272,7 +272,7 @@ class Dashboard:
         try:
             self._zenoh = zenoh.open(c)
         except Exception as exc:  # the console still works over REST without the bus
-            log.warning(json.dumps({"event": "bus_unavailable", "error": str(exc)}))
+            log.warning("bus unavailable, live charts off: %s", exc, extra={"event": "bus_unavailable"})
             return
         self._zenoh.declare_subscriber(P.key("*", "control", "telemetry"), self._on_telemetry_sample)
         self._token = self._zenoh.liveliness().declare_token(
@@ -376,11 +376,14 @@ class Dashboard:
         for c in targets:
             c.add_notification(title, body, auto_close_seconds=seconds, color=color)  # type: ignore[call-overload]
 
-    def _audit(self, action: str, client_id: int | None, detail: str, res: ApiResult | None = None) -> None:
-        entry = {"event": "operator_action", "action": action, "client_id": client_id, "detail": detail,
-                 "ok": None if res is None else res.ok, "status": None if res is None else res.status,
-                 "error": "" if res is None else res.error}
-        log.info(json.dumps(entry))
+    def _audit(self, action: str, client_id: int | None, detail: str, res: ApiResult | None = None,
+               job_id: str | None = None) -> None:
+        """Who did what: one structured log line (fields via ``extra``; the service's JSON log
+        formatter writes them out) and the activity list every browser sees."""
+        log.info("operator %s %s by client %s", action, detail, client_id,
+                 extra={"event": "operator_action", "action": action, "client_id": client_id, "detail": detail,
+                        "ok": None if res is None else res.ok, "status": None if res is None else res.status,
+                        "error": "" if res is None else res.error, "job_id": job_id})
         mark = "" if res is None else (" (ok)" if res.ok else f" (failed: {res.error})")
         self.activity.insert(0, f"{time.strftime('%H:%M:%S')} client {client_id}: {action} {detail}{mark}")
         del self.activity[8:]
@@ -453,7 +456,7 @@ class Dashboard:
                 self.notify(f"Cannot {kind}", "no job selected", client_id)
                 return
             res = self.api.transition(job.id, kind, _who(client_id))
-            self._audit(kind, client_id, f"job {job.id}", res)
+            self._audit(kind, client_id, f"job {job.id}", res, job_id=job.id)
             if res.ok:
                 self.notify(f"{kind.capitalize()}d" if kind != "cancel" else "Cancelled", f"job {job.id}",
                             client_id, color="green" if kind == "approve" else "yellow", seconds=4)
