@@ -56,3 +56,30 @@ def test_bad_measurement_and_contact_loss_give_safe_stops():
     s = ctl.step(np.array([0, 0, 0, 0.06]), 0.05)  # beyond the face (b/2 = 0.041)
     assert s.status == "contact_lost" and s.done and np.all(s.u == 0)
     assert ctl.step(np.zeros(4), 0.1).done  # stays stopped
+
+
+def test_pose_filter_reduces_noise_and_gain_one_is_raw():
+    p = replace(_params(), H=6)
+    plant = PusherSliderPlant(
+        PlantParams(d=p.d, pose_noise_xy=0.001, pose_noise_theta=0.0087), x0=(0, 0, 0, 0.0), seed=5
+    )
+    ctl = PushController(p)
+    x = plant.measure()
+    ctl.reset(x, [(0.2, 0.0)], 0.0)
+    raw_err, est_err = [], []
+    for k in range(200):
+        s = ctl.step(x, k * p.Ts)
+        if k > 20:
+            truth = plant.true_state
+            raw_err.append(x[:3] - truth[:3])
+            est_err.append(ctl._x_est[:3] - truth[:3])
+        plant.apply(s.v_WP)
+        plant.step()
+        x = plant.measure()
+    raw, est = np.std(raw_err, axis=0), np.std(est_err, axis=0)
+    assert np.all(est < 0.7 * raw)
+    raw_ctl = PushController(replace(p, pose_filter_gain=1.0))
+    raw_ctl.reset(np.zeros(4), [(0.2, 0.0)], 0.0)
+    z = np.array([0.001, -0.002, 0.01, 0.003])
+    raw_ctl.step(z, 0.0)
+    np.testing.assert_array_equal(raw_ctl._x_est, z)

@@ -51,6 +51,8 @@ def register(groups: Groups) -> None:
     v.add_argument("files", nargs="+", help="MIT Push JSON files or folders holding them")
     v.add_argument("--mu-p", type=float, default=0.3, help="μ_p before fitting (default 0.3)")
     v.add_argument("--no-fit", action="store_true", help="only replay with --mu-p and exact c")
+    v.add_argument("--cv", action="store_true",
+                   help="also 2-fold cross-validate the fit (alternate files; ~2× the time)")
     v.add_argument("--out", help="also write the report to DIR/mit_push.json")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
 
@@ -205,6 +207,19 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
             "aggregate": mit_push.aggregate(final),
             "note": "fitted and evaluated on the same files (no held-out split)",
         }  # fmt: skip
+        if args.cv:
+            if len(recs) < 4:
+                raise CliError("--cv needs at least 4 files")
+            held: list = [None] * len(recs)
+            folds = []
+            for k in (0, 1):
+                train = [r for i, r in enumerate(recs) if i % 2 != k]
+                fk = mit_push.fit(train, mu_p0=args.mu_p)
+                folds.append({"mu_p": fk.mu_p, "c_m": fk.c, "trained_on": len(train)})
+                for i, r in enumerate(recs):
+                    if i % 2 == k:
+                        held[i] = mit_push.replay(r, fk.mu_p, fk.c)
+            report["cross_validated"] = {"folds": folds, "aggregate": mit_push.aggregate(held)}
     report["per_file"] = [r.as_dict() for r in final]
     agg = (report.get("fitted") or report["initial"])["aggregate"]
     info(
