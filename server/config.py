@@ -61,6 +61,11 @@ class CellsConfig:
 
 
 @dataclass(frozen=True)
+class ControlConfig:
+    mc_runs: int = _doc("Monte-Carlo runs of a push plan's outcome band (-1: the planner's default; fewer plan faster, the band is coarser)", -1)
+
+
+@dataclass(frozen=True)
 class DashboardConfig:
     enabled: bool = _doc("start the viser dashboard with `pushpick up`", True)
     host: str = _doc("address the dashboard binds to", "127.0.0.1")
@@ -83,6 +88,7 @@ class Config:
     orchestrator: OrchestratorConfig = field(default_factory=OrchestratorConfig)
     bus: BusSection = field(default_factory=BusSection)
     cells: CellsConfig = field(default_factory=CellsConfig)
+    control: ControlConfig = field(default_factory=ControlConfig)
     dashboard: DashboardConfig = field(default_factory=DashboardConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     logging: LoggingConfig = field(default_factory=LoggingConfig)
@@ -166,6 +172,8 @@ def _validate(name: str, value: Any, source: str) -> None:
         raise ConfigError(f"{source}: {name} must be one of {', '.join(_CHOICES[name])}, got {value!r}")
     if name.endswith(".port") and not 0 <= value <= 65535:
         raise ConfigError(f"{source}: {name} must be a port number 0..65535, got {value}")
+    if name == "control.mc_runs" and value < -1:
+        raise ConfigError(f"{source}: control.mc_runs must be -1 (default) or a count >= 0, got {value}")
     if name == "cells.count" and not 0 <= value <= 64:
         raise ConfigError(f"{source}: cells.count must be 0..64, got {value}")
 

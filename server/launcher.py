@@ -128,7 +128,7 @@ class Launcher:
             out.append(
                 Child(f"cell@{cell}", "cell", cell, run_cell, CellProcessConfig(cell=cell, bus=bus, driver=cfg.cells.driver, clock=cfg.cells.clock, seed=cfg.cells.seed + i))  # type: ignore[arg-type]
             )
-            out.append(Child(f"control@{cell}", "control", cell, run_control_worker, ControlWorkerConfig(cell=cell, bus=bus)))
+            out.append(Child(f"control@{cell}", "control", cell, run_control_worker, ControlWorkerConfig(cell=cell, bus=bus, mc_runs=None if cfg.control.mc_runs < 0 else cfg.control.mc_runs)))
             out.append(Child(f"perception@{cell}", "perception", cell, run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=bus)))
         out.append(Child("orchestrator", "orchestrator", None, run_orchestrator, cfg))
         if cfg.dashboard.enabled and importlib.util.find_spec("web.dashboard") is not None:
