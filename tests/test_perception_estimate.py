@@ -54,6 +54,15 @@ def test_scene_estimate_weight_free():
         assert o.truth_id is None
 
 
+def test_weight_free_ignores_the_crate():
+    rng = np.random.default_rng(21)
+    scene = random_pick_scene(rng, crate=True)
+    f = RgbdCamera().render(scene, rng)
+    est = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC)
+    assert len(est.of_kind("apple")) == 1 and len(est.of_kind("brick")) == 3  # walls are not bricks
+    assert all(_pos_err(scene, o)[0] < 5e-3 for o in est.objects)
+
+
 def test_dope_network_source_through_the_pipeline():
     rng = np.random.default_rng(13)
     scene = random_pick_scene(rng)
