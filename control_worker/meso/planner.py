@@ -26,6 +26,7 @@ from control_worker.meso.mechanics import Trajectory, Wall
 from control_worker.meso.params import UM_PER_M, MesoParams, MesoUncertainty
 from control_worker.meso.primitives import (
     STANDOFF_UM,
+    _touching,
     PushStep,
     chi_one_point_sticking,
     chi_to_two_contact,
@@ -50,8 +51,8 @@ WORKSPACE_THETA = math.radians(30.0)  # |θ| of a start the y-translation can st
 class SlotGeometry:
     """Horizontal slot open toward +x, centred on y = 0 (µm). Clearance is per side."""
 
-    clearance: float = SEED_TOL_POSITION * UM_PER_M
-    x_entry: float = -300.0
+    clearance: float = 120.0  # per side; the seed gives no slot drawing (our choice, configurable)
+    x_entry: float = -750.0
     back_margin: float = 20.0  # behind the x tolerance, so a part inside tolerance never touches it
 
     def half_width(self, params: MesoParams) -> float:
@@ -208,6 +209,9 @@ def _spread(finals: list[np.ndarray], nominal: np.ndarray) -> tuple[float, float
     return tuple(float(v) for v in np.abs(d).max(axis=0))  # type: ignore[return-value]
 
 
+FLUSH_EXTRA_UM = 80.0  # push beyond the nominal moment of two-point contact (covers slower worlds)
+
+
 # --- step 1: y-translation ---------------------------------------------------------------------
 
 
@@ -246,19 +250,27 @@ def _flush_step(ctx: _Ctx, q: np.ndarray, sB: float, sign: int, speed: float) ->
     p = ctx.params
     d2B = sB if sign < 0 else sB + p.tip_spacing
     top = dtp_start(q, d2B, p)
-    dur = (STANDOFF_UM + 500.0) / speed
+    dur = (STANDOFF_UM + 900.0) / speed
     step = PushStep("y-translation", "to-two-contact", (float(top[0]), float(top[1])), None, speed, dur, d2B, (0, 0, 0))
     tr = ctx.run(q, step)
+    # stop FLUSH_EXTRA_UM after both tips touch at nominal: the x travel left for later steps
+    i_flush = next((i for i, d in enumerate(_touching(tr)) if len(d) == 2), None)
+    if i_flush is not None:
+        dur = min(dur, float(tr.t[i_flush + 1]) + FLUSH_EXTRA_UM / speed)
+        tr = ctx.run(q, PushStep(step.primitive, step.phase, step.dtp_top, None, speed, dur, d2B, (0, 0, 0)))
     qf = tr.q_final
     return PushStep(step.primitive, step.phase, step.dtp_top, None, speed, dur, d2B, (float(qf[0]), float(qf[1]), float(qf[2])))
 
 
 def _ytrans_ok(ctx: _Ctx, q: np.ndarray, steps: tuple[PushStep, ...], sign: int, target_y: float,
-               world: World | None, band: float) -> tuple[bool, np.ndarray | None]:
+               world: World | None, band: float, flush_only: bool = False) -> tuple[bool, np.ndarray | None]:
     qs = q
     for st in steps:
         tr = ctx.run(qs, st, world)
-        if st.phase == "tilt":
+        if flush_only:
+            if not chi_ends_flush(tr):
+                return False, None
+        elif st.phase == "tilt":
             active = "dtp_top" if sign < 0 else "dtp_bottom"
             if not chi_one_point_sticking(tr, active, sign):
                 return False, None
@@ -348,14 +360,15 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
     speed = 140.0
     # the tip that leads on the tilted edge touches first: θ > 0 puts the lower edge ahead
     sign = 1 if q[2] > 0 else -1
-    lo, hi = ((-(hy - 20.0), -20.0) if sign > 0 else (20.0, hy - 20.0))
-    lo, hi = max(lo, ell - hy + 20.0 - (ell if sign > 0 else 0.0)), hi
+    # the first tip touches close to the centre (≤ ¼ of the part length): small lever, so it
+    # sticks for every μ in the interval and the stand-up is predictable in y
+    lo, hi = ((-hy / 4, -20.0) if sign > 0 else (20.0, hy / 4))
     worlds = ctx.worlds(box, use_stp=False) if ctx.robust else []
     cache: dict = {}
 
     def nominal(u):
         st = _flush_step(ctx, q, u[0], sign, speed)
-        ok, _ = _ytrans_ok(ctx, q, (st,), sign, st.predicted[1], None, 1e9)
+        ok, _ = _ytrans_ok(ctx, q, (st,), sign, st.predicted[1], None, 1e9, flush_only=True)
         if ok:
             cache[u] = st
         return ok
@@ -364,7 +377,7 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
         st = cache[u]
         finals = []
         for w in worlds:
-            ok, qf = _ytrans_ok(ctx, q, (st,), sign, st.predicted[1], w, 1e9)
+            ok, qf = _ytrans_ok(ctx, q, (st,), sign, st.predicted[1], w, 1e9, flush_only=True)
             if not ok or qf is None:
                 return False
             finals.append(qf)
@@ -377,7 +390,7 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
     st = cache[res.u]
     finals = cache.get(("finals", res.u), [])
     post = _spread(finals, np.array(st.predicted)) if finals else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
-    checks = {"y_translation": {"note": f"t² push only: {why}", "simulated_dy_m": (st.predicted[1] - q[1]) * 1e-6,
+    checks = {"y_translation": {"note": f"flush push only (stands the part up; may slide before both tips touch): {why}", "simulated_dy_m": (st.predicted[1] - q[1]) * 1e-6,
                                 "inputs_tried": res.tested, "robust_tested": res.robust_tested}}
     return (st,), post, checks
 
@@ -419,13 +432,12 @@ def _rotation_step(ctx: _Ctx, q: np.ndarray, spread: float, shift: float, speed:
     return PushStep("rotation", "rotate", top, stp, speed, dur, float(d2), (0, 0, 0))
 
 
-def _plan_rotation(ctx: _Ctx, q: np.ndarray, box, insert_dy: float):
-    """``insert_dy``: the y change the x-translation's t² flush will add (from the nominal model)."""
+def _plan_rotation(ctx: _Ctx, q: np.ndarray, box):
+    """The rotation's y is aimed so that the x-translation's flush lands the part at the goal y."""
     p, unc = ctx.params, ctx.unc
     speed = 140.0
     goal_th = ctx.goal[2]
     th_max = ROBUST_FLUSH_MAX  # the x-translation's t² must be able to stand it up robustly
-    y_target = ctx.goal[1] - insert_dy
     worlds = ctx.worlds_rel(box) if ctx.robust else []
     x_min_after = ctx.task.slot.x_entry + p.part.hy + 30.0  # the turned part stays out of the slot
     cache: dict = {}
@@ -437,24 +449,28 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box, insert_dy: float):
         qf = tr.q_final
         if _theta_err(qf[2], goal_th) > th_max or math.remainder(qf[2] - goal_th, math.pi) > 0:
             return None  # must stop short of π/2 (the flush turns it on, counter-clockwise)
-        if abs(qf[1] - y_target) > band_y or qf[0] < x_min_after:
+        if qf[0] < x_min_after:
             return None
         return qf
 
-    # for a given spread, the shift that puts the nominal part at y_target (Δy is monotonic in
-    # the shift: two secant steps on the nominal model)
+    # for a given spread, the shift that puts the nominal part at the goal y after the rotation
+    # AND the insertion's flush (Δy is monotonic in the shift: secant steps on the nominal model)
     def solve_shift(spread):
         def y_after(shift):
             tr = ctx.run(q, _rotation_step(ctx, q, spread, shift, speed))
-            return tr.q_final[1] if tr.success else math.nan
+            if not tr.success:
+                return math.nan
+            return tr.q_final[1] + _insert_dy(ctx, tr.q_final)
 
         s0, s1 = 0.0, 60.0
         y0, y1 = y_after(s0), y_after(s1)
-        for _ in range(2):
+        for _ in range(3):
             if not (math.isfinite(y0) and math.isfinite(y1)) or y1 == y0:
                 return math.nan
-            s0, y0, s1 = s1, y1, s1 + (y_target - y1) * (s1 - s0) / (y1 - y0)
+            s0, y0, s1 = s1, y1, s1 + (ctx.goal[1] - y1) * (s1 - s0) / (y1 - y0)
             y1 = y_after(s1)
+            if abs(y1 - ctx.goal[1]) < 0.5:
+                break
         return s1
 
     def nominal(u):
@@ -481,7 +497,7 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box, insert_dy: float):
         cache[("finals", u)] = finals
         return True
 
-    res = first_admissible((2 * p.part.hx + 20.0,), (2 * p.part.hx + 260.0,), unc.actuation, nominal,
+    res = first_admissible((2 * p.part.hx + 60.0,), (2 * p.part.hx + 140.0,), unc.actuation, nominal,
                            robust if ctx.robust else None, lambda u: abs(u[0] - 900.0))
     if not res.success or res.u is None:
         return f"no robust rotation: {res.reason}"
@@ -501,12 +517,15 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box, insert_dy: float):
 
 # --- step 3: x-translation ---------------------------------------------------------------------
 
-ROBUST_FLUSH_MAX = math.radians(9.0)  # largest tilt the insertion's t² is asked to remove
+ROBUST_FLUSH_MAX = math.radians(15.0)  # largest tilt the insertion's t² is asked to remove
 
 
 def _insert_step(ctx: _Ctx, q: np.ndarray, d2: float, speed: float) -> PushStep:
+    """``d2``: top-tip height above the centre of the part's right end face (the face the tips
+    flush), which sits hy·cos θ below the part centre while the part is still tilted."""
     p = ctx.params
-    top = dtp_start(q, d2, p)
+    face_y = q[1] - p.part.hy * math.cos(q[2])
+    top = dtp_start(q, face_y + d2 - q[1], p)
     # after the t² flush the part translates with the tips: travel = gap + x distance to the goal
     travel = (top[0] - (q[0] + p.part.hy)) + (q[0] - ctx.goal[0])
     return PushStep("x-translation", "insert", (float(top[0]), float(top[1])), None, speed, travel / speed, d2, (0, 0, 0))
@@ -597,15 +616,19 @@ def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | 
     out1 = _plan_ytranslation(ctx, q0, box, max(x_budget, 0.0))
     if isinstance(out1, str):
         return MesoPlan(False, out1, (), robust, None, None, task, params, bounds, checks)
-    st1, box, c1 = out1
-    steps += st1
+    st1, box1, c1 = out1
     checks.update(c1)
-    q = np.array(steps[-1].predicted)
-    # where the nominal rotation will leave the part decides the flush's y change: iterate once
-    guess = _rotation_step(ctx, q, 900.0, 0.0, 140.0)
-    tr_guess = ctx.run(q, guess)
-    dy_ins = _insert_dy(ctx, tr_guess.q_final) if tr_guess.success else 0.0
-    out2 = _plan_rotation(ctx, q, _inflate(box), dy_ins)
+    if "note" in c1.get("y_translation", {}):
+        # no y-translation moves the part toward the goal within the x travel: the stand-up push
+        # alone would only spend x travel the insertion's flush needs, and the couple rotation
+        # accepts a tilted start, so the plan starts with the rotation (the STP height sets y)
+        checks["y_translation"]["skipped"] = True
+        q = q0.copy()
+    else:
+        steps += st1
+        box = box1
+        q = np.array(steps[-1].predicted)
+    out2 = _plan_rotation(ctx, q, _inflate(box))
     if isinstance(out2, str):
         return MesoPlan(False, out2, tuple(steps), robust, None, None, task, params, bounds, checks)
     st2, box, c2 = out2
