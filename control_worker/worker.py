@@ -79,6 +79,8 @@ class ControlWorkerSettings:
     command_valid_periods: float = 5.0  # a velocity/gripper command expires this many periods on
     oneshot_valid_s: float = 2.0  # place, retract, grasp, release expire after this (cell clock)
     apply_timeout_s: float = 5.0  # wall time to wait for the cell to apply a one-shot command
+    approach_step_m: float = 0.001  # guarded approach to the pushed face: step, and how far
+    approach_max_m: float = 0.010  # beyond the plan's start it may go (> the planner's standoff)
 
 
 class ExecutionStopped(Exception):
@@ -362,14 +364,7 @@ class ControlWorker:
         size = (plan.size_m[0], plan.size_m[1]) if plan.size_m else self._sizes.get(plan.object_id)
         session = PushSession(plan, ex.job_id, PushExecParams(size_m=size) if size else None)
         faults_before = set(state.faults)
-        # Approach: put the pusher tip on the plan's start point (one lockstep tick).
-        cid = self._command(self.cmd_pub, state, ex.job_id, "place", p_WP=list(session.pusher_start_W))
-        state = self._wait_applied(ex, state, cid)
-        assert state.applied is not None
-        slider_id = state.touching or _match_object(state.objects, plan.object_id, plan.start)
-        if not state.applied.ok or slider_id is None or state.applied.reason == "free":
-            self._command(self.cmd_pub, state, ex.job_id, "retract")
-            raise ExecutionStopped(f"the pusher start touches no face ({state.applied.reason or 'no contact'})")
+        state, slider_id = self._approach(ex, state, plan, session.pusher_start_W)
         max_periods = int(3 * plan.expected_duration_s / self.info.period_s) + 400
         periods = 0
         try:
@@ -400,6 +395,34 @@ class ControlWorker:
                 update={"success": False, "reason": f"push not finished after {periods} periods", "details": details}
             )
         return result.model_copy(update={"details": details})
+
+    def _approach(
+        self, ex: _Execution, state: CellState, plan: PushPlanMsg, start: tuple[float, float]
+    ) -> tuple[CellState, str]:
+        """Guarded approach: place the tip at the plan's start (behind the face by the planner's
+        standoff), then step it in along the push until the cell reports contact."""
+        import numpy as np
+
+        p0 = np.asarray(start, float)
+        u = np.array([plan.start.x, plan.start.y]) - p0
+        path = np.asarray(plan.pusher_path_W, float)
+        if len(path) >= 2 and np.linalg.norm(path[1] - path[0]) > 1e-9:
+            u = path[1] - path[0]
+        u = u / max(float(np.linalg.norm(u)), 1e-9)
+        reason = "no contact"
+        for k in range(int(round(self.s.approach_max_m / self.s.approach_step_m)) + 1):
+            p = p0 + k * self.s.approach_step_m * u
+            cid = self._command(self.cmd_pub, state, ex.job_id, "place", p_WP=[float(p[0]), float(p[1])])
+            state = self._wait_applied(ex, state, cid)
+            assert state.applied is not None
+            reason = state.applied.reason or reason
+            if not state.applied.ok:
+                break  # e.g. inside an object: do not push on
+            slider_id = state.touching or (None if reason == "free" else _match_object(state.objects, plan.object_id, plan.start))
+            if slider_id:
+                return state, slider_id
+        self._command(self.cmd_pub, state, ex.job_id, "retract")
+        raise ExecutionStopped(f"the pusher start touches no face ({reason})")
 
     def _wait_applied(self, ex: _Execution, state: CellState, cmd_id: str) -> CellState:
         deadline = time.monotonic() + self.s.apply_timeout_s

@@ -94,7 +94,8 @@ class PerceptionWorker:
         # tracking state (work thread only)
         self._track_job = ""
         self._track_last_wall = 0.0
-        self._track_next_wall = 0.0
+        self._track_t = 0.0  # cell time of the latest telemetry of the tracked push
+        self._track_next_t = 0.0
         self._tracker: Any = None
         self._track_id = ""
         self._track_seq = 0
@@ -158,39 +159,49 @@ class PerceptionWorker:
     def _work_loop(self, stop: Any) -> None:
         while not stop.is_set():
             try:
-                item = self._work.get(timeout=0.05)
+                items = [self._work.get(timeout=0.05)]
             except queue.Empty:
-                item = None
+                items = []
+            while True:  # take everything queued: telemetry is coalesced, estimates go first
+                try:
+                    items.append(self._work.get_nowait())
+                except queue.Empty:
+                    break
             try:
-                if item is not None:
-                    self._work_item(item)
+                for item in items:
+                    if item.tag in ("telemetry", "result"):
+                        self._track_event(item)
+                for item in items:
+                    if item.tag == "estimate":
+                        self._estimate_item(item)
                 self._maybe_track()
             except Exception:  # noqa: BLE001 - never take the worker down
                 log.error("perception: %s", traceback.format_exc())
 
-    def _work_item(self, item: Any) -> None:
-        if item.tag == "estimate":
-            try:
-                req = decode(EstimateRequest, item.payload) if item.payload else EstimateRequest()
-            except ValueError as exc:
-                self.bus.reply_error(item, f"bad estimate request: {exc}")
-                return
-            self.busy = req.job_id or "estimate"
-            try:
-                self.bus.reply(item, self.estimate(req))
-            finally:
-                self.busy = ""
-        elif item.tag == "telemetry":
-            try:
-                t = decode(TelemetryMsg, item.payload)
-            except ValueError:
-                return
-            if t.job_id != self._track_job:
-                self._start_tracking(t)
-            self._track_last_wall = time.monotonic()
-        elif item.tag == "result":
-            self._track_job = ""
-            self._tracker = None
+    def _estimate_item(self, item: Any) -> None:
+        try:
+            req = decode(EstimateRequest, item.payload) if item.payload else EstimateRequest()
+        except ValueError as exc:
+            self.bus.reply_error(item, f"bad estimate request: {exc}")
+            return
+        self.busy = req.job_id or "estimate"
+        try:
+            self.bus.reply(item, self.estimate(req))
+        finally:
+            self.busy = ""
+
+    def _track_event(self, item: Any) -> None:
+        if item.tag == "result":
+            self._track_job, self._tracker = "", None
+            return
+        try:
+            t = decode(TelemetryMsg, item.payload)
+        except ValueError:
+            return
+        if t.job_id != self._track_job:
+            self._start_tracking(t)
+        self._track_last_wall = time.monotonic()
+        self._track_t = t.t_s
 
     def _start_tracking(self, t: TelemetryMsg) -> None:
         from perception_worker.tracking import SliderTracker
@@ -216,19 +227,20 @@ class PerceptionWorker:
             except Exception:  # noqa: BLE001 - tracking waits for the next telemetry
                 self._track_job = ""
                 return
-        self._track_next_wall = time.monotonic()
+        self._track_next_t = t.t_s
 
     def _maybe_track(self) -> None:
         if not self._track_job or self._tracker is None or self.info is None:
             return
-        now = time.monotonic()
-        if now - self._track_last_wall > self.s.track_idle_s:
+        if time.monotonic() - self._track_last_wall > self.s.track_idle_s:
             self._track_job, self._tracker = "", None
             return
-        if now < self._track_next_wall:
+        # Paced on the cell's clock (the push's telemetry): one frame per camera period of cell
+        # time at most, so a lockstep cell is not asked for more frames than a camera would give.
+        if self._track_t < self._track_next_t:
             return
         rate = self.info.cameras[0].rate_hz if self.info.cameras else 10.0
-        self._track_next_wall = now + 1.0 / rate
+        self._track_next_t = self._track_t + 1.0 / rate
         f = self.frame()
         pose = self._tracker.update(f["depth_m_f32"], f["rgb8"], f["K"], f["X_WC"])
         self._track_seq += 1

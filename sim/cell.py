@@ -487,7 +487,11 @@ class CellRuntime:
         elif tag == "health":
             self.bus.reply(item, self.health(ident))
         elif tag == "frame":
+            t0 = time.monotonic()
             got = self.frame_reply()
+            # Rendering blocks this loop: a controller cannot send while we render, so that time
+            # does not count against it in the lockstep watchdog.
+            self.last_cmd_wall += time.monotonic() - t0
             if got is None:
                 self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
             else:
