@@ -28,6 +28,7 @@ that OSQP's absolute tolerances mean something for millimetre-sized deviations.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -198,30 +199,29 @@ class _FamilyQP:
     def solve(self, dx0: Array, x0_local: Array, xdot_ref: Array, py_bound: float):
         p, h = self.p, self.p.Ts
         m0 = self.schedule[0]
-        G0 = self.model.input_matrix(x0_local, m0)
-        # first-step entries of A: −T_s G_j(x_0)
-        Ax = np.empty(self.idx_changing.size)
-        Ax[: self.idx_G.size] = (-h * G0).ravel()
         g_l, g_r = self.model.gamma(float(x0_local[3]))
+        G0 = _input_matrix_scalar(self.model, float(x0_local[2]), float(x0_local[3]), m0, g_l, g_r)
         un, ut = self.u_nom
-        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t   (exact at the measured p_y)
-            D0 = np.array([[-g_l, 1.0], [g_r, -1.0]])
-            g0 = np.array([-ut + g_l * un, ut - g_r * un])
+        # first-step entries of A: −T_s G_j(x_0), then the exact cone row(s) at the measured p_y
+        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t
+            D0 = [-g_l, 1.0, g_r, -1.0]
+            g0 = [-ut + g_l * un, ut - g_r * un]
         elif m0 == "SL":
-            D0 = np.array([[g_l, -1.0]])
-            g0 = np.array([ut - g_l * un - p.cone_margin])
+            D0 = [g_l, -1.0]
+            g0 = [ut - g_l * un - p.cone_margin]
         else:
-            D0 = np.array([[-g_r, 1.0]])
-            g0 = np.array([-ut + g_r * un - p.cone_margin])
-        Ax[self.idx_G.size :] = D0.ravel()
+            D0 = [-g_r, 1.0]
+            g0 = [-ut + g_r * un - p.cone_margin]
+        Ax = np.array([-h * v for v in G0] + D0)
         # right-hand sides
         rhs = self.f_aff - h * xdot_ref
-        rhs[0] = dx0 + h * (G0 @ self.u_nom - xdot_ref[0])
+        Gu = np.array([G0[2 * i] * un + G0[2 * i + 1] * ut for i in range(4)])
+        rhs[0] = dx0 + h * (Gu - xdot_ref[0])
         rhs_s = rhs.ravel() * _SCALE
         self.l[: self.n_dyn] = rhs_s
         self.u[: self.n_dyn] = rhs_s
         nc = self.cone_first_rows
-        self.u[self.n_dyn : self.n_dyn + nc] = g0 * _SCALE
+        self.u[self.n_dyn : self.n_dyn + nc] = np.asarray(g0) * _SCALE
         self.l[self.r_py :] = -py_bound * _SCALE
         self.u[self.r_py :] = py_bound * _SCALE
         self.solver.update(Ax=Ax, Ax_idx=self.idx_changing, l=self.l, u=self.u)
@@ -232,6 +232,23 @@ class _FamilyQP:
         z = res.x / _SCALE
         cost = float(z @ (self.P @ z)) * _SCALE**2 / (2.0 * _COST_SCALE)
         return (cost, z), status
+
+
+def _input_matrix_scalar(
+    model: PusherSlider, theta: float, p_y: float, mode: Mode, g_l: float, g_r: float
+) -> list[float]:
+    """G_j(x) row-major as 8 floats: the maths of ``PusherSlider.input_matrix`` in scalar
+    form (this runs three times per period; ``tests/test_mpc.py`` checks they agree)."""
+    c2, px = model.c**2, model.p_x
+    den = c2 + px * px + p_y * p_y
+    q11, q12, q22 = (c2 + px * px) / den, px * p_y / den, (c2 + p_y * p_y) / den
+    ct, st = math.cos(theta), math.sin(theta)
+    r11, r12, r21, r22 = ct * q11 - st * q12, ct * q12 - st * q22, st * q11 + ct * q12, st * q12 + ct * q22
+    if mode == "ST":
+        return [r11, r12, r21, r22, -p_y / den, px / den, 0.0, 0.0]
+    g = g_l if mode == "SL" else g_r
+    # Q P with P = [[1, 0], [γ, 0]]: only the first column survives
+    return [r11 + r12 * g, 0.0, r21 + r22 * g, 0.0, (-p_y + g * px) / den, 0.0, -g, 1.0]
 
 
 def _csc_pos(A: sp.csc_matrix, r: int, c: int) -> int:

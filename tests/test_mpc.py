@@ -170,3 +170,16 @@ def test_cli_bench_prints_one_json_object():
     out = json.loads(proc.stdout)
     assert {"horizon", "families", "step_ms_p50", "step_ms_p99", "steps"} <= set(out)
     assert out["horizon"] == 8 and out["families"] == 3 and out["steps"] == 20
+
+
+def test_scalar_first_step_matrix_matches_model():
+    from control_worker.mpc import _input_matrix_scalar
+
+    m = PushControlParams().model()
+    rng = np.random.default_rng(2)
+    for _ in range(50):
+        th, py = rng.uniform(-1, 1), rng.uniform(-0.04, 0.04)
+        g_l, g_r = m.gamma(py)
+        for mode in MODES:
+            G = np.array(_input_matrix_scalar(m, th, py, mode, g_l, g_r)).reshape(4, 2)
+            np.testing.assert_allclose(G, m.input_matrix(np.array([0, 0, th, py]), mode), atol=1e-14)
