@@ -335,14 +335,16 @@ def plot_accuracy(metrics: dict[str, Any], path: Path) -> None:
 # ----------------------------------------------------------------------------- bench
 
 
-def _median_ms(fn: Callable[[], Any], repeat: int) -> float:
+def _median_ms(fn: Callable[[], Any], repeat: int) -> tuple[float, float]:
+    """Median wall and CPU (process, all threads) time of ``fn`` in ms, after one warm-up."""
     fn()  # warm-up (BVH build, caches)
-    ts = []
+    wall, cpu = [], []
     for _ in range(repeat):
-        t = time.perf_counter()
+        t, c = time.perf_counter(), time.process_time()
         fn()
-        ts.append(time.perf_counter() - t)
-    return float(np.median(ts) * 1000)
+        wall.append(time.perf_counter() - t)
+        cpu.append(time.process_time() - c)
+    return float(np.median(wall) * 1000), float(np.median(cpu) * 1000)
 
 
 def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
@@ -364,23 +366,27 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
     th = float(np.arctan2(b0.X_WO[1, 0], b0.X_WO[0, 0]))
     tracker = SliderTracker(b0.size, np.array([b0.X_WO[0, 3], b0.X_WO[1, 3], th]))
     wf = WeightFreeDetector()
-    return {
+    few = max(3, repeat // 5)
+    timed = {
+        "refine_closed_form": (lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple), repeat),
+        "refine_search": (lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search")), repeat),
+        "pnp": (lambda: solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, frame.K), repeat),
+        "track_update_depth": (lambda: tracker.update(frame.depth_m, None, frame.K, frame.X_WC), repeat),
+        "scene_estimate_sim_dope": (
+            lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=SimulatedDopeDetector(frame.truth()), models=models), repeat
+        ),
+        "scene_estimate_weight_free": (lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=wf, models=models), few),
+        "render_frame": (lambda: cam.render(scene, rng), few),
+    }
+    out: dict[str, Any] = {
         "bench": "perception",
         "repeat": repeat,
         "image": [cam.width, cam.height],
         "apple_roi_rays": cf.n_pixels,
-        "refine_closed_form_ms": _median_ms(lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple), repeat),
-        "refine_search_ms": _median_ms(lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search")), repeat),
         "search_renders": se.renders,
         "closed_form_vs_search_mm": float(np.linalg.norm(cf.t_CO - se.t_CO) * 1000),
-        "pnp_ms": _median_ms(lambda: solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, frame.K), repeat),
-        "track_update_depth_ms": _median_ms(lambda: tracker.update(frame.depth_m, None, frame.K, frame.X_WC), repeat),
-        "scene_estimate_sim_dope_ms": _median_ms(
-            lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=SimulatedDopeDetector(frame.truth()), models=models), repeat
-        ),
-        "scene_estimate_weight_free_ms": _median_ms(
-            lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=wf, models=models), max(3, repeat // 5)
-        ),
-        "render_frame_ms": _median_ms(lambda: cam.render(scene, rng), max(3, repeat // 5)),
-        "note": "wall-clock medians on a shared 2-core machine; other jobs may inflate them",
     }
+    for name, (fn, n) in timed.items():
+        out[f"{name}_ms"], out[f"{name}_cpu_ms"] = _median_ms(fn, n)
+    out["note"] = "medians; *_ms is wall clock, *_cpu_ms process CPU over all threads; the 2-core machine is shared, so wall times are inflated by other jobs"
+    return out
