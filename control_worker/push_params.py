@@ -8,7 +8,7 @@ Override with ``dataclasses.replace(PushControlParams(), H=35, ...)`` or
 from __future__ import annotations
 
 import math
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
@@ -81,6 +81,30 @@ class PushControlParams:
 
     def model(self) -> PusherSlider:
         return PusherSlider(self.a, self.b, self.mu_p, c=self.c)
+
+    @classmethod
+    def from_strings(cls, pairs: Sequence[str]) -> PushControlParams:
+        """Defaults overridden by ``KEY=VALUE`` strings (CLI ``--set``); ``a,b,c`` is a tuple,
+        ``none`` is None. Raises ValueError with a one-line reason."""
+        kinds = {f.name: type(getattr(cls(), f.name)) for f in fields(cls)}
+        values: dict[str, Any] = {}
+        for pair in pairs:
+            key, sep, text = pair.partition("=")
+            key = key.strip()
+            if not sep or key not in kinds:
+                raise ValueError(f"bad override {pair!r}: expected KEY=VALUE with KEY one of {', '.join(kinds)}")
+            try:
+                if text.strip().lower() == "none":
+                    values[key] = None
+                elif "," in text:
+                    values[key] = tuple(float(v) for v in text.split(","))
+                elif kinds[key] is int:
+                    values[key] = int(text)
+                else:
+                    values[key] = float(text)
+            except ValueError as exc:
+                raise ValueError(f"bad value in {pair!r}: {exc}") from exc
+        return cls.from_mapping(values)
 
     @classmethod
     def from_mapping(cls, values: Mapping[str, Any]) -> PushControlParams:

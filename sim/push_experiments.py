@@ -211,7 +211,9 @@ def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p
         "u_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))) if len(u) > 1 else 0.0,
         "solve_ms_p50": float(np.percentile(solve, 50)) if solve.size else None,
         "solve_ms_p99": float(np.percentile(solve, 99)) if solve.size else None,
-        "controller": {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon},
+        "controller": {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon,
+                       "W": list(p.W), "W_H": list(p.W_H), "R": list(p.R),
+                       "pose_filter_gain": p.pose_filter_gain},
         "conditions": {
             "pose_noise_xy_m": cond.pose_noise_xy,
             "pose_noise_theta_rad": cond.pose_noise_theta,

@@ -83,3 +83,16 @@ def test_pose_filter_reduces_noise_and_gain_one_is_raw():
     z = np.array([0.001, -0.002, 0.01, 0.003])
     raw_ctl.step(z, 0.0)
     np.testing.assert_array_equal(raw_ctl._x_est, z)
+
+
+def test_params_from_strings():
+    import pytest
+
+    p = PushControlParams.from_strings(["H=35", "W_H=6,6000,6,0", "c=none", "epsilon=0.002"])
+    assert p.H == 35 and p.W_H == (6.0, 6000.0, 6.0, 0.0) and p.c is None and p.epsilon == 0.002
+    with pytest.raises(ValueError, match="KEY=VALUE"):
+        PushControlParams.from_strings(["nope=1"])
+    with pytest.raises(ValueError):
+        PushControlParams.from_strings(["H=abc"])
+    with pytest.raises(ValueError):
+        PushControlParams.from_strings(["H_m=50"])  # H_m > H

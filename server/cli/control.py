@@ -26,6 +26,11 @@ def register(groups: Groups) -> None:
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of the plant's noise (default 0)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help="override a controller parameter of control_worker.push_params.PushControlParams "
+        "before the scenario's own settings (repeatable; e.g. --set H=35 --set W_H=6,6000,6,0)",
+    )  # fmt: skip
 
     b = groups.command(
         "bench",
@@ -59,8 +64,13 @@ def register(groups: Groups) -> None:
 
 # ---------------------------------------------------------------------- sim push
 def _sim_push(args: argparse.Namespace) -> int:
+    from control_worker.push_params import PushControlParams
     from sim.push_experiments import run_scenario, write_figures
 
+    try:
+        base = PushControlParams.from_strings(args.set)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
     root = out_dir(args.out)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     summary: dict[str, Any] = {}
@@ -71,7 +81,7 @@ def _sim_push(args: argparse.Namespace) -> int:
         def bar(it, total, _name=name):
             return progress(it, desc=f"sim push {_name}", total=total)
 
-        run = run_scenario(name, seed=args.seed, progress=bar)
+        run = run_scenario(name, seed=args.seed, params=base, progress=bar)
         write_json(folder / "metrics.json", run.metrics)
         write_figures(run, folder)
         _save_log(run, folder / "log.npz")
