@@ -29,7 +29,7 @@ from web.dashboard import Dashboard, DashboardConfig
 
 CHROMIUM = shutil.which("chromium-headless-shell") or "/usr/bin/chromium-headless-shell"
 REPO = Path(__file__).resolve().parents[1]
-SIZE = (1600, 1000)
+SIZE = (1280, 800)
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="chromium-headless-shell is not installed "
                                 "(scripts/install-system-deps.sh installs it)")
@@ -120,7 +120,7 @@ def redish(img: np.ndarray) -> float:
 def columns(img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Left chart panel, 3D canvas, right control panel (the layout the dashboard docks)."""
     w = img.shape[1]
-    return img[:, : int(0.26 * w)], img[:, int(0.3 * w): int(0.72 * w)], img[:, int(0.77 * w):]
+    return img[:, : int(0.28 * w)], img[:, int(0.32 * w): int(0.68 * w)], img[:, int(0.72 * w):]
 
 
 def assert_rendered(img: np.ndarray) -> None:

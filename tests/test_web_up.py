@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import subprocess
 import sys
@@ -22,10 +23,12 @@ from typing import Any
 
 import httpx
 import pytest
+from test_web_browser import CHROMIUM, Chromium, assert_rendered, columns, frac, redish, shot_until
 from test_web_fakes import ViserClient, free_port, wait_until
 
 from server import protocol as P
 
+REPO = Path(__file__).resolve().parents[1]
 TERMINAL = {s.value for s in P.TERMINAL_STATES}
 pytestmark = pytest.mark.timeout(600)
 
@@ -74,6 +77,19 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         s.stop()
 
 
+@pytest.fixture(scope="module")
+def browser(svc: Service) -> Iterator[Chromium | None]:
+    """Headless Chromium on the real dashboard (None when it is not installed)."""
+    if not Path(CHROMIUM).exists():
+        yield None
+        return
+    b = Chromium(svc.tmp / "profile", svc.tmp / "chromium.log")
+    b.goto(f"http://127.0.0.1:{svc.dash}/")
+    wait_until(lambda: "Submit pick job" in b.text(), timeout=60)
+    yield b
+    b.close()
+
+
 @pytest.fixture
 def ui(svc: Service) -> Iterator[ViserClient]:
     assert svc.ready.get("dashboard_url") == f"http://127.0.0.1:{svc.dash}"
@@ -82,8 +98,10 @@ def ui(svc: Service) -> Iterator[ViserClient]:
     c.close()
 
 
-def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float = 240.0) -> dict[str, Any]:
-    """Approve every plan of ``job_id`` in the dashboard as it arrives; the final job."""
+def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float = 240.0,
+                    on_plan: Any = None) -> dict[str, Any]:
+    """Approve every plan of ``job_id`` in the dashboard as it arrives (``on_plan()`` first
+    sees it on screen); the final job."""
     deadline = time.monotonic() + timeout_s
     approved = 0
     while True:
@@ -96,6 +114,8 @@ def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float
                             (ui.markdown_containing(f"Job `{job_id}`") or "") else None, timeout=20)
             assert "passed its checks" in md, md  # the sim's plans must pass; if not, the dashboard says why
             wait_until(lambda: ui.find("Approve")["props"]["disabled"] is False, timeout=10)
+            if on_plan is not None:
+                on_plan()
             ui.click("Approve")
             approved += 1
             wait_until(lambda prev=j["updated_at"]: (k := svc.job(job_id))["state"] != "awaiting_approval"
@@ -103,13 +123,15 @@ def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float
         time.sleep(0.1)
 
 
-def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient) -> None:
+def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient, browser: Chromium | None) -> None:
     scene = wait_until(lambda: (r := svc.http.get("/scene", params={"cell": "cell0"})).status_code == 200 and r.json(),
                        timeout=60)  # the dashboard asks perception for the first estimate
     fruit = sorted(o["id"] for o in scene["objects"] if o["kind"] == "apple")
     assert fruit, scene
     wait_until(lambda: all(f"/objects/{o['id']}" in ui.scene for o in scene["objects"]), timeout=30)
     wait_until(lambda: list(ui.find("Target fruit")["props"]["options"]) == ["auto", *fruit], timeout=10)
+    if browser is not None:  # the page renders the real scene and the controls
+        assert_rendered(shot_until(browser, svc.tmp / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, 60))
 
     target = fruit[0]
     ui.click_node(f"/objects/{target}")
@@ -120,7 +142,18 @@ def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient) 
     req = svc.job(job_id)
     assert req["state"] not in TERMINAL or req["state"] == "succeeded"
 
-    done = drive_approvals(svc, ui, job_id)
+    shots: list[Path] = []
+
+    def on_plan() -> None:
+        if browser is None or shots:
+            return
+        wait_until(lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"), timeout=20)
+        shots.append(svc.tmp / "2-plan.png")
+        assert_rendered(shot_until(browser, shots[0], lambda i: frac(columns(i)[2], (64, 192, 87), 45) > 0.002, 30))
+        if os.environ.get("PUSHPICK_UPDATE_SCREENSHOT"):
+            shutil.copy(shots[0], REPO / "docs" / "dashboard.png")
+
+    done = drive_approvals(svc, ui, job_id, on_plan=on_plan)
     assert done["state"] == "succeeded", done
     assert done["approvals"] >= 1
     wait_until(lambda: f"Job {job_id} succeeded" in ui.titles(), timeout=20)
@@ -130,13 +163,13 @@ def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient) 
     assert f"approve job {job_id} (ok)" in activity and "client " in activity
 
 
-def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClient) -> None:
+def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClient, browser: Chromium | None) -> None:
     import zenoh
 
     scene = svc.http.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
     brick = next(o for o in scene["objects"] if o["kind"] in ("brick", "crate"))
     x, y = brick["X_WO"]["p"][:2]
-    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.06, "y": y, "theta": 0.0}}
+    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.10, "y": y, "theta": 0.0}}
 
     tel: list[tuple[float, P.TelemetryMsg]] = []
     states: list[tuple[float, P.CellState]] = []
@@ -168,6 +201,9 @@ def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClien
     # one period already in flight is published, and the pusher stays still.
     assert len(late) <= 1, [m.seq for m in late]
     assert latched.v_WP == [0.0, 0.0] and all(st.estopped and st.v_WP == [0.0, 0.0] for st in after)
+    if browser is not None:  # the lockstep push is faster than a screenshot: the page after it, charts drawn
+        assert_rendered(shot_until(browser, svc.tmp / "3-pushed.png",
+                                   lambda i: frac(columns(i)[0], (31, 119, 180), 40) > 0.001, 30))
     wait_until(lambda: "E-STOP ACTIVE" in (ui.markdown_containing("**Orchestrator**") or ""), timeout=10)
     ui.click("Release E-STOP")
     wait_until(lambda: "E-STOP ACTIVE" not in (ui.markdown_containing("**Orchestrator**") or "E-STOP ACTIVE"), timeout=20)

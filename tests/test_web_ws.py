@@ -99,7 +99,7 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     wait_until(lambda: fake.jobs[job_id]["state"] in ("executing", "succeeded"))
     # Who approved is logged with the viser client id (orchestrator header and dashboard log).
     assert fake.audit[-1][:2] == ("approve", job_id) and fake.audit[-1][2].startswith("dashboard-client-")
-    assert any(f"approve job {job_id}" in a for a in dash.activity)
+    wait_until(lambda: any(f"approve job {job_id}" in a for a in dash.activity))
 
     wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
     wait_until(lambda: f"Job {job_id} succeeded" in client.titles())

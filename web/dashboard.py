@@ -33,7 +33,7 @@ import viser
 from server import protocol as P
 from web.charts import CHARTS, TelemetryBuffer
 from web.client import ApiClient, ApiResult, JobView, parse_plan
-from web.scene import SceneStyle, SceneView
+from web.scene import SceneStyle, SceneView, camera_for, table_extent
 
 log = logging.getLogger("pushpick.web")
 
@@ -212,6 +212,7 @@ class Dashboard:
         self._plan_key: Any = None
         self._orchestrator_up: bool | None = None
         self._asked_refresh: set[str] = set()
+        self._framed = False
         self._estopped = False
         self._meso_step = 0
         self._meso_playing = False
@@ -331,7 +332,7 @@ class Dashboard:
         # The live MPC charts get their own panel on the left so they stay in view during a push.
         self.chart_panel = gui.add_panel()
         self.chart_panel.dock_left()
-        self.chart_panel.set_width(430)
+        self.chart_panel.set_width(380)
         self.charts: dict[str, Any] = {}
         colors = ("#1f77b4", "#2ca02c", "#d62728")
         with self.chart_panel.add_tab("Live MPC", icon=viser.Icon.CHART_LINE):
@@ -548,6 +549,17 @@ class Dashboard:
     def _apply_scene(self, est: P.SceneEstimateMsg) -> None:
         if not self.view.show_scene(est):
             return
+        if not self._framed and est.objects:
+            # Frame the first table we see, for browsers already open and for new ones.
+            self._framed = True
+            st = self.cfg.style
+            pos, look = camera_for(*table_extent(est.objects, st.table_margin_m, st.table_min_m))
+            assert self.server is not None
+            self.server.initial_camera.position = pos
+            self.server.initial_camera.look_at = look
+            for c in self.server.get_clients().values():
+                c.camera.position = pos
+                c.camera.look_at = look
         opts = ("auto", *self.view.fruit_ids())
         if tuple(self.target_dd.options) != opts:
             keep = self.target_dd.value

@@ -72,6 +72,14 @@ def table_extent(objects: Sequence[P.ObjectEstimateMsg], margin: float, minimum:
     return (float(c[0]), float(c[1])), (float(size[0]), float(size[1]))
 
 
+def camera_for(center: tuple[float, float], size: tuple[float, float]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+    """(position, look_at) of a viewer camera that frames a table of ``size`` at ``center``:
+    from the front (−y), above, slightly to the right."""
+    d = max(size)
+    cx, cy = center
+    return (cx + 0.2 * d, cy - 1.1 * d, 0.95 * d), (cx, cy, 0.0)
+
+
 def polyline_3d(xy: Sequence[Sequence[float]], z: float) -> np.ndarray:
     """(N, 3) points at height ``z`` from planar (x, y) points."""
     a = np.asarray(xy, dtype=float).reshape(-1, 2)
