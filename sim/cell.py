@@ -18,9 +18,12 @@ from __future__ import annotations
 import importlib
 import logging
 import os
+import queue
+import threading
 import time
 from abc import ABC, abstractmethod
 from collections import deque
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
@@ -154,6 +157,13 @@ class CellDriver(ABC):
         """The latest RGB-D frame, or None when the cell has no camera."""
         return None
 
+    def frame_job(self) -> Callable[[], Frame | None]:
+        """Called on the runtime's thread; returns what produces the current frame on the frame
+        thread (so a slow camera or renderer never stalls the control clock). It may use only
+        what it captures now. The default grabs the frame right away."""
+        f = self.frame()
+        return lambda: f
+
 
 # Drivers by name, imported lazily so a missing hardware SDK fails only when chosen.
 DRIVERS: dict[str, str] = {"sim": "sim.sim_driver:SimDriver"}
@@ -230,6 +240,7 @@ class CellRuntime:
         self.last_cmd_wall = time.monotonic()
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
+        self._frames: queue.Queue[tuple[Any, Callable[[], Frame | None], float]] = queue.Queue(maxsize=4)
         self.counters = {"accepted": 0, "duplicate": 0, "expired": 0, "invalid": 0, "watchdog": 0, "estop": 0}
         self._started = time.monotonic()
 
@@ -338,19 +349,18 @@ class CellRuntime:
         )
 
     # -- queries ------------------------------------------------------------------------------
-    def frame_reply(self) -> tuple[FrameHeader, bytes] | None:
-        f = self.driver.frame()
+    def frame_reply(self, f: Frame | None, t_s: float) -> tuple[FrameHeader, bytes] | None:
         if f is None:
             return None
         rgb = np.ascontiguousarray(f.rgb, dtype=np.uint8)
         depth = np.ascontiguousarray(f.depth_m, dtype="<f4")
         arrays = [
-            ArrayHeader(dtype="uint8", shape=list(rgb.shape), encoding="rgb8", stamp_s=self.t_s, frame="C", offset=0),
+            ArrayHeader(dtype="uint8", shape=list(rgb.shape), encoding="rgb8", stamp_s=t_s, frame="C", offset=0),
             ArrayHeader(
                 dtype="float32",
                 shape=list(depth.shape),
                 encoding="depth_m_f32",
-                stamp_s=self.t_s,
+                stamp_s=t_s,
                 frame="C",
                 offset=rgb.nbytes,
             ),
@@ -358,7 +368,7 @@ class CellRuntime:
         header = FrameHeader(
             cell=self.cfg.cell,
             camera=f.camera,
-            stamp_s=self.t_s,
+            stamp_s=t_s,
             K=np.asarray(f.K, dtype=float).tolist(),
             X_WC=_pose3d(f.X_WC),
             arrays=arrays,
@@ -409,7 +419,12 @@ class CellRuntime:
             self.bus.declare_alive(alive_key(cell, "cell", ident))
             log.info("cell %s serving driver %s (%s clock, %.3f s)", cell, self.info.driver, self.cfg.clock, self.period_s)
             state_pub.put(self.state())
-            self._loop(stop, inbox, state_pub, controllers, ident)
+            frames = threading.Thread(target=self._frame_loop, args=(stop,), daemon=True, name="cell-frames")
+            frames.start()
+            try:
+                self._loop(stop, inbox, state_pub, controllers, ident)
+            finally:
+                frames.join(timeout=10.0)
         finally:
             try:
                 self.driver.stop()
@@ -487,13 +502,25 @@ class CellRuntime:
         elif tag == "health":
             self.bus.reply(item, self.health(ident))
         elif tag == "frame":
-            t0 = time.monotonic()
-            got = self.frame_reply()
-            # Rendering blocks this loop: a controller cannot send while we render, so that time
-            # does not count against it in the lockstep watchdog.
-            self.last_cmd_wall += time.monotonic() - t0
+            try:
+                self._frames.put_nowait((item, self.driver.frame_job(), self.t_s))
+            except queue.Full:
+                self.bus.reply_error(item, f"cell {self.cfg.cell}: too many frame requests")
+        return False
+
+    def _frame_loop(self, stop: Any) -> None:
+        """Produce and send frames off the control thread (rendering takes many periods)."""
+        while not stop.is_set():
+            try:
+                item, job, t_s = self._frames.get(timeout=0.1)
+            except queue.Empty:
+                continue
+            try:
+                got = self.frame_reply(job(), t_s)
+            except Exception as exc:  # noqa: BLE001 - a failed frame is the querier's error, not ours
+                self.bus.reply_error(item, f"frame failed: {type(exc).__name__}: {exc}")
+                continue
             if got is None:
                 self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
             else:
                 self.bus.reply(item, got[0], payload=got[1])
-        return False

@@ -13,6 +13,8 @@ command is held over the cell period (the force loop then runs at the cell's rat
 
 from __future__ import annotations
 
+from collections.abc import Callable
+
 import numpy as np
 
 from server.protocol import CameraInfo, CellCommand, CellInfo, CellLimits, Pose3D
@@ -50,6 +52,11 @@ class SimDriver(CellDriver):
 
             wcfg = replace(wcfg, period_s=float(config.period_s))
         self.world = SimWorld(scene, wcfg)
+        from sim.camera import RgbdCamera
+
+        c = self.world.camera
+        self._frame_cam = RgbdCamera(c.K, c.width, c.height, X_WC=np.array(c.X_WC), noise=c.noise, z_max=c.z_max)
+        self._frame_rng = np.random.default_rng([config.seed, 1])  # frame noise, apart from the world's
         self._gripper_cmd: CellCommand | None = None
         self._holding = ""
         self._z = 0.0
@@ -174,5 +181,17 @@ class SimDriver(CellDriver):
         self.world.tick()
 
     def frame(self) -> Frame:
-        f = self.world.camera_frame()
-        return Frame(rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist")
+        return self.frame_job()()
+
+    def frame_job(self) -> Callable[[], Frame]:
+        # The scene is immutable and the camera pose copied: the frame thread renders with its
+        # own camera and noise generator, the world keeps its own (no shared state).
+        scene, X_WC = self.world.scene, np.array(self.world.camera.X_WC)
+        cam, rng = self._frame_cam, self._frame_rng
+
+        def job() -> Frame:
+            cam.X_WC = X_WC
+            f = cam.render(scene, rng)
+            return Frame(rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist")
+
+        return job
