@@ -107,8 +107,8 @@ def synthesize_dope_maps(
     return belief, aff
 
 
-def _peaks(belief_map: np.ndarray, sigma: float, thresh: float) -> list[tuple[float, float, float]]:
-    """DOPE's peaks of one map: (x, y, score) in map pixels, offset included."""
+def _peaks(belief_map: np.ndarray, sigma: float, thresh: float) -> list[tuple[float, float, float, int, int]]:
+    """DOPE's peaks of one map: (x, y, score, row, col); x, y sub-pixel in map px, offset included."""
     sm = gaussian_filter(belief_map, sigma=sigma)
     p = np.pad(sm, 1, mode="constant", constant_values=-np.inf)
     c = p[1:-1, 1:-1]
@@ -122,7 +122,9 @@ def _peaks(belief_map: np.ndarray, sigma: float, thresh: float) -> list[tuple[fl
         if wsum <= 0:
             continue
         yy, xx = np.mgrid[r0:r1, q0:q1]
-        out.append((float((win * xx).sum() / wsum) + DOPE_OFFSET, float((win * yy).sum() / wsum) + DOPE_OFFSET, float(belief_map[r, q])))
+        x_sub = float((win * xx).sum() / wsum) + DOPE_OFFSET
+        y_sub = float((win * yy).sum() / wsum) + DOPE_OFFSET
+        out.append((x_sub, y_sub, float(belief_map[r, q]), int(r), int(q)))
     return out
 
 
@@ -142,21 +144,18 @@ def decode_dope_maps(
     if belief.ndim != 3 or belief.shape[0] != N_KEYPOINTS or affinity.shape != (2 * (N_KEYPOINTS - 1), *belief.shape[1:]):
         raise ValueError("expected belief 9 × h × w and affinity 16 × h × w")
     peaks = [_peaks(belief[j], sigma, thresh_map) for j in range(N_KEYPOINTS)]
-    centers = [(x, y, s) for x, y, s in peaks[CENTER] if s > thresh_points]
+    centers = [(x, y, s) for x, y, s, _, _ in peaks[CENTER] if s > thresh_points]
     objs = []
     for x, y, s in centers:
         kp = np.full((N_KEYPOINTS, 2), np.nan)
         sc = np.zeros(N_KEYPOINTS)
         kp[CENTER], sc[CENTER] = (x, y), s
         objs.append((kp, sc, np.full(N_KEYPOINTS, np.inf), np.full(N_KEYPOINTS, np.inf)))
-    H, W = belief.shape[1:]
     for j in range(N_KEYPOINTS - 1):
-        for x, y, s in peaks[j]:
+        for x, y, s, r, q in peaks[j]:
             if s <= thresh_points:
                 continue
-            r = min(max(int(round(y - DOPE_OFFSET)), 0), H - 1)
-            q = min(max(int(round(x - DOPE_OFFSET)), 0), W - 1)
-            va = np.array([affinity[2 * j, r, q], affinity[2 * j + 1, r, q]]) * 10
+            va = np.array([affinity[2 * j, r, q], affinity[2 * j + 1, r, q]]) * 10  # at the integer peak
             na = np.linalg.norm(va)
             if na < 1e-9:
                 continue

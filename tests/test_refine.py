@@ -5,6 +5,8 @@ from __future__ import annotations
 import numpy as np
 import open3d as o3d
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from perception_worker.cuboid import project_cuboid
 from perception_worker.models import apple_model, brick_model
@@ -132,3 +134,31 @@ def test_brick_refinement():
     pnp = solve_cuboid_pnp(kp, b.size, f.K)
     r = refine_pose(f.depth_m, f.K, pnp.R_CO, pnp.t_CO, brick_model())
     assert r.success and np.linalg.norm(r.t_CO - X[:3, 3]) < 3e-3
+
+
+@settings(max_examples=20, deadline=None)
+@given(
+    mu=st.floats(0.5, 1.6),
+    axis=st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.1, 1)),
+    angle=st.floats(0, 3.1),
+    xy=st.tuples(st.floats(-0.1, 0.1), st.floats(-0.08, 0.08)),
+)
+def test_closed_form_is_exact_on_noise_free_scaled_depth(mu, axis, angle, xy):
+    # Measured depth = the model scaled by μ about the optical centre: μ* must be μ.
+    import cv2
+
+    K = RgbdCamera.scaled(0.5).K
+    R, _ = cv2.Rodrigues(np.asarray(axis, float).reshape(3, 1) / np.linalg.norm(axis) * angle)
+    t = np.array([xy[0], xy[1], 0.5])
+    V, F = mesh_arrays(APPLE)
+    from perception_worker.refine import _CACHE
+
+    roi = _roi(V, R, t, K, (240, 320), 2, 1 << 30)
+    z = _render(_CACHE.get(V, F), roi, R, mu * t, mu)
+    depth = np.zeros((240, 320))
+    hit = np.isfinite(z)
+    depth[roi.rows[hit], roi.cols[hit]] = z[hit]
+    r = refine_pose(depth, K, R, t, APPLE)
+    assert r.success and r.mu == pytest.approx(mu, abs=1e-5)
+    assert np.allclose(r.t_CO, mu * t, atol=1e-5) and np.allclose(r.size, mu * APPLE.size, rtol=1e-5)
+    assert r.residual_m < 1e-5
