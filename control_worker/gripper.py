@@ -28,16 +28,17 @@ class GripperModel:
     """Dimensions in m, force in N. Defaults: WSG 32 (68 mm stroke, 45 N) with tactile fingers."""
 
     stroke_m: float = 0.068  # WSG 32 jaw travel (both jaws together)
-    min_opening_m: float = 0.050  # fingers mounted on outward-offset jaws: opening = 0.050 … 0.118 m
+    min_opening_m: float = 0.075  # fingers on outward-offset jaws: opening 0.075 … 0.143 m (apples 8–12 cm)
     max_force_n: float = 45.0  # WSG 32 nominal maximum grip force
     min_force_n: float = 2.0  # lowest force the force loop regulates reliably
-    finger_width_m: float = 0.024  # along x_G
-    finger_thickness_m: float = 0.016  # along y_G (tactile sensor + finger body)
+    finger_width_m: float = 0.035  # along x_G (SUNTouch-sensorized finger)
+    finger_thickness_m: float = 0.020  # along y_G (tactile sensor + finger body)
     finger_length_m: float = 0.085  # along z_G, from the palm to the fingertip
     pad_length_m: float = 0.025  # tactile pad length along z_G at the fingertip
     palm_size_m: tuple[float, float, float] = (0.050, 0.150, 0.060)  # x, y, z of the WSG body
     wrist_size_m: tuple[float, float, float] = (0.070, 0.070, 0.120)  # flange + camera bracket
-    extension_length_m: float = 0.020  # pushing extension beyond the right fingertip
+    extension_length_m: float = 0.036  # beyond the right fingertip: long enough that the fingers clear a
+    # 56 mm brick while the tip pushes at 25 mm, short enough for vertical grasps of an 8 cm apple
     extension_radius_m: float = 0.006  # half-width of the extension's square section
     open_margin_m: float = 0.008  # per side, between an open finger and the fruit
     point_spacing_m: float = 0.012  # surface sampling of the collision model

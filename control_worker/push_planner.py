@@ -52,8 +52,10 @@ Array = NDArray[np.float64]
 class PushPlannerParams:
     distances_m: tuple[float, ...] = (0.03, 0.05, 0.07, 0.09, 0.11)
     clearance_m: float = 0.008  # pushed brick vs every other object, along the swept area
+    min_gap_m: float = 0.002  # … or, for a brick already closer than that, never below this
     pusher_clearance_m: float = 0.006  # pusher tip (and gripper) vs other objects at the start
-    push_height_m: float = 0.02  # height of the pusher tip above the table while pushing
+    push_height_m: float = 0.025  # height of the pusher tip above the table while pushing
+    standoff_m: float = 0.005  # the pusher starts this far behind the face, then moves in (guarded)
     workspace_lo: tuple[float, float] = (-0.5, -0.4)  # slider centre must stay in this box (W)
     workspace_hi: tuple[float, float] = (0.5, 0.4)
     min_gain_m: float = 0.004  # a partial push must improve the best grasp clearance by this
@@ -223,33 +225,41 @@ class PushPlanner:
 
     def _swept_clear(self, geom: SceneGeometry, obj: str, start: Array, target: Array, size: Array) -> tuple[bool, str]:
         others = [o for o in geom.without(obj) if o.shape != "table"]
-        for s in np.linspace(0.0, 1.0, 8):
+        # a brick that already sits closer than clearance_m may slide along (not towards) its
+        # neighbour: it must then keep its present gap less 1 mm, and never less than 2 mm
+        d0, _ = clearance(footprint_points(start[:2], float(start[2]), size), others)
+        need = max(min(self.p.clearance_m, d0 - 0.001), self.p.min_gap_m)
+        for s in np.linspace(0.0, 1.0, 8)[1:]:
             xy = start[:2] + s * (target[:2] - start[:2])
             d, per = clearance(footprint_points(xy, float(start[2]), size), others)
-            if d < self.p.clearance_m:
+            if d < need:
                 hit = min(per, key=lambda k: per[k])
                 return False, f"swept area of {obj} comes within {max(d, 0) * 1e3:.0f} mm of {hit}"
         return True, ""
 
     def _pusher_clear(self, geom: SceneGeometry, obj: str, p_tip: Array, push_dir: Array) -> tuple[bool, str]:
-        """Pusher tip at the start, with the gripper above it (vertical, extension down)."""
+        """Pusher tip at the start with the gripper above it (vertical, extension down), turned
+        about the extension to the first of 8 headings that clears every other object (the
+        fingers stand above the pushed object's top by construction of the extension)."""
         others = [o for o in geom.without(obj) if o.shape != "table"]
         g = self.gripper
         opening = g.min_opening_m
         tip_G = g.pusher_tip_G(opening)
-        # G: z down, the extension's finger on the far side from the slider (y_G = -push_dir)
+        pts_G = g.points_G(opening)
         z = np.array([0.0, 0.0, -1.0])
-        y = np.array([-push_dir[0], -push_dir[1], 0.0])
-        x = np.cross(y, z)
-        R = np.column_stack([x, y, z])
-        p_G = np.array([p_tip[0], p_tip[1], self.p.push_height_m]) - R @ tip_G
-        pts = g.points_G(opening) @ R.T + p_G
-        # only the parts above the pushed object's top need to clear it; check against the others
-        d, per = clearance(pts, others)
-        if d < self.p.pusher_clearance_m:
-            hit = min(per, key=lambda k: per[k])
-            return False, f"the gripper at the pusher start hits {hit}"
-        return True, ""
+        base = float(np.arctan2(-push_dir[1], -push_dir[0]))  # preferred: the other finger trails
+        worst = ""
+        for k in range(8):
+            phi = base + k * np.pi / 4
+            y = np.array([np.cos(phi), np.sin(phi), 0.0])
+            R = np.column_stack([np.cross(y, z), y, z])
+            p_G = np.array([p_tip[0], p_tip[1], self.p.push_height_m]) - R @ tip_G
+            d, per = clearance(pts_G @ R.T + p_G, others)
+            if d >= self.p.pusher_clearance_m:
+                return True, ""
+            if not worst:
+                worst = min(per, key=lambda k2: per[k2])
+        return False, f"the gripper at the pusher start hits {worst}"
 
     # -- search ---------------------------------------------------------------------------------
 
@@ -266,7 +276,7 @@ class PushPlanner:
         for face in range(4):
             theta, a, _ = face_frame(psi, size, face)
             u = rot_WS(theta)[:, 0]
-            p_tip = start[:2] - (a / 2) * u  # contact point: centre of the face behind
+            p_tip = start[:2] - (a / 2 + self.p.standoff_m) * u  # behind the centre of the rear face
             ok, why = self._pusher_clear(geom, obj, p_tip, u)
             if not ok:
                 reasons.append(why)
@@ -332,7 +342,7 @@ class PushPlanner:
         face = int(np.round(ang / (np.pi / 2))) % 4
         theta, a, _ = face_frame(psi, size, face)
         u = rot_WS(theta)[:, 0]
-        p_tip = start[:2] - (a / 2) * u
+        p_tip = start[:2] - (a / 2 + self.p.standoff_m) * u
         tgt = np.array([pts[-1][0], pts[-1][1], psi])
         ok, why = self._pusher_clear(geom, obj, p_tip, u)
         if not ok:

@@ -20,7 +20,7 @@ import numpy as np
 from control_worker.grasp import Obstacle, signed_distance, yaw_of
 from control_worker.grasp_exec import GripperCommand
 from control_worker.grasp_force import TactileReading
-from control_worker.gripper import GripperModel
+from control_worker.gripper import GripperModel, box_surface_points
 from control_worker.pusher_slider import rot_WS
 from sim.camera import Frame, RgbdCamera
 from sim.grasp_plant import Fruit, GraspPlant, GraspPlantParams
@@ -38,7 +38,7 @@ class SimWorldConfig:
     pose_noise_theta_rad: float = 0.005
     mu_p: float = 0.19  # true pusher–slider friction (Table 4)
     c_scale: float = 1.0  # true limit-surface constant / the uniform-pressure value
-    contact_tol_m: float = 0.004  # a placed pusher this close to a face touches it
+    contact_tol_m: float = 0.001  # a placed pusher this close to a face touches it
     camera_scale: float = 1.0  # 1 = 640 × 480 D435
     fruit_mass: tuple[float, float] = (0.1, 0.3)
     fruit_mu: tuple[float, float] = (0.6, 0.75)
@@ -210,8 +210,32 @@ class SimWorld:
                 self.faults.add(f"push of {o.id}: {pl.reason}")
             self._check_collisions(o.id)
         elif self._p_WP is not None:
-            self._p_WP = self._p_WP + self.period_s * self._v
+            p0 = self._p_WP
+            p1 = p0 + self.period_s * self._v
+            self._p_WP = p1
+            self._touch(p0, p1)
         self.t += self.period_s
+
+    def _touch(self, p0: np.ndarray, p1: np.ndarray) -> None:
+        """A free pusher that moved into a brick touches the face it crossed (guarded move)."""
+        tip = np.array([[p1[0], p1[1], 0.02]])
+        for o in self.scene.of_kind("brick"):
+            if signed_distance(self._box(o), tip)[0] >= 0.0:
+                continue
+            x, y, psi = self._planar(o)
+            for face in range(4):
+                theta = psi + face * np.pi / 2
+                a, b = (o.size[0], o.size[1]) if face % 2 == 0 else (o.size[1], o.size[0])
+                r0 = rot_WS(theta).T @ (p0 - np.array([x, y]))
+                r1 = rot_WS(theta).T @ (p1 - np.array([x, y]))
+                if r0[0] <= -a / 2 + 1e-9 and r1[0] > -a / 2 and abs(r1[1]) <= b / 2:
+                    s = (-a / 2 - r0[0]) / max(r1[0] - r0[0], 1e-12)
+                    contact = p0 + s * (p1 - p0)
+                    v = self._v
+                    self.place_pusher(contact)
+                    self._v = v  # the guarded move goes on pushing
+                    return
+            self.faults.add(f"pusher ran into {o.id} off its faces")
 
     def measured_slider(self) -> tuple[float, float, float] | None:
         """The pushed brick's pose as the tracker reports it (noisy), in the object's yaw."""
@@ -238,6 +262,12 @@ class SimWorld:
             return bool(np.any(np.linalg.norm(pts - c, axis=1) < r + margin))
         return bool(np.any(signed_distance(self._box(o), pts) < margin))
 
+    @staticmethod
+    def _surface_W(o: SceneObject) -> np.ndarray:
+        """Points on a brick's faces (corners alone miss face-to-face contact)."""
+        pts = box_surface_points(np.asarray(o.size) / 2, 0.008)
+        return pts @ o.X_WO[:3, :3].T + o.X_WO[:3, 3]
+
     def _check_collisions(self, moved: str) -> None:
         o = self.scene[moved]
         box = self._box(o)
@@ -247,8 +277,8 @@ class SimWorld:
             if other.kind == "apple":
                 hit = bool(np.any(signed_distance(box, other.vertices_W()) < 0.0))
             else:
-                hit = bool(np.any(signed_distance(self._box(other), o.vertices_W()) < 0.0)) or bool(
-                    np.any(signed_distance(box, other.vertices_W()) < 0.0)
+                hit = bool(np.any(signed_distance(self._box(other), self._surface_W(o)) < -1e-4)) or bool(
+                    np.any(signed_distance(box, self._surface_W(other)) < -1e-4)
                 )
             if hit:
                 self.faults.add(f"{moved} collided with {other.id}")

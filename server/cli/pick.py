@@ -39,6 +39,9 @@ def register(groups: Groups) -> None:
     q.add_argument("--band-runs", type=int, default=6, help="Monte-Carlo runs of each push plan's outcome band (0 = none)")
     q.add_argument("--perception", choices=("camera", "truth"), default="camera",
                    help="camera: render RGB-D and run the weight-free detectors (default); truth: noisy ground truth")
+    q.add_argument("--sigma", type=float, nargs=2, default=None, metavar=("SX", "SY"),
+                   help="std (m) of the bricks' Gaussian around the apple (the seed gives none; default: sim.scene's)")
+    q.add_argument("--camera-scale", type=float, default=1.0, help="image size factor of the 640x480 camera (default 1)")
     q.add_argument("--out", default="out/pick_scenes", help="output folder (default out/pick_scenes)")
     q.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
 
@@ -107,12 +110,17 @@ def _pick_scenes(args: argparse.Namespace) -> int:
         raise CliError("--max-pushes must be in 0..10")
     if args.band_runs < 0:
         raise CliError("--band-runs must be >= 0")
+    if args.sigma is not None and min(args.sigma) <= 0:
+        raise CliError("--sigma needs two positive numbers")
+    if not 0.2 <= args.camera_scale <= 1.0:
+        raise CliError("--camera-scale must be in [0.2, 1]")
     from server.cli.inprocess import run_pick_scenes
 
     out = out_dir(args.out)
     res = run_pick_scenes(
         n=args.n, seed=args.seed, max_pushes=args.max_pushes, band_runs=args.band_runs,
-        perception=args.perception, out=out,
+        perception=args.perception, out=out, camera_scale=args.camera_scale,
+        sigma_xy=None if args.sigma is None else (args.sigma[0], args.sigma[1]),
     )
     if args.json:
         emit_json(res)

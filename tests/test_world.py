@@ -1,0 +1,93 @@
+"""The simulated pick cell: pusher contact, pushing, collisions and grasps against the truth."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from control_worker.grasp import candidate_frame
+from control_worker.gripper import GripperModel
+from sim.scene import Scene, make_apple, make_brick
+from sim.world import SimWorld, SimWorldConfig
+
+
+def world(*bricks: tuple[float, float], **cfg: float) -> SimWorld:
+    objs = [make_apple("apple_0", (0.0, 0.0), 0.9)] + [make_brick(f"brick_{i}", xy) for i, xy in enumerate(bricks)]
+    return SimWorld(Scene(tuple(objs)), SimWorldConfig(seed=3, pose_noise_xy_m=0.0, pose_noise_theta_rad=0.0, **cfg))  # type: ignore[arg-type]
+
+
+def test_pusher_on_a_face_pushes_that_brick_and_nothing_else() -> None:
+    w = world((0.15, 0.0), (0.15, 0.2), delay_periods=0)
+    # brick 62 mm along x: its −x face is at x = 0.119
+    assert w.place_pusher((0.119, 0.0)) == "brick_0"
+    for _ in range(40):
+        w.command_pusher((0.01, 0.0))
+        w.tick()
+    st = w.state()
+    assert st.poses["brick_0"][0] == pytest.approx(0.15 + 40 * 0.05 * 0.01, abs=2e-3)
+    assert st.poses["brick_1"] == pytest.approx((0.15, 0.2, 0.0))
+    assert st.contact == "brick_0" and not st.faults
+    assert w.t == pytest.approx(2.0)
+
+
+def test_free_pusher_touches_the_face_it_reaches_and_speed_is_clipped() -> None:
+    w = world((0.15, 0.0), delay_periods=0)
+    assert w.place_pusher((0.110, 0.0)) == "free"
+    _, why = w.command_pusher((0.2, 0.0))
+    assert "clipped" in why
+    w.command_pusher((0.01, 0.0))
+    for _ in range(30):
+        w.tick()
+    assert w.state().contact == "brick_0"
+    assert w.state().poses["brick_0"][0] > 0.15
+    assert w.place_pusher((0.15, 0.0)).startswith("inside") and w.faults.items
+
+
+def test_pushing_into_another_object_is_a_collision_fault() -> None:
+    w = world((0.15, 0.0), (0.25, 0.0), delay_periods=0)
+    w.place_pusher((0.119, 0.0))
+    for _ in range(60):
+        w.command_pusher((0.02, 0.0))
+        w.tick()
+    assert any("brick_0 collided with brick_1" in f for f in w.faults.items)
+
+
+def test_grasp_checks_the_true_scene() -> None:
+    g = GripperModel()
+    w = world((0.30, 0.0))
+    apple = w.scene["apple_0"]
+    c = apple.X_WO[:3, 3]
+    X = candidate_frame(c, 0.0, np.pi / 2, 0.12)
+    X[:3, 3] = c
+    opening = g.opening_for(float(max(apple.size[:2])))
+    ok, why = w.begin_grasp(X, opening, 0.12)
+    assert ok, why
+    left, right = w.tactile()
+    assert left.f_n == pytest.approx(0.0, abs=0.2)
+    # a brick where the finger closes is hit (the world knows, whatever the estimate said)
+    w2 = world((0.0, 0.09))
+    ok2, why2 = w2.begin_grasp(X, opening, 0.12)
+    assert not ok2 and "brick_0" in why2
+    # too narrow an opening: the open finger hits the fruit itself
+    ok3, why3 = world().begin_grasp(X, 0.6 * opening, 0.12)
+    assert not ok3 and "apple_0" in why3
+
+
+def test_end_grasp_removes_a_held_fruit() -> None:
+    from control_worker.grasp_exec import GraspSession
+
+    w = world()
+    apple = w.scene["apple_0"]
+    c = apple.X_WO[:3, 3]
+    X = candidate_frame(c, 0.0, np.pi / 2, 0.12)
+    X[:3, 3] = c
+    assert w.begin_grasp(X, GripperModel().opening_for(float(max(apple.size[:2]))), 0.12)[0]
+    s = GraspSession(None, "j")
+    while not s.done:
+        cmd = s.step(*w.tactile())
+        if cmd.phase in ("release", "done"):
+            break
+        w.command_gripper(cmd, s.m.control_period_s)
+    held, why, details = w.end_grasp()
+    assert held, why
+    assert "apple_0" not in w.scene.ids and details["peak_force_n"] < 25.0
