@@ -26,6 +26,9 @@ def register(groups: Groups) -> None:
     p.add_argument("--out", required=True, help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of the plant's noise (default 0)")
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--plant-delay", type=int, default=None, metavar="D",
+                   help="actuation delay of the plant in periods (default 3; set the "
+                   "controller's with --set d=D)")
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
         help="override a controller parameter of control_worker.push_params.PushControlParams "
@@ -71,6 +74,15 @@ def _sim_push(args: argparse.Namespace) -> int:
         base = PushControlParams.from_strings(args.set)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
+    from dataclasses import replace
+
+    from sim.push_experiments import Conditions
+
+    cond = Conditions()
+    if args.plant_delay is not None:
+        if not 0 <= args.plant_delay <= 100:
+            raise CliError("--plant-delay must be in [0, 100] periods")
+        cond = replace(cond, plant_delay=args.plant_delay)
     root = out_dir(args.out)
     names = SCENARIOS if args.scenario == "all" else (args.scenario,)
     summary: dict[str, Any] = {}
@@ -81,7 +93,7 @@ def _sim_push(args: argparse.Namespace) -> int:
         def bar(it, total, _name=name):
             return progress(it, desc=f"sim push {_name}", total=total)
 
-        run = run_scenario(name, seed=args.seed, params=base, progress=bar)
+        run = run_scenario(name, seed=args.seed, conditions=cond, params=base, progress=bar)
         write_json(folder / "metrics.json", run.metrics)
         write_figures(run, folder)
         _save_log(run, folder / "log.npz")
