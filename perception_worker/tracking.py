@@ -39,6 +39,7 @@ class TrackerParams:
     roi_margin_m: float = 0.02  # search window beyond the previous footprint (per side)
     top_band_m: float = 0.008
     max_dim_error: float = 0.25  # relative; a worse footprint means occlusion or a lost box
+    occlusion_tol_m: float = 0.003  # a side shorter than the box by more than this is partly hidden
     max_step_m: float = 0.05  # largest plausible motion between two frames
     min_points: int = 40
 
@@ -172,7 +173,20 @@ class SliderTracker:
             return f"depth: footprint {dims[0] * 1000:.0f} × {dims[1] * 1000:.0f} mm does not match the slider (occluded?)"
         yaw = wrap_half_turn(fp.yaw + (np.pi / 2 if swap else 0.0))
         theta = _unwrap(yaw, th, np.pi / 2 if self._square else np.pi)
-        return np.array([fp.center_xy[0], fp.center_xy[1], theta]), fp.n_top
+        center = fp.center_xy.copy()
+        # A side hidden (by the pusher, a neighbour) shortens the top face: the box's known size
+        # puts the centre half a side from the visible edge; the edge is the one that keeps the
+        # centre nearest the previous pose (the slider moves millimetres per frame).
+        for k in range(2):
+            e = np.array([np.cos(yaw + k * np.pi / 2), np.sin(yaw + k * np.pi / 2)])
+            short = self.size[k] - dims[k]
+            if short > self.params.occlusion_tol_m:
+                c_e = float(center @ e)
+                cands = (c_e - dims[k] / 2 + self.size[k] / 2, c_e + dims[k] / 2 - self.size[k] / 2)
+                prev_e = float(np.array([x, y]) @ e)
+                best = min(cands, key=lambda v: abs(v - prev_e))
+                center = center + (best - c_e) * e
+        return np.array([center[0], center[1], theta]), fp.n_top
 
     # ------------------------------------------------------------------ marker
 

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 
 from perception_worker.footprint import fit_footprint, wrap_half_turn
-from perception_worker.tracking import MarkerSpec, SliderTracker
+from perception_worker.tracking import MarkerSpec, SliderTracker, TrackerParams
 from sim.camera import RgbdCamera
 from sim.scene import Marker, Scene, make_apple, make_brick, planar_pose
 
@@ -104,3 +104,25 @@ def test_lost_slider_fails_and_keeps_the_pose():
 def test_planar_pose_helper_roundtrip():
     X = planar_pose(0.1, 0.2, 0.5, 0.03)
     assert np.isclose(np.arctan2(X[1, 0], X[0, 0]), 0.5) and np.allclose(X[:3, 3], [0.1, 0.2, 0.03])
+
+
+def test_partly_hidden_top_face_keeps_the_centre():
+    # An occluder standing between the camera and the brick (like the gripper beside the pushed
+    # face) hides a strip of the top face; the known size recovers the centre from the visible
+    # edges, where the plain footprint centre would be off by millimetres.
+    size = np.array([0.062, 0.082, H])
+    cam = RgbdCamera()
+    errs = {0.003: [], 10.0: []}
+    rng = np.random.default_rng(4)
+    x, y = 0.03, 0.0
+    trackers = {tol: SliderTracker(size, np.array([x, y, 0.0]), params=TrackerParams(occlusion_tol_m=tol)) for tol in errs}
+    for _ in range(4):
+        x += 0.002  # pushed away from the occluder, which follows
+        wall = make_brick("gripper", (x - 0.043, y), 0.0, size=np.array([0.012, 0.10, 0.10]))
+        f = cam.render(Scene((make_brick("brick_0", (x, y), 0.0), wall)), rng)
+        for tol, tr in trackers.items():
+            r = tr.update(f.depth_m, None, f.K, f.X_WC)
+            assert r.success, r.reason
+            errs[tol].append(np.hypot(r.x - x, r.y - y))
+    assert max(errs[0.003]) < 1.5e-3
+    assert min(errs[10.0]) > 3e-3  # without the correction (tolerance 10 m) the centre is biased
