@@ -39,6 +39,15 @@ def _rot_about(axis: np.ndarray, angle: float) -> np.ndarray:
     return R
 
 
+def flip_behind_camera(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """DOPE's fix for a solution behind the camera: negate the location and rotate the
+    orientation 180° about the location axis (identity when z ≥ 0)."""
+    t = np.asarray(t, float).reshape(3)
+    if t[2] >= 0:
+        return np.asarray(R, float), t
+    return _rot_about(t, np.pi) @ R, -t
+
+
 def solve_cuboid_pnp(
     keypoints_px: np.ndarray,
     size: np.ndarray,
@@ -76,9 +85,7 @@ def solve_cuboid_pnp(
         return _fail("solvePnP found no solution", n, method)
     R, _ = cv2.Rodrigues(rvec)
     t = tvec.reshape(3)
-    if t[2] < 0:  # DOPE's flip: the mirrored solution in front of the camera
-        R = _rot_about(t, np.pi) @ R
-        t = -t
+    R, t = flip_behind_camera(R, t)
     p_C = obj @ R.T + t
     if np.any(p_C[:, 2] <= 1e-6):
         return _fail("cuboid crosses the camera plane", n, method)

@@ -22,7 +22,7 @@ from perception_worker.metrics import (
     translation_error,
 )
 from perception_worker.models import APPLE_CAD_SIZE
-from perception_worker.pnp import solve_cuboid_pnp
+from perception_worker.pnp import flip_behind_camera, solve_cuboid_pnp
 
 K = np.array([[610.6, 0.0, 317.7], [0.0, 610.6, 238.1], [0.0, 0.0, 1.0]])
 
@@ -149,3 +149,17 @@ def test_metrics_pinned():
     # Errors uniform on [0, 0.1) give about half the area.
     assert auc_add(np.linspace(0, 0.1, 1001)[:-1]) == pytest.approx(0.5, abs=0.005)
     assert accuracy_at([0.01, 0.03, np.nan], 0.02) == pytest.approx(1 / 3)
+
+
+def test_dope_flip_of_a_solution_behind_the_camera():
+    R, t = _rot([0.2, 1, 0.3], 50), np.array([0.05, -0.02, -0.4])
+    R2, t2 = flip_behind_camera(R, t)
+    assert np.allclose(t2, -t) and t2[2] > 0
+    assert np.allclose(R2 @ R2.T, np.eye(3)) and np.isclose(np.linalg.det(R2), 1)
+    # 180° about the location axis: the axis is kept, the perpendicular directions reversed.
+    u = t / np.linalg.norm(t)
+    assert np.allclose((R2 @ R.T) @ u, u)
+    w = np.cross(u, [1.0, 0, 0])
+    assert np.allclose((R2 @ R.T) @ w, -w)
+    R3, t3 = flip_behind_camera(R, -t)  # already in front: unchanged
+    assert np.array_equal(R3, R) and np.array_equal(t3, -t)
