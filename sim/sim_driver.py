@@ -56,7 +56,8 @@ class SimDriver(CellDriver):
 
         c = self.world.camera
         self._frame_cam = RgbdCamera(c.K, c.width, c.height, X_WC=np.array(c.X_WC), noise=c.noise, z_max=c.z_max)
-        self._frame_rng = np.random.default_rng([config.seed, 1])  # frame noise, apart from the world's
+        self._ticks = 0
+        self._reading: Reading | None = None
         self._gripper_cmd: CellCommand | None = None
         self._holding = ""
         self._z = 0.0
@@ -101,6 +102,13 @@ class SimDriver(CellDriver):
         self.world.stop_motion()
 
     def read(self) -> Reading:
+        # Cached between changes: the world draws the tracker's noise on every state(), and a
+        # lockstep run must not depend on how often the runtime republishes an idle state.
+        if self._reading is None:
+            self._reading = self._read()
+        return self._reading
+
+    def _read(self) -> Reading:
         w = self.world
         st = w.state()
         tracked = dict(st.tracked)
@@ -126,6 +134,10 @@ class SimDriver(CellDriver):
         )
 
     def apply(self, cmd: CellCommand) -> Applied:
+        self._reading = None
+        return self._apply(cmd)
+
+    def _apply(self, cmd: CellCommand) -> Applied:
         w = self.world
         if cmd.kind == "velocity" and cmd.v_WP is not None:
             if w.state().p_WP is None:
@@ -155,10 +167,13 @@ class SimDriver(CellDriver):
         return Applied(ok=False, reason=f"incomplete {cmd.kind} command")
 
     def stop(self) -> None:
+        self._reading = None
         self.world.stop_motion()
         self._gripper_cmd = None  # hold the grip as it is (no new motion)
 
     def advance(self, period_s: float) -> None:
+        self._reading = None
+        self._ticks += 1
         g = self._gripper_cmd
         if g is not None and g.p_WG is not None:
             from control_worker.grasp_exec import GripperCommand
@@ -187,7 +202,9 @@ class SimDriver(CellDriver):
         # The scene is immutable and the camera pose copied: the frame thread renders with its
         # own camera and noise generator, the world keeps its own (no shared state).
         scene, X_WC = self.world.scene, np.array(self.world.camera.X_WC)
-        cam, rng = self._frame_cam, self._frame_rng
+        cam = self._frame_cam
+        # Noise seeded by the tick the frame shows: the same run gives the same frames.
+        rng = np.random.default_rng([self.config.seed, 1, self._ticks])
 
         def job() -> Frame:
             cam.X_WC = X_WC
