@@ -51,3 +51,48 @@ def test_cell_behind_router_b_is_seen_and_served_from_router_a(two_hosts: tuple[
         assert [r.latched for r in released] == [False]
     finally:
         ops.close()
+
+
+def test_a_pick_job_across_two_routers(two_hosts: tuple[str, str, Procs]) -> None:
+    """Orchestrator side behind router A; sim cell (lockstep) and both workers behind router B.
+    Seed 19's scene needs one push before the apple can be grasped: perceive, plan, push (MPC
+    over the bus), perceive, plan, grasp (tactile force loop over the bus)."""
+    from server.bus_io import ZenohPipelineIO
+    from server.cli.processes import (
+        ControlWorkerConfig,
+        PerceptionWorkerConfig,
+        run_control_worker,
+        run_perception_worker,
+    )
+    from server.pipeline import AutoApprover, JobContext, run_job
+    from server.protocol import JobState, PickJobSpec
+
+    a, b, ps = two_hosts
+    cell = "mhjob"
+    ps.start(run_cell, CellProcessConfig(cell=cell, bus=_peer(b), driver="sim", clock="lockstep", seed=19))
+    ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=_peer(b)))
+    ps.start(run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=_peer(b)))
+    ops = Bus.open(_peer(a))
+    try:
+        io = ZenohPipelineIO(ops, cell)
+        for role in ("cell", "control", "perception"):
+            assert io.presence.wait_for(cell, role, timeout_s=60.0), role
+        events: list[tuple[str, str]] = []
+        telemetry = []
+
+        def emit(state: JobState, msg: str, data: dict) -> None:
+            if "telemetry" in data:
+                telemetry.append(data["telemetry"])
+            else:
+                events.append((str(state), msg))
+
+        ctx = JobContext("mh-pick", cell, "auto", emit, lambda: io.stop_reason("mh-pick"))
+        out = run_job(ctx, PickJobSpec(), io, AutoApprover())
+        assert out.state == JobState.succeeded, (out.reason, events)
+        assert out.result["pushes"] == 1
+        assert len(telemetry) > 20 and all(t["job_id"] == "mh-pick" for t in telemetry)
+        states = [s for s, _ in events]
+        assert states.count("perceiving") == 2 and states[-1] == "succeeded"
+        io.close()
+    finally:
+        ops.close()
