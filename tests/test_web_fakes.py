@@ -107,6 +107,43 @@ def fake_plan(target: str, rng: np.random.Generator) -> P.PickPlanMsg:
     return P.PickPlanMsg(target_id=target, grasp=grasp, push=push, success=True)
 
 
+MESO_PLAN = {  # the shape of control_worker.meso.planner.MesoPlan.as_dict()
+    "success": True, "reason": "", "part": {"length_m": 2.0e-3, "width_m": 0.9e-3},
+    "slot": {"walls_m": [[[-0.5e-3, 1e-3], [-0.5e-3, -1e-3]], [[0.5e-3, 1e-3], [0.5e-3, -1e-3]]]},
+    "start_X_WP": {"x_m": 2.06e-3, "y_m": 92e-6, "theta_rad": 0.087},
+    "goal_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": math.pi / 2},
+    "steps": [
+        {"primitive": "y-translation", "phase": "tilt",
+         "probes": {"dtp_tips_start_m": [[3e-3, 1e-3], [3e-3, -1e-3]], "dtp_tips_end_m": [[2.5e-3, 1e-3], [2.5e-3, -1e-3]], "stp_m": None},
+         "predicted_X_WP": {"x_m": 1.6e-3, "y_m": 10e-6, "theta_rad": 0.5}},
+        {"primitive": "rotation", "phase": "rotate",
+         "probes": {"dtp_tips_start_m": [[2e-3, 1e-3], [2e-3, -1e-3]], "dtp_tips_end_m": [[1e-3, 1e-3], [1e-3, -1e-3]], "stp_m": [1e-3, -1e-3]},
+         "predicted_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": 1.5}},
+    ],
+}
+
+
+def fake_frame(cell: str, width: int = 160, height: int = 120) -> tuple[P.FrameHeader, bytes]:
+    """A ``cell/frame`` reply: the table plane z = 0 seen by the fake scene's camera."""
+    X_WC = fake_scene(cell).X_WC
+    assert X_WC is not None
+    K = np.array([[150.0, 0, width / 2], [0, 150.0, height / 2], [0, 0, 1]])
+    w, x, y, z = X_WC.q_wxyz
+    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    v, u = np.mgrid[0:height, 0:width]
+    rays_W = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1) @ R.T
+    with np.errstate(divide="ignore", invalid="ignore"):
+        depth = np.where(rays_W[..., 2] < 0, -X_WC.p[2] / rays_W[..., 2], np.nan).astype("<f4")
+    rgb = np.full((height, width, 3), 200, np.uint8)
+    arrays = [P.ArrayHeader(dtype="uint8", shape=[height, width, 3], encoding="rgb8", stamp_s=1.0, frame="C", offset=0),
+              P.ArrayHeader(dtype="float32", shape=[height, width], encoding="depth_m_f32", stamp_s=1.0, frame="C",
+                            offset=rgb.nbytes)]
+    header = P.FrameHeader(cell=cell, camera="rgbd", stamp_s=1.0, K=K.tolist(), X_WC=X_WC, arrays=arrays)
+    return header, rgb.tobytes() + depth.tobytes()
+
+
 # ---------------------------------------------------------------------------------------------
 # The fake orchestrator
 # ---------------------------------------------------------------------------------------------
@@ -150,6 +187,12 @@ class FakeOrchestrator:
         c.insert_json5("scouting/multicast/enabled", "false")
         c.insert_json5("listen/endpoints", json.dumps([self.zenoh_endpoint]))
         self.session = zenoh.open(c)
+
+        def on_frame(query: Any) -> None:  # the cell's RGB-D frame query
+            header, payload = fake_frame("cell0")
+            query.reply(query.key_expr, payload, attachment=P.encode(header))
+
+        self.frame_q = self.session.declare_queryable(P.key("cell0", "cell", P.CELL_FRAME), on_frame)
         self.app = self._build()
         self.http = _Uvicorn(self.app)
         self.url = f"http://127.0.0.1:{self.http.port}"
@@ -216,6 +259,16 @@ class FakeOrchestrator:
         finally:
             pub.undeclare()
 
+    def _assemble(self, body: P.JobRequest) -> dict[str, Any]:
+        jid = uuid.uuid4().hex[:8]
+        now = time.time()
+        plan = P.AssemblyPlanMsg(success=True, plan=MESO_PLAN).model_dump(mode="json", by_alias=True)
+        with self.lock:
+            self.jobs[jid] = {"id": jid, "kind": "assemble", "cell": body.cell, "approval": body.approval,
+                              "request": body.model_dump(mode="json"), "state": "awaiting_approval", "reason": "",
+                              "plan": plan, "progress": 0.0, "result": None, "created_at": now, "updated_at": now}
+        return self.jobs[jid]
+
     # -- the app ------------------------------------------------------------------------------------
     def _build(self) -> FastAPI:
         app = FastAPI()
@@ -238,8 +291,10 @@ class FakeOrchestrator:
             auth(x_api_key)
             if self.estop.is_set():
                 raise HTTPException(409, "e-stop is latched")
+            if isinstance(body.spec, P.AssembleJobSpec):
+                return self._assemble(body)
             if not isinstance(body.spec, P.PickJobSpec):
-                raise HTTPException(422, "the fake only plans pick jobs")
+                raise HTTPException(422, "the fake plans pick and assemble jobs")
             target = body.spec.target if body.spec.target != "auto" else "apple_1"
             if target not in {o.id for o in fake_scene(body.cell).objects if o.kind == "apple"}:
                 raise HTTPException(422, f"unknown fruit {target}")

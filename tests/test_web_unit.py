@@ -9,13 +9,21 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
-from test_web_fakes import fake_plan, fake_scene, free_port
+from test_web_fakes import MESO_PLAN, fake_plan, fake_scene, free_port
 
 from server import protocol as P
 from web.charts import CHARTS, MODE_LEVEL, TelemetryBuffer, step_series
 from web.client import ApiClient, parse_job, parse_plan
 from web.dashboard import DashboardConfig, check_plan, workers_from
-from web.scene import meso_geometry, table_extent, wxyz_from_theta, yaw_of
+from web.scene import (
+    depth_to_points,
+    fov_from_K,
+    meso_geometry,
+    rot_wxyz,
+    table_extent,
+    wxyz_from_theta,
+    yaw_of,
+)
 
 RNG = np.random.default_rng(3)
 
@@ -138,20 +146,23 @@ def test_table_holds_every_object(objs: list[tuple[float, float, float]]) -> Non
         assert cy - sy / 2 <= y - s / 2 and y + s / 2 <= cy + sy / 2
 
 
-MESO_PLAN = {  # the shape of control_worker.meso.planner.MesoPlan.as_dict()
-    "success": True, "reason": "", "part": {"length_m": 2.0e-3, "width_m": 0.9e-3},
-    "slot": {"walls_m": [[[-0.5e-3, 1e-3], [-0.5e-3, -1e-3]], [[0.5e-3, 1e-3], [0.5e-3, -1e-3]]]},
-    "start_X_WP": {"x_m": 2.06e-3, "y_m": 92e-6, "theta_rad": 0.087},
-    "goal_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": math.pi / 2},
-    "steps": [
-        {"primitive": "y-translation", "phase": "tilt",
-         "probes": {"dtp_tips_start_m": [[3e-3, 1e-3], [3e-3, -1e-3]], "dtp_tips_end_m": [[2.5e-3, 1e-3], [2.5e-3, -1e-3]], "stp_m": None},
-         "predicted_X_WP": {"x_m": 1.6e-3, "y_m": 10e-6, "theta_rad": 0.5}},
-        {"primitive": "rotation", "phase": "rotate",
-         "probes": {"dtp_tips_start_m": [[2e-3, 1e-3], [2e-3, -1e-3]], "dtp_tips_end_m": [[1e-3, 1e-3], [1e-3, -1e-3]], "stp_m": [1e-3, -1e-3]},
-         "predicted_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": 1.5}},
-    ],
-}
+def test_depth_back_projection_of_a_table_seen_from_above() -> None:
+    K = np.array([[500.0, 0, 320.0], [0, 500.0, 240.0], [0, 0, 1]])
+    down = P.Pose3D(p=[0.3, -0.1, 0.8], q_wxyz=[0.0, 1.0, 0.0, 0.0])  # OpenCV z forward = -z of W
+    depth = np.full((480, 640), 0.8, np.float32)
+    depth[0, 0] = np.nan  # invalid pixels are dropped
+    p_W, cols = depth_to_points(depth, K, down, stride=8)
+    assert len(p_W) == 60 * 80 - 1 and cols is None
+    assert np.allclose(p_W[:, 2], 0.0, atol=1e-6)  # every point on the table plane (float32 depth)
+    centre = p_W[np.argmin(np.linalg.norm(p_W[:, :2] - [0.3, -0.1], axis=1))]
+    assert np.allclose(centre, [0.3, -0.1, 0.0], atol=1e-6)  # the principal point is straight below
+    # pixel (u, v) = (320 + 80, 240): x_C = 0.8 * 80 / 500 -> +x in W; v down in the image -> -y in W
+    i = np.where(np.isclose(p_W[:, 0], 0.3 + 0.128, atol=1e-6) & np.isclose(p_W[:, 1], -0.1, atol=1e-6))[0]
+    assert len(i) == 1
+    fov, aspect = fov_from_K(K, 640, 480)
+    assert math.isclose(fov, 2 * math.atan(240 / 500)) and aspect == pytest.approx(4 / 3)
+    R = rot_wxyz(wxyz_from_theta(0.7))
+    assert np.allclose(R @ R.T, np.eye(3)) and math.isclose(math.atan2(R[1, 0], R[0, 0]), 0.7)
 
 
 def test_meso_geometry_reads_the_planner_dict() -> None:

@@ -187,3 +187,27 @@ def test_orchestrator_down_is_a_visible_notification(client: ViserClient, fake: 
     finally:
         fake.restart_http()
     wait_until(lambda: "**up**" in (client.markdown_containing("Orchestrator") or ""))
+
+
+def test_depth_point_cloud_from_the_cells_frame(client: ViserClient) -> None:
+    client.set_value("Depth point cloud", True)
+    wait_until(lambda: "/depth" in client.scene)
+    pts = client.scene["/depth"]["props"]["points"]
+    p = np.asarray(pts, dtype=np.float32).reshape(-1, 3)
+    assert len(p) > 100 and np.allclose(p[:, 2], 0.0, atol=2e-3)  # the table plane, in W
+    client.set_value("Depth point cloud", False)
+    wait_until(lambda: "/depth" not in client.scene)
+
+
+def test_assembly_plan_is_played_back(client: ViserClient, fake: FakeOrchestrator) -> None:
+    r = httpx.post(f"{fake.url}/jobs", headers={"X-API-Key": API_KEY}, json={"cell": "cell0", "spec": {"kind": "assemble"}})
+    assert r.status_code == 201
+    wait_until(lambda: "/meso/peg" in client.scene and client.scene["/meso/peg"].get("position"))
+    assert client.scene["/meso/peg"]["position"][:2] == pytest.approx((2.06e-3 * 100, 92e-6 * 100))
+    assert "/meso/slot" in client.scene and "/meso/goal" in client.scene
+    client.set_value("Step", 2)
+    wait_until(lambda: client.scene["/meso/peg"]["position"][:2] == pytest.approx((0.0, 0.0), abs=1e-9))
+    wait_until(lambda: "/meso/probes/stp" in client.scene)
+    md = wait_until(lambda: client.markdown_containing("2 pushes"))
+    assert "push 2: rotation (rotate)" in md
+    httpx.post(f"{fake.url}/jobs/{r.json()['id']}/reject", headers={"X-API-Key": API_KEY})

@@ -28,12 +28,13 @@ from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import viser
 
 from server import protocol as P
 from web.charts import CHARTS, TelemetryBuffer
 from web.client import ApiClient, ApiResult, JobView, parse_plan
-from web.scene import SceneStyle, SceneView, camera_for, table_extent
+from web.scene import SceneStyle, SceneView, camera_for, depth_to_points, fov_from_K, table_extent
 
 log = logging.getLogger("pushpick.web")
 
@@ -313,6 +314,9 @@ class Dashboard:
             self.refresh_btn = gui.add_button("Refresh scene", icon=viser.Icon.REFRESH,
                                               hint="ask perception for a new estimate (idle cell only)")
             self.refresh_btn.on_click(lambda ev: self._actions.put(("refresh", None, ev.client_id)))
+            self.depth_cb = gui.add_checkbox("Depth point cloud", initial_value=False,
+                                             hint="one RGB-D frame from the cell over the bus, back-projected")
+            self.depth_cb.on_update(lambda ev: self._actions.put(("depth", ev.target.value, _cid(ev))))
 
         self.plan_folder = gui.add_folder("Plan awaiting approval")
         with self.plan_folder:
@@ -472,6 +476,8 @@ class Dashboard:
                 self.notify("Scene not refreshed", res.error, client_id)
             elif res.data is not None:
                 self._apply_scene(res.data)
+        elif kind == "depth":
+            self._depth(bool(arg), client_id)
         elif kind == "download":
             self._download(arg, client_id)
         elif kind == "meso_step":
@@ -489,6 +495,36 @@ class Dashboard:
         self.view.select(None if ident == "auto" else ident)
         if self.target_dd.value != ident:
             _set(self.target_dd, ident)  # fires on_update again (client None): a no-op select
+
+    def _depth(self, on: bool, client_id: int | None) -> None:
+        """Show (or hide) the depth point cloud of one frame of the chosen cell."""
+        if not on:
+            self.view.show_points(None)
+            return
+        if self._zenoh is None:
+            self.notify("No depth frame", "the dashboard is not on the bus", client_id)
+            return
+        cell = self.cell_dd.value
+        try:
+            replies = list(self._zenoh.get(P.key(cell, "cell", P.CELL_FRAME), timeout=5.0))
+            ok = next((r.ok for r in replies if r.ok is not None), None)
+            if ok is None or ok.attachment is None:
+                raise ValueError("no frame reply from the cell")
+            header = P.decode(P.FrameHeader, ok.attachment.to_bytes())
+            payload = ok.payload.to_bytes()
+            arrays = {a.encoding: a for a in header.arrays}
+            if "depth_m_f32" not in arrays:
+                raise ValueError(f"the frame has no depth (encodings {sorted(arrays)})")
+            depth = _array(payload, arrays["depth_m_f32"])
+            rgb = _array(payload, arrays["rgb8"]) if "rgb8" in arrays else None
+            K = np.asarray(header.K, float)
+            pts, cols = depth_to_points(depth, K, header.X_WC, stride=4, rgb=rgb)
+        except Exception as exc:  # a malformed or missing frame is shown, never raised
+            self.notify("No depth frame", f"{type(exc).__name__}: {exc}", client_id)
+            _set(self.depth_cb, False)
+            return
+        self.view.set_intrinsics(*fov_from_K(K, depth.shape[1], depth.shape[0]))
+        self.view.show_points(pts, cols)
 
     def _download(self, job_id: str, client_id: int | None) -> None:
         if not job_id or job_id == "-":
@@ -601,7 +637,9 @@ class Dashboard:
         else:
             rows = ["| job | kind | target | state | reason | recording |", "|---|---|---|---|---|---|"]
             for j in self.jobs[: self.cfg.max_jobs_listed]:
-                rec = f"[mcap]({self.api.recording_url(j.id)})" if j.terminal or j.state == "executing" else ""
+                # The REST link needs the X-API-Key header (scripts, curl); browsers use the
+                # Download recording button, which fetches it through the dashboard.
+                rec = f"[mcap]({self.api.recording_url(j.id)})" if j.terminal else ""
                 rows.append(f"| `{j.id}` | {j.kind} | {j.target} | **{j.state}** | {_short(j.reason)} | {rec} |")
             _text(self.jobs_md, "\n".join(rows))
         opts = tuple(j.id for j in self.jobs[: self.cfg.max_jobs_listed]) or ("-",)
@@ -705,6 +743,14 @@ class Dashboard:
             return
         self._meso_step += 1
         _set(self.meso_slider, self._meso_step)  # fires meso_step -> render
+
+
+_DTYPES = {"uint8": np.uint8, "uint16": np.uint16, "float32": np.float32, "float64": np.float64}
+
+
+def _array(payload: bytes, a: P.ArrayHeader) -> np.ndarray:
+    n = int(np.prod(a.shape)) * np.dtype(_DTYPES[a.dtype]).itemsize
+    return np.frombuffer(payload[a.offset: a.offset + n], dtype=np.dtype(_DTYPES[a.dtype]).newbyteorder("<")).reshape(a.shape)
 
 
 def _text(handle: Any, content: str) -> None:

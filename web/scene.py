@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Any
 
 import numpy as np
@@ -78,6 +78,38 @@ def camera_for(center: tuple[float, float], size: tuple[float, float]) -> tuple[
     d = max(size)
     cx, cy = center
     return (cx + 0.2 * d, cy - 1.1 * d, 0.95 * d), (cx, cy, 0.0)
+
+
+def rot_wxyz(q: Sequence[float]) -> np.ndarray:
+    """3x3 rotation matrix of a unit quaternion (w, x, y, z)."""
+    w, x, y, z = (float(v) for v in q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+    ])
+
+
+def depth_to_points(depth_m: np.ndarray, K: np.ndarray, X_WC: P.Pose3D, stride: int = 4,
+                    rgb: np.ndarray | None = None, max_depth_m: float = 5.0) -> tuple[np.ndarray, np.ndarray | None]:
+    """Back-project every ``stride``-th pixel of a depth image (OpenCV camera frame C, metres)
+    into the world: (N, 3) points p_W and their (N, 3) uint8 colours (None without ``rgb``).
+    Pixels without a valid depth are dropped."""
+    d = depth_m[::stride, ::stride].astype(float)
+    v, u = np.mgrid[0:depth_m.shape[0]:stride, 0:depth_m.shape[1]:stride]
+    ok = np.isfinite(d) & (d > 0) & (d < max_depth_m)
+    z = d[ok]
+    x = (u[ok] - K[0, 2]) * z / K[0, 0]
+    y = (v[ok] - K[1, 2]) * z / K[1, 1]
+    p_C = np.column_stack([x, y, z])
+    p_W = p_C @ rot_wxyz(X_WC.q_wxyz).T + np.asarray(X_WC.p, float)
+    cols = rgb[::stride, ::stride][ok].astype(np.uint8) if rgb is not None else None
+    return p_W, cols
+
+
+def fov_from_K(K: np.ndarray, width: int, height: int) -> tuple[float, float]:
+    """(vertical field of view in rad, aspect) of a pinhole camera."""
+    return 2.0 * math.atan2(height / 2.0, float(K[1, 1])), width / float(height)
 
 
 def polyline_3d(xy: Sequence[Sequence[float]], z: float) -> np.ndarray:
@@ -168,6 +200,11 @@ class SceneView:
             return
         self.scene.add_point_cloud("/depth", points=points_W.astype(np.float32),
                                    colors=colors if colors is not None else (90, 90, 255), point_size=0.004)
+
+    def set_intrinsics(self, fov_rad: float, aspect: float) -> None:
+        """Draw the frustum with the cell's real intrinsics from now on."""
+        self.style = replace(self.style, camera_fov_rad=fov_rad, camera_aspect=aspect)
+        self._scene_key = ()  # redraw with the new frustum
 
     def fruit_ids(self) -> list[str]:
         return sorted(i for i, o in self._kinds.items() if o.kind == "apple")
