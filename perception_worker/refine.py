@@ -212,8 +212,8 @@ def refine_pose(
 
     depth = np.asarray(depth_m, dtype=float)
     K = np.asarray(K, float)
-    if depth.ndim != 2 or K.shape != (3, 3) or not np.all(np.isfinite(K)):
-        return out(False, "depth must be H × W and K a finite 3 × 3 matrix")
+    if depth.ndim != 2 or K.shape != (3, 3) or not np.all(np.isfinite(K)) or abs(np.linalg.det(K)) < 1e-9:
+        return out(False, "depth must be H × W and K a finite, invertible 3 × 3 matrix")
     if len(V) < 4 or len(F) < 1:
         return out(False, "the CAD mesh has no triangles")
     if not (np.all(np.isfinite(R)) and np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.all(np.isfinite(t0))):

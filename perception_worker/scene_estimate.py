@@ -15,7 +15,7 @@ from dataclasses import dataclass, field, replace
 
 import numpy as np
 
-from perception_worker.keypoints import KeypointSource, WeightFreeDetector
+from perception_worker.keypoints import KeypointDetection, KeypointSource, WeightFreeDetector
 from perception_worker.models import ObjectModel, default_models
 from perception_worker.pnp import solve_cuboid_pnp
 from perception_worker.refine import DEFAULT_REFINE, RefineParams, refine_pose
@@ -98,37 +98,59 @@ def estimate_scene(
     counts: dict[str, int] = {}
     out = []
     for det in dets:
-        n = counts.get(det.kind, 0)
-        counts[det.kind] = n + 1
-        oid = f"{det.kind}_{n}"
-        conf = float(np.mean(det.scores))
-        t = time.perf_counter()
-        pnp = solve_cuboid_pnp(det.keypoints_px, det.cuboid_size, K)
-        timings["pnp"] += time.perf_counter() - t
-        X_CO = _pose(pnp.R_CO, pnp.t_CO)
-        cad = models.get(det.kind)
-        if not pnp.success:
-            out.append(ObjectEstimate(oid, det.kind, X_WC @ X_CO, det.cuboid_size, conf, False, f"PnP: {pnp.reason}", False, float("nan"), X_CO, X_CO, det.truth_id, pnp.reprojection_px))
-            continue
-        if not refine or cad is None:
-            reason = "ok (PnP only)" if cad is not None else f"ok (PnP only: no CAD mesh for {det.kind})"
-            out.append(ObjectEstimate(oid, det.kind, X_WC @ X_CO, det.cuboid_size, conf, True, reason, False, float("nan"), X_CO, X_CO, det.truth_id, pnp.reprojection_px))
-            continue
-        t = time.perf_counter()
-        ref = refine_pose(depth, K, pnp.R_CO, pnp.t_CO, cad, refine_params)
-        timings["refine"] += time.perf_counter() - t
-        X_ref = _pose(ref.R_CO, ref.t_CO)
-        if ref.success and table_z is not None:
-            X_WO_ref = X_WC @ X_ref
-            z_min = float(np.min((cad.vertices * ref.mu) @ X_WO_ref[:3, 2] + X_WO_ref[2, 3]))
-            if z_min < table_z - table_tolerance_m:
-                ref = replace(ref, success=False, reason=f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm into the table")
-        if ref.success:
-            out.append(ObjectEstimate(oid, det.kind, X_WC @ X_ref, ref.size, conf, True, "ok", True, ref.residual_m, X_ref, X_CO, det.truth_id, pnp.reprojection_px))
-        else:
-            # Without a trustworthy refinement the PnP pose is off by the unknown scale: report it, flagged.
-            out.append(ObjectEstimate(oid, det.kind, X_WC @ X_CO, det.cuboid_size, conf, False, f"refinement: {ref.reason}", False, ref.residual_m, X_CO, X_CO, det.truth_id, pnp.reprojection_px))
+        try:
+            out.append(_estimate_object(det, counts, depth, K, X_WC, models, refine, refine_params, table_z, table_tolerance_m, timings))
+        except Exception as exc:  # one bad detection must not take the frame (or the worker) down
+            out.append(ObjectEstimate(f"{det.kind}_?", det.kind, np.full((4, 4), np.nan), np.full(3, np.nan), 0.0, False,
+                                      f"internal error: {type(exc).__name__}: {exc}", False, float("nan")))  # fmt: skip
     timings["total"] = time.perf_counter() - t_all
     ok = any(o.success for o in out)
     reason = "ok" if ok else ("no objects detected" if not out else "no object estimated: " + "; ".join(o.reason for o in out[:3]))
     return SceneEstimate(tuple(out), ok, reason, timings)
+
+
+def _estimate_object(
+    det: KeypointDetection,
+    counts: dict[str, int],
+    depth: np.ndarray,
+    K: np.ndarray,
+    X_WC: np.ndarray,
+    models: Mapping[str, ObjectModel],
+    refine: bool,
+    refine_params: RefineParams,
+    table_z: float | None,
+    table_tolerance_m: float,
+    timings: dict[str, float],
+) -> ObjectEstimate:
+    """PnP → refinement → world frame for one detection (see ``estimate_scene``)."""
+    n = counts.get(det.kind, 0)
+    counts[det.kind] = n + 1
+    oid = f"{det.kind}_{n}"
+    conf = float(np.mean(det.scores))
+    t = time.perf_counter()
+    pnp = solve_cuboid_pnp(det.keypoints_px, det.cuboid_size, K)
+    timings["pnp"] += time.perf_counter() - t
+    X_CO = _pose(pnp.R_CO, pnp.t_CO)
+
+    def estimate(X_CO_: np.ndarray, size: np.ndarray, ok: bool, reason: str, refined: bool, residual: float) -> ObjectEstimate:
+        return ObjectEstimate(oid, det.kind, X_WC @ X_CO_, size, conf, ok, reason, refined, residual, X_CO_, X_CO, det.truth_id, pnp.reprojection_px)
+
+    cad = models.get(det.kind)
+    if not pnp.success:
+        return estimate(X_CO, det.cuboid_size, False, f"PnP: {pnp.reason}", False, float("nan"))
+    if not refine or cad is None:
+        reason = "ok (PnP only)" if cad is not None else f"ok (PnP only: no CAD mesh for {det.kind})"
+        return estimate(X_CO, det.cuboid_size, True, reason, False, float("nan"))
+    t = time.perf_counter()
+    ref = refine_pose(depth, K, pnp.R_CO, pnp.t_CO, cad, refine_params)
+    timings["refine"] += time.perf_counter() - t
+    X_ref = _pose(ref.R_CO, ref.t_CO)
+    if ref.success and table_z is not None:
+        X_WO_ref = X_WC @ X_ref
+        z_min = float(np.min((cad.vertices * ref.mu) @ X_WO_ref[2, :3] + X_WO_ref[2, 3]))
+        if z_min < table_z - table_tolerance_m:
+            ref = replace(ref, success=False, reason=f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm into the table")
+    if ref.success:
+        return estimate(X_ref, ref.size, True, "ok", True, ref.residual_m)
+    # Without a trustworthy refinement the PnP pose is off by the unknown scale: report it, flagged.
+    return estimate(X_CO, det.cuboid_size, False, f"refinement: {ref.reason}", False, ref.residual_m)

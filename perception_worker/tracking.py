@@ -88,7 +88,14 @@ class SliderTracker:
     def update(self, depth_m: np.ndarray | None, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray) -> SliderPose:
         """One frame; on failure the pose is kept and ``success`` is False with the reason."""
         t0 = time.perf_counter()
-        K, X_WC = np.asarray(K, float), np.asarray(X_WC, float)
+        try:
+            return self._update(depth_m, rgb, np.asarray(K, float), np.asarray(X_WC, float), t0)
+        except (np.linalg.LinAlgError, ValueError, IndexError, cv2.error) as exc:  # malformed frame
+            return self._result(False, f"bad frame: {type(exc).__name__}: {exc}", "", 0, t0)
+
+    def _update(self, depth_m: np.ndarray | None, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray, t0: float) -> SliderPose:
+        if K.shape != (3, 3) or X_WC.shape != (4, 4):
+            raise ValueError("K must be 3 × 3 and X_WC 4 × 4")
         reasons = []
         if self.marker is not None and rgb is not None:
             res = self._from_marker(np.asarray(rgb), K, X_WC)

@@ -96,6 +96,8 @@ def test_bad_frames_give_reasons_not_exceptions():
         def detect(self, rgb, depth_m, K, X_WC=None):
             raise RuntimeError("network crashed")
 
+    singular = estimate_scene(f.rgb, f.depth_m, np.zeros((3, 3)), X)
+    assert not singular.success and singular.reason
     crashed = estimate_scene(f.rgb, f.depth_m, K, X, source=Broken())
     assert not crashed.success and "network crashed" in crashed.reason
     # A detector with keypoints that fit no cuboid: the object fails with the PnP reason.

@@ -111,6 +111,7 @@ def test_bad_frames_fail_with_a_reason():
         "nan pose": (f.depth_m, f.K, R, np.full(3, np.nan)),
         "not a rotation": (f.depth_m, f.K, 2 * R, t),
         "bad K": (f.depth_m, np.eye(2), R, t),
+        "singular K": (f.depth_m, np.zeros((3, 3)), R, t),
         "1-D depth": (f.depth_m.ravel(), f.K, R, t),
         # wrong object: the model placed on bare table far from the apple
         "wrong place": (f.depth_m, f.K, R, t + [0.15, 0.1, 0.0]),

@@ -94,6 +94,9 @@ def test_lost_slider_fails_and_keeps_the_pose():
     far = SliderTracker(np.array([0.062, 0.082, H]), np.array([5.0, 5.0, 0.0]))
     assert not far.update(f.depth_m, None, f.K, f.X_WC).success
     assert not tr.update(None, None, f.K, f.X_WC).success
+    for K_bad, X_bad in ((np.zeros((3, 3)), f.X_WC), (f.K, np.zeros((4, 4))), (np.eye(2), f.X_WC)):
+        bad = tr.update(f.depth_m, None, K_bad, X_bad)
+        assert not bad.success and bad.reason
     # A different box (same height, wrong footprint) where the slider should be is refused.
     big = Scene((make_brick("brick_0", (0.05, 0.02), 0.3, size=np.array([0.12, 0.14, H])),))
     f2 = cam.render(big, rng)
