@@ -19,6 +19,7 @@ import io
 import json
 import logging
 import math
+import os
 import queue
 import signal
 import threading
@@ -278,7 +279,7 @@ class Dashboard:
             return
         self._zenoh.declare_subscriber(P.key("*", "control", "telemetry"), self._on_telemetry_sample)
         self._token = self._zenoh.liveliness().declare_token(
-            P.alive_key(self.cfg.cells[0] if self.cfg.cells else "cell0", "dashboard", f"d{id(self) % 100000}"))
+            P.alive_key("all", "dashboard", f"dashboard-{os.getpid()}"))  # serves every cell, like the orchestrator
 
     def _on_telemetry_sample(self, sample: Any) -> None:
         try:
@@ -588,8 +589,7 @@ class Dashboard:
         if not self._framed and est.objects:
             # Frame the first table we see, for browsers already open and for new ones.
             self._framed = True
-            st = self.cfg.style
-            pos, look = camera_for(*table_extent(est.objects, st.table_margin_m, st.table_min_m))
+            pos, look = camera_for(*table_extent(est.objects, 0.08, 0.3))  # the objects, not the whole table
             assert self.server is not None
             self.server.initial_camera.position = pos
             self.server.initial_camera.look_at = look

@@ -255,9 +255,9 @@ class SceneView:
         c_W = np.array(target.X_WO.p) if target else np.array(g.candidates[0].X_WG.p)
         pts = np.array([[c.X_WG.p, c_W] for c in g.candidates], dtype=float)
         cols = np.array([[FEASIBLE if c.feasible else BLOCKED] * 2 for c in g.candidates], dtype=np.uint8)
-        self.scene.add_line_segments("/plan/grasps", points=pts, colors=cols, thickness=0.004)
+        self.scene.add_line_segments("/plan/grasps", points=pts, colors=cols, thickness=0.002)
         for k, c in enumerate(g.candidates):
-            self.scene.add_icosphere(f"/plan/grasp_tips/{k}", radius=0.008 if k != g.chosen else 0.014,
+            self.scene.add_icosphere(f"/plan/grasp_tips/{k}", radius=0.004 if k != g.chosen else 0.012,
                                      color=FEASIBLE if c.feasible else BLOCKED, position=v3(c.X_WG.p))
 
     def _push(self, push: P.PushPlanMsg) -> None:
