@@ -146,12 +146,14 @@ def _bench_mpc(args: argparse.Namespace) -> int:
     ctl = PushController(p)
     # time the three QPs (updates included) inside the controller's real closed loop
     mpc_ms: list[float] = []
+    mpc_cpu_ms: list[float] = []
     inner = ctl.mpc.solve
 
     def timed(*a, **k):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         out = inner(*a, **k)
         mpc_ms.append((time.perf_counter() - t0) * 1e3)
+        mpc_cpu_ms.append((time.process_time() - c0) * 1e3)  # excludes time preempted by others
         return out
 
     ctl.mpc.solve = timed  # type: ignore[method-assign]
@@ -181,11 +183,14 @@ def _bench_mpc(args: argparse.Namespace) -> int:
             "step_ms_max": float(a.max()),
             "steps": int(a.size),
             "period_ms": p.Ts * 1e3,
+            "step_cpu_ms_p50": float(np.percentile(mpc_cpu_ms, 50)),
+            "step_cpu_ms_p99": float(np.percentile(mpc_cpu_ms, 99)),
             "controller_step_ms_p50": float(np.percentile(b, 50)),
             "controller_step_ms_p99": float(np.percentile(b, 99)),
             "qp_statuses": statuses,
-            "note": "step_ms = the three QPs with their updates; controller_step_ms adds the "
-            "delay predictor and the trajectory bookkeeping",
+            "note": "step_ms = wall time of the three QPs with their updates; step_cpu_ms = the "
+            "process's CPU time for the same (robust to a busy machine); controller_step_ms adds "
+            "the pose filter, the delay predictor and the trajectory bookkeeping",
         }
     )
     return 0
