@@ -69,7 +69,7 @@ class Embedded:
         self.bus.close()
 
 
-def push_job(bus: Any, cell: str, push_length_m: float) -> dict[str, Any]:
+def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None) -> dict[str, Any]:
     """Run one push job of the first box the perception worker sees; what the cell applied."""
     from server.bus_io import ZenohPipelineIO
     from server.pipeline import AutoApprover, JobContext, run_job
@@ -93,6 +93,8 @@ def push_job(bus: Any, cell: str, push_length_m: float) -> dict[str, Any]:
         t = data.get("telemetry")
         if t is not None:
             telemetry_wall.append((time.monotonic(), float(t["t_s"])))
+            if on_telemetry is not None:
+                on_telemetry(t)
 
     ctx = JobContext(job_id=job, cell=cell, approval="auto", emit=emit, stop_reason=lambda: io.stop_reason(job))
     outcome = run_job(ctx, spec, io, AutoApprover())
@@ -113,6 +115,47 @@ def push_job(bus: Any, cell: str, push_length_m: float) -> dict[str, Any]:
     }
 
 
+def measure_kill(emb: Embedded, cell: str, push_length_m: float) -> dict[str, Any]:
+    """SIGKILL the control worker 1 s into a push: when the job ends, when the cell stops."""
+    import os
+    import signal
+    import threading
+
+    from server.protocol import CELL_STATE, CellState, decode, key
+
+    states = emb.bus.inbox()
+    emb.bus.subscribe(key(cell, "cell", CELL_STATE), states, "state")
+    started = threading.Event()
+    out: dict[str, Any] = {}
+
+    def job() -> None:
+        out["job"] = push_job(emb.bus, cell, push_length_m, on_telemetry=lambda t: started.set())
+        out["t_end"] = time.time()
+
+    th = threading.Thread(target=job, daemon=True)
+    th.start()
+    if not started.wait(120.0):
+        th.join(60.0)
+        return {"error": "the push never started", "job_reason": out.get("job", {}).get("reason")}
+    time.sleep(1.0)
+    t_kill = time.time()
+    os.kill(emb.procs[1].pid, signal.SIGKILL)
+    th.join(30.0)
+    stop_s = None
+    reason = ""
+    for item in states.drain():
+        st = decode(CellState, item.payload)
+        if st.stamp_wall_s >= t_kill and st.v_WP == [0.0, 0.0] and st.stopped_reason:
+            stop_s, reason = st.stamp_wall_s - t_kill, st.stopped_reason
+            break
+    return {
+        "job_reason": out.get("job", {}).get("reason"),
+        "job_end_after_kill_s": out["t_end"] - t_kill if "t_end" in out else None,
+        "cell_stopped_after_kill_s": stop_s,
+        "cell_stop_reason": reason,
+    }
+
+
 def run_bench(args: argparse.Namespace) -> int:
     from server.protocol import CELL_INFO, CellInfo, key
 
@@ -126,6 +169,7 @@ def run_bench(args: argparse.Namespace) -> int:
             cinfo = emb.bus.request(key("bench0", "cell", CELL_INFO), None, CellInfo, timeout_s=10.0)
             info(f"bench bus: {clock}: push job …")
             r = push_job(emb.bus, "bench0", args.push_length)
+            kill = measure_kill(emb, "bench0", args.push_length) if clock == "realtime" else None
         finally:
             emb.close()
         tw = r["telemetry_wall"]
@@ -139,6 +183,7 @@ def run_bench(args: argparse.Namespace) -> int:
                     "cmd_to_cell_latency_ms_median": statistics.median(lat) if lat else None,
                     "cmd_to_cell_latency_ms_p99": _percentile(lat, 0.99) if lat else None,
                     "cmd_to_cell_latency_ms_max": max(lat) if lat else None,
+                    "sigkill_of_the_control_worker": kill,
                 }
             )
         else:
