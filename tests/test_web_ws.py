@@ -128,6 +128,10 @@ def test_flagged_plan_cannot_be_approved_and_can_be_rejected(client: ViserClient
     assert "cannot be approved" in md and "below 80%" in md
     wait_until(lambda: client.find("Reject")["props"]["disabled"] is False)
     assert client.find("Approve")["props"]["disabled"] is True
+    # A stale page can still send the click: the dashboard refuses it and says why.
+    client.click("Approve")
+    wait_until(lambda: any(t == f"Cannot approve job {job_id}" for t in client.titles()))
+    assert fake.jobs[job_id]["state"] == "awaiting_approval" and ("approve", job_id) not in [a[:2] for a in fake.audit]
     client.click("Reject")
     wait_until(lambda: fake.jobs[job_id]["state"] == "rejected")
 

@@ -215,6 +215,7 @@ class Dashboard:
         self._orchestrator_up: bool | None = None
         self._asked_refresh: set[str] = set()
         self._framed = False
+        self._shown_job: str | None = None  # the job whose plan / execution the panels show
         self._estopped = False
         self._meso_step = 0
         self._meso_playing = False
@@ -323,16 +324,18 @@ class Dashboard:
         with self.plan_folder:
             self.plan_md = gui.add_markdown("No plan is waiting.")
             self.approve_btn = gui.add_button("Approve", color="green", icon=viser.Icon.CHECK, disabled=True)
-            self.approve_btn.on_click(lambda ev: self._actions.put(("approve", None, ev.client_id)))
+            # The job id on screen when the button was pressed travels with the click, so a job
+            # that became the focus in between is never approved by mistake.
+            self.approve_btn.on_click(lambda ev: self._actions.put(("approve", self._shown_job, ev.client_id)))
             self.reject_btn = gui.add_button("Reject", color="orange", icon=viser.Icon.X, disabled=True)
-            self.reject_btn.on_click(lambda ev: self._actions.put(("reject", None, ev.client_id)))
+            self.reject_btn.on_click(lambda ev: self._actions.put(("reject", self._shown_job, ev.client_id)))
 
         self.live_folder = gui.add_folder("Execution")
         with self.live_folder:
             self.live_md = gui.add_markdown("No job is running.")
             self.progress = gui.add_progress_bar(0.0, animated=False, color="blue")
             self.cancel_btn = gui.add_button("Cancel job", color="gray", disabled=True)
-            self.cancel_btn.on_click(lambda ev: self._actions.put(("cancel", None, ev.client_id)))
+            self.cancel_btn.on_click(lambda ev: self._actions.put(("cancel", self._shown_job, ev.client_id)))
 
         # The live MPC charts get their own panel on the left so they stay in view during a push.
         self.chart_panel = gui.add_panel()
@@ -457,9 +460,15 @@ class Dashboard:
             else:
                 self.notify("Submit failed", res.error, client_id)
         elif kind in ("approve", "reject", "cancel"):
-            job = self.focus
+            job = self.focus if self.focus is not None and self.focus.id == arg else None
             if job is None:
-                self.notify(f"Cannot {kind}", "no job selected", client_id)
+                self.notify(f"Cannot {kind}", "the job on screen changed; look again" if arg else "no job selected",
+                            client_id)
+                return
+            if kind == "approve" and job.waiting and not (chk := check_plan(parse_plan(job.plan))).ok:
+                # The button is disabled for such a plan, but a stale page can still send the click.
+                self.notify(f"Cannot approve job {job.id}", chk.reason, client_id)
+                self._audit("approve refused", client_id, f"job {job.id}: {chk.reason}", None, job_id=job.id)
                 return
             res = self.api.transition(job.id, kind, _who(client_id))
             self._audit(kind, client_id, f"job {job.id}", res, job_id=job.id)
@@ -651,6 +660,7 @@ class Dashboard:
 
     def _render_focus(self) -> None:
         job = self.focus
+        self._shown_job = job.id if job is not None else None
         if job is None:
             _text(self.plan_md, "No plan is waiting.")
             _text(self.live_md, "No job is running.")
