@@ -23,9 +23,10 @@ def register(groups: Groups) -> None:
         _sim_push,
     )
     p.add_argument("--scenario", required=True, choices=SCENARIOS + ("all",))
-    p.add_argument("--out", required=True, help="output folder (created)")
+    p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of the plant's noise (default 0)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
+    p.add_argument("--json", action="store_true",
+                   help="print the metrics as one JSON object (with 'all': keyed by scenario)")
     p.add_argument("--plant-delay", type=int, default=None, metavar="D",
                    help="actuation delay of the plant in periods (default 3; set the "
                    "controller's with --set d=D)")
@@ -61,7 +62,7 @@ def register(groups: Groups) -> None:
     v.add_argument("--no-fit", action="store_true", help="only replay with --mu-p and exact c")
     v.add_argument("--cv", action="store_true",
                    help="also 2-fold cross-validate the fit (alternate files; ~2× the time)")
-    v.add_argument("--out", help="also write the report to DIR/mit_push.json")
+    v.add_argument("--out", metavar="DIR", help="also write the report to DIR/mit_push.json")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
 
 
