@@ -139,7 +139,9 @@ def measure_kill(emb: Embedded, cell: str, push_length_m: float) -> dict[str, An
         return {"error": "the push never started", "job_reason": out.get("job", {}).get("reason")}
     time.sleep(1.0)
     t_kill = time.time()
-    os.kill(emb.procs[1].pid, signal.SIGKILL)
+    pid = emb.procs[1].pid
+    assert pid is not None
+    os.kill(pid, signal.SIGKILL)
     th.join(30.0)
     stop_s = None
     reason = ""
