@@ -116,7 +116,7 @@ class PerceptionWorker:
         except Exception as exc:  # noqa: BLE001 - the job fails with the reason
             return SceneEstimateMsg(cell=self.cell, stamp_s=0.0, objects=[], success=False, reason=f"no frame from the cell: {exc}")
         est = estimate_scene(f["rgb8"], f["depth_m_f32"], f["K"], f["X_WC"])
-        msg = scene_to_msg(est, self.cell, float(f["stamp_s"]))
+        msg = scene_to_msg(est, self.cell, float(f["stamp_s"]), f["X_WC"])
         self.last_scene = msg
         return msg
 
