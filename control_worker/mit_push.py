@@ -22,7 +22,7 @@ from __future__ import annotations
 
 import json
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -220,8 +220,11 @@ def fit(
     fit_c: bool = True,
     size: tuple[float, float] = RECT1,
     probe_radius: float = PROBE_RADIUS,
+    on_eval: Callable[[], None] | None = None,
 ) -> FitResult:
-    """Fit μ_p (and c) by Nelder–Mead on the mean squared final pose error."""
+    """Fit μ_p (and c) by Nelder–Mead on the mean squared final pose error.
+
+    ``on_eval`` is called after every loss evaluation (progress reporting)."""
     from scipy.optimize import minimize, minimize_scalar
 
     c_ref = c0 if c0 is not None else rectangle_mean_distance(*size)
@@ -230,6 +233,8 @@ def fit(
     def loss(mu: float, c: float) -> float:
         nonlocal count
         count += 1
+        if on_eval is not None:
+            on_eval()
         if not (0.0 < mu < 2.0 and 0.2 * c_ref < c < 3.0 * c_ref):
             return 1e9
         return pose_loss([replay(r, mu, c, size, probe_radius) for r in recs], c_ref)

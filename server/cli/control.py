@@ -227,8 +227,7 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
     report["initial"] = {"mu_p": args.mu_p, "c_m": c_exact, "aggregate": mit_push.aggregate(base)}
     final = base
     if not args.no_fit:
-        info(f"fitting μ_p and c on {len(recs)} files …")
-        fr = mit_push.fit(recs, mu_p0=args.mu_p)
+        fr = _fit_with_bar(mit_push, recs, args.mu_p, "fit μ_p, c")
         final = [mit_push.replay(r, fr.mu_p, fr.c) for r in recs]
         report["fitted"] = {
             "mu_p": fr.mu_p, "c_m": fr.c, "loss_m2": fr.loss, "evaluations": fr.evaluations,
@@ -242,7 +241,7 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
             folds = []
             for k in (0, 1):
                 train = [r for i, r in enumerate(recs) if i % 2 != k]
-                fk = mit_push.fit(train, mu_p0=args.mu_p)
+                fk = _fit_with_bar(mit_push, train, args.mu_p, f"cross-validation fold {k + 1}/2")
                 folds.append({"mu_p": fk.mu_p, "c_m": fk.c, "trained_on": len(train)})
                 for i, r in enumerate(recs):
                     if i % 2 == k:
@@ -261,3 +260,13 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(report)
     return 0
+
+
+def _fit_with_bar(mit_push, recs, mu_p0: float, desc: str):
+    """Nelder–Mead fit with a progress bar on stderr (at most 120 loss evaluations)."""
+    import sys
+
+    from tqdm import tqdm
+
+    with tqdm(total=120, desc=desc, file=sys.stderr, leave=False, dynamic_ncols=True) as bar:
+        return mit_push.fit(recs, mu_p0=mu_p0, on_eval=lambda: bar.update(1))
