@@ -175,6 +175,7 @@ class GraspCandidate:
     clearance_m: float
     blocked_by: tuple[str, ...]
     reason: str
+    per_object: dict[str, float] = field(default_factory=dict, compare=False)  # clearance to each obstacle
 
     def to_msg(self) -> GraspCandidateMsg:
         return GraspCandidateMsg(
@@ -285,7 +286,7 @@ def select_grasp(
             blocked = tuple(sorted(k2 for k2, d in per.items() if d < params.min_clearance_m))
             ok = clr >= params.min_clearance_m
             reason = "" if ok else "collides with " + ", ".join(blocked)
-            cands.append(GraspCandidate(X_pre, az, float(el), ok, clr, blocked, reason))
+            cands.append(GraspCandidate(X_pre, az, float(el), ok, clr, blocked, reason, per))
     feasible = [i for i, cd in enumerate(cands) if cd.feasible]
     if not feasible:
         blockers = sorted({b for cd in cands for b in cd.blocked_by})
@@ -296,6 +297,55 @@ def select_grasp(
     cap = params.enough_clearance_m
     best = max(feasible, key=lambda i: (round(min(cands[i].clearance_m, cap), 4), cands[i].elevation_rad, -i))
     return GraspSelection(target_id, tuple(cands), best, width, True, "")
+
+
+def reselect_with_moved(
+    base: GraspSelection,
+    geometry: SceneGeometry,
+    moved_id: str,
+    gripper: GripperModel | None = None,
+    params: GraspParams | None = None,
+) -> GraspSelection:
+    """``select_grasp`` after one obstacle moved (``geometry`` has it at its new pose), reusing
+    the clearances to every other obstacle from ``base``: only the moved one is re-checked,
+    and only for candidates the others leave open. Same result, a fraction of the cost."""
+    gripper = gripper or GripperModel()
+    params = params or GraspParams()
+    if base.width_m is None or not base.candidates:
+        return base
+    opening = gripper.opening_for(base.width_m)
+    moved_obs = [o for o in geometry.obstacles if o.id.split("#")[0] == moved_id]
+    # a candidate can only become feasible, or raise the best clearance, if the others leave it
+    # more room than that; the rest keep their old clearance to the moved obstacle
+    bar = min(params.min_clearance_m, max(c.clearance_m for c in base.candidates))
+    out: list[GraspCandidate] = []
+    for cd in base.candidates:
+        others = {k: v for k, v in cd.per_object.items() if k != moved_id}
+        if not cd.per_object:  # outside the workspace: unchanged
+            out.append(cd)
+            continue
+        rest = min(others.values(), default=np.inf)
+        if rest <= bar:
+            d_m = cd.per_object.get(moved_id, np.inf)
+        else:
+            X_grasp = cd.X_WG.copy()
+            X_grasp[:3, 3] = cd.X_WG[:3, 3] + params.sphere_radius_m * cd.X_WG[:3, 2]
+            pts = approach_points_W(gripper, X_grasp, opening, params.sphere_radius_m, params.n_path)
+            d_m, _ = clearance(pts, moved_obs)
+        per = {**others, moved_id: d_m}
+        clr = min(per.values())
+        blocked = tuple(sorted(k for k, d in per.items() if d < params.min_clearance_m))
+        ok = clr >= params.min_clearance_m
+        out.append(replace(cd, feasible=ok, clearance_m=clr, blocked_by=blocked,
+                           reason="" if ok else "collides with " + ", ".join(blocked), per_object=per))  # fmt: skip
+    feasible = [i for i, cd in enumerate(out) if cd.feasible]
+    if not feasible:
+        blockers = sorted({b for cd in out for b in cd.blocked_by})
+        return GraspSelection(base.target_id, tuple(out), None, base.width_m, False,
+                              "no collision-free grasp; blocked by " + (", ".join(blockers) or "the workspace"))  # fmt: skip
+    cap = params.enough_clearance_m
+    best = max(feasible, key=lambda i: (round(min(out[i].clearance_m, cap), 4), out[i].elevation_rad, -i))
+    return GraspSelection(base.target_id, tuple(out), best, base.width_m, True, "")
 
 
 def pick_target(geometry: SceneGeometry, requested: str) -> str | None:

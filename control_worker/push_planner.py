@@ -36,6 +36,7 @@ from control_worker.grasp import (
     GraspSelection,
     SceneGeometry,
     clearance,
+    reselect_with_moved,
     select_grasp,
     yaw_of,
 )
@@ -50,7 +51,7 @@ Array = NDArray[np.float64]
 
 @dataclass(frozen=True)
 class PushPlannerParams:
-    distances_m: tuple[float, ...] = (0.03, 0.05, 0.07, 0.09, 0.11)
+    distances_m: tuple[float, ...] = (0.03, 0.05, 0.07, 0.09, 0.11, 0.13, 0.15)
     clearance_m: float = 0.008  # pushed brick vs every other object, along the swept area
     min_gap_m: float = 0.002  # … or, for a brick already closer than that, never below this
     pusher_clearance_m: float = 0.006  # pusher tip (and gripper) vs other objects at the start
@@ -59,6 +60,8 @@ class PushPlannerParams:
     workspace_lo: tuple[float, float] = (-0.5, -0.4)  # slider centre must stay in this box (W)
     workspace_hi: tuple[float, float] = (0.5, 0.4)
     min_gain_m: float = 0.004  # a partial push must improve the best grasp clearance by this
+    grasp_margin_m: float = 0.004  # a push counts as freeing the grasp only with this much more
+    # clearance than the grasp check needs (the push ends a few mm off its target)
     # --- outcome band
     band_runs: int = 6
     band_subsample: int = 2
@@ -263,13 +266,17 @@ class PushPlanner:
 
     # -- search ---------------------------------------------------------------------------------
 
-    def candidates(self, geom: SceneGeometry, target_id: str, obj: str, current_best: float) -> tuple[list[PushCandidate], str]:
+    def candidates(
+        self, geom: SceneGeometry, target_id: str, obj: str, current_best: float, base: GraspSelection | None = None
+    ) -> tuple[list[PushCandidate], str]:
         """Helpful pushes of `obj`, best first; and the most informative reason when none helps."""
         X = geom.X_WO[obj]
         size = geom.size[obj]
         psi = yaw_of(X)
         start = np.array([X[0, 3], X[1, 3], psi])
         lo, hi = np.asarray(self.p.workspace_lo), np.asarray(self.p.workspace_hi)
+        if base is None:
+            base = select_grasp(geom, target_id, self.gripper, self.grasp_params)
         helpful: list[PushCandidate] = []
         partial: list[PushCandidate] = []
         reasons: list[str] = []
@@ -291,10 +298,11 @@ class PushPlanner:
                     reasons.append(why)
                     break  # longer pushes along this face sweep the same area and more
                 moved = geom.moved(obj, _X(tgt[:2], psi, float(X[2, 3])))
-                sel = select_grasp(moved, target_id, self.gripper, self.grasp_params)
+                sel = reselect_with_moved(base, moved, obj, self.gripper, self.grasp_params)
                 best = max((c.clearance_m for c in sel.candidates), default=-np.inf)
                 cand = PushCandidate(obj, face, dist, start, tgt, p_tip, sel, best, size)
-                if sel.success:
+                freed = sel.best is not None and sel.best.clearance_m >= self.grasp_params.min_clearance_m + self.p.grasp_margin_m
+                if freed:
                     helpful.append(cand)
                     break  # the shortest helpful length on this face
                 if best > current_best + self.p.min_gain_m:
@@ -304,6 +312,10 @@ class PushPlanner:
         reason = reasons[0] if reasons else "no push length frees a grasp"
         return helpful or partial, reason
 
+    def _freeing(self, cands: list[PushCandidate]) -> list[PushCandidate]:
+        need = self.grasp_params.min_clearance_m + self.p.grasp_margin_m
+        return [c for c in cands if c.grasp.best is not None and c.grasp.best.clearance_m >= need]
+
     def plan(self, geom: SceneGeometry, target_id: str, blocked: GraspSelection) -> PushPlan:
         order = self.obstacle_order(geom, target_id, blocked)
         if not order:
@@ -312,8 +324,8 @@ class PushPlanner:
         why: list[str] = []
         fallback: PushCandidate | None = None
         for obj in order:
-            cands, reason = self.candidates(geom, target_id, obj, current)
-            if cands and cands[0].grasp.success:
+            cands, reason = self.candidates(geom, target_id, obj, current, blocked)
+            if cands and cands[0] in self._freeing(cands):
                 return self._finish(geom, cands[0], partial=False)
             if cands and fallback is None:
                 fallback = cands[0]

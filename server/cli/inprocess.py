@@ -247,7 +247,11 @@ def run_pick_scenes(
     for i, child in progress(enumerate(ss.spawn(n)), "pick-scenes", total=n):
         scene_seed = int(child.generate_state(1)[0])
         rng = np.random.default_rng(scene_seed)
-        scene = random_pick_scene(rng) if sigma_xy is None else random_pick_scene(rng, sigma_xy=sigma_xy)
+        try:
+            scene = random_pick_scene(rng) if sigma_xy is None else random_pick_scene(rng, sigma_xy=sigma_xy)
+        except RuntimeError as exc:  # the generator could not place the bricks: count, go on
+            records.append({"scene": i, "seed": scene_seed, "skipped": str(exc)})
+            continue
         rec: dict[str, Any] = {"scene": i, "seed": scene_seed}
         for arm, pushes in (("grasp_only", 0), ("with_push", max_pushes)):
             world = SimWorld(scene, SimWorldConfig(seed=scene_seed, camera_scale=camera_scale))
@@ -277,12 +281,18 @@ def run_pick_scenes(
 
 
 def summarize(records: list[dict[str, Any]], n: int, seed: int, max_pushes: int, band_runs: int, perception: str) -> dict[str, Any]:
+    skipped = sum(1 for r in records if "skipped" in r)
+    records = [r for r in records if "skipped" not in r]
+    n = len(records)
+    if n == 0:
+        return {"scenes": 0, "skipped": skipped}
     wp = [r["with_push"] for r in records]
     go = [r["grasp_only"] for r in records]
     pushes = [w["pushes"] for w in wp]
     need = sum(r["needed_push"] for r in records)
     return {
         "scenes": n,
+        "skipped": skipped,
         "seed": seed,
         "max_pushes": max_pushes,
         "band_runs": band_runs,
@@ -308,6 +318,7 @@ def sample_figure(records: list[dict[str, Any]], path: Path, k: int = 6) -> None
     import matplotlib.patches as mpatches
     import matplotlib.pyplot as plt
 
+    records = [r for r in records if "skipped" not in r]
     chosen = [r for r in records if r["needed_push"]][:k] or records[:k]
     cols = 3
     rows = max(1, int(np.ceil(len(chosen) / cols)))
