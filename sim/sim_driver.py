@@ -3,7 +3,8 @@
 The world (scene, pusher–slider plant with its delay and noise, camera, grasp plant) is the
 pick engineer's ``SimWorld``; this module only maps the cell commands onto it and its state
 onto a ``Reading``. Driver options (``pushpick.toml`` / ``CellProcessConfig.options``):
-``camera_scale`` (1.0 = 640 × 480). The scene is the seed's section-6 layout drawn from ``seed``.
+``camera_scale`` (1.0 = 640 × 480), ``camera_rate_hz`` (5: the frame rate the renderer sustains
+beside the control loop). The scene is the seed's section-6 layout drawn from ``seed``.
 
 Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
 period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp_exec``). In a
@@ -56,6 +57,9 @@ class SimDriver(CellDriver):
 
         c = self.world.camera
         self._frame_cam = RgbdCamera(c.K, c.width, c.height, X_WC=np.array(c.X_WC), noise=c.noise, z_max=c.z_max)
+        # What the renderer sustains beside the control loop (640 × 480 ray casting costs tens of
+        # ms a frame here): the rate the perception worker tracks at, in cell time.
+        self._camera_rate_hz = float(opts.get("camera_rate_hz", 5.0))
         self._ticks = 0
         self._reading: Reading | None = None
         self._gripper_cmd: CellCommand | None = None
@@ -88,7 +92,7 @@ class SimDriver(CellDriver):
                     height=cam.height,
                     K=np.asarray(cam.K).tolist(),
                     encodings=["rgb8", "depth_m_f32"],
-                    rate_hz=1.0 / w.period_s,
+                    rate_hz=self._camera_rate_hz,
                 )
             ],
             capabilities=["push", "grasp", "rgbd", "tactile"],
