@@ -224,10 +224,11 @@ def _push_final(kind: str, q0: np.ndarray, d2: float, params: MesoParams, push: 
     return tr.q_final if tr.success else np.full(3, np.nan)
 
 
-def lipschitz(n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 300.0, step_um: float = 2.0) -> dict:
+def lipschitz(n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 400.0, step_um: float = 2.0) -> dict:
     """Finite-difference Lipschitz estimates of the final configuration (metric: µm, θ scaled by
     ρ) w.r.t. the initial configuration, d2, E and μ, for an STP and a DTP push with the same
-    initial tip position, speed and duration. The max over seeded base points in the bounds."""
+    initial tip position, speed and duration. The max over seeded base points in the bounds.
+    d2 = 400 µm puts the STP's sticking threshold (0.30) inside the μ interval, so μ matters."""
     nominal, bounds = MesoParams(), MesoUncertainty()
     rho = math.sqrt(nominal.rho2)
     rng = np.random.default_rng(seed)
@@ -259,10 +260,7 @@ def lipschitz(n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 3
                 else:
                     p1 = p.with_(mu=mu + h)
                 f = _push_final(kind, q1, d1, p1, push, step_um)
-                # the response to the moved start itself is the identity: measure what the push adds
                 dq = f - base
-                if name in ("x0_um", "y0_um", "theta0_rad"):
-                    dq = dq - (q1 - q0)
                 dist = math.sqrt(dq[0] ** 2 + dq[1] ** 2 + (rho * dq[2]) ** 2)
                 if math.isfinite(dist):
                     L[name] = max(L[name], dist / h)

@@ -1,0 +1,153 @@
+"""Meso-scale primitives, synthesis, planner, plant and CLI (seed 000)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from control_worker.meso import MesoPlan, MesoTask, MesoUncertainty, plan_assembly
+from control_worker.meso.params import MesoParams
+from control_worker.meso.primitives import lemma1_condition, sticking_ratio
+from control_worker.meso.synthesis import first_admissible
+from server.cli import main
+from sim.meso_experiments import X_GAP_UM, X_PUSH_UM, _run_table, _table_steps, lipschitz
+from sim.meso_plant import draw_world, execute, run_trials
+
+P = MesoParams()
+
+
+@pytest.fixture(scope="module")
+def robust_plan() -> MesoPlan:
+    plan = plan_assembly(MesoTask(), MesoUncertainty())
+    assert plan.success, plan.reason
+    return plan
+
+
+def test_seed_task_has_a_robust_plan(robust_plan):
+    d = robust_plan.as_dict()
+    assert d["success"] and d["robust"]
+    prims = [s["primitive"] for s in d["steps"]]
+    assert prims[-2:] == ["rotation", "x-translation"]
+    # geometry for the dashboard, in metres
+    assert d["part"]["length_m"] == pytest.approx(1616e-6)
+    assert d["slot"]["half_width_m"] > d["part"]["width_m"] / 2
+    for s in d["steps"]:
+        assert len(s["probes"]["dtp_tips_start_m"]) == 2
+        assert abs(s["probes"]["dtp_tips_start_m"][0][0]) < 5e-3
+    fin = d["predicted_final_X_WP"]
+    assert abs(fin["x_m"]) <= 76e-6 and abs(fin["y_m"]) <= 76e-6
+    assert abs(math.remainder(fin["theta_rad"] - math.pi / 2, math.pi)) <= math.radians(5)
+    # the seed's closed-form conditions were checked and hold
+    flags = [v for sec in d["checks"].values() if isinstance(sec, dict) for k, v in sec.items() if k.endswith("_ok")]
+    assert flags and all(flags)
+
+
+def test_robust_plan_in_uncertain_worlds(robust_plan):
+    outs = run_trials(robust_plan, 12, seed=3)
+    assert all(o.success for o in outs), [o.reason for o in outs if not o.success]
+    # the nominal world (no error at all) ends where the plan predicted
+    w = draw_world(np.random.default_rng(0), P, MesoUncertainty(0, 0, 0, 0.3, 0.3, 0, 0), len(robust_plan.steps))
+    o = execute(robust_plan, w)
+    assert o.success
+    np.testing.assert_allclose(o.final[:2], robust_plan.predicted_final[:2], atol=1e-6)
+
+
+def test_plant_adds_bounded_sensing_and_actuation_errors():
+    b = MesoUncertainty()
+    rng = np.random.default_rng(1)
+    for _ in range(50):
+        w = draw_world(rng, P, b, 3)
+        assert b.mu_lo <= w.params.mu <= b.mu_hi
+        assert abs(w.sense_err[0]) <= b.sense_pos and abs(w.sense_err[2]) <= b.sense_theta
+        assert np.abs(np.array(w.dtp_err)).max() <= b.actuation
+        assert abs(w.params.e_theta / P.e_theta - 1) <= b.damping_rel
+
+
+@pytest.mark.parametrize(
+    "task, bounds, words",
+    [
+        (MesoTask(start=(-1e-3, 0.0, 0.0)), MesoUncertainty(), "outside the workspace"),
+        (MesoTask(tol_position=0.0), MesoUncertainty(), "tolerances must be > 0"),
+        (MesoTask(), MesoUncertainty(mu_lo=0.4, mu_hi=0.3), "impossible friction interval"),
+        (MesoTask(start=(2e-3, 0.0, math.radians(60))), MesoUncertainty(), "from upright"),
+    ],
+)
+def test_bad_input_is_refused_with_a_reason(task, bounds, words):
+    plan = plan_assembly(task, bounds)
+    assert not plan.success and words in plan.reason and plan.steps == ()
+
+
+def test_no_robust_plan_says_why():
+    # too close to the slot: the turned part would overlap the slot's jaws
+    plan = plan_assembly(MesoTask(start=(900e-6, 0.0, 0.0)), MesoUncertainty())
+    assert not plan.success
+    assert "no robust" in plan.reason or "no admissible" in plan.reason
+
+
+def test_synthesis_halves_dispersion_and_reports_no_robust_motion():
+    seen = []
+    res = first_admissible((0.0,), (100.0,), 5.0, lambda u: seen.append(u) or True, lambda u: False, lambda u: 0.0)
+    assert not res.success and "no robust motion" in res.reason
+    assert res.dispersion * 100.0 <= 5.0  # stopped at the actuation bound
+    assert len(seen) == len(set(seen)) == 2**5  # each round adds new points only
+    res = first_admissible((0.0,), (100.0,), 5.0, lambda u: u[0] > 60, lambda u: u[0] > 80, lambda u: -u[0])
+    assert res.success and res.u[0] > 80
+
+
+def test_lemma1_condition_matches_the_closed_form_ratio():
+    q = np.zeros(3)
+    # DTP top tip on the right long face, 300 µm below the centre: ratio 0.227 (note-style μ*)
+    n = np.array([-1.0, 0.0])
+    fn, ratio = sticking_ratio(q, np.array([418.5, -300.0]), n, np.array([-1.0, 0.0]), P)
+    assert fn > 0 and ratio == pytest.approx(418.5 * 300 / (P.rho2 + 418.5**2), rel=1e-9)
+    assert lemma1_condition(q, -300.0, P.with_(mu=0.24))
+    assert not lemma1_condition(q, -350.0, P.with_(mu=0.24))
+
+
+def test_table1_y_translation_matches_theory_within_1um():
+    q0 = np.zeros(3)
+    z = [(0.0, 0.0)] * 2
+    qn = _run_table("I", q0, q0, P, P, z, z, 1.0)
+    tilt = abs(_table_steps("I", q0, P, 1.0)[0].predicted[2])
+    s_b = (100.0 + P.part.hx * math.sin(tilt)) / math.cos(tilt)
+    theory = -(350.0 + s_b) * (1 - math.cos(tilt))
+    assert abs(qn[1] - theory) <= 1.0
+    assert abs(qn[2]) < 1e-9  # stood back up against both tips
+
+
+def test_table3_two_point_push_is_rigid():
+    q0 = np.array([0.0, 0.0, math.pi / 2])
+    z = [(0.0, 0.0)]
+    qn = _run_table("III", q0, q0, P, P, z, z, 4.0)
+    np.testing.assert_allclose(qn - q0, [-(X_PUSH_UM - X_GAP_UM), 0.0, 0.0], atol=1e-6)
+
+
+def test_dtp_is_more_robust_than_stp():
+    lip = lipschitz(n_base=3, push=300.0, step_um=4.0)
+    for k in ("x0_um", "theta0_rad", "d2_um", "E_rel", "mu"):
+        assert lip["DTP"][k] < lip["STP"][k], k
+    assert lip["DTP"]["y0_um"] <= lip["STP"]["y0_um"] + 1e-6  # both carry a y offset through (≈ 1)
+
+
+@pytest.mark.parametrize(
+    "argv, words",
+    [
+        (["meso", "plan", "--x-um", "-10"], "outside the workspace"),
+        (["meso", "plan", "--tol-um", "0"], "tolerances must be > 0"),
+        (["meso", "verify", "--mu-lo", "0.5", "--mu-hi", "0.3"], "impossible friction interval"),
+        (["meso", "verify", "--trials", "0"], "--trials must be > 0"),
+        (["meso", "robustness", "--half-widths", "x"], None),
+    ],
+)
+def test_cli_bad_input_exit_2(argv, words, capsys, tmp_path):
+    try:
+        code = main([*argv, "--out", str(tmp_path)])
+    except (SystemExit, ValueError) as exc:  # argparse/type errors
+        code = exc.code if isinstance(exc, SystemExit) else 2
+    assert code == 2
+    err = capsys.readouterr().err
+    assert "Traceback" not in err
+    if words:
+        assert words in err and len(err.strip().splitlines()) == 1
