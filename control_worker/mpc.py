@@ -173,10 +173,10 @@ class _FamilyQP:
         for n in range(1, H):
             self.f_aff[n] = h * self.f_nom[schedule[n]]
 
-        wdiag = np.concatenate(
-            [np.tile(p.R, H), np.tile(p.W, H - 1), np.asarray(p.W_H, dtype=float)]
-        )
-        self.P = sp.diags(2.0 * wdiag * _COST_SCALE / _SCALE**2, format="csc")
+        wdiag = np.concatenate([np.tile(p.R, H), np.tile(p.W, H - 1), np.zeros(4)])
+        P = sp.diags(wdiag).tolil()
+        P[self.n - 4 :, self.n - 4 :] = terminal_weight(model, p)
+        self.P = sp.csc_matrix(2.0 * P * _COST_SCALE / _SCALE**2)
         self.solver = osqp.OSQP()
         self.solver.setup(
             self.P,
@@ -232,6 +232,22 @@ class _FamilyQP:
         z = res.x / _SCALE
         cost = float(z @ (self.P @ z)) * _SCALE**2 / (2.0 * _COST_SCALE)
         return (cost, z), status
+
+
+def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
+    """W_H of (8): Table 4's diagonal, or (``riccati_terminal``) the infinite-horizon cost
+    to go of the sticking model with W and R, from the discrete algebraic Riccati equation
+    on the discretised (x, y, θ) subsystem (p_y is uncontrollable while sticking, so it
+    keeps Table 4's weight)."""
+    WH = np.diag(np.asarray(p.W_H, dtype=float))
+    if not p.riccati_terminal:
+        return WH
+    from scipy.linalg import solve_discrete_are
+
+    Ad, Bd = model.discretize(*model.linearize(np.zeros(4), p.u_nom, "ST"), p.Ts)
+    P3 = solve_discrete_are(Ad[:3, :3], Bd[:3], np.diag(p.W[:3]), np.diag(p.R))
+    WH[:3, :3] = 0.5 * (P3 + P3.T)
+    return WH
 
 
 def _input_matrix_scalar(

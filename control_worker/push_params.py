@@ -40,6 +40,7 @@ class PushControlParams:
     W_H: tuple[float, float, float, float] = (600.0, 600.0, 6.0, 0.0)  # 200 diag(3,3,0.03,0)
     R: tuple[float, float] = (10.0, 10.0)  # 10 diag(1,1)
     # --- not in Table 4 (our choices; see docs/control.md)
+    riccati_terminal: bool = False  # W_H ← DARE cost-to-go of the sticking model (not the seed)
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
@@ -98,6 +99,10 @@ class PushControlParams:
                     values[key] = None
                 elif "," in text:
                     values[key] = tuple(float(v) for v in text.split(","))
+                elif kinds[key] is bool:
+                    if text.strip().lower() not in ("true", "false", "1", "0"):
+                        raise ValueError("expected true or false")
+                    values[key] = text.strip().lower() in ("true", "1")
                 elif kinds[key] is int:
                     values[key] = int(text)
                 else:
