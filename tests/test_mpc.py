@@ -21,14 +21,15 @@ def test_family_nine():
     assert fam[2] == ("SR", "SR", "ST", "ST", "ST")
 
 
-def _reference_cost(p: PushControlParams, schedule, dx0, xdot_ref):
+def _reference_cost(p: PushControlParams, schedule, dx0, xdot_ref, WH=None):
     """Problem (8) condensed onto δu and solved by SLSQP — written independently of mpc.py."""
     m = p.model()
     H, h = p.H, p.Ts
     u_nom = np.array(p.u_nom)
     lin = {md: m.discretize(*m.linearize(np.zeros(4), u_nom, md), h) for md in MODES}
     f_nom = {md: m.xdot_mode(np.zeros(4), u_nom, md) for md in MODES}
-    W, WH, R = np.diag(p.W), np.diag(p.W_H), np.diag(p.R)
+    W, R = np.diag(p.W), np.diag(p.R)
+    WH = np.diag(p.W_H) if WH is None else WH
 
     def rollout(du):
         du = du.reshape(H, 2)
@@ -183,3 +184,27 @@ def test_scalar_first_step_matrix_matches_model():
         for mode in MODES:
             G = np.array(_input_matrix_scalar(m, th, py, mode, g_l, g_r)).reshape(4, 2)
             np.testing.assert_allclose(G, m.input_matrix(np.array([0, 0, th, py]), mode), atol=1e-14)
+
+
+def test_riccati_terminal_weight():
+    from scipy.linalg import solve_discrete_are  # noqa: F401  (the reference equation)
+
+    from control_worker.mpc import terminal_weight
+
+    p = PushControlParams()
+    m = p.model()
+    np.testing.assert_array_equal(terminal_weight(m, p), np.diag(p.W_H))
+    pr = replace(p, riccati_terminal=True, H=6, H_m=2)
+    WH = terminal_weight(m, pr)
+    Ad, Bd = m.discretize(*m.linearize(np.zeros(4), p.u_nom, "ST"), p.Ts)
+    A, B, Q, R = Ad[:3, :3], Bd[:3], np.diag(p.W[:3]), np.diag(p.R)
+    P = WH[:3, :3]
+    resid = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A) + Q
+    assert np.abs(resid).max() < 1e-6 * np.abs(P).max()
+    assert np.all(np.linalg.eigvalsh(P) > 0) and WH[3, 3] == p.W_H[3]
+    # the QP with this non-diagonal terminal block still matches the independent solve
+    dx0 = np.array([-0.002, 0.004, 0.03, 0.01])
+    xdot_ref = np.tile([pr.u_nom[0], 0, 0, 0], (pr.H, 1))
+    sol = FamilyMPC(pr).solve(dx0, xdot_ref)
+    J_ref, _ = _reference_cost(pr, family_schedules(pr.H, pr.H_m)[0], dx0, xdot_ref, WH)
+    assert sol.costs[0] == pytest.approx(J_ref, rel=2e-3, abs=1e-7)
