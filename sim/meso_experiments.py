@@ -22,10 +22,10 @@ from control_worker.meso.mechanics import Probe, simulate
 from control_worker.meso.params import MesoParams, MesoUncertainty
 from control_worker.meso.planner import MesoPlan, MesoTask, plan_assembly
 from control_worker.meso.primitives import STANDOFF_UM, PushStep, dtp_start, run_step
-from sim.meso_plant import draw_world, execute, run_trials
+from sim.meso_plant import draw_world, run_trials
 
 # --- the seed's own columns, transcribed (x µm, y µm, θ°; None = not given) --------------------
-SEED_TABLES = {
+SEED_TABLES: dict[str, dict] = {
     "I": {"name": "y-translation", "simulation": (1443, 11, 0.0), "theory": (None, 11, 0.0), "experiment_avg": (1843, 19, 0.7)},
     "II": {"name": "rotation", "simulation": (295, 0.05, 90), "theory": None, "experiment_avg": (382, 27, 89)},
     "III": {"name": "x-translation", "simulation": (949, 0.2, 0.0), "theory": None, "experiment_avg": (955, 5, None)},
@@ -55,8 +55,8 @@ def _table_steps(which: str, q_hat: np.ndarray, params: MesoParams, step_um: flo
         i = int(np.nonzero(tr.q[:, 2] <= target)[0][0])
         tilt = PushStep("y-translation", "tilt", probe.dtp_top, None, v, float(tr.t[i]), Y_TILT_OFFSET, tuple(tr.q[i]))
         q1 = tr.q[i]
-        top = dtp_start(q1, Y_FLUSH_OFFSET, params)
-        flush = PushStep("y-translation", "to-two-contact", (float(top[0]), float(top[1])), None, v, (STANDOFF_UM + 2000) / v, Y_FLUSH_OFFSET, (0, 0, 0))
+        top1 = dtp_start(q1, Y_FLUSH_OFFSET, params)
+        flush = PushStep("y-translation", "to-two-contact", (float(top1[0]), float(top1[1])), None, v, (STANDOFF_UM + 2000) / v, Y_FLUSH_OFFSET, (0, 0, 0))
         tr = run_step(q1, flush, params, step_um=step_um, tol_um=0.0)
         from control_worker.meso.primitives import _touching
 
@@ -66,8 +66,8 @@ def _table_steps(which: str, q_hat: np.ndarray, params: MesoParams, step_um: flo
     if which == "II":
         y_stp, y_b = q_hat[1] - ROT_SPREAD / 2, q_hat[1] + ROT_SPREAD / 2
         stp = (float(q_hat[0] - params.part.hx - STANDOFF_UM), float(y_stp))
-        top = (float(q_hat[0] + params.part.hx + STANDOFF_UM), float(y_b + params.tip_spacing))
-        return [PushStep("rotation", "rotate", top, stp, v, (STANDOFF_UM + 1400) / v, top[1] - q_hat[1], (0, 0, 0))]
+        top_r = (float(q_hat[0] + params.part.hx + STANDOFF_UM), float(y_b + params.tip_spacing))
+        return [PushStep("rotation", "rotate", top_r, stp, v, (STANDOFF_UM + 1400) / v, top_r[1] - q_hat[1], (0, 0, 0))]
     # III: the part lies in the slot orientation; both tips centred on its right end
     d2 = params.tip_spacing / 2
     top = dtp_start(q_hat, d2, params, standoff=X_GAP_UM)
@@ -107,17 +107,17 @@ def tables(n_worlds: int = 100, seed: int = 0, step_um: float = 1.0) -> dict:
             tilt = abs(steps[0].predicted[2] - q0[2])
             # l_ag is measured along the pushed edge, in the part frame: the flush tip's world height
             # above the tilted part's centre maps to (d2 + w sin θ) / cos θ along the edge
-            w = nominal.part.hx
-            s_b = (Y_FLUSH_OFFSET + w * math.sin(tilt)) / math.cos(tilt)
+            half_w = nominal.part.hx
+            s_b = (Y_FLUSH_OFFSET + half_w * math.sin(tilt)) / math.cos(tilt)
             l_ag = abs(Y_TILT_OFFSET) + s_b
             theory = (None, -l_ag * (1 - math.cos(tilt)), 0.0)
             extra = {"l_ag_um": l_ag, "tilt_deg": math.degrees(tilt),
                      "nominal_minus_theory_y_um": nom[1] - theory[1]}
         mc = []
         for _ in range(n_worlds):
-            w = draw_world(rng, nominal, bounds, 2)
-            q_true = q0 - np.array(w.sense_err)
-            mc.append(_disp(q_true, _run_table(which, q_true, q0, w.params, nominal, w.dtp_err, w.stp_err, step_um)))
+            world = draw_world(rng, nominal, bounds, 2)
+            q_true = q0 - np.array(world.sense_err)
+            mc.append(_disp(q_true, _run_table(which, q_true, q0, world.params, nominal, world.dtp_err, world.stp_err, step_um)))
         arr = np.array(mc)
         ok = np.all(np.isfinite(arr), axis=1)
         out["tables"][which] = {

@@ -372,24 +372,24 @@ def simulate(
         cts: list[Contact] = []
         for p, p0, u in zip(probes, P0, U):
             cts += tip_contacts(q, p0 + u * t, u, p.mu, params.part, reach, p.label)
-        for j, c in enumerate(corners):
-            cts += tip_contacts(q, np.array(c, float), np.zeros(2), params.wall_mu, params.part, reach, f"corner{j}")
+        for j, corner in enumerate(corners):
+            cts += tip_contacts(q, np.array(corner, float), np.zeros(2), params.wall_mu, params.part, reach, f"corner{j}")
         cts += wall_contacts(q, walls, params.wall_mu, params.part, reach)
-        for c in cts:
-            if c.kind == "wall" or c.label.startswith("corner"):
-                min_gap = min(min_gap, c.gap)
-        key = tuple(c.label for c in cts)
+        for ct in cts:
+            if ct.kind == "wall" or ct.label.startswith("corner"):
+                min_gap = min(min_gap, ct.gap)
+        key = tuple(ct.label for ct in cts)
         res = solve_step(cts, q, params, h, warm if key == warm_key else None)
         if not res.success:
             return Trajectory(False, res.reason, np.array(ts), np.array(qs), tuple(modes_log), wall_force, min_gap)
-        for c, ln in zip(res.contacts, res.lam_n):
-            if (c.kind == "wall" or c.label.startswith("corner")) and ln > 0:
+        for ct, ln in zip(res.contacts, res.lam_n):
+            if (ct.kind == "wall" or ct.label.startswith("corner")) and ln > 0:
                 wall_force = max(wall_force, float(ln))
         q = q + h * res.v
         t += h
         ts.append(t)
         qs.append(q.copy())
-        modes_log.append(tuple((c.label, md) for c, md in zip(res.contacts, res.modes) if md != SEPARATE))
+        modes_log.append(tuple((ct.label, md) for ct, md in zip(res.contacts, res.modes) if md != SEPARATE))
         # adapt the next step
         if tol_um > 0.0:
             if key != warm_key or v_prev is None:

@@ -62,7 +62,7 @@ class MesoParams:
         return self.e_theta / self.e_x
 
     def with_(self, **kw: float) -> MesoParams:
-        return replace(self, **kw)
+        return replace(self, **kw)  # type: ignore[arg-type]
 
 
 @dataclass(frozen=True)

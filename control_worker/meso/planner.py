@@ -26,11 +26,11 @@ from control_worker.meso.mechanics import Trajectory, Wall
 from control_worker.meso.params import UM_PER_M, MesoParams, MesoUncertainty
 from control_worker.meso.primitives import (
     STANDOFF_UM,
-    _touching,
     PushStep,
+    _touching,
+    chi_ends_flush,
     chi_one_point_sticking,
     chi_to_two_contact,
-    chi_ends_flush,
     dtp_start,
     final_flush,
     lemma1_condition,
@@ -356,7 +356,7 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
 
 def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
     p, unc = ctx.params, ctx.unc
-    hy, ell = p.part.hy, p.tip_spacing
+    hy = p.part.hy
     speed = 140.0
     # the tip that leads on the tilted edge touches first: θ > 0 puts the lower edge ahead
     sign = 1 if q[2] > 0 else -1

@@ -114,8 +114,8 @@ def cmd_tables(args: argparse.Namespace) -> int:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
-    from control_worker.meso.planner import MesoTask, plan_assembly
     from control_worker.meso.params import MesoUncertainty
+    from control_worker.meso.planner import MesoTask, plan_assembly
     from sim.meso_experiments import lipschitz, mu_sweep, sweep_figure
 
     trials = _positive(args.trials, "--trials")
