@@ -13,7 +13,17 @@ import pytest
 from server.bus import Bus, BusConfig, free_endpoint
 from server.bus_io import estop, release_estop
 from server.cli.processes import CellProcessConfig, RouterConfig, run_cell, run_router
-from server.protocol import CELL_INFO, CELL_STATE, CellInfo, CellState, alive_selector, decode, key
+from server.protocol import (
+    CELL_INFO,
+    CELL_STATE,
+    PERCEPTION_TRACK,
+    CellInfo,
+    CellState,
+    TrackMsg,
+    alive_selector,
+    decode,
+    key,
+)
 from tests.bus_helpers import FAKE, Procs, procs
 
 
@@ -86,6 +96,8 @@ def test_a_pick_job_across_two_routers(two_hosts: tuple[str, str, Procs]) -> Non
             else:
                 events.append((str(state), msg))
 
+        tracks = ops.inbox()
+        ops.subscribe(key(cell, "perception", PERCEPTION_TRACK), tracks, "track")
         ctx = JobContext("mh-pick", cell, "auto", emit, lambda: io.stop_reason("mh-pick"))
         out = run_job(ctx, PickJobSpec(), io, AutoApprover())
         assert out.state == JobState.succeeded, (out.reason, events)
@@ -93,6 +105,13 @@ def test_a_pick_job_across_two_routers(two_hosts: tuple[str, str, Procs]) -> Non
         assert len(telemetry) > 20 and all(t["job_id"] == "mh-pick" for t in telemetry)
         states = [s for s, _ in events]
         assert states.count("perceiving") == 2 and states[-1] == "succeeded"
+        # the perception worker tracked the pushed brick from the camera while the push ran
+        got = [decode(TrackMsg, i.payload) for i in tracks.drain()]
+        assert got and all(t.job_id == "mh-pick" for t in got)
+        ok = [t for t in got if t.success and t.pose is not None]
+        assert ok, [t.reason for t in got][:3]
+        last = telemetry[-1]["x"]
+        assert abs(ok[-1].pose.x - last[0]) < 0.02 and abs(ok[-1].pose.y - last[1]) < 0.02
         io.close()
     finally:
         ops.close()

@@ -184,3 +184,27 @@ def test_busy_worker_refuses_a_second_execution(hub) -> None:
         th.join(10)
         assert out["res"].reason == "cancelled by the operator"
         io.close()
+
+
+def test_losing_the_cell_mid_push_ends_the_execution_with_cell_lost(hub) -> None:
+    bus, ep = hub
+    cell = "pc0"
+    with procs() as ps:
+        peer = BusConfig(connect=(ep,))
+        cell_proc = ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock="realtime", period_s=PERIOD))
+        ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
+        io = ZenohPipelineIO(bus, cell)
+        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        first = threading.Event()
+        out: dict[str, Any] = {}
+        job = _Job(io, "cl-1")
+        th = threading.Thread(target=lambda: out.setdefault("res", io.execute(job.ctx, _plan(0.05), lambda t: first.set())))
+        th.start()
+        assert first.wait(20)
+        ps.kill(cell_proc)
+        t_kill = time.monotonic()
+        th.join(10)
+        res = out["res"]
+        assert not res.success and res.reason.startswith("cell lost"), res.reason
+        assert time.monotonic() - t_kill < 5.0
+        io.close()
