@@ -39,7 +39,9 @@ CMD ["pushpick", "--help"]
 # Role-specific targets: `docker build --target cell …` etc. (same layers, different command).
 FROM base AS orchestrator
 EXPOSE 8000
-CMD ["pushpick", "up", "--cells", "0", "--no-router"]
+# The orchestrator alone (REST API, job store, recorder), joining the host's router; the data
+# directory (job store, API key, recordings) is the volume above.
+CMD ["pushpick", "serve", "--host", "0.0.0.0", "--data-dir", "/home/pushpick/data", "--connect", "tcp/router:7447"]
 
 FROM base AS control
 CMD ["pushpick", "worker", "control", "--cell", "cell0", "--connect", "tcp/router:7447"]

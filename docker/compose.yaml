@@ -32,10 +32,11 @@ services:
     build: { context: .., dockerfile: docker/Dockerfile, target: orchestrator }
     profiles: [ops]
     depends_on: [router-ops]
-    environment:
-      PUSHPICK_BUS_ROUTER: ""                        # do not start an embedded router
-      PUSHPICK_BUS_CONNECT: "tcp/router-ops:7447"
-      PUSHPICK_ORCHESTRATOR_HOST: "0.0.0.0"          # inside the container; publish 8000 behind a TLS proxy
+    # `pushpick serve`: the orchestrator alone, a peer of this host's router. Bound to 0.0.0.0
+    # inside the container only; the port is published on the host's loopback (put a TLS proxy
+    # in front for remote operators).
+    command: ["pushpick", "serve", "--host", "0.0.0.0", "--data-dir", "/home/pushpick/data",
+              "--connect", "tcp/router-ops:7447"]
     volumes: ["pushpick-data:/home/pushpick/data"]
     ports: ["127.0.0.1:8000:8000"]
 
