@@ -13,7 +13,9 @@ import itertools
 import json
 import os
 import shutil
+import signal
 import subprocess
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
@@ -47,28 +49,43 @@ class Chromium:
              f"--user-data-dir={profile}", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
              f"--window-size={SIZE[0]},{SIZE[1]}", "--remote-debugging-address=127.0.0.1",
              "--remote-debugging-port=0", "about:blank"],
-            stdout=self._log, stderr=self._log)
-        port_file = profile / "DevToolsActivePort"
-        port = int(wait_until(lambda: port_file.exists() and port_file.read_text().split("\n")[0], timeout=30))
-        pages = wait_until(lambda: [t for t in httpx.get(f"http://127.0.0.1:{port}/json/list").json()
-                                    if t["type"] == "page"], timeout=10)
-        self.ws = websockets.sync.client.connect(pages[0]["webSocketDebuggerUrl"], max_size=None)
+            # Debian's chromium-headless-shell is a shell wrapper around the real binary: give the
+            # browser its own process group so close() stops all of it, not just the wrapper.
+            stdout=self._log, stderr=self._log, start_new_session=True)
+        self.ws: Any = None
         self._ids = itertools.count(1)
+        try:
+            port_file = profile / "DevToolsActivePort"
+            port = int(wait_until(lambda: port_file.exists() and port_file.read_text().split("\n")[0], timeout=60))
+            pages = wait_until(lambda: [t for t in httpx.get(f"http://127.0.0.1:{port}/json/list").json()
+                                        if t["type"] == "page"], timeout=20)
+            self.ws = websockets.sync.client.connect(pages[0]["webSocketDebuggerUrl"], max_size=None)
+        except BaseException:
+            self.close()  # never leave a browser behind
+            raise
 
     def close(self) -> None:
-        self.ws.close()
-        self.proc.terminate()
         try:
-            self.proc.wait(10)
-        except subprocess.TimeoutExpired:
-            self.proc.kill()
-        self._log.close()
+            if self.ws is not None:
+                self.ws.close()
+        finally:
+            for sig in (signal.SIGTERM, signal.SIGKILL):
+                try:
+                    os.killpg(self.proc.pid, sig)  # the group's id is the wrapper's pid
+                except ProcessLookupError:
+                    break
+                try:
+                    self.proc.wait(10)
+                    time.sleep(0.5)  # let the group's other members exit too
+                except subprocess.TimeoutExpired:
+                    continue
+            self._log.close()
 
     def call(self, method: str, **params: Any) -> dict[str, Any]:
         i = next(self._ids)
         self.ws.send(json.dumps({"id": i, "method": method, "params": params}))
         while True:
-            m = json.loads(self.ws.recv(timeout=60))
+            m = json.loads(self.ws.recv(timeout=120))  # software WebGL on a loaded machine is slow
             if m.get("id") == i:
                 if "error" in m:
                     raise RuntimeError(f"{method}: {m['error']}")
@@ -93,6 +110,11 @@ class Chromium:
     def button_enabled(self, label: str) -> bool:
         return bool(self.js(f"[...document.querySelectorAll('button')].some("
                             f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled)"))
+
+    def dismiss_notifications(self) -> int:
+        """Close every notification (the software-WebGL toast would hide part of the scene)."""
+        return int(self.js("(() => { const b = [...document.querySelectorAll('[role=alert] button')];"
+                           " b.forEach(x => x.click()); return b.length; })()") or 0)
 
     def screenshot(self, path: Path) -> np.ndarray:
         png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
@@ -173,6 +195,9 @@ def test_page_renders_start_plan_and_push_and_estop_works(stack: tuple[FakeOrche
     assert_rendered(img)
     text = browser.text()
     assert "Version mismatch" not in text and "Workers (liveliness)" in text
+    if "Software WebGL" in text:
+        browser.dismiss_notifications()
+        wait_until(lambda: "Software WebGL" not in browser.text(), timeout=10)
 
     # 2. A plan waits: pick apple_0 (selected over the websocket protocol), submit in the page.
     py = ViserClient(dash.port)

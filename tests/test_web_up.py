@@ -148,8 +148,7 @@ def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient, 
         if browser is None or shots:
             return
         wait_until(lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"), timeout=20)
-        browser.js("document.querySelectorAll('.mantine-Notification-root button, .mantine-Notification-closeButton')"
-                   ".forEach(b => b.click())")  # the software-WebGL toast would hide part of the scene
+        browser.dismiss_notifications()
         shots.append(svc.tmp / "2-plan.png")
         assert_rendered(shot_until(browser, shots[0], lambda i: frac(columns(i)[2], (64, 192, 87), 45) > 0.002, 30))
         if os.environ.get("PUSHPICK_UPDATE_SCREENSHOT"):
