@@ -87,3 +87,19 @@ def test_frame_payload_layout_is_checked() -> None:
     assert np.array_equal(np.frombuffer(parts["rgb8"][1], np.uint8).reshape(2, 3, 3), rgb)
     with pytest.raises(ValueError, match="exceeds"):
         p.split_arrays(payload[:-1], h)
+
+
+def test_the_compose_file_runs_commands_the_cli_accepts() -> None:
+    from pathlib import Path
+
+    yaml = pytest.importorskip("yaml")
+    from server.cli import build_parser
+
+    compose = yaml.safe_load((Path(__file__).resolve().parents[1] / "docker" / "compose.yaml").read_text())
+    commands = [s["command"] for s in compose["services"].values() if "command" in s]
+    assert len(commands) >= 5
+    parser = build_parser()
+    for cmd in commands:
+        assert cmd[0] == "pushpick"
+        args = parser.parse_args(cmd[1:])  # exits (fails the test) on an unknown flag
+        assert callable(args.handler)
