@@ -2,8 +2,9 @@
 
 The page must render the scene and the controls (not a blank or an error page) at the start,
 while a plan waits, and during a push; the E-STOP button pressed in the page ends the push as
-``estopped``. Screenshots of the run are kept under the test's temporary folder
-(``PUSHPICK_UPDATE_SCREENSHOT=1`` also copies the plan one to ``docs/dashboard.png``).
+``estopped``. Screenshots of the run are kept under the test's temporary folder. (The README's
+``docs/dashboard.png`` comes from the real service: ``PUSHPICK_UPDATE_SCREENSHOT=1`` on
+``test_web_up.py``.)
 """
 
 from __future__ import annotations
@@ -30,7 +31,6 @@ from test_web_fakes import API_KEY, FakeOrchestrator, ViserClient, wait_until
 from web.dashboard import Dashboard, DashboardConfig
 
 CHROMIUM = shutil.which("chromium-headless-shell") or "/usr/bin/chromium-headless-shell"
-REPO = Path(__file__).resolve().parents[1]
 SIZE = (1280, 800)
 
 pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="chromium-headless-shell is not installed "
@@ -215,8 +215,6 @@ def test_page_renders_start_plan_and_push_and_estop_works(stack: tuple[FakeOrche
     _, scene, controls = columns(img)
     assert frac(controls, (64, 192, 87), 45) > 0.002, "no green Approve button"
     assert "92% of 12 runs" in browser.text()
-    if os.environ.get("PUSHPICK_UPDATE_SCREENSHOT"):
-        shutil.copy(out / "2-plan.png", REPO / "docs" / "dashboard.png")
 
     # 3. During the push: live charts in the left panel fill with the telemetry.
     assert browser.click_button("Approve")

@@ -79,8 +79,10 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
 
 @pytest.fixture(scope="module")
 def browser(svc: Service) -> Iterator[Chromium | None]:
-    """Headless Chromium on the real dashboard (None when it is not installed)."""
-    if not Path(CHROMIUM).exists():
+    """Headless Chromium on the real dashboard, when refreshing the README screenshot
+    (``PUSHPICK_UPDATE_SCREENSHOT=1``); rendering itself is tested in ``test_web_browser``, which
+    keeps this module within its time budget."""
+    if not os.environ.get("PUSHPICK_UPDATE_SCREENSHOT") or not Path(CHROMIUM).exists():
         yield None
         return
     b = Chromium(svc.tmp / "profile", svc.tmp / "chromium.log")
