@@ -18,12 +18,15 @@ from server.cli.processes import (
     run_cell,
     run_control_worker,
 )
-from server.pipeline import JobContext
+from server.pipeline import AutoApprover, JobContext, run_job
 from server.protocol import (
     CELL_STATE,
     CellState,
+    JobState,
     Pose2D,
+    PushJobSpec,
     PushPlanMsg,
+    SceneEstimateMsg,
     TelemetryMsg,
     decode,
     key,
@@ -108,8 +111,19 @@ def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) ->
         out: dict[str, Any] = {}
         job = _Job(io, "kill-1")
 
+        class _IO(ZenohPipelineIO):  # the real bus execution; perceive/plan given (no camera here)
+            def perceive(self, ctx):  # noqa: ANN001, ANN202
+                return SceneEstimateMsg(cell=cell, stamp_s=0.0, objects=[], success=True)
+
+            def plan(self, ctx, scene, spec, pushes_done):  # noqa: ANN001, ANN202
+                return _plan(0.05)
+
+        job_io = _IO(bus, cell)
+        job.ctx.stop_reason = lambda: job_io.stop_reason("kill-1")  # as the orchestrator chains it
+        job.ctx.emit = lambda state, msg, data: first.set() if "telemetry" in data else None
+
         def run() -> None:
-            out["res"] = io.execute(job.ctx, _plan(0.05), lambda t: first.set())
+            out["outcome"] = run_job(job.ctx, PushJobSpec(object_id="box_0"), job_io, AutoApprover())
             out["t_end"] = time.monotonic()
 
         th = threading.Thread(target=run)
@@ -119,10 +133,10 @@ def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) ->
         ps.kill(ctl)
         t_kill = time.monotonic()
         th.join(10)
-        res = out["res"]
-        assert res.reason == "control worker lost" and not res.success
+        outcome = out["outcome"]
+        assert outcome.state == JobState.failed and outcome.reason == "control worker lost", outcome
         assert out["t_end"] - t_kill < 2.0
-        assert io.stop_reason("kill-1") == "control worker lost"
+        job_io.close()
         # the cell stopped the pusher on its own (liveliness / watchdog)
         stopped = None
         while time.monotonic() - t_kill < 3.0:
