@@ -61,18 +61,24 @@ def test_candidate_frame_points_at_centre(az: float, el: float, r: float) -> Non
     np.testing.assert_allclose(back, X, atol=1e-9)
 
 
-def test_free_apple_is_grasped_from_above() -> None:
-    sel = select_grasp(obstacles_from_scene(scene()), "apple")
-    assert sel.success and sel.best is not None
-    assert sel.best.elevation_rad == pytest.approx(np.pi / 2)
-    assert all(c.feasible for c in sel.candidates)
+def test_free_apple_is_graspable_and_from_above_when_tall_enough() -> None:
+    # the pushing extension protrudes 36 mm below the right fingertip: a vertical grasp needs the
+    # fruit centre high enough for it to clear the table (the seed's "gripper design" limit)
+    tall = SceneEstimateMsg(cell="c", stamp_s=0.0, success=True, objects=[obj("apple", "apple", 0.0, 0.0, 0.065, [0.1, 0.1, 0.13])])
+    big = select_grasp(obstacles_from_scene(tall), "apple")
+    assert big.success and big.best is not None and big.best.elevation_rad == pytest.approx(np.pi / 2)
+    small = select_grasp(obstacles_from_scene(scene(apple_size=0.09)), "apple")
+    assert small.success and small.best is not None and small.best.elevation_rad < np.pi / 2
+    vertical = [c for c in small.candidates if c.elevation_rad == pytest.approx(np.pi / 2)]
+    assert vertical and all(c.blocked_by == ("table",) for c in vertical)
 
 
 def test_one_brick_blocks_only_the_candidates_that_close_onto_it() -> None:
+    free = select_grasp(obstacles_from_scene(scene()), "apple")
     sel = select_grasp(obstacles_from_scene(scene((0.09, 0.0))), "apple")
     assert sel.success
-    blocked = [c for c in sel.candidates if not c.feasible]
-    assert blocked and all("brick_0" in c.blocked_by for c in blocked)
+    newly = [c for c, f in zip(sel.candidates, free.candidates, strict=True) if f.feasible and not c.feasible]
+    assert newly and all("brick_0" in c.blocked_by for c in newly)
     best = sel.best
     assert best is not None and best.feasible and best.clearance_m >= 0.004
     # the chosen closing axis does not point at the brick (which sits along +x)

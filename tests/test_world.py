@@ -12,7 +12,8 @@ from sim.world import SimWorld, SimWorldConfig
 
 
 def world(*bricks: tuple[float, float], **cfg: float) -> SimWorld:
-    objs = [make_apple("apple_0", (0.0, 0.0), 0.9)] + [make_brick(f"brick_{i}", xy) for i, xy in enumerate(bricks)]
+    # an apple tall enough for a vertical grasp (the extension clears the table)
+    objs = [make_apple("apple_0", (0.0, 0.0), 1.2)] + [make_brick(f"brick_{i}", xy) for i, xy in enumerate(bricks)]
     return SimWorld(Scene(tuple(objs)), SimWorldConfig(seed=3, pose_noise_xy_m=0.0, pose_noise_theta_rad=0.0, **cfg))  # type: ignore[arg-type]
 
 
@@ -65,7 +66,7 @@ def test_grasp_checks_the_true_scene() -> None:
     left, right = w.tactile()
     assert left.f_n == pytest.approx(0.0, abs=0.2)
     # a brick where the finger closes is hit (the world knows, whatever the estimate said)
-    w2 = world((0.0, 0.09))
+    w2 = world((0.0, 0.105))
     ok2, why2 = w2.begin_grasp(X, opening, 0.12)
     assert not ok2 and "brick_0" in why2
     # too narrow an opening: the open finger hits the fruit itself
