@@ -353,9 +353,6 @@ class Orchestrator:
             self._scenes[cell] = scene
         return self._scenes.get(cell)
 
-    def cells(self) -> list[str]:
-        return sorted({w["cell"] for w in self.backend.workers()} | set(self._queues))
-
     # -- SSE ---------------------------------------------------------------------------------
 
     def listen(self, job_id: str, loop: asyncio.AbstractEventLoop) -> _Listener:

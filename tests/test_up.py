@@ -251,6 +251,25 @@ def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
             assert "pushpick_mpc_solve_seconds_count" in metrics
 
 
+def test_estop_latches_the_cell_and_ends_its_running_job(svc: Service) -> None:
+    with svc.client() as c:
+        job = submit(c, "cell3", {"kind": "pick", "target": "auto"}, approval="operator")
+        wait_state(c, job["id"], {"awaiting_approval"} | TERMINAL)
+        c.post(f"/jobs/{job['id']}/approve")
+        wait_state(c, job["id"], {"executing"} | TERMINAL)
+        t_estop = time.time()
+        r = c.post("/estop", json={"cell": "cell3", "source": "test_up"})
+        assert r.status_code == 200 and r.json() == {"cells": {"cell3": True}, "all_confirmed": True}
+        end = wait_state(c, job["id"], TERMINAL, timeout_s=30)
+        if end["ended_at"] > t_estop:  # it was still running when the e-stop came
+            assert end["state"] == "estopped" and end["reason"].startswith("estop"), end
+        refused = c.post("/jobs", json={"cell": "cell3", "approval": "auto", "spec": {"kind": "pick"}})
+        assert refused.status_code == 409
+        rel = c.post("/estop/release", json={"cell": "cell3", "source": "test_up"})
+        assert rel.status_code == 200 and rel.json()["all_confirmed"] is True
+        assert c.get("/estop").json() == {"all": False, "cells": []}
+
+
 def test_schemathesis_against_the_running_service(svc: Service) -> None:
     """The live app (real backend) answers every read and transition as documented. Job
     submission and the e-stop are fuzzed against the fake world (test_schemathesis.py): here
