@@ -69,7 +69,9 @@ class InProcessIO:
         f = self.world.camera_frame()
         est = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC)
         msg = scene_to_msg(est, ctx.cell, self.world.t, f.X_WC)
-        self.log.append({"event": "perceive", "objects": [o.id for o in msg.objects if o.success], "success": msg.success})
+        # the truth count is for the experiment's bookkeeping only (never used to plan)
+        self.log.append({"event": "perceive", "objects": [o.id for o in msg.objects if o.success], "success": msg.success,
+                         "truth_objects": len(self.world.scene.objects)})  # fmt: skip
         return msg
 
     def plan(self, ctx: JobContext, scene: SceneEstimateMsg | None, spec: Any, pushes_done: int) -> Any:
@@ -259,9 +261,13 @@ def run_pick_scenes(
                 rec["layout"] = _layout(world)
             io = InProcessIO(world, perception=perception, band_runs=band_runs, telemetry_every=20)
             outcome = run_job(_ctx(f"scene{i}-{arm}"), PickJobSpec(target="auto", max_pushes=pushes), io, AutoApprover())
+            cause = failure_cause(outcome)
+            seen = [e for e in io.log if e["event"] == "perceive"]
+            if cause.startswith("grasp collided") and seen and len(seen[-1]["objects"]) < seen[-1]["truth_objects"]:
+                cause = "perception missed an obstacle (grasp collided)"
             rec[arm] = {
                 "success": outcome.success, "state": str(outcome.state), "reason": outcome.reason,
-                "cause": failure_cause(outcome), "pushes": outcome.result.get("pushes", 0), "log": io.log,
+                "cause": cause, "pushes": outcome.result.get("pushes", 0), "log": io.log,
             }  # fmt: skip
             if arm == "with_push":
                 rec["final_layout"] = _layout(world)
@@ -290,6 +296,8 @@ def summarize(records: list[dict[str, Any]], n: int, seed: int, max_pushes: int,
     go = [r["grasp_only"] for r in records]
     pushes = [w["pushes"] for w in wp]
     need = sum(r["needed_push"] for r in records)
+    missed = sum(any(len(e["objects"]) < e.get("truth_objects", 0) for e in r["with_push"].get("log", []) if e["event"] == "perceive")
+                 for r in records)  # fmt: skip
     return {
         "scenes": n,
         "skipped": skipped,
@@ -305,6 +313,7 @@ def summarize(records: list[dict[str, Any]], n: int, seed: int, max_pushes: int,
         "pushes_histogram": {str(k): v for k, v in sorted(Counter(pushes).items())},
         "failures_with_push": dict(Counter(w["cause"] for w in wp if not w["success"])),
         "failures_grasp_only": dict(Counter(g["cause"] for g in go if not g["success"])),
+        "scenes_with_a_missed_detection": missed,
         "seed_reference": {"needed_push": "7 of 15", "pushing doubles the success rate": True},
     }
 
