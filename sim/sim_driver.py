@@ -14,7 +14,9 @@ command is held over the cell period (the force loop then runs at the cell's rat
 
 from __future__ import annotations
 
+import multiprocessing as mp
 from collections.abc import Callable
+from typing import Any
 
 import numpy as np
 
@@ -53,10 +55,7 @@ class SimDriver(CellDriver):
 
             wcfg = replace(wcfg, period_s=float(config.period_s))
         self.world = SimWorld(scene, wcfg)
-        from sim.camera import RgbdCamera
-
-        c = self.world.camera
-        self._frame_cam = RgbdCamera(c.K, c.width, c.height, X_WC=np.array(c.X_WC), noise=c.noise, z_max=c.z_max)
+        self._pool: Any = None
         # What the renderer sustains beside the control loop (640 × 480 ray casting costs tens of
         # ms a frame here): the rate the perception worker tracks at, in cell time.
         self._camera_rate_hz = float(opts.get("camera_rate_hz", 5.0))
@@ -100,10 +99,15 @@ class SimDriver(CellDriver):
         )
 
     def connect(self) -> None:
-        pass  # nothing to open: the world lives in this process
+        pool = self._render_pool()  # start the renderer now, not at the first frame request
+        if pool is not None:
+            pool.submit(_warm_up)
 
     def disconnect(self) -> None:
         self.world.stop_motion()
+        if self._pool is not None:
+            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool = None
 
     def read(self) -> Reading:
         # Cached between changes: the world draws the tracker's noise on every state(), and a
@@ -203,16 +207,48 @@ class SimDriver(CellDriver):
         return self.frame_job()()
 
     def frame_job(self) -> Callable[[], Frame]:
-        # The scene is immutable and the camera pose copied: the frame thread renders with its
-        # own camera and noise generator, the world keeps its own (no shared state).
-        scene, X_WC = self.world.scene, np.array(self.world.camera.X_WC)
-        cam = self._frame_cam
-        # Noise seeded by the tick the frame shows: the same run gives the same frames.
-        rng = np.random.default_rng([self.config.seed, 1, self._ticks])
+        # The scene is immutable and the camera pose copied, so the frame can be rendered
+        # elsewhere; noise is seeded by the tick the frame shows (the same run, the same frames).
+        c = self.world.camera
+        args = (
+            (np.asarray(c.K).tolist(), c.width, c.height, c.noise, c.z_max),
+            self.world.scene,
+            np.array(c.X_WC),
+            [self.config.seed, 1, self._ticks],
+        )
+        pool = self._render_pool()
+        if pool is None:
+            return lambda: _render(*args)
+        fut = pool.submit(_render, *args)
+        return lambda: fut.result(timeout=120.0)
 
-        def job() -> Frame:
-            cam.X_WC = X_WC
-            f = cam.render(scene, rng)
-            return Frame(rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist")
+    def _render_pool(self) -> Any:
+        """A one-process pool for rendering: ray casting holds the GIL for 100+ ms stretches,
+        which would stall the control clock if done in the cell process. None where a child
+        process is not allowed (a daemonic parent): then the frame thread renders."""
+        if self._pool is None and not mp.current_process().daemon:
+            from concurrent.futures import ProcessPoolExecutor
 
-        return job
+            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+        return self._pool
+
+
+_CAMERAS: dict[Any, Any] = {}  # per rendering process: cameras by their intrinsics
+
+
+def _render(cam_spec: tuple, scene: Any, X_WC: np.ndarray, seed: list[int]) -> Frame:
+    """Render one frame (in the rendering process, or in the frame thread)."""
+    from sim.camera import RgbdCamera
+
+    K, width, height, noise, z_max = cam_spec
+    key = (tuple(map(tuple, K)), width, height, noise, z_max)
+    cam = _CAMERAS.get(key)
+    if cam is None:
+        cam = _CAMERAS[key] = RgbdCamera(np.array(K), width, height, noise=noise, z_max=z_max)
+    cam.X_WC = X_WC
+    f = cam.render(scene, np.random.default_rng(seed))
+    return Frame(rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist")
+
+
+def _warm_up() -> None:
+    import sim.camera  # noqa: F401 - import Open3D once, before the first frame is wanted

@@ -44,9 +44,9 @@ class Embedded:
         peer = BusConfig(connect=(hub,))
         ctx = mp.get_context("spawn")
         self.procs = [
-            ctx.Process(target=pr.run_cell, args=(pr.CellProcessConfig(cell=cell, bus=peer, driver=driver, clock=clock, seed=seed),), daemon=True),  # type: ignore[arg-type]
-            ctx.Process(target=pr.run_control_worker, args=(pr.ControlWorkerConfig(cell=cell, bus=peer),), daemon=True),
-            ctx.Process(target=pr.run_perception_worker, args=(pr.PerceptionWorkerConfig(cell=cell, bus=peer),), daemon=True),
+            ctx.Process(target=pr.run_cell, args=(pr.CellProcessConfig(cell=cell, bus=peer, driver=driver, clock=clock, seed=seed),), daemon=False),  # type: ignore[arg-type]
+            ctx.Process(target=pr.run_control_worker, args=(pr.ControlWorkerConfig(cell=cell, bus=peer),), daemon=False),
+            ctx.Process(target=pr.run_perception_worker, args=(pr.PerceptionWorkerConfig(cell=cell, bus=peer),), daemon=False),
         ]
         for p in self.procs:
             p.start()
