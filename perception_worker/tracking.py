@@ -39,6 +39,8 @@ class TrackerParams:
     roi_margin_m: float = 0.02  # search window beyond the previous footprint (per side)
     top_band_m: float = 0.008
     max_dim_error: float = 0.25  # relative; a worse footprint means occlusion or a lost box
+    edge_jump_m: float = 0.004  # a depth step between neighbouring pixels larger than this is an edge
+    colour_tol: int = 60  # 8-bit levels per channel from the top face's median colour
     occlusion_tol_m: float = 0.003  # a side shorter than the box by more than this is partly hidden
     max_step_m: float = 0.05  # largest plausible motion between two frames
     min_points: int = 40
@@ -104,7 +106,7 @@ class SliderTracker:
             else:
                 return self._accept(res, "marker", 4, t0)
         if depth_m is not None:
-            res2 = self._from_depth(np.asarray(depth_m, float), K, X_WC)
+            res2 = self._from_depth(np.asarray(depth_m, float), rgb, K, X_WC)
             if isinstance(res2, str):
                 reasons.append(res2)
             else:
@@ -126,7 +128,7 @@ class SliderTracker:
 
     # ------------------------------------------------------------------ depth footprint
 
-    def _from_depth(self, depth: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, int] | str:
+    def _from_depth(self, depth: np.ndarray, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, int] | str:
         a, b, h = self.size
         x, y, th = self.pose
         r = 0.5 * np.hypot(a, b) + self.params.roi_margin_m
@@ -146,26 +148,64 @@ class SliderTracker:
         if u1 <= u0 or v1 <= v0:
             return "depth: slider out of view"
         z = depth[v0 : v1 + 1, u0 : u1 + 1]
-        vv, uu = np.mgrid[v0 : v1 + 1, u0 : u1 + 1]
         ok = np.isfinite(z) & (z > 0)
         if ok.sum() < self.params.min_points:
             return "depth: no valid depth around the slider"
-        rays = np.stack([uu, vv, np.ones_like(uu)], axis=-1).astype(float) @ np.linalg.inv(K).T
-        q = (rays * np.where(ok, z, 0.0)[..., None]) @ X_WC[:3, :3].T + X_WC[:3, 3]
-        band = ok & (np.abs(q[..., 2] - h) < self.params.top_band_m)
-        # Other boxes of the same height and the apple's flank cross the same height band: keep
-        # the connected top-face region that overlaps the previous footprint the most.
-        c, s_ = np.cos(th), np.sin(th)
-        dx, dy = q[..., 0] - x, q[..., 1] - y
-        m = self.params.roi_margin_m
-        in_prev = (np.abs(c * dx + s_ * dy) < a / 2 + m) & (np.abs(-s_ * dx + c * dy) < b / 2 + m)
-        n_lab, labels = cv2.connectedComponents(band.astype(np.uint8), connectivity=8)
-        if n_lab < 2:
+        zc = np.where(ok, z, 0.0)
+        Ki = np.linalg.inv(K)
+        uu = np.arange(u0, u1 + 1, dtype=float)[None, :]
+        vv = np.arange(v0, v1 + 1, dtype=float)[:, None]
+        # Normalised rays K⁻¹ [u, v, 1] and their world heights, as 2-D arrays (no N × 3 copies).
+        rx = Ki[0, 0] * uu + Ki[0, 1] * vv + Ki[0, 2]
+        ry = Ki[1, 1] * vv + Ki[1, 0] * uu + Ki[1, 2]
+        rz = Ki[2, 0] * uu + Ki[2, 1] * vv + Ki[2, 2]
+        Rw, pw = X_WC[:3, :3], X_WC[:3, 3]
+        zw = zc * (Rw[2, 0] * rx + Rw[2, 1] * ry + Rw[2, 2] * rz) + pw[2]
+        band = ok & (np.abs(zw - h) < self.params.top_band_m)
+        # Depth steps separate the top face from whatever touches it in the image (the apple's
+        # flank and other boxes cross the same height band): cut the band along them.
+        jt = self.params.edge_jump_m
+        step_u = np.abs(np.diff(zc, axis=1)) > jt
+        step_v = np.abs(np.diff(zc, axis=0)) > jt
+        cut = band.copy()
+        cut[:, 1:] &= ~step_u
+        cut[:, :-1] &= ~step_u
+        cut[1:, :] &= ~step_v
+        cut[:-1, :] &= ~step_v
+        if band.sum() < self.params.min_points:
             return "depth: top face not found"
-        overlap = np.bincount(labels[band & in_prev], minlength=n_lab)
+        # World x, y only where the height is right; then the connected top-face region that
+        # overlaps the previous footprint the most.
+        zb = zc[band]
+        ray_b = np.stack([rx[band], ry[band], rz[band]], axis=1) * zb[:, None]
+        q = ray_b @ Rw.T + pw
+        c, s_ = np.cos(th), np.sin(th)
+        dx, dy = q[:, 0] - x, q[:, 1] - y
+        m = self.params.roi_margin_m
+        lu, lv = c * dx + s_ * dy, -s_ * dx + c * dy
+        in_prev_b = (np.abs(lu) < a / 2 + m) & (np.abs(lv) < b / 2 + m)
+        if rgb is not None and np.ndim(rgb) == 3:
+            # Appearance gate: the top face's colour, read in the middle of the previous footprint,
+            # separates it from touching surfaces of another colour at the same height and depth
+            # (the apple's flank right behind a brick's edge) and from mixed edge pixels. The gate
+            # widens with the face's own colour spread (a print, a marker), down to none.
+            col = np.asarray(rgb)[v0 : v1 + 1, u0 : u1 + 1][band].astype(np.float32)
+            core = (np.abs(lu) < 0.3 * a) & (np.abs(lv) < 0.3 * b)
+            if core.sum() >= 20:
+                dist = np.max(np.abs(col - np.median(col[core], axis=0)), axis=1)
+                tol = max(float(self.params.colour_tol), 1.5 * float(np.percentile(dist[core], 95)))
+                same = dist <= tol
+                in_prev_b &= same
+                rr, cc = np.nonzero(band)
+                cut[rr[~same], cc[~same]] = False
+        n_lab, labels = cv2.connectedComponents(cut.astype(np.uint8), connectivity=4)
+        lab_b = labels[band]
+        overlap = np.bincount(lab_b[in_prev_b], minlength=n_lab)
         overlap[0] = 0
         best = int(np.argmax(overlap))
-        near = (labels == best) & in_prev
+        # The chosen region, grown back by the pixels the cut removed along its border.
+        region = cv2.dilate((labels == best).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        near = region[band] & in_prev_b
         if near.sum() < self.params.min_points:
             return "depth: top face not found"
         q = q[near]

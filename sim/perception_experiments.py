@@ -371,7 +371,7 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
         "refine_closed_form": (lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple), repeat),
         "refine_search": (lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search")), repeat),
         "pnp": (lambda: solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, frame.K), repeat),
-        "track_update_depth": (lambda: tracker.update(frame.depth_m, None, frame.K, frame.X_WC), repeat),
+        "track_update_depth": (lambda: tracker.update(frame.depth_m, frame.rgb, frame.K, frame.X_WC), repeat),
         "scene_estimate_sim_dope": (
             lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=SimulatedDopeDetector(frame.truth()), models=models), repeat
         ),

@@ -129,3 +129,22 @@ def test_partly_hidden_top_face_keeps_the_centre():
             errs[tol].append(np.hypot(r.x - x, r.y - y))
     assert max(errs[0.003]) < 1.5e-3
     assert min(errs[10.0]) > 3e-3  # without the correction (tolerance 10 m) the centre is biased
+
+
+def test_colour_separates_a_brick_from_the_apple_touching_it_in_the_image():
+    # A large apple right behind the brick's far edge crosses the top-face height with no depth
+    # step: depth alone merges the two; the top face's colour keeps the apple's flank out.
+    from sim.scene import random_pick_scene
+
+    rng = np.random.default_rng(0)
+    s = random_pick_scene(rng, apple_scale=1.15)
+    f = RgbdCamera().render(s, rng)
+    b = s["brick_0"]
+    truth = b.X_WO[:2, 3]
+    err = {}
+    for name, rgb in (("depth only", None), ("rgb-d", f.rgb)):
+        tr = SliderTracker(b.size, np.array([truth[0], truth[1], 0.0]))
+        r = tr.update(f.depth_m, rgb, f.K, f.X_WC)
+        assert r.success
+        err[name] = np.hypot(r.x - truth[0], r.y - truth[1])
+    assert err["rgb-d"] < 1.5e-3 < 3e-3 < err["depth only"]
