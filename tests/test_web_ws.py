@@ -212,6 +212,6 @@ def test_assembly_plan_is_played_back(client: ViserClient, fake: FakeOrchestrato
     client.set_value("Step", 2)
     wait_until(lambda: client.scene["/meso/peg"]["position"][:2] == pytest.approx((0.0, 0.0), abs=1e-9))
     wait_until(lambda: "/meso/probes/stp" in client.scene)
-    md = wait_until(lambda: client.markdown_containing("2 pushes"))
-    assert "push 2: rotation (rotate)" in md
+    md = wait_until(lambda: client.markdown_containing("push 2: rotation (rotate)"))
+    assert md.startswith("2 pushes, drawn ×100")
     httpx.post(f"{fake.url}/jobs/{r.json()['id']}/reject", headers={"X-API-Key": API_KEY})

@@ -581,7 +581,7 @@ class Dashboard:
             self._apply_scene(sc.data)
         jr = self.api.jobs()
         if jr.ok:
-            self.jobs = sorted(jr.data, key=lambda j: (j.created, j.id), reverse=True)
+            self.jobs = sorted(jr.data, key=lambda j: (_stamp(j.created), j.id), reverse=True)
             self._job_ends()
         self.focus = self._focus_job(cell)
         if self.focus is not None and not self.focus.terminal and self.focus.plan is None:
@@ -761,6 +761,14 @@ _DTYPES = {"uint8": np.uint8, "uint16": np.uint16, "float32": np.float32, "float
 def _array(payload: bytes, a: P.ArrayHeader) -> np.ndarray:
     n = int(np.prod(a.shape)) * np.dtype(_DTYPES[a.dtype]).itemsize
     return np.frombuffer(payload[a.offset: a.offset + n], dtype=np.dtype(_DTYPES[a.dtype]).newbyteorder("<")).reshape(a.shape)
+
+
+def _stamp(s: str) -> float:
+    # Creation times are Unix seconds (as text in JobView); newest first needs numbers.
+    try:
+        return float(s)
+    except ValueError:
+        return 0.0
 
 
 def _text(handle: Any, content: str) -> None:
