@@ -7,9 +7,11 @@ The seed tracks the pushed juice brick with ViSP's depth model-based tracker and
   ``cv2.aruco.ArucoDetector``, pose from ``solvePnP(SOLVEPNP_IPPE_SQUARE)``; the marker's
   yaw gives θ, and (x, y) comes from the ray through the marker centre cut with the plane of the
   top face (the slider's height is known), which removes the marker PnP's depth error;
-- **depth footprint** otherwise: the depth pixels in a window around the previous pose,
-  back-projected to the world, the top face selected by the known height, and a table-aligned
-  rectangle fitted to it (``fit_footprint``). A rectangle's yaw is known only modulo π (π/2
+- **depth footprint** otherwise: the depth pixels in a window around the previous pose whose
+  world height is the box's known height, cut along depth steps and gated by the top face's
+  colour (when an RGB image is given), the connected region overlapping the previous footprint,
+  and a table-aligned rectangle fitted to it (``fit_footprint``); a side shortened by an
+  occluder is completed from the known size. A rectangle's yaw is known only modulo π (π/2
   for a square footprint), so θ is unwrapped against the previous frame.
 
 The table is the world plane z = 0 (the cell's calibration); the caller gives X_WC per frame.
