@@ -129,7 +129,8 @@ def measure_kill(emb: Embedded, cell: str, push_length_m: float) -> dict[str, An
     out: dict[str, Any] = {}
 
     def job() -> None:
-        out["job"] = push_job(emb.bus, cell, push_length_m, on_telemetry=lambda t: started.set())
+        # back the way the first push came (that path is known to be free)
+        out["job"] = push_job(emb.bus, cell, -push_length_m, on_telemetry=lambda t: started.set())
         out["t_end"] = time.time()
 
     th = threading.Thread(target=job, daemon=True)
