@@ -20,6 +20,8 @@ from pathlib import Path
 import httpx
 import pytest
 
+from server.service_bench import push_spec
+
 REPO = Path(__file__).resolve().parents[1]
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
 CELLS = 4
@@ -136,25 +138,6 @@ def submit(c: httpx.Client, cell: str, spec: dict, approval: str = "auto") -> di
     return r.json()
 
 
-def _push_spec(scene: dict, length: float = 0.02) -> dict:
-    """A short push of the first brick in the direction that keeps the pusher's start point and
-    the target farthest from the other objects (so the plan is not refused for a collision)."""
-    import math
-
-    objs = scene["objects"]
-    brick = next((o for o in objs if o["kind"] in ("brick", "crate")), objs[0])
-    bx, by = brick["X_WO"]["p"][:2]
-    others = [o["X_WO"]["p"][:2] for o in objs if o["id"] != brick["id"]]
-
-    def clearance(a: float) -> float:
-        dx, dy = math.cos(a), math.sin(a)
-        pts = [(bx - 0.09 * dx, by - 0.09 * dy), (bx + length * dx, by + length * dy)]
-        return min((math.dist(p, q) for p in pts for q in others), default=1.0)
-
-    a = max((k * math.pi / 8 for k in range(16)), key=clearance)
-    return {"kind": "push", "object_id": brick["id"], "target": {"x": bx + length * math.cos(a), "y": by + length * math.sin(a), "theta": 0.0}}
-
-
 def test_up_prints_urls_key_and_starts_everything(svc: Service) -> None:
     assert svc.ready["api_url"] == f"http://127.0.0.1:{svc.port}"
     assert len(svc.ready["api_key"]) >= 32
@@ -217,7 +200,7 @@ def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
 
 def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
     with svc.client() as c:
-        targets = {cell: _push_spec(c.get("/scene", params={"cell": cell, "refresh": "true"}).json()) for cell in (f"cell{i}" for i in range(CELLS))}
+        targets = {cell: push_spec(c.get("/scene", params={"cell": cell, "refresh": "true"}).json()) for cell in (f"cell{i}" for i in range(CELLS))}
         ids: list[str] = []
         lock = threading.Lock()
 

@@ -145,7 +145,34 @@ def _config(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench(args: argparse.Namespace) -> int:
+    from server.service_bench import run
+
+    if not 1 <= args.cells <= 8:
+        raise CliError("--cells must be 1..8")
+    if not 0.0 < args.push_length <= 0.2:
+        raise CliError("--push-length must be in (0, 0.2] m")
+    try:
+        emit_json(run(cells=args.cells, push_length_m=args.push_length))
+    except RuntimeError as exc:
+        raise CliError(str(exc)) from None
+    return 0
+
+
 def register(groups: Groups) -> None:
+    p = groups.command(
+        "bench",
+        "service",
+        "start `pushpick up` on free loopback ports (temporary data dir), run a pick and a push "
+        "with auto approval through the REST API, stop it; prints one JSON object: time to ready, "
+        "each job's state, reason, wall time and event times, its recording's size and messages, "
+        "the MPC solve times of its telemetry, the shutdown time. Writes only the temporary dir.",
+        _bench,
+    )
+    p.add_argument("--cells", type=int, default=1, help="sim cells to start (default 1; the jobs run on cell0)")
+    p.add_argument("--push-length", type=float, default=0.03, help="push distance, m (default 0.03)")
+    p.add_argument("--json", action="store_true", help="(the output is always one JSON object)")
+
     p = groups.command(
         None,
         "up",
