@@ -40,8 +40,9 @@ class Service:
         self.port, self.router, self.dash = _free_port(), _free_port(), _free_port()
         self.log = open(tmp / "up.log", "wb")  # noqa: SIM115 - closed in stop()
         env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
-        # A coarser outcome band (the planner's Monte-Carlo runs) keeps 20 pushes on 2 cores short.
-        env["PUSHPICK_CONTROL_MC_RUNS"] = "6"
+        # A coarser outcome band (2 Monte-Carlo runs besides the nominal one instead of the
+        # planner's 6) keeps 20 push plans on 2 cores short; the band itself is not under test.
+        env["PUSHPICK_CONTROL_MC_RUNS"] = "2"
         self.proc = subprocess.Popen(
             [
                 str(Path(sys.executable).parent / "pushpick"), "up", "--cells", str(CELLS), "--json",
