@@ -81,9 +81,11 @@ def test_bad_input_is_refused_with_a_reason(task, bounds, words):
 
 def test_no_robust_plan_says_why():
     # too close to the slot: the turned part would overlap the slot's jaws
-    plan = plan_assembly(MesoTask(start=(900e-6, 0.0, 0.0)), MesoUncertainty())
-    assert not plan.success
-    assert "no robust" in plan.reason or "no admissible" in plan.reason
+    plan = plan_assembly(MesoTask(start=(300e-6, 0.0, 0.0)), MesoUncertainty())
+    assert not plan.success and "no robust plan" in plan.reason and "too close" in plan.reason
+    # a friction interval reaching down to 0.02: no stand-up push sticks, no rotation is certain
+    res = first_admissible((0.0,), (1.0,), 0.1, lambda u: True, lambda u: False, lambda u: 0.0)
+    assert "no robust motion" in res.reason
 
 
 def test_synthesis_halves_dispersion_and_reports_no_robust_motion():
@@ -91,7 +93,7 @@ def test_synthesis_halves_dispersion_and_reports_no_robust_motion():
     res = first_admissible((0.0,), (100.0,), 5.0, lambda u: seen.append(u) or True, lambda u: False, lambda u: 0.0)
     assert not res.success and "no robust motion" in res.reason
     assert res.dispersion * 100.0 <= 5.0  # stopped at the actuation bound
-    assert len(seen) == len(set(seen)) == 2**5  # each round adds new points only
+    assert len(seen) == len(set(seen)) == 2**4  # 100 / 2^(4+1) ≤ 5: four rounds, new points only
     res = first_admissible((0.0,), (100.0,), 5.0, lambda u: u[0] > 60, lambda u: u[0] > 80, lambda u: -u[0])
     assert res.success and res.u[0] > 80
 

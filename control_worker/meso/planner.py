@@ -311,8 +311,8 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
 
     def nominal(u):
         sA, sB, tilt = u
-        pn = p
-        if not lemma1_condition(q, sA if sign < 0 else sA + ell, pn) and sign < 0:
+        # Lemma 1 at the initial point, closed form: the active tip must stick before simulating
+        if not lemma1_condition(q, sA, p):
             return False
         steps = _ytrans_steps(ctx, q, sA, sB, tilt, sign, speed)
         if steps is None:
@@ -608,6 +608,12 @@ def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | 
         return MesoPlan(False, bad, (), robust, None, None, task, params, bounds)
     ctx = _Ctx(task, bounds, params, robust, step_um)
     q0 = np.array([task.start[0] * UM_PER_M, task.start[1] * UM_PER_M, task.start[2]])
+    # the couple rotation moves the part ≥ (L − W)/2 toward the slot and the turned part must stay
+    # clear of the jaws: a start closer than that has no plan with these primitives
+    x_min = task.slot.x_entry + params.part.hy + 30.0 + (params.part.hy - params.part.hx) + 2 * STANDOFF_UM
+    if q0[0] < x_min:
+        return MesoPlan(False, f"no robust plan: the start is too close to the slot to turn the part "
+                        f"(x must be ≥ {x_min:.0f} µm, got {q0[0]:.0f} µm)", (), robust, None, None, task, params, bounds)
     box = (bounds.sense_pos, bounds.sense_pos, bounds.sense_theta)
     checks: dict = {}
     steps: list[PushStep] = []
