@@ -146,11 +146,14 @@ def measure_kill(emb: Embedded, cell: str, push_length_m: float) -> dict[str, An
     th.join(30.0)
     stop_s = None
     reason = ""
-    for item in states.drain():
+    deadline = time.time() + 5.0  # the cell may see the loss after the orchestrator side did
+    while stop_s is None and time.time() < deadline:
+        item = states.get(timeout=0.1)
+        if item is None:
+            continue
         st = decode(CellState, item.payload)
         if st.stamp_wall_s >= t_kill and st.v_WP == [0.0, 0.0] and st.stopped_reason:
             stop_s, reason = st.stamp_wall_s - t_kill, st.stopped_reason
-            break
     return {
         "job_reason": out.get("job", {}).get("reason"),
         "job_end_after_kill_s": out["t_end"] - t_kill if "t_end" in out else None,
