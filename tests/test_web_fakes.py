@@ -364,7 +364,8 @@ class FakeOrchestrator:
         @app.get("/workers")
         def workers(x_api_key: str | None = Header(None)) -> list[dict[str, Any]]:
             auth(x_api_key)
-            return [{"cell": "cell0", "role": r, "id": f"{r}-1", "alive": True} for r in ("cell", "perception", "control")]
+            return [{"cell": c, "role": r, "id": f"{r}-{c}", "alive": True}
+                    for c in ("cell0", "cell1") for r in ("cell", "perception", "control")]
 
         @app.get("/scene")
         def scene(cell: str = "cell0", refresh: bool = False, x_api_key: str | None = Header(None)) -> dict[str, Any]:

@@ -215,3 +215,13 @@ def test_assembly_plan_is_played_back(client: ViserClient, fake: FakeOrchestrato
     md = wait_until(lambda: client.markdown_containing("push 2: rotation (rotate)"))
     assert md.startswith("2 pushes, drawn ×100")
     httpx.post(f"{fake.url}/jobs/{r.json()['id']}/reject", headers={"X-API-Key": API_KEY})
+
+
+def test_cell_chooser_follows_the_live_cells(client: ViserClient, fake: FakeOrchestrator) -> None:
+    wait_until(lambda: list(client.find("Cell")["props"]["options"]) == ["cell0", "cell1"])  # from GET /workers
+    client.set_value("Cell", "cell1")
+    wait_until(lambda: "cell1" in fake.refreshed)  # the first estimate of the other cell was asked for
+    assert fake.jobs and all(j["cell"] == "cell0" for j in fake.jobs.values())
+    wait_until(lambda: "No job is running." in client.markdown())  # cell0's jobs are not cell1's
+    client.set_value("Cell", "cell0")
+    wait_until(lambda: "No job is running." not in client.markdown())  # back to cell0's latest job
