@@ -50,7 +50,8 @@ class DashboardConfig:
     port: int = 8080  # 0 picks a free port (tests); read the bound one from Dashboard.port
     zenoh_connect: tuple[str, ...] = ()  # bus endpoints to join, e.g. ("tcp/127.0.0.1:7447",)
     cells: tuple[str, ...] = ("cell0",)
-    poll_s: float = 0.3  # REST poll period
+    poll_s: float = 0.4  # REST poll period (jobs, scene)
+    slow_poll_s: float = 2.0  # worker presence and the e-stop latch change rarely
     chart_hz: float = 10.0  # live chart refresh rate
     http_timeout_s: float = 3.0
     max_jobs_listed: int = 12
@@ -215,6 +216,7 @@ class Dashboard:
         self._orchestrator_up: bool | None = None
         self._asked_refresh: set[str] = set()
         self._framed = False
+        self._next_slow = 0.0
         self._shown_job: str | None = None  # the job whose plan / execution the panels show
         self._estopped = False
         self._meso_step = 0
@@ -408,6 +410,7 @@ class Dashboard:
             self._audit("E-STOP" if kind == "estop" else "release E-STOP", client_id, "", res)
             if res.ok:
                 self._estopped = kind == "estop"
+                self._next_slow = 0.0
                 self.notify("E-STOP" if kind == "estop" else "E-STOP released",
                             "motion stopped; running jobs end as estopped" if kind == "estop" else "the latch is released",
                             None, color="red" if kind == "estop" else "green")
@@ -562,16 +565,18 @@ class Dashboard:
             self._render_status(health.error)
             self._set_enabled(approve=False, reject=False, cancel=False)
             return
-        es = self.api.estop_status()
-        if es.ok and es.data is not None:
-            self._estopped = bool(es.data)  # shared: every operator sees another's e-stop
-        w = self.api.workers()
-        workers = workers_from(w.data) if w.ok else []
-        cells = sorted(set(self.cfg.cells) | {c for c, _, _ in workers if c not in ("all", "*")})
-        if tuple(cells) != tuple(self.cell_dd.options):
-            self.cell_dd.options = tuple(cells)
+        if time.monotonic() >= self._next_slow:
+            self._next_slow = time.monotonic() + self.cfg.slow_poll_s
+            es = self.api.estop_status()
+            if es.ok and es.data is not None:
+                self._estopped = bool(es.data)  # shared: every operator sees another's e-stop
+            w = self.api.workers()
+            workers = workers_from(w.data) if w.ok else []
+            cells = sorted(set(self.cfg.cells) | {c for c, _, _ in workers if c not in ("all", "*")})
+            if tuple(cells) != tuple(self.cell_dd.options):
+                self.cell_dd.options = tuple(cells)
+            _text(self.workers_md, _workers_md(workers, w.error if not w.ok else ""))
         cell = self.cell_dd.value
-        _text(self.workers_md, _workers_md(workers, w.error if not w.ok else ""))
         sc = self.api.scene(cell)
         if sc.ok and sc.data is None and cell not in self._asked_refresh:
             # No estimate yet (404): ask perception once per cell instead of waiting for a job.
