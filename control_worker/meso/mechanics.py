@@ -86,6 +86,9 @@ def tip_contacts(
 
     Near a corner both adjacent faces are emitted (each with its own gap) and the LCP picks.
     """
+    dx, dy = float(p[0] - q[0]), float(p[1] - q[1])
+    if dx * dx + dy * dy > (part.hx + part.hy + reach) ** 2:  # far from the part: no candidate
+        return []
     R = rot(q[2])
     pb = R.T @ (p - q[:2])
     ext = (part.hx, part.hx, part.hy, part.hy)
@@ -118,14 +121,17 @@ def wall_contacts(q: np.ndarray, walls: tuple[Wall, ...], mu: float, part: PartG
     verts = part_vertices(q, part)
     for j, w in enumerate(walls):
         a, b, n = np.array(w.a), np.array(w.b), np.array(w.n)
+        s_all = (verts - a) @ n
+        if s_all.min() > reach:  # the usual case: the part is far from this wall
+            continue
         t = b - a
         ln = float(np.hypot(*t))
         t = t / ln
-        for i, vtx in enumerate(verts):
-            s = float((vtx - a) @ n)
-            along = float((vtx - a) @ t)
+        along_all = (verts - a) @ t
+        for i in range(4):
+            s, along = float(s_all[i]), float(along_all[i])
             if -reach <= s <= reach and -1e-9 <= along <= ln + 1e-9:
-                out.append(Contact(vtx.copy(), n, s, np.zeros(2), mu, "wall", f"wall{j}:v{i}"))
+                out.append(Contact(verts[i].copy(), n, s, np.zeros(2), mu, "wall", f"wall{j}:v{i}"))
     return out
 
 
@@ -337,7 +343,7 @@ def simulate(
     walls: tuple[Wall, ...] = (),
     corners: tuple[tuple[float, float], ...] = (),
     step_um: float = 4.0,
-    tol_um: float = 0.02,
+    tol_um: float = 0.1,
 ) -> Trajectory:
     """Time-step the part while the probes move at constant velocity for ``duration`` seconds.
 

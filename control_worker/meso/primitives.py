@@ -120,7 +120,7 @@ def run_step(
     dtp_err: np.ndarray | None = None,
     stp_err: np.ndarray | None = None,
     step_um: float = 4.0,
-    tol_um: float = 0.02,
+    tol_um: float = 0.1,
 ) -> Trajectory:
     return simulate(q, probes_for(step, params, dtp_err, stp_err), step.duration, params, walls, corners, step_um, tol_um)
 
