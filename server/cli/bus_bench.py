@@ -129,8 +129,7 @@ def measure_kill(emb: Embedded, cell: str, push_length_m: float) -> dict[str, An
     out: dict[str, Any] = {}
 
     def job() -> None:
-        # back the way the first push came (that path is known to be free)
-        out["job"] = push_job(emb.bus, cell, -push_length_m, on_telemetry=lambda t: started.set())
+        out["job"] = push_job(emb.bus, cell, push_length_m, on_telemetry=lambda t: started.set())
         out["t_end"] = time.time()
 
     th = threading.Thread(target=job, daemon=True)
@@ -175,9 +174,16 @@ def run_bench(args: argparse.Namespace) -> int:
             cinfo = emb.bus.request(key("bench0", "cell", CELL_INFO), None, CellInfo, timeout_s=10.0)
             info(f"bench bus: {clock}: push job …")
             r = push_job(emb.bus, "bench0", args.push_length)
-            kill = measure_kill(emb, "bench0", args.push_length) if clock == "realtime" else None
         finally:
             emb.close()
+        kill = None
+        if clock == "realtime":  # on a fresh cell: the same scene, the same (free) push
+            info("bench bus: realtime: SIGKILL of the control worker during a push …")
+            emb = Embedded("bench1", args.driver, clock, args.seed)
+            try:
+                kill = measure_kill(emb, "bench1", args.push_length)
+            finally:
+                emb.close()
         tw = r["telemetry_wall"]
         run: dict[str, Any] = {"job_state": r["state"], "job_reason": r["reason"], "period_s": cinfo.period_s}
         if clock == "realtime":
