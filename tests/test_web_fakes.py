@@ -17,7 +17,7 @@ import socket
 import threading
 import time
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 import msgspec
@@ -27,6 +27,7 @@ import viser
 import websockets.sync.client
 import zstandard
 from fastapi import FastAPI, Header, HTTPException, Response
+from fastapi.responses import StreamingResponse
 
 from server import protocol as P
 
@@ -181,6 +182,7 @@ class FakeOrchestrator:
         self.last_seq: dict[str, int] = {}
         self.rng = np.random.default_rng(7)
         self.refreshed: set[str] = set()
+        self.telemetry: dict[str, list[dict[str, Any]]] = {}  # what the SSE stream replays
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
         c = zenoh.Config()
         c.insert_json5("mode", '"peer"')
@@ -251,6 +253,7 @@ class FakeOrchestrator:
                                      statuses={"ST": "solved", "SL": "solved", "SR": "infeasible"},
                                      solve_ms=3.0 + (k % 7) * 0.4, progress=(k + 1) / self.periods)
                 pub.put(P.encode(tel))
+                self.telemetry.setdefault(job_id, []).append(tel.model_dump(mode="json"))
                 self.last_seq[job_id] = k
                 self._set(job_id, progress=tel.progress)
                 time.sleep(self.period_s)
@@ -375,6 +378,27 @@ class FakeOrchestrator:
             if cell not in self.refreshed:  # like the service: no estimate until perception ran
                 raise HTTPException(404, f"no scene estimate of {cell} yet")
             return fake_scene(cell).model_dump(mode="json", by_alias=True)
+
+        @app.get("/jobs/{job_id}/events")
+        def events(job_id: str, x_api_key: str | None = Header(None)) -> StreamingResponse:
+            auth(x_api_key)
+            job(job_id)
+
+            def gen() -> Iterator[str]:
+                sent = 0
+                while True:
+                    ended = self.jobs[job_id]["state"] in {s.value for s in P.TERMINAL_STATES}
+                    new = self.telemetry.get(job_id, [])[sent:]
+                    for t in new:
+                        yield f"event: telemetry\ndata: {json.dumps(t)}\n\n"
+                    sent += len(new)
+                    if ended:
+                        yield f"event: job\nid: 1\ndata: {json.dumps({'state': self.jobs[job_id]['state']})}\n\n"
+                        return
+                    yield ": keep-alive\n\n"
+                    time.sleep(0.05)
+
+            return StreamingResponse(gen(), media_type="text/event-stream")
 
         @app.get("/jobs/{job_id}/recording")
         def recording(job_id: str, x_api_key: str | None = Header(None)) -> Response:

@@ -225,3 +225,23 @@ def test_cell_chooser_follows_the_live_cells(client: ViserClient, fake: FakeOrch
     wait_until(lambda: "No job is running." in client.markdown())  # cell0's jobs are not cell1's
     client.set_value("Cell", "cell0")
     wait_until(lambda: "No job is running." not in client.markdown())  # back to cell0's latest job
+
+
+def test_without_the_bus_telemetry_comes_from_the_job_events(fake: FakeOrchestrator) -> None:
+    d = Dashboard(DashboardConfig(orchestrator_url=fake.url, api_key=API_KEY, port=0, poll_s=0.1)).start()
+    c = ViserClient(d.port)
+    try:
+        assert d._zenoh is None
+        wait_until(lambda: "/objects/apple_1" in c.scene)
+        c.set_value("Target fruit", "apple_1")
+        before = set(fake.jobs)
+        c.click("Submit pick job")
+        job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+        wait_until(lambda: c.find("Approve")["props"]["disabled"] is False)
+        c.click("Approve")
+        wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
+        t, x, _ = wait_until(lambda: d_ if len((d_ := c.uplot("x (m)"))[0]) == 60 else None)
+        assert np.allclose(x, [m["x"][0] for m in fake.telemetry[job_id]])  # every period, over SSE
+    finally:
+        c.close()
+        d.stop()

@@ -8,6 +8,7 @@ because the dashboard only needs a handful of their fields.
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -208,6 +209,26 @@ class ApiClient:
             return ApiResult(True, res.status, data=P.SceneEstimateMsg.model_validate(body))
         except ValidationError as exc:
             return ApiResult(False, res.status, error=f"GET /scene: not a scene estimate ({exc.error_count()} errors)")
+
+    def stream_events(self, job_id: str, read_timeout_s: float = 30.0) -> Iterator[tuple[str, str]]:
+        """(event, data) of ``GET /jobs/{id}/events`` (server-sent events) until the server ends
+        the stream (the job ended); raises ``httpx.HTTPError`` on a broken connection."""
+        timeout = httpx.Timeout(self._http.timeout.connect, read=read_timeout_s)
+        with self._http.stream("GET", f"/jobs/{job_id}/events", timeout=timeout) as r:
+            r.raise_for_status()
+            event, data = "message", list[str]()
+            for line in r.iter_lines():
+                if not line:  # a blank line ends one event
+                    if data:
+                        yield event, "\n".join(data)
+                    event, data = "message", []
+                elif not line.startswith(":"):  # ':' lines are keep-alive comments
+                    k, _, v = line.partition(":")
+                    v = v[1:] if v.startswith(" ") else v
+                    if k == "event":
+                        event = v
+                    elif k == "data":
+                        data.append(v)
 
     def recording(self, job_id: str) -> ApiResult:
         """The job's MCAP file; ``data`` is its bytes."""

@@ -242,7 +242,10 @@ class Dashboard:
             raise RuntimeError(f"dashboard port {self.cfg.port} is busy (viser would have used {got})")
         self._build_gui(self.server)
         self._open_bus()
-        for target, name in ((self._loop, "dashboard-loop"), (self._estop_loop, "dashboard-estop")):
+        loops = [(self._loop, "dashboard-loop"), (self._estop_loop, "dashboard-estop")]
+        if self._zenoh is None:  # no bus: the job's server-sent events carry the telemetry
+            loops.append((self._sse_loop, "dashboard-sse"))
+        for target, name in loops:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
@@ -417,6 +420,29 @@ class Dashboard:
                 self._render_status()
             else:
                 self.notify("E-STOP failed" if kind == "estop" else "Release failed", res.error, client_id)
+
+    # -- telemetry over REST when the dashboard is not on the bus -----------------------------------------
+    def _sse_loop(self) -> None:
+        done: set[str] = set()
+        while not self._stop.is_set():
+            job = self.focus
+            if job is None or job.id != self._shown_job or job.state != "executing" or job.id in done:
+                self._stop.wait(0.1)
+                continue
+            try:
+                for event, data in self.api.stream_events(job.id):
+                    if self._stop.is_set() or self._shown_job != job.id:
+                        break
+                    if event == "telemetry":
+                        try:
+                            self._telemetry.put_nowait(data.encode())  # decoded by the consumer
+                        except queue.Full:
+                            pass
+                else:
+                    done.add(job.id)  # the server ended the stream: the job ended
+            except Exception as exc:  # the orchestrator went away: try again shortly
+                log.debug("event stream of %s broke: %s", job.id, exc)
+                self._stop.wait(0.5)
 
     # -- the consumer loop -------------------------------------------------------------------------------
     def _loop(self) -> None:
