@@ -15,6 +15,7 @@ command is held over the cell period (the force loop then runs at the cell's rat
 from __future__ import annotations
 
 import multiprocessing as mp
+import os
 from collections.abc import Callable
 from typing import Any
 
@@ -106,7 +107,7 @@ class SimDriver(CellDriver):
     def disconnect(self) -> None:
         self.world.stop_motion()
         if self._pool is not None:
-            self._pool.shutdown(wait=False, cancel_futures=True)
+            self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
     def read(self) -> Reading:
@@ -229,7 +230,9 @@ class SimDriver(CellDriver):
         if self._pool is None and not mp.current_process().daemon:
             from concurrent.futures import ProcessPoolExecutor
 
-            self._pool = ProcessPoolExecutor(max_workers=1, mp_context=mp.get_context("spawn"))
+            self._pool = ProcessPoolExecutor(
+                max_workers=1, mp_context=mp.get_context("spawn"), initializer=_die_with_parent, initargs=(os.getpid(),)
+            )
         return self._pool
 
 
@@ -252,3 +255,17 @@ def _render(cam_spec: tuple, scene: Any, X_WC: np.ndarray, seed: list[int]) -> F
 
 def _warm_up() -> None:
     import sim.camera  # noqa: F401 - import Open3D once, before the first frame is wanted
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Pool initializer: a renderer whose cell was killed (SIGKILL: no shutdown) exits too."""
+    import threading
+    import time
+
+    def watch() -> None:
+        while True:
+            time.sleep(0.5)
+            if os.getppid() != parent_pid:
+                os._exit(0)
+
+    threading.Thread(target=watch, daemon=True, name="parent-watch").start()
