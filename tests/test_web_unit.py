@@ -238,3 +238,18 @@ def test_config_from_the_service_config(tmp_path) -> None:  # type: ignore[no-un
     assert (m.orchestrator_url, m.api_key, m.port, m.cells, m.zenoh_connect) == (
         "http://x:1", "k", 9, ("cell0", "cell1", "cell2"), ("tcp/127.0.0.1:1",))
     assert DashboardConfig.from_any(None) == DashboardConfig()
+
+
+def test_a_busy_port_is_refused_in_one_line(caplog: pytest.LogCaptureFixture) -> None:
+    import socket
+
+    from web.dashboard import run_dashboard
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        s.listen()
+        port = s.getsockname()[1]
+        with pytest.raises(SystemExit) as exc, caplog.at_level("ERROR", logger="pushpick.web"):
+            run_dashboard({"port": port, "orchestrator_url": f"http://127.0.0.1:{free_port()}"})
+    assert exc.value.code == 2
+    assert any(f"dashboard port {port} is busy" in r.getMessage() for r in caplog.records)

@@ -2,11 +2,14 @@
 
 MoveIt's Plan → inspect → Execute/Stop flow is the model: nothing moves until a valid plan is
 on screen and an operator approved it. The dashboard is a client like any script: actions go
-through the public REST API (``web.client``), live telemetry comes from the bus.
+through the public REST API (``web.client``), live telemetry comes from the bus (or, without
+one, from the running job's server-sent events).
 
 Threading (viser's callbacks run on a 32-thread pool): callbacks only *enqueue*. One consumer
 thread (``_loop``) performs the actions, polls the REST API and redraws; the E-STOP has its own
 thread so a slow poll can never delay it. Zenoh callbacks only enqueue raw payloads.
+Every call of the REST API returns a result instead of raising, so a failed action becomes a
+notification to the operator who acted.
 
 Entry points: ``run_dashboard(cfg)`` (blocks; what ``pushpick up`` spawns) and
 ``Dashboard(cfg).start()`` (returns at once; tests read ``.port``).
@@ -843,7 +846,11 @@ def _workers_md(workers: list[tuple[str, str, str]], error: str) -> str:
 def run_dashboard(cfg: Any = None) -> None:
     """Serve the dashboard until SIGINT/SIGTERM (the entry ``pushpick up`` spawns)."""
     logging.basicConfig(level=logging.INFO, format="%(message)s")
-    dash = Dashboard(DashboardConfig.from_any(cfg)).start()
+    try:
+        dash = Dashboard(DashboardConfig.from_any(cfg)).start()
+    except (RuntimeError, OSError) as exc:  # a busy port: one line, not a traceback
+        log.error("dashboard not started: %s", exc)
+        raise SystemExit(2) from None
     done = threading.Event()
 
     def _quit(signum: int, frame: Any) -> None:
