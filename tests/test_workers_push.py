@@ -152,7 +152,7 @@ def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) ->
         ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
         assert io.presence.wait_for(cell, "control", timeout_s=30)
         res2 = io.execute(_Job(io, "kill-2").ctx, _plan(0.01), lambda t: None)
-        assert res2.job_id == "kill-2" and res2.reason != "control worker lost"
+        assert res2.job_id == "kill-2" and res2.success, res2.reason
         io.close()
 
 
