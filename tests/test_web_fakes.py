@@ -195,6 +195,9 @@ class FakeOrchestrator:
             query.reply(query.key_expr, payload, attachment=P.encode(header))
 
         self.frame_q = self.session.declare_queryable(P.key("cell0", "cell", P.CELL_FRAME), on_frame)
+        self.bus_estops: list[P.EstopRequest] = []  # what reached the broadcast e-stop key
+        self.estop_sub = self.session.declare_subscriber(
+            P.ESTOP_ALL, lambda smp: self.bus_estops.append(P.decode(P.EstopRequest, smp.payload.to_bytes())))
         self.app = self._build()
         self.http = _Uvicorn(self.app)
         self.url = f"http://127.0.0.1:{self.http.port}"

@@ -188,9 +188,16 @@ def test_orchestrator_down_is_a_visible_notification(client: ViserClient, fake: 
         wait_until(lambda: "Submit failed" in client.titles())
         body = next(n["body"] for n in client.notifications if n["title"] == "Submit failed")
         assert "unreachable" in body
+        # E-STOP still stops the cells: straight on the broadcast key every cell obeys.
+        client.click("E-STOP")
+        wait_until(lambda: fake.bus_estops)
+        assert fake.bus_estops[-1].source.startswith("dashboard-client-")
+        wait_until(lambda: "E-STOP sent on the bus" in client.titles())
     finally:
         fake.restart_http()
     wait_until(lambda: "**up**" in (client.markdown_containing("Orchestrator") or ""))
+    client.click("Release E-STOP")
+    wait_until(lambda: "E-STOP ACTIVE" not in (client.markdown_containing("Orchestrator") or "E-STOP ACTIVE"))
 
 
 def test_depth_point_cloud_from_the_cells_frame(client: ViserClient) -> None:

@@ -421,8 +421,27 @@ class Dashboard:
                             "motion stopped; running jobs end as estopped" if kind == "estop" else "the latch is released",
                             None, color="red" if kind == "estop" else "green")
                 self._render_status()
+            elif kind == "estop" and self._broadcast_estop(client_id, res.error):
+                # The orchestrator did not confirm (down, or a cell did not answer): every cell
+                # also obeys the broadcast e-stop key, so stop the motion over the bus directly.
+                self._estopped = True
+                self.notify("E-STOP sent on the bus", f"the orchestrator did not confirm ({res.error}); "
+                            "every cell latches on the broadcast", None)
+                self._render_status()
             else:
                 self.notify("E-STOP failed" if kind == "estop" else "Release failed", res.error, client_id)
+
+    def _broadcast_estop(self, client_id: int | None, why: str) -> bool:
+        if self._zenoh is None:
+            return False
+        who = _who(client_id)
+        try:
+            self._zenoh.put(P.ESTOP_ALL, P.encode(P.EstopRequest(source=who, reason=f"e-stop by {who} (bus)")))
+        except Exception as exc:  # the bus is gone too: the operator must be told
+            log.error("broadcast e-stop failed: %s", exc)
+            return False
+        self._audit("E-STOP (bus broadcast)", client_id, f"orchestrator: {why}", None)
+        return True
 
     # -- telemetry over REST when the dashboard is not on the bus -----------------------------------------
     def _sse_loop(self) -> None:
