@@ -84,3 +84,22 @@ def test_requests_to_a_missing_worker_fail_with_a_reason(hub) -> None:
     bus, _ = hub
     with pytest.raises(BusError, match="no answer"):
         bus.request(key("nobody", "control", HEALTH), None, HealthMsg, timeout_s=0.5)
+
+
+def test_perception_worker_estimates_from_the_cells_frames(hub) -> None:
+    from server.cli.processes import PerceptionWorkerConfig, run_perception_worker
+    from server.protocol import PERCEPTION_ESTIMATE, EstimateRequest, SceneEstimateMsg
+
+    bus, peer = hub
+    cell = "pw0"
+    with procs() as ps:
+        ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock="lockstep"))
+        ps.start(run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=peer))
+        presence = bus.presence(alive_selector(cell, "*"))
+        assert presence.wait_for(cell, "cell", timeout_s=30) and presence.wait_for(cell, "perception", timeout_s=30)
+        h = bus.request(key(cell, "perception", HEALTH), None, HealthMsg, timeout_s=5)
+        assert h.role == "perception" and h.ok
+        # The fake cell's frame is an empty green table at 0.5 m: a valid answer with no objects.
+        est = bus.request(key(cell, "perception", PERCEPTION_ESTIMATE), EstimateRequest(job_id="e1"), SceneEstimateMsg, timeout_s=60)
+        assert est.cell == cell and not [o for o in est.objects if o.success]
+        assert est.X_WC is not None and abs(est.X_WC.p[2] - 0.5) < 1e-9
