@@ -252,3 +252,14 @@ def test_without_the_bus_telemetry_comes_from_the_job_events(fake: FakeOrchestra
     finally:
         c.close()
         d.stop()
+
+
+def test_download_recording_through_the_dashboard(client: ViserClient, fake: FakeOrchestrator) -> None:
+    done = next(j for j in fake.jobs.values() if j["state"] == "succeeded")
+    wait_until(lambda: done["id"] in client.find("Job")["props"]["options"])
+    client.set_value("Job", done["id"])
+    wait_until(lambda: client.find("Job")["value"] == done["id"])
+    client.click("Download recording")
+    d = wait_until(lambda: next((m for m in client.downloads if m["filename"] == f"{done['id']}.mcap"), None))
+    want = httpx.get(f"{fake.url}/jobs/{done['id']}/recording", headers={"X-API-Key": API_KEY}).content
+    assert d["size_bytes"] == len(want)  # the browser needs no API key: the dashboard fetched it
