@@ -341,7 +341,8 @@ def sample_figure(records: list[dict[str, Any]], path: Path, k: int = 6) -> None
         a_xy = np.array(apple["xy"])
         ax.add_patch(mpatches.Circle((float(a_xy[0]), float(a_xy[1])), 0.5 * max(apple["size"][:2]), color="tab:red", alpha=0.7))
         ax.add_patch(mpatches.Rectangle((float(a_xy[0]) - 0.15, float(a_xy[1]) - 0.12), 0.30, 0.24, fill=False, ls=":", color="grey"))
-        pushed = {p["object"] for p in r.get("pushed", [])}
+        # truth ids of what moved (the estimate's ids follow detection order, not the world's)
+        pushed = {k2 for k2, v2 in lay.items() if k2 in fin and np.hypot(*np.subtract(fin[k2]["xy"], v2["xy"])) > 0.005}
         for j, (oid, v) in enumerate(sorted((k2, v2) for k2, v2 in lay.items() if v2["kind"] == "brick")):
             _rect(ax, v, "tab:blue" if oid not in pushed else "tab:orange", ls="--" if oid in pushed else "-")
             d = float(np.linalg.norm(np.array(v["xy"]) - a_xy))
