@@ -497,8 +497,10 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box):
         cache[("finals", u)] = finals
         return True
 
-    res = first_admissible((2 * p.part.hx + 60.0,), (2 * p.part.hx + 140.0,), unc.actuation, nominal,
-                           robust if ctx.robust else None, lambda u: abs(u[0] - 900.0))
+    # cheapest first = the smallest spread: it turns the part furthest (least tilt left for the
+    # insertion's stand-up), but the closer it gets to the wedge limit the likelier a jam
+    res = first_admissible((2 * p.part.hx + 20.0,), (2 * p.part.hx + 140.0,), unc.actuation, nominal,
+                           robust if ctx.robust else None, lambda u: u[0])
     if not res.success or res.u is None:
         return f"no robust rotation: {res.reason}"
     st = cache[res.u]

@@ -4,8 +4,9 @@ The input box is sampled with a low-dispersion Sobol set (scipy ``qmc``, scrambl
 seed so runs are reproducible); round k uses the first 2^(k·d) points, whose per-axis dispersion halves
 each round. Rounds stop once the dispersion reaches the actuation bound. Within a round, new
 points are tried cheapest first. The first input admissible at the nominal state and
-parameters AND under every maximal-uncertainty world is returned; ``robust=False`` gives the
-nominal-only choice the verify command compares against.
+parameters AND under every maximal-uncertainty world is returned. Without a robust test (the
+nominal plan the verify command compares against) the search runs to the final dispersion and
+returns the cheapest input admissible at nominal: what a planner that trusts the model picks.
 """
 
 from __future__ import annotations
@@ -79,6 +80,7 @@ def first_admissible(
         return SynthesisResult(False, "empty input box", None, 0, 0, math.nan)
     seen = 0
     tested = robust_tested = 0
+    best: tuple[float, ...] | None = None  # nominal-only search: the cheapest admissible input
     k = 1
     disp = 1.0
     while True:
@@ -95,12 +97,15 @@ def first_admissible(
             if not nominal_ok(u):
                 continue
             if robust_ok is None:
-                return SynthesisResult(True, "admissible at nominal", u, tested, robust_tested, disp)
+                best = u if best is None or cost(u) < cost(best) else best
+                continue
             robust_tested += 1
             if robust_ok(u):
                 return SynthesisResult(True, "robust", u, tested, robust_tested, disp)
         disp = 0.5 * cell
         if float((span * disp).max(initial=0.0)) <= resolution or n >= MAX_POINTS:
+            if robust_ok is None and best is not None:
+                return SynthesisResult(True, "cheapest input admissible at nominal", best, tested, 0, disp)
             why = "dispersion reached the actuation bound" if n < MAX_POINTS else f"{MAX_POINTS} samples"
             what = "robust" if robust_ok is not None else "admissible"
             return SynthesisResult(False, f"no {what} motion ({why}; {tested} inputs tried)", None, tested, robust_tested, disp)
