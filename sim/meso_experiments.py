@@ -140,9 +140,10 @@ GAPS = {
           "theory l_ag(1 − cos θ) assumes) for small tilts and offsets, so we use θ = 10° and l_ag = 525 µm (along the edge): "
           "8 µm instead of the seed's 11 µm; x is the tilt push plus the (slow, small-lever) stand-up push."),
     "II": ("The seed's probe placement and push length are not given. Our couple rotation (STP 450 µm below, "
-           "pushing tip 450 µm above the centre) stops when the tip slides off the corner, short of 90°; the "
-           "x-translation's t² push stands the part the rest of the way. The turn about a point inside the part "
-           "keeps y and moves x by ~300 µm, as in the seed."),
+           "pushing tip 450 µm above the centre) stops when the tip slides off the corner, at ~84°, not 90°: "
+           "the x-translation's t² push stands the part the rest of the way. The turn about a point inside "
+           "the part moves x by ~350 µm (seed 295) and y by ~−40 µm (seed 0.05): with rigid held probes a "
+           "symmetric placement wedges the part (no quasi-static motion), so ours is asymmetric."),
     "III": ("Two-point sticking translates the part rigidly with the tips: 950 µm of travel minus the 1 µm "
             "start gap gives 949 µm, y = 0, θ = 0 at nominal; the seed's 0.2 µm in y is a misalignment effect."),
 }
