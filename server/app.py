@@ -508,9 +508,18 @@ def _require_discriminators(doc: dict[str, Any]) -> dict[str, Any]:
 
 
 def _add_transition(api: APIRouter, orch_of: Callable[[Request], Orchestrator], action: str, doc: str) -> None:
-    async def transition(request: Request, job_id: str = JobId) -> JobView:
+    async def transition(
+        request: Request,
+        job_id: str = JobId,
+        operator: str | None = Header(
+            default=None,
+            alias="X-Operator",
+            max_length=64,
+            description="who acts (e.g. the dashboard's client id); logged in the job's events",
+        ),
+    ) -> JobView:
         orch = orch_of(request)
-        job = await asyncio.to_thread(getattr(orch, action), job_id)
+        job = await asyncio.to_thread(getattr(orch, action), job_id, operator)
         return _view(job)
 
     transition.__name__ = f"{action}_job"

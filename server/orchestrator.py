@@ -288,16 +288,17 @@ class Orchestrator:
             self._enqueue(job)
         return job, created
 
-    def approve(self, job_id: str) -> JobRecord:
-        return self._decide(job_id, "approve")
+    def approve(self, job_id: str, operator: str | None = None) -> JobRecord:
+        return self._decide(job_id, "approve", operator)
 
-    def reject(self, job_id: str) -> JobRecord:
-        return self._decide(job_id, "reject")
+    def reject(self, job_id: str, operator: str | None = None) -> JobRecord:
+        return self._decide(job_id, "reject", operator)
 
-    def cancel(self, job_id: str) -> JobRecord:
+    def cancel(self, job_id: str, operator: str | None = None) -> JobRecord:
         job = self.store.get(job_id)
         if job.terminal:
             raise Conflict(f"job {job_id} is {job.state.value} already")
+        self._log_operator(job_id, job.state, "cancel", operator)
         ctl = self._control(job_id)
         ctl.stop("cancelled by the operator")
         with self._lock:
@@ -308,19 +309,28 @@ class Orchestrator:
         return self.store.get(job_id)
 
     def estop(self, cell: str | None, source: str = "operator") -> dict[str, Any]:
-        """Latch motion off first, then end every unfinished job of the cell(s) ``estopped``."""
+        """Latch motion off, then end every unfinished job of the cell(s) ``estopped``.
+
+        The jobs' stop reasons are set (in memory, microseconds) before the latch request goes
+        out: a push cut short by the latch then ends ``estopped``, not ``failed`` with the
+        control worker's result, which can arrive before the latch query returns.
+        """
         reason = f"estop: e-stop by {source}"
-        confirmed = self.backend.estop(cell, reason)
         with self._lock:
             if cell is None:
                 self._estop_all = True
             else:
                 self._estopped.add(cell)
             running = dict(self._running)
-        for job in self.store.list_jobs(limit=1_000_000):
-            if job.terminal or (cell is not None and job.cell != cell):
-                continue
+        unfinished = [
+            job
+            for job in self.store.list_jobs(limit=1_000_000)
+            if not job.terminal and (cell is None or job.cell == cell)
+        ]
+        for job in unfinished:
             self._control(job.id).stop(reason)
+        confirmed = self.backend.estop(cell, reason)
+        for job in unfinished:
             if running.get(job.cell) != job.id and job.state == JobState.queued:
                 self._end_unstarted(job.id, JobState.estopped, reason)
         log.warning("e-stop (%s) by %s: %s", cell or "all cells", source, confirmed)
@@ -384,7 +394,7 @@ class Orchestrator:
         with self._lock:
             return self._controls.setdefault(job_id, _Control())
 
-    def _decide(self, job_id: str, decision: Decision) -> JobRecord:
+    def _decide(self, job_id: str, decision: Decision, operator: str | None = None) -> JobRecord:
         job = self.store.get(job_id)
         if job.state != JobState.awaiting_approval:
             raise Conflict(f"job {job_id} is {job.state.value}, not awaiting_approval")
@@ -392,8 +402,15 @@ class Orchestrator:
             raise Conflict(f"job {job_id} has approval policy {job.approval}")
         if not self._control(job_id).decide(decision):
             raise Conflict(f"job {job_id}: this plan was decided already")
-        log.info("operator %s job %s", decision, job_id, extra={"job_id": job_id})
+        self._log_operator(job_id, job.state, decision, operator)
         return self.store.get(job_id)
+
+    def _log_operator(self, job_id: str, state: JobState, action: str, operator: str | None) -> None:
+        """Who did what, in the job's own event log (several operators share every job)."""
+        who = operator or "anonymous"
+        ev = self.store.transition(job_id, state, f"{action} by {who}", {"operator": who, "action": action})
+        self._broadcast(job_id, ev)
+        log.info("operator %s: %s job %s", who, action, job_id, extra={"job_id": job_id})
 
     def _end_unstarted(self, job_id: str, state: JobState, reason: str) -> None:
         ev = self.store.transition(job_id, state, reason, {"stage": "queued"}, reason=reason)

@@ -111,6 +111,16 @@ def test_operator_approval_waits_then_approve_executes(client: TestClient) -> No
     assert client.post(f"/jobs/{job['id']}/cancel").status_code == 409
 
 
+def test_who_approved_is_logged_in_the_job_events(client: TestClient) -> None:
+    job = submit(client, PUSH, approval="operator")
+    wait_state(client, job["id"], {"awaiting_approval"})
+    assert client.post(f"/jobs/{job['id']}/approve", headers={"X-Operator": "dashboard-client-7"}).status_code == 200
+    assert wait_state(client, job["id"], TERMINAL)["state"] == "succeeded"
+    acts = [e for e in _events_now(client, job["id"]) if "operator" in e["data"]]
+    assert [(e["data"]["operator"], e["data"]["action"]) for e in acts] == [("dashboard-client-7", "approve")]
+    assert acts[0]["message"] == "approve by dashboard-client-7"
+
+
 def test_pick_with_a_push_needs_two_approvals(client: TestClient, world: FakeBackend) -> None:
     world.pushes_needed = 1
     job = submit(client, {"kind": "pick", "target": "apple_0"}, approval="operator")
@@ -120,7 +130,7 @@ def test_pick_with_a_push_needs_two_approvals(client: TestClient, world: FakeBac
     # the second approval is for the grasp, after the push and a new perception
     deadline = time.monotonic() + 10
     while True:
-        events = [e for e in _events_now(client, job["id"]) if e["state"] == "awaiting_approval"]
+        events = [e for e in _events_now(client, job["id"]) if e["message"].startswith("awaiting approval")]
         if len(events) == 2:
             break
         assert time.monotonic() < deadline
