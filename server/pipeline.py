@@ -211,6 +211,10 @@ class _Run:
         # A stop that arrived during execution wins over the result it cut short.
         self.check_stop()
         if not result.success:
+            if classify_stop(result.reason) is JobState.estopped:
+                # The cell's latch ended the motion (an e-stop from the bus or a dashboard that
+                # did not go through the orchestrator): the job was e-stopped, not a failure.
+                raise _End(JobState.estopped, f"{what} stopped: {result.reason}")
             self._safe_stop(f"{what} failed")
             raise _End(JobState.failed, f"{what} failed: {result.reason or 'no reason given'}")
         return result

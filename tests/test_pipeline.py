@@ -67,6 +67,7 @@ class FakeIO:
     blocked_rounds: int = 0
     fail_on: str = ""
     exec_ok: bool = True
+    exec_reason: str = "dropped"
     calls: list[str] = field(default_factory=list)
     stopped: list[str] = field(default_factory=list)
     rounds: int = 0
@@ -97,7 +98,7 @@ class FakeIO:
                 mode="ST", costs={}, statuses={}, solve_ms=1.0, progress=0.5,
             )
         )
-        return ExecResultMsg(job_id=ctx.job_id, success=self.exec_ok, reason="ok" if self.exec_ok else "dropped", duration_s=1.0)
+        return ExecResultMsg(job_id=ctx.job_id, success=self.exec_ok, reason="ok" if self.exec_ok else self.exec_reason, duration_s=1.0)
 
     def stop(self, ctx: JobContext, reason: str) -> None:
         self.stopped.append(reason)
@@ -201,6 +202,12 @@ def test_io_exceptions_and_failed_results_end_the_job_failed() -> None:
     out = run_job(make_ctx()[0], PickJobSpec(), io, AutoApprover())
     assert out.state == JobState.failed and "dropped" in out.reason and out.result["stage"] == "execute_grasp"
     assert out.result["final"]["success"] is False and io.stopped
+
+
+def test_execution_ended_by_the_cells_estop_latch_is_estopped() -> None:
+    # The latch can reach the cell (bus broadcast) before any stop reason reaches the job.
+    out = run_job(make_ctx()[0], PushJobSpec(object_id="brick_1"), FakeIO(exec_ok=False, exec_reason="estop"), AutoApprover())
+    assert out.state == JobState.estopped and "estop" in out.reason
 
 
 def test_push_and_assemble_sequences() -> None:

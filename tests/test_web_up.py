@@ -214,9 +214,4 @@ def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClien
     wait_until(lambda: "E-STOP ACTIVE" in (ui.markdown_containing("**Orchestrator**") or ""), timeout=10)
     ui.click("Release E-STOP")
     wait_until(lambda: "E-STOP ACTIVE" not in (ui.markdown_containing("**Orchestrator**") or "E-STOP ACTIVE"), timeout=20)
-    if end["state"] == "failed" and end["reason"].endswith("failed: estop"):
-        # Known orchestrator race (server/orchestrator.py Orchestrator.estop): the cells are latched
-        # before the running job's stop reason is set, so the control worker's "estop" result
-        # reaches the pipeline first and the job ends failed. Motion was stopped (checked above).
-        pytest.xfail(f"orchestrator ends an e-stopped push as failed: {end['reason']}")
     assert end["state"] == "estopped", end
