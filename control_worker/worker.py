@@ -173,6 +173,9 @@ class ControlWorker:
         while not stop.is_set():
             item = inbox.get(timeout=0.1)
             self.cell_alive = bool(cells.alive(cell, "cell"))
+            with self._lock:
+                if self.current is None:  # idle: keep only the newest states (the exec thread reads them)
+                    self._drop_old_states()
             if item is None:
                 continue
             try:
@@ -344,6 +347,11 @@ class ControlWorker:
                 if not self.cells.alive(self.cell, "cell"):
                     raise ExecutionStopped("cell lost")
                 raise ExecutionStopped(f"cell lost: no fresh state for {wait_s:g} s")
+
+    def _drop_old_states(self) -> None:
+        items = list(self.state_inbox.drain())
+        if items:
+            self.state_inbox.put(items[-1])
 
     def _latest_state(self, ex: _Execution) -> CellState:
         return self._fresh_state(ex, after_seq=-1)
