@@ -11,8 +11,9 @@ When no grasp of the fruit is feasible:
    (its footprint along the straight path) clear of every other object by ``clearance_m``,
    the target inside the workspace, and the grasp of the fruit re-selected with the brick at
    its target. The first length that makes the grasp feasible wins (ties: the face with the
-   larger grasp clearance). If none makes it feasible, the push that frees the most room
-   around the fruit is returned as a partial step (another push will follow), or a reason.
+   larger grasp clearance). If none makes it feasible, a push that leaves fewer objects in the
+   way of some grasp (or clearly more room) is returned as a partial step — another push
+   follows after the next perception — or the reason why no push helps.
 3. **Outcome band.** The plan is run in closed loop ``band_runs`` times: the real
    ``PushController`` against the pusher–slider model with parameters and noise drawn from
    the uncertainty bounds (pose noise, μ_p mismatch, limit-surface constant c mismatch — the
@@ -277,6 +278,7 @@ class PushPlanner:
         lo, hi = np.asarray(self.p.workspace_lo), np.asarray(self.p.workspace_hi)
         if base is None:
             base = select_grasp(geom, target_id, self.gripper, self.grasp_params)
+        blk0 = _fewest_blockers(base)
         helpful: list[PushCandidate] = []
         partial: list[PushCandidate] = []
         reasons: list[str] = []
@@ -305,10 +307,12 @@ class PushPlanner:
                 if freed:
                     helpful.append(cand)
                     break  # the shortest helpful length on this face
-                if best > current_best + self.p.min_gain_m:
+                # progress without a free grasp: fewer objects in the way of the least-blocked
+                # candidate (the next push handles the rest), or clearly more room
+                if _fewest_blockers(sel) < blk0 or best > current_best + self.p.min_gain_m:
                     partial.append(cand)
         helpful.sort(key=lambda c: (c.distance_m, -c.grasp.best.clearance_m if c.grasp.best else 0.0))
-        partial.sort(key=lambda c: -c.grasp_clearance_m)
+        partial.sort(key=lambda c: (_fewest_blockers(c.grasp), -c.grasp_clearance_m))
         reason = reasons[0] if reasons else "no push length frees a grasp"
         return helpful or partial, reason
 
@@ -425,6 +429,12 @@ class PushPlanner:
                 ok.append(good)
                 hits |= hit_here
         return BandResult(runs, ok, sorted(hits), nominal, nominal_pusher, duration)
+
+
+def _fewest_blockers(sel: GraspSelection) -> float:
+    """Objects in the way of the least-blocked candidate (candidates the table blocks cannot be
+    freed by pushing and do not count)."""
+    return min((len(c.blocked_by) for c in sel.candidates if c.per_object and "table" not in c.blocked_by), default=np.inf)
 
 
 def _closed_loop(
