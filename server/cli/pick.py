@@ -20,7 +20,7 @@ def register(groups: Groups) -> None:
     p.add_argument("--n", type=int, default=50, help="fruits (runs) per arm (default 50)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mu-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                   help="fruit friction range (default 0.6 0.75; the controller assumes LO... see docs/pick.md)")
+                   help="fruit friction range (default 0.6 0.75); the controller's static part assumes mu = 0.6")
     p.add_argument("--out", default="out/grasp", help="output folder (default out/grasp)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
 
