@@ -72,9 +72,8 @@ def _stop_on_signals(stop: threading.Event) -> None:
 
 def run_cell(cfg: CellProcessConfig, stop: threading.Event | None = None) -> None:
     """Serve one cell until stopped."""
-    from sim.cell import CellRuntime, CellRuntimeConfig, make_driver
-
     from server.bus import Bus
+    from sim.cell import CellRuntime, CellRuntimeConfig, make_driver
 
     stop = stop or threading.Event()
     _stop_on_signals(stop)
@@ -95,7 +94,6 @@ def run_cell(cfg: CellProcessConfig, stop: threading.Event | None = None) -> Non
 def run_control_worker(cfg: ControlWorkerConfig, stop: threading.Event | None = None) -> None:
     """Serve plans and executions for one cell until stopped."""
     from control_worker.worker import ControlWorker, ControlWorkerSettings
-
     from server.bus import Bus
 
     stop = stop or threading.Event()
@@ -116,7 +114,6 @@ def run_control_worker(cfg: ControlWorkerConfig, stop: threading.Event | None = 
 def run_perception_worker(cfg: PerceptionWorkerConfig, stop: threading.Event | None = None) -> None:
     """Serve scene estimates and slider tracking for one cell until stopped."""
     from perception_worker.worker import PerceptionWorker, PerceptionWorkerSettings
-
     from server.bus import Bus
 
     stop = stop or threading.Event()
