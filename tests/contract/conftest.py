@@ -8,7 +8,6 @@ in ``tests/fake_driver.py``). To certify a real driver, point the suite at it:
 
 from __future__ import annotations
 
-import importlib.util
 import os
 import threading
 import time
@@ -34,11 +33,7 @@ def _drivers() -> list[Any]:
     env = os.environ.get("PUSHPICK_CONTRACT_DRIVER")
     if env:
         return [env]
-    sim_ok = importlib.util.find_spec("sim.world") is not None and importlib.util.find_spec("sim.sim_driver") is not None
-    return [
-        "tests.fake_driver:FakeDriver",
-        pytest.param("sim", marks=pytest.mark.skipif(not sim_ok, reason="sim.world not available yet")),
-    ]
+    return ["tests.fake_driver:FakeDriver", "sim"]
 
 
 class CellClient:
