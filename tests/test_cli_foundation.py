@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import subprocess
 import sys
 
@@ -32,3 +33,22 @@ def test_missing_subcommand_is_usage_error():
         assert exc.code == 2
     else:  # pragma: no cover - argparse must refuse
         raise AssertionError("expected SystemExit")
+
+
+def _parsers(parser: argparse.ArgumentParser, path: list[str]):
+    yield path, parser
+    for action in parser._actions:
+        if isinstance(action, argparse._SubParsersAction):
+            for name, sub in action.choices.items():
+                yield from _parsers(sub, [*path, name])
+
+
+def test_every_command_has_working_help():
+    seen = 0
+    for path, parser in _parsers(build_parser(), ["pushpick"]):
+        text = parser.format_help()  # raises on a bad %-format in any help string
+        assert text.startswith("usage: " + " ".join(path)), path
+        if len(path) > 1:
+            assert parser.description, f"{' '.join(path)} has no description"
+        seen += 1
+    assert seen > 20

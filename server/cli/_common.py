@@ -33,7 +33,7 @@ class Groups:
 
     def group(self, name: str, help_text: str) -> argparse._SubParsersAction:
         if name not in self._subs:
-            p = self._top.add_parser(name, help=help_text, description=help_text)
+            p = self._top.add_parser(name, help=_escape(help_text), description=help_text)
             self._subs[name] = p.add_subparsers(dest=f"{name}_command", metavar="WHAT", required=True)
         return self._subs[name]
 
@@ -42,9 +42,14 @@ class Groups:
     ) -> argparse.ArgumentParser:
         """Add ``pushpick [group] name``; ``handler(args)`` returns the exit code."""
         subs = self._top if group is None else self._subs[group]
-        p = subs.add_parser(name, help=help_text, description=help_text)
+        p = subs.add_parser(name, help=_escape(help_text), description=help_text)
         p.set_defaults(handler=handler)
         return p
+
+
+def _escape(help_text: str) -> str:
+    """argparse %-formats a choice's help (not its description): keep a literal '%' literal."""
+    return help_text.replace("%", "%%")
 
 
 def _jsonable(obj: Any) -> Any:
