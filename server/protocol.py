@@ -12,6 +12,7 @@ bytes with a small JSON header in the attachment (``ArrayHeader``).
 
 from __future__ import annotations
 
+import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -106,6 +107,17 @@ def decode(model: type[M], payload: bytes | str) -> M:
     if version != SCHEMA_VERSION:
         raise SchemaMismatch(f"{model.__name__}: schema {version}, this process speaks {SCHEMA_VERSION}")
     return out
+
+
+def json_safe(obj: Any) -> Any:
+    """``obj`` with NaN/inf floats replaced by None (JSON has neither; Foxglove refuses them)."""
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {str(k): json_safe(v) for k, v in obj.items()}
+    if isinstance(obj, list | tuple):
+        return [json_safe(v) for v in obj]
+    return obj
 
 
 class ArrayHeader(Msg):

@@ -30,6 +30,8 @@ from typing import IO, Any
 from mcap.writer import Writer
 from pydantic import BaseModel
 
+from server.protocol import json_safe
+
 LIBRARY = "pushpick-recorder"
 _CHUNK_BYTES = 64 * 1024
 
@@ -48,16 +50,6 @@ _COMPRESSED_IMAGE_SCHEMA = {
     },
 }
 
-
-def _finite(obj: Any) -> Any:
-    """NaN/inf are not JSON: Foxglove would refuse the message; write null."""
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
 
 
 class JobRecorder:
@@ -105,7 +97,7 @@ class JobRecorder:
                     assert isinstance(msg, BaseModel)
                     schema = type(msg).model_json_schema(by_alias=True)
                 cid = self._channel(topic, schema_name, schema)
-            self._write(cid, json.dumps(_finite(data), allow_nan=False).encode(), stamp_s)
+            self._write(cid, json.dumps(json_safe(data), allow_nan=False).encode(), stamp_s)
 
     def log_image(
         self, topic: str, rgb: Any, stamp_s: float | None = None, frame_id: str = "C"

@@ -16,7 +16,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
 import sqlite3
 import threading
 import time
@@ -25,7 +24,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from server.protocol import TERMINAL_STATES, JobState
+from server.protocol import TERMINAL_STATES, JobState, json_safe
 
 RESTART_REASON = "orchestrator restarted"
 
@@ -113,17 +112,8 @@ def _loads(s: str | None) -> Any:
 
 def _dumps(obj: Any) -> str:
     """JSON without NaN/inf (they are not JSON; the REST layer would refuse them): null."""
-    return json.dumps(_finite(obj), allow_nan=False)
+    return json.dumps(json_safe(obj), allow_nan=False)
 
-
-def _finite(obj: Any) -> Any:
-    if isinstance(obj, float):
-        return obj if math.isfinite(obj) else None
-    if isinstance(obj, dict):
-        return {str(k): _finite(v) for k, v in obj.items()}
-    if isinstance(obj, list | tuple):
-        return [_finite(v) for v in obj]
-    return obj
 
 
 class JobStore:
@@ -344,7 +334,7 @@ class JobStore:
             "INSERT INTO events(job_id, seq, ts, state, message, data) VALUES (?,?,?,?,?,?)",
             (job_id, seq, ts, state.value, message, _dumps(data)),
         )
-        return EventRecord(job_id, seq, ts, state, message, _finite(data))
+        return EventRecord(job_id, seq, ts, state, message, json_safe(data))
 
     @staticmethod
     def _job(r: sqlite3.Row) -> JobRecord:
