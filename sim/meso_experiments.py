@@ -11,7 +11,7 @@ import math
 import os
 import time
 from collections import Counter
-from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import replace
 from multiprocessing import get_context
 from pathlib import Path
@@ -158,15 +158,34 @@ def _trial_chunk(args) -> list[tuple[bool, str]]:
 
 
 def run_many(plan: MesoPlan, trials: int, seed: int, step_um: float, workers: int,
-             mu_interval: tuple[float, float] | None = None) -> list[tuple[bool, str]]:
-    """Trials in ``workers`` spawned processes (chunks with their own seeds: reproducible)."""
+             mu_interval: tuple[float, float] | None = None,
+             pool: ProcessPoolExecutor | None = None) -> list[tuple[bool, str]]:
+    """Trials in ``workers`` chunks with their own seeds (reproducible whatever runs them), in
+    ``pool`` or in freshly spawned processes."""
+    return [r for chunk in _chunk_futures(plan, trials, seed, step_um, workers, mu_interval, pool) for r in chunk]
+
+
+def _chunk_futures(plan: MesoPlan, trials: int, seed: int, step_um: float, workers: int,
+                   mu_interval: tuple[float, float] | None, pool: ProcessPoolExecutor | None):
     workers = max(1, min(workers, trials))
     sizes = [trials // workers + (1 if i < trials % workers else 0) for i in range(workers)]
     jobs = [(plan, n, seed * 1000 + i, step_um, mu_interval) for i, n in enumerate(sizes) if n > 0]
     if workers == 1:
-        return _trial_chunk(jobs[0])
-    with ProcessPoolExecutor(len(jobs), mp_context=get_context("spawn")) as pool:
-        return [r for chunk in pool.map(_trial_chunk, jobs) for r in chunk]
+        return [_trial_chunk(jobs[0])]
+    if pool is not None:
+        return _Results([pool.submit(_trial_chunk, j) for j in jobs])
+    with ProcessPoolExecutor(len(jobs), mp_context=get_context("spawn")) as own:
+        return list(own.map(_trial_chunk, jobs))
+
+
+class _Results:
+    """Iterates submitted chunks' results in submission order (waits for each)."""
+
+    def __init__(self, futures: list) -> None:
+        self.futures = futures
+
+    def __iter__(self):
+        return (f.result() for f in self.futures)
 
 
 def _summary(results: list[tuple[bool, str]]) -> dict:
@@ -186,21 +205,43 @@ def _reason_kind(reason: str) -> str:
     return reason
 
 
+def _verify_entry(plan: MesoPlan, results: list[tuple[bool, str]] | None) -> dict:
+    if results is None:
+        return {"plan_reason": plan.reason, "trials": 0, "success_rate": None}
+    return {"plan_reason": plan.reason, **_summary(results)}
+
+
 def verify(trials: int = 1000, seed: int = 0, step_um: float = 4.0, workers: int | None = None,
            task: MesoTask | None = None, bounds: MesoUncertainty | None = None) -> tuple[dict, MesoPlan, MesoPlan]:
     t0 = time.perf_counter()
     task = task or MesoTask()
     bounds = bounds or MesoUncertainty()
     workers = workers or min(2, os.cpu_count() or 1)
-    robust = plan_assembly(task, bounds, robust=True, step_um=step_um)
-    nominal = plan_assembly(task, bounds, robust=False, step_um=step_um)
-    t_plan = time.perf_counter() - t0
     out: dict = {"trials": trials, "seed": seed, "step_um": step_um, "workers": workers}
-    for name, plan in (("robust", robust), ("nominal", nominal)):
-        if plan.success:
-            out[name] = {"plan_reason": plan.reason, **_summary(run_many(plan, trials, seed, step_um, workers))}
-        else:
-            out[name] = {"plan_reason": plan.reason, "trials": 0, "success_rate": None}
+    if workers == 1:
+        robust = plan_assembly(task, bounds, robust=True, step_um=step_um)
+        nominal = plan_assembly(task, bounds, robust=False, step_um=step_um)
+        t_plan = time.perf_counter() - t0
+        for name, plan in (("robust", robust), ("nominal", nominal)):
+            out[name] = _verify_entry(plan, run_many(plan, trials, seed, step_um, 1) if plan.success else None)
+    else:
+        # one pool for everything: the two plans are made side by side, then all trial chunks of
+        # both plans are queued at once (each chunk keeps its own seed, so the worlds are the
+        # same as with one pool per plan)
+        with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+            made = {name: pool.submit(plan_assembly, task, bounds, robust=name == "robust", step_um=step_um)
+                    for name in ("robust", "nominal")}
+            plans: dict[str, MesoPlan] = {}
+            pending = {}
+            for f in as_completed(made.values()):  # a plan's trials start as soon as it is made
+                name = next(k for k, v in made.items() if v is f)
+                plans[name] = plan = f.result()
+                pending[name] = _chunk_futures(plan, trials, seed, step_um, workers, None, pool) if plan.success else None
+            t_plan = time.perf_counter() - t0
+            robust, nominal = plans["robust"], plans["nominal"]
+            for name, plan in (("robust", robust), ("nominal", nominal)):
+                chunks = pending[name]
+                out[name] = _verify_entry(plan, None if chunks is None else [r for c in chunks for r in c])
     out["plan_time_s"] = t_plan
     out["run_time_s"] = time.perf_counter() - t0
     return out, robust, nominal

@@ -11,6 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.linalg.lapack import dgesv
 
 PIVOT_TOL = 1e-9  # relative to the largest entry of the entering column
 
@@ -67,9 +68,8 @@ def lemke(M: np.ndarray, q: np.ndarray, max_pivots: int | None = None) -> LcpRes
         leaving = basis[r]
         basis[r] = entering
         pivots += 1
-        try:
-            T = np.linalg.solve(A[:, basis], A)
-        except np.linalg.LinAlgError:
+        _, _, T, info = dgesv(A[:, basis], A)
+        if info != 0:
             return LcpResult(False, "singular basis", np.zeros(n), q.copy(), pivots)
         if leaving == z0:
             break
@@ -107,20 +107,19 @@ def solve_with_basis(M: np.ndarray, q: np.ndarray, zbasic: tuple[bool, ...]) -> 
     n = q.size
     if len(zbasic) != n:
         return None
-    idx = np.array(zbasic, dtype=bool)
+    idx = np.flatnonzero(zbasic)
     z = np.zeros(n)
-    if idx.any():
-        Mbb = M[np.ix_(idx, idx)]
-        try:
-            zb = np.linalg.solve(Mbb, -q[idx])
-        except np.linalg.LinAlgError:
-            return None
-        if not np.all(np.isfinite(zb)) or zb.min() < -1e-10:
+    if idx.size:
+        Mbb = M[idx[:, None], idx]
+        _, _, zb, info = dgesv(Mbb, -q[idx])  # LAPACK directly: np.linalg.solve's checks cost more here
+        if info != 0 or not np.isfinite(zb).all() or zb.min() < -1e-10:
             return None
         z[idx] = np.maximum(zb, 0.0)
     w = M @ z + q
     scale = max(1.0, float(np.abs(q).max()))
-    if w[~idx].min(initial=0.0) < -1e-10 * scale:
+    free = np.ones(n, dtype=bool)
+    free[idx] = False
+    if w[free].min(initial=0.0) < -1e-10 * scale:
         return None
     return LcpResult(True, "warm basis", z, w, 0, tuple(zbasic))
 

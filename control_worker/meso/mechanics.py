@@ -10,6 +10,7 @@ half-length, forces ÷ e_x·L/h) so that Lemke's pivot tolerances see O(1) numbe
 
 from __future__ import annotations
 
+import functools
 import itertools
 import math
 from dataclasses import dataclass, field
@@ -20,6 +21,10 @@ from control_worker.meso.lcp import LcpResult, lemke, solve_with_basis
 from control_worker.meso.params import MesoParams, PartGeometry
 
 STICK, SLIDE_POS, SLIDE_NEG, SEPARATE = "stick", "slide+", "slide-", "separate"
+# local error bound of the adaptive time step (µm per step). 0.4 µm keeps the final pose of a
+# plan's pushes within a few µm of fixed 1 µm steps (tests/test_meso_mechanics.py; the slot
+# tolerance is 76 µm) at ~40 % fewer steps than 0.1 µm.
+ADAPT_TOL_UM = 0.4
 
 
 def rot(th: float) -> np.ndarray:
@@ -85,48 +90,75 @@ def tip_contacts(
     """Candidate contacts of a point tip at ``p`` (moving at ``u``) with the part's faces.
 
     Near a corner both adjacent faces are emitted (each with its own gap) and the LCP picks.
+    Scalar arithmetic: this runs for every tip at every time step, where 2-vector numpy calls
+    cost more than the arithmetic.
     """
-    dx, dy = float(p[0] - q[0]), float(p[1] - q[1])
+    qx, qy, qt = float(q[0]), float(q[1]), float(q[2])
+    dx, dy = float(p[0]) - qx, float(p[1]) - qy
     if dx * dx + dy * dy > (part.hx + part.hy + reach) ** 2:  # far from the part: no candidate
         return []
-    R = rot(q[2])
-    pb = R.T @ (p - q[:2])
+    c, s = math.cos(qt), math.sin(qt)
+    px, py = c * dx + s * dy, -s * dx + c * dy  # tip in the part frame: Rᵀ (p − q)
     ext = (part.hx, part.hx, part.hy, part.hy)
     text = (part.hy, part.hy, part.hx, part.hx)
-    d = [pb[0] - part.hx, -pb[0] - part.hx, pb[1] - part.hy, -pb[1] - part.hy]
-    inside = max(d) < 0.0
+    d = (px - part.hx, -px - part.hx, py - part.hy, -py - part.hy)
+    dmax = max(d)
+    inside = dmax < 0.0
     out: list[Contact] = []
-    for k, (nb, dk) in enumerate(zip(_FACES, d)):
-        if inside and dk < max(d):
+    u_arr: np.ndarray | None = None
+    for k in range(4):
+        dk = d[k]
+        if inside and dk < dmax:
             continue
         if not inside and not (0.0 <= dk <= reach):
             continue
-        tb = (-nb[1], nb[0])
-        tau = pb[0] * tb[0] + pb[1] * tb[1]
+        nbx, nby = _FACES[k]
+        tbx, tby = -nby, nbx
+        tau = px * tbx + py * tby
         if abs(tau) > text[k] + reach:
             continue
         tau_c = min(max(tau, -text[k]), text[k])
-        cb = np.array([nb[0] * ext[k] + tb[0] * tau_c, nb[1] * ext[k] + tb[1] * tau_c])
+        cbx, cby = nbx * ext[k] + tbx * tau_c, nby * ext[k] + tby * tau_c
         gap = dk if abs(tau) <= text[k] else float(math.hypot(dk, abs(tau) - text[k]))
-        n_w = -(R @ np.array(nb))
-        out.append(Contact(R @ cb + q[:2], n_w, gap, np.asarray(u, float), mu, "tip", f"{label}:face{_FACE_NAMES[k]}"))
+        if u_arr is None:
+            u_arr = np.array(u, dtype=float)
+        out.append(Contact(np.array([c * cbx - s * cby + qx, s * cbx + c * cby + qy]),
+                           np.array([-(c * nbx - s * nby), -(s * nbx + c * nby)]),
+                           gap, u_arr, mu, "tip", f"{label}:face{_FACE_NAMES[k]}"))
     return out
 
 
-def wall_contacts(q: np.ndarray, walls: tuple[Wall, ...], mu: float, part: PartGeometry, reach: float) -> list[Contact]:
+def _wall_arrays(walls: tuple[Wall, ...]) -> list[tuple[np.ndarray, np.ndarray, np.ndarray, float]]:
+    """Per wall: start a, normal n, unit direction t, length (computed once per simulation)."""
+    out = []
+    for w in walls:
+        a, b, n = np.array(w.a, float), np.array(w.b, float), np.array(w.n, float)
+        t = b - a
+        ln = float(np.hypot(*t))
+        out.append((a, n, t / ln, ln))
+    return out
+
+
+def wall_contacts(q: np.ndarray, walls: tuple[Wall, ...], mu: float, part: PartGeometry, reach: float,
+                  _arrays: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] | None = None) -> list[Contact]:
     """Part vertices against fixed wall segments (u = 0)."""
     out: list[Contact] = []
     if not walls:
         return out
-    verts = part_vertices(q, part)
-    for j, w in enumerate(walls):
-        a, b, n = np.array(w.a), np.array(w.b), np.array(w.n)
-        s_all = (verts - a) @ n
-        if s_all.min() > reach:  # the usual case: the part is far from this wall
+    arrays = _arrays if _arrays is not None else _wall_arrays(walls)
+    # every vertex is within the circumradius of the centre: a wall whose line is farther than
+    # that plus the reach from the centre cannot have a vertex within reach (the usual case)
+    r_circ = math.hypot(part.hx, part.hy)
+    qx, qy = float(q[0]), float(q[1])
+    verts: np.ndarray | None = None
+    for j, (a, n, t, ln) in enumerate(arrays):
+        if (qx - a[0]) * n[0] + (qy - a[1]) * n[1] - r_circ > reach:
             continue
-        t = b - a
-        ln = float(np.hypot(*t))
-        t = t / ln
+        if verts is None:
+            verts = part_vertices(q, part)
+        s_all = (verts - a) @ n
+        if s_all.min() > reach:
+            continue
         along_all = (verts - a) @ t
         for i in range(4):
             s, along = float(s_all[i]), float(along_all[i])
@@ -136,69 +168,66 @@ def wall_contacts(q: np.ndarray, walls: tuple[Wall, ...], mu: float, part: PartG
 
 
 def _wrench_rows(contacts: list[Contact] | tuple[Contact, ...], c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    m = len(contacts)
+    """Rows (n, r × n) and (t, r × t) of every contact, r from ``c`` (vectorised over contacts)."""
+    P = np.array([ct.point for ct in contacts]) - c
+    Nn = np.array([ct.normal for ct in contacts])
+    m = len(Nn)
     N = np.empty((m, 3))
     T = np.empty((m, 3))
-    for k, ct in enumerate(contacts):
-        r = ct.point - c
-        n, t = ct.normal, ct.tangent
-        N[k] = (n[0], n[1], r[0] * n[1] - r[1] * n[0])
-        T[k] = (t[0], t[1], r[0] * t[1] - r[1] * t[0])
+    N[:, :2] = Nn
+    T[:, 0] = -Nn[:, 1]
+    T[:, 1] = Nn[:, 0]
+    N[:, 2] = P[:, 0] * Nn[:, 1] - P[:, 1] * Nn[:, 0]
+    T[:, 2] = P[:, 0] * T[:, 1] - P[:, 1] * T[:, 0]
     return N, T
 
 
 def admittance(q: np.ndarray, params: MesoParams) -> np.ndarray:
     """A = E_W(θ)⁻¹ with E given in the part frame (world form when e_x ≠ e_y)."""
-    R = rot(q[2])
-    Ainv_lin = R @ np.diag([1.0 / params.e_x, 1.0 / params.e_y]) @ R.T
-    A = np.zeros((3, 3))
-    A[:2, :2] = Ainv_lin
-    A[2, 2] = 1.0 / params.e_theta
-    return A
+    c, s = math.cos(q[2]), math.sin(q[2])
+    ix, iy = 1.0 / params.e_x, 1.0 / params.e_y
+    off = c * s * (ix - iy)
+    # R diag(1/e_x, 1/e_y) Rᵀ written out: a 3×3 numpy product per step costs more than the step
+    return np.array([[c * c * ix + s * s * iy, off, 0.0], [off, s * s * ix + c * c * iy, 0.0], [0.0, 0.0, 1.0 / params.e_theta]])
+
+
+@functools.lru_cache(maxsize=16)
+def _lcp_template(m: int) -> np.ndarray:
+    """The constant part of the 4m × 4m LCP matrix: S and −Sᵀ (read-only; copy before filling)."""
+    M = np.zeros((4 * m, 4 * m))
+    for k in range(m):
+        M[m + 2 * k, 3 * m + k] = M[m + 2 * k + 1, 3 * m + k] = 1.0
+        M[3 * m + k, m + 2 * k] = M[3 * m + k, m + 2 * k + 1] = -1.0
+    M.flags.writeable = False
+    return M
 
 
 def build_lcp(
     contacts: list[Contact] | tuple[Contact, ...], q: np.ndarray, params: MesoParams, h: float, L: float
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """Scaled LCP (M, q) of note §2.2 for one step; also returns N, T and the scaled admittance."""
+    """Scaled LCP (M, q) of note §2.2 for one step; also returns N, T and the scaled admittance.
+
+    Unknowns (λ_n, β⁺₁, β⁻₁, …, σ): M = [[N Ã Nᵀ, N Ã Dᵀ, 0], [D Ã Nᵀ, D Ã Dᵀ, S], [U, −Sᵀ, 0]] with
+    D the rows (+t, −t) of every contact; the four Ã blocks are one product J Ã Jᵀ, J = [N; D].
+    """
     m = len(contacts)
     N, T = _wrench_rows(contacts, q[:2])
     As = admittance(q, params) * params.e_x  # Ã = e_x A (dimensionless in x, 1/µm² in θ)
-    D = np.empty((2 * m, 3))
-    D[0::2] = T
-    D[1::2] = -T
-    S = np.zeros((2 * m, m))
-    for k in range(m):
-        S[2 * k, k] = S[2 * k + 1, k] = 1.0
-    U = np.diag([ct.mu for ct in contacts])
-    bn = np.array([ct.normal @ ct.u for ct in contacts])
-    bt1 = np.array([ct.tangent @ ct.u for ct in contacts])
-    bt = np.empty(2 * m)
-    bt[0::2] = bt1
-    bt[1::2] = -bt1
-    psi = np.array([ct.gap for ct in contacts])
-    NA, DA = N @ As, D @ As
-    M = np.zeros((4 * m, 4 * m))
-    M[:m, :m] = NA @ N.T
-    M[:m, m : 3 * m] = NA @ D.T
-    M[m : 3 * m, :m] = DA @ N.T
-    M[m : 3 * m, m : 3 * m] = DA @ D.T
-    M[m : 3 * m, 3 * m :] = S
-    M[3 * m :, :m] = U
-    M[3 * m :, m : 3 * m] = -S.T
-    qv = np.concatenate([(psi - h * bn) / L, -h * bt / L, np.zeros(m)])
+    J = np.empty((3 * m, 3))  # [N; D], D = rows (+t, −t) per contact
+    J[:m] = N
+    J[m::2] = T
+    J[m + 1 :: 2] = -T
+    M = _lcp_template(m).copy()
+    M[: 3 * m, : 3 * m] = (J @ As) @ J.T
+    M[3 * m :, :m] = np.diag([ct.mu for ct in contacts])  # U
+    Uu = np.array([ct.u for ct in contacts])
+    bn = N[:, 0] * Uu[:, 0] + N[:, 1] * Uu[:, 1]  # normal and tangential probe/wall speeds
+    bt = -h * (T[:, 0] * Uu[:, 0] + T[:, 1] * Uu[:, 1]) / L
+    qv = np.zeros(4 * m)
+    qv[:m] = (np.array([ct.gap for ct in contacts]) - h * bn) / L
+    qv[m : 3 * m : 2] = bt
+    qv[m + 1 : 3 * m : 2] = -bt
     return M, qv, N, T, As
-
-
-def _modes(contacts, v, lam_n, sigma, tol_f: float, tol_v: float) -> tuple[str, ...]:
-    out = []
-    for k, ct in enumerate(contacts):
-        if lam_n[k] <= tol_f:
-            out.append(SEPARATE)
-            continue
-        vt = float(ct.tangent @ (v[:2] + v[2] * np.array([-(ct.point[1]), ct.point[0]])) - ct.tangent @ ct.u)
-        out.append(STICK if sigma[k] <= tol_v else (SLIDE_POS if vt > 0 else SLIDE_NEG))
-    return tuple(out)
 
 
 def solve_step(
@@ -229,7 +258,8 @@ def solve_step(
     sigma = sigma_s * L / h
     # contact point velocity: v + ω × r; r measured from the part centre
     modes = []
-    vscale = 1e-9 * max(1.0, float(np.abs(v[:2]).max()), max(float(np.abs(c.u).max()) for c in contacts))
+    umax = max(max(abs(float(c.u[0])), abs(float(c.u[1]))) for c in contacts)
+    vscale = 1e-9 * max(1.0, abs(float(v[0])), abs(float(v[1])), umax)
     for k, ct in enumerate(contacts):
         if lam_n_s[k] <= 1e-12:
             modes.append(SEPARATE)
@@ -343,13 +373,13 @@ def simulate(
     walls: tuple[Wall, ...] = (),
     corners: tuple[tuple[float, float], ...] = (),
     step_um: float = 4.0,
-    tol_um: float = 0.1,
+    tol_um: float = ADAPT_TOL_UM,
 ) -> Trajectory:
     """Time-step the part while the probes move at constant velocity for ``duration`` seconds.
 
     ``corners`` are fixed convex points (slot entrance edges) that act like held tips.
     The scheme is first order; the step is adaptive: it starts at ``step_um`` of probe travel
-    (and returns there whenever the contact set changes) and grows up to 10× while the part's
+    (and returns there whenever the touching contacts or their modes change) and grows up to 10× while the part's
     velocity barely changes from step to step (local error estimate ½·h·|Δv| ≤ ``tol_um``),
     e.g. during a two-point sticking translation, and shrinks down to step_um/8 when it changes fast.
     Set ``tol_um=0`` for fixed steps (convergence checks).
@@ -369,39 +399,56 @@ def simulate(
     min_gap = math.inf
     P0 = [np.array(p.p0, float) for p in probes]
     U = [np.array(p.u, float) for p in probes]
+    corner_pts = [np.array(corner, float) for corner in corners]
+    corner_labels = [f"corner{j}" for j in range(len(corners))]
+    zero2 = np.zeros(2)
+    wall_arrays = _wall_arrays(walls)
     R_arm = params.part.hy
     v_prev: np.ndarray | None = None
     t = 0.0
     while t < duration - 1e-12:
         h = min(h, duration - t)
-        reach = 3.0 * h * vmax + 2.0
-        cts: list[Contact] = []
-        for p, p0, u in zip(probes, P0, U):
-            cts += tip_contacts(q, p0 + u * t, u, p.mu, params.part, reach, p.label)
-        for j, corner in enumerate(corners):
-            cts += tip_contacts(q, np.array(corner, float), np.zeros(2), params.wall_mu, params.part, reach, f"corner{j}")
-        cts += wall_contacts(q, walls, params.wall_mu, params.part, reach)
-        for ct in cts:
-            if ct.kind == "wall" or ct.label.startswith("corner"):
-                min_gap = min(min_gap, ct.gap)
+        while True:
+            reach = 3.0 * h * vmax + 2.0
+            cts: list[Contact] = []
+            for p, p0, u in zip(probes, P0, U):
+                cts += tip_contacts(q, p0 + u * t, u, p.mu, params.part, reach, p.label)
+            n_probe = len(cts)
+            for corner, lab in zip(corner_pts, corner_labels):
+                cts += tip_contacts(q, corner, zero2, params.wall_mu, params.part, reach, lab)
+            cts += wall_contacts(q, walls, params.wall_mu, params.part, reach, wall_arrays)
+            if n_probe == len(cts) or h <= h0:
+                break
+            # a wall or slot corner came within reach of a long step: take the initial step
+            # instead, so no step travels more than ~1/3 of the way to a fixed obstacle
+            h = min(h0, duration - t)
+        for ct in cts[n_probe:]:  # walls and slot corners
+            min_gap = min(min_gap, ct.gap)
         key = tuple(ct.label for ct in cts)
         res = solve_step(cts, q, params, h, warm if key == warm_key else None)
         if not res.success:
             return Trajectory(False, res.reason, np.array(ts), np.array(qs), tuple(modes_log), wall_force, min_gap)
-        for ct, ln in zip(res.contacts, res.lam_n):
-            if (ct.kind == "wall" or ct.label.startswith("corner")) and ln > 0:
-                wall_force = max(wall_force, float(ln))
+        for k in range(n_probe, len(cts)):
+            ln = float(res.lam_n[k])
+            if ln > 0:
+                wall_force = max(wall_force, ln)
         q = q + h * res.v
         t += h
         ts.append(t)
-        qs.append(q.copy())
-        modes_log.append(tuple((ct.label, md) for ct, md in zip(res.contacts, res.modes) if md != SEPARATE))
+        qs.append(q)
+        touching = tuple((ct.label, md) for ct, md in zip(res.contacts, res.modes) if md != SEPARATE)
+        modes_log.append(touching)
         # adapt the next step
         if tol_um > 0.0:
-            if key != warm_key or v_prev is None:
+            # restart from the initial step when a contact starts/stops carrying force or changes
+            # mode; candidates merely entering the (step-dependent) reach do not count, or the
+            # growing step would keep resetting itself
+            if touching != modes_log[-2] or v_prev is None:
                 h = h0
             else:
-                dv = float(np.hypot(*(res.v[:2] - v_prev[:2])) + R_arm * abs(res.v[2] - v_prev[2]))
+                vx, vy, w = res.v
+                px, py, pw = v_prev
+                dv = math.hypot(vx - px, vy - py) + R_arm * abs(w - pw)
                 err = 0.5 * h * dv
                 if err > tol_um:
                     h = max(h * 0.5, h0 / 8.0)

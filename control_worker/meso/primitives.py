@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from control_worker.meso.mechanics import (
+    ADAPT_TOL_UM,
     SEPARATE,
     STICK,
     Probe,
@@ -120,7 +121,7 @@ def run_step(
     dtp_err: np.ndarray | None = None,
     stp_err: np.ndarray | None = None,
     step_um: float = 4.0,
-    tol_um: float = 0.1,
+    tol_um: float = ADAPT_TOL_UM,
 ) -> Trajectory:
     return simulate(q, probes_for(step, params, dtp_err, stp_err), step.duration, params, walls, corners, step_um, tol_um)
 
