@@ -17,15 +17,39 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from control_worker.grasp import GraspParams, X_from_pose3d
 from control_worker.grasp_force import (
     GraspForceCommand,
     GraspForceController,
     GraspForceParams,
     TactileReading,
 )
+from control_worker.gripper import GripperModel
 from server.protocol import ExecResultMsg, GraspPlanMsg
 
 PHASES = ("close", "lift", "transport", "place", "release", "done")
+
+
+@dataclass(frozen=True)
+class GraspApproach:
+    """Where the gripper closes: the chosen pre-grasp pose moved in along z_G to the fruit."""
+
+    X_WG: np.ndarray  # 4×4 grasp pose
+    opening_m: float  # finger opening for the approach
+    pre_distance_m: float  # approach length along z_G, from the pre-grasp pose
+
+
+def grasp_approach(
+    plan: GraspPlanMsg, grasp: GraspParams | None = None, gripper: GripperModel | None = None
+) -> GraspApproach | None:
+    """The approach of the plan's chosen candidate, or None when no grasp was chosen."""
+    if plan.chosen is None or plan.width_m is None:
+        return None
+    r = (grasp or GraspParams()).sphere_radius_m
+    X_pre = X_from_pose3d(plan.candidates[plan.chosen].X_WG)
+    X_grasp = X_pre.copy()
+    X_grasp[:3, 3] = X_pre[:3, 3] + r * X_pre[:3, 2]
+    return GraspApproach(X_grasp, (gripper or GripperModel()).opening_for(plan.width_m), r)
 
 
 @dataclass(frozen=True)

@@ -443,26 +443,21 @@ class ControlWorker:
     def execute_grasp(self, ex: _Execution, plan: GraspPlanMsg) -> ExecResultMsg:
         """Approach and close, then the tactile force loop (close, lift, transport, place), then
         release; every period one ``gripper`` command with the loop's ``dt_s``."""
-        from control_worker.grasp import GraspParams, X_from_pose3d, pose3d_from_X
-        from control_worker.grasp_exec import GraspSession
+        from control_worker.grasp import pose3d_from_X
+        from control_worker.grasp_exec import GraspSession, grasp_approach
         from control_worker.grasp_force import TactileReading
-        from control_worker.gripper import GripperModel
 
-        if plan.chosen is None or plan.width_m is None:
+        approach = grasp_approach(plan)
+        if approach is None:
             raise ExecutionStopped("no grasp chosen")
         self.info = self.fetch_info(self.s.cell_wait_s)
         if "grasp" not in self.info.capabilities:
             raise ExecutionStopped(f"cell {self.cell} cannot grasp (capabilities: {', '.join(self.info.capabilities)})")
-        # The grasp pose is the pre-grasp pose moved in along z_G by the approach distance.
-        X_pre = X_from_pose3d(plan.candidates[plan.chosen].X_WG)
-        r = GraspParams().sphere_radius_m
-        X_grasp = X_pre.copy()
-        X_grasp[:3, 3] = X_pre[:3, 3] + r * X_pre[:3, 2]
-        opening = GripperModel().opening_for(plan.width_m)
         state = self._latest_state(ex)
         cid = self._command(
-            self.cmd_pub, state, ex.job_id, "grasp", X_WG=pose3d_from_X(X_grasp), opening_m=opening, pre_distance_m=r
-        )
+            self.cmd_pub, state, ex.job_id, "grasp", X_WG=pose3d_from_X(approach.X_WG),
+            opening_m=approach.opening_m, pre_distance_m=approach.pre_distance_m,
+        )  # fmt: skip
         state = self._wait_applied(ex, state, cid)
         assert state.applied is not None
         if not state.applied.ok:

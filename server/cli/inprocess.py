@@ -18,8 +18,8 @@ from typing import Any
 
 import numpy as np
 
-from control_worker.grasp import GraspParams, X_from_pose3d
-from control_worker.grasp_exec import GraspSession
+from control_worker.grasp import GraspParams
+from control_worker.grasp_exec import GraspSession, grasp_approach
 from control_worker.gripper import GripperModel
 from control_worker.pick_planning import plan_pick, plan_push_job
 from control_worker.push_exec import PushSession
@@ -141,15 +141,10 @@ class InProcessIO:
 
     def _grasp(self, ctx: JobContext, plan: GraspPlanMsg) -> ExecResultMsg:
         w = self.world
-        if plan.chosen is None or plan.width_m is None:
+        approach = grasp_approach(plan, self.grasp_params, self.gripper)
+        if approach is None:
             return ExecResultMsg(job_id=ctx.job_id, success=False, reason="no grasp chosen", duration_s=0.0)
-        cand = plan.candidates[plan.chosen]
-        X_pre = X_from_pose3d(cand.X_WG)
-        r = self.grasp_params.sphere_radius_m
-        X_grasp = X_pre.copy()
-        X_grasp[:3, 3] = X_pre[:3, 3] + r * X_pre[:3, 2]
-        opening = self.gripper.opening_for(plan.width_m)
-        ok, why = w.begin_grasp(X_grasp, opening, r)
+        ok, why = w.begin_grasp(approach.X_WG, approach.opening_m, approach.pre_distance_m)
         if not ok:
             self.log.append({"event": "grasp", "success": False, "reason": why})
             return ExecResultMsg(job_id=ctx.job_id, success=False, reason=why, duration_s=0.0)
