@@ -403,6 +403,11 @@ def simulate(
     corner_labels = [f"corner{j}" for j in range(len(corners))]
     zero2 = np.zeros(2)
     wall_arrays = _wall_arrays(walls)
+    # bounding box of all fixed obstacles: farther than hx + hy + reach from it, the part can have
+    # no corner or wall candidate (both candidate tests reject at that distance), so skip them
+    obst = np.array([c for c in corners] + [pt for w in walls for pt in (w.a, w.b)], float).reshape(-1, 2)
+    obst_lo, obst_hi = (obst.min(axis=0), obst.max(axis=0)) if obst.size else (None, None)
+    part_span = params.part.hx + params.part.hy
     R_arm = params.part.hy
     v_prev: np.ndarray | None = None
     t = 0.0
@@ -414,9 +419,13 @@ def simulate(
             for p, p0, u in zip(probes, P0, U):
                 cts += tip_contacts(q, p0 + u * t, u, p.mu, params.part, reach, p.label)
             n_probe = len(cts)
-            for corner, lab in zip(corner_pts, corner_labels):
-                cts += tip_contacts(q, corner, zero2, params.wall_mu, params.part, reach, lab)
-            cts += wall_contacts(q, walls, params.wall_mu, params.part, reach, wall_arrays)
+            if obst_lo is not None:
+                ox = max(obst_lo[0] - q[0], 0.0, q[0] - obst_hi[0])
+                oy = max(obst_lo[1] - q[1], 0.0, q[1] - obst_hi[1])
+                if ox * ox + oy * oy <= (part_span + reach) ** 2:
+                    for corner, lab in zip(corner_pts, corner_labels):
+                        cts += tip_contacts(q, corner, zero2, params.wall_mu, params.part, reach, lab)
+                    cts += wall_contacts(q, walls, params.wall_mu, params.part, reach, wall_arrays)
             if n_probe == len(cts) or h <= h0:
                 break
             # a wall or slot corner came within reach of a long step: take the initial step
