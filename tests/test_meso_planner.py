@@ -54,6 +54,27 @@ def test_robust_plan_in_uncertain_worlds(robust_plan):
     np.testing.assert_allclose(o.final[:2], robust_plan.predicted_final[:2], atol=1e-6)
 
 
+def test_adaptive_stepper_matches_fixed_fine_steps(robust_plan, monkeypatch):
+    """The default adaptive step (what plan and verify use) against fixed 1 µm steps, in seeded
+    uncertain worlds with the slot walls: same outcome, final pose within a few µm (the slot
+    tolerance is 76 µm), with a fraction of the steps."""
+    import sim.meso_plant as plant
+
+    rng = np.random.default_rng(7)
+    worlds = [draw_world(rng, robust_plan.params, robust_plan.bounds, len(robust_plan.steps)) for _ in range(3)]
+    adaptive = [execute(robust_plan, w, keep=True) for w in worlds]
+    run_step = plant.run_step
+    monkeypatch.setattr(plant, "run_step", lambda *a, **k: run_step(*a, **{**k, "tol_um": 0.0}))
+    fine = [execute(robust_plan, w, step_um=1.0, keep=True) for w in worlds]
+    for a, f in zip(adaptive, fine):
+        assert a.success == f.success, (a.reason, f.reason)
+        assert np.abs(np.subtract(a.final[:2], f.final[:2])).max() < 5.0
+        assert abs(math.remainder(a.final[2] - f.final[2], math.pi)) < math.radians(0.1)
+        n_a = sum(len(tr.t) for tr in a.trajectories)
+        n_f = sum(len(tr.t) for tr in f.trajectories)
+        assert n_a < n_f / 8
+
+
 def test_plant_adds_bounded_sensing_and_actuation_errors():
     b = MesoUncertainty()
     rng = np.random.default_rng(1)
