@@ -379,8 +379,9 @@ def simulate(
 
     ``corners`` are fixed convex points (slot entrance edges) that act like held tips.
     The scheme is first order; the step is adaptive: it starts at ``step_um`` of probe travel
-    (and returns there whenever the touching contacts or their modes change) and grows up to 10× while the part's
-    velocity barely changes from step to step (local error estimate ½·h·|Δv| ≤ ``tol_um``),
+    (and returns there whenever the touching contacts or their modes change, or a wall or slot
+    corner comes within reach of a longer step) and grows up to 10× while the part's velocity
+    barely changes from step to step (local error estimate ½·h·|Δv| ≤ ``tol_um``),
     e.g. during a two-point sticking translation, and shrinks down to step_um/8 when it changes fast.
     Set ``tol_um=0`` for fixed steps (convergence checks).
     """
@@ -406,7 +407,9 @@ def simulate(
     # bounding box of all fixed obstacles: farther than hx + hy + reach from it, the part can have
     # no corner or wall candidate (both candidate tests reject at that distance), so skip them
     obst = np.array([c for c in corners] + [pt for w in walls for pt in (w.a, w.b)], float).reshape(-1, 2)
-    obst_lo, obst_hi = (obst.min(axis=0), obst.max(axis=0)) if obst.size else (None, None)
+    has_obst = obst.size > 0
+    obst_lo = obst.min(axis=0) if has_obst else np.zeros(2)
+    obst_hi = obst.max(axis=0) if has_obst else np.zeros(2)
     part_span = params.part.hx + params.part.hy
     R_arm = params.part.hy
     v_prev: np.ndarray | None = None
@@ -419,7 +422,7 @@ def simulate(
             for p, p0, u in zip(probes, P0, U):
                 cts += tip_contacts(q, p0 + u * t, u, p.mu, params.part, reach, p.label)
             n_probe = len(cts)
-            if obst_lo is not None:
+            if has_obst:
                 ox = max(obst_lo[0] - q[0], 0.0, q[0] - obst_hi[0])
                 oy = max(obst_lo[1] - q[1], 0.0, q[1] - obst_hi[1])
                 if ox * ox + oy * oy <= (part_span + reach) ** 2:
