@@ -34,8 +34,11 @@ def test_scenario_controller_settings():
     assert scenario_params("std-mpc").epsilon == 0.0
     dc = scenario_params("dc-mpc")
     assert (dc.d, dc.H_m, dc.epsilon) == (3, 1, 0.0)
+    # the seed's baselines see raw measurements: our pose filter is not part of them
+    assert scenario_params("std-mpc").pose_filter_gain == 1.0 and dc.pose_filter_gain == 1.0
     pr = scenario_params("proposed")
     assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
+    assert pr.pose_filter_gain == PushControlParams().pose_filter_gain
     with pytest.raises(ValueError):
         scenario_params("nope")
 
