@@ -8,6 +8,7 @@ degenerate problems — which ours are: two-point sticking is statically indeter
 
 from __future__ import annotations
 
+import functools
 from dataclasses import dataclass
 
 import numpy as np
@@ -99,6 +100,15 @@ def basis_sorted(basis: list[int], n: int) -> list[int]:
     return out
 
 
+@functools.lru_cache(maxsize=256)
+def _basis_index(zbasic: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
+    """Indices of the basic z and the mask of the basic w (a time step reuses a handful of bases)."""
+    idx = np.flatnonzero(zbasic)
+    free = ~np.array(zbasic, dtype=bool)
+    idx.flags.writeable = free.flags.writeable = False
+    return idx, free
+
+
 def solve_with_basis(M: np.ndarray, q: np.ndarray, zbasic: tuple[bool, ...]) -> LcpResult | None:
     """Try a known complementary basis (e.g. the previous time step's): exact when it is feasible.
 
@@ -107,7 +117,7 @@ def solve_with_basis(M: np.ndarray, q: np.ndarray, zbasic: tuple[bool, ...]) -> 
     n = q.size
     if len(zbasic) != n:
         return None
-    idx = np.flatnonzero(zbasic)
+    idx, free = _basis_index(tuple(zbasic))
     z = np.zeros(n)
     if idx.size:
         Mbb = M[idx[:, None], idx]
@@ -117,8 +127,6 @@ def solve_with_basis(M: np.ndarray, q: np.ndarray, zbasic: tuple[bool, ...]) -> 
         z[idx] = np.maximum(zb, 0.0)
     w = M @ z + q
     scale = max(1.0, float(np.abs(q).max()))
-    free = np.ones(n, dtype=bool)
-    free[idx] = False
     if w[free].min(initial=0.0) < -1e-10 * scale:
         return None
     return LcpResult(True, "warm basis", z, w, 0, tuple(zbasic))

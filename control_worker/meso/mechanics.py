@@ -85,7 +85,7 @@ _FACE_NAMES = ("+x", "-x", "+y", "-y")
 
 
 def tip_contacts(
-    q: np.ndarray, p: np.ndarray, u: np.ndarray, mu: float, part: PartGeometry, reach: float, label: str
+    q: np.ndarray, p: np.ndarray | tuple[float, float], u: np.ndarray, mu: float, part: PartGeometry, reach: float, label: str
 ) -> list[Contact]:
     """Candidate contacts of a point tip at ``p`` (moving at ``u``) with the part's faces.
 
@@ -219,7 +219,8 @@ def build_lcp(
     J[m + 1 :: 2] = -T
     M = _lcp_template(m).copy()
     M[: 3 * m, : 3 * m] = (J @ As) @ J.T
-    M[3 * m :, :m] = np.diag([ct.mu for ct in contacts])  # U
+    k = np.arange(m)
+    M[3 * m + k, k] = [ct.mu for ct in contacts]  # U
     Uu = np.array([ct.u for ct in contacts])
     bn = N[:, 0] * Uu[:, 0] + N[:, 1] * Uu[:, 1]  # normal and tangential probe/wall speeds
     bt = -h * (T[:, 0] * Uu[:, 0] + T[:, 1] * Uu[:, 1]) / L
@@ -398,7 +399,6 @@ def simulate(
     warm: tuple[bool, ...] | None = None
     wall_force = 0.0
     min_gap = math.inf
-    P0 = [np.array(p.p0, float) for p in probes]
     U = [np.array(p.u, float) for p in probes]
     corner_pts = [np.array(corner, float) for corner in corners]
     corner_labels = [f"corner{j}" for j in range(len(corners))]
@@ -419,8 +419,9 @@ def simulate(
         while True:
             reach = 3.0 * h * vmax + 2.0
             cts: list[Contact] = []
-            for p, p0, u in zip(probes, P0, U):
-                cts += tip_contacts(q, p0 + u * t, u, p.mu, params.part, reach, p.label)
+            for p, u in zip(probes, U):
+                tip = (p.p0[0] + p.u[0] * t, p.p0[1] + p.u[1] * t)
+                cts += tip_contacts(q, tip, u, p.mu, params.part, reach, p.label)
             n_probe = len(cts)
             if has_obst:
                 ox = max(obst_lo[0] - q[0], 0.0, q[0] - obst_hi[0])
