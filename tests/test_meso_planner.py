@@ -57,7 +57,7 @@ def test_robust_plan_in_uncertain_worlds(robust_plan):
 def test_adaptive_stepper_matches_fixed_fine_steps(robust_plan, monkeypatch):
     """The default adaptive step (what plan and verify use) against fixed 1 µm steps, in seeded
     uncertain worlds with the slot walls: same outcome, final pose within a few µm (the slot
-    tolerance is 76 µm), with a fraction of the steps."""
+    tolerance is 76 µm; the default gives ≤ 1.8 µm here), with a fraction of the steps."""
     import sim.meso_plant as plant
 
     rng = np.random.default_rng(7)
@@ -68,7 +68,7 @@ def test_adaptive_stepper_matches_fixed_fine_steps(robust_plan, monkeypatch):
     fine = [execute(robust_plan, w, step_um=1.0, keep=True) for w in worlds]
     for a, f in zip(adaptive, fine):
         assert a.success == f.success, (a.reason, f.reason)
-        assert np.abs(np.subtract(a.final[:2], f.final[:2])).max() < 5.0
+        assert np.abs(np.subtract(a.final[:2], f.final[:2])).max() < 3.0  # µm; 50 µm of local error gives 5.4
         assert abs(math.remainder(a.final[2] - f.final[2], math.pi)) < math.radians(0.1)
         n_a = sum(len(tr.t) for tr in a.trajectories)
         n_f = sum(len(tr.t) for tr in f.trajectories)
