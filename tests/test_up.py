@@ -9,9 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
-import subprocess
-import sys
 import threading
 import time
 from collections.abc import Iterator
@@ -21,6 +18,7 @@ import httpx
 import pytest
 
 from server.service_bench import push_spec
+from tests.up_service import UpService
 
 REPO = Path(__file__).resolve().parents[1]
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
@@ -28,57 +26,11 @@ CELLS = 4
 pytestmark = pytest.mark.timeout(600)
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
-class Service:
+class Service(UpService):
     def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.port, self.router, self.dash = _free_port(), _free_port(), _free_port()
-        self.log = open(tmp / "up.log", "wb")  # noqa: SIM115 - closed in stop()
-        env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
         # A coarser outcome band (2 Monte-Carlo runs besides the nominal one instead of the
         # planner's 6) keeps 20 push plans on 2 cores short; the band itself is not under test.
-        env["PUSHPICK_CONTROL_MC_RUNS"] = "2"
-        self.proc = subprocess.Popen(
-            [
-                str(Path(sys.executable).parent / "pushpick"), "up", "--cells", str(CELLS), "--json",
-                "--port", str(self.port), "--router", f"tcp/127.0.0.1:{self.router}",
-                "--dashboard-port", str(self.dash), "--data-dir", str(tmp / "data"),
-            ],
-            cwd=tmp, stdout=subprocess.PIPE, stderr=self.log, env=env,
-        )
-        self.ready: dict = {}
-
-    def wait_ready(self, timeout_s: float = 240.0) -> None:
-        box: list[bytes] = []
-        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
-        t.start()
-        t.join(timeout_s)
-        if not box or not box[0].strip():
-            self.stop()
-            raise AssertionError("pushpick up did not become ready:\n" + (self.tmp / "up.log").read_text()[-5000:])
-        self.ready = json.loads(box[0])
-
-    @property
-    def state(self) -> dict:
-        return json.loads((self.tmp / "data" / "up.json").read_text())
-
-    def client(self, key: str | None = None) -> httpx.Client:
-        k = self.ready["api_key"] if key is None else key
-        return httpx.Client(base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.log.close()
+        super().__init__(tmp, CELLS, env={"PUSHPICK_CONTROL_MC_RUNS": "2"})
 
 
 @pytest.fixture(scope="module")

@@ -12,56 +12,28 @@ from __future__ import annotations
 import json
 import os
 import shutil
-import signal
-import subprocess
-import sys
-import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import httpx
 import pytest
 from test_web_browser import CHROMIUM, Chromium, assert_rendered, columns, frac, redish, shot_until
-from test_web_fakes import ViserClient, free_port, wait_until
+from test_web_fakes import ViserClient, wait_until
 
 from server import protocol as P
+from tests.up_service import UpService
 
 REPO = Path(__file__).resolve().parents[1]
 TERMINAL = {s.value for s in P.TERMINAL_STATES}
 pytestmark = pytest.mark.timeout(600)
 
 
-class Service:
+class Service(UpService):
     def __init__(self, tmp: Path) -> None:
-        self.tmp = tmp
-        self.port, self.router, self.dash = free_port(), free_port(), free_port()
-        self.log = (tmp / "up.log").open("wb")
-        env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
-        self.proc = subprocess.Popen(
-            [str(Path(sys.executable).parent / "pushpick"), "up", "--cells", "1", "--json", "--port", str(self.port),
-             "--router", f"tcp/127.0.0.1:{self.router}", "--dashboard-port", str(self.dash),
-             "--data-dir", str(tmp / "data")],
-            cwd=tmp, stdout=subprocess.PIPE, stderr=self.log, env=env)
-        box: list[bytes] = []
-        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
-        t.start()
-        t.join(240)
-        if not box or not box[0].strip():
-            self.stop()
-            raise AssertionError("pushpick up did not become ready:\n" + (tmp / "up.log").read_text()[-4000:])
-        self.ready: dict[str, Any] = json.loads(box[0])  # one JSON object: the dashboard printed nothing there
-        self.http = httpx.Client(base_url=self.ready["api_url"], headers={"X-API-Key": self.ready["api_key"]}, timeout=30)
-
-    def stop(self) -> None:
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(60)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-        self.log.close()
+        super().__init__(tmp, cells=1)
+        self.wait_ready()  # one JSON object: the dashboard printed nothing there
+        self.http = self.client()
 
     def job(self, job_id: str) -> dict[str, Any]:
         return self.http.get(f"/jobs/{job_id}").json()

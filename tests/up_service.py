@@ -1,0 +1,68 @@
+"""A real ``pushpick up`` in a subprocess on free loopback ports, for end-to-end tests."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import socket
+import subprocess
+import sys
+import threading
+from pathlib import Path
+from typing import Any
+
+import httpx
+
+
+def free_port() -> int:
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
+
+
+class UpService:
+    """``pushpick up --cells N --json`` with its own data folder; ``ready`` is its JSON line."""
+
+    def __init__(self, tmp: Path, cells: int, env: dict[str, str] | None = None) -> None:
+        self.tmp = tmp
+        self.port, self.router, self.dash = free_port(), free_port(), free_port()
+        self.log = open(tmp / "up.log", "wb")  # noqa: SIM115 - closed in stop()
+        clean = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
+        self.proc = subprocess.Popen(
+            [
+                str(Path(sys.executable).parent / "pushpick"), "up", "--cells", str(cells), "--json",
+                "--port", str(self.port), "--router", f"tcp/127.0.0.1:{self.router}",
+                "--dashboard-port", str(self.dash), "--data-dir", str(tmp / "data"),
+            ],
+            cwd=tmp, stdout=subprocess.PIPE, stderr=self.log, env={**clean, **(env or {})},
+        )  # fmt: skip
+        self.ready: dict[str, Any] = {}
+
+    def wait_ready(self, timeout_s: float = 240.0) -> None:
+        """Block until the launcher prints its one JSON object (nothing else goes to stdout)."""
+        box: list[bytes] = []
+        t = threading.Thread(target=lambda: box.append(self.proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+        t.start()
+        t.join(timeout_s)
+        if not box or not box[0].strip():
+            self.stop()
+            raise AssertionError("pushpick up did not become ready:\n" + (self.tmp / "up.log").read_text()[-5000:])
+        self.ready = json.loads(box[0])
+
+    @property
+    def state(self) -> dict:
+        return json.loads((self.tmp / "data" / "up.json").read_text())
+
+    def client(self, key: str | None = None) -> httpx.Client:
+        k = self.ready["api_key"] if key is None else key
+        return httpx.Client(base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0)
+
+    def stop(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(60)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+        self.log.close()
