@@ -66,7 +66,7 @@ def _require_free(host: str, port: int, what: str) -> None:
 
 
 def _up(args: argparse.Namespace) -> int:
-    from server.launcher import Launcher, up
+    from server.cli.launcher import Launcher, up
     from server.logs import setup_logging
 
     cfg = _load(
@@ -123,7 +123,7 @@ def _up(args: argparse.Namespace) -> int:
 
 
 def _serve(args: argparse.Namespace) -> int:
-    from server.launcher import run_orchestrator
+    from server.cli.launcher import run_orchestrator
     from server.logs import setup_logging
 
     cfg = _load(args)

@@ -3,7 +3,7 @@
 Starts, in this order, a Zenoh router (a Python session in router mode; every process connects
 to it, so any one of them can die and come back without the others losing their links), one sim
 cell per configured cell, a control and a perception worker per cell, the orchestrator (uvicorn
-serving ``server.app``) and, when ``web.dashboard`` exists, the dashboard. Children are started
+serving ``server.app``) and the dashboard (unless ``[dashboard] enabled = false``). Children are started
 with the ``spawn`` method (a forked child of a process holding a Zenoh session hangs or drops
 everything) and each sets up JSON logging with its role and cell.
 
@@ -18,7 +18,6 @@ on restarts) so scripts and tests can find the processes.
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import logging
 import multiprocessing as mp
@@ -131,7 +130,7 @@ class Launcher:
             out.append(Child(f"control@{cell}", "control", cell, run_control_worker, ControlWorkerConfig(cell=cell, bus=bus, mc_runs=None if cfg.control.mc_runs < 0 else cfg.control.mc_runs)))
             out.append(Child(f"perception@{cell}", "perception", cell, run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=bus)))
         out.append(Child("orchestrator", "orchestrator", None, run_orchestrator, cfg))
-        if cfg.dashboard.enabled and importlib.util.find_spec("web.dashboard") is not None:
+        if cfg.dashboard.enabled:
             from web.dashboard import run_dashboard
 
             out.append(Child("dashboard", "dashboard", None, run_dashboard, self.dashboard_config()))
