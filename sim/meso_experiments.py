@@ -401,7 +401,3 @@ def sweep_figure(rows: list[dict], lip: dict, path: Path) -> None:
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)
     plt.close(fig)
-
-
-def with_start(task: MesoTask, x_m: float, y_m: float, theta_rad: float) -> MesoTask:
-    return replace(task, start=(x_m, y_m, theta_rad))

@@ -9,7 +9,14 @@ import pytest
 
 from control_worker.meso import MesoPlan, MesoTask, MesoUncertainty, plan_assembly
 from control_worker.meso.params import MesoParams
-from control_worker.meso.primitives import lemma1_condition, sticking_ratio
+from control_worker.meso.primitives import (
+    chi_one_point_sticking,
+    chi_two_point_sticking,
+    lemma1_condition,
+    lemma3_condition,
+    run_step,
+    sticking_ratio,
+)
 from control_worker.meso.synthesis import first_admissible
 from server.cli import main
 from sim.meso_experiments import X_GAP_UM, X_PUSH_UM, _run_table, _table_steps, lipschitz
@@ -145,6 +152,26 @@ def test_table3_two_point_push_is_rigid():
     z = [(0.0, 0.0)]
     qn = _run_table("III", q0, q0, P, P, z, z, 4.0)
     np.testing.assert_allclose(qn - q0, [-(X_PUSH_UM - X_GAP_UM), 0.0, 0.0], atol=1e-6)
+
+
+def test_two_point_sticking_property_on_real_pushes():
+    # Table III: both DTP tips on the end face, rigid push -> Lemma 2's property holds
+    q0 = np.array([0.0, 0.0, math.pi / 2])
+    tr = run_step(q0, _table_steps("III", q0, P, 4.0)[0], P)
+    assert chi_two_point_sticking(tr) and not chi_one_point_sticking(tr, "dtp_top", +1)
+    # Table II: the passive STP touches too -> not a two-point (DTP-only) sticking motion
+    q1 = np.zeros(3)
+    tr2 = run_step(q1, _table_steps("II", q1, P, 4.0)[0], P)
+    assert tr2.success and not chi_two_point_sticking(tr2)
+
+
+def test_lemma3_condition_reading():
+    assert lemma3_condition(P.with_(misalign=0.0), d_lever=100.0)
+    assert not lemma3_condition(P.with_(misalign=0.0), d_lever=0.0)  # no lever: no first-touching tip
+    assert not lemma3_condition(P.with_(misalign=math.atan(P.mu * 1.1)), d_lever=1e6)  # outside the cone
+    small = math.atan(50.0 / P.tip_spacing)
+    assert lemma3_condition(P.with_(misalign=small), d_lever=60.0)
+    assert not lemma3_condition(P.with_(misalign=small), d_lever=40.0)
 
 
 def test_dtp_is_more_robust_than_stp():
