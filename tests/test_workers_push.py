@@ -59,6 +59,24 @@ class _Job:
         self.ctx = JobContext(job_id=job_id, cell=io.cell, approval="auto", emit=lambda *a: None, stop_reason=lambda: self.stop or io.stop_reason(job_id))
 
 
+class _Running:
+    """A push executing in a thread; ``started`` is set by its first telemetry message."""
+
+    def __init__(self, io: ZenohPipelineIO, job_id: str, length: float = 0.05) -> None:
+        self.job = _Job(io, job_id)
+        self.started = threading.Event()
+        self.out: dict[str, Any] = {}
+        plan = _plan(length)
+        self.thread = threading.Thread(
+            target=lambda: self.out.setdefault("res", io.execute(self.job.ctx, plan, lambda t: self.started.set()))
+        )
+        self.thread.start()
+
+    def result(self, timeout_s: float = 10.0) -> Any:
+        self.thread.join(timeout_s)
+        return self.out["res"]
+
+
 def _system(clock: str, ps: Any, hub: str, cell: str) -> tuple[Any, BusConfig]:
     peer = BusConfig(connect=(hub,))
     ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD))  # type: ignore[arg-type]
@@ -163,17 +181,12 @@ def test_estop_during_a_push_latches_the_cell_and_ends_the_execution(hub) -> Non
         _system("lockstep", ps, ep, cell)
         io = ZenohPipelineIO(bus, cell)
         assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
-        first = threading.Event()
-        out: dict[str, Any] = {}
-        job = _Job(io, "es-1")
-        th = threading.Thread(target=lambda: out.setdefault("res", io.execute(job.ctx, _plan(0.05), lambda t: first.set())))
-        th.start()
-        assert first.wait(20)
+        run = _Running(io, "es-1")
+        assert run.started.wait(20)
         replies = estop(bus, cell, "test")
-        job.stop = "estop: test"
+        run.job.stop = "estop: test"
         assert [r.latched for r in replies] == [True] and replies[0].v_WP == [0.0, 0.0]
-        th.join(10)
-        res = out["res"]
+        res = run.result()
         assert not res.success and res.reason.startswith("estop")
         assert [r.latched for r in release_estop(bus, cell, source="test")] == [False]
         io.close()
@@ -186,17 +199,12 @@ def test_busy_worker_refuses_a_second_execution(hub) -> None:
         _system("realtime", ps, ep, cell)
         io = ZenohPipelineIO(bus, cell)
         assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
-        first = threading.Event()
-        job = _Job(io, "b-1")
-        out: dict[str, Any] = {}
-        th = threading.Thread(target=lambda: out.setdefault("res", io.execute(job.ctx, _plan(0.05), lambda t: first.set())))
-        th.start()
-        assert first.wait(20)
+        run = _Running(io, "b-1")
+        assert run.started.wait(20)
         with pytest.raises(RuntimeError, match="busy with job b-1"):
             io.execute(_Job(io, "b-2").ctx, _plan(0.01), lambda t: None)
-        job.stop = "cancelled by the operator"
-        th.join(10)
-        assert out["res"].reason == "cancelled by the operator"
+        run.job.stop = "cancelled by the operator"
+        assert run.result().reason == "cancelled by the operator"
         io.close()
 
 
@@ -209,16 +217,11 @@ def test_losing_the_cell_mid_push_ends_the_execution_with_cell_lost(hub) -> None
         ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
         io = ZenohPipelineIO(bus, cell)
         assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
-        first = threading.Event()
-        out: dict[str, Any] = {}
-        job = _Job(io, "cl-1")
-        th = threading.Thread(target=lambda: out.setdefault("res", io.execute(job.ctx, _plan(0.05), lambda t: first.set())))
-        th.start()
-        assert first.wait(20)
+        run = _Running(io, "cl-1")
+        assert run.started.wait(20)
         ps.kill(cell_proc)
         t_kill = time.monotonic()
-        th.join(10)
-        res = out["res"]
+        res = run.result()
         assert not res.success and res.reason.startswith("cell lost"), res.reason
         assert time.monotonic() - t_kill < 5.0
         io.close()
