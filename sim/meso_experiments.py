@@ -21,7 +21,13 @@ import numpy as np
 from control_worker.meso.mechanics import Probe, simulate
 from control_worker.meso.params import MesoParams, MesoUncertainty
 from control_worker.meso.planner import MesoPlan, MesoTask, plan_assembly
-from control_worker.meso.primitives import STANDOFF_UM, PushStep, dtp_start, run_step
+from control_worker.meso.primitives import (
+    STANDOFF_UM,
+    PushStep,
+    dtp_start,
+    first_two_point_step,
+    run_step,
+)
 from sim.meso_plant import draw_world, run_trials
 
 # --- the seed's own columns, transcribed (x µm, y µm, θ°; None = not given) --------------------
@@ -58,9 +64,8 @@ def _table_steps(which: str, q_hat: np.ndarray, params: MesoParams, step_um: flo
         top1 = dtp_start(q1, Y_FLUSH_OFFSET, params)
         flush = PushStep("y-translation", "to-two-contact", (float(top1[0]), float(top1[1])), None, v, (STANDOFF_UM + 2000) / v, Y_FLUSH_OFFSET, (0, 0, 0))
         tr = run_step(q1, flush, params, step_um=step_um, tol_um=0.0)
-        from control_worker.meso.primitives import _touching
-
-        j = next((i for i, d in enumerate(_touching(tr)) if len(d) == 2), len(tr.t) - 2)
+        j = first_two_point_step(tr)
+        j = len(tr.t) - 2 if j is None else j
         flush = replace(flush, duration=float(tr.t[j + 1]) + 30.0 / v)  # 30 µm past nominal two-point contact
         return [tilt, flush]
     if which == "II":

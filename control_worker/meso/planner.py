@@ -27,12 +27,12 @@ from control_worker.meso.params import UM_PER_M, MesoParams, MesoUncertainty
 from control_worker.meso.primitives import (
     STANDOFF_UM,
     PushStep,
-    _touching,
     chi_ends_flush,
     chi_one_point_sticking,
     chi_to_two_contact,
     dtp_start,
     final_flush,
+    first_two_point_step,
     lemma1_condition,
     run_step,
 )
@@ -254,7 +254,7 @@ def _flush_step(ctx: _Ctx, q: np.ndarray, sB: float, sign: int, speed: float) ->
     step = PushStep("y-translation", "to-two-contact", (float(top[0]), float(top[1])), None, speed, dur, d2B, (0, 0, 0))
     tr = ctx.run(q, step)
     # stop FLUSH_EXTRA_UM after both tips touch at nominal: the x travel left for later steps
-    i_flush = next((i for i, d in enumerate(_touching(tr)) if len(d) == 2), None)
+    i_flush = first_two_point_step(tr)
     if i_flush is not None:
         dur = min(dur, float(tr.t[i_flush + 1]) + FLUSH_EXTRA_UM / speed)
         tr = ctx.run(q, PushStep(step.primitive, step.phase, step.dtp_top, None, speed, dur, d2B, (0, 0, 0)))

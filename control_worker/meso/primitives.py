@@ -129,7 +129,7 @@ def run_step(
 # --- properties: characteristic functions over trajectories -----------------------------------
 
 
-def _touching(tr: Trajectory) -> list[dict[str, str]]:
+def touching(tr: Trajectory) -> list[dict[str, str]]:
     """Per step: probe name -> mode of its touching contacts (faces merged)."""
     out = []
     for modes in tr.modes[1:]:
@@ -142,12 +142,17 @@ def _touching(tr: Trajectory) -> list[dict[str, str]]:
     return out
 
 
+def first_two_point_step(tr: Trajectory) -> int | None:
+    """Index (into ``touching(tr)``) of the first step where both DTP tips touch, if any."""
+    return next((i for i, d in enumerate(touching(tr)) if len(d) == 2), None)
+
+
 def chi_one_point_sticking(tr: Trajectory, tip: str, sense: int) -> bool:
     """Lemma 1 property: only ``tip`` touches, it sticks, the part turns with sign ``sense``."""
     if not tr.success:
         return False
     touched = False
-    for d in _touching(tr):
+    for d in touching(tr):
         if not d:
             continue
         if set(d) != {tip} or d[tip] != STICK:
@@ -162,7 +167,7 @@ def chi_to_two_contact(tr: Trajectory, first: str = "dtp_top") -> bool:
     if not tr.success:
         return False
     phase = 0  # 0 = no contact yet, 1 = one-point, 2 = two-point
-    for d in _touching(tr):
+    for d in touching(tr):
         if not d:
             if phase > 0:
                 return False  # contact lost
@@ -183,7 +188,7 @@ def chi_ends_flush(tr: Trajectory) -> bool:
     if not tr.success:
         return False
     touched = flush = False
-    for d in _touching(tr):
+    for d in touching(tr):
         if not d:
             if touched:
                 return False
@@ -203,7 +208,7 @@ def chi_two_point_sticking(tr: Trajectory) -> bool:
     if not tr.success:
         return False
     both = False
-    for d in _touching(tr):
+    for d in touching(tr):
         if not d:
             continue
         if not set(d) <= {"dtp_top", "dtp_bottom"} or any(m != STICK for m in d.values()):
@@ -216,7 +221,7 @@ def final_flush(tr: Trajectory) -> bool:
     """The push ends with both DTP tips sticking on the part (orientation set by the tip line)."""
     if not tr.success:
         return False
-    d = _touching(tr)[-1] if len(tr.modes) > 1 else {}
+    d = touching(tr)[-1] if len(tr.modes) > 1 else {}
     return d.get("dtp_top") == STICK and d.get("dtp_bottom") == STICK
 
 
