@@ -46,7 +46,13 @@ def test_sigkill_of_the_control_worker_stops_the_cell_and_is_seen_within_2_s(hub
         ctl = ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
         presence = bus.presence(alive_selector(cell, "*"))
         assert presence.wait_for(cell, "cell", timeout_s=30) and presence.wait_for(cell, "control", timeout_s=30)
-        health = bus.request(key(cell, "control", HEALTH), None, HealthMsg, timeout_s=5)
+        # The worker sees the cell through its own liveliness subscriber: "degraded" until then.
+        deadline = time.monotonic() + 10.0
+        while True:
+            health = bus.request(key(cell, "control", HEALTH), None, HealthMsg, timeout_s=5)
+            if health.status == "idle" or time.monotonic() > deadline:
+                break
+            time.sleep(0.05)
         assert health.role == "control" and health.status == "idle"
         # A refused execution is answered at once with the reason.
         ack = bus.request(key(cell, "control", CONTROL_EXECUTE), ExecuteRequest(job_id="j0"), ExecuteAck)
