@@ -40,7 +40,11 @@ class PushControlParams:
     W_H: tuple[float, float, float, float] = (600.0, 600.0, 6.0, 0.0)  # 200 diag(3,3,0.03,0)
     R: tuple[float, float] = (10.0, 10.0)  # 10 diag(1,1)
     # --- not in Table 4 (our choices; see docs/control.md)
-    riccati_terminal: bool = False  # W_H ← DARE cost-to-go of the sticking model (not the seed)
+    # W_H ← the DARE cost-to-go of the sticking model with Table 4's own W and R (the reference
+    # note's recommendation; False = Table 4's diagonal W_H). It tells the 1 s horizon what a
+    # lateral error costs later: shoves recovered in ~5 s instead of never, off-axis pushes end
+    # 1–4 mm from the target instead of 4–16 mm (docs/control.md).
+    riccati_terminal: bool = True
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor

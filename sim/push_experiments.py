@@ -60,14 +60,15 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     """Controller configuration of a scenario (seed §5.1: STD-MPC d=0, H_m=1, ε=0 …).
 
     The two baselines are the seed's: STD-MPC is the controller of its ref. [9] and DC-MPC
-    adds only the delay compensation, so neither has our pose filter (it is not in the seed;
-    raw measurements, ``pose_filter_gain = 1``). ``proposed`` and the scenarios built on it
-    run with every contribution on, ours included."""
+    adds only the delay compensation, so neither has our additions (they are not in the
+    seed): raw measurements (``pose_filter_gain = 1``) and Table 4's diagonal W_H
+    (``riccati_terminal = False``). ``proposed`` and the scenarios built on it run with every
+    contribution on, ours included."""
     p = base if base is not None else PushControlParams()
     if name == "std-mpc":
-        return replace(p, d=0, H_m=1, epsilon=0.0, pose_filter_gain=1.0)
+        return replace(p, d=0, H_m=1, epsilon=0.0, pose_filter_gain=1.0, riccati_terminal=False)
     if name == "dc-mpc":
-        return replace(p, H_m=1, epsilon=0.0, pose_filter_gain=1.0)
+        return replace(p, H_m=1, epsilon=0.0, pose_filter_gain=1.0, riccati_terminal=False)
     if name in ("proposed", "disturbance", "trajectory", "open-loop"):
         return p
     raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")

@@ -83,7 +83,7 @@ def _reference_cost(p: PushControlParams, schedule, dx0, xdot_ref, WH=None):
     "dx0", [np.array([-0.002, 0.004, 0.03, 0.01]), np.array([0.001, -0.003, -0.05, -0.015])]
 )
 def test_qp_matches_independent_solve(dx0):
-    p = replace(PushControlParams(), H=6, H_m=2)
+    p = replace(PushControlParams(), H=6, H_m=2, riccati_terminal=False)  # Table 4's W_H
     mpc = FamilyMPC(p)
     xdot_ref = np.tile([p.u_nom[0], 0, 0, 0], (p.H, 1))
     xdot_ref[4:] = 0.0  # the reference stops inside the horizon
@@ -148,7 +148,8 @@ def test_commands_respect_bounds_and_closed_loop_converges():
     # open loop from the same state: the off-centre contact turns the slider away
     x_ol = m.integrate(np.array([0.0, 0.0, 0.05, 0.015]), p.u_nom, 300 * p.Ts, 300)
     assert abs(x[3]) < 0.003  # contact brought back to the face centre
-    assert abs(x[2]) < 0.1 * abs(x_ol[2]) and abs(x[1]) < 0.5 * abs(x_ol[1])
+    # (after 15 s the heading still carries the y correction: 2.9° with the Riccati W_H)
+    assert abs(x[2]) < 0.15 * abs(x_ol[2]) and abs(x[1]) < 0.5 * abs(x_ol[1])
 
 
 def test_repeatable():
@@ -193,7 +194,7 @@ def test_riccati_terminal_weight():
 
     p = PushControlParams()
     m = p.model()
-    np.testing.assert_array_equal(terminal_weight(m, p), np.diag(p.W_H))
+    np.testing.assert_array_equal(terminal_weight(m, replace(p, riccati_terminal=False)), np.diag(p.W_H))
     pr = replace(p, riccati_terminal=True, H=6, H_m=2)
     WH = terminal_weight(m, pr)
     Ad, Bd = m.discretize(*m.linearize(np.zeros(4), p.u_nom, "ST"), p.Ts)
