@@ -237,8 +237,8 @@ class _FamilyQP:
 def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
     """W_H of (8): Table 4's diagonal, or (``riccati_terminal``) the infinite-horizon cost
     to go of the sticking model with W and R, from the discrete algebraic Riccati equation
-    on the discretised (x, y, θ) subsystem (p_y is uncontrollable while sticking, so it
-    keeps Table 4's weight)."""
+    on the discretised (x, y, θ) subsystem; p_y is uncontrollable while sticking, so its
+    entry is ``riccati_py_weight``."""
     WH = np.diag(np.asarray(p.W_H, dtype=float))
     if not p.riccati_terminal:
         return WH
@@ -247,6 +247,7 @@ def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
     Ad, Bd = model.discretize(*model.linearize(np.zeros(4), p.u_nom, "ST"), p.Ts)
     P3 = solve_discrete_are(Ad[:3, :3], Bd[:3], np.diag(p.W[:3]), np.diag(p.R))
     WH[:3, :3] = 0.5 * (P3 + P3.T)
+    WH[3, 3] = p.riccati_py_weight
     return WH
 
 

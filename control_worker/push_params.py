@@ -45,6 +45,11 @@ class PushControlParams:
     # lateral error costs later: shoves recovered in ~5 s instead of never, off-axis pushes end
     # 1–4 mm from the target instead of 4–16 mm (docs/control.md).
     riccati_terminal: bool = True
+    # …and its p_y entry, which the DARE cannot give (p_y is uncontrollable while sticking):
+    # the offset left at the horizon's end keeps turning the slider, so it has a price. With
+    # Table 4's 0, slides end with p_y on the far side and the slider drifts into the next
+    # correction; 50 was the best of 20/30/50/100 over seeds 0–9 (docs/control.md).
+    riccati_py_weight: float = 50.0
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
@@ -79,6 +84,8 @@ class PushControlParams:
             problems.append("lam must be in (0, 1]")
         if self.alpha <= 0:
             problems.append("alpha must be > 0")
+        if self.riccati_py_weight < 0:
+            problems.append("riccati_py_weight must be >= 0")
         if not 0 < self.pose_filter_gain <= 1:
             problems.append("pose_filter_gain must be in (0, 1]")
         if problems:

@@ -202,7 +202,7 @@ def test_riccati_terminal_weight():
     P = WH[:3, :3]
     resid = A.T @ P @ A - P - A.T @ P @ B @ np.linalg.solve(R + B.T @ P @ B, B.T @ P @ A) + Q
     assert np.abs(resid).max() < 1e-6 * np.abs(P).max()
-    assert np.all(np.linalg.eigvalsh(P) > 0) and WH[3, 3] == p.W_H[3]
+    assert np.all(np.linalg.eigvalsh(P) > 0) and WH[3, 3] == p.riccati_py_weight
     # the QP with this non-diagonal terminal block still matches the independent solve
     dx0 = np.array([-0.002, 0.004, 0.03, 0.01])
     xdot_ref = np.tile([pr.u_nom[0], 0, 0, 0], (pr.H, 1))
