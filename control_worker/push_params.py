@@ -57,6 +57,11 @@ class PushControlParams:
     # command executed during the last period. 1 = raw measurements (the seed); 0.2 keeps
     # the MPC from answering 1 mm / 0.5° tracker noise with input jitter (docs/control.md).
     pose_filter_gain: float = 0.2
+    # m: a translation starting within this of its planned line follows that line (from the
+    # slider's projection) instead of re-aiming at its end point from where the slider is
+    # (§3.4): a rotation moves a point-pushed slider 2–3 cm, and re-aiming would leave the
+    # final heading 13–20° off the planned Θ. 0 = the seed's re-anchoring always.
+    line_hold: float = 0.03
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
     timeout_factor: float = 2.0  # a segment times out after factor × nominal duration + slack
@@ -84,6 +89,8 @@ class PushControlParams:
             problems.append("lam must be in (0, 1]")
         if self.alpha <= 0:
             problems.append("alpha must be > 0")
+        if self.line_hold < 0:
+            problems.append("line_hold must be >= 0")
         if self.riccati_py_weight < 0:
             problems.append("riccati_py_weight must be >= 0")
         if not 0 < self.pose_filter_gain <= 1:

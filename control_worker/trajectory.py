@@ -4,7 +4,9 @@ Waypoints P_1 … P_N become the pose matrix X of (12): alternating pure transla
 pure rotations. Each row is tracked as a straight line (or an angular ramp) in a segment
 frame F_I^ℓ that is re-anchored at the *measured* pose when the segment starts: for a
 translation its x axis points from the slider's actual position to the target point, so
-the controller always sees the straight line it was linearised about.
+the controller always sees the straight line it was linearised about. With ``line_hold`` > 0
+(our addition) a translation that starts within ``line_hold`` of its planned line follows
+that line from the slider's projection instead, so it ends with the planned heading Θ.
 
 References (in world coordinates, with the velocity in the reference's own frame):
 
@@ -157,6 +159,7 @@ class Trajectory:
         rot_tol: float = math.radians(1.0),
         timeout_factor: float = 2.0,
         timeout_slack: float = 5.0,
+        line_hold: float = 0.0,
     ):
         if v <= 0 or alpha <= 0:
             raise ValueError("reference speeds must be positive")
@@ -166,6 +169,7 @@ class Trajectory:
         self.v, self.alpha = float(v), float(alpha)
         self.goal_tol, self.rot_tol = float(goal_tol), float(rot_tol)
         self.timeout_factor, self.timeout_slack = float(timeout_factor), float(timeout_slack)
+        self.line_hold = float(line_hold)
         self.X: Array = np.zeros((0, 3))
         self.segments: list[Segment] = []
         self.frame: SegmentFrame | None = None
@@ -177,12 +181,25 @@ class Trajectory:
         start = (float(x[0]), float(x[1]))
         self.X = pose_matrix(self.waypoints, start, start_heading=float(x[2]))
         self.segments = segments_from_pose_matrix(self.X, start)
+        self._start_xy = start
         self.done = False
         self._anchor(0, x, t)
 
     def _anchor(self, i: int, x: Array, t: float) -> None:
         seg = self.segments[i]
         tx, ty, th = seg.target
+        if seg.kind == "translate" and self.line_hold > 0.0:
+            # the planned line through the target along Θ: follow it from the slider's
+            # projection when the slider is within line_hold of it (it ends heading Θ)
+            psi = float(seg.target[2])
+            c, sn = math.cos(psi), math.sin(psi)
+            rx, ry = float(x[0]) - tx, float(x[1]) - ty
+            along, lateral = c * rx + sn * ry, -sn * rx + c * ry
+            if abs(lateral) <= self.line_hold and along < -self.goal_tol:
+                self.frame = SegmentFrame(
+                    i, "translate", t, (tx + c * along, ty + sn * along), psi, -along, 1.0, self.v,
+                )  # fmt: skip
+                return
         if seg.kind == "translate":
             dx, dy = tx - x[0], ty - x[1]
             self.frame = SegmentFrame(

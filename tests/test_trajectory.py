@@ -66,3 +66,25 @@ def test_goal_reached_on_last_segment():
 def test_error_in_frame():
     e = error_in_frame(np.array([1.0, 1.0, 0.1, 0.01]), np.array([1.0, 0.0, math.pi / 2]))
     np.testing.assert_allclose(e, [1.0, 0.0, 0.1 - math.pi / 2, 0.01], atol=1e-12)
+
+
+def test_line_hold_follows_the_planned_line_when_close_and_re_aims_when_far():
+    wps = [(0.07, 0.0), (0.12, 0.10)]
+    theta = math.atan2(0.10, 0.05)
+    for hold, pos, expect_line in ((0.03, (0.08, -0.01), True), (0.03, (0.12, 0.0), False), (0.0, (0.08, -0.01), False)):
+        tr = Trajectory(wps, v=0.005, alpha=math.radians(5), line_hold=hold)
+        tr.start(np.zeros(4), 0.0)
+        tr.update(np.array([0.0695, 0.0, 0.0, 0.0]), 14.0)  # → the rotation
+        ev = tr.update(np.array([pos[0], pos[1], theta, 0.0]), 30.0)  # rotated, but displaced
+        f = tr.frame
+        assert ev.status == "segment_done" and f.kind == "translate"
+        c, s = math.cos(theta), math.sin(theta)
+        lateral = -s * (pos[0] - 0.12) + c * (pos[1] - 0.10)
+        if expect_line:  # on P1→P2 at the slider's projection, along Θ: it ends heading Θ
+            assert f.heading0 == pytest.approx(theta)
+            assert -s * (f.origin[0] - 0.12) + c * (f.origin[1] - 0.10) == pytest.approx(0.0, abs=1e-12)
+            assert tr.error(np.array([pos[0], pos[1], theta, 0.0]), 30.0)[1] == pytest.approx(lateral)
+        else:  # the seed's re-anchoring: from where the slider is, straight at P2
+            assert f.origin == pos and f.heading0 == pytest.approx(math.atan2(0.10 - pos[1], 0.12 - pos[0]))
+        end = np.array(f.origin) + f.length * np.array([math.cos(f.heading0), math.sin(f.heading0)])
+        np.testing.assert_allclose(end, [0.12, 0.10], atol=1e-12)
