@@ -9,6 +9,15 @@ Phases (times in ``GraspMotionParams``): ``close`` (fingers close to the contact
 ``lift`` (straight up), ``transport`` (horizontal, to the place point), ``place`` (down),
 ``release`` (open), then done. The grip force comes from ``GraspForceController`` (f_ns + f_nd)
 or, for the baseline, a fixed force.
+
+The lift starts with a gentle lift-off: a smooth ramp to a low, constant speed through the
+first millimetres, then a minimum-jerk move (quintic from that speed to rest) to the lift
+height. Why: while the table still carries the fruit the grip is only the contact force; the
+weight moves from the table to the pads over the support's compliance (a few mm, unknown to
+the executor), and at full lift speed that happens in ~20 ms, faster than a lagged,
+rate-limited gripper can follow — the fruit slips and the slip response overshoots. At a
+constant low speed the load transfer rate is bounded whatever the compliance, and the static
+part f_ns (which follows the measured load) keeps up without slip.
 """
 
 from __future__ import annotations
@@ -56,12 +65,27 @@ def grasp_approach(
 class GraspMotionParams:
     close_s: float = 0.25
     lift_m: float = 0.15
-    lift_s: float = 0.8  # minimum jerk: peak acceleration 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
+    lift_s: float = 0.8  # main lift after the lift-off, quintic: peak acceleration ≤ 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
+    liftoff_m: float = 0.01  # lifted at the slow speed (covers the table/fruit compliance)
+    liftoff_speed_m_s: float = 0.02  # the load moves onto the pads at ≤ this speed / compliance
+    liftoff_ramp_s: float = 0.05  # smooth ramp from rest to the lift-off speed
     transport_W: tuple[float, float] = (0.30, 0.0)  # m, horizontal displacement to the place point
     transport_s: float = 1.0  # peak acceleration 5.77 · 0.30 / 1.0² ≈ 1.7 m/s²
     place_s: float = 0.8
     release_s: float = 0.2
     control_period_s: float = 0.002  # tactile sensor / force loop rate (500 Hz)
+
+
+def quintic_to_rest(p0: float, v0: float, p1: float, T: float, t: float) -> tuple[float, float, float]:
+    """Minimum-jerk move from (p0, v0, a = 0) to rest at p1 in time T: position, velocity,
+    acceleration at t ∈ [0, T] (clamped)."""
+    s = min(max(t / T, 0.0), 1.0)
+    D, V = p1 - p0 - v0 * T, -v0 * T  # left to cover, velocity change (both in s units)
+    c3, c4, c5 = 10 * D - 4 * V, -15 * D + 7 * V, 6 * D - 3 * V
+    p = p0 + v0 * T * s + c3 * s**3 + c4 * s**4 + c5 * s**5
+    v = (v0 * T + 3 * c3 * s**2 + 4 * c4 * s**3 + 5 * c5 * s**4) / T
+    a = (6 * c3 * s + 12 * c4 * s**2 + 20 * c5 * s**3) / T**2
+    return p, v, a
 
 
 def min_jerk(s: float) -> tuple[float, float, float]:
@@ -100,11 +124,21 @@ class GraspSession:
         self.ctrl = GraspForceController(force, self.m.control_period_s)
         self.contact_force = contact_force_n if contact_force_n is not None else self.ctrl.p.f_min
         m = self.m
-        self._bounds = np.cumsum([m.close_s, m.lift_s, m.transport_s, m.place_s, m.release_s])
+        if not 0.0 < 0.5 * m.liftoff_speed_m_s * m.liftoff_ramp_s <= m.liftoff_m < m.lift_m:
+            raise ValueError("lift-off: need 0 < speed·ramp/2 <= liftoff_m < lift_m")
+        # lift-off: the ramp covers speed·ramp/2, the cruise the rest of liftoff_m
+        self._liftoff_s = 0.5 * m.liftoff_ramp_s + m.liftoff_m / m.liftoff_speed_m_s
+        lift_s = self._liftoff_s + m.lift_s
+        self._bounds = np.cumsum([m.close_s, lift_s, m.transport_s, m.place_s, m.release_s])
         self.t = 0.0
         self.peak_force = 0.0
         self.peak_slip_hat = 0.0
         self._last: GripperCommand | None = None
+
+    @property
+    def phase_ends_s(self) -> tuple[float, ...]:
+        """End times of close, lift (lift-off included), transport, place, release."""
+        return tuple(float(b) for b in self._bounds)
 
     @property
     def duration_s(self) -> float:
@@ -118,13 +152,29 @@ class GraspSession:
         i = int(np.searchsorted(self._bounds, t, side="right"))
         return PHASES[min(i, len(PHASES) - 1)]
 
+    def _lift_at(self, t: float) -> tuple[float, float, float]:
+        """Height, vertical velocity, acceleration at t after the lift starts (gentle lift-off,
+        then the quintic to the lift height)."""
+        m = self.m
+        v0, tr = m.liftoff_speed_m_s, m.liftoff_ramp_s
+        if t <= 0.0:
+            return 0.0, 0.0, 0.0
+        if t < tr:  # speed follows the unit minimum-jerk profile from 0 to v0
+            s = t / tr
+            pp, vv, _ = min_jerk(s)
+            return v0 * tr * (2.5 * s**4 - 3 * s**5 + s**6), v0 * pp, v0 / tr * vv
+        if t < self._liftoff_s:
+            return 0.5 * v0 * tr + v0 * (t - tr), v0, 0.0
+        return quintic_to_rest(m.liftoff_m, v0, m.lift_m, m.lift_s, t - self._liftoff_s)
+
     def motion_at(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Commanded gripper displacement, velocity, acceleration (W) at time t."""
         m, b = self.m, self._bounds
         lift = np.array([0.0, 0.0, m.lift_m])
         trans = np.array([m.transport_W[0], m.transport_W[1], 0.0])
-        p, v, a = np.zeros(3), np.zeros(3), np.zeros(3)
-        for start, dur, d in ((b[0], m.lift_s, lift), (b[1], m.transport_s, trans), (b[2], m.place_s, -lift)):
+        pz, vz, az = self._lift_at(t - b[0])
+        p, v, a = np.array([0.0, 0.0, pz]), np.array([0.0, 0.0, vz]), np.array([0.0, 0.0, az])
+        for start, dur, d in ((b[1], m.transport_s, trans), (b[2], m.place_s, -lift)):
             s = (t - start) / dur
             pp, vv, aa = min_jerk(s)
             p += pp * d

@@ -26,7 +26,24 @@ normal), with the LS as the friction bound:
 (so that in steady sliding the wrench w lies on the LS with the maximum-dissipation direction).
 A nonlinear observer (``SlipObserver``) of this model, driven by the measured wrench,
 estimates the gross sliding velocity (the dissipative part of the relative motion, not the
-pad's elastic deflection). f_nd = k_v |v̂| + k_ω |ω̂| is the linear action that drives the estimated slip to zero.
+pad's elastic deflection). f_nd = k_v |v̂| + k_ω |ω̂| is the linear action that drives the
+estimated slip to zero; it jumps with the slip and relaxes slowly once the slip has stopped.
+
+How the two parts combine, and the gripper's lag (ours, measured by ``pushpick sim grasp``;
+docs/pick.md). A load transient (a bump, an acceleration) raises the measured wrench — with
+the pad's damping and the fruit's deceleration while it is caught — and so f_ns, and it makes
+the fruit slip, and so f_nd: the plain sum (15) counts the same transient twice and the peak
+grip overshoots. Here f_nd rides on the slow static level f̄_ns (f_ns low-passed, 0.3 s):
+
+    f = max(f_ns, f̄_ns + f_nd),   f_cmd = f + τ_a ḟ⁺
+
+and a lead τ_a ḟ⁺ (rising commands only) compensates the nominal lag τ_a of the gripper's
+force loop, so the force arrives while the transient still acts rather than after it.
+
+What the tactile wrench cannot tell. The observer infers slip from how the wrench changes near
+the *nominal* LS: a fruit whose true friction is below μ̂/σ slides with the wrench saturated at
+its true LS, which reads as a load inside the nominal LS, so the slip is not seen. μ̂ must be a
+lower bound of the fruit's friction (calibrated), as in the seed.
 
 Units SI; the controller sees only tactile readings and its own nominal parameters (μ̂, k̂_a,
 σ0), never the plant's truth.
@@ -97,6 +114,9 @@ class GraspForceParams:
     f_min: float = 2.0  # N, never grip below (keeps contact and sensing)
     f_max: float = 45.0  # N, gripper limit
     f_hold_decay_s: float = 0.5  # the dynamic part decays with this time constant once slip stops
+    static_level_s: float = 0.3  # f_nd rides on f_ns low-passed with this time constant (no stacking)
+    actuator_tau_s: float = 0.015  # nominal lag of the gripper's force loop, compensated by a lead
+    rate_filter_s: float = 0.005  # filter of the command's rate used by the lead
 
 
 @dataclass(frozen=True)
@@ -173,9 +193,12 @@ class GraspForceController:
     def reset(self) -> None:
         self.observer.reset()
         self._f_nd = 0.0
+        self._f_level: float | None = None  # slow static level f̄_ns
+        self._f_prev: float | None = None
+        self._rate = 0.0  # filtered rate of the command before the lead, N/s
 
     def step(self, left: TactileReading, right: TactileReading) -> GraspForceCommand:
-        p = self.p
+        p, dt = self.p, self.dt
         f_meas = 0.5 * (left.f_n + right.f_n)
         # per-finger static requirement from the measured load; the worse finger decides
         f_ns = max(
@@ -186,7 +209,22 @@ class GraspForceController:
         v_hat, w_hat, rho = self.observer.update(f_t, tau, max(f_meas, 1e-3))
         drive = p.k_v * v_hat + p.k_w * w_hat
         # the dynamic part follows the slip up at once and relaxes slowly once slip has stopped
-        decay = np.exp(-self.dt / p.f_hold_decay_s)
-        self._f_nd = max(drive, self._f_nd * decay)
-        f = float(np.clip(f_ns + self._f_nd, p.f_min, p.f_max))
-        return GraspForceCommand(f, float(min(f_ns, p.f_max)), self._f_nd, v_hat, w_hat, rho)
+        self._f_nd = max(drive, self._f_nd * np.exp(-dt / p.f_hold_decay_s))
+        # f_nd answers the same load transient that inflates f_ns (the measured wrench carries the
+        # pad's damping and the fruit's deceleration while it is caught): adding both counts the
+        # transient twice. So f_nd rides on the slow static level and the command is the larger
+        # of that and the present static requirement.
+        f_ns_c = min(f_ns, p.f_max)
+        if self._f_level is None:
+            self._f_level = f_ns_c
+        self._f_level += (1.0 - np.exp(-dt / p.static_level_s)) * (f_ns_c - self._f_level)
+        f = min(max(f_ns_c, self._f_level + self._f_nd), p.f_max)
+        # lead for the gripper's lag (f_cmd = f + τ ḟ, rising only): a load that builds up faster
+        # than the force loop follows (a bump, a slip) gets the force in time; falling commands
+        # are left alone so the lead never pulls the grip below what the laws ask for
+        if self._f_prev is None:
+            self._f_prev = f
+        self._rate += (1.0 - np.exp(-dt / p.rate_filter_s)) * ((f - self._f_prev) / dt - self._rate)
+        self._f_prev = f
+        f_cmd = float(np.clip(f + p.actuator_tau_s * max(self._rate, 0.0), p.f_min, p.f_max))
+        return GraspForceCommand(f_cmd, f_ns_c, self._f_nd, v_hat, w_hat, rho)

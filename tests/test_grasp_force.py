@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_worker.grasp_exec import GraspMotionParams, GraspSession, min_jerk
+from control_worker.grasp_exec import GraspMotionParams, GraspSession, min_jerk, quintic_to_rest
 from control_worker.grasp_force import (
     TORSION_FACTOR,
     GraspForceController,
@@ -38,6 +38,55 @@ def test_min_jerk_profile() -> None:
     p, v, a = min_jerk(1.0)
     assert p == pytest.approx(1.0) and v == pytest.approx(0.0) and a == pytest.approx(0.0)
     assert min_jerk(0.5)[1] == pytest.approx(1.875)  # peak velocity 15/8
+
+
+def test_quintic_to_rest_meets_its_boundary_conditions() -> None:
+    p0, v0, p1, T = 0.01, 0.02, 0.15, 0.8
+    assert quintic_to_rest(p0, v0, p1, T, 0.0) == pytest.approx((p0, v0, 0.0))
+    assert quintic_to_rest(p0, v0, p1, T, T) == pytest.approx((p1, 0.0, 0.0), abs=1e-12)
+    # with v0 = 0 it is the unit minimum-jerk profile scaled
+    p, v, a = quintic_to_rest(0.0, 0.0, 2.0, 4.0, 1.0)
+    mp, mv, ma = min_jerk(0.25)
+    assert (p, v, a) == pytest.approx((2.0 * mp, 2.0 * mv / 4.0, 2.0 * ma / 16.0))
+
+
+def test_lift_off_is_gentle_and_the_lift_stays_within_the_baselines_acceleration() -> None:
+    m = GraspMotionParams()
+    s = GraspSession(None, "j", m)
+    t0, t1 = s.phase_ends_s[:2]
+    ts = np.arange(t0, t1 + 1e-9, 1e-4)
+    z = np.array([s.motion_at(t)[0][2] for t in ts])
+    vz = np.array([s.motion_at(t)[1][2] for t in ts])
+    az = np.array([s.motion_at(t)[2][2] for t in ts])
+    # through the first liftoff_m the gripper never exceeds the lift-off speed
+    assert vz[z <= m.liftoff_m].max() <= m.liftoff_speed_m_s * (1 + 1e-9)
+    assert z[-1] == pytest.approx(m.lift_m) and vz[-1] == pytest.approx(0.0, abs=1e-9)
+    # position, velocity, acceleration consistent and continuous (finite differences)
+    assert np.allclose(np.gradient(z, ts), vz, atol=1e-4) and np.allclose(np.gradient(vz, ts), az, atol=0.05)
+    # the fixed-force baseline is sized for the minimum-jerk peak 5.77 lift_m / lift_s²
+    assert np.abs(az).max() <= 5.7735 * m.lift_m / m.lift_s**2
+    assert s.phase_at(t1 - 1e-6) == "lift" and s.phase_at(t1 + 1e-6) == "transport"
+
+
+def test_dynamic_part_does_not_stack_on_the_static_part_and_the_lead_only_raises() -> None:
+    ctrl = GraspForceController()
+    steady = TactileReading(5.0, (0.0, 1.0), 0.008)
+    f_ns = ctrl.p.contact.min_normal_force(1.0, 0.008, ctrl.p.margin, f_hi=ctrl.p.f_max)
+    for _ in range(1000):  # 2 s of a constant load well inside the LS: no slip, no lead
+        cmd = ctrl.step(steady, steady)
+    assert cmd.f_nd < 0.01 and cmd.f_n == pytest.approx(f_ns, rel=0.01)
+    # a sudden heavier load: the command leads (above the static requirement) while it rises …
+    heavy = TactileReading(5.0, (0.0, 2.0), 0.016)
+    f_ns_heavy = ctrl.p.contact.min_normal_force(2.0, 0.016, ctrl.p.margin, f_hi=ctrl.p.f_max)
+    cmds = [ctrl.step(heavy, heavy) for _ in range(500)]
+    assert max(c.f_n for c in cmds[:20]) > f_ns_heavy
+    assert all(c.f_n >= min(c.f_ns, ctrl.p.f_max) - 1e-9 for c in cmds)
+    # … and never exceeds the larger of f_ns and the slow static level plus f_nd by more than the lead
+    assert max(c.f_n for c in cmds) < f_ns_heavy + max(c.f_nd for c in cmds) + ctrl.p.actuator_tau_s * 1e3
+    # back to the light load: no lead below what the static law asks
+    for _ in range(500):
+        c = ctrl.step(steady, steady)
+        assert c.f_n >= c.f_ns - 1e-9
 
 
 def _held(force_n: float) -> GraspPlant:
@@ -80,7 +129,7 @@ def test_session_phases_and_motion() -> None:
     s = GraspSession(None, "j")
     m = GraspMotionParams()
     assert s.phase_at(0.0) == "close" and s.phase_at(m.close_s + 0.01) == "lift"
-    p, _, _ = s.motion_at(m.close_s + m.lift_s)
+    p, _, _ = s.motion_at(s.phase_ends_s[1])
     assert p[2] == pytest.approx(m.lift_m)
     p, _, _ = s.motion_at(s.duration_s)
     assert p[2] == pytest.approx(0.0) and p[0] == pytest.approx(m.transport_W[0])
@@ -92,5 +141,7 @@ def test_closed_loop_holds_every_fruit_with_less_force_than_the_baseline() -> No
     assert res["controller"]["drops"] == 0
     assert res["controller"]["above_bruise_limit"] == 0
     assert res["baseline_force_n"] == pytest.approx(baseline_force(GraspForceParams(), GraspMotionParams(), cfg))
-    # the controller adapts to the fruit: its worst over-squeeze is well below the fixed force's
+    # the controller adapts to the fruit: its worst over-squeeze is well below the fixed force's,
+    # and its typical peak within issue 5's 1.5× of the force that would just have held the fruit
     assert res["controller"]["force_ratio_max"] < res["baseline"]["force_ratio_max"]
+    assert res["controller"]["force_ratio_median"] <= 1.5

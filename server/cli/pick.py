@@ -20,7 +20,10 @@ def register(groups: Groups) -> None:
     p.add_argument("--n", type=int, default=50, help="fruits (runs) per arm (default 50)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--mu-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                   help="fruit friction range (default 0.6 0.75); the controller's static part assumes mu = 0.6")
+                   help="fruit friction range (default 0.6 0.75)")
+    p.add_argument("--mu-hat", type=float, default=None, metavar="MU",
+                   help="the friction lower bound the controller (and the fixed-force baseline) assume "
+                        "(default 0.6, calibrated for the default range)")
     p.add_argument("--out", default="out/grasp", help="output folder (default out/grasp)")
     p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
 
@@ -51,6 +54,7 @@ def _grasp(args: argparse.Namespace) -> int:
         raise CliError("--n must be >= 1")
     from dataclasses import replace
 
+    from control_worker.grasp_force import GraspForceParams
     from sim.pick_experiments import GraspExperimentConfig, run_grasp_experiment
 
     cfg = GraspExperimentConfig(n_runs=args.n, seed=args.seed)
@@ -59,12 +63,18 @@ def _grasp(args: argparse.Namespace) -> int:
         if not 0 < lo <= hi:
             raise CliError("--mu-range needs 0 < LO <= HI")
         cfg = replace(cfg, mu_range=(lo, hi))
+    force = GraspForceParams()
+    if args.mu_hat is not None:
+        if not 0 < args.mu_hat <= 2:
+            raise CliError("--mu-hat must be in (0, 2]")
+        force = replace(force, contact=replace(force.contact, mu=args.mu_hat))
     out = out_dir(args.out)
     info(f"grasp: {args.n} fruits, controller and fixed-force baseline …")
-    res = run_grasp_experiment(cfg)
+    res = run_grasp_experiment(cfg, force=force)
+    res["mu_hat"] = force.contact.mu
     write_json(out / "metrics.json", res)
     _grasp_figure(res, out / "grasp_forces.png")
-    summary = {k: res[k] for k in ("bruise_limit_n", "baseline_force_n", "controller", "baseline")}
+    summary = {k: res[k] for k in ("bruise_limit_n", "baseline_force_n", "mu_hat", "controller", "baseline")}
     summary["out"] = str(out)
     if args.json:
         emit_json(summary)
