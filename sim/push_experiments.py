@@ -302,3 +302,125 @@ def write_figures(run: ScenarioRun, out: Path) -> list[Path]:
     fig.savefig(paths[1], dpi=110)
     plt.close(fig)
     return paths
+
+
+# ---------------------------------------------------------------------- push jobs to targets
+@dataclass(frozen=True)
+class TargetsConfig:
+    """Random push-job targets: what a REST ``push`` job asks of the controller."""
+
+    n: int = 16
+    distance_m: tuple[float, float] = (0.03, 0.15)
+    bearing_rad: tuple[float, float] = (-math.pi / 4, math.pi / 4)  # off the face normal
+    mu_p_scale: tuple[float, float] = (0.7, 1.3)  # plant μ_sp = scale · model μ_sp, per run
+    tolerance_m: float = 0.012  # control_worker.push_exec.PushExecParams.target_tol_m
+
+
+def run_push_targets(
+    seed: int = 0,
+    config: TargetsConfig | None = None,
+    conditions: Conditions | None = None,
+    params: PushControlParams | None = None,
+    progress: Callable[[Iterable[int], int], Iterable[int]] | None = None,
+) -> dict[str, Any]:
+    """Pushes from rest to random targets (one waypoint each) in closed loop with the plant.
+
+    The controller turns the slider first when the target is off the face normal (§3.4),
+    then pushes it along the line; the figure of merit is the final distance to the target.
+    Pose noise, process noise and the delay are those of ``Conditions``; μ_sp is drawn per run.
+    """
+    cfg = config if config is not None else TargetsConfig()
+    cond = conditions if conditions is not None else Conditions()
+    p = params if params is not None else PushControlParams()
+    rng = np.random.default_rng(seed)
+    runs: list[dict[str, Any]] = []
+    paths: list[Array] = []
+    it: Iterable[int] = range(cfg.n)
+    if progress is not None:
+        it = progress(it, cfg.n)
+    for _ in it:
+        r, b = rng.uniform(*cfg.distance_m), rng.uniform(*cfg.bearing_rad)
+        target = (float(r * math.cos(b)), float(r * math.sin(b)))
+        scale = float(rng.uniform(*cfg.mu_p_scale))
+        plant = PusherSliderPlant(
+            PlantParams(
+                a=p.a, b=p.b, c=p.c, mu_g=p.mu_g, mass=p.mass, Ts=p.Ts, mu_p=p.mu_p * scale,
+                d=cond.plant_delay, pose_noise_xy=cond.pose_noise_xy,
+                pose_noise_theta=cond.pose_noise_theta, process_noise_v=cond.process_noise_v,
+            ),
+            x0=(0.0, 0.0, 0.0, 0.0), seed=int(rng.integers(2**31)),
+        )  # fmt: skip
+        ctl = PushController(p)
+        z = plant.measure()
+        ctl.reset(z, [target], t0=0.0)
+        traj = ctl.trajectory
+        assert traj is not None
+        nominal = r / p.u_nom[0] + abs(float(traj.X[0, 2])) / p.alpha
+        status, reason, path = "time_limit", "", [plant.true_state[:2].copy()]
+        for k in range(int((cond.t_max_factor * nominal + 10.0) / p.Ts)):
+            step = ctl.step(z, k * p.Ts)
+            if step.done:
+                status, reason = step.status, step.reason
+                break
+            if plant.failed:
+                status, reason = "failed", plant.reason
+                break
+            plant.apply(step.v_WP)
+            plant.step()
+            z = plant.measure()
+            path.append(plant.true_state[:2].copy())
+        xt = plant.true_state
+        dist = float(math.hypot(xt[0] - target[0], xt[1] - target[1]))
+        runs.append({
+            "target_m": list(target), "bearing_rad": float(b), "plant_mu_p": p.mu_p * scale,
+            "status": status, "reason": reason, "final_distance_m": dist,
+            "within_tolerance": dist <= cfg.tolerance_m, "duration_s": plant.t,
+            "final_theta_rad": float(xt[2]),
+        })  # fmt: skip
+        paths.append(np.asarray(path))
+    d = np.array([run["final_distance_m"] for run in runs])
+    statuses: dict[str, int] = {}
+    for run in runs:
+        statuses[run["status"]] = statuses.get(run["status"], 0) + 1
+    summary = {
+        "n": cfg.n,
+        "seed": seed,
+        "final_distance_m_p50": float(np.median(d)),
+        "final_distance_m_p90": float(np.percentile(d, 90)),
+        "final_distance_m_max": float(d.max()),
+        "within_tolerance": float(np.mean(d <= cfg.tolerance_m)),
+        "tolerance_m": cfg.tolerance_m,
+        "statuses": statuses,
+        "config": {"distance_m": list(cfg.distance_m), "bearing_rad": list(cfg.bearing_rad),
+                   "mu_p_scale": list(cfg.mu_p_scale)},
+        "controller": {"riccati_terminal": p.riccati_terminal, "line_hold": p.line_hold,
+                       "pose_filter_gain": p.pose_filter_gain},
+        "runs": runs,
+    }  # fmt: skip
+    return {"metrics": summary, "paths": paths}
+
+
+def write_targets_figure(result: dict[str, Any], out: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, a = plt.subplots(figsize=(6, 6))
+    for run, path in zip(result["metrics"]["runs"], result["paths"], strict=True):
+        (line,) = a.plot(path[:, 0], path[:, 1], lw=1)
+        a.plot(*run["target_m"], "o", color=line.get_color())
+        if not run["within_tolerance"]:
+            a.plot(*run["target_m"], "rx", ms=10)
+    a.plot(0, 0, "k+", ms=12)
+    a.set_aspect("equal", adjustable="datalim")
+    a.set_xlabel("x (m)")
+    a.set_ylabel("y (m)")
+    m = result["metrics"]
+    a.set_title(f"{m['n']} pushes: median {m['final_distance_m_p50'] * 1e3:.1f} mm from the target")
+    a.grid(alpha=0.3)
+    fig.tight_layout()
+    path_out = out / "targets.png"
+    fig.savefig(path_out, dpi=110)
+    plt.close(fig)
+    return path_out

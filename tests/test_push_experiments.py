@@ -14,10 +14,13 @@ import pytest
 from control_worker.push_params import PushControlParams
 from sim.push_experiments import (
     Conditions,
+    TargetsConfig,
     recovery_times,
+    run_push_targets,
     run_scenario,
     scenario_params,
     write_figures,
+    write_targets_figure,
 )
 
 SHORT = Conditions(line_length=0.04, trajectory_points=((0.02, 0.0), (0.03, 0.02)),
@@ -36,6 +39,9 @@ def test_scenario_controller_settings():
     assert (dc.d, dc.H_m, dc.epsilon) == (3, 1, 0.0)
     # the seed's baselines see raw measurements: our pose filter is not part of them
     assert scenario_params("std-mpc").pose_filter_gain == 1.0 and dc.pose_filter_gain == 1.0
+    # …and Table 4's diagonal W_H, not our Riccati cost-to-go
+    assert not scenario_params("std-mpc").riccati_terminal and not dc.riccati_terminal
+    assert scenario_params("proposed").riccati_terminal
     pr = scenario_params("proposed")
     assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
     assert pr.pose_filter_gain == PushControlParams().pose_filter_gain
@@ -95,6 +101,27 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
 def test_cli_rejects_bad_scenario():
     proc = subprocess.run(
         [sys.executable, "-m", "server.cli", "sim", "push", "--scenario", "bogus", "--out", "/tmp/x"],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert proc.returncode == 2 and proc.stdout == ""
+    assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def test_push_targets_off_axis_riccati_lands_closer_than_table_4(tmp_path):
+    cfg = TargetsConfig(n=3, distance_m=(0.08, 0.10), bearing_rad=(0.4, 0.6))
+    ours = run_push_targets(seed=0, config=cfg)
+    table4 = run_push_targets(seed=0, config=cfg, params=replace(PushControlParams(), riccati_terminal=False))
+    m = ours["metrics"]
+    assert m["statuses"] == {"goal_reached": 3} and len(m["runs"]) == 3
+    assert m["within_tolerance"] == 1.0 and m["final_distance_m_max"] < 0.005
+    assert m["final_distance_m_p50"] < table4["metrics"]["final_distance_m_p50"]
+    assert [r["target_m"] for r in m["runs"]] == [r["target_m"] for r in table4["metrics"]["runs"]]
+    assert write_targets_figure(ours, tmp_path).stat().st_size > 10_000
+
+
+def test_cli_push_targets_rejects_bad_n():
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "sim", "push-targets", "--n", "0", "--out", "/tmp/x"],
         capture_output=True, text=True,
     )  # fmt: skip
     assert proc.returncode == 2 and proc.stdout == ""

@@ -1,4 +1,5 @@
-"""CLI commands of the pushing-control area: ``sim push``, ``bench mpc``, ``validate mit-push``."""
+"""CLI commands of the pushing-control area: ``sim push``, ``sim push-targets``, ``bench mpc``,
+``validate mit-push``."""
 
 from __future__ import annotations
 
@@ -35,6 +36,22 @@ def register(groups: Groups) -> None:
         help="override a controller parameter of control_worker.push_params.PushControlParams "
         "before the scenario's own settings (repeatable; e.g. --set H=35 --set W_H=6,6000,6,0)",
     )  # fmt: skip
+
+    t = groups.command(
+        "sim",
+        "push-targets",
+        "push jobs in closed loop with the simulated plant: N pushes from rest to random "
+        "targets (3–15 cm away, within ±45° of the face normal, plant μ_sp × U(0.7, 1.3), "
+        "pose noise 1 mm/0.5°, d=3); reports the final distance to the target; writes "
+        "DIR/metrics.json (summary + every run) and DIR/targets.png (the paths)",
+        _sim_push_targets,
+    )
+    t.add_argument("--n", type=int, default=16, help="number of pushes (default 16)")
+    t.add_argument("--seed", type=int, default=0, help="seed of targets, friction and noise (default 0)")
+    t.add_argument("--out", default="out/push_targets", metavar="DIR", help="output folder (default out/push_targets)")
+    t.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                   help="override a PushControlParams field (repeatable; e.g. --set riccati_terminal=false)")
 
     b = groups.command(
         "bench",
@@ -108,6 +125,34 @@ def _sim_push(args: argparse.Namespace) -> int:
         summary[name] = m
     if args.json:
         emit_json(summary[names[0]] if len(names) == 1 else summary)
+    return 0
+
+
+def _sim_push_targets(args: argparse.Namespace) -> int:
+    from control_worker.push_params import PushControlParams
+    from sim.push_experiments import TargetsConfig, run_push_targets, write_targets_figure
+
+    if not 1 <= args.n <= 10000:
+        raise CliError("--n must be in [1, 10000]")
+    try:
+        params = PushControlParams.from_strings(args.set)
+    except ValueError as exc:
+        raise CliError(str(exc)) from exc
+    root = out_dir(args.out)
+    result = run_push_targets(
+        seed=args.seed, config=TargetsConfig(n=args.n), params=params,
+        progress=lambda it, total: progress(it, desc="sim push-targets", total=total),
+    )  # fmt: skip
+    m = result["metrics"]
+    write_json(root / "metrics.json", m)
+    write_targets_figure(result, root)
+    info(
+        f"{m['n']} pushes: final distance to the target median {m['final_distance_m_p50'] * 1e3:.1f} mm, "
+        f"p90 {m['final_distance_m_p90'] * 1e3:.1f} mm, max {m['final_distance_m_max'] * 1e3:.1f} mm; "
+        f"{m['within_tolerance']:.0%} within {m['tolerance_m'] * 1e3:.0f} mm; {m['statuses']} → {root}"
+    )
+    if args.json:
+        emit_json({k: v for k, v in m.items() if k != "runs"})
     return 0
 
 
