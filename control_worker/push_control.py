@@ -98,6 +98,7 @@ class PushController:
         self.trajectory = Trajectory(
             waypoints, v=p.u_nom[0], alpha=p.alpha, goal_tol=p.goal_tol, rot_tol=p.rot_tol,
             timeout_factor=p.timeout_factor, timeout_slack=p.timeout_slack, line_hold=p.line_hold,
+            min_turn=p.min_turn,
         )  # fmt: skip
         self.trajectory.start(np.asarray(x0, dtype=float), t0)
         self.delay.reset()

@@ -62,6 +62,11 @@ class PushControlParams:
     # (§3.4): a rotation moves a point-pushed slider 2–3 cm, and re-aiming would leave the
     # final heading 13–20° off the planned Θ. 0 = the seed's re-anchoring always.
     line_hold: float = 0.03
+    # rad: a change of direction up to this is not split into a pure rotation (§3.4); the MPC
+    # takes it as a heading error of the next line. A point pusher cannot turn a slider in
+    # place: a 40° turn moves it 2–3 cm, which ruins pushes to close targets; with the Riccati
+    # terminal cost the controller steers through such errors itself (docs/control.md).
+    min_turn: float = math.radians(50.0)
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
     timeout_factor: float = 2.0  # a segment times out after factor × nominal duration + slack
@@ -89,6 +94,8 @@ class PushControlParams:
             problems.append("lam must be in (0, 1]")
         if self.alpha <= 0:
             problems.append("alpha must be > 0")
+        if not 0 <= self.min_turn < math.pi:
+            problems.append("min_turn must be in [0, π)")
         if self.line_hold < 0:
             problems.append("line_hold must be >= 0")
         if self.riccati_py_weight < 0:

@@ -160,6 +160,7 @@ class Trajectory:
         timeout_factor: float = 2.0,
         timeout_slack: float = 5.0,
         line_hold: float = 0.0,
+        min_turn: float = math.radians(10.0),
     ):
         if v <= 0 or alpha <= 0:
             raise ValueError("reference speeds must be positive")
@@ -170,6 +171,7 @@ class Trajectory:
         self.goal_tol, self.rot_tol = float(goal_tol), float(rot_tol)
         self.timeout_factor, self.timeout_slack = float(timeout_factor), float(timeout_slack)
         self.line_hold = float(line_hold)
+        self.min_turn = float(min_turn)
         self.X: Array = np.zeros((0, 3))
         self.segments: list[Segment] = []
         self.frame: SegmentFrame | None = None
@@ -179,7 +181,7 @@ class Trajectory:
     def start(self, x_measured, t: float) -> None:
         x = np.asarray(x_measured, dtype=float)
         start = (float(x[0]), float(x[1]))
-        self.X = pose_matrix(self.waypoints, start, start_heading=float(x[2]))
+        self.X = pose_matrix(self.waypoints, start, start_heading=float(x[2]), min_turn=self.min_turn)
         self.segments = segments_from_pose_matrix(self.X, start)
         self._start_xy = start
         self.done = False

@@ -88,3 +88,11 @@ def test_line_hold_follows_the_planned_line_when_close_and_re_aims_when_far():
             assert f.origin == pos and f.heading0 == pytest.approx(math.atan2(0.10 - pos[1], 0.12 - pos[0]))
         end = np.array(f.origin) + f.length * np.array([math.cos(f.heading0), math.sin(f.heading0)])
         np.testing.assert_allclose(end, [0.12, 0.10], atol=1e-12)
+
+
+def test_min_turn_decides_whether_a_turn_is_a_pure_rotation():
+    for min_turn, rows in ((math.radians(10), 2), (math.radians(50), 1)):
+        tr = Trajectory([(0.04, 0.03)], v=0.005, alpha=0.1, min_turn=min_turn)  # a 36.9° turn
+        tr.start(np.zeros(4), 0.0)
+        assert len(tr.X) == rows
+        assert tr.frame.kind == ("rotate" if rows == 2 else "translate")
