@@ -183,7 +183,6 @@ class Trajectory:
         start = (float(x[0]), float(x[1]))
         self.X = pose_matrix(self.waypoints, start, start_heading=float(x[2]), min_turn=self.min_turn)
         self.segments = segments_from_pose_matrix(self.X, start)
-        self._start_xy = start
         self.done = False
         self._anchor(0, x, t)
 
