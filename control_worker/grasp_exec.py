@@ -66,8 +66,8 @@ class GraspMotionParams:
     close_s: float = 0.25
     lift_m: float = 0.15
     lift_s: float = 0.8  # main lift after the lift-off, quintic: peak acceleration ≤ 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
-    liftoff_m: float = 0.01  # lifted at the slow speed (covers the table/fruit compliance)
-    liftoff_speed_m_s: float = 0.02  # the load moves onto the pads at ≤ this speed / compliance
+    liftoff_m: float = 0.006  # lifted at the slow speed (covers the table/fruit compliance, a few mm)
+    liftoff_speed_m_s: float = 0.03  # the load moves onto the pads at ≤ this speed / compliance
     liftoff_ramp_s: float = 0.05  # smooth ramp from rest to the lift-off speed
     transport_W: tuple[float, float] = (0.30, 0.0)  # m, horizontal displacement to the place point
     transport_s: float = 1.0  # peak acceleration 5.77 · 0.30 / 1.0² ≈ 1.7 m/s²
