@@ -43,7 +43,7 @@ force loop, so the force arrives while the transient still acts rather than afte
 What the tactile wrench cannot tell. The observer infers slip from how the wrench changes near
 the *nominal* LS: a fruit whose true friction is below μ̂/σ slides with the wrench saturated at
 its true LS, which reads as a load inside the nominal LS, so the slip is not seen. μ̂ must be a
-lower bound of the fruit's friction (calibrated), as in the seed.
+calibrated lower bound of the fruits' friction.
 
 Units SI; the controller sees only tactile readings and its own nominal parameters (μ̂, k̂_a,
 σ0), never the plant's truth.

@@ -145,3 +145,11 @@ def test_closed_loop_holds_every_fruit_with_less_force_than_the_baseline() -> No
     # and its typical peak within issue 5's 1.5× of the force that would just have held the fruit
     assert res["controller"]["force_ratio_max"] < res["baseline"]["force_ratio_max"]
     assert res["controller"]["force_ratio_median"] <= 1.5
+
+
+def test_grasp_cli_rejects_a_bad_friction_assumption(capsys: pytest.CaptureFixture[str]) -> None:
+    from server.cli import main
+
+    assert main(["sim", "grasp", "--mu-hat", "0"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--mu-hat" in err[0]
