@@ -98,11 +98,16 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
     assert (tmp_path / "figure.png").exists() and (tmp_path / "log.npz").exists()
 
 
-def test_cli_rejects_bad_scenario():
-    proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sim", "push", "--scenario", "bogus", "--out", "/tmp/x"],
-        capture_output=True, text=True,
-    )  # fmt: skip
+@pytest.mark.parametrize(
+    "argv",
+    [
+        ["push", "--scenario", "bogus", "--out", "/tmp/x"],
+        ["push-targets", "--n", "0", "--out", "/tmp/x"],
+        ["push-targets", "--set", "nope=1", "--out", "/tmp/x"],
+    ],
+)
+def test_cli_rejects_bad_input_with_one_line(argv):
+    proc = subprocess.run([sys.executable, "-m", "server.cli", "sim", *argv], capture_output=True, text=True)
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1
 
@@ -117,12 +122,3 @@ def test_push_targets_off_axis_riccati_lands_closer_than_table_4(tmp_path):
     assert m["final_distance_m_p50"] < table4["metrics"]["final_distance_m_p50"]
     assert [r["target_m"] for r in m["runs"]] == [r["target_m"] for r in table4["metrics"]["runs"]]
     assert write_targets_figure(ours, tmp_path).stat().st_size > 10_000
-
-
-def test_cli_push_targets_rejects_bad_n():
-    proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sim", "push-targets", "--n", "0", "--out", "/tmp/x"],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert proc.returncode == 2 and proc.stdout == ""
-    assert len(proc.stderr.strip().splitlines()) == 1
