@@ -31,11 +31,7 @@ def register(groups: Groups) -> None:
     p.add_argument("--plant-delay", type=int, default=None, metavar="D",
                    help="actuation delay of the plant in periods (default 3; set the "
                    "controller's with --set d=D)")
-    p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
-        help="override a controller parameter of control_worker.push_params.PushControlParams "
-        "before the scenario's own settings (repeatable; e.g. --set H=35 --set W_H=6,6000,6,0)",
-    )  # fmt: skip
+    _add_set_option(p, "before the scenario's own settings; e.g. --set H=35 --set W_H=6,6000,6,0")
 
     t = groups.command(
         "sim",
@@ -50,8 +46,7 @@ def register(groups: Groups) -> None:
     t.add_argument("--seed", type=int, default=0, help="seed of targets, friction and noise (default 0)")
     t.add_argument("--out", default="out/push_targets", metavar="DIR", help="output folder (default out/push_targets)")
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object")
-    t.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
-                   help="override a PushControlParams field (repeatable; e.g. --set riccati_terminal=false)")
+    _add_set_option(t, "e.g. --set riccati_terminal=false")
 
     b = groups.command(
         "bench",
@@ -81,6 +76,14 @@ def register(groups: Groups) -> None:
                    help="also 2-fold cross-validate the fit (alternate files; ~2× the time)")
     v.add_argument("--out", metavar="DIR", help="also write the report to DIR/mit_push.json")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
+
+
+def _add_set_option(p: argparse.ArgumentParser, example: str) -> None:
+    p.add_argument(
+        "--set", action="append", default=[], metavar="KEY=VALUE",
+        help=f"override a controller parameter of control_worker.push_params.PushControlParams "
+        f"(repeatable; {example})",
+    )  # fmt: skip
 
 
 # ---------------------------------------------------------------------- sim push
