@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import threading
 import time
+from dataclasses import dataclass
 from typing import Any
 
 import pytest
@@ -77,11 +78,22 @@ class _Running:
         return self.out["res"]
 
 
-def _system(clock: str, ps: Any, hub: str, cell: str) -> tuple[Any, BusConfig]:
+@dataclass(frozen=True)
+class _System:
+    cell_proc: Any
+    ctl: Any
+    peer: BusConfig
+    io: ZenohPipelineIO
+
+
+def _system(clock: str, ps: Any, bus: Bus, hub: str, cell: str) -> _System:
+    """A cell and a control worker on the hub, and the orchestrator's IO once both are seen."""
     peer = BusConfig(connect=(hub,))
-    ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD))  # type: ignore[arg-type]
+    cell_proc = ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD))  # type: ignore[arg-type]
     ctl = ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
-    return ctl, peer
+    io = ZenohPipelineIO(bus, cell)
+    assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+    return _System(cell_proc, ctl, peer, io)
 
 
 @pytest.fixture
@@ -96,9 +108,7 @@ def test_lockstep_push_runs_the_mpc_over_the_bus(hub) -> None:
     bus, ep = hub
     cell = "pl0"
     with procs() as ps:
-        _system("lockstep", ps, ep, cell)
-        io = ZenohPipelineIO(bus, cell)
-        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        io = _system("lockstep", ps, bus, ep, cell).io
         tel: list[TelemetryMsg] = []
         job = _Job(io, "push-1")
         res = io.execute(job.ctx, _plan(0.03), tel.append)
@@ -120,9 +130,8 @@ def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) ->
     bus, ep = hub
     cell = "pk0"
     with procs() as ps:
-        ctl, peer = _system("realtime", ps, ep, cell)
-        io = ZenohPipelineIO(bus, cell)
-        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        system = _system("realtime", ps, bus, ep, cell)
+        ctl, peer, io = system.ctl, system.peer, system.io
         states = bus.inbox()
         bus.subscribe(key(cell, "cell", CELL_STATE), states, "s")
         first = threading.Event()
@@ -178,9 +187,7 @@ def test_estop_during_a_push_latches_the_cell_and_ends_the_execution(hub) -> Non
     bus, ep = hub
     cell = "pe0"
     with procs() as ps:
-        _system("lockstep", ps, ep, cell)
-        io = ZenohPipelineIO(bus, cell)
-        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        io = _system("lockstep", ps, bus, ep, cell).io
         run = _Running(io, "es-1")
         assert run.started.wait(20)
         replies = estop(bus, cell, "test")
@@ -196,9 +203,7 @@ def test_busy_worker_refuses_a_second_execution(hub) -> None:
     bus, ep = hub
     cell = "pb0"
     with procs() as ps:
-        _system("realtime", ps, ep, cell)
-        io = ZenohPipelineIO(bus, cell)
-        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        io = _system("realtime", ps, bus, ep, cell).io
         run = _Running(io, "b-1")
         assert run.started.wait(20)
         with pytest.raises(RuntimeError, match="busy with job b-1"):
@@ -212,11 +217,8 @@ def test_losing_the_cell_mid_push_ends_the_execution_with_cell_lost(hub) -> None
     bus, ep = hub
     cell = "pc0"
     with procs() as ps:
-        peer = BusConfig(connect=(ep,))
-        cell_proc = ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock="realtime", period_s=PERIOD))
-        ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
-        io = ZenohPipelineIO(bus, cell)
-        assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+        system = _system("realtime", ps, bus, ep, cell)
+        cell_proc, io = system.cell_proc, system.io
         run = _Running(io, "cl-1")
         assert run.started.wait(20)
         ps.kill(cell_proc)
