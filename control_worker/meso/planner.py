@@ -636,19 +636,14 @@ def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | 
         steps += st1
         box = box1
         q = np.array(steps[-1].predicted)
-    out2 = _plan_rotation(ctx, q, _inflate(box))
-    if isinstance(out2, str):
-        return MesoPlan(False, out2, tuple(steps), robust, None, None, task, params, bounds, checks)
-    st2, box, c2 = out2
-    steps += st2
-    checks.update(c2)
-    q = np.array(steps[-1].predicted)
-    out3 = _plan_insertion(ctx, q, _inflate(box))
-    if isinstance(out3, str):
-        return MesoPlan(False, out3, tuple(steps), robust, None, None, task, params, bounds, checks)
-    st3, box, c3 = out3
-    steps += st3
-    checks.update(c3)
+    for stage in (_plan_rotation, _plan_insertion):  # each starts where the previous one ends
+        out = stage(ctx, q, _inflate(box))
+        if isinstance(out, str):
+            return MesoPlan(False, out, tuple(steps), robust, None, None, task, params, bounds, checks)
+        st, box, c = out
+        steps += st
+        checks.update(c)
+        q = np.array(steps[-1].predicted)
     qf = steps[-1].predicted
     reason = "robust plan" if robust else "nominal plan (not checked against the uncertainties)"
     if robust:
