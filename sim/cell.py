@@ -470,18 +470,10 @@ class CellRuntime:
                 self.tick(dt)
             return dt is not None
         if tag == "estop_bc":
-            try:
-                reason = decode(EstopRequest, item.payload).reason if item.payload else ""
-            except ValueError:
-                reason = "broadcast"
-            self.latch_estop(reason or "broadcast")
+            self.latch_estop(_estop_reason(item.payload) or "broadcast")
             return True
         if tag == "estop":
-            try:
-                reason = decode(EstopRequest, item.payload).reason if item.payload else ""
-            except ValueError:
-                reason = ""
-            self.latch_estop(reason or "requested")
+            self.latch_estop(_estop_reason(item.payload) or "requested")
             # Answer only once motion is latched off, with the state that proves it.
             state_pub.put(self.state())
             v = self.driver.read().v_WP
@@ -524,3 +516,12 @@ class CellRuntime:
                 self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
             else:
                 self.bus.reply(item, got[0], payload=got[1])
+
+
+def _estop_reason(payload: bytes) -> str:
+    """The reason an e-stop request gives; "" when it gives none or cannot be read (a stop
+    that cannot be parsed still stops)."""
+    try:
+        return decode(EstopRequest, payload).reason if payload else ""
+    except ValueError:
+        return ""
