@@ -51,6 +51,13 @@ def rest(fake: FakeOrchestrator, path: str) -> object:
     return r.json()
 
 
+def submit_pick(c: ViserClient, fake: FakeOrchestrator) -> str:
+    """Click "Submit pick job" and return the id of the job the orchestrator received."""
+    before = set(fake.jobs)
+    c.click("Submit pick job")
+    return wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+
+
 def job_row(c: ViserClient, job_id: str) -> str | None:
     md = c.markdown_containing("| job |") or ""
     return next((line for line in md.splitlines() if f"`{job_id}`" in line), None)
@@ -82,9 +89,7 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     wait_until(lambda: tuple(client.scene["/objects/apple_0"]["props"]["color"]) == S.FRUIT_SELECTED)
     assert tuple(client.scene["/objects/apple_1"]["props"]["color"]) == S.FRUIT
 
-    before = set(fake.jobs)
-    client.click("Submit pick job")
-    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    job_id = submit_pick(client, fake)
     assert fake.jobs[job_id]["request"]["spec"]["target"] == "apple_0"
 
     # The plan arrives: figures, geometry, and Approve enabled only now.
@@ -121,9 +126,7 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
 def test_flagged_plan_cannot_be_approved_and_can_be_rejected(client: ViserClient, fake: FakeOrchestrator) -> None:
     client.set_value("Target fruit", "apple_2")
     wait_until(lambda: tuple(client.scene["/objects/apple_2"]["props"]["color"]) == S.FRUIT_SELECTED)
-    before = set(fake.jobs)
-    client.click("Submit pick job")
-    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    job_id = submit_pick(client, fake)
     md = wait_until(lambda: client.markdown_containing(f"Job `{job_id}` (pick apple_2) waits"))
     assert "cannot be approved" in md and "below 80%" in md
     wait_until(lambda: client.find("Reject")["props"]["disabled"] is False)
@@ -141,9 +144,7 @@ def test_stale_approve_and_second_operator_get_a_notification(dash: Dashboard, f
     try:
         wait_until(lambda: "/objects/apple_1" in b.scene)
         a.set_value("Target fruit", "apple_1")
-        before = set(fake.jobs)
-        a.click("Submit pick job")
-        job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+        job_id = submit_pick(a, fake)
         # Both browsers see the same waiting job.
         for c in (a, b):
             wait_until(lambda c=c: c.markdown_containing(f"Job `{job_id}`"))
@@ -163,9 +164,7 @@ def test_stale_approve_and_second_operator_get_a_notification(dash: Dashboard, f
 
 def test_estop_ends_the_running_push(client: ViserClient, fake: FakeOrchestrator) -> None:
     client.set_value("Target fruit", "apple_0")
-    before = set(fake.jobs)
-    client.click("Submit pick job")
-    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    job_id = submit_pick(client, fake)
     wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
     client.click("Approve")
     wait_until(lambda: fake.last_seq.get(job_id, -1) >= 5)
@@ -241,9 +240,7 @@ def test_without_the_bus_telemetry_comes_from_the_job_events(fake: FakeOrchestra
         assert d._zenoh is None
         wait_until(lambda: "/objects/apple_1" in c.scene)
         c.set_value("Target fruit", "apple_1")
-        before = set(fake.jobs)
-        c.click("Submit pick job")
-        job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+        job_id = submit_pick(c, fake)
         wait_until(lambda: c.find("Approve")["props"]["disabled"] is False)
         c.click("Approve")
         wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
