@@ -132,8 +132,9 @@ def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient, 
     assert done["state"] == "succeeded", done
     assert done["approvals"] >= 1
     wait_until(lambda: f"Job {job_id} succeeded" in ui.titles(), timeout=20)
-    row = wait_until(lambda: next((ln for ln in (ui.markdown_containing("| job |") or "").splitlines() if f"`{job_id}`" in ln), None))
-    assert "**succeeded**" in row and target in row
+    row = wait_until(lambda: next((ln for ln in (ui.markdown_containing("| job |") or "").splitlines()
+                                   if f"`{job_id}`" in ln and "**succeeded**" in ln), None), timeout=10)
+    assert target in row
     activity = ui.markdown_containing("**Activity**") or ""
     assert f"approve job {job_id} (ok)" in activity and "client " in activity
 

@@ -635,7 +635,6 @@ class Dashboard:
         jr = self.api.jobs()
         if jr.ok:
             self.jobs = sorted(jr.data, key=lambda j: (_stamp(j.created), j.id), reverse=True)
-            self._job_ends()
         self.focus = self._focus_job(cell)
         if self.focus is not None and not self.focus.terminal and self.focus.plan is None:
             one = self.api.job(self.focus.id)  # the list may carry summaries only
@@ -644,6 +643,8 @@ class Dashboard:
         self._render_status()
         self._render_jobs()
         self._render_focus()
+        if jr.ok:
+            self._job_ends()  # after the table: a "Job … succeeded" notification never shows a stale row
 
     def _apply_scene(self, est: P.SceneEstimateMsg) -> None:
         if not self.view.show_scene(est):
