@@ -9,7 +9,7 @@
         send(step.v_WP)                     # world-frame planar pusher velocity (m/s)
         if step.done: break
 
-Each period: filter the measured pose (``pose_filter_gain``), switch segments on the state (re-anchoring the frame), predict the
+Each period: filter the measured pose (``pose_filter_gain``, ``contact_filter_gain``), switch segments on the state (re-anchoring the frame), predict the
 state d periods ahead through the commands in flight (§3.3), take the reference d periods
 ahead too, solve the three QPs (§3.2, Algorithm 1), and record the command in the FIFO.
 States are world-frame ``[x, y, θ, p_y]`` (slider pose in W, contact position in S).
@@ -90,6 +90,7 @@ class PushController:
         self.trajectory: Trajectory | None = None
         self._finished: tuple[str, str] | None = None
         self._x_est: Array | None = None
+        self._jumped = False  # the last innovation was beyond filter_jump
         self._executing = np.zeros(2)
 
     def reset(self, x0, waypoints: Sequence[Sequence[float]], t0: float = 0.0) -> None:
@@ -105,10 +106,12 @@ class PushController:
         self.mpc.reset()
         self._finished = None
         self._x_est = None
+        self._jumped = False
         self._executing = np.zeros(2)  # world command running during the current period
 
     def _filter(self, z: Array) -> Array:
-        """Blend the measurement with the model's prediction from the last estimate."""
+        """Blend the measurement with the model's prediction from the last estimate; a jump
+        seen on two periods in a row is taken as measured."""
         p = self.params
         if self._x_est is None or p.pose_filter_gain >= 1.0:
             self._x_est = z.copy()
@@ -116,7 +119,13 @@ class PushController:
         prior = self.model.integrate(self._x_est, self._executing, p.Ts, p.predictor_substeps, world=True)
         r = z - prior
         r[2] = math.atan2(math.sin(r[2]), math.cos(r[2]))
-        self._x_est = prior + p.pose_filter_gain * r
+        jump = bool(np.max(np.abs(r[[0, 1, 3]])) > p.filter_jump)
+        if jump and self._jumped:
+            self._x_est = z.copy()
+        else:
+            k = np.array([p.pose_filter_gain] * 3 + [p.contact_filter_gain])
+            self._x_est = prior + k * r
+        self._jumped = jump
         return self._x_est
 
     def step(self, x_measured, t: float) -> ControlStep:

@@ -54,9 +54,17 @@ class PushControlParams:
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
     # Pose filter gain K ∈ (0, 1]: x̂ = x̂⁻ + K (z − x̂⁻), x̂⁻ the model prediction with the
-    # command executed during the last period. 1 = raw measurements (the seed); 0.2 keeps
-    # the MPC from answering 1 mm / 0.5° tracker noise with input jitter (docs/control.md).
-    pose_filter_gain: float = 0.2
+    # command executed during the last period. 1 = raw measurements, filter off (the seed);
+    # 0.15 keeps the MPC from answering 1 mm / 0.5° tracker noise with input jitter.
+    pose_filter_gain: float = 0.15
+    # …and the gain for p_y, lower because the model predicts p_y best (constant while
+    # sticking) while its measurement carries the whole tracker noise: at the pose gain, the
+    # noise in p̂_y alone triggered needless slides (docs/control.md).
+    contact_filter_gain: float = 0.05
+    # m: an innovation in x, y or p_y beyond this on two periods in a row is a real jump (a
+    # shove; 5σ of a 1 mm tracker, and one outlier is not enough): the measurement is taken
+    # as it is, so the low gains do not slow the recovery.
+    filter_jump: float = 0.005
     # m: a translation starting within this of its planned line follows that line (from the
     # slider's projection) instead of re-aiming at its end point from where the slider is
     # (§3.4): a rotation moves a point-pushed slider 2–3 cm, and re-aiming would leave the
@@ -102,6 +110,10 @@ class PushControlParams:
             problems.append("riccati_py_weight must be >= 0")
         if not 0 < self.pose_filter_gain <= 1:
             problems.append("pose_filter_gain must be in (0, 1]")
+        if not 0 < self.contact_filter_gain <= 1:
+            problems.append("contact_filter_gain must be in (0, 1]")
+        if self.filter_jump <= 0:
+            problems.append("filter_jump must be > 0")
         if problems:
             raise ValueError("; ".join(problems))
 

@@ -71,18 +71,41 @@ def test_pose_filter_reduces_noise_and_gain_one_is_raw():
         s = ctl.step(x, k * p.Ts)
         if k > 20:
             truth = plant.true_state
-            raw_err.append(x[:3] - truth[:3])
-            est_err.append(ctl._x_est[:3] - truth[:3])
+            raw_err.append(x - truth)
+            est_err.append(ctl._x_est - truth)
         plant.apply(s.v_WP)
         plant.step()
         x = plant.measure()
     raw, est = np.std(raw_err, axis=0), np.std(est_err, axis=0)
     assert np.all(est < 0.7 * raw)
+    assert est[3] < 0.5 * raw[3]  # p_y: the model knows it best, its gain is the lowest
     raw_ctl = PushController(replace(p, pose_filter_gain=1.0))
     raw_ctl.reset(np.zeros(4), [(0.2, 0.0)], 0.0)
     z = np.array([0.001, -0.002, 0.01, 0.003])
     raw_ctl.step(z, 0.0)
     np.testing.assert_array_equal(raw_ctl._x_est, z)
+
+
+def test_pose_filter_takes_a_jump_seen_twice_but_not_one_outlier():
+    p = _params()
+    ctl = PushController(p)
+    ctl.reset(np.zeros(4), [(0.2, 0.0)], 0.0)
+    ctl._filter(np.zeros(4))  # with nothing executing the prediction is the last estimate
+
+    def see(z):
+        ctl._executing = np.zeros(2)
+        return ctl._filter(np.asarray(z, float)).copy()
+
+    small = see([0.0, 0.002, 0.0, 0.002])
+    np.testing.assert_allclose(small, [0, p.pose_filter_gain * 0.002, 0, p.contact_filter_gain * 0.002])
+    see([0.0, 0.0, 0.0, 0.0])
+    outlier = see([0.0, 0.008, 0.0, 0.0])  # one 8 mm outlier is blended, not believed
+    assert 0.0 < outlier[1] < 0.5 * 0.008
+    see([0.0, 0.0, 0.0, 0.0])
+    shove = [0.001, 0.024, 0.002, -0.024]  # a shove: the slider moved, the pusher did not
+    first = see(shove)
+    assert abs(first[1]) < 0.5 * 0.024
+    np.testing.assert_allclose(see(shove), shove)  # seen twice: taken as measured
 
 
 def test_params_from_strings():
