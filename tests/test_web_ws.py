@@ -80,7 +80,7 @@ def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestr
     assert "/table" in client.scene
     fruit = sorted(o["id"] for o in est["objects"] if o["kind"] == "apple")
     assert list(client.find("Target fruit")["props"]["options"]) == ["auto", *fruit]
-    assert "Workers (liveliness)" in (client.markdown_containing("Workers") or "")
+    wait_until(lambda: "Workers (liveliness)" in (client.markdown_containing("Workers") or ""))
 
 
 def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrator, dash: Dashboard) -> None:
