@@ -296,6 +296,15 @@ class FamilyMPC:
     def reset(self) -> None:
         self.prev_mode = None
 
+    def _keeps_bonus(self, p_y: float) -> bool:
+        """Whether the previous mode still gets Algorithm 1's ε. With ``eps_toward_centre`` a
+        slide keeps it only while it carries the contact toward the face centre (SR lowers p_y,
+        SL raises it): held beyond, it leaves the contact off-centre on the other side, where
+        going straight needs a heading offset and the next correction follows (docs/control.md)."""
+        if not self.p.eps_toward_centre or self.prev_mode in (None, "ST"):
+            return True
+        return p_y > 0.0 if self.prev_mode == "SR" else p_y < 0.0
+
     def solve(self, dx0, xdot_ref=None) -> MPCSolution:
         """Decide δu from the deviation δx_0 = [δx, δy, δθ, p_y] in the reference frame.
 
@@ -321,8 +330,9 @@ class FamilyMPC:
             costs.append(None if out is None else out[0])
             sols.append(None if out is None else out[1])
         # Algorithm 1: the previous mode's cost lowered by ε
+        bonus = p.epsilon if self._keeps_bonus(float(dx0[3])) else 0.0
         ranked = [
-            (c - (p.epsilon if MODES[j] == self.prev_mode else 0.0), j)
+            (c - (bonus if MODES[j] == self.prev_mode else 0.0), j)
             for j, c in enumerate(costs)
             if c is not None
         ]

@@ -50,6 +50,11 @@ class PushControlParams:
     # Table 4's 0, slides end with p_y on the far side and the slider drifts into the next
     # correction; 50 was the best of 20/30/50/100 over seeds 0–9 (docs/control.md).
     riccati_py_weight: float = 50.0
+    # Algorithm 1's ε for a sliding mode only while the slide carries the contact toward the
+    # face centre (False = the seed's: always). Held past the centre, a slide ended with p_y
+    # ~1.5 mm on the far side, and the heading offset that needs drove the next correction:
+    # `proposed` ≤ 4 switches on 77 of 80 seeds instead of 71 (docs/control.md).
+    eps_toward_centre: bool = True
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor

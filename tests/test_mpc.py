@@ -100,7 +100,7 @@ def test_qp_matches_independent_solve(dx0):
 
 def test_algorithm1_keeps_previous_mode_within_epsilon():
     dx0 = np.array([0.0, 0.002, 0.02, 0.004])
-    p0 = replace(PushControlParams(), H=8, epsilon=0.0)
+    p0 = replace(PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False)  # the seed's Algorithm 1
     free = FamilyMPC(p0).solve(dx0)
     costs = np.array(free.costs, dtype=float)
     order = np.argsort(costs)
@@ -114,6 +114,22 @@ def test_algorithm1_keeps_previous_mode_within_epsilon():
     loose = FamilyMPC(replace(p0, epsilon=gap * 0.5))
     loose.prev_mode = runner_up
     assert loose.solve(dx0).mode == MODES[order[0]]
+
+
+def test_a_slide_keeps_its_bonus_only_toward_the_face_centre():
+    dx0 = np.array([0.0, 0.0, 0.0, 0.004])  # on the line, contact 4 mm above the centre
+    p0 = replace(PushControlParams(), H=8, epsilon=0.0)
+    costs = dict(zip(MODES, FamilyMPC(p0).solve(dx0).costs, strict=True))
+    assert min(costs, key=lambda m: costs[m]) == "ST"
+    for slide in ("SR", "SL"):  # SR carries the contact toward the centre here, SL away from it
+        eps = 1.5 * (costs[slide] - costs["ST"])
+        for toward_centre, expected in ((False, slide), (True, slide if slide == "SR" else "ST")):
+            mpc = FamilyMPC(replace(p0, epsilon=eps, eps_toward_centre=toward_centre))
+            mpc.prev_mode = slide
+            assert mpc.solve(dx0).mode == expected, (slide, toward_centre)
+            mirrored = FamilyMPC(replace(p0, epsilon=eps, eps_toward_centre=toward_centre))
+            mirrored.prev_mode = "SL" if slide == "SR" else "SR"  # the mirror image: p_y below the centre
+            assert mirrored.solve(-dx0).mode == {"SR": "SL", "SL": "SR", "ST": "ST"}[expected]
 
 
 def test_all_families_infeasible_gives_safe_stop():
