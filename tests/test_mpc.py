@@ -119,6 +119,10 @@ def test_algorithm1_keeps_previous_mode_within_epsilon():
 def test_a_slide_keeps_its_bonus_only_toward_the_face_centre():
     dx0 = np.array([0.0, 0.0, 0.0, 0.004])  # on the line, contact 4 mm above the centre
     p0 = replace(PushControlParams(), H=8, epsilon=0.0)
+    model = p0.model()  # the rule's premise: sliding right lowers p_y, sliding left raises it
+    for u_t, mode, sign in ((-0.01, "SR", -1.0), (0.01, "SL", 1.0)):
+        u = np.array([0.005, u_t])
+        assert model.mode(dx0, u) == mode and sign * model.xdot(dx0, u)[3] > 0
     costs = dict(zip(MODES, FamilyMPC(p0).solve(dx0).costs, strict=True))
     assert min(costs, key=lambda m: costs[m]) == "ST"
     for slide in ("SR", "SL"):  # SR carries the contact toward the centre here, SL away from it
