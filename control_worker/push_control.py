@@ -91,6 +91,7 @@ class PushController:
         self._finished: tuple[str, str] | None = None
         self._x_est: Array | None = None
         self._jumped = False  # the last innovation was beyond filter_jump
+        self._gains = np.array([p.pose_filter_gain] * 3 + [p.contact_filter_gain])  # x, y, θ, p_y
         self._executing = np.zeros(2)
 
     def reset(self, x0, waypoints: Sequence[Sequence[float]], t0: float = 0.0) -> None:
@@ -123,8 +124,7 @@ class PushController:
         if jump and self._jumped:
             self._x_est = z.copy()
         else:
-            k = np.array([p.pose_filter_gain] * 3 + [p.contact_filter_gain])
-            self._x_est = prior + k * r
+            self._x_est = prior + self._gains * r
         self._jumped = jump
         return self._x_est
 

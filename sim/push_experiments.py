@@ -9,8 +9,8 @@ seed's layout (x, y, θ, p_y against their references; u_n, u_t; the chosen mode
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable
-from dataclasses import dataclass, field, replace
+from collections.abc import Callable, Iterable, Sequence
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +74,31 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
 
 
+def make_plant(
+    p: PushControlParams,
+    cond: Conditions,
+    mu_p: float,
+    x0: Sequence[float],
+    seed: int,
+    shoves: tuple[tuple[float, float], ...] = (),
+) -> PusherSliderPlant:
+    """The plant the controller ``p`` is told about (slider, period), with the realistic
+    ``cond`` (noise, delay) and its own friction ``mu_p``."""
+    return PusherSliderPlant(
+        PlantParams(
+            a=p.a, b=p.b, c=p.c, mu_g=p.mu_g, mass=p.mass, Ts=p.Ts, mu_p=mu_p, d=cond.plant_delay,
+            pose_noise_xy=cond.pose_noise_xy, pose_noise_theta=cond.pose_noise_theta,
+            process_noise_v=cond.process_noise_v, shoves=shoves,
+        ),
+        x0=tuple(x0), seed=seed,
+    )  # fmt: skip
+
+
+def controller_record(p: PushControlParams) -> dict[str, Any]:
+    """Every controller parameter, for metrics.json: a run is reproducible from its record."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(p).items()}
+
+
 def run_scenario(
     name: str,
     seed: int = 0,
@@ -84,16 +109,8 @@ def run_scenario(
     cond = conditions if conditions is not None else Conditions()
     p = scenario_params(name, params)
     waypoints = cond.trajectory_points if name == "trajectory" else ((cond.line_length, 0.0),)
-    plant = PusherSliderPlant(
-        PlantParams(
-            a=p.a, b=p.b, c=p.c, mu_g=p.mu_g, mass=p.mass, Ts=p.Ts,
-            mu_p=p.mu_p * (1.0 + cond.mu_p_mismatch), d=cond.plant_delay,
-            pose_noise_xy=cond.pose_noise_xy, pose_noise_theta=cond.pose_noise_theta,
-            process_noise_v=cond.process_noise_v,
-            shoves=cond.shoves if name == "disturbance" else (),
-        ),
-        x0=cond.x0, seed=seed,
-    )  # fmt: skip
+    plant = make_plant(p, cond, p.mu_p * (1.0 + cond.mu_p_mismatch), cond.x0, seed,
+                       shoves=cond.shoves if name == "disturbance" else ())  # fmt: skip
     ctl = PushController(p)
     x_meas = plant.measure()
     ctl.reset(x_meas, waypoints, t0=0.0)
@@ -217,9 +234,7 @@ def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p
         "u_total_variation": float(np.sum(np.abs(np.diff(u, axis=0)))) if len(u) > 1 else 0.0,
         "solve_ms_p50": float(np.percentile(solve, 50)) if solve.size else None,
         "solve_ms_p99": float(np.percentile(solve, 99)) if solve.size else None,
-        "controller": {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon,
-                       "W": list(p.W), "W_H": list(p.W_H), "R": list(p.R),
-                       "pose_filter_gain": p.pose_filter_gain},
+        "controller": controller_record(p),
         "conditions": {
             "pose_noise_xy_m": cond.pose_noise_xy,
             "pose_noise_theta_rad": cond.pose_noise_theta,
@@ -342,14 +357,7 @@ def run_push_targets(
         r, b = rng.uniform(*cfg.distance_m), rng.uniform(*cfg.bearing_rad)
         target = (float(r * math.cos(b)), float(r * math.sin(b)))
         scale = float(rng.uniform(*cfg.mu_p_scale))
-        plant = PusherSliderPlant(
-            PlantParams(
-                a=p.a, b=p.b, c=p.c, mu_g=p.mu_g, mass=p.mass, Ts=p.Ts, mu_p=p.mu_p * scale,
-                d=cond.plant_delay, pose_noise_xy=cond.pose_noise_xy,
-                pose_noise_theta=cond.pose_noise_theta, process_noise_v=cond.process_noise_v,
-            ),
-            x0=(0.0, 0.0, 0.0, 0.0), seed=int(rng.integers(2**31)),
-        )  # fmt: skip
+        plant = make_plant(p, cond, p.mu_p * scale, (0.0, 0.0, 0.0, 0.0), int(rng.integers(2**31)))
         ctl = PushController(p)
         z = plant.measure()
         ctl.reset(z, [target], t0=0.0)
@@ -393,8 +401,7 @@ def run_push_targets(
         "statuses": statuses,
         "config": {"distance_m": list(cfg.distance_m), "bearing_rad": list(cfg.bearing_rad),
                    "mu_p_scale": list(cfg.mu_p_scale)},
-        "controller": {"riccati_terminal": p.riccati_terminal, "line_hold": p.line_hold,
-                       "pose_filter_gain": p.pose_filter_gain},
+        "controller": controller_record(p),
         "runs": runs,
     }  # fmt: skip
     return {"metrics": summary, "paths": paths}

@@ -6,9 +6,12 @@ from __future__ import annotations
 import argparse
 import math
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from server.cli._common import CliError, Groups, emit_json, info, out_dir, progress, write_json
+
+if TYPE_CHECKING:
+    from control_worker.push_params import PushControlParams
 
 SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "trajectory")
 
@@ -86,15 +89,21 @@ def _add_set_option(p: argparse.ArgumentParser, example: str) -> None:
     )  # fmt: skip
 
 
-# ---------------------------------------------------------------------- sim push
-def _sim_push(args: argparse.Namespace) -> int:
+def _params_from_set(args: argparse.Namespace) -> PushControlParams:
+    """The controller parameters with the ``--set`` overrides; a bad one is a CLI error."""
     from control_worker.push_params import PushControlParams
-    from sim.push_experiments import run_scenario, write_figures
 
     try:
-        base = PushControlParams.from_strings(args.set)
+        return PushControlParams.from_strings(args.set)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
+
+
+# ---------------------------------------------------------------------- sim push
+def _sim_push(args: argparse.Namespace) -> int:
+    from sim.push_experiments import run_scenario, write_figures
+
+    base = _params_from_set(args)
     from dataclasses import replace
 
     from sim.push_experiments import Conditions
@@ -132,15 +141,11 @@ def _sim_push(args: argparse.Namespace) -> int:
 
 
 def _sim_push_targets(args: argparse.Namespace) -> int:
-    from control_worker.push_params import PushControlParams
     from sim.push_experiments import TargetsConfig, run_push_targets, write_targets_figure
 
     if not 1 <= args.n <= 10000:
         raise CliError("--n must be in [1, 10000]")
-    try:
-        params = PushControlParams.from_strings(args.set)
-    except ValueError as exc:
-        raise CliError(str(exc)) from exc
+    params = _params_from_set(args)
     root = out_dir(args.out)
     result = run_push_targets(
         seed=args.seed, config=TargetsConfig(n=args.n), params=params,
@@ -174,8 +179,7 @@ def _bench_mpc(args: argparse.Namespace) -> int:
 
     from control_worker.push_control import PushController
     from control_worker.push_params import PushControlParams
-    from sim.push_experiments import Conditions
-    from sim.pusher_plant import PlantParams, PusherSliderPlant
+    from sim.push_experiments import Conditions, make_plant
 
     if args.horizon < 2 or args.horizon > 200:
         raise CliError("--horizon must be in [2, 200]")
@@ -186,12 +190,7 @@ def _bench_mpc(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from exc
     cond = Conditions()
-    plant = PusherSliderPlant(
-        PlantParams(mu_p=p.mu_p * (1 + cond.mu_p_mismatch), d=cond.plant_delay,
-                    pose_noise_xy=cond.pose_noise_xy, pose_noise_theta=cond.pose_noise_theta,
-                    process_noise_v=cond.process_noise_v),
-        x0=cond.x0, seed=args.seed,
-    )  # fmt: skip
+    plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
     ctl = PushController(p)
     # time the three QPs (updates included) inside the controller's real closed loop
     mpc_ms: list[float] = []
