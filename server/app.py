@@ -201,6 +201,7 @@ def create_app(
         else:
             be = backend  # type: ignore[assignment]
         metrics = Metrics(store.count_by, lambda: _alive_counts(be))
+        store.on_end = metrics.job_ended
         if hasattr(be, "latency_sink"):
             be.latency_sink = lambda c, r, op, sec: metrics.bus_latency.labels(cell=c, role=r, op=op).observe(sec)
         orch = Orchestrator(
@@ -384,12 +385,8 @@ def create_app(
         summary="download the job's MCAP recording",
     )
     async def recording(request: Request, job_id: str = JobId) -> FileResponse:
-        job = await asyncio.to_thread(request.app.state.store.get, job_id)
-        rec_dir = orch_of(request).settings.recordings_dir
-        path = None if rec_dir is None else rec_dir / f"{job_id}.mcap"
-        if not job.terminal:
-            raise Conflict(f"job {job_id} is {job.state.value}; the recording is finished when it ends")
-        if path is None or not path.is_file():
+        path = await asyncio.to_thread(orch_of(request).recording, job_id)
+        if path is None:
             raise HTTPException(404, f"job {job_id} has no recording")
         return FileResponse(path, media_type="application/octet-stream", filename=f"{job_id}.mcap")
 

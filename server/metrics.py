@@ -14,10 +14,14 @@ process; the global default registry would refuse the second set of metrics).
 from __future__ import annotations
 
 from collections.abc import Callable, Iterator
+from typing import TYPE_CHECKING
 
 from prometheus_client import CollectorRegistry, Histogram, generate_latest
 from prometheus_client.core import GaugeMetricFamily
 from prometheus_client.registry import Collector
+
+if TYPE_CHECKING:
+    from server.store import JobRecord
 
 CONTENT_TYPE = "text/plain; version=0.0.4; charset=utf-8"
 
@@ -81,6 +85,11 @@ class Metrics:
             buckets=_LATENCY_BUCKETS,
             registry=self.registry,
         )
+
+    def job_ended(self, job: JobRecord) -> None:
+        """The store's end hook: one duration sample per job, in the state it ended in."""
+        if job.ended_at is not None:
+            self.job_duration.labels(kind=job.kind, state=job.state.value).observe(max(0.0, job.ended_at - job.created_at))
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

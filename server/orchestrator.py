@@ -238,6 +238,9 @@ class Orchestrator:
         self._scenes: dict[str, SceneEstimateMsg] = {}
         self._estopped: set[str] = set()
         self._estop_all = False
+        # job id -> set once its recorder has written the MCAP summary: a job reads as ended a
+        # moment before its recorder is closed, and a download in between would be cut short.
+        self._recorders: dict[str, threading.Event] = {}
         self._closing = threading.Event()
         self._watcher: threading.Thread | None = None
 
@@ -250,8 +253,6 @@ class Orchestrator:
             self._enqueue(self.store.get(job_id))
         for job_id in running_before:
             self._repair_recording(job_id)
-            job = self.store.get(job_id)
-            self._observe_duration(job)
         if running_before:
             log.warning("%d job(s) left running by a previous orchestrator failed: %s", len(running_before), RESTART_REASON)
             # A worker may still be executing one of them: ask it to stop (best effort, off the
@@ -351,6 +352,20 @@ class Orchestrator:
         with self._lock:
             return {"all": self._estop_all, "cells": sorted(self._estopped)}
 
+    def recording(self, job_id: str, wait_s: float = 10.0) -> Path | None:
+        """The ended job's finished MCAP file; None when it has none. Conflict while it runs."""
+        job = self.store.get(job_id)
+        if not job.terminal:
+            raise Conflict(f"job {job_id} is {job.state.value}; the recording is finished when it ends")
+        with self._lock:
+            closed = self._recorders.get(job_id)
+        if closed is not None and not closed.wait(wait_s):
+            raise Conflict(f"job {job_id} ended but its recording is still being written")
+        if self.settings.recordings_dir is None:
+            return None
+        path = self.settings.recordings_dir / f"{job_id}.mcap"
+        return path if path.is_file() else None
+
     def scene(self, cell: str, refresh: bool) -> SceneEstimateMsg | None:
         """The latest scene of ``cell``; a fresh estimate when asked and the cell is idle."""
         with self._lock:
@@ -415,7 +430,6 @@ class Orchestrator:
     def _end_unstarted(self, job_id: str, state: JobState, reason: str) -> None:
         ev = self.store.transition(job_id, state, reason, {"stage": "queued"}, reason=reason)
         self._broadcast(job_id, ev)
-        self._observe_duration(self.store.get(job_id))
 
     def _enqueue(self, job: JobRecord) -> None:
         with self._lock:
@@ -455,6 +469,8 @@ class Orchestrator:
                 {"job_id": job_id, "cell": job.cell, "kind": job.kind, "approval": job.approval},
                 self.settings.max_image_width,
             )
+            with self._lock:
+                self._recorders[job_id] = threading.Event()
             rec.log("/job/request", {"__schema__": "pushpick.JobRequest", **job.request})
         last_progress = [0.0]
 
@@ -492,7 +508,8 @@ class Orchestrator:
             finally:
                 if rec is not None:
                     rec.close()
-        self._observe_duration(self.store.get(job_id))
+                    with self._lock:
+                        self._recorders.pop(job_id).set()
 
     def _on_telemetry(
         self, job_id: str, cell: str, t: dict[str, Any], rec: JobRecorder | None, last: list[float]
@@ -515,12 +532,6 @@ class Orchestrator:
                 rec.log_image("/camera/rgb", rgb)
         except Exception as exc:  # noqa: BLE001 - a missing image never fails a job
             log.warning("no camera frame for the recording of %s: %s", cell, exc)
-
-    def _observe_duration(self, job: JobRecord) -> None:
-        if job.terminal and job.ended_at is not None:
-            self.metrics.job_duration.labels(kind=job.kind, state=job.state.value).observe(
-                max(0.0, job.ended_at - job.created_at)
-            )
 
     def _stop_orphans(self, job_ids: list[str]) -> None:
         for job_id in job_ids:

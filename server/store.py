@@ -16,10 +16,12 @@ from __future__ import annotations
 
 import hashlib
 import json
+import logging
 import sqlite3
 import threading
 import time
 import uuid
+from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +29,8 @@ from typing import Any
 from server.protocol import TERMINAL_STATES, JobState, json_safe
 
 RESTART_REASON = "orchestrator restarted"
+
+log = logging.getLogger(__name__)
 
 _SCHEMA = """
 CREATE TABLE IF NOT EXISTS jobs (
@@ -123,6 +127,9 @@ class JobStore:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._lock = threading.RLock()
+        # Called with the job, under the store's lock, when a job reaches its end: whatever it
+        # records (the duration histogram) is there for anyone who can read the job as ended.
+        self.on_end: Callable[[JobRecord], None] | None = None
         self._db = sqlite3.connect(str(self.path), check_same_thread=False, isolation_level=None)
         self._db.row_factory = sqlite3.Row
         self._db.execute("PRAGMA journal_mode=WAL")
@@ -274,6 +281,11 @@ class JobStore:
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
+            if self.on_end is not None and current not in TERMINAL_STATES and state in TERMINAL_STATES:
+                try:
+                    self.on_end(self.get(job_id))
+                except Exception:  # noqa: BLE001 - a metrics hook never undoes a job's end
+                    log.exception("on_end hook failed for job %s", job_id)
         return ev
 
     def set_plan(self, job_id: str, plan: dict[str, Any]) -> None:

@@ -307,6 +307,32 @@ def test_recording_is_a_complete_mcap(client: TestClient) -> None:
     assert {m.name for m in reader.iter_metadata()} >= {"job"}
 
 
+def test_a_recording_fetched_the_moment_its_job_ends_is_whole(
+    client: TestClient, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    """The job reads as ended before its recorder has written the MCAP summary; a download in
+    that window waits for the summary rather than serving a cut-short file."""
+    from mcap.reader import make_reader
+
+    from server.recorder import JobRecorder
+
+    close = JobRecorder.close
+
+    def slow_close(self: JobRecorder) -> None:
+        time.sleep(0.5)
+        close(self)
+
+    monkeypatch.setattr(JobRecorder, "close", slow_close)
+    job = submit(client, PUSH)
+    wait_state(client, job["id"], TERMINAL)
+    r = client.get(f"/jobs/{job['id']}/recording")
+    assert r.status_code == 200
+    import io
+
+    summary = make_reader(io.BytesIO(r.content)).get_summary()
+    assert summary is not None and "/job/events" in {ch.topic for ch in summary.channels.values()}
+
+
 def test_metrics(client: TestClient) -> None:
     job = submit(client, PUSH)
     wait_state(client, job["id"], TERMINAL)

@@ -12,7 +12,7 @@ from pathlib import Path
 import pytest
 
 from server.protocol import JobState
-from server.store import RESTART_REASON, IdempotencyConflict, JobNotFound, JobStore
+from server.store import RESTART_REASON, IdempotencyConflict, JobNotFound, JobRecord, JobStore
 
 REQ = {"cell": "cell0", "approval": "auto", "spec": {"kind": "push", "object_id": "brick_0", "target": None, "waypoints_W": None}}
 
@@ -43,6 +43,28 @@ def test_create_transition_and_events(tmp_path: Path) -> None:
         s.transition("nope", JobState.failed, "x")
     assert s.count_by() == {("push", "succeeded"): 1}
     assert s.db_mode() == "wal"
+
+
+def test_the_end_hook_sees_each_job_end_once_and_never_undoes_it(tmp_path: Path) -> None:
+    """The hook runs before anyone can read the job as ended (the /metrics duration count), once."""
+    s = JobStore(tmp_path / "j.sqlite3")
+    a, _ = s.create_job(REQ)
+    b, _ = s.create_job(REQ)
+    seen: list[tuple[str, JobState, bool]] = []
+
+    def hook(job: JobRecord) -> None:
+        seen.append((job.id, job.state, job.ended_at is not None))
+        if job.id == b.id:
+            raise RuntimeError("a broken metrics sink")
+
+    s.on_end = hook
+    s.transition(a.id, JobState.executing, "running")
+    assert seen == []
+    s.transition(a.id, JobState.succeeded, "done")
+    s.transition(a.id, JobState.failed, "late")  # logged, not a second end
+    s.transition(b.id, JobState.cancelled, "by operator")  # the hook raises: the end stands
+    assert seen == [(a.id, JobState.succeeded, True), (b.id, JobState.cancelled, True)]
+    assert s.get(b.id).state == JobState.cancelled
 
 
 def test_idempotency(tmp_path: Path) -> None:
