@@ -29,7 +29,7 @@ from pydantic import BaseModel, ConfigDict, Field
 from server.config import Config
 from server.metrics import CONTENT_TYPE, Metrics
 from server.orchestrator import Backend, Conflict, Orchestrator, OrchestratorSettings
-from server.protocol import JobRequest, JobSpec, JobState, SceneEstimateMsg
+from server.protocol import TERMINAL_STATES, JobRequest, JobSpec, JobState, SceneEstimateMsg
 from server.store import IdempotencyConflict, JobNotFound, JobRecord, JobStore
 
 API_KEY_FILE = "api_key"
@@ -350,10 +350,17 @@ def create_app(
             last = max(last, int(last_event_id))
         lst = orch.listen(job_id, asyncio.get_running_loop())
         try:
+            # The store is the truth and the listener only wakes us: a job event whose seq skips
+            # ahead (two threads broadcast outside the store's lock) is preceded by the stored
+            # events it skipped. The stream ends on the terminal *event*, not when the job reads
+            # as ended, so what was queued before it (telemetry, the terminal event) still goes out.
+            ended = (await asyncio.to_thread(store.get, job_id)).terminal
             for ev in await asyncio.to_thread(store.events, job_id, last):
                 last = ev.seq
                 yield ServerSentEvent(data=_event(ev), event="job", id=str(ev.seq))
-            if not follow or (await asyncio.to_thread(store.get, job_id)).terminal:
+                if ev.state in TERMINAL_STATES:
+                    return
+            if ended or not follow:
                 return
             while True:
                 kind, item = await lst.queue.get()
@@ -362,10 +369,12 @@ def create_app(
                     continue
                 if item.seq <= last:
                     continue
-                last = item.seq
-                yield ServerSentEvent(data=_event(item), event="job", id=str(item.seq))
-                if (await asyncio.to_thread(store.get, job_id)).terminal:
-                    return
+                skipped = await asyncio.to_thread(store.events, job_id, last) if item.seq > last + 1 else []
+                for ev in [e for e in skipped if e.seq < item.seq] + [item]:
+                    last = ev.seq
+                    yield ServerSentEvent(data=_event(ev), event="job", id=str(ev.seq))
+                    if ev.state in TERMINAL_STATES:
+                        return
         finally:
             orch.unlisten(job_id, lst)
 

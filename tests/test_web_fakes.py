@@ -452,7 +452,7 @@ class ViserClient:
         self.scene: dict[str, dict[str, Any]] = {}
         self.notifications: list[dict[str, Any]] = []
         self.downloads: list[dict[str, Any]] = []
-        self.lock = threading.Lock()
+        self.lock = threading.RLock()  # _read holds it over a frame, _apply per message
         self.replayed = threading.Event()
         self.closed = False
         self.thread = threading.Thread(target=self._read, daemon=True)
@@ -476,8 +476,9 @@ class ViserClient:
             while True:
                 raw = self.ws.recv()
                 if isinstance(raw, bytes):
-                    for m in decode_frame(raw):
-                        self._apply(m)
+                    with self.lock:  # one frame is one update: readers never see half of it
+                        for m in decode_frame(raw):
+                            self._apply(m)
         except Exception:
             if not self.closed:
                 raise

@@ -171,14 +171,15 @@ def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClien
         end = wait_until(lambda: (j := svc.job(job_id))["state"] in TERMINAL and j, timeout=20)
         t_latch, latched = wait_until(lambda: next(((t, st) for t, st in states if st.estopped), None), timeout=10)
         time.sleep(0.5)
-        late = [m for t, m in tel if m.job_id == job_id and t > t_latch]
         after = [st for t, st in states if t > t_latch]
-    # Motion latched off within one control period: once the cell reports the latch, at most the
-    # one period already in flight is published, and the pusher stays still.
+    # Motion latched off within one control period: at most the one period already in flight
+    # was computed from a cell state at or after the latch (the cell's clock, not the arrival
+    # order over two links through the router), and the pusher stays still.
     mine = [m for _, m in tel if m.job_id == job_id]
+    late = [m for m in mine if m.t_s >= latched.t_s]
     period = (mine[-1].t_s - mine[0].t_s) / max(1, len(mine) - 1)
     print(f"\ne-stop from the dashboard: click -> cell latched {1e3 * (t_latch - t_click):.0f} ms wall; "
-          f"{len(mine)} periods of {1e3 * period:.1f} ms before it, {len(late)} published after; job {end['state']}")
+          f"{len(mine)} periods of {1e3 * period:.1f} ms, {len(late)} computed at or after the latch; job {end['state']}")
     assert len(late) <= 1, [m.seq for m in late]
     assert latched.v_WP == [0.0, 0.0] and all(st.estopped and st.v_WP == [0.0, 0.0] for st in after)
     if browser is not None:  # the lockstep push is faster than a screenshot: the page after it, charts drawn

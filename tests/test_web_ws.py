@@ -71,6 +71,10 @@ def test_binds_loopback_on_a_runtime_port(dash: Dashboard) -> None:
 def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestrator) -> None:
     est = rest(fake, "/scene?cell=cell0")  # the dashboard asked for the first estimate itself
     assert isinstance(est, dict) and "cell0" in fake.refreshed
+    fruit = sorted(o["id"] for o in est["objects"] if o["kind"] == "apple")
+    # The scene is drawn over several viser frames: wait for its last parts before reading it.
+    wait_until(lambda: "/camera" in client.scene and all(f"/objects/{o['id']}/label" in client.scene for o in est["objects"]))
+    wait_until(lambda: list(client.find("Target fruit")["props"]["options"]) == ["auto", *fruit])
     for o in est["objects"]:
         node = client.scene[f"/objects/{o['id']}"]
         assert node["type"] == ("IcosphereMessage" if o["kind"] == "apple" else "BoxMessage")
@@ -78,8 +82,6 @@ def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestr
         assert label.startswith(o["id"]) and f"{o['confidence']:.2f}" in label
     assert client.scene["/camera"]["type"] == "CameraFrustumMessage"
     assert "/table" in client.scene
-    fruit = sorted(o["id"] for o in est["objects"] if o["kind"] == "apple")
-    assert list(client.find("Target fruit")["props"]["options"]) == ["auto", *fruit]
     wait_until(lambda: "Workers (liveliness)" in (client.markdown_containing("Workers") or ""))
 
 
@@ -109,7 +111,8 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
     wait_until(lambda: f"Job {job_id} succeeded" in client.titles())
     # Live charts received every control period of the push (60 messages over Zenoh).
-    t, x, x_ref = wait_until(lambda: d if len((d := client.uplot("x (m)"))[0]) == 60 else None)
+    wait_until(lambda: all(len(client.uplot(c)[0]) == 60 for c in ("x (m)", "y (m)")))
+    t, x, x_ref = client.uplot("x (m)")
     assert np.all(np.diff(t) > 0) and np.max(np.abs(x - x_ref)) < 0.01
     t_m, m = client.uplot("mode (SR=-1, ST=0, SL=1)")
     assert set(np.unique(m)) == {-1.0, 0.0, 1.0}
@@ -166,12 +169,16 @@ def test_estop_ends_the_running_push(client: ViserClient, fake: FakeOrchestrator
     client.set_value("Target fruit", "apple_0")
     job_id = submit_pick(client, fake)
     wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
-    client.click("Approve")
-    wait_until(lambda: fake.last_seq.get(job_id, -1) >= 5)
-    client.click("E-STOP")
-    wait_until(lambda: fake.jobs[job_id]["state"] == "estopped")
+    fake.periods = 2000  # a 40 s push: the e-stop, however slow the machine, lands during it
+    try:
+        client.click("Approve")
+        wait_until(lambda: fake.last_seq.get(job_id, -1) >= 5)
+        client.click("E-STOP")
+        wait_until(lambda: fake.jobs[job_id]["state"] == "estopped")
+    finally:
+        fake.periods = 60
     # The push ended between two control periods: none was published after the latch.
-    assert fake.last_seq[job_id] == fake.estop_seq[job_id] < 59
+    assert fake.last_seq[job_id] == fake.estop_seq[job_id] < 1999
     wait_until(lambda: "E-STOP ACTIVE" in (client.markdown_containing("Orchestrator") or ""))
     wait_until(lambda: f"Job {job_id} estopped" in client.titles())
     client.click("Release E-STOP")
@@ -216,7 +223,8 @@ def test_assembly_plan_is_played_back(client: ViserClient, fake: FakeOrchestrato
     assert client.scene["/meso/peg"]["position"][:2] == pytest.approx((2.06e-3 * 100, 92e-6 * 100))
     assert "/meso/slot" in client.scene and "/meso/goal" in client.scene
     client.set_value("Step", 2)
-    wait_until(lambda: client.scene["/meso/peg"]["position"][:2] == pytest.approx((0.0, 0.0), abs=1e-9))
+    # Each step redraws the peg: between its create and its position messages it has none.
+    wait_until(lambda: client.scene["/meso/peg"].get("position", (1.0, 1.0))[:2] == pytest.approx((0.0, 0.0), abs=1e-9))
     wait_until(lambda: "/meso/probes/stp" in client.scene)
     md = wait_until(lambda: client.markdown_containing("push 2: rotation (rotate)"))
     assert md.startswith("2 pushes, drawn ×100")
