@@ -13,6 +13,7 @@ from test_api_fakes import FakeBackend
 
 from server.app import create_app
 from server.config import load_config
+from server.protocol import JobState
 
 KEY = "test-key-0123456789"
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
@@ -271,6 +272,27 @@ def test_sse_streams_telemetry_and_resumes(client: TestClient, world: FakeBacken
     assert [int(e["id"]) for e in resumed] == ids[3:]
 
 
+def test_sse_sends_stored_events_a_broadcast_skipped_in_order(client: TestClient) -> None:
+    """Two threads broadcast outside the store's lock, so the stream may hear of seq n+1 before
+    seq n: it sends n from the store first, then n+1, and each only once."""
+    job = submit(client, PUSH, approval="operator")
+    wait_state(client, job["id"], {"awaiting_approval"})
+    store, orch = client.app.state.store, client.app.state.orch  # type: ignore[attr-defined]
+    with client.stream("GET", f"/jobs/{job['id']}/events") as r:
+        lines = r.iter_lines()
+        first = _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] == "awaiting_approval")
+        store.transition(job["id"], JobState.awaiting_approval, "note A")  # its broadcast is late
+        b = store.transition(job["id"], JobState.awaiting_approval, "note B")
+        orch._broadcast(job["id"], b)
+        got = _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["message"] == "note B")
+        client.post(f"/jobs/{job['id']}/reject")
+        got += _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] in TERMINAL)
+    msgs = [e["data"]["message"] for e in got if e["event"] == "job"]
+    assert msgs[:2] == ["note A", "note B"] and msgs.count("note A") == 1
+    ids = [int(e["id"]) for e in first + got if e["event"] == "job"]
+    assert ids == list(range(1, len(ids) + 1))
+
+
 def test_recording_is_a_complete_mcap(client: TestClient) -> None:
     from mcap.reader import make_reader
 
@@ -395,7 +417,6 @@ def _read_until(lines: Iterator[str], stop) -> list[dict]:
 
 
 def test_jobs_of_a_dead_orchestrator_fail_and_their_motion_is_stopped(tmp_path: Path) -> None:
-    from server.protocol import JobState
     from server.store import JobStore
 
     s = JobStore(tmp_path / "jobs.sqlite3")  # what a SIGKILLed orchestrator leaves behind
