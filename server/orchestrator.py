@@ -507,9 +507,11 @@ class Orchestrator:
                 emit(JobState.failed, f"internal: {type(exc).__name__}: {exc}", {"stage": "start"})
             finally:
                 if rec is not None:
-                    rec.close()
-                    with self._lock:
-                        self._recorders.pop(job_id).set()
+                    try:
+                        rec.close()
+                    finally:
+                        with self._lock:
+                            self._recorders.pop(job_id).set()
 
     def _on_telemetry(
         self, job_id: str, cell: str, t: dict[str, Any], rec: JobRecorder | None, last: list[float]
