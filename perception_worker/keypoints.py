@@ -353,9 +353,11 @@ class BoxDetector:
 
     The plane comes from Open3D's RANSAC on a subsampled cloud (normal turned toward the
     camera); pixels 1–30 cm above it (minus ``exclude``, e.g. the fruit's pixels) are split
-    into connected image regions (as fast as DBSCAN on the cloud, and objects that touch merge
-    either way); each region's footprint must match the box's CAD size, else it is dropped:
-    no detection is better than a wrong box.
+    into connected image regions (as fast as DBSCAN on the cloud); each region's footprint must
+    match the box's CAD size. A region that does not is split again in the table plane
+    (``split_cell_m`` grid): seen obliquely, one box's side face joins the image region of a
+    box a centimetre behind it, while on the table their footprints stay apart. What still does
+    not match is dropped: no detection is better than a wrong box.
     """
 
     cad_size: np.ndarray = field(default_factory=lambda: BRICK_SIZE.copy())
@@ -367,6 +369,9 @@ class BoxDetector:
     max_height_m: float = 0.30
     min_region_px: int = 150
     size_tolerance: float = 0.25  # relative
+    split_cell_m: float = 0.003  # table-plane grid of the second split
+    split_bridge_m: float = 0.030  # widest join of two box tops the second split breaks
+    top_band_m: float = 0.008  # points this close to a region's top height are its top faces
 
     def detect(self, rgb, depth_m, K, X_WC=None, exclude: np.ndarray | None = None) -> tuple[KeypointDetection, ...]:
         import open3d as o3d
@@ -402,24 +407,60 @@ class BoxDetector:
                 continue
             m = labels == lab
             local = (P[m] - origin) @ R_CT
-            fp = fit_footprint(local[:, :2], hgt[m])
-            if fp is None:
+            h = hgt[m]
+            det = self._box(local, h, R_CT, origin, K)
+            if det is not None:
+                out.append(det)
                 continue
-            model_xy = self.cad_size[:2]
-            dims = fp.dims
-            swap = abs(dims[0] - model_xy[1]) + abs(dims[1] - model_xy[0]) < abs(dims[0] - model_xy[0]) + abs(dims[1] - model_xy[1])
-            yaw = fp.yaw + (np.pi / 2 if swap else 0.0)
-            dims_o = dims[::-1] if swap else dims
-            size = np.array([dims_o[0], dims_o[1], fp.height])
-            if np.any(np.abs(size / self.cad_size - 1) > self.size_tolerance):
-                continue  # merged or partial region
-            c, s = np.cos(yaw), np.sin(yaw)
-            R_TO = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-            R_CO = R_CT @ R_TO
-            center = origin + R_CT @ np.array([fp.center_xy[0], fp.center_xy[1], fp.height / 2])
-            kp = project_cuboid(R_CO, center, size, K)
-            out.append(KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "plane_footprint", None, size))
+            for part in self._split_in_plane(local[:, :2], h):
+                if len(part) >= self.min_region_px and (det := self._box(local[part], h[part], R_CT, origin, K)):
+                    out.append(det)
         return tuple(out)
+
+    def _box(self, local: np.ndarray, hgt: np.ndarray, R_CT: np.ndarray, origin: np.ndarray, K: np.ndarray) -> KeypointDetection | None:
+        """The box whose footprint the points (table frame, heights) are; None if no CAD match."""
+        fp = fit_footprint(local[:, :2], hgt)
+        if fp is None:
+            return None
+        model_xy = self.cad_size[:2]
+        dims = fp.dims
+        swap = abs(dims[0] - model_xy[1]) + abs(dims[1] - model_xy[0]) < abs(dims[0] - model_xy[0]) + abs(dims[1] - model_xy[1])
+        yaw = fp.yaw + (np.pi / 2 if swap else 0.0)
+        dims_o = dims[::-1] if swap else dims
+        size = np.array([dims_o[0], dims_o[1], fp.height])
+        if np.any(np.abs(size / self.cad_size - 1) > self.size_tolerance):
+            return None  # merged or partial region
+        c, s = np.cos(yaw), np.sin(yaw)
+        R_TO = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+        R_CO = R_CT @ R_TO
+        center = origin + R_CT @ np.array([fp.center_xy[0], fp.center_xy[1], fp.height / 2])
+        kp = project_cuboid(R_CO, center, size, K)
+        return KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "plane_footprint", None, size)
+
+    def _split_in_plane(self, xy: np.ndarray, hgt: np.ndarray) -> list[np.ndarray]:
+        """Indices of the points of each box top in the region; fewer than two: no split.
+
+        The table-plane occupancy of the points at the region's top height (side faces, lower,
+        bridge neighbours) is eroded until bridges up to ``split_bridge_m`` wide break (boxes
+        whose corners almost touch), leaving one core per box; each top point goes to the
+        nearest core. A box top is ~15 points per 3 mm cell, so there are no holes to fill.
+        """
+        top = np.nonzero(np.abs(hgt - np.percentile(hgt, 98)) < self.top_band_m)[0]
+        if len(top) < 2 * self.min_region_px:
+            return []
+        cell = self.split_cell_m
+        ij = np.floor((xy[top] - xy[top].min(axis=0)) / cell).astype(int)
+        grid = np.zeros(tuple(ij.max(axis=0) + 1), np.uint8)
+        grid[ij[:, 0], ij[:, 1]] = 1
+        r = max(1, round(self.split_bridge_m / (2 * cell)))
+        cores = cv2.erode(grid, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        n, lab = cv2.connectedComponents(cores, connectivity=4)
+        if n <= 2:
+            return []
+        # distance of every cell to each core; a point joins the core nearest its cell
+        dist = np.stack([cv2.distanceTransform((lab != k).astype(np.uint8), cv2.DIST_L2, 3) for k in range(1, n)])
+        which = np.argmin(dist[:, ij[:, 0], ij[:, 1]], axis=0)
+        return [top[which == k] for k in range(n - 1)]
 
 
 @dataclass(frozen=True)

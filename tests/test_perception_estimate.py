@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from perception_worker.cuboid import project_cuboid
 from perception_worker.keypoints import (
@@ -13,7 +14,7 @@ from perception_worker.keypoints import (
 from perception_worker.models import BRICK_SIZE
 from perception_worker.scene_estimate import estimate_scene
 from sim.camera import RgbdCamera
-from sim.scene import random_pick_scene
+from sim.scene import Scene, make_apple, make_brick, random_pick_scene
 
 
 def _pos_err(scene, o):
@@ -52,6 +53,26 @@ def test_scene_estimate_weight_free():
         assert e < 5e-3, (o.id, e)
         assert np.all(np.abs(ratio - 1) < 0.05)
         assert o.truth_id is None
+
+
+@pytest.mark.parametrize("gap_m", [0.012, 0.001])
+def test_boxes_whose_image_regions_merge_are_told_apart(gap_m: float) -> None:
+    """Seen obliquely, a brick's side face joins the image region of a brick just behind it (5
+    of 200 random scenes had two bricks seen as one); on the table their tops stay apart. Here
+    two bricks almost touch corner to corner, 12 mm or 1 mm apart along x."""
+    w, d = BRICK_SIZE[0], BRICK_SIZE[1]
+    a = make_brick("brick_0", (-0.094, 0.029))
+    b = make_brick("brick_1", (-0.094 + w + gap_m, 0.029 + d - 0.014))  # 14 mm overlap along y
+    scene = Scene((make_apple("apple_0", (0.08, -0.02), 1.0), a, b))
+    rng = np.random.default_rng(3)
+    f = RgbdCamera().render(scene, rng)
+    est = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC)
+    bricks = est.of_kind("brick")
+    assert len(bricks) == 2
+    for o in bricks:
+        e = min(np.linalg.norm(o.X_WO[:3, 3] - t.X_WO[:3, 3]) for t in (a, b))
+        assert e < 3e-3, (o.id, e)
+        assert np.all(np.abs(o.size / BRICK_SIZE - 1) < 0.05)
 
 
 def test_weight_free_ignores_the_crate():
