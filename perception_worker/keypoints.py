@@ -369,7 +369,7 @@ class BoxDetector:
     max_height_m: float = 0.30
     min_region_px: int = 150
     size_tolerance: float = 0.25  # relative
-    split_cell_m: float = 0.003  # table-plane grid of the second split
+    split_cell_m: float = 0.003  # table-plane grid of the second split (finest)
     split_bridge_m: float = 0.030  # widest join of two box tops the second split breaks
     top_band_m: float = 0.008  # points this close to a region's top height are its top faces
 
@@ -443,15 +443,21 @@ class BoxDetector:
         The table-plane occupancy of the points at the region's top height (side faces, lower,
         bridge neighbours) is eroded until bridges up to ``split_bridge_m`` wide break (boxes
         whose corners almost touch), leaving one core per box; each top point goes to the
-        nearest core. A box top is ~15 points per 3 mm cell, so there are no holes to fill.
+        nearest core. The cells are coarse enough for several points each (15 per 3 mm cell at
+        640 × 480), so a box top has no holes for the erosion to widen.
         """
         top = np.nonzero(np.abs(hgt - np.percentile(hgt, 98)) < self.top_band_m)[0]
         if len(top) < 2 * self.min_region_px:
             return []
         cell = self.split_cell_m
-        ij = np.floor((xy[top] - xy[top].min(axis=0)) / cell).astype(int)
-        grid = np.zeros(tuple(ij.max(axis=0) + 1), np.uint8)
-        grid[ij[:, 0], ij[:, 1]] = 1
+        for _ in range(3):  # coarser cells for a coarser image: ~8 points per occupied cell
+            ij = np.floor((xy[top] - xy[top].min(axis=0)) / cell).astype(int)
+            grid = np.zeros(tuple(ij.max(axis=0) + 1), np.uint8)
+            grid[ij[:, 0], ij[:, 1]] = 1
+            per_cell = len(top) / int(grid.sum())
+            if per_cell >= 6.0:
+                break
+            cell *= float(np.sqrt(8.0 / per_cell))
         r = max(1, round(self.split_bridge_m / (2 * cell)))
         cores = cv2.erode(grid, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
         n, lab = cv2.connectedComponents(cores, connectivity=4)
