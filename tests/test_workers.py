@@ -67,7 +67,7 @@ def test_sigkill_of_the_control_worker_stops_the_cell_and_is_seen(hub) -> None:
             time.sleep(0.02)
         ps.kill(ctl)
         t_kill = time.monotonic()
-        # Generous deadlines: how fast (28 ms to stop the cell) is `pushpick bench bus`'s to measure.
+        # Generous deadlines: how fast the cell stops is what `pushpick bench bus` measures.
         assert presence.wait_for(cell, "control", present=False, timeout_s=10.0)
         stopped = None
         while time.monotonic() - t_kill < 10.0:
