@@ -30,6 +30,13 @@ def wrap_half_turn(a: float) -> float:
     return float(-((-a + np.pi / 2) % np.pi) + np.pi / 2)
 
 
+def top_face(z: np.ndarray, top_band_m: float = 0.008, top_height_m: float | None = None) -> np.ndarray:
+    """Mask of the points at the top-face height: ``top_height_m`` when known (the slider
+    tracker knows its box), else the 98th percentile of the heights, within ``top_band_m``."""
+    h = float(np.percentile(z, 98)) if top_height_m is None else float(top_height_m)
+    return np.abs(z - h) < top_band_m
+
+
 def fit_footprint(
     xy: np.ndarray,
     z: np.ndarray,
@@ -38,17 +45,13 @@ def fit_footprint(
     top_height_m: float | None = None,
     percentile: float = 0.5,
 ) -> Footprint | None:
-    """Footprint from N points (xy N × 2, heights z N); None if too few top-face points.
-
-    ``top_height_m``: the known height of the top face (the slider tracker knows its box);
-    otherwise the 98th percentile of the heights.
-    """
+    """Footprint from N points (xy N × 2, heights z N) at their ``top_face``; None if too few
+    top-face points."""
     xy = np.asarray(xy, float).reshape(-1, 2)
     z = np.asarray(z, float).reshape(-1)
     if len(z) < 10:
         return None
-    h = float(np.percentile(z, 98)) if top_height_m is None else float(top_height_m)
-    top = np.abs(z - h) < top_band_m
+    top = top_face(z, top_band_m, top_height_m)
     if top.sum() < 10:
         return None
     pts = xy[top]

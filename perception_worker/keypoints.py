@@ -29,7 +29,7 @@ from scipy.ndimage import gaussian_filter
 from scipy.optimize import least_squares
 
 from perception_worker.cuboid import CENTER, N_KEYPOINTS, project_cuboid
-from perception_worker.footprint import fit_footprint
+from perception_worker.footprint import fit_footprint, top_face
 from perception_worker.models import APPLE_CAD_SIZE, BRICK_SIZE, ObjectModel, apple_model
 
 # DOPE post-processing defaults (config_pose.yaml / detector.py).
@@ -371,7 +371,6 @@ class BoxDetector:
     size_tolerance: float = 0.25  # relative
     split_cell_m: float = 0.003  # table-plane grid of the second split (finest)
     split_bridge_m: float = 0.030  # widest join of two box tops the second split breaks
-    top_band_m: float = 0.008  # points this close to a region's top height are its top faces
 
     def detect(self, rgb, depth_m, K, X_WC=None, exclude: np.ndarray | None = None) -> tuple[KeypointDetection, ...]:
         import open3d as o3d
@@ -446,7 +445,7 @@ class BoxDetector:
         nearest core. The cells are coarse enough for several points each (15 per 3 mm cell at
         640 × 480), so a box top has no holes for the erosion to widen.
         """
-        top = np.nonzero(np.abs(hgt - np.percentile(hgt, 98)) < self.top_band_m)[0]
+        top = np.nonzero(top_face(hgt))[0]
         if len(top) < 2 * self.min_region_px:
             return []
         cell = self.split_cell_m

@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 
-from perception_worker.footprint import fit_footprint, wrap_half_turn
+from perception_worker.footprint import fit_footprint, top_face, wrap_half_turn
 
 
 @dataclass(frozen=True)
@@ -163,7 +163,7 @@ class SliderTracker:
         rz = Ki[2, 0] * uu + Ki[2, 1] * vv + Ki[2, 2]
         Rw, pw = X_WC[:3, :3], X_WC[:3, 3]
         zw = zc * (Rw[2, 0] * rx + Rw[2, 1] * ry + Rw[2, 2] * rz) + pw[2]
-        band = ok & (np.abs(zw - h) < self.params.top_band_m)
+        band = ok & top_face(zw, self.params.top_band_m, h)
         # Depth steps separate the top face from whatever touches it in the image (the apple's
         # flank and other boxes cross the same height band): cut the band along them.
         jt = self.params.edge_jump_m

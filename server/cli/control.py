@@ -101,13 +101,11 @@ def _params_from_set(args: argparse.Namespace) -> PushControlParams:
 
 # ---------------------------------------------------------------------- sim push
 def _sim_push(args: argparse.Namespace) -> int:
-    from sim.push_experiments import run_scenario, write_figures
-
-    base = _params_from_set(args)
     from dataclasses import replace
 
-    from sim.push_experiments import Conditions
+    from sim.push_experiments import Conditions, run_scenario, write_figures
 
+    base = _params_from_set(args)
     cond = Conditions()
     if args.plant_delay is not None:
         if not 0 <= args.plant_delay <= 100:
