@@ -20,8 +20,11 @@ venv: system-deps $(STAMP)
 run: venv
 	$(BIN)/pushpick up
 
+SRC := server control_worker perception_worker web sim tests
+
 lint: venv
-	$(BIN)/ruff check server control_worker perception_worker web sim tests
+	$(BIN)/ruff format --check $(SRC)
+	$(BIN)/ruff check $(SRC)
 	$(BIN)/mypy
 
 unit: venv

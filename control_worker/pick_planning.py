@@ -13,9 +13,14 @@ from dataclasses import replace
 
 import numpy as np
 
-from control_worker.grasp import GraspParams, obstacles_from_scene, pick_target, select_grasp
-from control_worker.gripper import GripperModel
-from control_worker.push_planner import PushPlanner, PushPlannerParams
+from control_worker.grasp.gripper import GripperModel
+from control_worker.grasp.selection import (
+    GraspParams,
+    obstacles_from_scene,
+    pick_target,
+    select_grasp,
+)
+from control_worker.push.planner import PushPlanner, PushPlannerParams
 from server.protocol import (
     GraspPlanMsg,
     PickJobSpec,
@@ -48,7 +53,11 @@ def plan_pick(
     geom = obstacles_from_scene(scene)
     target = pick_target(geom, spec.target)
     if target is None:
-        what = "no fruit in the scene estimate" if spec.target == "auto" else f"target {spec.target!r} is not in the scene estimate"
+        what = (
+            "no fruit in the scene estimate"
+            if spec.target == "auto"
+            else f"target {spec.target!r} is not in the scene estimate"
+        )
         empty = GraspPlanMsg(target_id=spec.target, candidates=[], success=False, reason=what)
         return PickPlanMsg(target_id=spec.target, grasp=empty, success=False, reason=what)
     sel = select_grasp(geom, target, gripper, grasp)
@@ -62,8 +71,15 @@ def plan_pick(
         planner = PushPlanner(planner.p, gripper=gripper, grasp=grasp)
     push = planner.plan(geom, target, sel)
     if not push.success:
-        return PickPlanMsg(target_id=target, grasp=sel.to_msg(), success=False, reason=f"{sel.reason}; {push.reason}")
-    return PickPlanMsg(target_id=target, grasp=sel.to_msg(), push=push.to_msg(), success=True, reason=push.reason)
+        return PickPlanMsg(
+            target_id=target,
+            grasp=sel.to_msg(),
+            success=False,
+            reason=f"{sel.reason}; {push.reason}",
+        )
+    return PickPlanMsg(
+        target_id=target, grasp=sel.to_msg(), push=push.to_msg(), success=True, reason=push.reason
+    )
 
 
 def plan_push_job(

@@ -7,8 +7,8 @@ every control period and one ``control/result``), ``control/stop``, ``control/he
 liveliness token ``pushpick/alive/<cell>/control/<id>``.
 
 The sequences are not written here: planning is ``control_worker.pick_planning`` and the
-per-period push and grasp steps are ``control_worker.push_exec.PushSession`` and
-``control_worker.grasp_exec.GraspSession`` (the same code the in-process experiment runs).
+per-period push and grasp steps are ``control_worker.push.execution.PushSession`` and
+``control_worker.grasp.execution.GraspSession`` (the same code the in-process experiment runs).
 This module only moves their inputs and outputs over the bus: it reads ``cell/state`` (never
 trusting a state older than a few periods), sends ``cell/cmd`` with ids and deadlines, and
 stops motion (a zero command, then nothing: the cell's watchdog does the rest) when it is
@@ -100,7 +100,9 @@ class ControlWorker:
         self.bus = bus
         self.s = settings
         self.cell = settings.cell
-        self.ident = settings.ident or f"control-{os.uname().nodename}-{os.getpid()}".replace("/", "_")
+        self.ident = settings.ident or f"control-{os.uname().nodename}-{os.getpid()}".replace(
+            "/", "_"
+        )
         self.info: CellInfo | None = None
         self.current: _Execution | None = None
         self._lock = threading.Lock()
@@ -110,7 +112,9 @@ class ControlWorker:
         self._cmd_n = 0
         self.estopped = False
         self.cell_alive = False
-        self._sizes: dict[str, tuple[float, float]] = {}  # footprints (x, y) of the last planned scene
+        self._sizes: dict[
+            str, tuple[float, float]
+        ] = {}  # footprints (x, y) of the last planned scene
 
     # -- cell access ------------------------------------------------------------------------
     def fetch_info(self, timeout_s: float) -> CellInfo:
@@ -119,7 +123,9 @@ class ControlWorker:
         last = "no answer"
         while time.monotonic() < deadline:
             try:
-                return self.bus.request(key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=1.0)
+                return self.bus.request(
+                    key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=1.0
+                )
             except Exception as exc:  # noqa: BLE001 - retried until the deadline
                 last = str(exc)
                 time.sleep(0.1)
@@ -133,7 +139,11 @@ class ControlWorker:
         # A late command must not move the cell after the fact: a per-period command is void a
         # few periods after the state it answers; one-shot moves (place, grasp…) live longer.
         periodic = kind in ("velocity", "gripper", "hold")
-        valid_until = t + (self.s.command_valid_periods * self.info.period_s if periodic else self.s.oneshot_valid_s)
+        valid_until = t + (
+            self.s.command_valid_periods * self.info.period_s
+            if periodic
+            else self.s.oneshot_valid_s
+        )
         pub.put(
             CellCommand(
                 cmd_id=cmd_id,
@@ -151,7 +161,12 @@ class ControlWorker:
     def run(self, stop: Any) -> None:
         cell = self.cell
         inbox = self.bus.inbox()
-        for topic, tag in ((CONTROL_PLAN, "plan"), (CONTROL_EXECUTE, "execute"), (CONTROL_STOP, "stop"), (HEALTH, "health")):
+        for topic, tag in (
+            (CONTROL_PLAN, "plan"),
+            (CONTROL_EXECUTE, "execute"),
+            (CONTROL_STOP, "stop"),
+            (HEALTH, "health"),
+        ):
             self.bus.serve(key(cell, "control", topic), inbox, tag)
         self.bus.subscribe(estop_key(cell), inbox, "estop")
         self.bus.subscribe(ESTOP_ALL, inbox, "estop")
@@ -163,8 +178,12 @@ class ControlWorker:
         self.bus.subscribe(key(cell, "cell", CELL_STATE), self.state_inbox, "state")
         self.cells = cells
         workers = [
-            threading.Thread(target=self._plan_loop, args=(stop,), daemon=True, name="control-plan"),
-            threading.Thread(target=self._exec_loop, args=(stop,), daemon=True, name="control-exec"),
+            threading.Thread(
+                target=self._plan_loop, args=(stop,), daemon=True, name="control-plan"
+            ),
+            threading.Thread(
+                target=self._exec_loop, args=(stop,), daemon=True, name="control-exec"
+            ),
         ]
         for w in workers:
             w.start()
@@ -174,7 +193,9 @@ class ControlWorker:
             item = inbox.get(timeout=0.1)
             self.cell_alive = bool(cells.alive(cell, "cell"))
             with self._lock:
-                if self.current is None:  # idle: keep only the newest states (the exec thread reads them)
+                if (
+                    self.current is None
+                ):  # idle: keep only the newest states (the exec thread reads them)
                     self._drop_old_states()
             if item is None:
                 continue
@@ -203,9 +224,22 @@ class ControlWorker:
                 cur = self.current
                 if cur is not None and (not req.job_id or req.job_id == cur.job_id):
                     cur.stop_reason = req.reason or "stop requested"
-                    self.bus.reply(item, ExecuteAck(job_id=cur.job_id, accepted=True, reason="stopping", worker=self.ident))
+                    self.bus.reply(
+                        item,
+                        ExecuteAck(
+                            job_id=cur.job_id, accepted=True, reason="stopping", worker=self.ident
+                        ),
+                    )
                 else:
-                    self.bus.reply(item, ExecuteAck(job_id=req.job_id, accepted=False, reason="nothing running", worker=self.ident))
+                    self.bus.reply(
+                        item,
+                        ExecuteAck(
+                            job_id=req.job_id,
+                            accepted=False,
+                            reason="nothing running",
+                            worker=self.ident,
+                        ),
+                    )
         elif item.tag == "estop":
             self.estopped = True
             with self._lock:
@@ -234,14 +268,24 @@ class ControlWorker:
         try:
             req = decode(ExecuteRequest, payload)
         except ValueError as exc:
-            return ExecuteAck(job_id="", accepted=False, reason=f"bad execute request: {exc}", worker=self.ident)
+            return ExecuteAck(
+                job_id="", accepted=False, reason=f"bad execute request: {exc}", worker=self.ident
+            )
         plans = [p for p in (req.push, req.grasp, req.assembly) if p is not None]
         if len(plans) != 1:
-            return ExecuteAck(job_id=req.job_id, accepted=False, reason="exactly one plan expected", worker=self.ident)
+            return ExecuteAck(
+                job_id=req.job_id,
+                accepted=False,
+                reason="exactly one plan expected",
+                worker=self.ident,
+            )
         with self._lock:
             if self.current is not None:
                 return ExecuteAck(
-                    job_id=req.job_id, accepted=False, reason=f"busy with job {self.current.job_id}", worker=self.ident
+                    job_id=req.job_id,
+                    accepted=False,
+                    reason=f"busy with job {self.current.job_id}",
+                    worker=self.ident,
                 )
             ex = _Execution(req.job_id)
             self.current = ex
@@ -268,7 +312,11 @@ class ControlWorker:
             if isinstance(spec, AssembleJobSpec):
                 return PlanReply(job_id=req.job_id, success=True, assembly=_plan_assembly(spec))
             if req.scene is None:
-                return PlanReply(job_id=req.job_id, success=False, reason=f"a {spec.kind} plan needs a scene estimate")
+                return PlanReply(
+                    job_id=req.job_id,
+                    success=False,
+                    reason=f"a {spec.kind} plan needs a scene estimate",
+                )
             # The push controller needs the pushed box's footprint: keep the estimated sizes.
             self._sizes = {o.id: (o.size_m[0], o.size_m[1]) for o in req.scene.objects if o.success}
             from control_worker import pick_planning
@@ -276,14 +324,24 @@ class ControlWorker:
             kwargs: dict[str, Any] = {} if self.s.mc_runs is None else {"mc_runs": self.s.mc_runs}
             if isinstance(spec, PickJobSpec):
                 pick = pick_planning.plan_pick(req.scene, spec, **kwargs)
-                return PlanReply(job_id=req.job_id, success=pick.success, reason=pick.reason, pick=pick)
+                return PlanReply(
+                    job_id=req.job_id, success=pick.success, reason=pick.reason, pick=pick
+                )
             if isinstance(spec, PushJobSpec):
                 push = pick_planning.plan_push_job(req.scene, spec, **kwargs)
-                return PlanReply(job_id=req.job_id, success=push.success, reason=push.reason, push=push)
-            return PlanReply(job_id=req.job_id, success=False, reason=f"unknown job kind {type(spec).__name__}")
+                return PlanReply(
+                    job_id=req.job_id, success=push.success, reason=push.reason, push=push
+                )
+            return PlanReply(
+                job_id=req.job_id, success=False, reason=f"unknown job kind {type(spec).__name__}"
+            )
         except Exception as exc:  # noqa: BLE001 - the job fails with the reason, the worker lives on
             log.error("planning failed: %s", traceback.format_exc())
-            return PlanReply(job_id=req.job_id, success=False, reason=f"planning failed: {type(exc).__name__}: {exc}")
+            return PlanReply(
+                job_id=req.job_id,
+                success=False,
+                reason=f"planning failed: {type(exc).__name__}: {exc}",
+            )
 
     # -- execution -------------------------------------------------------------------------
     def _exec_loop(self, stop: Any) -> None:
@@ -302,7 +360,12 @@ class ControlWorker:
                     assert req.assembly is not None
                     result = self.execute_assembly(ex, req.assembly)
             except ExecutionStopped as exc:
-                result = ExecResultMsg(job_id=ex.job_id, success=False, reason=str(exc), duration_s=time.monotonic() - t0)
+                result = ExecResultMsg(
+                    job_id=ex.job_id,
+                    success=False,
+                    reason=str(exc),
+                    duration_s=time.monotonic() - t0,
+                )
             except Exception as exc:  # noqa: BLE001
                 log.error("execution failed: %s", traceback.format_exc())
                 result = ExecResultMsg(
@@ -320,7 +383,11 @@ class ControlWorker:
         request, an e-stop, or a cell that went silent or away."""
         assert self.info is not None
         lockstep = self.info.clock == "lockstep"
-        wait_s = self.s.lockstep_state_timeout_s if lockstep else self.s.state_timeout_periods * self.info.period_s
+        wait_s = (
+            self.s.lockstep_state_timeout_s
+            if lockstep
+            else self.s.state_timeout_periods * self.info.period_s
+        )
         deadline = time.monotonic() + max(wait_s, 0.05)
         while True:
             if ex.stop_reason:
@@ -364,7 +431,7 @@ class ControlWorker:
             pass
 
     def execute_push(self, ex: _Execution, plan: PushPlanMsg) -> ExecResultMsg:
-        from control_worker.push_exec import PushExecParams, PushSession
+        from control_worker.push.execution import PushExecParams, PushSession
 
         self.info = self.fetch_info(self.s.cell_wait_s)  # waits for a cell that is still joining
         t_wall = time.monotonic()
@@ -380,11 +447,19 @@ class ControlWorker:
                 pose = state.objects.get(slider_id)
                 if pose is None:
                     raise ExecutionStopped(f"the cell stopped tracking {slider_id}")
-                v_WP, telemetry = session.step((pose.x, pose.y, pose.theta), (state.p_WP[0], state.p_WP[1]), state.t_s)
+                v_WP, telemetry = session.step(
+                    (pose.x, pose.y, pose.theta), (state.p_WP[0], state.p_WP[1]), state.t_s
+                )
                 self.telemetry_pub.put(telemetry)
                 if session.done:
                     break
-                self._command(self.cmd_pub, state, ex.job_id, "velocity", v_WP=[float(v_WP[0]), float(v_WP[1])])
+                self._command(
+                    self.cmd_pub,
+                    state,
+                    ex.job_id,
+                    "velocity",
+                    v_WP=[float(v_WP[0]), float(v_WP[1])],
+                )
                 state = self._fresh_state(ex, state.seq)
                 periods += 1
         finally:
@@ -394,13 +469,24 @@ class ControlWorker:
         new_faults = [f for f in state.faults if f not in faults_before]
         details = dict(result.details)
         details.update(
-            {"wall_s": time.monotonic() - t_wall, "periods": periods, "slider_id": slider_id, "faults": new_faults}
+            {
+                "wall_s": time.monotonic() - t_wall,
+                "periods": periods,
+                "slider_id": slider_id,
+                "faults": new_faults,
+            }
         )
         if new_faults:
-            return result.model_copy(update={"success": False, "reason": "; ".join(new_faults), "details": details})
+            return result.model_copy(
+                update={"success": False, "reason": "; ".join(new_faults), "details": details}
+            )
         if not session.done:
             return result.model_copy(
-                update={"success": False, "reason": f"push not finished after {periods} periods", "details": details}
+                update={
+                    "success": False,
+                    "reason": f"push not finished after {periods} periods",
+                    "details": details,
+                }
             )
         return result.model_copy(update={"details": details})
 
@@ -420,13 +506,19 @@ class ControlWorker:
         reason = "no contact"
         for k in range(int(round(self.s.approach_max_m / self.s.approach_step_m)) + 1):
             p = p0 + k * self.s.approach_step_m * u
-            cid = self._command(self.cmd_pub, state, ex.job_id, "place", p_WP=[float(p[0]), float(p[1])])
+            cid = self._command(
+                self.cmd_pub, state, ex.job_id, "place", p_WP=[float(p[0]), float(p[1])]
+            )
             state = self._wait_applied(ex, state, cid)
             assert state.applied is not None
             reason = state.applied.reason or reason
             if not state.applied.ok:
                 break  # e.g. inside an object: do not push on
-            slider_id = state.touching or (None if reason == "free" else _match_object(state.objects, plan.object_id, plan.start))
+            slider_id = state.touching or (
+                None
+                if reason == "free"
+                else _match_object(state.objects, plan.object_id, plan.start)
+            )
             if slider_id:
                 return state, slider_id
         self._command(self.cmd_pub, state, ex.job_id, "retract")
@@ -443,16 +535,18 @@ class ControlWorker:
     def execute_grasp(self, ex: _Execution, plan: GraspPlanMsg) -> ExecResultMsg:
         """Approach and close, then the tactile force loop (close, lift, transport, place), then
         release; every period one ``gripper`` command with the loop's ``dt_s``."""
-        from control_worker.grasp import pose3d_from_X
-        from control_worker.grasp_exec import GraspSession, grasp_approach
-        from control_worker.grasp_force import TactileReading
+        from control_worker.grasp.execution import GraspSession, grasp_approach
+        from control_worker.grasp.force import TactileReading
+        from control_worker.grasp.selection import pose3d_from_X
 
         approach = grasp_approach(plan)
         if approach is None:
             raise ExecutionStopped("no grasp chosen")
         self.info = self.fetch_info(self.s.cell_wait_s)
         if "grasp" not in self.info.capabilities:
-            raise ExecutionStopped(f"cell {self.cell} cannot grasp (capabilities: {', '.join(self.info.capabilities)})")
+            raise ExecutionStopped(
+                f"cell {self.cell} cannot grasp (capabilities: {', '.join(self.info.capabilities)})"
+            )
         state = self._latest_state(ex)
         cid = self._command(
             self.cmd_pub, state, ex.job_id, "grasp", X_WG=pose3d_from_X(approach.X_WG),
@@ -487,10 +581,14 @@ class ControlWorker:
         return session.result(state.applied.ok, state.applied.reason, dict(state.applied.details))
 
     def execute_assembly(self, ex: _Execution, plan: Any) -> ExecResultMsg:
-        raise ExecutionStopped("this cell has no meso-scale probes: assembly plans are not executable here")
+        raise ExecutionStopped(
+            "this cell has no meso-scale probes: assembly plans are not executable here"
+        )
 
 
-def _match_object(objects: dict[str, Pose2D], wanted: str, start: Pose2D, tol_m: float = 0.05) -> str | None:
+def _match_object(
+    objects: dict[str, Pose2D], wanted: str, start: Pose2D, tol_m: float = 0.05
+) -> str | None:
     """The cell's id of the object the plan pushes: the tracked object nearest the plan's start.
 
     Perception names objects by detection order and the cell by its own ids, so the ids need not

@@ -46,7 +46,9 @@ def project_points(p_C: np.ndarray, K: np.ndarray) -> np.ndarray:
         return uvw[:, :2] / uvw[:, 2:3]
 
 
-def project_cuboid(R_CO: np.ndarray, t_CO: np.ndarray, size: np.ndarray, K: np.ndarray) -> np.ndarray:
+def project_cuboid(
+    R_CO: np.ndarray, t_CO: np.ndarray, size: np.ndarray, K: np.ndarray
+) -> np.ndarray:
     """Image keypoints (9 × 2, px) of the cuboid ``size`` posed at (R_CO, t_CO)."""
     p_C = cuboid_points(size) @ np.asarray(R_CO, float).T + np.asarray(t_CO, float).reshape(3)
     return project_points(p_C, K)

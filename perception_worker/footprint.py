@@ -30,7 +30,9 @@ def wrap_half_turn(a: float) -> float:
     return float(-((-a + np.pi / 2) % np.pi) + np.pi / 2)
 
 
-def top_face(z: np.ndarray, top_band_m: float = 0.008, top_height_m: float | None = None) -> np.ndarray:
+def top_face(
+    z: np.ndarray, top_band_m: float = 0.008, top_height_m: float | None = None
+) -> np.ndarray:
     """Mask of the points at the top-face height: ``top_height_m`` when known (the slider
     tracker knows its box), else the 98th percentile of the heights, within ``top_band_m``."""
     h = float(np.percentile(z, 98)) if top_height_m is None else float(top_height_m)

@@ -107,12 +107,20 @@ def synthesize_dope_maps(
     return belief, aff
 
 
-def _peaks(belief_map: np.ndarray, sigma: float, thresh: float) -> list[tuple[float, float, float, int, int]]:
+def _peaks(
+    belief_map: np.ndarray, sigma: float, thresh: float
+) -> list[tuple[float, float, float, int, int]]:
     """DOPE's peaks of one map: (x, y, score, row, col); x, y sub-pixel in map px, offset included."""
     sm = gaussian_filter(belief_map, sigma=sigma)
     p = np.pad(sm, 1, mode="constant", constant_values=-np.inf)
     c = p[1:-1, 1:-1]
-    is_peak = (c >= p[:-2, 1:-1]) & (c >= p[2:, 1:-1]) & (c >= p[1:-1, :-2]) & (c >= p[1:-1, 2:]) & (c > thresh)
+    is_peak = (
+        (c >= p[:-2, 1:-1])
+        & (c >= p[2:, 1:-1])
+        & (c >= p[1:-1, :-2])
+        & (c >= p[1:-1, 2:])
+        & (c > thresh)
+    )
     out = []
     H, W = belief_map.shape
     for r, q in zip(*np.nonzero(is_peak)):
@@ -141,7 +149,11 @@ def decode_dope_maps(
     """Objects decoded from DOPE maps: a list of (keypoints 9 × 2 image px, scores 9)."""
     belief = np.asarray(belief, float)
     affinity = np.asarray(affinity, float)
-    if belief.ndim != 3 or belief.shape[0] != N_KEYPOINTS or affinity.shape != (2 * (N_KEYPOINTS - 1), *belief.shape[1:]):
+    if (
+        belief.ndim != 3
+        or belief.shape[0] != N_KEYPOINTS
+        or affinity.shape != (2 * (N_KEYPOINTS - 1), *belief.shape[1:])
+    ):
         raise ValueError("expected belief 9 × h × w and affinity 16 × h × w")
     peaks = [_peaks(belief[j], sigma, thresh_map) for j in range(N_KEYPOINTS)]
     centers = [(x, y, s) for x, y, s, _, _ in peaks[CENTER] if s > thresh_points]
@@ -155,7 +167,9 @@ def decode_dope_maps(
         for x, y, s, r, q in peaks[j]:
             if s <= thresh_points:
                 continue
-            va = np.array([affinity[2 * j, r, q], affinity[2 * j + 1, r, q]]) * 10  # at the integer peak
+            va = (
+                np.array([affinity[2 * j, r, q], affinity[2 * j + 1, r, q]]) * 10
+            )  # at the integer peak
             na = np.linalg.norm(va)
             if na < 1e-9:
                 continue
@@ -180,8 +194,19 @@ def decode_dope_maps(
 class DopeNetworkSource:
     """A trained DOPE network behind the keypoint interface: ``network(rgb) -> (belief, affinity)``."""
 
-    def __init__(self, network: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]], kind: str, cuboid_size: np.ndarray, min_points: int = 4) -> None:
-        self.network, self.kind, self.cuboid_size, self.min_points = network, kind, np.asarray(cuboid_size, float), min_points
+    def __init__(
+        self,
+        network: Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]],
+        kind: str,
+        cuboid_size: np.ndarray,
+        min_points: int = 4,
+    ) -> None:
+        self.network, self.kind, self.cuboid_size, self.min_points = (
+            network,
+            kind,
+            np.asarray(cuboid_size, float),
+            min_points,
+        )
 
     def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
         belief, aff = self.network(rgb)
@@ -211,7 +236,9 @@ class SimulatedDopeDetector:
     """DOPE as it behaves on fruit: true image keypoints + noise, CAD dimensions for PnP."""
 
     truth: Sequence[TruthObject]
-    cad_sizes: Mapping[str, np.ndarray] = field(default_factory=lambda: {"apple": APPLE_CAD_SIZE, "brick": BRICK_SIZE})
+    cad_sizes: Mapping[str, np.ndarray] = field(
+        default_factory=lambda: {"apple": APPLE_CAD_SIZE, "brick": BRICK_SIZE}
+    )
     pixel_sigma: float = 1.5
     min_visible_px: int = 150  # DOPE misses objects that are mostly hidden
     rng: np.random.Generator = field(default_factory=lambda: np.random.default_rng(0))
@@ -220,7 +247,11 @@ class SimulatedDopeDetector:
         H, W = np.asarray(depth_m).shape[:2]
         out = []
         for t in self.truth:
-            if t.kind not in self.cad_sizes or t.visible_px < self.min_visible_px or t.X_CO[2, 3] <= 0:
+            if (
+                t.kind not in self.cad_sizes
+                or t.visible_px < self.min_visible_px
+                or t.X_CO[2, 3] <= 0
+            ):
                 continue
             kp = project_cuboid(t.X_CO[:3, :3], t.X_CO[:3, 3], t.size, K)
             kp = kp + self.rng.normal(0.0, self.pixel_sigma, kp.shape)
@@ -228,14 +259,25 @@ class SimulatedDopeDetector:
             kp[~inside] = np.nan
             if inside.sum() < 4:
                 continue
-            out.append(KeypointDetection(t.kind, kp, inside.astype(float), np.asarray(self.cad_sizes[t.kind], float), "sim_dope", t.id))
+            out.append(
+                KeypointDetection(
+                    t.kind,
+                    kp,
+                    inside.astype(float),
+                    np.asarray(self.cad_sizes[t.kind], float),
+                    "sim_dope",
+                    t.id,
+                )
+            )
         return tuple(out)
 
 
 # ----------------------------------------------------------------------------- weight-free
 
 
-def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None, stride: int = 1) -> tuple[np.ndarray, np.ndarray]:
+def backproject(
+    depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = None, stride: int = 1
+) -> tuple[np.ndarray, np.ndarray]:
     """Camera-frame points (N × 3) of valid depth pixels, and their flat pixel indices."""
     d = np.asarray(depth_m, float)
     H, W = d.shape
@@ -253,13 +295,20 @@ def backproject(depth_m: np.ndarray, K: np.ndarray, mask: np.ndarray | None = No
 def red_mask(rgb: np.ndarray) -> np.ndarray:
     """Red pixels (HSV, red wraps at H = 180), opened with a 5 × 5 kernel."""
     hsv = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2HSV)
-    m = cv2.bitwise_or(cv2.inRange(hsv, (0, 120, 60), (10, 255, 255)), cv2.inRange(hsv, (170, 120, 60), (180, 255, 255)))
+    m = cv2.bitwise_or(
+        cv2.inRange(hsv, (0, 120, 60), (10, 255, 255)),
+        cv2.inRange(hsv, (170, 120, 60), (180, 255, 255)),
+    )
     return np.asarray(cv2.morphologyEx(m, cv2.MORPH_OPEN, np.ones((5, 5), np.uint8))) > 0
 
 
 def _up_in_camera(X_WC: np.ndarray | None) -> np.ndarray:
     # World z seen from the camera; without X_WC assume the camera looks straight down.
-    return np.array([0.0, 0.0, -1.0]) if X_WC is None else np.asarray(X_WC, float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    return (
+        np.array([0.0, 0.0, -1.0])
+        if X_WC is None
+        else np.asarray(X_WC, float)[:3, :3].T @ np.array([0.0, 0.0, 1.0])
+    )
 
 
 def _frame_from_up(up: np.ndarray) -> np.ndarray:
@@ -299,7 +348,9 @@ class RedFruitDetector:
 
         mask = red_mask(rgb)
         shape = np.asarray(depth_m).shape[:2]
-        n, labels, stats, _ = cv2.connectedComponentsWithStats(mask.astype(np.uint8), connectivity=8)
+        n, labels, stats, _ = cv2.connectedComponentsWithStats(
+            mask.astype(np.uint8), connectivity=8
+        )
         R_CO = _frame_from_up(_up_in_camera(X_WC))
         cad = self.model.size
         a_cad, c_cad = 0.25 * (cad[0] + cad[1]), 0.5 * cad[2]
@@ -327,7 +378,9 @@ class RedFruitDetector:
             sol, *_ = np.linalg.lstsq(A, (q**2).sum(axis=1), rcond=None)
             c0 = sol[:3]
             r0 = float(np.sqrt(max(sol[3] + c0 @ c0, 1e-8)))
-            fit = least_squares(_sphere_residual, np.r_[c0, r0], args=(q,), loss="soft_l1", f_scale=0.003)
+            fit = least_squares(
+                _sphere_residual, np.r_[c0, r0], args=(q,), loss="soft_l1", f_scale=0.003
+            )
             c_q, r = fit.x[:3].copy(), float(fit.x[3])
             if not (np.all(np.isfinite(fit.x)) and 0.01 < r < 0.2):
                 continue
@@ -343,7 +396,17 @@ class RedFruitDetector:
                 t = t * np.sqrt(a_model / area)
             t = ray * np.linalg.norm(t)
             kp = project_cuboid(R_CO, t, cad, K)
-            out.append(KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), cad.copy(), "hsv_spheroid", None, cad * (r / a_cad)))
+            out.append(
+                KeypointDetection(
+                    self.kind,
+                    kp,
+                    np.ones(N_KEYPOINTS),
+                    cad.copy(),
+                    "hsv_spheroid",
+                    None,
+                    cad * (r / a_cad),
+                )
+            )
         return tuple(out)
 
 
@@ -372,7 +435,9 @@ class BoxDetector:
     split_cell_m: float = 0.003  # table-plane grid of the second split (finest)
     split_bridge_m: float = 0.030  # widest join of two box tops the second split breaks
 
-    def detect(self, rgb, depth_m, K, X_WC=None, exclude: np.ndarray | None = None) -> tuple[KeypointDetection, ...]:
+    def detect(
+        self, rgb, depth_m, K, X_WC=None, exclude: np.ndarray | None = None
+    ) -> tuple[KeypointDetection, ...]:
         import open3d as o3d
 
         depth = np.asarray(depth_m, float)
@@ -412,18 +477,29 @@ class BoxDetector:
                 out.append(det)
                 continue
             for part in self._split_in_plane(local[:, :2], h):
-                if len(part) >= self.min_region_px and (det := self._box(local[part], h[part], R_CT, origin, K)):
+                if len(part) >= self.min_region_px and (
+                    det := self._box(local[part], h[part], R_CT, origin, K)
+                ):
                     out.append(det)
         return tuple(out)
 
-    def _box(self, local: np.ndarray, hgt: np.ndarray, R_CT: np.ndarray, origin: np.ndarray, K: np.ndarray) -> KeypointDetection | None:
+    def _box(
+        self,
+        local: np.ndarray,
+        hgt: np.ndarray,
+        R_CT: np.ndarray,
+        origin: np.ndarray,
+        K: np.ndarray,
+    ) -> KeypointDetection | None:
         """The box whose footprint the points (table frame, heights) are; None if no CAD match."""
         fp = fit_footprint(local[:, :2], hgt)
         if fp is None:
             return None
         model_xy = self.cad_size[:2]
         dims = fp.dims
-        swap = abs(dims[0] - model_xy[1]) + abs(dims[1] - model_xy[0]) < abs(dims[0] - model_xy[0]) + abs(dims[1] - model_xy[1])
+        swap = abs(dims[0] - model_xy[1]) + abs(dims[1] - model_xy[0]) < abs(
+            dims[0] - model_xy[0]
+        ) + abs(dims[1] - model_xy[1])
         yaw = fp.yaw + (np.pi / 2 if swap else 0.0)
         dims_o = dims[::-1] if swap else dims
         size = np.array([dims_o[0], dims_o[1], fp.height])
@@ -434,7 +510,9 @@ class BoxDetector:
         R_CO = R_CT @ R_TO
         center = origin + R_CT @ np.array([fp.center_xy[0], fp.center_xy[1], fp.height / 2])
         kp = project_cuboid(R_CO, center, size, K)
-        return KeypointDetection(self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "plane_footprint", None, size)
+        return KeypointDetection(
+            self.kind, kp, np.ones(N_KEYPOINTS), self.cad_size.copy(), "plane_footprint", None, size
+        )
 
     def _split_in_plane(self, xy: np.ndarray, hgt: np.ndarray) -> list[np.ndarray]:
         """Indices of the points of each box top in the region; fewer than two: no split.
@@ -458,12 +536,19 @@ class BoxDetector:
                 break
             cell *= float(np.sqrt(8.0 / per_cell))
         r = max(1, round(self.split_bridge_m / (2 * cell)))
-        cores = cv2.erode(grid, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1)))
+        cores = cv2.erode(
+            grid, cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * r + 1, 2 * r + 1))
+        )
         n, lab = cv2.connectedComponents(cores, connectivity=4)
         if n <= 2:
             return []
         # distance of every cell to each core; a point joins the core nearest its cell
-        dist = np.stack([cv2.distanceTransform((lab != k).astype(np.uint8), cv2.DIST_L2, 3) for k in range(1, n)])
+        dist = np.stack(
+            [
+                cv2.distanceTransform((lab != k).astype(np.uint8), cv2.DIST_L2, 3)
+                for k in range(1, n)
+            ]
+        )
         which = np.argmin(dist[:, ij[:, 0], ij[:, 1]], axis=0)
         return [top[which == k] for k in range(n - 1)]
 
@@ -477,4 +562,6 @@ class WeightFreeDetector:
 
     def detect(self, rgb, depth_m, K, X_WC=None) -> tuple[KeypointDetection, ...]:
         red = cv2.dilate(red_mask(rgb).astype(np.uint8), np.ones((7, 7), np.uint8)) > 0
-        return self.fruit.detect(rgb, depth_m, K, X_WC) + self.box.detect(rgb, depth_m, K, X_WC, exclude=red)
+        return self.fruit.detect(rgb, depth_m, K, X_WC) + self.box.detect(
+            rgb, depth_m, K, X_WC, exclude=red
+        )

@@ -14,12 +14,18 @@ def _posed(R: np.ndarray, t: np.ndarray, pts: np.ndarray) -> np.ndarray:
     return np.asarray(pts, float) @ np.asarray(R, float).T + np.asarray(t, float).reshape(3)
 
 
-def add(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, pts: np.ndarray) -> float:
+def add(
+    R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, pts: np.ndarray
+) -> float:
     """Mean distance between corresponding model points under the two poses (m)."""
-    return float(np.mean(np.linalg.norm(_posed(R_est, t_est, pts) - _posed(R_gt, t_gt, pts), axis=1)))
+    return float(
+        np.mean(np.linalg.norm(_posed(R_est, t_est, pts) - _posed(R_gt, t_gt, pts), axis=1))
+    )
 
 
-def add_s(R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, pts: np.ndarray) -> float:
+def add_s(
+    R_est: np.ndarray, t_est: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, pts: np.ndarray
+) -> float:
     """ADD-S / ADI: mean distance from each true point to the nearest estimated point (m)."""
     d, _ = cKDTree(_posed(R_est, t_est, pts)).query(_posed(R_gt, t_gt, pts), k=1)
     return float(np.mean(d))
@@ -31,7 +37,9 @@ def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
 
 
 def translation_error(t_est: np.ndarray, t_gt: np.ndarray) -> float:
-    return float(np.linalg.norm(np.asarray(t_est, float).reshape(3) - np.asarray(t_gt, float).reshape(3)))
+    return float(
+        np.linalg.norm(np.asarray(t_est, float).reshape(3) - np.asarray(t_gt, float).reshape(3))
+    )
 
 
 def auc_add(errors_m: np.ndarray, max_threshold_m: float = 0.1, n_steps: int = 300) -> float:

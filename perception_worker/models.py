@@ -40,7 +40,9 @@ class ObjectModel:
 
     def scaled(self, s: float | np.ndarray) -> ObjectModel:
         """The same shape scaled about its centre (a real apple is a scaled CAD apple)."""
-        return ObjectModel(self.kind, self.vertices * np.asarray(s, float), self.faces, self.symmetric)
+        return ObjectModel(
+            self.kind, self.vertices * np.asarray(s, float), self.faces, self.symmetric
+        )
 
 
 def box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -49,19 +51,27 @@ def box_mesh(size: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     v = np.array([[x, y, z] for x in (-1, 1) for y in (-1, 1) for z in (-1, 1)], float) * s
     f = np.array(
         [
-            [0, 1, 3], [0, 3, 2],  # x-
-            [4, 6, 7], [4, 7, 5],  # x+
-            [0, 4, 5], [0, 5, 1],  # y-
-            [2, 3, 7], [2, 7, 6],  # y+
-            [0, 2, 6], [0, 6, 4],  # z-
-            [1, 5, 7], [1, 7, 3],  # z+
+            [0, 1, 3],
+            [0, 3, 2],  # x-
+            [4, 6, 7],
+            [4, 7, 5],  # x+
+            [0, 4, 5],
+            [0, 5, 1],  # y-
+            [2, 3, 7],
+            [2, 7, 6],  # y+
+            [0, 2, 6],
+            [0, 6, 4],  # z-
+            [1, 5, 7],
+            [1, 7, 3],  # z+
         ],
         dtype=np.int64,
     )
     return v, f
 
 
-def apple_mesh(n_theta: int = 28, n_phi: int = 40, size: np.ndarray = APPLE_CAD_SIZE) -> tuple[np.ndarray, np.ndarray]:
+def apple_mesh(
+    n_theta: int = 28, n_phi: int = 40, size: np.ndarray = APPLE_CAD_SIZE
+) -> tuple[np.ndarray, np.ndarray]:
     """A watertight procedural apple (symmetry axis z) rescaled to the AABB extents ``size``.
 
     Radius as a function of polar angle θ and azimuth φ: five shallow lobes (cos 5φ), a body
@@ -80,7 +90,9 @@ def apple_mesh(n_theta: int = 28, n_phi: int = 40, size: np.ndarray = APPLE_CAD_
         return 1.0 + lobes + shoulders + stem + calyx
 
     r = radius(T, P)
-    ring = np.stack([r * np.sin(T) * np.cos(P), r * np.sin(T) * np.sin(P), 0.9 * r * np.cos(T)], axis=-1)
+    ring = np.stack(
+        [r * np.sin(T) * np.cos(P), r * np.sin(T) * np.sin(P), 0.9 * r * np.cos(T)], axis=-1
+    )
     top = np.array([[0.0, 0.0, 0.9 * float(radius(np.array(0.0), np.array(0.0)))]])
     bottom = np.array([[0.0, 0.0, -0.9 * float(radius(np.array(np.pi), np.array(0.0)))]])
     v = np.vstack([ring.reshape(-1, 3), top, bottom])

@@ -91,5 +91,13 @@ def solve_cuboid_pnp(
         return _fail("cuboid crosses the camera plane", n, method)
     err = float(np.mean(np.linalg.norm(project_points(p_C[valid], K) - kp[valid], axis=1)))
     if not np.isfinite(err) or err > max_reprojection_px:
-        return PnpResult(False, f"reprojection error {err:.1f} px above {max_reprojection_px} px", R, t, err, n, method)
+        return PnpResult(
+            False,
+            f"reprojection error {err:.1f} px above {max_reprojection_px} px",
+            R,
+            t,
+            err,
+            n,
+            method,
+        )
     return PnpResult(True, "ok", R, t, err, n, method)

@@ -87,7 +87,9 @@ def mesh_arrays(mesh: MeshLike) -> tuple[np.ndarray, np.ndarray]:
     if isinstance(mesh, o3d.geometry.TriangleMesh):
         return np.asarray(mesh.vertices, float), np.asarray(mesh.triangles, np.int64)
     if isinstance(mesh, o3d.t.geometry.TriangleMesh):
-        return mesh.vertex.positions.numpy().astype(float), mesh.triangle.indices.numpy().astype(np.int64)
+        return mesh.vertex.positions.numpy().astype(float), mesh.triangle.indices.numpy().astype(
+            np.int64
+        )
     if hasattr(mesh, "vertices") and hasattr(mesh, "faces"):  # ObjectModel, SceneObject
         return np.asarray(mesh.vertices, float), np.asarray(mesh.faces, np.int64)
     v, f = mesh
@@ -128,7 +130,13 @@ class _Roi:
 
 
 def _roi(
-    V: np.ndarray, R: np.ndarray, t: np.ndarray, K: np.ndarray, shape: tuple[int, int], margin: int, max_rays: int
+    V: np.ndarray,
+    R: np.ndarray,
+    t: np.ndarray,
+    K: np.ndarray,
+    shape: tuple[int, int],
+    margin: int,
+    max_rays: int,
 ) -> _Roi | str:
     p = V @ R.T + t
     if np.any(p[:, 2] <= 1e-4):
@@ -147,7 +155,9 @@ def _roi(
     return _Roi(vv.ravel(), uu.ravel(), d / d[:, 2:3])
 
 
-def _render(scene: o3d.t.geometry.RaycastingScene, roi: _Roi, R: np.ndarray, p: np.ndarray, mu: float) -> np.ndarray:
+def _render(
+    scene: o3d.t.geometry.RaycastingScene, roi: _Roi, R: np.ndarray, p: np.ndarray, mu: float
+) -> np.ndarray:
     """z-depth along the ROI rays of the model scaled by μ and placed at p (inf = miss)."""
     o = (R.T @ (-p)) / mu
     d = roi.dirs_C @ R / mu  # rows: R^T d / μ
@@ -158,7 +168,9 @@ def _render(scene: o3d.t.geometry.RaycastingScene, roi: _Roi, R: np.ndarray, p: 
     return ans["t_hit"].numpy().astype(float)
 
 
-def silhouette_px(mesh: MeshLike, R_CO: np.ndarray, t_CO: np.ndarray, K: np.ndarray, shape: tuple[int, int]) -> int:
+def silhouette_px(
+    mesh: MeshLike, R_CO: np.ndarray, t_CO: np.ndarray, K: np.ndarray, shape: tuple[int, int]
+) -> int:
     """Number of image pixels the mesh covers at pose (R_CO, t_CO) (0 if out of view)."""
     V, F = mesh_arrays(mesh)
     R, t = np.asarray(R_CO, float), np.asarray(t_CO, float).reshape(3)
@@ -203,20 +215,50 @@ def refine_pose(
     V, F = mesh_arrays(mesh)
     size_cad = np.ptp(V, axis=0) if len(V) else np.zeros(3)
 
-    def out(ok: bool, reason: str, mu: float = 1.0, res: float = float("nan"), n: int = 0, ni: int = 0, renders: int = 0) -> RefinedPose:
+    def out(
+        ok: bool,
+        reason: str,
+        mu: float = 1.0,
+        res: float = float("nan"),
+        n: int = 0,
+        ni: int = 0,
+        renders: int = 0,
+    ) -> RefinedPose:
         mu_ = mu if ok else 1.0
         return RefinedPose(
-            ok, reason, R, mu_ * t0 if ok else t0.copy(), t0.copy(), float(np.linalg.norm(t0) * (1 - mu_)), mu_,
-            mu_ * size_cad, size_cad, res, n, ni, renders, params.method, time.perf_counter() - t_start,
+            ok,
+            reason,
+            R,
+            mu_ * t0 if ok else t0.copy(),
+            t0.copy(),
+            float(np.linalg.norm(t0) * (1 - mu_)),
+            mu_,
+            mu_ * size_cad,
+            size_cad,
+            res,
+            n,
+            ni,
+            renders,
+            params.method,
+            time.perf_counter() - t_start,
         )
 
     depth = np.asarray(depth_m, dtype=float)
     K = np.asarray(K, float)
-    if depth.ndim != 2 or K.shape != (3, 3) or not np.all(np.isfinite(K)) or abs(np.linalg.det(K)) < 1e-9:
+    if (
+        depth.ndim != 2
+        or K.shape != (3, 3)
+        or not np.all(np.isfinite(K))
+        or abs(np.linalg.det(K)) < 1e-9
+    ):
         return out(False, "depth must be H × W and K a finite, invertible 3 × 3 matrix")
     if len(V) < 4 or len(F) < 1:
         return out(False, "the CAD mesh has no triangles")
-    if not (np.all(np.isfinite(R)) and np.allclose(R @ R.T, np.eye(3), atol=1e-5) and np.all(np.isfinite(t0))):
+    if not (
+        np.all(np.isfinite(R))
+        and np.allclose(R @ R.T, np.eye(3), atol=1e-5)
+        and np.all(np.isfinite(t0))
+    ):
         return out(False, "the initial pose is not a finite rigid transform")
     if t0[2] <= 0:
         return out(False, "the initial pose is behind the camera")
@@ -232,7 +274,12 @@ def refine_pose(
     if not drawn.any():
         return out(False, "object out of view", renders=1)
     if n < params.min_pixels:
-        return out(False, f"only {n} pixels with valid depth on the object (need {params.min_pixels})", n=n, renders=1)
+        return out(
+            False,
+            f"only {n} pixels with valid depth on the object (need {params.min_pixels})",
+            n=n,
+            renders=1,
+        )
     d, z0 = d_all[use], z0_all[use]
     mu, inl = _robust_mu(d, z0, params.trim_m, params.trim_iters)
     renders = 1
@@ -256,7 +303,9 @@ def refine_pose(
 
         if len(keep) >= 3:
             b = params.sigma_bound * t0[2]
-            res = minimize_scalar(cost, bounds=(-b, b), method="bounded", options={"xatol": params.search_xatol_m})
+            res = minimize_scalar(
+                cost, bounds=(-b, b), method="bounded", options={"xatol": params.search_xatol_m}
+            )
             mu = 1.0 - float(res.x) / norm_p
             inl = np.abs(d - mu * z0) < params.trim_m
         renders += count[0]
@@ -264,7 +313,15 @@ def refine_pose(
     resid = float(np.sqrt(np.mean((d[inl] - mu * z0[inl]) ** 2))) if ni else float("nan")
     lo, hi = params.mu_range
     if ni < params.min_inlier_fraction * n or ni < 3:
-        return out(False, f"only {ni} of {n} pixels agree with the model (occluded or wrong pose)", mu, resid, n, ni, renders)
+        return out(
+            False,
+            f"only {ni} of {n} pixels agree with the model (occluded or wrong pose)",
+            mu,
+            resid,
+            n,
+            ni,
+            renders,
+        )
     if not lo <= mu <= hi:
         return out(False, f"scale μ = {mu:.3f} outside [{lo}, {hi}]", mu, resid, n, ni, renders)
     if ni >= 3:
@@ -273,7 +330,23 @@ def refine_pose(
         if spread > ni * params.min_relief_m**2:
             explained = 1.0 - float(np.sum((dd - mu * z0[inl]) ** 2)) / spread
             if explained < params.min_explained:
-                return out(False, f"the model explains only {explained:.0%} of the depth relief (wrong object or place)", mu, resid, n, ni, renders)
+                return out(
+                    False,
+                    f"the model explains only {explained:.0%} of the depth relief (wrong object or place)",
+                    mu,
+                    resid,
+                    n,
+                    ni,
+                    renders,
+                )
     if not resid <= params.max_residual_m:
-        return out(False, f"depth residual {resid * 1000:.1f} mm above {params.max_residual_m * 1000:.1f} mm", mu, resid, n, ni, renders)
+        return out(
+            False,
+            f"depth residual {resid * 1000:.1f} mm above {params.max_residual_m * 1000:.1f} mm",
+            mu,
+            resid,
+            n,
+            ni,
+            renders,
+        )
     return out(True, "ok", mu, resid, n, ni, renders)

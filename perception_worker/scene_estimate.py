@@ -82,7 +82,12 @@ def estimate_scene(
         depth = np.asarray(depth_m, dtype=float)
         K = np.asarray(K, float)
         X_WC = np.asarray(X_WC, float)
-        if depth.ndim != 2 or rgb.shape[:2] != depth.shape or K.shape != (3, 3) or X_WC.shape != (4, 4):
+        if (
+            depth.ndim != 2
+            or rgb.shape[:2] != depth.shape
+            or K.shape != (3, 3)
+            or X_WC.shape != (4, 4)
+        ):
             raise ValueError("rgb H × W × 3, depth H × W, K 3 × 3 and X_WC 4 × 4 expected")
     except (ValueError, TypeError) as exc:
         return SceneEstimate((), False, f"bad frame: {exc}", timings)
@@ -93,19 +98,43 @@ def estimate_scene(
     try:
         dets = src.detect(rgb, depth, K, X_WC)
     except Exception as exc:  # a keypoint source must not take the worker down
-        return SceneEstimate((), False, f"keypoint source failed: {type(exc).__name__}: {exc}", timings)
+        return SceneEstimate(
+            (), False, f"keypoint source failed: {type(exc).__name__}: {exc}", timings
+        )
     timings["detect"] = time.perf_counter() - t
     counts: dict[str, int] = {}
     out = []
     for det in dets:
         try:
-            out.append(_estimate_object(det, counts, depth, K, X_WC, models, refine, refine_params, table_z, table_tolerance_m, timings))
+            out.append(
+                _estimate_object(
+                    det,
+                    counts,
+                    depth,
+                    K,
+                    X_WC,
+                    models,
+                    refine,
+                    refine_params,
+                    table_z,
+                    table_tolerance_m,
+                    timings,
+                )
+            )
         except Exception as exc:  # one bad detection must not take the frame (or the worker) down
             out.append(ObjectEstimate(f"{det.kind}_?", det.kind, np.full((4, 4), np.nan), np.full(3, np.nan), 0.0, False,
                                       f"internal error: {type(exc).__name__}: {exc}", False, float("nan")))  # fmt: skip
     timings["total"] = time.perf_counter() - t_all
     ok = any(o.success for o in out)
-    reason = "ok" if ok else ("no objects detected" if not out else "no object estimated: " + "; ".join(o.reason for o in out[:3]))
+    reason = (
+        "ok"
+        if ok
+        else (
+            "no objects detected"
+            if not out
+            else "no object estimated: " + "; ".join(o.reason for o in out[:3])
+        )
+    )
     return SceneEstimate(tuple(out), ok, reason, timings)
 
 
@@ -132,14 +161,32 @@ def _estimate_object(
     timings["pnp"] += time.perf_counter() - t
     X_CO = _pose(pnp.R_CO, pnp.t_CO)
 
-    def estimate(X_CO_: np.ndarray, size: np.ndarray, ok: bool, reason: str, refined: bool, residual: float) -> ObjectEstimate:
-        return ObjectEstimate(oid, det.kind, X_WC @ X_CO_, size, conf, ok, reason, refined, residual, X_CO_, X_CO, det.truth_id, pnp.reprojection_px)
+    def estimate(
+        X_CO_: np.ndarray, size: np.ndarray, ok: bool, reason: str, refined: bool, residual: float
+    ) -> ObjectEstimate:
+        return ObjectEstimate(
+            oid,
+            det.kind,
+            X_WC @ X_CO_,
+            size,
+            conf,
+            ok,
+            reason,
+            refined,
+            residual,
+            X_CO_,
+            X_CO,
+            det.truth_id,
+            pnp.reprojection_px,
+        )
 
     cad = models.get(det.kind)
     if not pnp.success:
         return estimate(X_CO, det.cuboid_size, False, f"PnP: {pnp.reason}", False, float("nan"))
     if not refine or cad is None:
-        reason = "ok (PnP only)" if cad is not None else f"ok (PnP only: no CAD mesh for {det.kind})"
+        reason = (
+            "ok (PnP only)" if cad is not None else f"ok (PnP only: no CAD mesh for {det.kind})"
+        )
         return estimate(X_CO, det.cuboid_size, True, reason, False, float("nan"))
     t = time.perf_counter()
     ref = refine_pose(depth, K, pnp.R_CO, pnp.t_CO, cad, refine_params)
@@ -149,8 +196,14 @@ def _estimate_object(
         X_WO_ref = X_WC @ X_ref
         z_min = float(np.min((cad.vertices * ref.mu) @ X_WO_ref[2, :3] + X_WO_ref[2, 3]))
         if z_min < table_z - table_tolerance_m:
-            ref = replace(ref, success=False, reason=f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm into the table")
+            ref = replace(
+                ref,
+                success=False,
+                reason=f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm into the table",
+            )
     if ref.success:
         return estimate(X_ref, ref.size, True, "ok", True, ref.residual_m)
     # Without a trustworthy refinement the PnP pose is off by the unknown scale: report it, flagged.
-    return estimate(X_CO, det.cuboid_size, False, f"refinement: {ref.reason}", False, ref.residual_m)
+    return estimate(
+        X_CO, det.cuboid_size, False, f"refinement: {ref.reason}", False, ref.residual_m
+    )

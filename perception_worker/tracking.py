@@ -41,7 +41,9 @@ class TrackerParams:
     roi_margin_m: float = 0.02  # search window beyond the previous footprint (per side)
     top_band_m: float = 0.008
     max_dim_error: float = 0.25  # relative; a worse footprint means occlusion or a lost box
-    edge_jump_m: float = 0.004  # a depth step between neighbouring pixels larger than this is an edge
+    edge_jump_m: float = (
+        0.004  # a depth step between neighbouring pixels larger than this is an edge
+    )
     colour_tol: int = 60  # 8-bit levels per channel from the top face's median colour
     occlusion_tol_m: float = 0.003  # a side shorter than the box by more than this is partly hidden
     max_step_m: float = 0.05  # largest plausible motion between two frames
@@ -87,9 +89,13 @@ class SliderTracker:
         if marker is not None:
             p = cv2.aruco.DetectorParameters()
             p.cornerRefinementMethod = cv2.aruco.CORNER_REFINE_SUBPIX
-            self._aruco = cv2.aruco.ArucoDetector(cv2.aruco.getPredefinedDictionary(marker.dictionary), p)
+            self._aruco = cv2.aruco.ArucoDetector(
+                cv2.aruco.getPredefinedDictionary(marker.dictionary), p
+            )
 
-    def update(self, depth_m: np.ndarray | None, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray) -> SliderPose:
+    def update(
+        self, depth_m: np.ndarray | None, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray
+    ) -> SliderPose:
         """One frame; on failure the pose is kept and ``success`` is False with the reason."""
         t0 = time.perf_counter()
         try:
@@ -97,7 +103,14 @@ class SliderTracker:
         except (np.linalg.LinAlgError, ValueError, IndexError, cv2.error) as exc:  # malformed frame
             return self._result(False, f"bad frame: {type(exc).__name__}: {exc}", "", 0, t0)
 
-    def _update(self, depth_m: np.ndarray | None, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray, t0: float) -> SliderPose:
+    def _update(
+        self,
+        depth_m: np.ndarray | None,
+        rgb: np.ndarray | None,
+        K: np.ndarray,
+        X_WC: np.ndarray,
+        t0: float,
+    ) -> SliderPose:
         if K.shape != (3, 3) or X_WC.shape != (4, 4):
             raise ValueError("K must be 3 × 3 and X_WC 4 × 4")
         reasons = []
@@ -130,7 +143,9 @@ class SliderTracker:
 
     # ------------------------------------------------------------------ depth footprint
 
-    def _from_depth(self, depth: np.ndarray, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray) -> tuple[np.ndarray, int] | str:
+    def _from_depth(
+        self, depth: np.ndarray, rgb: np.ndarray | None, K: np.ndarray, X_WC: np.ndarray
+    ) -> tuple[np.ndarray, int] | str:
         a, b, h = self.size
         x, y, th = self.pose
         r = 0.5 * np.hypot(a, b) + self.params.roi_margin_m
@@ -241,13 +256,21 @@ class SliderTracker:
 
     def _from_marker(self, rgb: np.ndarray, K: np.ndarray, X_WC: np.ndarray) -> np.ndarray | str:
         assert self.marker is not None
-        gray = cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY) if rgb.ndim == 3 else rgb
+        gray = (
+            cv2.cvtColor(np.ascontiguousarray(rgb, np.uint8), cv2.COLOR_RGB2GRAY)
+            if rgb.ndim == 3
+            else rgb
+        )
         corners, ids, _ = self._aruco.detectMarkers(gray)
         if ids is None or self.marker.marker_id not in ids.ravel():
             return "marker: not detected"
-        c = np.asarray(corners[int(np.flatnonzero(ids.ravel() == self.marker.marker_id)[0])], float).reshape(4, 2)
+        c = np.asarray(
+            corners[int(np.flatnonzero(ids.ravel() == self.marker.marker_id)[0])], float
+        ).reshape(4, 2)
         L = self.marker.length_m
-        obj = np.array([[-L / 2, L / 2, 0], [L / 2, L / 2, 0], [L / 2, -L / 2, 0], [-L / 2, -L / 2, 0]], float)
+        obj = np.array(
+            [[-L / 2, L / 2, 0], [L / 2, L / 2, 0], [L / 2, -L / 2, 0], [-L / 2, -L / 2, 0]], float
+        )
         ok, rvec, _ = cv2.solvePnP(obj, c, K, np.zeros(4), flags=cv2.SOLVEPNP_IPPE_SQUARE)
         if not ok:
             return "marker: pose not solvable"

@@ -19,20 +19,32 @@ def pose3d(X: np.ndarray) -> Pose3D:
     return Pose3D(p=[float(v) for v in X[:3, 3]], q_wxyz=[float(v) for v in q])
 
 
-def scene_to_msg(est: SceneEstimate, cell: str, stamp: float, X_WC: np.ndarray | None = None) -> SceneEstimateMsg:
+def scene_to_msg(
+    est: SceneEstimate, cell: str, stamp: float, X_WC: np.ndarray | None = None
+) -> SceneEstimateMsg:
     """Every estimated object (failed ones keep ``success=False`` and their reason)."""
     objects = []
     for o in est.objects:
         if o.kind not in KINDS:
             continue  # a detector class the wire contract does not know
-        ok = bool(o.success) and bool(np.all(np.isfinite(o.X_WO))) and bool(np.all(np.isfinite(o.size)))
+        ok = (
+            bool(o.success)
+            and bool(np.all(np.isfinite(o.X_WO)))
+            and bool(np.all(np.isfinite(o.size)))
+        )
         X = np.asarray(o.X_WO, float) if ok else np.eye(4)
         size = [float(v) for v in o.size] if ok else [0.0, 0.0, 0.0]
         conf = float(o.confidence) if np.isfinite(o.confidence) else 0.0
         objects.append(
             ObjectEstimateMsg(
-                id=o.id, kind=o.kind, X_WO=pose3d(X), size_m=size, confidence=min(max(conf, 0.0), 1.0),  # type: ignore[arg-type]
-                success=ok, reason=o.reason if ok or o.reason else "non-finite estimate", refined=bool(o.refined),
+                id=o.id,
+                kind=o.kind,
+                X_WO=pose3d(X),
+                size_m=size,
+                confidence=min(max(conf, 0.0), 1.0),  # type: ignore[arg-type]
+                success=ok,
+                reason=o.reason if ok or o.reason else "non-finite estimate",
+                refined=bool(o.refined),
             )  # fmt: skip
         )
     return SceneEstimateMsg(

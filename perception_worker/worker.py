@@ -74,7 +74,10 @@ def pose3d_matrix(p: Pose3D) -> np.ndarray:
 
 def decode_frame(payload: bytes, header: FrameHeader) -> dict[str, np.ndarray]:
     """The arrays of a ``cell/frame`` reply by encoding (``rgb8``, ``depth_m_f32``), plus K, X_WC."""
-    out: dict[str, np.ndarray] = {"K": np.asarray(header.K, float), "X_WC": pose3d_matrix(header.X_WC)}
+    out: dict[str, np.ndarray] = {
+        "K": np.asarray(header.K, float),
+        "X_WC": pose3d_matrix(header.X_WC),
+    }
     for encoding, (a, raw) in split_arrays(payload, header).items():
         out[encoding] = np.frombuffer(raw, dtype=_DTYPES[a.dtype]).reshape(a.shape)
     return out
@@ -85,7 +88,9 @@ class PerceptionWorker:
         self.bus = bus
         self.s = settings
         self.cell = settings.cell
-        self.ident = settings.ident or f"perception-{os.uname().nodename}-{os.getpid()}".replace("/", "_")
+        self.ident = settings.ident or f"perception-{os.uname().nodename}-{os.getpid()}".replace(
+            "/", "_"
+        )
         self._work: queue.Queue[Any] = queue.Queue()
         self._started = time.monotonic()
         self.busy = ""
@@ -101,7 +106,9 @@ class PerceptionWorker:
         self._track_seq = 0
 
     def frame(self) -> dict[str, np.ndarray]:
-        payload, att = self.bus.request_raw(key(self.cell, "cell", CELL_FRAME), None, timeout_s=self.s.frame_timeout_s)
+        payload, att = self.bus.request_raw(
+            key(self.cell, "cell", CELL_FRAME), None, timeout_s=self.s.frame_timeout_s
+        )
         if att is None:
             raise ValueError("frame reply without a header")
         header = decode(FrameHeader, att)
@@ -114,7 +121,13 @@ class PerceptionWorker:
         try:
             f = self.frame()
         except Exception as exc:  # noqa: BLE001 - the job fails with the reason
-            return SceneEstimateMsg(cell=self.cell, stamp_s=0.0, objects=[], success=False, reason=f"no frame from the cell: {exc}")
+            return SceneEstimateMsg(
+                cell=self.cell,
+                stamp_s=0.0,
+                objects=[],
+                success=False,
+                reason=f"no frame from the cell: {exc}",
+            )
         est = estimate_scene(f["rgb8"], f["depth_m_f32"], f["K"], f["X_WC"])
         msg = scene_to_msg(est, self.cell, float(f["stamp_s"]), f["X_WC"])
         self.last_scene = msg
@@ -129,7 +142,9 @@ class PerceptionWorker:
         self.bus.subscribe(key(cell, "control", CONTROL_TELEMETRY), inbox, "telemetry")
         self.bus.subscribe(key(cell, "control", CONTROL_RESULT), inbox, "result")
         self.track_pub = self.bus.publisher(key(cell, "perception", PERCEPTION_TRACK))
-        worker = threading.Thread(target=self._work_loop, args=(stop,), daemon=True, name="perception-work")
+        worker = threading.Thread(
+            target=self._work_loop, args=(stop,), daemon=True, name="perception-work"
+        )
         worker.start()
         self.bus.declare_alive(alive_key(cell, "perception", self.ident))
         log.info("perception worker %s serving cell %s", self.ident, cell)
@@ -216,14 +231,24 @@ class PerceptionWorker:
                 best = min(near, key=lambda o: (o.X_WO.p[0] - x) ** 2 + (o.X_WO.p[1] - y) ** 2)
         if best is None:
             self.track_pub.put(
-                TrackMsg(cell=self.cell, job_id=t.job_id, seq=0, stamp_s=t.t_s, object_id="", success=False, reason="no scene estimate of the pushed object's size")
+                TrackMsg(
+                    cell=self.cell,
+                    job_id=t.job_id,
+                    seq=0,
+                    stamp_s=t.t_s,
+                    object_id="",
+                    success=False,
+                    reason="no scene estimate of the pushed object's size",
+                )
             )
             return
         self._track_id = best.id
         self._tracker = SliderTracker(np.asarray(best.size_m), np.array([x, y, th]))
         if self.info is None:
             try:
-                self.info = self.bus.request(key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=2.0)
+                self.info = self.bus.request(
+                    key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=2.0
+                )
             except Exception:  # noqa: BLE001 - tracking waits for the next telemetry
                 self._track_job = ""
                 return

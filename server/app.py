@@ -104,12 +104,18 @@ class WorkerView(BaseModel):
 
 class EstopBody(BaseModel):
     model_config = ConfigDict(extra="forbid")
-    cell: str | None = Field(default=None, pattern=r"^[A-Za-z0-9_\-]{1,32}$", description="None: every cell")
-    source: str = Field(default="operator", min_length=1, max_length=64, description="who asks (logged)")
+    cell: str | None = Field(
+        default=None, pattern=r"^[A-Za-z0-9_\-]{1,32}$", description="None: every cell"
+    )
+    source: str = Field(
+        default="operator", min_length=1, max_length=64, description="who asks (logged)"
+    )
 
 
 class EstopResult(BaseModel):
-    cells: dict[str, bool] = Field(description="cell -> the cell confirmed the latch (or its release)")
+    cells: dict[str, bool] = Field(
+        description="cell -> the cell confirmed the latch (or its release)"
+    )
     all_confirmed: bool
 
 
@@ -143,7 +149,9 @@ def _view(job: JobRecord) -> JobView:
 
 
 def _event(ev: Any) -> dict[str, Any]:
-    return EventView(seq=ev.seq, ts=ev.ts, state=ev.state, message=ev.message, data=ev.data).model_dump(mode="json")
+    return EventView(
+        seq=ev.seq, ts=ev.ts, state=ev.state, message=ev.message, data=ev.data
+    ).model_dump(mode="json")
 
 
 def _err(description: str) -> dict[str, Any]:
@@ -162,7 +170,9 @@ _E503: dict[int | str, dict[str, Any]] = {503: _err("no worker or cell answered"
 _E422: dict[int | str, dict[str, Any]] = {
     422: {
         "description": "Validation Error",
-        "content": {"application/json": {"schema": {"$ref": "#/components/schemas/HTTPValidationError"}}},
+        "content": {
+            "application/json": {"schema": {"$ref": "#/components/schemas/HTTPValidationError"}}
+        },
     }
 }
 
@@ -181,11 +191,15 @@ def create_app(
     """
     key = api_key or api_key_for(cfg)
     key_bytes = key.encode()
-    header = APIKeyHeader(name="X-API-Key", auto_error=False, description="the key printed by `pushpick up`")
+    header = APIKeyHeader(
+        name="X-API-Key", auto_error=False, description="the key printed by `pushpick up`"
+    )
 
     def require_key(x_api_key: str | None = Depends(header)) -> None:
         if x_api_key is None or not secrets.compare_digest(x_api_key.encode(), key_bytes):
-            raise HTTPException(401, "missing or wrong X-API-Key", headers={"WWW-Authenticate": "APIKey"})
+            raise HTTPException(
+                401, "missing or wrong X-API-Key", headers={"WWW-Authenticate": "APIKey"}
+            )
 
     @asynccontextmanager
     async def lifespan(app: FastAPI) -> AsyncIterator[None]:
@@ -203,7 +217,9 @@ def create_app(
         metrics = Metrics(store.count_by, lambda: _alive_counts(be))
         store.on_end = metrics.job_ended
         if hasattr(be, "latency_sink"):
-            be.latency_sink = lambda c, r, op, sec: metrics.bus_latency.labels(cell=c, role=r, op=op).observe(sec)
+            be.latency_sink = lambda c, r, op, sec: metrics.bus_latency.labels(
+                cell=c, role=r, op=op
+            ).observe(sec)
         orch = Orchestrator(
             store,
             be,
@@ -255,12 +271,15 @@ def create_app(
     @app.exception_handler(IdempotencyConflict)
     async def _idem(request: Request, exc: IdempotencyConflict) -> JSONResponse:
         return JSONResponse(
-            {"detail": f"Idempotency-Key {exc.args[0]!r} was used with a different request body"}, status_code=422
+            {"detail": f"Idempotency-Key {exc.args[0]!r} was used with a different request body"},
+            status_code=422,
         )
 
     # -- public -----------------------------------------------------------------------------
 
-    @app.get("/healthz", response_model=Health, tags=["service"], summary="liveness (no API key needed)")
+    @app.get(
+        "/healthz", response_model=Health, tags=["service"], summary="liveness (no API key needed)"
+    )
     async def healthz() -> Health:
         return Health(ok=True, version=VERSION)
 
@@ -273,7 +292,10 @@ def create_app(
         tags=["jobs"],
         summary="submit a pick, push or assemble job",
         responses={
-            200: {"model": JobView, "description": "replay: this Idempotency-Key created the job before"},
+            200: {
+                "model": JobView,
+                "description": "replay: this Idempotency-Key created the job before",
+            },
             409: _err("the cell is e-stopped"),
             422: {"description": "bad body, or the Idempotency-Key was used with another body"},
         },
@@ -283,7 +305,10 @@ def create_app(
         request: Request,
         response: Response,
         idempotency_key: str | None = Header(
-            default=None, alias="Idempotency-Key", min_length=1, max_length=200,
+            default=None,
+            alias="Idempotency-Key",
+            min_length=1,
+            max_length=200,
             description="resubmitting with the same key and body returns the first job, unchanged",
         ),
     ) -> JobView:
@@ -294,7 +319,9 @@ def create_app(
             response.headers["Idempotent-Replayed"] = "true"
         return _view(job)
 
-    @api.get("/jobs", response_model=list[JobView], tags=["jobs"], summary="list jobs, newest first")
+    @api.get(
+        "/jobs", response_model=list[JobView], tags=["jobs"], summary="list jobs, newest first"
+    )
     async def list_jobs(
         request: Request,
         state: JobState | None = None,
@@ -309,7 +336,9 @@ def create_app(
         )
         return [_view(j) for j in jobs]
 
-    @api.get("/jobs/{job_id}", response_model=JobView, tags=["jobs"], responses=_E404, summary="one job")
+    @api.get(
+        "/jobs/{job_id}", response_model=JobView, tags=["jobs"], responses=_E404, summary="one job"
+    )
     async def get_job(request: Request, job_id: str = JobId) -> JobView:
         return _view(await asyncio.to_thread(request.app.state.store.get, job_id))
 
@@ -369,7 +398,11 @@ def create_app(
                     continue
                 if item.seq <= last:
                     continue
-                skipped = await asyncio.to_thread(store.events, job_id, last) if item.seq > last + 1 else []
+                skipped = (
+                    await asyncio.to_thread(store.events, job_id, last)
+                    if item.seq > last + 1
+                    else []
+                )
                 for ev in [e for e in skipped if e.seq < item.seq] + [item]:
                     last = ev.seq
                     yield ServerSentEvent(data=_event(ev), event="job", id=str(ev.seq))
@@ -385,7 +418,9 @@ def create_app(
         responses={
             200: {
                 "description": "the job's MCAP file (opens in Foxglove)",
-                "content": {"application/octet-stream": {"schema": {"type": "string", "format": "binary"}}},
+                "content": {
+                    "application/octet-stream": {"schema": {"type": "string", "format": "binary"}}
+                },
             },
             **_E404,
             409: _err("the job is still running (the file is not finished)"),
@@ -401,7 +436,12 @@ def create_app(
 
     # -- cells, workers, scene --------------------------------------------------------------
 
-    @api.get("/workers", response_model=list[WorkerView], tags=["service"], summary="live processes (liveliness)")
+    @api.get(
+        "/workers",
+        response_model=list[WorkerView],
+        tags=["service"],
+        summary="live processes (liveliness)",
+    )
     async def workers(request: Request) -> list[WorkerView]:
         ws = await asyncio.to_thread(orch_of(request).backend.workers)
         return [WorkerView(**w) for w in ws]
@@ -416,7 +456,9 @@ def create_app(
     async def scene(
         request: Request,
         cell: str = Query(default="cell0", pattern=r"^[A-Za-z0-9_\-]{1,32}$"),
-        refresh: bool = Query(default=False, description="ask perception for a new estimate (idle cell only)"),
+        refresh: bool = Query(
+            default=False, description="ask perception for a new estimate (idle cell only)"
+        ),
     ) -> SceneEstimateMsg:
         try:
             got = await asyncio.to_thread(orch_of(request).scene, cell, refresh)
@@ -426,7 +468,13 @@ def create_app(
             raise HTTPException(404, f"no scene estimate of {cell} yet")
         return got
 
-    @api.post("/estop", response_model=EstopResult, tags=["safety"], responses=_E503, summary="e-stop one or every cell")
+    @api.post(
+        "/estop",
+        response_model=EstopResult,
+        tags=["safety"],
+        responses=_E503,
+        summary="e-stop one or every cell",
+    )
     async def estop(request: Request, body: EstopBody | None = None) -> EstopResult:
         b = body or EstopBody()
         try:
@@ -436,7 +484,11 @@ def create_app(
         return EstopResult(**res)
 
     @api.post(
-        "/estop/release", response_model=EstopResult, tags=["safety"], responses=_E503, summary="release the e-stop latch"
+        "/estop/release",
+        response_model=EstopResult,
+        tags=["safety"],
+        responses=_E503,
+        summary="release the e-stop latch",
     )
     async def estop_release(request: Request, body: EstopBody | None = None) -> EstopResult:
         b = body or EstopBody()
@@ -446,7 +498,12 @@ def create_app(
             raise HTTPException(503, f"release not confirmed: {exc}") from None
         return EstopResult(**res)
 
-    @api.get("/estop", response_model=EstopStatus, tags=["safety"], summary="cells the orchestrator holds e-stopped")
+    @api.get(
+        "/estop",
+        response_model=EstopStatus,
+        tags=["safety"],
+        summary="cells the orchestrator holds e-stopped",
+    )
     async def estop_status(request: Request) -> EstopStatus:
         return EstopStatus(**orch_of(request).estopped_cells())
 
@@ -454,7 +511,12 @@ def create_app(
         "/metrics",
         tags=["service"],
         response_class=Response,
-        responses={200: {"content": {CONTENT_TYPE.split(";")[0]: {"schema": {"type": "string"}}}, "description": "Prometheus text format"}},
+        responses={
+            200: {
+                "content": {CONTENT_TYPE.split(";")[0]: {"schema": {"type": "string"}}},
+                "description": "Prometheus text format",
+            }
+        },
         summary="Prometheus metrics",
     )
     async def metrics(request: Request) -> Response:
@@ -471,7 +533,9 @@ def create_app(
     def openapi_with_required_tags() -> dict[str, Any]:
         if app.openapi_schema is None:
             doc = _require_discriminators(base_openapi())
-            doc.setdefault("components", {}).setdefault("schemas", {})["ErrorBody"] = ErrorBody.model_json_schema()
+            doc.setdefault("components", {}).setdefault("schemas", {})["ErrorBody"] = (
+                ErrorBody.model_json_schema()
+            )
             # A body that is not even text (bad UTF-8) is answered 400 by FastAPI before validation.
             for item in doc.get("paths", {}).values():
                 for op in item.values():
@@ -513,7 +577,9 @@ def _require_discriminators(doc: dict[str, Any]) -> dict[str, Any]:
     return doc
 
 
-def _add_transition(api: APIRouter, orch_of: Callable[[Request], Orchestrator], action: str, doc: str) -> None:
+def _add_transition(
+    api: APIRouter, orch_of: Callable[[Request], Orchestrator], action: str, doc: str
+) -> None:
     async def transition(
         request: Request,
         job_id: str = JobId,

@@ -106,7 +106,11 @@ class Inbox:
 
     def get(self, timeout: float | None = None) -> Item | None:
         try:
-            return self._q.get(timeout=timeout) if timeout is None or timeout > 0 else self._q.get_nowait()
+            return (
+                self._q.get(timeout=timeout)
+                if timeout is None or timeout > 0
+                else self._q.get_nowait()
+            )
         except queue.Empty:
             return None
 
@@ -170,7 +174,11 @@ class Bus:
         """Subscriber whose callback only enqueues ``Item(tag, ...)`` into ``inbox``."""
 
         def cb(sample: Any) -> None:
-            inbox.put(Item(tag, str(sample.key_expr), sample.payload.to_bytes(), _bytes(sample.attachment)))
+            inbox.put(
+                Item(
+                    tag, str(sample.key_expr), sample.payload.to_bytes(), _bytes(sample.attachment)
+                )
+            )
 
         sub = self.session.declare_subscriber(keyexpr, cb)
         self._declared.append(sub)
@@ -183,7 +191,9 @@ class Bus:
 
         def cb(query: Any) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
-            inbox.put(Item(tag, str(query.key_expr), payload, _bytes(query.attachment), query=query))
+            inbox.put(
+                Item(tag, str(query.key_expr), payload, _bytes(query.attachment), query=query)
+            )
 
         qa = self.session.declare_queryable(keyexpr, cb)
         self._declared.append(qa)
@@ -219,7 +229,9 @@ class Bus:
         pub = self.session.declare_publisher(
             keyexpr,
             encoding=zenoh.Encoding.APPLICATION_JSON,
-            congestion_control=zenoh.CongestionControl.BLOCK if never_drop else zenoh.CongestionControl.DROP,
+            congestion_control=zenoh.CongestionControl.BLOCK
+            if never_drop
+            else zenoh.CongestionControl.DROP,
             priority=zenoh.Priority.REAL_TIME if never_drop else zenoh.Priority.DATA,
             express=never_drop,
         )
@@ -239,7 +251,9 @@ class Bus:
         )
 
     # -- queries ----------------------------------------------------------------------------
-    def request(self, keyexpr: str, msg: BaseModel | None, model: type[M], timeout_s: float = 5.0) -> M:
+    def request(
+        self, keyexpr: str, msg: BaseModel | None, model: type[M], timeout_s: float = 5.0
+    ) -> M:
         """Query ``keyexpr``; the first good reply decoded as ``model``, else ``BusError``."""
         payload, _ = self.request_raw(keyexpr, msg, timeout_s)
         try:
@@ -247,7 +261,9 @@ class Bus:
         except ValueError as exc:
             raise BusError(f"bad reply on {keyexpr}: {exc}") from exc
 
-    def request_all(self, keyexpr: str, msg: BaseModel | None, model: type[M], timeout_s: float = 5.0) -> list[M]:
+    def request_all(
+        self, keyexpr: str, msg: BaseModel | None, model: type[M], timeout_s: float = 5.0
+    ) -> list[M]:
         """Every decodable reply (a wildcard query, e.g. e-stop of all cells)."""
         out = []
         for payload, _ in self._get(keyexpr, msg, timeout_s):
@@ -257,7 +273,9 @@ class Bus:
                 continue
         return out
 
-    def request_raw(self, keyexpr: str, msg: BaseModel | None, timeout_s: float = 5.0) -> tuple[bytes, bytes | None]:
+    def request_raw(
+        self, keyexpr: str, msg: BaseModel | None, timeout_s: float = 5.0
+    ) -> tuple[bytes, bytes | None]:
         """(payload, attachment) of the first good reply to a query on ``keyexpr``."""
         errors: list[str] = []
         for got in self._get(keyexpr, msg, timeout_s, first=True, errors=errors):
@@ -276,7 +294,10 @@ class Bus:
     ) -> Iterator[tuple[bytes, bytes | None]]:
         import zenoh
 
-        kwargs: dict[str, Any] = {"timeout": timeout_s, "consolidation": zenoh.ConsolidationMode.NONE}
+        kwargs: dict[str, Any] = {
+            "timeout": timeout_s,
+            "consolidation": zenoh.ConsolidationMode.NONE,
+        }
         if msg is not None:
             kwargs["payload"] = encode(msg)
         for r in self.session.get(keyexpr, **kwargs):
@@ -378,7 +399,9 @@ class Presence:
         with self._lock:
             self._apply()
             return sorted(
-                v for v in self._alive.values() if (cell is None or v[0] == cell) and (role is None or v[1] == role)
+                v
+                for v in self._alive.values()
+                if (cell is None or v[0] == cell) and (role is None or v[1] == role)
             )
 
     def lost(self) -> list[tuple[str, str, str]]:

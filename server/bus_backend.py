@@ -52,7 +52,9 @@ class ZenohBackend:
         self.bus = bus
         self.query_timeout_s = query_timeout_s
         self.latency_sink: LatencySink | None = None
-        self._token = bus.declare_alive(alive_key("all", "orchestrator", process_ident("orchestrator")))
+        self._token = bus.declare_alive(
+            alive_key("all", "orchestrator", process_ident("orchestrator"))
+        )
         self.presence = bus.presence(ALIVE_ALL)
         self._ios: dict[str, ZenohPipelineIO] = {}
         self._lock = threading.Lock()
@@ -94,7 +96,8 @@ class ZenohBackend:
         with self._lock:
             health = dict(self._health)
         return [
-            {"cell": c, "role": r, "id": i, "health": health.get((c, r, i))} for c, r, i in self.presence.alive()
+            {"cell": c, "role": r, "id": i, "health": health.get((c, r, i))}
+            for c, r, i in self.presence.alive()
         ]
 
     def lost(self) -> list[tuple[str, str, str]]:
@@ -103,7 +106,10 @@ class ZenohBackend:
     def estimate(self, cell: str) -> SceneEstimateMsg:
         t0 = time.monotonic()
         scene = self.bus.request(
-            key(cell, "perception", PERCEPTION_ESTIMATE), EstimateRequest(), SceneEstimateMsg, timeout_s=self.query_timeout_s
+            key(cell, "perception", PERCEPTION_ESTIMATE),
+            EstimateRequest(),
+            SceneEstimateMsg,
+            timeout_s=self.query_timeout_s,
         )
         self._observe(cell, "perception", "estimate", time.monotonic() - t0)
         return scene
@@ -120,10 +126,14 @@ class ZenohBackend:
         for a in header.arrays:
             if a.encoding == "rgb8" and a.dtype == "uint8":
                 n = int(np.prod(a.shape))
-                return np.frombuffer(payload, dtype=np.uint8, count=n, offset=a.offset).reshape(a.shape)
+                return np.frombuffer(payload, dtype=np.uint8, count=n, offset=a.offset).reshape(
+                    a.shape
+                )
         return None
 
-    def watch_commands(self, cell: str, sink: Callable[[dict[str, Any]], None]) -> Callable[[], None]:
+    def watch_commands(
+        self, cell: str, sink: Callable[[dict[str, Any]], None]
+    ) -> Callable[[], None]:
         inbox = Inbox()
         sub = self.bus.subscribe(key(cell, "cell", CELL_CMD), inbox, "cmd")
         done = threading.Event()
@@ -175,7 +185,9 @@ class ZenohBackend:
 
     def _confirmations(self, cell: str | None, got: dict[str, bool]) -> dict[str, bool]:
         """Every cell asked: True when it confirmed, False when it stayed silent."""
-        expected = {cell} if cell is not None else {c for c, r, _ in self.presence.alive() if r == "cell"}
+        expected = (
+            {cell} if cell is not None else {c for c, r, _ in self.presence.alive() if r == "cell"}
+        )
         return {c: got.get(c, False) for c in sorted(expected | set(got))}
 
     def _observe(self, cell: str, role: str, op: str, seconds: float) -> None:

@@ -125,7 +125,13 @@ class ZenohPipelineIO:
             PlanReply,
             timeout_s=self.plan_timeout_s,
         )
-        want = "pick" if isinstance(spec, PickJobSpec) else "push" if isinstance(spec, PushJobSpec) else "assembly"
+        want = (
+            "pick"
+            if isinstance(spec, PickJobSpec)
+            else "push"
+            if isinstance(spec, PushJobSpec)
+            else "assembly"
+        )
         assert isinstance(spec, PickJobSpec | PushJobSpec | AssembleJobSpec)
         plan = getattr(reply, want)
         if plan is None:
@@ -152,10 +158,14 @@ class ZenohPipelineIO:
         ]
         try:
             self._require("control")
-            ack = self.bus.request(key(self.cell, "control", CONTROL_EXECUTE), req, ExecuteAck, timeout_s=10.0)
+            ack = self.bus.request(
+                key(self.cell, "control", CONTROL_EXECUTE), req, ExecuteAck, timeout_s=10.0
+            )
             if not ack.accepted:
                 raise RuntimeError(f"the control worker refused: {ack.reason}")
-            return self._wait(ctx, ack, inbox, on_telemetry, time.monotonic() + 4 * expected + self.exec_margin_s)
+            return self._wait(
+                ctx, ack, inbox, on_telemetry, time.monotonic() + 4 * expected + self.exec_margin_s
+            )
         finally:
             for s in subs:
                 self.bus.undeclare(s)
@@ -191,7 +201,10 @@ class ZenohPipelineIO:
                         return r
                 continue
             now = time.monotonic()
-            alive = {f"pushpick/alive/{c}/{role}/{i}" for c, role, i in self.presence.alive(self.cell, "control")}
+            alive = {
+                f"pushpick/alive/{c}/{role}/{i}"
+                for c, role, i in self.presence.alive(self.cell, "control")
+            }
             if (worker is not None and worker not in alive) or (worker is None and not alive):
                 reason = WORKER_LOST.format(role="control")
                 with self._lock:
@@ -202,7 +215,9 @@ class ZenohPipelineIO:
                 grace = time.monotonic() + 0.5
                 while ctx.stop_reason() is None and time.monotonic() < grace:
                     time.sleep(0.02)
-                return ExecResultMsg(job_id=ctx.job_id, success=False, reason=reason, duration_s=now - started)
+                return ExecResultMsg(
+                    job_id=ctx.job_id, success=False, reason=reason, duration_s=now - started
+                )
             if stop_sent is None:
                 why = ctx.stop_reason()
                 if why:
@@ -214,7 +229,12 @@ class ZenohPipelineIO:
                     stop_sent = now
                     self.stop(ctx, reason_for_stop)
             elif now - stop_sent > self.stop_wait_s:
-                return ExecResultMsg(job_id=ctx.job_id, success=False, reason=reason_for_stop, duration_s=now - started)
+                return ExecResultMsg(
+                    job_id=ctx.job_id,
+                    success=False,
+                    reason=reason_for_stop,
+                    duration_s=now - started,
+                )
 
     def stop(self, ctx: JobContext, reason: str) -> None:
         """Ask the control worker to stop whatever it runs for this job (best effort)."""
@@ -234,16 +254,22 @@ class ZenohPipelineIO:
 # ---------------------------------------------------------------------------------------------
 
 
-def estop(bus: Bus, cell: str | None, reason: str, source: str = "orchestrator", timeout_s: float = 2.0) -> list[EstopReply]:
+def estop(
+    bus: Bus, cell: str | None, reason: str, source: str = "orchestrator", timeout_s: float = 2.0
+) -> list[EstopReply]:
     """Latch the e-stop of ``cell`` (None: every cell): broadcast, then ask each cell to confirm.
 
     Returns the confirmations (cells answer only once motion is latched off)."""
     msg = EstopRequest(source=source, reason=reason)
     bus.put(ESTOP_ALL if cell is None else estop_key(cell), msg)
-    return bus.request_all(key(cell or "*", "cell", CELL_ESTOP), msg, EstopReply, timeout_s=timeout_s)
+    return bus.request_all(
+        key(cell or "*", "cell", CELL_ESTOP), msg, EstopReply, timeout_s=timeout_s
+    )
 
 
-def release_estop(bus: Bus, cell: str | None, source: str, reason: str = "", timeout_s: float = 2.0) -> list[EstopReply]:
+def release_estop(
+    bus: Bus, cell: str | None, source: str, reason: str = "", timeout_s: float = 2.0
+) -> list[EstopReply]:
     """Release the e-stop latch (logged by each cell with ``source``)."""
     return bus.request_all(
         key(cell or "*", "cell", CELL_ESTOP_RELEASE),

@@ -34,35 +34,64 @@ def _doc(text: str, default: Any) -> Any:
 
 @dataclass(frozen=True)
 class OrchestratorConfig:
-    host: str = _doc("address the REST API binds to (loopback by default; put a TLS proxy in front for remote use)", "127.0.0.1")
+    host: str = _doc(
+        "address the REST API binds to (loopback by default; put a TLS proxy in front for remote use)",
+        "127.0.0.1",
+    )
     port: int = _doc("REST API port", 8000)
-    data_dir: str = _doc("where the job store (jobs.sqlite3), the API key and the MCAP recordings live", "pushpick-data")
-    api_key: str = _doc("API key for X-API-Key; empty: generated on first start and stored in data_dir/api_key", "")
-    query_timeout_s: float = _doc("how long the orchestrator waits for a worker's answer to a query, s", 10.0)
-    approval_timeout_s: float = _doc("an operator approval not given within this time cancels the job, s (0: wait forever)", 0.0)
+    data_dir: str = _doc(
+        "where the job store (jobs.sqlite3), the API key and the MCAP recordings live",
+        "pushpick-data",
+    )
+    api_key: str = _doc(
+        "API key for X-API-Key; empty: generated on first start and stored in data_dir/api_key", ""
+    )
+    query_timeout_s: float = _doc(
+        "how long the orchestrator waits for a worker's answer to a query, s", 10.0
+    )
+    approval_timeout_s: float = _doc(
+        "an operator approval not given within this time cancels the job, s (0: wait forever)", 0.0
+    )
 
 
 @dataclass(frozen=True)
 class BusSection:
     mode: str = _doc("Zenoh mode of the service's processes: peer, client or router", "peer")
-    router: str = _doc("endpoint of the Zenoh router `pushpick up` starts and every process connects to; empty: start none", "tcp/127.0.0.1:7447")
-    connect: list[str] = _doc("extra Zenoh endpoints to connect to (routers on other hosts), e.g. ['tcp/10.0.0.2:7447']", [])
-    listen: list[str] = _doc("endpoints each process listens on; empty: loopback, ephemeral port", [])
-    config_file: str = _doc("a Zenoh JSON5 config file (TLS, access control); the keys above override it", "")
+    router: str = _doc(
+        "endpoint of the Zenoh router `pushpick up` starts and every process connects to; empty: start none",
+        "tcp/127.0.0.1:7447",
+    )
+    connect: list[str] = _doc(
+        "extra Zenoh endpoints to connect to (routers on other hosts), e.g. ['tcp/10.0.0.2:7447']",
+        [],
+    )
+    listen: list[str] = _doc(
+        "endpoints each process listens on; empty: loopback, ephemeral port", []
+    )
+    config_file: str = _doc(
+        "a Zenoh JSON5 config file (TLS, access control); the keys above override it", ""
+    )
 
 
 @dataclass(frozen=True)
 class CellsConfig:
     count: int = _doc("number of independent sim cells `pushpick up` starts", 1)
     prefix: str = _doc("cell names are <prefix>0, <prefix>1, ...", "cell")
-    clock: str = _doc("sim clock: lockstep (advances when the tick's command arrived) or realtime", "lockstep")
-    driver: str = _doc("cell driver: 'sim' or 'package.module:Class' of a CellDriver (sim.cell)", "sim")
+    clock: str = _doc(
+        "sim clock: lockstep (advances when the tick's command arrived) or realtime", "lockstep"
+    )
+    driver: str = _doc(
+        "cell driver: 'sim' or 'package.module:Class' of a CellDriver (sim.cell)", "sim"
+    )
     seed: int = _doc("seed of the first cell's scene (cell i uses seed + i)", 0)
 
 
 @dataclass(frozen=True)
 class ControlConfig:
-    mc_runs: int = _doc("Monte-Carlo runs of a push plan's outcome band (-1: the planner's default; fewer plan faster, the band is coarser)", -1)
+    mc_runs: int = _doc(
+        "Monte-Carlo runs of a push plan's outcome band (-1: the planner's default; fewer plan faster, the band is coarser)",
+        -1,
+    )
 
 
 @dataclass(frozen=True)
@@ -75,7 +104,9 @@ class DashboardConfig:
 @dataclass(frozen=True)
 class RecordingConfig:
     enabled: bool = _doc("record every job to data_dir/recordings/<job id>.mcap", True)
-    max_image_width: int = _doc("camera images are downsampled to at most this width (pixels) in recordings", 320)
+    max_image_width: int = _doc(
+        "camera images are downsampled to at most this width (pixels) in recordings", 320
+    )
 
 
 @dataclass(frozen=True)
@@ -169,11 +200,15 @@ def _coerce(name: str, typ: Any, value: Any, source: str) -> Any:
 
 def _validate(name: str, value: Any, source: str) -> None:
     if name in _CHOICES and value not in _CHOICES[name]:
-        raise ConfigError(f"{source}: {name} must be one of {', '.join(_CHOICES[name])}, got {value!r}")
+        raise ConfigError(
+            f"{source}: {name} must be one of {', '.join(_CHOICES[name])}, got {value!r}"
+        )
     if name.endswith(".port") and not 0 <= value <= 65535:
         raise ConfigError(f"{source}: {name} must be a port number 0..65535, got {value}")
     if name == "control.mc_runs" and value < -1:
-        raise ConfigError(f"{source}: control.mc_runs must be -1 (default) or a count >= 0, got {value}")
+        raise ConfigError(
+            f"{source}: control.mc_runs must be -1 (default) or a count >= 0, got {value}"
+        )
     if name == "cells.count" and not 0 <= value <= 64:
         raise ConfigError(f"{source}: cells.count must be 0..64, got {value}")
 
@@ -187,7 +222,9 @@ def _apply(cfg: Config, values: Mapping[str, Any], source: str) -> Config:
             raise ConfigError(f"{source}: unknown section [{sec}] (known: {', '.join(_SECTIONS)})")
         hints = typing.get_type_hints(types[sec])
         if key not in hints:
-            raise ConfigError(f"{source}: unknown key {dotted} (known in [{sec}]: {', '.join(hints)})")
+            raise ConfigError(
+                f"{source}: unknown key {dotted} (known in [{sec}]: {', '.join(hints)})"
+            )
         value = _coerce(dotted, hints[key], raw, source)
         _validate(dotted, value, source)
         sections[sec] = dataclasses.replace(sections[sec], **{key: value})

@@ -21,11 +21,17 @@ from collections.abc import Iterator
 from contextlib import contextmanager
 from typing import Any, TextIO
 
-_JOB_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar("pushpick_job_id", default=None)
+_JOB_ID: contextvars.ContextVar[str | None] = contextvars.ContextVar(
+    "pushpick_job_id", default=None
+)
 _CELL: contextvars.ContextVar[str | None] = contextvars.ContextVar("pushpick_cell", default=None)
 
 # Attributes every LogRecord has; anything else a caller passed through ``extra`` is logged too.
-_STANDARD = set(vars(logging.LogRecord("x", 0, "x", 0, "x", None, None))) | {"message", "asctime", "color_message"}
+_STANDARD = set(vars(logging.LogRecord("x", 0, "x", 0, "x", None, None))) | {
+    "message",
+    "asctime",
+    "color_message",
+}
 
 
 class JsonFormatter(logging.Formatter):

@@ -44,12 +44,16 @@ class _Gauges(Collector):
         self._workers = workers_alive
 
     def collect(self) -> Iterator[GaugeMetricFamily]:
-        jobs = GaugeMetricFamily("pushpick_jobs", "Jobs in the store by kind and state", labels=["kind", "state"])
+        jobs = GaugeMetricFamily(
+            "pushpick_jobs", "Jobs in the store by kind and state", labels=["kind", "state"]
+        )
         for (kind, state), n in sorted(self._jobs().items()):
             jobs.add_metric([kind, state], n)
         yield jobs
         alive = GaugeMetricFamily(
-            "pushpick_workers_alive", "Processes holding a liveliness token", labels=["cell", "role"]
+            "pushpick_workers_alive",
+            "Processes holding a liveliness token",
+            labels=["cell", "role"],
         )
         for (cell, role), n in sorted(self._workers().items()):
             alive.add_metric([cell, role], n)
@@ -89,7 +93,9 @@ class Metrics:
     def job_ended(self, job: JobRecord) -> None:
         """The store's end hook: one duration sample per job, in the state it ended in."""
         if job.ended_at is not None:
-            self.job_duration.labels(kind=job.kind, state=job.state.value).observe(max(0.0, job.ended_at - job.created_at))
+            self.job_duration.labels(kind=job.kind, state=job.state.value).observe(
+                max(0.0, job.ended_at - job.created_at)
+            )
 
     def render(self) -> bytes:
         return generate_latest(self.registry)

@@ -82,7 +82,9 @@ class Backend(Protocol):
         """One RGB frame (H×W×3 uint8) of the cell's camera for the recording, or None."""
         ...
 
-    def watch_commands(self, cell: str, sink: Callable[[dict[str, Any]], None]) -> Callable[[], None]:
+    def watch_commands(
+        self, cell: str, sink: Callable[[dict[str, Any]], None]
+    ) -> Callable[[], None]:
         """Call ``sink`` with every command the cell receives until the returned function is called."""
         ...
 
@@ -136,7 +138,9 @@ class _Control:
                     # shutdown) must end the job as that stop classifies: answering "approve"
                     # lets the pipeline's check_stop, which follows every approval before
                     # anything executes, end it with the right state and reason.
-                    return "cancel" if classify_stop(self._stop) == JobState.cancelled else "approve"
+                    return (
+                        "cancel" if classify_stop(self._stop) == JobState.cancelled else "approve"
+                    )
                 got = self._decided.get(self._round)
                 if got is not None:
                     return got
@@ -161,7 +165,9 @@ class OperatorApprover:
 class _ObservedIO:
     """Wraps a cell's PipelineIO: records and caches what passes, changes nothing."""
 
-    def __init__(self, inner: PipelineIO, orch: Orchestrator, job_id: str, cell: str, rec: JobRecorder | None) -> None:
+    def __init__(
+        self, inner: PipelineIO, orch: Orchestrator, job_id: str, cell: str, rec: JobRecorder | None
+    ) -> None:
         self._inner, self._orch, self._job, self._cell, self._rec = inner, orch, job_id, cell, rec
 
     def perceive(self, ctx: JobContext) -> SceneEstimateMsg:
@@ -178,16 +184,21 @@ class _ObservedIO:
         if isinstance(plan, BaseModel):
             self._orch.store.set_plan(self._job, plan.model_dump(mode="json", by_alias=True))
             if self._rec is not None:
-                kind = type(plan).__name__.removesuffix("Msg").removesuffix("Plan").lower() or "plan"
+                kind = (
+                    type(plan).__name__.removesuffix("Msg").removesuffix("Plan").lower() or "plan"
+                )
                 self._rec.log(f"/plan/{kind}", plan)
         return plan
 
-    def execute(self, ctx: JobContext, plan: Any, on_telemetry: Callable[[TelemetryMsg], None]) -> ExecResultMsg:
+    def execute(
+        self, ctx: JobContext, plan: Any, on_telemetry: Callable[[TelemetryMsg], None]
+    ) -> ExecResultMsg:
         rec = self._rec
         stop_watch = None
         if rec is not None:
             stop_watch = self._orch.backend.watch_commands(
-                self._cell, lambda c: rec.log("/cell/cmd", {"__schema__": "pushpick.CellCommand", **c})
+                self._cell,
+                lambda c: rec.log("/cell/cmd", {"__schema__": "pushpick.CellCommand", **c}),
             )
         try:
             result = self._inner.execute(ctx, plan, on_telemetry)
@@ -224,7 +235,9 @@ class _Listener:
 
 
 class Orchestrator:
-    def __init__(self, store: JobStore, backend: Backend, metrics: Metrics, settings: OrchestratorSettings) -> None:
+    def __init__(
+        self, store: JobStore, backend: Backend, metrics: Metrics, settings: OrchestratorSettings
+    ) -> None:
         self.store = store
         self.backend = backend
         self.metrics = metrics
@@ -248,17 +261,29 @@ class Orchestrator:
 
     def start(self) -> None:
         """Recover the store (jobs of a dead orchestrator), re-queue queued jobs, watch presence."""
-        running_before = [j.id for j in self.store.list_jobs(limit=1_000_000) if not j.terminal and j.state != JobState.queued]
+        running_before = [
+            j.id
+            for j in self.store.list_jobs(limit=1_000_000)
+            if not j.terminal and j.state != JobState.queued
+        ]
         for job_id in self.store.recover():
             self._enqueue(self.store.get(job_id))
         for job_id in running_before:
             self._repair_recording(job_id)
         if running_before:
-            log.warning("%d job(s) left running by a previous orchestrator failed: %s", len(running_before), RESTART_REASON)
+            log.warning(
+                "%d job(s) left running by a previous orchestrator failed: %s",
+                len(running_before),
+                RESTART_REASON,
+            )
             # A worker may still be executing one of them: ask it to stop (best effort, off the
             # start-up path; the job is failed already).
-            threading.Thread(target=self._stop_orphans, args=(running_before,), name="stop-orphans", daemon=True).start()
-        self._watcher = threading.Thread(target=self._watch_presence, name="presence-watch", daemon=True)
+            threading.Thread(
+                target=self._stop_orphans, args=(running_before,), name="stop-orphans", daemon=True
+            ).start()
+        self._watcher = threading.Thread(
+            target=self._watch_presence, name="presence-watch", daemon=True
+        )
         self._watcher.start()
 
     def shutdown(self, timeout_s: float = 5.0) -> None:
@@ -282,8 +307,12 @@ class Orchestrator:
     def submit(self, request: JobRequest, idem_key: str | None) -> tuple[JobRecord, bool]:
         """Store and queue a job; (job, created). Raises Conflict for an e-stopped cell."""
         if self._estop_all or request.cell in self._estopped:
-            raise Conflict(f"cell {request.cell} is e-stopped; release it first (POST /estop/release)")
-        job, created = self.store.create_job(request.model_dump(mode="json", by_alias=True), idem_key)
+            raise Conflict(
+                f"cell {request.cell} is e-stopped; release it first (POST /estop/release)"
+            )
+        job, created = self.store.create_job(
+            request.model_dump(mode="json", by_alias=True), idem_key
+        )
         if created:
             self._broadcast(job.id, self.store.events(job.id)[-1])
             self._enqueue(job)
@@ -306,7 +335,9 @@ class Orchestrator:
             queued = self._running.get(job.cell) != job_id
         if queued and job.state == JobState.queued:
             # Not started: end it here; the runner skips jobs that are no longer queued.
-            self._end_unstarted(job_id, JobState.cancelled, "cancelled by the operator before it started")
+            self._end_unstarted(
+                job_id, JobState.cancelled, "cancelled by the operator before it started"
+            )
         return self.store.get(job_id)
 
     def estop(self, cell: str | None, source: str = "operator") -> dict[str, Any]:
@@ -335,7 +366,10 @@ class Orchestrator:
             if running.get(job.cell) != job.id and job.state == JobState.queued:
                 self._end_unstarted(job.id, JobState.estopped, reason)
         log.warning("e-stop (%s) by %s: %s", cell or "all cells", source, confirmed)
-        return {"cells": confirmed, "all_confirmed": all(confirmed.values()) if confirmed else False}
+        return {
+            "cells": confirmed,
+            "all_confirmed": all(confirmed.values()) if confirmed else False,
+        }
 
     def release(self, cell: str | None, source: str = "operator") -> dict[str, Any]:
         released = self.backend.release(cell, source)
@@ -356,7 +390,9 @@ class Orchestrator:
         """The ended job's finished MCAP file; None when it has none. Conflict while it runs."""
         job = self.store.get(job_id)
         if not job.terminal:
-            raise Conflict(f"job {job_id} is {job.state.value}; the recording is finished when it ends")
+            raise Conflict(
+                f"job {job_id} is {job.state.value}; the recording is finished when it ends"
+            )
         with self._lock:
             closed = self._recorders.get(job_id)
         if closed is not None and not closed.wait(wait_s):
@@ -420,10 +456,14 @@ class Orchestrator:
         self._log_operator(job_id, job.state, decision, operator)
         return self.store.get(job_id)
 
-    def _log_operator(self, job_id: str, state: JobState, action: str, operator: str | None) -> None:
+    def _log_operator(
+        self, job_id: str, state: JobState, action: str, operator: str | None
+    ) -> None:
         """Who did what, in the job's own event log (several operators share every job)."""
         who = operator or "anonymous"
-        ev = self.store.transition(job_id, state, f"{action} by {who}", {"operator": who, "action": action})
+        ev = self.store.transition(
+            job_id, state, f"{action} by {who}", {"operator": who, "action": action}
+        )
         self._broadcast(job_id, ev)
         log.info("operator %s: %s job %s", who, action, job_id, extra={"job_id": job_id})
 
@@ -436,7 +476,9 @@ class Orchestrator:
             q = self._queues.get(job.cell)
             if q is None:
                 q = self._queues[job.cell] = queue.Queue()
-                t = threading.Thread(target=self._runner, args=(job.cell, q), name=f"cell-{job.cell}", daemon=True)
+                t = threading.Thread(
+                    target=self._runner, args=(job.cell, q), name=f"cell-{job.cell}", daemon=True
+                )
                 self._runners[job.cell] = t
                 t.start()
         q.put(job.id)
@@ -451,7 +493,9 @@ class Orchestrator:
                 continue  # cancelled or e-stopped while waiting
             with self._lock:
                 self._running[cell] = job_id
-            t = threading.Thread(target=self._run_job, args=(job_id,), name=f"job-{job_id}", daemon=True)
+            t = threading.Thread(
+                target=self._run_job, args=(job_id,), name=f"job-{job_id}", daemon=True
+            )
             t.start()
             t.join()
             with self._lock:
@@ -482,20 +526,47 @@ class Orchestrator:
                 ctl.new_round()
             terminal = state in TERMINAL_STATES
             ev = self.store.transition(
-                job_id, state, message, data, reason=message if terminal else None, result=data if terminal else None
+                job_id,
+                state,
+                message,
+                data,
+                reason=message if terminal else None,
+                result=data if terminal else None,
             )
             if rec is not None:
-                rec.log("/job/events", {"__schema__": "pushpick.JobEvent", "seq": ev.seq, "state": ev.state.value, "message": ev.message, "data": ev.data}, ev.ts)
+                rec.log(
+                    "/job/events",
+                    {
+                        "__schema__": "pushpick.JobEvent",
+                        "seq": ev.seq,
+                        "state": ev.state.value,
+                        "message": ev.message,
+                        "data": ev.data,
+                    },
+                    ev.ts,
+                )
             self._broadcast(job_id, ev)
 
         backend_reason = getattr(self.backend, "stop_reason", None)
 
         def stop_reason() -> str | None:
             # The operator's / e-stop's reason first; then a worker loss the bus IO noticed.
-            return ctl.stop_reason() or (backend_reason(job.cell, job_id) if backend_reason else None)
+            return ctl.stop_reason() or (
+                backend_reason(job.cell, job_id) if backend_reason else None
+            )
 
-        ctx = JobContext(job_id=job_id, cell=job.cell, approval=request.approval, emit=emit, stop_reason=stop_reason)
-        approver = AutoApprover() if request.approval == "auto" else OperatorApprover(ctl, self.settings.approval_timeout_s)
+        ctx = JobContext(
+            job_id=job_id,
+            cell=job.cell,
+            approval=request.approval,
+            emit=emit,
+            stop_reason=stop_reason,
+        )
+        approver = (
+            AutoApprover()
+            if request.approval == "auto"
+            else OperatorApprover(ctl, self.settings.approval_timeout_s)
+        )
         with job_context(job_id, job.cell):
             log.info("job %s (%s) started on %s", job_id, job.kind, job.cell)
             try:
@@ -520,7 +591,9 @@ class Orchestrator:
         if isinstance(solve_ms, int | float):
             self.metrics.mpc_solve.labels(cell=cell).observe(float(solve_ms) / 1000.0)
         if rec is not None:
-            rec.log("/control/telemetry", {"__schema__": "pushpick.TelemetryMsg", **t}, t.get("t_s"))
+            rec.log(
+                "/control/telemetry", {"__schema__": "pushpick.TelemetryMsg", **t}, t.get("t_s")
+            )
         now = time.monotonic()
         if now - last[0] >= _PROGRESS_EVERY_S and isinstance(t.get("progress"), int | float):
             last[0] = now
@@ -538,7 +611,9 @@ class Orchestrator:
     def _stop_orphans(self, job_ids: list[str]) -> None:
         for job_id in job_ids:
             job = self.store.get(job_id)
-            ctx = JobContext(job_id, job.cell, job.approval, lambda *_: None, lambda: RESTART_REASON)  # type: ignore[arg-type]
+            ctx = JobContext(
+                job_id, job.cell, job.approval, lambda *_: None, lambda: RESTART_REASON
+            )  # type: ignore[arg-type]
             try:
                 self.backend.io(job.cell).stop(ctx, RESTART_REASON)
             except Exception as exc:  # noqa: BLE001
@@ -571,4 +646,6 @@ class Orchestrator:
                 with self._lock:
                     job_id = self._running.get(cell)
                 if job_id is not None:
-                    self._control(job_id).stop(f"{role} worker lost" if role != "cell" else "cell lost")
+                    self._control(job_id).stop(
+                        f"{role} worker lost" if role != "cell" else "cell lost"
+                    )

@@ -58,7 +58,9 @@ class JobContext:
     job_id: str
     cell: str
     approval: Literal["operator", "auto"]
-    emit: Callable[[JobState, str, dict], None]  # state, message, data → the orchestrator stores/streams it
+    emit: Callable[
+        [JobState, str, dict], None
+    ]  # state, message, data → the orchestrator stores/streams it
     stop_reason: Callable[[], str | None]  # non-None when cancelled / e-stopped / a worker was lost
 
 
@@ -67,7 +69,9 @@ class PipelineIO(Protocol):
 
     def perceive(self, ctx: JobContext) -> SceneEstimateMsg: ...
 
-    def plan(self, ctx: JobContext, scene: SceneEstimateMsg | None, spec: JobSpecT, pushes_done: int) -> PlanT: ...
+    def plan(
+        self, ctx: JobContext, scene: SceneEstimateMsg | None, spec: JobSpecT, pushes_done: int
+    ) -> PlanT: ...
 
     def execute(
         self, ctx: JobContext, plan: ExecPlanT, on_telemetry: Callable[[TelemetryMsg], None]
@@ -169,7 +173,10 @@ class _Run:
         self.ctx.emit(JobState.perceiving, "perceiving the scene", {})
         scene = self.call("perceive", lambda: self.io.perceive(self.ctx))
         if not isinstance(scene, SceneEstimateMsg):
-            raise _End(JobState.failed, f"perceive: returned {type(scene).__name__}, not a SceneEstimateMsg")
+            raise _End(
+                JobState.failed,
+                f"perceive: returned {type(scene).__name__}, not a SceneEstimateMsg",
+            )
         if not scene.success:
             raise _End(JobState.failed, f"perception failed: {scene.reason or 'no reason given'}")
         return scene
@@ -179,15 +186,21 @@ class _Run:
         self.ctx.emit(JobState.planning, "planning", {"pushes_done": self.pushes})
         plan: Any = self.call("plan", lambda: self.io.plan(self.ctx, scene, spec, self.pushes))
         if not isinstance(plan, expect):
-            raise _End(JobState.failed, f"plan: returned {type(plan).__name__}, expected {expect.__name__}")
+            raise _End(
+                JobState.failed, f"plan: returned {type(plan).__name__}, expected {expect.__name__}"
+            )
         if not getattr(plan, "success", False):
-            raise _End(JobState.failed, f"no plan: {getattr(plan, 'reason', '') or 'no reason given'}")
+            raise _End(
+                JobState.failed, f"no plan: {getattr(plan, 'reason', '') or 'no reason given'}"
+            )
         return plan
 
     def approve(self, plan: BaseModel, what: str) -> None:
         self.check_stop()
         self.stage = "approve"
-        self.ctx.emit(JobState.awaiting_approval, f"awaiting approval of the {what}", {"plan": _dump(plan)})
+        self.ctx.emit(
+            JobState.awaiting_approval, f"awaiting approval of the {what}", {"plan": _dump(plan)}
+        )
         decision = self.call("approve", lambda: self.approver.decide(self.ctx, plan))
         if decision == "reject":
             raise _End(JobState.rejected, f"{what} rejected by the operator")
@@ -206,7 +219,9 @@ class _Run:
 
         result = self.call(stage, lambda: self.io.execute(self.ctx, plan, on_telemetry))
         if not isinstance(result, ExecResultMsg):
-            raise _End(JobState.failed, f"{stage}: returned {type(result).__name__}, not an ExecResultMsg")
+            raise _End(
+                JobState.failed, f"{stage}: returned {type(result).__name__}, not an ExecResultMsg"
+            )
         self.final = result
         # A stop that arrived during execution wins over the result it cut short.
         self.check_stop()

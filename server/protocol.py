@@ -105,7 +105,9 @@ def decode(model: type[M], payload: bytes | str) -> M:
     out = model.model_validate_json(payload)
     version = getattr(out, "schema_version", SCHEMA_VERSION)
     if version != SCHEMA_VERSION:
-        raise SchemaMismatch(f"{model.__name__}: schema {version}, this process speaks {SCHEMA_VERSION}")
+        raise SchemaMismatch(
+            f"{model.__name__}: schema {version}, this process speaks {SCHEMA_VERSION}"
+        )
     return out
 
 
@@ -234,7 +236,9 @@ class PushPlanMsg(Msg):
     flag_reason: str = ""
     success: bool
     reason: str = ""
-    size_m: Vec2 | None = Field(default=None, description="footprint (x, y extents in the object's frame) the MPC uses")
+    size_m: Vec2 | None = Field(
+        default=None, description="footprint (x, y extents in the object's frame) the MPC uses"
+    )
 
 
 class AssemblyPlanMsg(Msg):
@@ -364,7 +368,9 @@ class CameraInfo(BaseModel):
     K: list[list[float]] = Field(description="3x3 intrinsics, OpenCV convention, pixels")
     encodings: list[str] = Field(description="e.g. ['rgb8', 'depth_m_f32']")
     rate_hz: float = Field(gt=0.0, description="frame rate tracking is published at")
-    X_WC: Pose3D | None = Field(default=None, description="nominal camera pose (frames carry the actual one)")
+    X_WC: Pose3D | None = Field(
+        default=None, description="nominal camera pose (frames carry the actual one)"
+    )
 
 
 class CellLimits(BaseModel):
@@ -389,7 +395,9 @@ class CellInfo(Msg):
     limits: CellLimits
     cameras: list[CameraInfo]
     capabilities: list[str] = Field(description="e.g. ['push', 'grasp', 'rgbd', 'tactile']")
-    objects: list[str] = Field(default_factory=list, description="ids of the objects the cell tracks")
+    objects: list[str] = Field(
+        default_factory=list, description="ids of the objects the cell tracks"
+    )
 
 
 # velocity: planar pusher velocity; place: pusher tip to a start point (from above, then down);
@@ -408,20 +416,34 @@ class CellCommand(Msg):
     kind: CommandKind
     source: str = Field(default="", description="sender, e.g. 'control/<id>'")
     job_id: str = ""
-    v_WP: Vec2 | None = Field(default=None, description="planar pusher tip velocity in W, m/s (velocity)")
+    v_WP: Vec2 | None = Field(
+        default=None, description="planar pusher tip velocity in W, m/s (velocity)"
+    )
     p_WP: Vec2 | None = Field(default=None, description="pusher tip start point in W, m (place)")
     width_m: float | None = Field(default=None, ge=0.0, description="gripper opening (gripper)")
     force_n: float | None = Field(default=None, ge=0.0, description="grip force target (gripper)")
-    lift_m: float | None = Field(default=None, description="gripper height above the table (gripper)")
+    lift_m: float | None = Field(
+        default=None, description="gripper height above the table (gripper)"
+    )
     X_WG: Pose3D | None = Field(default=None, description="grasp pose of the gripper G (grasp)")
-    opening_m: float | None = Field(default=None, ge=0.0, description="finger opening for the approach (grasp)")
-    pre_distance_m: float | None = Field(default=None, ge=0.0, description="approach distance along z_G (grasp)")
-    p_WG: Vec3 | None = Field(default=None, description="gripper displacement from the grasp pose, m (gripper)")
+    opening_m: float | None = Field(
+        default=None, ge=0.0, description="finger opening for the approach (grasp)"
+    )
+    pre_distance_m: float | None = Field(
+        default=None, ge=0.0, description="approach distance along z_G (grasp)"
+    )
+    p_WG: Vec3 | None = Field(
+        default=None, description="gripper displacement from the grasp pose, m (gripper)"
+    )
     v_WG: Vec3 | None = None
     a_WG: Vec3 | None = None
-    phase: str = Field(default="", description="grasp phase: close, lift, transport, place (gripper)")
+    phase: str = Field(
+        default="", description="grasp phase: close, lift, transport, place (gripper)"
+    )
     dt_s: float | None = Field(
-        default=None, gt=0.0, description="lockstep: advance this much instead of one period (the 500 Hz grasp loop)"
+        default=None,
+        gt=0.0,
+        description="lockstep: advance this much instead of one period (the 500 Hz grasp loop)",
     )
     sent_wall_s: float = Field(default=0.0, description="sender's wall clock, for latency only")
 
@@ -434,9 +456,14 @@ class AppliedCommand(BaseModel):
     kind: CommandKind
     v_WP: Vec2 = Field(default_factory=lambda: [0.0, 0.0])
     clipped: bool = False
-    ok: bool = Field(default=True, description="False when the command could not be carried out (reason says why)")
+    ok: bool = Field(
+        default=True,
+        description="False when the command could not be carried out (reason says why)",
+    )
     reason: str = ""
-    details: dict[str, Any] = Field(default_factory=dict, description="e.g. what a release measured")
+    details: dict[str, Any] = Field(
+        default_factory=dict, description="e.g. what a release measured"
+    )
     received_wall_s: float = 0.0
     sent_wall_s: float = 0.0
 
@@ -453,17 +480,22 @@ class CellState(Msg):
     p_WP: Vec3 = Field(description="pusher tip position in W, m")
     v_WP: Vec2 = Field(description="pusher tip velocity being executed, m/s")
     contact: bool = False
-    objects: dict[str, Pose2D] = Field(default_factory=dict, description="tracked planar poses in W")
+    objects: dict[str, Pose2D] = Field(
+        default_factory=dict, description="tracked planar poses in W"
+    )
     gripper_width_m: float = 0.0
     gripper_force_n: float = 0.0
     gripper_z_m: float = 0.0
     tactile: list[float] = Field(
-        default_factory=list, description="per finger (left, right): f_n, f_t x, f_t y, τ_n (N, N·m)"
+        default_factory=list,
+        description="per finger (left, right): f_n, f_t x, f_t y, τ_n (N, N·m)",
     )
     touching: str = Field(default="", description="id of the object the pusher is pushing")
     holding: str = Field(default="", description="id of the object in the gripper")
     estopped: bool = False
-    stopped_reason: str = Field(default="", description="why motion was last stopped (watchdog, e-stop…)")
+    stopped_reason: str = Field(
+        default="", description="why motion was last stopped (watchdog, e-stop…)"
+    )
     faults: list[str] = Field(default_factory=list)
 
 
@@ -494,7 +526,9 @@ def split_arrays(payload: bytes, header: FrameHeader) -> dict[str, tuple[ArrayHe
         for d in a.shape:
             n *= d
         if a.offset + n > len(payload):
-            raise ValueError(f"array {a.encoding} ({n} bytes at {a.offset}) exceeds the {len(payload)}-byte payload")
+            raise ValueError(
+                f"array {a.encoding} ({n} bytes at {a.offset}) exceeds the {len(payload)}-byte payload"
+            )
         out[a.encoding] = (a, view[a.offset : a.offset + n])
     return out
 

@@ -51,7 +51,6 @@ _COMPRESSED_IMAGE_SCHEMA = {
 }
 
 
-
 class JobRecorder:
     """Writes one job's MCAP file; thread-safe (job thread, bus callbacks' consumers)."""
 
@@ -74,7 +73,9 @@ class JobRecorder:
 
     # -- writing ---------------------------------------------------------------------------
 
-    def log(self, topic: str, msg: BaseModel | dict[str, Any], stamp_s: float | None = None) -> None:
+    def log(
+        self, topic: str, msg: BaseModel | dict[str, Any], stamp_s: float | None = None
+    ) -> None:
         """Record ``msg`` on ``topic``; the schema comes from the model class on first use.
 
         ``stamp_s`` (the message's own time, e.g. the simulated time of a telemetry period)
@@ -112,8 +113,14 @@ class JobRecorder:
         h, w = img.shape[:2]
         if w > self.max_image_width:
             scale = self.max_image_width / w
-            img = cv2.resize(img, (self.max_image_width, max(1, round(h * scale))), interpolation=cv2.INTER_AREA)
-        ok, buf = cv2.imencode(".jpg", cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_RGB2BGR), [cv2.IMWRITE_JPEG_QUALITY, 80])
+            img = cv2.resize(
+                img, (self.max_image_width, max(1, round(h * scale))), interpolation=cv2.INTER_AREA
+            )
+        ok, buf = cv2.imencode(
+            ".jpg",
+            cv2.cvtColor(img.astype(np.uint8), cv2.COLOR_RGB2BGR),
+            [cv2.IMWRITE_JPEG_QUALITY, 80],
+        )
         if not ok:
             raise ValueError("JPEG encoding failed")
         t = time.time() if stamp_s is None else stamp_s
@@ -159,7 +166,9 @@ class JobRecorder:
         pub = now if stamp_s is None else int(stamp_s * 1e9)
         seq = self._seq.get(cid, 0)
         self._seq[cid] = seq + 1
-        self._writer.add_message(channel_id=cid, log_time=now, data=data, publish_time=pub, sequence=seq)
+        self._writer.add_message(
+            channel_id=cid, log_time=now, data=data, publish_time=pub, sequence=seq
+        )
         self._file.flush()
 
 
@@ -203,7 +212,9 @@ def repair(path: str | Path) -> int:
         cids: dict[int, int] = {}
         for rec in kept:
             if isinstance(rec, Schema):
-                sids[rec.id] = w.register_schema(name=rec.name, encoding=rec.encoding, data=rec.data)
+                sids[rec.id] = w.register_schema(
+                    name=rec.name, encoding=rec.encoding, data=rec.data
+                )
             elif isinstance(rec, Channel) and rec.schema_id in sids:
                 cids[rec.id] = w.register_channel(
                     topic=rec.topic,

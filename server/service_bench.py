@@ -62,27 +62,48 @@ def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -
     tmp = Path(tempfile.mkdtemp(prefix="pushpick-bench-"))
     exe = str(Path(sys.executable).parent / "pushpick")
     env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
-    argv = [exe, "up", "--json", "--no-dashboard", "--cells", str(cells), "--port", str(_free_port()),
-            "--router", f"tcp/127.0.0.1:{_free_port()}", "--data-dir", str(tmp / "data")]
+    argv = [
+        exe,
+        "up",
+        "--json",
+        "--no-dashboard",
+        "--cells",
+        str(cells),
+        "--port",
+        str(_free_port()),
+        "--router",
+        f"tcp/127.0.0.1:{_free_port()}",
+        "--data-dir",
+        str(tmp / "data"),
+    ]
     t0 = time.monotonic()
     with open(tmp / "up.log", "wb") as log:
         proc = subprocess.Popen(argv, cwd=tmp, stdout=subprocess.PIPE, stderr=log, env=env)
         try:
             box: list[bytes] = []
-            reader = threading.Thread(target=lambda: box.append(proc.stdout.readline()), daemon=True)  # type: ignore[union-attr]
+            reader = threading.Thread(
+                target=lambda: box.append(proc.stdout.readline()), daemon=True
+            )  # type: ignore[union-attr]
             reader.start()
             reader.join(timeout_s)
             if not box or not box[0].strip():
                 raise RuntimeError(f"pushpick up did not become ready (log: {tmp / 'up.log'})")
             ready = json.loads(box[0])
             out: dict[str, Any] = {"cells": cells, "ready_s": round(time.monotonic() - t0, 2)}
-            c = httpx.Client(base_url=ready["api_url"], headers={"X-API-Key": ready["api_key"]}, timeout=120.0)
+            c = httpx.Client(
+                base_url=ready["api_url"], headers={"X-API-Key": ready["api_key"]}, timeout=120.0
+            )
             scene = c.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
-            jobs = {"pick": {"kind": "pick", "target": "auto"}, "push": push_spec(scene, push_length_m)}
+            jobs = {
+                "pick": {"kind": "pick", "target": "auto"},
+                "push": push_spec(scene, push_length_m),
+            }
             for name, spec in jobs.items():
                 out[name] = _job(c, spec, Path(ready["data_dir"]), make_reader, timeout_s)
             metrics = c.get("/metrics").text
-            out["metrics_lines"] = sum(1 for line in metrics.splitlines() if line.startswith("pushpick_"))
+            out["metrics_lines"] = sum(
+                1 for line in metrics.splitlines() if line.startswith("pushpick_")
+            )
             c.close()
         finally:
             t1 = time.monotonic()
@@ -99,7 +120,9 @@ def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -
     return out
 
 
-def _job(c: Any, spec: dict[str, Any], data_dir: Path, make_reader: Any, timeout_s: float) -> dict[str, Any]:
+def _job(
+    c: Any, spec: dict[str, Any], data_dir: Path, make_reader: Any, timeout_s: float
+) -> dict[str, Any]:
     job = c.post("/jobs", json={"cell": "cell0", "approval": "auto", "spec": spec}).json()
     deadline = time.monotonic() + timeout_s
     while job["state"] not in TERMINAL and time.monotonic() < deadline:
@@ -120,8 +143,15 @@ def _job(c: Any, spec: dict[str, Any], data_dir: Path, make_reader: Any, timeout
         with open(rec, "rb") as f:
             topics = Counter(ch.topic for _, ch, _ in make_reader(f).iter_messages())
         with open(rec, "rb") as f:
-            solve = [json.loads(m.data)["solve_ms"] for _, _, m in make_reader(f).iter_messages(topics=["/control/telemetry"])]
+            solve = [
+                json.loads(m.data)["solve_ms"]
+                for _, _, m in make_reader(f).iter_messages(topics=["/control/telemetry"])
+            ]
         res["recording"] = {"bytes": rec.stat().st_size, "messages": dict(topics)}
         if solve:
-            res["mpc_solve_ms"] = {"periods": len(solve), "median": _quantile(solve, 0.5), "p95": _quantile(solve, 0.95)}
+            res["mpc_solve_ms"] = {
+                "periods": len(solve),
+                "median": _quantile(solve, 0.5),
+                "p95": _quantile(solve, 0.95),
+            }
     return res

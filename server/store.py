@@ -107,7 +107,9 @@ class JobNotFound(KeyError):
 
 def request_hash(request: dict[str, Any]) -> str:
     """Canonical hash of a request body (key order and whitespace do not matter)."""
-    return hashlib.sha256(json.dumps(request, sort_keys=True, separators=(",", ":")).encode()).hexdigest()
+    return hashlib.sha256(
+        json.dumps(request, sort_keys=True, separators=(",", ":")).encode()
+    ).hexdigest()
 
 
 def _loads(s: str | None) -> Any:
@@ -117,7 +119,6 @@ def _loads(s: str | None) -> Any:
 def _dumps(obj: Any) -> str:
     """JSON without NaN/inf (they are not JSON; the REST layer would refuse them): null."""
     return json.dumps(json_safe(obj), allow_nan=False)
-
 
 
 class JobStore:
@@ -281,7 +282,11 @@ class JobStore:
             except BaseException:
                 self._db.execute("ROLLBACK")
                 raise
-            if self.on_end is not None and current not in TERMINAL_STATES and state in TERMINAL_STATES:
+            if (
+                self.on_end is not None
+                and current not in TERMINAL_STATES
+                and state in TERMINAL_STATES
+            ):
                 try:
                     self.on_end(self.get(job_id))
                 except Exception:  # noqa: BLE001 - a metrics hook never undoes a job's end
@@ -291,7 +296,8 @@ class JobStore:
     def set_plan(self, job_id: str, plan: dict[str, Any]) -> None:
         with self._lock:
             self._db.execute(
-                "UPDATE jobs SET plan=?, updated_at=? WHERE id=?", (_dumps(plan), time.time(), job_id)
+                "UPDATE jobs SET plan=?, updated_at=? WHERE id=?",
+                (_dumps(plan), time.time(), job_id),
             )
 
     def set_progress(self, job_id: str, progress: float) -> None:

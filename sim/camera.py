@@ -19,12 +19,18 @@ from sim.scene import ALBEDO, Scene, SceneObject
 
 # D435 colour intrinsics at 640 × 480 used by the seed authors (reference/perception.md §2.2).
 D435_K = np.array(
-    [[610.59326171875, 0.0, 317.7075500488281], [0.0, 610.605712890625, 238.1421356201172], [0.0, 0.0, 1.0]]
+    [
+        [610.59326171875, 0.0, 317.7075500488281],
+        [0.0, 610.605712890625, 238.1421356201172],
+        [0.0, 0.0, 1.0],
+    ]
 )
 WIDTH, HEIGHT = 640, 480
 
 
-def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (1.0, 0.0, 0.0)) -> np.ndarray:
+def look_at(
+    eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (1.0, 0.0, 0.0)
+) -> np.ndarray:
     """X_WC of an OpenCV camera (x right, y down, z forward) at ``eye`` looking at ``target``.
 
     ``up`` is the world direction that should appear at the top of the image.
@@ -42,7 +48,9 @@ def look_at(eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] 
     return X
 
 
-def wrist_pose(target: tuple[float, float, float] = (0.0, 0.0, 0.0), height: float = 0.50, back: float = 0.16) -> np.ndarray:
+def wrist_pose(
+    target: tuple[float, float, float] = (0.0, 0.0, 0.0), height: float = 0.50, back: float = 0.16
+) -> np.ndarray:
     """The default observation pose: wrist camera 0.5 m above the table, tilted ~18° forward."""
     t = np.asarray(target, float)
     return look_at(t + np.array([-back, 0.0, height]), t)
@@ -137,7 +145,9 @@ class RgbdCamera:
         if key != self._rays_key:
             R, p = self._X_WC[:3, :3], self._X_WC[:3, 3]
             dirs_W = self._dirs_C @ R.T
-            self._rays = np.concatenate([np.broadcast_to(p, dirs_W.shape), dirs_W], axis=-1).astype(np.float32)
+            self._rays = np.concatenate([np.broadcast_to(p, dirs_W.shape), dirs_W], axis=-1).astype(
+                np.float32
+            )
             self._rays_key = key
         return self._rays
 
@@ -164,7 +174,15 @@ class RgbdCamera:
         bodies = scene.bodies()
         rc = o3d.t.geometry.RaycastingScene()
         tx, ty = scene.table_extent
-        table_v = np.array([[-tx / 2, -ty / 2, 0], [tx / 2, -ty / 2, 0], [tx / 2, ty / 2, 0], [-tx / 2, ty / 2, 0]], np.float32)
+        table_v = np.array(
+            [
+                [-tx / 2, -ty / 2, 0],
+                [tx / 2, -ty / 2, 0],
+                [tx / 2, ty / 2, 0],
+                [-tx / 2, ty / 2, 0],
+            ],
+            np.float32,
+        )
         rc.add_triangles(table_v, np.array([[0, 1, 2], [0, 2, 3]], np.uint32))  # type: ignore[call-overload]
         for b in bodies:
             rc.add_triangles(b.vertices_W().astype(np.float32), b.faces.astype(np.uint32))  # type: ignore[call-overload]
@@ -178,10 +196,14 @@ class RgbdCamera:
         hit = np.isfinite(t) & (t < self.z_max)
         z_true = np.where(hit, t, 0.0).astype(np.float32)
         # Geometry 0 is the table, 1.. are bodies; only scene.objects get instance ids.
-        instance = np.where(hit & (gid >= 1) & (gid <= len(scene.objects)), gid - 1, -1).astype(np.int16)
+        instance = np.where(hit & (gid >= 1) & (gid <= len(scene.objects)), gid - 1, -1).astype(
+            np.int16
+        )
 
         # Colour: albedo × (ambient + Lambert) with the light above and behind the camera.
-        palette = np.array([(0.0, 0.0, 0.0), ALBEDO["table"], *(b.albedo for b in bodies)], np.float32)
+        palette = np.array(
+            [(0.0, 0.0, 0.0), ALBEDO["table"], *(b.albedo for b in bodies)], np.float32
+        )
         albedo = palette[np.where(hit, gid + 1, 0)]
         cos_in = np.abs(np.einsum("ijk,ijk->ij", n_W, dirs_W)) * self._inv_norm
         light = (np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])).astype(np.float32)
@@ -195,14 +217,23 @@ class RgbdCamera:
         rng_ = rng
         img *= 255.0
         if rng_ is not None and self.noise.rgb_sigma > 0:
-            img += rng_.standard_normal(img.shape, dtype=np.float32) * np.float32(self.noise.rgb_sigma)
+            img += rng_.standard_normal(img.shape, dtype=np.float32) * np.float32(
+                self.noise.rgb_sigma
+            )
         rgb = np.clip(np.rint(img), 0, 255).astype(np.uint8)
 
         depth = z_true.copy() if rng_ is None else self._noisy_depth(z_true, cos_in, hit, rng_)
         return Frame(
-            rgb, depth, self.K.copy(), self.X_WC.copy(), scene.ids,
-            tuple(o.kind for o in scene.objects), tuple(o.X_WO.copy() for o in scene.objects),
-            tuple(o.size.copy() for o in scene.objects), instance, z_true,
+            rgb,
+            depth,
+            self.K.copy(),
+            self.X_WC.copy(),
+            scene.ids,
+            tuple(o.kind for o in scene.objects),
+            tuple(o.X_WO.copy() for o in scene.objects),
+            tuple(o.size.copy() for o in scene.objects),
+            instance,
+            z_true,
         )
 
     @staticmethod
@@ -224,7 +255,9 @@ class RgbdCamera:
         rr, cc = np.unravel_index(idx[quiet], sel.shape)
         img[rr, cc] = (0.05 + 0.9 * val[quiet])[:, None] * shade[rr, cc, None]
 
-    def _noisy_depth(self, z: np.ndarray, cos_in: np.ndarray, hit: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    def _noisy_depth(
+        self, z: np.ndarray, cos_in: np.ndarray, hit: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
         nz = self.noise
         out = z.astype(np.float32)
         H, W = out.shape

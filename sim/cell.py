@@ -92,7 +92,9 @@ class Reading:
     p_WP: tuple[float, float, float]
     v_WP: tuple[float, float]
     contact: bool = False
-    objects: dict[str, tuple[float, float, float]] = field(default_factory=dict)  # tracked (x, y, θ)
+    objects: dict[str, tuple[float, float, float]] = field(
+        default_factory=dict
+    )  # tracked (x, y, θ)
     gripper_width_m: float = 0.0
     gripper_force_n: float = 0.0
     gripper_z_m: float = 0.0
@@ -209,7 +211,9 @@ def _pose3d(X: np.ndarray) -> Pose3D:
     from scipy.spatial.transform import Rotation
 
     x, y, z, w = Rotation.from_matrix(np.asarray(X)[:3, :3]).as_quat()
-    return Pose3D(p=[float(v) for v in np.asarray(X)[:3, 3]], q_wxyz=[float(w), float(x), float(y), float(z)])
+    return Pose3D(
+        p=[float(v) for v in np.asarray(X)[:3, 3]], q_wxyz=[float(w), float(x), float(y), float(z)]
+    )
 
 
 class CellRuntime:
@@ -240,8 +244,17 @@ class CellRuntime:
         self.last_cmd_wall = time.monotonic()
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
-        self._frames: queue.Queue[tuple[Any, Callable[[], Frame | None], float]] = queue.Queue(maxsize=4)
-        self.counters = {"accepted": 0, "duplicate": 0, "expired": 0, "invalid": 0, "watchdog": 0, "estop": 0}
+        self._frames: queue.Queue[tuple[Any, Callable[[], Frame | None], float]] = queue.Queue(
+            maxsize=4
+        )
+        self.counters = {
+            "accepted": 0,
+            "duplicate": 0,
+            "expired": 0,
+            "invalid": 0,
+            "watchdog": 0,
+            "estop": 0,
+        }
         self._started = time.monotonic()
 
     # -- commands -----------------------------------------------------------------------------
@@ -317,7 +330,11 @@ class CellRuntime:
         """One period (or a shorter step ``dt``): watchdog, advance the world."""
         dt = self.period_s if dt is None else dt
         self.periods_since_cmd += 1
-        if self.cfg.clock == "realtime" and self.moving and self.periods_since_cmd > self.cfg.watchdog_periods:
+        if (
+            self.cfg.clock == "realtime"
+            and self.moving
+            and self.periods_since_cmd > self.cfg.watchdog_periods
+        ):
             self.counters["watchdog"] += 1
             self.stop_motion(f"watchdog: no valid command for {self.cfg.watchdog_periods} periods")
         self.driver.advance(dt)
@@ -355,7 +372,14 @@ class CellRuntime:
         rgb = np.ascontiguousarray(f.rgb, dtype=np.uint8)
         depth = np.ascontiguousarray(f.depth_m, dtype="<f4")
         arrays = [
-            ArrayHeader(dtype="uint8", shape=list(rgb.shape), encoding="rgb8", stamp_s=t_s, frame="C", offset=0),
+            ArrayHeader(
+                dtype="uint8",
+                shape=list(rgb.shape),
+                encoding="rgb8",
+                stamp_s=t_s,
+                frame="C",
+                offset=0,
+            ),
             ArrayHeader(
                 dtype="float32",
                 shape=list(depth.shape),
@@ -417,9 +441,17 @@ class CellRuntime:
             state_pub = self.bus.publisher(key(cell, "cell", CELL_STATE))
             controllers = self.bus.presence(alive_selector(cell, "control"))
             self.bus.declare_alive(alive_key(cell, "cell", ident))
-            log.info("cell %s serving driver %s (%s clock, %.3f s)", cell, self.info.driver, self.cfg.clock, self.period_s)
+            log.info(
+                "cell %s serving driver %s (%s clock, %.3f s)",
+                cell,
+                self.info.driver,
+                self.cfg.clock,
+                self.period_s,
+            )
             state_pub.put(self.state())
-            frames = threading.Thread(target=self._frame_loop, args=(stop,), daemon=True, name="cell-frames")
+            frames = threading.Thread(
+                target=self._frame_loop, args=(stop,), daemon=True, name="cell-frames"
+            )
             frames.start()
             try:
                 self._loop(stop, inbox, state_pub, controllers, ident)
@@ -455,7 +487,9 @@ class CellRuntime:
                         next_tick = now + self.period_s
             elif self.moving and now - self.last_cmd_wall > self.cfg.lockstep_watchdog_s:
                 self.counters["watchdog"] += 1
-                self.stop_motion(f"watchdog: no valid command for {self.cfg.lockstep_watchdog_s:g} s")
+                self.stop_motion(
+                    f"watchdog: no valid command for {self.cfg.lockstep_watchdog_s:g} s"
+                )
                 publish = True
             if publish or now - last_pub > self.cfg.idle_publish_s:
                 state_pub.put(self.state())
@@ -477,7 +511,9 @@ class CellRuntime:
             # Answer only once motion is latched off, with the state that proves it.
             state_pub.put(self.state())
             v = self.driver.read().v_WP
-            self.bus.reply(item, EstopReply(cell=self.cfg.cell, latched=True, t_s=self.t_s, v_WP=[v[0], v[1]]))
+            self.bus.reply(
+                item, EstopReply(cell=self.cfg.cell, latched=True, t_s=self.t_s, v_WP=[v[0], v[1]])
+            )
             return False
         if tag == "release":
             try:
@@ -487,7 +523,9 @@ class CellRuntime:
                 return False
             self.release_estop(req)
             v = self.driver.read().v_WP
-            self.bus.reply(item, EstopReply(cell=self.cfg.cell, latched=False, t_s=self.t_s, v_WP=[v[0], v[1]]))
+            self.bus.reply(
+                item, EstopReply(cell=self.cfg.cell, latched=False, t_s=self.t_s, v_WP=[v[0], v[1]])
+            )
             return True
         if tag == "info":
             self.bus.reply(item, self.info)

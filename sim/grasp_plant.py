@@ -6,7 +6,7 @@ and transporting it load the pads with a torsional moment as well as a tangentia
 
 Slip coordinates, relative to the fingers, in the pad plane (x_G, z_G) and about the closing
 axis y_G: translation s (2,) and rotation φ. Friction is the LS-bounded bristle (LuGre) model
-that the controller's observer also assumes (control_worker.grasp_force), but with the
+that the controller's observer also assumes (control_worker.grasp.force), but with the
 fruit's *true* μ and contact-radius coefficient:
 
     ż_j = ξ_j − σ0_j z_j ‖ξ‖_C / C_j²,  w_j = σ0_j z_j + σ1_j ż_j,
@@ -27,7 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_worker.grasp_force import TORSION_FACTOR, TactileReading
+from control_worker.grasp.force import TORSION_FACTOR, TactileReading
 
 G = 9.81
 
@@ -89,7 +89,12 @@ def cross2(r: np.ndarray, f: np.ndarray) -> np.ndarray:
 class GraspPlant:
     """N grasped fruits advanced together; arrays have a leading run axis."""
 
-    def __init__(self, fruits: list[Fruit], params: GraspPlantParams | None = None, rng: np.random.Generator | None = None):
+    def __init__(
+        self,
+        fruits: list[Fruit],
+        params: GraspPlantParams | None = None,
+        rng: np.random.Generator | None = None,
+    ):
         self.p = params or GraspPlantParams()
         self.rng = rng or np.random.default_rng(0)
         n = len(fruits)
@@ -141,11 +146,16 @@ class GraspPlant:
         bump = np.zeros((self.n, 3)) if bump is None else bump
         for _ in range(steps):
             # actuator: first-order lag with a slew limit
-            df = np.clip((f_cmd - self.f) / p.actuator_tau_s, -p.actuator_rate_n_s, p.actuator_rate_n_s)
+            df = np.clip(
+                (f_cmd - self.f) / p.actuator_tau_s, -p.actuator_rate_n_s, p.actuator_rate_n_s
+            )
             self.f = np.maximum(self.f + dt * df, 0.0)
             F = ((1.0 - support) * self.mass)[:, None] * (g - a_pad) + bump[:, :2]
             c, s = np.cos(self.q[:, 2]), np.sin(self.q[:, 2])
-            r = np.stack([c * self.r0[:, 0] - s * self.r0[:, 1], s * self.r0[:, 0] + c * self.r0[:, 1]], axis=1)
+            r = np.stack(
+                [c * self.r0[:, 0] - s * self.r0[:, 1], s * self.r0[:, 0] + c * self.r0[:, 1]],
+                axis=1,
+            )
             tau = cross2(r, F) + bump[:, 2]
             self.load = np.concatenate([F, tau[:, None]], axis=1)
             C = self.capacity(self.f, self.mu, self.k_a)
@@ -188,7 +198,7 @@ class GraspPlant:
 
     def holding_force_needed(self) -> np.ndarray:
         """Per run: the smallest grip force whose true LS contains the present load (σ = 1)."""
-        from control_worker.grasp_force import SoftContact
+        from control_worker.grasp.force import SoftContact
 
         out = np.zeros(self.n)
         for i in range(self.n):

@@ -32,14 +32,31 @@ from sim.meso_plant import draw_world, run_trials
 
 # --- the seed's own columns, transcribed (x µm, y µm, θ°; None = not given) --------------------
 SEED_TABLES: dict[str, dict] = {
-    "I": {"name": "y-translation", "simulation": (1443, 11, 0.0), "theory": (None, 11, 0.0), "experiment_avg": (1843, 19, 0.7)},
-    "II": {"name": "rotation", "simulation": (295, 0.05, 90), "theory": None, "experiment_avg": (382, 27, 89)},
-    "III": {"name": "x-translation", "simulation": (949, 0.2, 0.0), "theory": None, "experiment_avg": (955, 5, None)},
+    "I": {
+        "name": "y-translation",
+        "simulation": (1443, 11, 0.0),
+        "theory": (None, 11, 0.0),
+        "experiment_avg": (1843, 19, 0.7),
+    },
+    "II": {
+        "name": "rotation",
+        "simulation": (295, 0.05, 90),
+        "theory": None,
+        "experiment_avg": (382, 27, 89),
+    },
+    "III": {
+        "name": "x-translation",
+        "simulation": (949, 0.2, 0.0),
+        "theory": None,
+        "experiment_avg": (955, 5, None),
+    },
 }
 
 # inputs of the three table primitives (the seed does not list them; chosen to reproduce its setup)
 Y_TILT_OFFSET = -350.0  # top tip below the centre: sticks for μ ≥ 0.265 (nominal 0.30)
-Y_FLUSH_OFFSET = 100.0  # top tip above the centre for the t² push (sticks at the 10° tilt for μ ≥ 0.26)
+Y_FLUSH_OFFSET = (
+    100.0  # top tip above the centre for the t² push (sticks at the 10° tilt for μ ≥ 0.26)
+)
 Y_TILT_DEG = 10.0  # l_ag (1 − cos θ) = 450 µm × (1 − cos 10°) = 6.8 µm
 ROT_SPREAD = 900.0  # STP-to-pushing-tip height of the couple rotation
 X_PUSH_UM = 950.0  # the seed's "push of approximately 950 µm"
@@ -50,43 +67,114 @@ def _disp(q0: np.ndarray, q1: np.ndarray) -> tuple[float, float, float]:
     return (float(q1[0] - q0[0]), float(q1[1] - q0[1]), math.degrees(float(q1[2] - q0[2])))
 
 
-def _table_steps(which: str, q_hat: np.ndarray, params: MesoParams, step_um: float) -> list[PushStep]:
+def _table_steps(
+    which: str, q_hat: np.ndarray, params: MesoParams, step_um: float
+) -> list[PushStep]:
     """The pushes of one table primitive, placed from the sensed pose ``q_hat``."""
     v = 140.0
     if which == "I":
         top = dtp_start(q_hat, Y_TILT_OFFSET, params)
-        probe = PushStep("y-translation", "tilt", (float(top[0]), float(top[1])), None, v, (STANDOFF_UM + 1500) / v, Y_TILT_OFFSET, (0, 0, 0))
+        probe = PushStep(
+            "y-translation",
+            "tilt",
+            (float(top[0]), float(top[1])),
+            None,
+            v,
+            (STANDOFF_UM + 1500) / v,
+            Y_TILT_OFFSET,
+            (0, 0, 0),
+        )
         tr = run_step(q_hat, probe, params, step_um=step_um, tol_um=0.0)
         target = q_hat[2] - math.radians(Y_TILT_DEG)
         i = int(np.nonzero(tr.q[:, 2] <= target)[0][0])
-        tilt = PushStep("y-translation", "tilt", probe.dtp_top, None, v, float(tr.t[i]), Y_TILT_OFFSET, tuple(tr.q[i]))
+        tilt = PushStep(
+            "y-translation",
+            "tilt",
+            probe.dtp_top,
+            None,
+            v,
+            float(tr.t[i]),
+            Y_TILT_OFFSET,
+            tuple(tr.q[i]),
+        )
         q1 = tr.q[i]
         top1 = dtp_start(q1, Y_FLUSH_OFFSET, params)
-        flush = PushStep("y-translation", "to-two-contact", (float(top1[0]), float(top1[1])), None, v, (STANDOFF_UM + 2000) / v, Y_FLUSH_OFFSET, (0, 0, 0))
+        flush = PushStep(
+            "y-translation",
+            "to-two-contact",
+            (float(top1[0]), float(top1[1])),
+            None,
+            v,
+            (STANDOFF_UM + 2000) / v,
+            Y_FLUSH_OFFSET,
+            (0, 0, 0),
+        )
         tr = run_step(q1, flush, params, step_um=step_um, tol_um=0.0)
         j = first_two_point_step(tr)
         j = len(tr.t) - 2 if j is None else j
-        flush = replace(flush, duration=float(tr.t[j + 1]) + 30.0 / v)  # 30 µm past nominal two-point contact
+        flush = replace(
+            flush, duration=float(tr.t[j + 1]) + 30.0 / v
+        )  # 30 µm past nominal two-point contact
         return [tilt, flush]
     if which == "II":
         y_stp, y_b = q_hat[1] - ROT_SPREAD / 2, q_hat[1] + ROT_SPREAD / 2
         stp = (float(q_hat[0] - params.part.hx - STANDOFF_UM), float(y_stp))
         top_r = (float(q_hat[0] + params.part.hx + STANDOFF_UM), float(y_b + params.tip_spacing))
-        return [PushStep("rotation", "rotate", top_r, stp, v, (STANDOFF_UM + 1400) / v, top_r[1] - q_hat[1], (0, 0, 0))]
+        return [
+            PushStep(
+                "rotation",
+                "rotate",
+                top_r,
+                stp,
+                v,
+                (STANDOFF_UM + 1400) / v,
+                top_r[1] - q_hat[1],
+                (0, 0, 0),
+            )
+        ]
     # III: the part lies in the slot orientation; both tips centred on its right end
     d2 = params.tip_spacing / 2
     top = dtp_start(q_hat, d2, params, standoff=X_GAP_UM)
-    return [PushStep("x-translation", "insert", (float(top[0]), float(top[1])), None, v, X_PUSH_UM / v, d2, (0, 0, 0))]
+    return [
+        PushStep(
+            "x-translation",
+            "insert",
+            (float(top[0]), float(top[1])),
+            None,
+            v,
+            X_PUSH_UM / v,
+            d2,
+            (0, 0, 0),
+        )
+    ]
 
 
-def _run_table(which: str, q_true: np.ndarray, q_hat: np.ndarray, params: MesoParams, steps_params: MesoParams,
-               dtp_errs, stp_errs, step_um: float) -> np.ndarray:
+def _run_table(
+    which: str,
+    q_true: np.ndarray,
+    q_hat: np.ndarray,
+    params: MesoParams,
+    steps_params: MesoParams,
+    dtp_errs,
+    stp_errs,
+    step_um: float,
+) -> np.ndarray:
     # the Table I tilt duration is fixed from the sensed pose with nominal parameters (open loop)
     steps = _table_steps(which, q_hat, steps_params, step_um)
     q = q_true.copy()
     for k, st in enumerate(steps):
         # every push is placed from the sensed/predicted pose (open loop), run on the true one
-        tr = run_step(q, st, params, (), (), np.array(dtp_errs[k]), np.array(stp_errs[k]), step_um=step_um, tol_um=0.0)
+        tr = run_step(
+            q,
+            st,
+            params,
+            (),
+            (),
+            np.array(dtp_errs[k]),
+            np.array(stp_errs[k]),
+            step_um=step_um,
+            tol_um=0.0,
+        )
         if not tr.success:
             return np.full(3, np.nan)
         q = tr.q_final
@@ -98,7 +186,11 @@ def tables(n_worlds: int = 100, seed: int = 0, step_um: float = 1.0) -> dict:
     nominal = MesoParams()
     bounds = MesoUncertainty()
     rng = np.random.default_rng(seed)
-    out: dict = {"units": "x_um, y_um, theta_deg (net displacement of the part)", "n_worlds": n_worlds, "tables": {}}
+    out: dict = {
+        "units": "x_um, y_um, theta_deg (net displacement of the part)",
+        "n_worlds": n_worlds,
+        "tables": {},
+    }
     starts = {"I": np.zeros(3), "II": np.zeros(3), "III": np.array([0.0, 0.0, math.pi / 2])}
     for which in ("I", "II", "III"):
         q0 = starts[which]
@@ -116,13 +208,30 @@ def tables(n_worlds: int = 100, seed: int = 0, step_um: float = 1.0) -> dict:
             s_b = (Y_FLUSH_OFFSET + half_w * math.sin(tilt)) / math.cos(tilt)
             l_ag = abs(Y_TILT_OFFSET) + s_b
             theory = (None, -l_ag * (1 - math.cos(tilt)), 0.0)
-            extra = {"l_ag_um": l_ag, "tilt_deg": math.degrees(tilt),
-                     "nominal_minus_theory_y_um": nom[1] - theory[1]}
+            extra = {
+                "l_ag_um": l_ag,
+                "tilt_deg": math.degrees(tilt),
+                "nominal_minus_theory_y_um": nom[1] - theory[1],
+            }
         mc = []
         for _ in range(n_worlds):
             world = draw_world(rng, nominal, bounds, 2)
             q_true = q0 - np.array(world.sense_err)
-            mc.append(_disp(q_true, _run_table(which, q_true, q0, world.params, nominal, world.dtp_err, world.stp_err, step_um)))
+            mc.append(
+                _disp(
+                    q_true,
+                    _run_table(
+                        which,
+                        q_true,
+                        q0,
+                        world.params,
+                        nominal,
+                        world.dtp_err,
+                        world.stp_err,
+                        step_um,
+                    ),
+                )
+            )
         arr = np.array(mc)
         ok = np.all(np.isfinite(arr), axis=1)
         out["tables"][which] = {
@@ -140,17 +249,23 @@ def tables(n_worlds: int = 100, seed: int = 0, step_um: float = 1.0) -> dict:
 
 
 GAPS = {
-    "I": ("Signs: our part is lowered (y < 0) and pushed toward −x; the seed reports magnitudes. The seed's "
-          "inputs are not given. With ρ = 614 µm and μ = 0.30 the t² stand-up push only sticks (which the "
-          "theory l_ag(1 − cos θ) assumes) for small tilts and offsets, so we use θ = 10° and l_ag = 525 µm (along the edge): "
-          "8 µm instead of the seed's 11 µm; x is the tilt push plus the (slow, small-lever) stand-up push."),
-    "II": ("The seed's probe placement and push length are not given. Our couple rotation (STP 450 µm below, "
-           "pushing tip 450 µm above the centre) stops when the tip slides off the corner, at ~84°, not 90°: "
-           "the x-translation's t² push stands the part the rest of the way. The turn about a point inside "
-           "the part moves x by ~350 µm (seed 295) and y by ~−40 µm (seed 0.05): with rigid held probes a "
-           "symmetric placement wedges the part (no quasi-static motion), so ours is asymmetric."),
-    "III": ("Two-point sticking translates the part rigidly with the tips: 950 µm of travel minus the 1 µm "
-            "start gap gives 949 µm, y = 0, θ = 0 at nominal; the seed's 0.2 µm in y is a misalignment effect."),
+    "I": (
+        "Signs: our part is lowered (y < 0) and pushed toward −x; the seed reports magnitudes. The seed's "
+        "inputs are not given. With ρ = 614 µm and μ = 0.30 the t² stand-up push only sticks (which the "
+        "theory l_ag(1 − cos θ) assumes) for small tilts and offsets, so we use θ = 10° and l_ag = 525 µm (along the edge): "
+        "8 µm instead of the seed's 11 µm; x is the tilt push plus the (slow, small-lever) stand-up push."
+    ),
+    "II": (
+        "The seed's probe placement and push length are not given. Our couple rotation (STP 450 µm below, "
+        "pushing tip 450 µm above the centre) stops when the tip slides off the corner, at ~84°, not 90°: "
+        "the x-translation's t² push stands the part the rest of the way. The turn about a point inside "
+        "the part moves x by ~350 µm (seed 295) and y by ~−40 µm (seed 0.05): with rigid held probes a "
+        "symmetric placement wedges the part (no quasi-static motion), so ours is asymmetric."
+    ),
+    "III": (
+        "Two-point sticking translates the part rigidly with the tips: 950 µm of travel minus the 1 µm "
+        "start gap gives 949 µm, y = 0, θ = 0 at nominal; the seed's 0.2 µm in y is a misalignment effect."
+    ),
 }
 
 
@@ -162,16 +277,33 @@ def _trial_chunk(args) -> list[tuple[bool, str]]:
     return [(o.success, o.reason) for o in run_trials(plan, n, seed, step_um, mu_interval)]
 
 
-def run_many(plan: MesoPlan, trials: int, seed: int, step_um: float, workers: int,
-             mu_interval: tuple[float, float] | None = None,
-             pool: ProcessPoolExecutor | None = None) -> list[tuple[bool, str]]:
+def run_many(
+    plan: MesoPlan,
+    trials: int,
+    seed: int,
+    step_um: float,
+    workers: int,
+    mu_interval: tuple[float, float] | None = None,
+    pool: ProcessPoolExecutor | None = None,
+) -> list[tuple[bool, str]]:
     """Trials in ``workers`` chunks with their own seeds (reproducible whatever runs them), in
     ``pool`` or in freshly spawned processes."""
-    return [r for chunk in _chunk_futures(plan, trials, seed, step_um, workers, mu_interval, pool) for r in chunk]
+    return [
+        r
+        for chunk in _chunk_futures(plan, trials, seed, step_um, workers, mu_interval, pool)
+        for r in chunk
+    ]
 
 
-def _chunk_futures(plan: MesoPlan, trials: int, seed: int, step_um: float, workers: int,
-                   mu_interval: tuple[float, float] | None, pool: ProcessPoolExecutor | None):
+def _chunk_futures(
+    plan: MesoPlan,
+    trials: int,
+    seed: int,
+    step_um: float,
+    workers: int,
+    mu_interval: tuple[float, float] | None,
+    pool: ProcessPoolExecutor | None,
+):
     workers = max(1, min(workers, trials))
     sizes = [trials // workers + (1 if i < trials % workers else 0) for i in range(workers)]
     jobs = [(plan, n, seed * 1000 + i, step_um, mu_interval) for i, n in enumerate(sizes) if n > 0]
@@ -197,7 +329,12 @@ def _summary(results: list[tuple[bool, str]]) -> dict:
     n = len(results)
     ok = sum(1 for s, _ in results if s)
     reasons = Counter(_reason_kind(r) for s, r in results if not s)
-    return {"trials": n, "successes": ok, "success_rate": ok / n if n else math.nan, "failures": dict(reasons)}
+    return {
+        "trials": n,
+        "successes": ok,
+        "success_rate": ok / n if n else math.nan,
+        "failures": dict(reasons),
+    }
 
 
 def _reason_kind(reason: str) -> str:
@@ -216,8 +353,14 @@ def _verify_entry(plan: MesoPlan, results: list[tuple[bool, str]] | None) -> dic
     return {"plan_reason": plan.reason, **_summary(results)}
 
 
-def verify(trials: int = 1000, seed: int = 0, step_um: float = 4.0, workers: int | None = None,
-           task: MesoTask | None = None, bounds: MesoUncertainty | None = None) -> tuple[dict, MesoPlan, MesoPlan]:
+def verify(
+    trials: int = 1000,
+    seed: int = 0,
+    step_um: float = 4.0,
+    workers: int | None = None,
+    task: MesoTask | None = None,
+    bounds: MesoUncertainty | None = None,
+) -> tuple[dict, MesoPlan, MesoPlan]:
     t0 = time.perf_counter()
     task = task or MesoTask()
     bounds = bounds or MesoUncertainty()
@@ -228,25 +371,37 @@ def verify(trials: int = 1000, seed: int = 0, step_um: float = 4.0, workers: int
         nominal = plan_assembly(task, bounds, robust=False, step_um=step_um)
         t_plan = time.perf_counter() - t0
         for name, plan in (("robust", robust), ("nominal", nominal)):
-            out[name] = _verify_entry(plan, run_many(plan, trials, seed, step_um, 1) if plan.success else None)
+            out[name] = _verify_entry(
+                plan, run_many(plan, trials, seed, step_um, 1) if plan.success else None
+            )
     else:
         # one pool for everything: the two plans are made side by side, then all trial chunks of
         # both plans are queued at once (each chunk keeps its own seed, so the worlds are the
         # same as with one pool per plan)
         with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-            made = {name: pool.submit(plan_assembly, task, bounds, robust=name == "robust", step_um=step_um)
-                    for name in ("robust", "nominal")}
+            made = {
+                name: pool.submit(
+                    plan_assembly, task, bounds, robust=name == "robust", step_um=step_um
+                )
+                for name in ("robust", "nominal")
+            }
             plans: dict[str, MesoPlan] = {}
             pending = {}
             for f in as_completed(made.values()):  # a plan's trials start as soon as it is made
                 name = next(k for k, v in made.items() if v is f)
                 plans[name] = plan = f.result()
-                pending[name] = _chunk_futures(plan, trials, seed, step_um, workers, None, pool) if plan.success else None
+                pending[name] = (
+                    _chunk_futures(plan, trials, seed, step_um, workers, None, pool)
+                    if plan.success
+                    else None
+                )
             t_plan = time.perf_counter() - t0
             robust, nominal = plans["robust"], plans["nominal"]
             for name, plan in (("robust", robust), ("nominal", nominal)):
                 chunks = pending[name]
-                out[name] = _verify_entry(plan, None if chunks is None else [r for c in chunks for r in c])
+                out[name] = _verify_entry(
+                    plan, None if chunks is None else [r for c in chunks for r in c]
+                )
     out["plan_time_s"] = t_plan
     out["run_time_s"] = time.perf_counter() - t0
     return out, robust, nominal
@@ -257,7 +412,9 @@ def verify(trials: int = 1000, seed: int = 0, step_um: float = 4.0, workers: int
 LIP_PARAMS = ("x0_um", "y0_um", "theta0_rad", "d2_um", "E_rel", "mu")
 
 
-def _push_final(kind: str, q0: np.ndarray, d2: float, params: MesoParams, push: float, step_um: float) -> np.ndarray:
+def _push_final(
+    kind: str, q0: np.ndarray, d2: float, params: MesoParams, push: float, step_um: float
+) -> np.ndarray:
     """Final pose of a push along −x with the tip (STP) or top tip (DTP) at world height d2 above
     the nominal centre, same start, speed and duration for both probes."""
     w = params.part.hx
@@ -266,12 +423,21 @@ def _push_final(kind: str, q0: np.ndarray, d2: float, params: MesoParams, push: 
     probes = [Probe((x_tip, d2), u, params.mu, "dtp_top")]
     if kind == "DTP":
         a = params.misalign
-        probes.append(Probe((x_tip + params.tip_spacing * math.sin(a), d2 - params.tip_spacing * math.cos(a)), u, params.mu, "dtp_bottom"))
+        probes.append(
+            Probe(
+                (x_tip + params.tip_spacing * math.sin(a), d2 - params.tip_spacing * math.cos(a)),
+                u,
+                params.mu,
+                "dtp_bottom",
+            )
+        )
     tr = simulate(q0, tuple(probes), (push + 5.0) / 140.0, params, step_um=step_um, tol_um=0.0)
     return tr.q_final if tr.success else np.full(3, np.nan)
 
 
-def lipschitz(n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 400.0, step_um: float = 2.0) -> dict:
+def lipschitz(
+    n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 400.0, step_um: float = 2.0
+) -> dict:
     """Finite-difference Lipschitz estimates of the final configuration (metric: µm, θ scaled by
     ρ) w.r.t. the initial configuration, d2, E and μ, for an STP and a DTP push with the same
     initial tip position, speed and duration. The max over seeded base points in the bounds.
@@ -279,15 +445,34 @@ def lipschitz(n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 4
     nominal, bounds = MesoParams(), MesoUncertainty()
     rho = math.sqrt(nominal.rho2)
     rng = np.random.default_rng(seed)
-    steps = {"x0_um": 2.0, "y0_um": 2.0, "theta0_rad": math.radians(0.2), "d2_um": 2.0, "E_rel": 0.02, "mu": 0.02}
-    out: dict = {"metric": "sqrt(dx^2 + dy^2 + (rho*dtheta)^2) in µm per unit of each parameter",
-                 "push_um": push, "d2_um": d2, "n_base": n_base}
+    steps = {
+        "x0_um": 2.0,
+        "y0_um": 2.0,
+        "theta0_rad": math.radians(0.2),
+        "d2_um": 2.0,
+        "E_rel": 0.02,
+        "mu": 0.02,
+    }
+    out: dict = {
+        "metric": "sqrt(dx^2 + dy^2 + (rho*dtheta)^2) in µm per unit of each parameter",
+        "push_um": push,
+        "d2_um": d2,
+        "n_base": n_base,
+    }
     for kind in ("STP", "DTP"):
         L = dict.fromkeys(LIP_PARAMS, 0.0)
         for _ in range(n_base):
             mu = float(rng.uniform(bounds.mu_lo, bounds.mu_hi - steps["mu"]))
-            e_rel = float(rng.uniform(1 - bounds.damping_rel, 1 + bounds.damping_rel - steps["E_rel"]))
-            q0 = np.array([rng.uniform(-5, 5), rng.uniform(-5, 5), rng.uniform(-bounds.sense_theta, bounds.sense_theta)])
+            e_rel = float(
+                rng.uniform(1 - bounds.damping_rel, 1 + bounds.damping_rel - steps["E_rel"])
+            )
+            q0 = np.array(
+                [
+                    rng.uniform(-5, 5),
+                    rng.uniform(-5, 5),
+                    rng.uniform(-bounds.sense_theta, bounds.sense_theta),
+                ]
+            )
             dd = float(rng.uniform(-5, 5))
             p = nominal.with_(mu=mu, e_theta=nominal.e_theta * e_rel)
             base = _push_final(kind, q0, d2 + dd, p, push, step_um)
@@ -316,8 +501,14 @@ def lipschitz(n_base: int = 8, seed: int = 0, push: float = 600.0, d2: float = 4
     return out
 
 
-def mu_sweep(plan: MesoPlan, half_widths: tuple[float, ...], trials: int, seed: int, step_um: float,
-             workers: int) -> list[dict]:
+def mu_sweep(
+    plan: MesoPlan,
+    half_widths: tuple[float, ...],
+    trials: int,
+    seed: int,
+    step_um: float,
+    workers: int,
+) -> list[dict]:
     """The robust plan (made for the default interval) run in worlds whose μ interval widens."""
     rows = []
     for hw in half_widths:
@@ -373,8 +564,11 @@ def plan_figure(plan: MesoPlan, path: Path, world_trajs=None) -> None:
         ax.set_xlabel("x [µm]")
         q = np.array(st.predicted)
     axes[0][0].set_ylabel("y [µm]")
-    fig.suptitle(f"{'robust' if plan.robust else 'nominal'} plan: dashed = before, blue = predicted after; "
-                 "DTP tips o→□ (red top, orange bottom), STP ▲", fontsize=9)
+    fig.suptitle(
+        f"{'robust' if plan.robust else 'nominal'} plan: dashed = before, blue = predicted after; "
+        "DTP tips o→□ (red top, orange bottom), STP ▲",
+        fontsize=9,
+    )
     fig.tight_layout()
     path.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path, dpi=110)

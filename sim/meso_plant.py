@@ -38,8 +38,13 @@ class MesoOutcome:
     trajectories: tuple[Trajectory, ...] = ()
 
 
-def draw_world(rng: np.random.Generator, nominal: MesoParams, bounds: MesoUncertainty, n_steps: int,
-               mu_interval: tuple[float, float] | None = None) -> MesoWorld:
+def draw_world(
+    rng: np.random.Generator,
+    nominal: MesoParams,
+    bounds: MesoUncertainty,
+    n_steps: int,
+    mu_interval: tuple[float, float] | None = None,
+) -> MesoWorld:
     """One world, uniformly inside the bounds (``mu_interval`` overrides the bounds' μ)."""
     lo, hi = mu_interval if mu_interval is not None else (bounds.mu_lo, bounds.mu_hi)
     r = bounds.damping_rel
@@ -52,14 +57,20 @@ def draw_world(rng: np.random.Generator, nominal: MesoParams, bounds: MesoUncert
         misalign=float(rng.uniform(-bounds.misalign, bounds.misalign)),
     )
     s = bounds.sense_pos
-    sense = (float(rng.uniform(-s, s)), float(rng.uniform(-s, s)), float(rng.uniform(-bounds.sense_theta, bounds.sense_theta)))
+    sense = (
+        float(rng.uniform(-s, s)),
+        float(rng.uniform(-s, s)),
+        float(rng.uniform(-bounds.sense_theta, bounds.sense_theta)),
+    )
     c = bounds.actuation
     dtp = tuple((float(a), float(b)) for a, b in rng.uniform(-c, c, size=(n_steps, 2)))
     stp = tuple((float(a), float(b)) for a, b in rng.uniform(-c, c, size=(n_steps, 2)))
     return MesoWorld(params, sense, dtp, stp)
 
 
-def execute(plan: MesoPlan, world: MesoWorld, step_um: float = 4.0, keep: bool = False) -> MesoOutcome:
+def execute(
+    plan: MesoPlan, world: MesoWorld, step_um: float = 4.0, keep: bool = False
+) -> MesoOutcome:
     """Run ``plan`` open-loop in ``world``: the plan was made from the sensed start, the part
     really starts at sensed − sensing error."""
     task: MesoTask = plan.task
@@ -71,26 +82,51 @@ def execute(plan: MesoPlan, world: MesoWorld, step_um: float = 4.0, keep: bool =
     trs = []
     collision = False
     for k, step in enumerate(plan.steps):
-        tr = run_step(q, step, world.params, walls, corners, np.array(world.dtp_err[k]), np.array(world.stp_err[k]),
-                      step_um=step_um)
+        tr = run_step(
+            q,
+            step,
+            world.params,
+            walls,
+            corners,
+            np.array(world.dtp_err[k]),
+            np.array(world.stp_err[k]),
+            step_um=step_um,
+        )
         if keep:
             trs.append(tr)
         collision = collision or tr.wall_force > 0
         q = tr.q_final
         if not tr.success:
-            return MesoOutcome(False, f"step {k + 1} ({step.primitive}): {tr.reason}", tuple(q), collision, tuple(trs))
+            return MesoOutcome(
+                False,
+                f"step {k + 1} ({step.primitive}): {tr.reason}",
+                tuple(q),
+                collision,
+                tuple(trs),
+            )
     goal = np.array([task.goal[0] * UM_PER_M, task.goal[1] * UM_PER_M, task.goal[2]])
     dpos = max(abs(q[0] - goal[0]), abs(q[1] - goal[1]))
     dth = abs(math.remainder(q[2] - goal[2], math.pi))
     if collision:
         return MesoOutcome(False, "collision with the slot walls", tuple(q), True, tuple(trs))
     if dpos > tol_p or dth > task.tol_theta:
-        return MesoOutcome(False, f"outside tolerance: {dpos:.1f} µm, {math.degrees(dth):.2f}°", tuple(q), False, tuple(trs))
+        return MesoOutcome(
+            False,
+            f"outside tolerance: {dpos:.1f} µm, {math.degrees(dth):.2f}°",
+            tuple(q),
+            False,
+            tuple(trs),
+        )
     return MesoOutcome(True, "inside the slot tolerances", tuple(q), False, tuple(trs))
 
 
-def run_trials(plan: MesoPlan, n: int, seed: int, step_um: float = 4.0,
-               mu_interval: tuple[float, float] | None = None) -> list[MesoOutcome]:
+def run_trials(
+    plan: MesoPlan,
+    n: int,
+    seed: int,
+    step_um: float = 4.0,
+    mu_interval: tuple[float, float] | None = None,
+) -> list[MesoOutcome]:
     """``n`` seeded worlds around the plan's nominal parameters and bounds."""
     rng = np.random.default_rng(seed)
     out = []

@@ -16,7 +16,7 @@ from typing import Any
 import cv2
 import numpy as np
 
-from control_worker.gripper import GripperModel
+from control_worker.grasp.gripper import GripperModel
 from perception_worker.keypoints import SimulatedDopeDetector, WeightFreeDetector
 from perception_worker.metrics import accuracy_at, add, add_s, auc_add, rotation_error_deg
 from perception_worker.models import default_models
@@ -32,7 +32,7 @@ from sim.scene import Marker, Scene, SceneObject, make_apple, planar_pose, rando
 TABLE_SCALES = (1.00, 0.93, 1.03, 0.86, 0.80)
 TABLE_LOCATIONS = ((0.0, 0.0), (0.10, 0.08), (0.10, -0.08), (-0.08, 0.10), (-0.08, -0.10))
 TABLE_ATTEMPTS = 3
-GRIPPER = GripperModel()  # the seed's WSG 32 with tactile fingers (control_worker.gripper)
+GRIPPER = GripperModel()  # the seed's WSG 32 with tactile fingers (control_worker.grasp.gripper)
 
 
 # ----------------------------------------------------------------------------- grasp outcome
@@ -62,7 +62,10 @@ def grasp_outcome(
     """
     opening = gripper.opening_for(est_width)
     if opening > gripper.max_opening_m + 1e-9:
-        return GraspCheck(False, f"estimated width {est_width * 1000:.0f} mm needs {opening * 1000:.0f} mm > stroke")
+        return GraspCheck(
+            False,
+            f"estimated width {est_width * 1000:.0f} mm needs {opening * 1000:.0f} mm > stroke",
+        )
     e = np.asarray(est_center_W, float) - true.X_WO[:3, 3]
     c, s = np.cos(closing_yaw), np.sin(closing_yaw)
     e_close = float(e[0] * c + e[1] * s)
@@ -106,20 +109,43 @@ def run_table(
     nA, nL = len(scales), len(locations)
     ok = {"without": np.zeros((nA, nL)), "with": np.zeros((nA, nL))}
     trials = []
-    for i, j, k in progress([(i, j, k) for i in range(nA) for j in range(nL) for k in range(attempts)]):
-        apple = make_apple("apple_0", locations[j], scales[i], yaw=float(rng.uniform(-np.pi, np.pi)))
+    for i, j, k in progress(
+        [(i, j, k) for i in range(nA) for j in range(nL) for k in range(attempts)]
+    ):
+        apple = make_apple(
+            "apple_0", locations[j], scales[i], yaw=float(rng.uniform(-np.pi, np.pi))
+        )
         frame = cam.render(Scene((apple,)), rng)
         closing = float(rng.uniform(-np.pi, np.pi))
-        row: dict[str, Any] = {"apple": i + 1, "location": j + 1, "attempt": k + 1, "scale": scales[i]}
+        row: dict[str, Any] = {
+            "apple": i + 1,
+            "location": j + 1,
+            "attempt": k + 1,
+            "scale": scales[i],
+        }
         for mode, do_refine in (("without", False), ("with", True)):
-            det = SimulatedDopeDetector(frame.truth(), pixel_sigma=pixel_sigma, rng=np.random.default_rng(rng.integers(1 << 32)))
-            est = estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=det, models=models, refine=do_refine)
+            det = SimulatedDopeDetector(
+                frame.truth(),
+                pixel_sigma=pixel_sigma,
+                rng=np.random.default_rng(rng.integers(1 << 32)),
+            )
+            est = estimate_scene(
+                frame.rgb,
+                frame.depth_m,
+                frame.K,
+                frame.X_WC,
+                source=det,
+                models=models,
+                refine=do_refine,
+            )
             a = _apple_estimate(est)
             if a is None:
                 chk = GraspCheck(False, f"no apple estimate: {est.reason}")
                 err = float("nan")
             else:
-                chk = grasp_outcome(a.X_WO[:3, 3], float(max(a.size[0], a.size[1])), apple, closing, gripper)
+                chk = grasp_outcome(
+                    a.X_WO[:3, 3], float(max(a.size[0], a.size[1])), apple, closing, gripper
+                )
                 err = float(np.linalg.norm(a.X_WO[:3, 3] - apple.X_WO[:3, 3]))
             ok[mode][i, j] += chk.success / attempts
             row[mode] = {"success": chk.success, "reason": chk.reason, "position_error_m": err}
@@ -156,7 +182,10 @@ def plot_table(metrics: dict[str, Any], path: Path) -> None:
         for (r, c), v in np.ndenumerate(g):
             ax.text(c, r, f"{v:.0f}%", ha="center", va="center", fontsize=9)
         ax.set_xticks(range(g.shape[1]), [f"loc {j + 1}" for j in range(g.shape[1])])
-        ax.set_yticks(range(g.shape[0]), [f"apple {i + 1} (×{s:.2f})" for i, s in enumerate(metrics["apple_scales"])])
+        ax.set_yticks(
+            range(g.shape[0]),
+            [f"apple {i + 1} (×{s:.2f})" for i, s in enumerate(metrics["apple_scales"])],
+        )
         ax.set_title(title)
     fig.colorbar(im, ax=axes, label="grasp success rate [%]")
     fig.savefig(path, dpi=110)
@@ -170,7 +199,12 @@ def _stats(x: Sequence[float]) -> dict[str, float]:
     a = np.asarray([v for v in x if np.isfinite(v)], float)
     if a.size == 0:
         return {"n": 0, "median": float("nan"), "p95": float("nan"), "mean": float("nan")}
-    return {"n": int(a.size), "median": float(np.median(a)), "p95": float(np.percentile(a, 95)), "mean": float(a.mean())}
+    return {
+        "n": int(a.size),
+        "median": float(np.median(a)),
+        "p95": float(np.percentile(a, 95)),
+        "mean": float(a.mean()),
+    }
 
 
 def _nearest(scene: Scene, kind: str, p: np.ndarray) -> SceneObject:
@@ -182,7 +216,9 @@ def push_step(rng: np.random.Generator, obj: SceneObject) -> np.ndarray:
     X = obj.X_WO
     th = float(np.arctan2(X[1, 0], X[0, 0]))
     dx, dy = rng.normal(0.0, 0.003, 2)
-    return planar_pose(X[0, 3] + dx, X[1, 3] + dy, th + float(rng.normal(0.0, np.radians(1.5))), X[2, 3])
+    return planar_pose(
+        X[0, 3] + dx, X[1, 3] + dy, th + float(rng.normal(0.0, np.radians(1.5))), X[2, 3]
+    )
 
 
 def run_accuracy(
@@ -204,20 +240,52 @@ def run_accuracy(
     cam = RgbdCamera() if camera is None else camera
     models = default_models()
     marker = Marker(cv2.aruco.DICT_4X4_50, 7, 0.04)
-    err: dict[str, list[float]] = {k: [] for k in (
-        "apple_pnp", "apple_refined", "brick_pnp", "brick_refined", "apple_dim", "brick_dim",
-        "apple_adds_pnp", "apple_adds_refined", "brick_add_pnp", "brick_add_refined", "brick_rot_deg",
-        "track_depth_pos", "track_depth_deg", "track_marker_pos", "track_marker_deg",
-        "wf_apple_pos", "wf_apple_dim", "wf_brick_pos", "wf_brick_dim",
-    )}
-    counts = {"objects": 0, "detected": 0, "refined_ok": 0, "wf_apples": 0, "wf_bricks": 0, "track_depth_ok": 0, "track_marker_ok": 0}
+    err: dict[str, list[float]] = {
+        k: []
+        for k in (
+            "apple_pnp",
+            "apple_refined",
+            "brick_pnp",
+            "brick_refined",
+            "apple_dim",
+            "brick_dim",
+            "apple_adds_pnp",
+            "apple_adds_refined",
+            "brick_add_pnp",
+            "brick_add_refined",
+            "brick_rot_deg",
+            "track_depth_pos",
+            "track_depth_deg",
+            "track_marker_pos",
+            "track_marker_deg",
+            "wf_apple_pos",
+            "wf_apple_dim",
+            "wf_brick_pos",
+            "wf_brick_dim",
+        )
+    }
+    counts = {
+        "objects": 0,
+        "detected": 0,
+        "refined_ok": 0,
+        "wf_apples": 0,
+        "wf_bricks": 0,
+        "track_depth_ok": 0,
+        "track_marker_ok": 0,
+    }
     for _ in progress(range(n_scenes)):
         scene = random_pick_scene(rng, shape_jitter=shape_jitter)
         b0 = scene["brick_0"]
-        scene = Scene(tuple(replace(o, marker=marker) if o.id == "brick_0" else o for o in scene.objects))
+        scene = Scene(
+            tuple(replace(o, marker=marker) if o.id == "brick_0" else o for o in scene.objects)
+        )
         frame = cam.render(scene, rng)
-        det = SimulatedDopeDetector(frame.truth(), pixel_sigma=pixel_sigma, rng=np.random.default_rng(rng.integers(1 << 32)))
-        est = estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=det, models=models)
+        det = SimulatedDopeDetector(
+            frame.truth(), pixel_sigma=pixel_sigma, rng=np.random.default_rng(rng.integers(1 << 32))
+        )
+        est = estimate_scene(
+            frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=det, models=models
+        )
         counts["objects"] += len(scene.objects)
         found = {o.truth_id: o for o in est.objects}
         for obj in scene.objects:
@@ -230,31 +298,50 @@ def run_accuracy(
                 for key in (f"{k}_pnp", f"{k}_refined"):
                     err[key].append(float("inf"))
                 err["apple_adds_pnp" if k == "apple" else "brick_add_pnp"].append(float("inf"))
-                err["apple_adds_refined" if k == "apple" else "brick_add_refined"].append(float("inf"))
+                err["apple_adds_refined" if k == "apple" else "brick_add_refined"].append(
+                    float("inf")
+                )
                 continue
             counts["detected"] += 1
             X_pnp_W = frame.X_WC @ o.X_CO_pnp
             err[f"{k}_pnp"].append(float(np.linalg.norm(X_pnp_W[:3, 3] - obj.X_WO[:3, 3])))
             pkey = "apple_adds" if k == "apple" else "brick_add"
-            err[f"{pkey}_pnp"].append(metric(o.X_CO_pnp[:3, :3], o.X_CO_pnp[:3, 3], X_CO_true[:3, :3], X_CO_true[:3, 3], pts))
+            err[f"{pkey}_pnp"].append(
+                metric(
+                    o.X_CO_pnp[:3, :3], o.X_CO_pnp[:3, 3], X_CO_true[:3, :3], X_CO_true[:3, 3], pts
+                )
+            )
             if o.success and o.refined:
                 counts["refined_ok"] += 1
                 err[f"{k}_refined"].append(float(np.linalg.norm(o.X_WO[:3, 3] - obj.X_WO[:3, 3])))
                 err[f"{k}_dim"].append(float(np.max(np.abs(o.size / obj.size - 1))))
-                err[f"{pkey}_refined"].append(metric(o.X_CO[:3, :3], o.X_CO[:3, 3], X_CO_true[:3, :3], X_CO_true[:3, 3], pts))
+                err[f"{pkey}_refined"].append(
+                    metric(o.X_CO[:3, :3], o.X_CO[:3, 3], X_CO_true[:3, :3], X_CO_true[:3, 3], pts)
+                )
                 if k == "brick":
-                    err["brick_rot_deg"].append(rotation_error_deg(o.X_WO[:3, :3], obj.X_WO[:3, :3]))
+                    err["brick_rot_deg"].append(
+                        rotation_error_deg(o.X_WO[:3, :3], obj.X_WO[:3, :3])
+                    )
             else:
                 err[f"{k}_refined"].append(float("inf"))
                 err[f"{pkey}_refined"].append(float("inf"))
         if weight_free:
-            wf = estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=WeightFreeDetector(), models=models)
+            wf = estimate_scene(
+                frame.rgb,
+                frame.depth_m,
+                frame.K,
+                frame.X_WC,
+                source=WeightFreeDetector(),
+                models=models,
+            )
             for o in wf.objects:
                 if not o.success:
                     continue
                 obj = _nearest(scene, o.kind, o.X_WO[:3, 3])
                 counts[f"wf_{o.kind}s"] += 1
-                err[f"wf_{o.kind}_pos"].append(float(np.linalg.norm(o.X_WO[:3, 3] - obj.X_WO[:3, 3])))
+                err[f"wf_{o.kind}_pos"].append(
+                    float(np.linalg.norm(o.X_WO[:3, 3] - obj.X_WO[:3, 3]))
+                )
                 err[f"wf_{o.kind}_dim"].append(float(np.max(np.abs(o.size / obj.size - 1))))
         # Slider tracking: brick_0 moved by one push step, tracked from the previous pose.
         th0 = float(np.arctan2(b0.X_WO[1, 0], b0.X_WO[0, 0]))
@@ -262,15 +349,28 @@ def run_accuracy(
         X_new = push_step(rng, b0)
         moved = cam.render(scene.with_pose("brick_0", X_new), rng)
         th1 = prev[2] + float(np.angle(np.exp(1j * (np.arctan2(X_new[1, 0], X_new[0, 0]) - th0))))
-        for name, spec in (("depth", None), ("marker", MarkerSpec(marker.dictionary, marker.marker_id, marker.length_m))):
+        for name, spec in (
+            ("depth", None),
+            ("marker", MarkerSpec(marker.dictionary, marker.marker_id, marker.length_m)),
+        ):
             tr = SliderTracker(b0.size, prev, marker=spec)
             r = tr.update(moved.depth_m, moved.rgb, moved.K, moved.X_WC)
             if r.success and (spec is None or r.source == "marker"):
                 counts[f"track_{name}_ok"] += 1
-                err[f"track_{name}_pos"].append(float(np.hypot(r.x - X_new[0, 3], r.y - X_new[1, 3])))
+                err[f"track_{name}_pos"].append(
+                    float(np.hypot(r.x - X_new[0, 3], r.y - X_new[1, 3]))
+                )
                 err[f"track_{name}_deg"].append(float(np.degrees(abs(r.theta - th1))))
-    mm = {k: {q: (v * 1000 if q != "n" else v) for q, v in _stats(err[k]).items()} for k in err if not k.endswith(("dim", "deg"))}
-    pct = {k: {q: (v * 100 if q != "n" else v) for q, v in _stats(err[k]).items()} for k in err if k.endswith("dim")}
+    mm = {
+        k: {q: (v * 1000 if q != "n" else v) for q, v in _stats(err[k]).items()}
+        for k in err
+        if not k.endswith(("dim", "deg"))
+    }
+    pct = {
+        k: {q: (v * 100 if q != "n" else v) for q, v in _stats(err[k]).items()}
+        for k in err
+        if k.endswith("dim")
+    }
     deg = {k: _stats(err[k]) for k in err if k.endswith("deg")}
     out = {
         "experiment": "perception-accuracy (seed 001 section 2, section 6 scenes)",
@@ -279,7 +379,9 @@ def run_accuracy(
         "pixel_sigma_px": pixel_sigma,
         "apple_shape_jitter": shape_jitter,
         "counts": counts,
-        "position_error_mm": {k: mm[k] for k in ("apple_pnp", "apple_refined", "brick_pnp", "brick_refined")},
+        "position_error_mm": {
+            k: mm[k] for k in ("apple_pnp", "apple_refined", "brick_pnp", "brick_refined")
+        },
         "dimension_error_pct": {k: pct[k] for k in ("apple_dim", "brick_dim")},
         "auc_add_10cm": {
             "apple_adds_pnp": auc_add(np.asarray(err["apple_adds_pnp"])),
@@ -287,25 +389,41 @@ def run_accuracy(
             "brick_add_pnp": auc_add(np.asarray(err["brick_add_pnp"])),
             "brick_add_refined": auc_add(np.asarray(err["brick_add_refined"])),
         },
-        "accuracy_at_2cm": {k: accuracy_at(np.asarray(err[k]), 0.02) for k in ("apple_adds_pnp", "apple_adds_refined", "brick_add_pnp", "brick_add_refined")},
+        "accuracy_at_2cm": {
+            k: accuracy_at(np.asarray(err[k]), 0.02)
+            for k in ("apple_adds_pnp", "apple_adds_refined", "brick_add_pnp", "brick_add_refined")
+        },
         "brick_rotation_error_deg": deg["brick_rot_deg"],
         "tracking": {
-            "depth_position_mm": mm["track_depth_pos"], "depth_yaw_deg": deg["track_depth_deg"],
-            "marker_position_mm": mm["track_marker_pos"], "marker_yaw_deg": deg["track_marker_deg"],
+            "depth_position_mm": mm["track_depth_pos"],
+            "depth_yaw_deg": deg["track_depth_deg"],
+            "marker_position_mm": mm["track_marker_pos"],
+            "marker_yaw_deg": deg["track_marker_deg"],
         },
         "weight_free": {
-            "apple_position_mm": mm["wf_apple_pos"], "apple_dimension_pct": pct["wf_apple_dim"],
-            "brick_position_mm": mm["wf_brick_pos"], "brick_dimension_pct": pct["wf_brick_dim"],
-        } if weight_free else None,
+            "apple_position_mm": mm["wf_apple_pos"],
+            "apple_dimension_pct": pct["wf_apple_dim"],
+            "brick_position_mm": mm["wf_brick_pos"],
+            "brick_dimension_pct": pct["wf_brick_dim"],
+        }
+        if weight_free
+        else None,
     }
     ap, br = mm["apple_refined"], mm["brick_refined"]
     out["targets"] = {
         "refined_median_le_5mm": bool(max(ap["median"], br["median"]) <= 5.0),
         "refined_p95_le_10mm": bool(max(ap["p95"], br["p95"]) <= 10.0),
-        "dimensions_within_3pct_p95": bool(max(pct["apple_dim"]["p95"], pct["brick_dim"]["p95"]) <= 3.0),
-        "tracking_depth_median_le_2mm_1deg": bool(mm["track_depth_pos"]["median"] <= 2.0 and deg["track_depth_deg"]["median"] <= 1.0),
+        "dimensions_within_3pct_p95": bool(
+            max(pct["apple_dim"]["p95"], pct["brick_dim"]["p95"]) <= 3.0
+        ),
+        "tracking_depth_median_le_2mm_1deg": bool(
+            mm["track_depth_pos"]["median"] <= 2.0 and deg["track_depth_deg"]["median"] <= 1.0
+        ),
     }
-    out["_raw_mm"] = {k: [v * 1000 for v in err[k]] for k in ("apple_pnp", "apple_refined", "brick_pnp", "brick_refined")}
+    out["_raw_mm"] = {
+        k: [v * 1000 for v in err[k]]
+        for k in ("apple_pnp", "apple_refined", "brick_pnp", "brick_refined")
+    }
     return out
 
 
@@ -318,7 +436,10 @@ def plot_accuracy(metrics: dict[str, Any], path: Path) -> None:
     raw = metrics["_raw_mm"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     for ax, kind in zip(axes, ("apple", "brick")):
-        for key, lab in ((f"{kind}_pnp", "PnP (CAD size)"), (f"{kind}_refined", "after refinement")):
+        for key, lab in (
+            (f"{kind}_pnp", "PnP (CAD size)"),
+            (f"{kind}_refined", "after refinement"),
+        ):
             e = np.sort(np.asarray(raw[key], float))
             e = e[np.isfinite(e)]
             ax.plot(e, np.arange(1, len(e) + 1) / max(len(raw[key]), 1), label=lab)
@@ -361,21 +482,47 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
     pnp = solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, frame.K)
     apple = models["apple"]
     cf = refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple)
-    se = refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search"))
+    se = refine_pose(
+        frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search")
+    )
     b0 = scene["brick_0"]
     th = float(np.arctan2(b0.X_WO[1, 0], b0.X_WO[0, 0]))
     tracker = SliderTracker(b0.size, np.array([b0.X_WO[0, 3], b0.X_WO[1, 3], th]))
     wf = WeightFreeDetector()
     few = max(3, repeat // 5)
     timed = {
-        "refine_closed_form": (lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple), repeat),
-        "refine_search": (lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search")), repeat),
-        "pnp": (lambda: solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, frame.K), repeat),
-        "track_update_depth": (lambda: tracker.update(frame.depth_m, frame.rgb, frame.K, frame.X_WC), repeat),
-        "scene_estimate_sim_dope": (
-            lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=SimulatedDopeDetector(frame.truth()), models=models), repeat
+        "refine_closed_form": (
+            lambda: refine_pose(frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple),
+            repeat,
         ),
-        "scene_estimate_weight_free": (lambda: estimate_scene(frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=wf, models=models), few),
+        "refine_search": (
+            lambda: refine_pose(
+                frame.depth_m, frame.K, pnp.R_CO, pnp.t_CO, apple, RefineParams(method="search")
+            ),
+            repeat,
+        ),
+        "pnp": (lambda: solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, frame.K), repeat),
+        "track_update_depth": (
+            lambda: tracker.update(frame.depth_m, frame.rgb, frame.K, frame.X_WC),
+            repeat,
+        ),
+        "scene_estimate_sim_dope": (
+            lambda: estimate_scene(
+                frame.rgb,
+                frame.depth_m,
+                frame.K,
+                frame.X_WC,
+                source=SimulatedDopeDetector(frame.truth()),
+                models=models,
+            ),
+            repeat,
+        ),
+        "scene_estimate_weight_free": (
+            lambda: estimate_scene(
+                frame.rgb, frame.depth_m, frame.K, frame.X_WC, source=wf, models=models
+            ),
+            few,
+        ),
         "render_frame": (lambda: cam.render(scene, rng), few),
     }
     out: dict[str, Any] = {
@@ -388,5 +535,7 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
     }
     for name, (fn, n) in timed.items():
         out[f"{name}_ms"], out[f"{name}_cpu_ms"] = _median_ms(fn, n)
-    out["note"] = "medians; *_ms is wall clock, *_cpu_ms process CPU over all threads; the 2-core machine is shared, so wall times are inflated by other jobs"
+    out["note"] = (
+        "medians; *_ms is wall clock, *_cpu_ms process CPU over all threads; the 2-core machine is shared, so wall times are inflated by other jobs"
+    )
     return out

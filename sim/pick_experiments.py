@@ -14,11 +14,11 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from control_worker.grasp_exec import GraspMotionParams, GraspSession, min_jerk
-from control_worker.grasp_force import GraspForceParams
+from control_worker.grasp.execution import GraspMotionParams, GraspSession, min_jerk
+from control_worker.grasp.force import GraspForceParams
 from sim.grasp_plant import G, GraspPlant, GraspPlantParams, draw_fruit
 
-# pad-plane axes of a vertical grasp (azimuth 0): x_G = −x_W, z_G = −z_W (see control_worker.gripper)
+# pad-plane axes of a vertical grasp (azimuth 0): x_G = −x_W, z_G = −z_W (see control_worker.grasp.gripper)
 X_G_W = np.array([-1.0, 0.0, 0.0])
 Z_G_W = np.array([0.0, 0.0, -1.0])
 
@@ -32,12 +32,17 @@ class GraspExperimentConfig:
     k_a_range: tuple[float, float] = (0.0032, 0.0038)
     offset_range: tuple[float, float] = (0.005, 0.025)
     bump_n: tuple[float, float] = (2.0, 4.0)  # N, peak of a 40 ms half-sine during transport
-    bump_lever_m: tuple[float, float] = (0.0, 0.01)  # its line of action passes this far off the grasp axis
+    bump_lever_m: tuple[float, float] = (
+        0.0,
+        0.01,
+    )  # its line of action passes this far off the grasp axis
     bump_s: float = 0.04
     bruise_limit_n: float = 25.0  # N: our stated limit (≈0.1 MPa mean pad pressure on the apple)
 
 
-def baseline_force(force: GraspForceParams, motion: GraspMotionParams, cfg: GraspExperimentConfig) -> float:
+def baseline_force(
+    force: GraspForceParams, motion: GraspMotionParams, cfg: GraspExperimentConfig
+) -> float:
     """Fixed grip force for the heaviest fruit at the largest offset and the peak accelerations,
     with the controller's nominal contact and margin (what an engineer without tactile
     feedback would set)."""
@@ -59,9 +64,16 @@ def _hold(
 ) -> dict[str, np.ndarray]:
     """Run all fruits once (same draws for both arms of the comparison: same seed)."""
     rng = np.random.default_rng(cfg.seed)
-    fruits = [draw_fruit(rng, mass=cfg.mass_range, mu=cfg.mu_range, k_a=cfg.k_a_range, offset=cfg.offset_range) for _ in range(cfg.n_runs)]
+    fruits = [
+        draw_fruit(
+            rng, mass=cfg.mass_range, mu=cfg.mu_range, k_a=cfg.k_a_range, offset=cfg.offset_range
+        )
+        for _ in range(cfg.n_runs)
+    ]
     n = cfg.n_runs
-    sessions = [GraspSession(None, f"grasp{i}", motion, force, fixed_force_n=fixed) for i in range(n)]
+    sessions = [
+        GraspSession(None, f"grasp{i}", motion, force, fixed_force_n=fixed) for i in range(n)
+    ]
     plant = GraspPlant(fruits, plant_params, np.random.default_rng(cfg.seed + 1))
     b0 = sessions[0]._bounds
     t_bump = rng.uniform(b0[1] + 0.1 * motion.transport_s, b0[2] - 0.1 * motion.transport_s, n)
@@ -108,9 +120,15 @@ def _summary(r: dict[str, np.ndarray], bruise: float) -> dict[str, float | int]:
     return {
         "runs": int(r["dropped"].size),
         "drops": int(r["dropped"].sum()),
-        "peak_slip_mm_max": float(1e3 * r["peak_slip_m"][held].max()) if held.any() else float("nan"),
-        "peak_slip_mm_median": float(1e3 * np.median(r["peak_slip_m"][held])) if held.any() else float("nan"),
-        "peak_rot_deg_max": float(np.rad2deg(r["peak_rot_rad"][held].max())) if held.any() else float("nan"),
+        "peak_slip_mm_max": float(1e3 * r["peak_slip_m"][held].max())
+        if held.any()
+        else float("nan"),
+        "peak_slip_mm_median": float(1e3 * np.median(r["peak_slip_m"][held]))
+        if held.any()
+        else float("nan"),
+        "peak_rot_deg_max": float(np.rad2deg(r["peak_rot_rad"][held].max()))
+        if held.any()
+        else float("nan"),
         "force_ratio_median": float(np.median(ratio)),
         "force_ratio_max": float(ratio.max()),
         "peak_force_n_max": float(r["peak_force_n"].max()),

@@ -17,9 +17,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.push_control import PushController
-from control_worker.push_params import PushControlParams
-from control_worker.trajectory import error_in_frame
+from control_worker.push.control import PushController
+from control_worker.push.params import PushControlParams
+from control_worker.push.trajectory import error_in_frame
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 
 Array = NDArray[np.float64]
@@ -328,7 +328,7 @@ class TargetsConfig:
     distance_m: tuple[float, float] = (0.03, 0.15)
     bearing_rad: tuple[float, float] = (-math.pi / 4, math.pi / 4)  # off the face normal
     mu_p_scale: tuple[float, float] = (0.7, 1.3)  # plant μ_sp = scale · model μ_sp, per run
-    tolerance_m: float = 0.012  # control_worker.push_exec.PushExecParams.target_tol_m
+    tolerance_m: float = 0.012  # control_worker.push.execution.PushExecParams.target_tol_m
 
 
 def run_push_targets(

@@ -1,7 +1,7 @@
 """A simulated pusher–slider: the world the pushing controller is tested against.
 
 Not the controller's model in disguise: it integrates the nonlinear hybrid dynamics of
-``control_worker.pusher_slider`` in fine sub-steps (≤ 2 ms) with the world-frame pusher
+``control_worker.push.pusher_slider`` in fine sub-steps (≤ 2 ms) with the world-frame pusher
 velocity held over each control period (as a robot executes a Cartesian velocity), and it
 adds what the controller's model leaves out:
 
@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.pusher_slider import GRAVITY, PusherSlider, rot_WS
+from control_worker.push.pusher_slider import GRAVITY, PusherSlider, rot_WS
 
 Array = NDArray[np.float64]
 
@@ -164,7 +164,11 @@ class PusherSliderPlant:
     def _maybe_touch(self) -> None:
         """Resume contact if the free pusher reached the back face from behind."""
         r = rot_WS(self._q[2]).T @ (self._pusher_W - self._q[:2])
-        if r[0] >= self.model.p_x and r[0] <= self.model.p_x + 0.005 and abs(r[1]) <= self.params.b / 2:
+        if (
+            r[0] >= self.model.p_x
+            and r[0] <= self.model.p_x + 0.005
+            and abs(r[1]) <= self.params.b / 2
+        ):
             self._in_contact = True
             self._p_y = float(r[1])
             self._pusher_W = self.model.contact_point_W(np.array([*self._q, self._p_y]))

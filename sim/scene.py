@@ -60,7 +60,12 @@ class SceneObject:
     marker: Marker | None = None
 
     def __post_init__(self) -> None:
-        for name, dtype in (("X_WO", float), ("size", float), ("vertices", float), ("faces", np.int64)):
+        for name, dtype in (
+            ("X_WO", float),
+            ("size", float),
+            ("vertices", float),
+            ("faces", np.int64),
+        ):
             a = np.array(getattr(self, name), dtype=dtype)
             a.flags.writeable = False
             object.__setattr__(self, name, a)
@@ -129,21 +134,43 @@ def make_apple(
     scale = np.asarray(scale, float)
     size = np.asarray(cad_size, float) * scale
     return SceneObject(
-        obj_id, "apple", planar_pose(xy[0], xy[1], yaw, size[2] / 2), size, v * scale, f, ALBEDO["apple"]
+        obj_id,
+        "apple",
+        planar_pose(xy[0], xy[1], yaw, size[2] / 2),
+        size,
+        v * scale,
+        f,
+        ALBEDO["apple"],
     )
 
 
 def make_brick(
-    obj_id: str, xy: Sequence[float] | np.ndarray, yaw: float = 0.0, size: np.ndarray = BRICK_SIZE, marker: Marker | None = None
+    obj_id: str,
+    xy: Sequence[float] | np.ndarray,
+    yaw: float = 0.0,
+    size: np.ndarray = BRICK_SIZE,
+    marker: Marker | None = None,
 ) -> SceneObject:
     v, f = box_mesh(size)
     size = np.asarray(size, float)
     return SceneObject(
-        obj_id, "brick", planar_pose(xy[0], xy[1], yaw, size[2] / 2), size, v, f, ALBEDO["brick"], marker
+        obj_id,
+        "brick",
+        planar_pose(xy[0], xy[1], yaw, size[2] / 2),
+        size,
+        v,
+        f,
+        ALBEDO["brick"],
+        marker,
     )
 
 
-def make_crate(center_xy: Sequence[float] | np.ndarray, inner: tuple[float, float] = (0.42, 0.36), height: float = 0.06, wall: float = 0.012) -> SceneObject:
+def make_crate(
+    center_xy: Sequence[float] | np.ndarray,
+    inner: tuple[float, float] = (0.42, 0.36),
+    height: float = 0.06,
+    wall: float = 0.012,
+) -> SceneObject:
     """An open crate: four walls standing on the table around ``center_xy``."""
     W, L = inner
     verts: list[np.ndarray] = []
@@ -160,7 +187,13 @@ def make_crate(center_xy: Sequence[float] | np.ndarray, inner: tuple[float, floa
     v = np.vstack(verts)
     size = np.ptp(v, axis=0)
     return SceneObject(
-        "crate", "crate", planar_pose(center_xy[0], center_xy[1], 0.0, height / 2), size, v, np.vstack(faces), ALBEDO["crate"]
+        "crate",
+        "crate",
+        planar_pose(center_xy[0], center_xy[1], 0.0, height / 2),
+        size,
+        v,
+        np.vstack(faces),
+        ALBEDO["crate"],
     )
 
 
@@ -223,19 +256,27 @@ def random_pick_scene(
     while len(placed) < n_bricks:
         tries += 1
         if tries > max_tries:
-            raise RuntimeError(f"could not place {n_bricks} bricks without overlap in {max_tries} draws")
+            raise RuntimeError(
+                f"could not place {n_bricks} bricks without overlap in {max_tries} draws"
+            )
         yaw = float(brick_yaws[len(placed)])
         xy = a_xy + rng.normal(0.0, 1.0, 2) * np.asarray(sigma_xy, float)
         if np.any(np.abs(xy - a_xy) > np.asarray(rect, float) / 2):
             continue
-        if np.linalg.norm(xy - a_xy) < R_APPLE + R_JUICE or _circle_rect_distance(a_xy, xy, yaw, brick_size) < r_apple:
+        if (
+            np.linalg.norm(xy - a_xy) < R_APPLE + R_JUICE
+            or _circle_rect_distance(a_xy, xy, yaw, brick_size) < r_apple
+        ):
             continue
         corners = _footprint_corners(xy, yaw, brick_size)
         if any(
-            np.linalg.norm(xy - q) < 2 * R_JUICE or _rects_overlap(corners, _footprint_corners(q, qy, brick_size))
+            np.linalg.norm(xy - q) < 2 * R_JUICE
+            or _rects_overlap(corners, _footprint_corners(q, qy, brick_size))
             for q, qy in placed
         ):
             continue
         placed.append((xy, yaw))
-    bricks = tuple(make_brick(f"brick_{i}", xy, yaw, brick_size) for i, (xy, yaw) in enumerate(placed))
+    bricks = tuple(
+        make_brick(f"brick_{i}", xy, yaw, brick_size) for i, (xy, yaw) in enumerate(placed)
+    )
     return Scene((apple, *bricks), crate=make_crate(a_xy) if crate else None)

@@ -7,7 +7,7 @@ onto a ``Reading``. Driver options (``pushpick.toml`` / ``CellProcessConfig.opti
 beside the control loop). The scene is the seed's section-6 layout drawn from ``seed``.
 
 Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
-period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp_exec``). In a
+period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp.execution``). In a
 lockstep cell the world advances exactly ``dt_s`` per command; in a realtime cell the latest
 command is held over the cell period (the force loop then runs at the cell's rate).
 """
@@ -160,7 +160,9 @@ class SimDriver(CellDriver):
             w.release_pusher()
             return Applied(reason="retracted")
         if cmd.kind == "grasp" and cmd.X_WG is not None:
-            ok, why = w.begin_grasp(_X(cmd.X_WG), float(cmd.opening_m or 0.0), float(cmd.pre_distance_m or 0.0))
+            ok, why = w.begin_grasp(
+                _X(cmd.X_WG), float(cmd.opening_m or 0.0), float(cmd.pre_distance_m or 0.0)
+            )
             self._gripper_cmd = None
             return Applied(ok=ok, reason=why)
         if cmd.kind == "gripper":
@@ -185,7 +187,7 @@ class SimDriver(CellDriver):
         self._ticks += 1
         g = self._gripper_cmd
         if g is not None and g.p_WG is not None:
-            from control_worker.grasp_exec import GripperCommand
+            from control_worker.grasp.execution import GripperCommand
 
             gc = GripperCommand(
                 force_n=float(g.force_n or 0.0),
@@ -231,7 +233,10 @@ class SimDriver(CellDriver):
             from concurrent.futures import ProcessPoolExecutor
 
             self._pool = ProcessPoolExecutor(
-                max_workers=1, mp_context=mp.get_context("spawn"), initializer=_die_with_parent, initargs=(os.getpid(),)
+                max_workers=1,
+                mp_context=mp.get_context("spawn"),
+                initializer=_die_with_parent,
+                initargs=(os.getpid(),),
             )
         return self._pool
 
@@ -250,7 +255,9 @@ def _render(cam_spec: tuple, scene: Any, X_WC: np.ndarray, seed: list[int]) -> F
         cam = _CAMERAS[key] = RgbdCamera(np.array(K), width, height, noise=noise, z_max=z_max)
     cam.X_WC = X_WC
     f = cam.render(scene, np.random.default_rng(seed))
-    return Frame(rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist")
+    return Frame(
+        rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist"
+    )
 
 
 def _warm_up() -> None:

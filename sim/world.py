@@ -7,7 +7,7 @@ object static, detects collisions against the *true* geometry, and holds a grasp
 ``sim.grasp_plant``. Ground truth never leaves except through ``state()`` (for scoring).
 
 Collision truth: bricks are boxes; apples are their meshes (vertices tested against the other
-body's box). The gripper's collision model is ``control_worker.gripper`` (the same hardware
+body's box). The gripper's collision model is ``control_worker.grasp.gripper`` (the same hardware
 the planner reasons about, placed at the *commanded* pose, checked against the *true* scene).
 """
 
@@ -17,11 +17,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from control_worker.grasp import Obstacle, signed_distance, yaw_of
-from control_worker.grasp_exec import GripperCommand
-from control_worker.grasp_force import TactileReading
-from control_worker.gripper import GripperModel, box_surface_points
-from control_worker.pusher_slider import rot_WS
+from control_worker.grasp.execution import GripperCommand
+from control_worker.grasp.force import TactileReading
+from control_worker.grasp.gripper import GripperModel, box_surface_points
+from control_worker.grasp.selection import Obstacle, signed_distance, yaw_of
+from control_worker.push.pusher_slider import rot_WS
 from sim.camera import Frame, RgbdCamera
 from sim.grasp_plant import Fruit, GraspPlant, GraspPlantParams
 from sim.pusher_plant import PlantParams, PusherSliderPlant
@@ -92,7 +92,11 @@ class SimWorld:
         self.period_s = self.cfg.period_s
         self.t = 0.0
         self.rng = np.random.default_rng(self.cfg.seed)
-        cam = RgbdCamera() if self.cfg.camera_scale == 1.0 else RgbdCamera.scaled(self.cfg.camera_scale)
+        cam = (
+            RgbdCamera()
+            if self.cfg.camera_scale == 1.0
+            else RgbdCamera.scaled(self.cfg.camera_scale)
+        )
         self.camera = cam
         self.gripper = GripperModel()
         self._p_WP: np.ndarray | None = None
@@ -115,7 +119,11 @@ class SimWorld:
         poses = {o.id: self._planar(o) for o in self.scene.objects}
         tracked = {}
         for k, (x, y, th) in poses.items():
-            n = self.rng.normal(0.0, 1.0, 3) * [self.cfg.pose_noise_xy_m, self.cfg.pose_noise_xy_m, self.cfg.pose_noise_theta_rad]
+            n = self.rng.normal(0.0, 1.0, 3) * [
+                self.cfg.pose_noise_xy_m,
+                self.cfg.pose_noise_xy_m,
+                self.cfg.pose_noise_theta_rad,
+            ]
             tracked[k] = (x + n[0], y + n[1], th + n[2])
         tactile = None
         if self._grasp is not None:
@@ -171,7 +179,9 @@ class SimWorld:
             pose_noise_xy=self.cfg.pose_noise_xy_m, pose_noise_theta=self.cfg.pose_noise_theta_rad,
             c=None if self.cfg.c_scale == 1.0 else _c_uniform(a, b) * self.cfg.c_scale,
         )  # fmt: skip
-        plant = PusherSliderPlant(params, x0=(x, y, theta, float(r[1])), seed=int(self.rng.integers(1 << 31)))
+        plant = PusherSliderPlant(
+            params, x0=(x, y, theta, float(r[1])), seed=int(self.rng.integers(1 << 31))
+        )
         self._push = _Push(oid, face, plant)
         self._p_WP = plant.pusher_W
         return oid
@@ -277,15 +287,17 @@ class SimWorld:
             if other.kind == "apple":
                 hit = bool(np.any(signed_distance(box, other.vertices_W()) < 0.0))
             else:
-                hit = bool(np.any(signed_distance(self._box(other), self._surface_W(o)) < -1e-4)) or bool(
-                    np.any(signed_distance(box, self._surface_W(other)) < -1e-4)
-                )
+                hit = bool(
+                    np.any(signed_distance(self._box(other), self._surface_W(o)) < -1e-4)
+                ) or bool(np.any(signed_distance(box, self._surface_W(other)) < -1e-4))
             if hit:
                 self.faults.add(f"{moved} collided with {other.id}")
 
-    def gripper_collisions(self, X_WG: np.ndarray, opening: float, pre_distance: float, n_path: int = 7) -> list[str]:
+    def gripper_collisions(
+        self, X_WG: np.ndarray, opening: float, pre_distance: float, n_path: int = 7
+    ) -> list[str]:
         """Objects (and the table) the gripper hits along the approach to X_WG, against the truth."""
-        from control_worker.grasp import approach_points_W
+        from control_worker.grasp.selection import approach_points_W
 
         pts = approach_points_W(self.gripper, X_WG, opening, pre_distance, n_path)
         hits = []
@@ -316,7 +328,9 @@ class SimWorld:
 
     # -- grasping -------------------------------------------------------------------------------
 
-    def begin_grasp(self, X_WG: np.ndarray, opening: float, pre_distance: float) -> tuple[bool, str]:
+    def begin_grasp(
+        self, X_WG: np.ndarray, opening: float, pre_distance: float
+    ) -> tuple[bool, str]:
         """Approach and close around the fruit at X_WG: fails on a (true) collision or a miss."""
         hits = self.gripper_collisions(X_WG, opening, pre_distance)
         fruit = [o for o in self.scene.of_kind("apple")]
@@ -330,14 +344,23 @@ class SimWorld:
             return False, "gripper collided with " + ", ".join(blocking)
         if o.id in hits:
             self.faults.add(f"an open finger hit {o.id}")
-            return False, f"an open finger hit {o.id} (pose or size estimate off by more than the margin)"
+            return (
+                False,
+                f"an open finger hit {o.id} (pose or size estimate off by more than the margin)",
+            )
         # where the fruit centre sits between the pads (G frame)
         d_G = X_WG[:3, :3].T @ (o.X_WO[:3, 3] - tcp)
         width = float(max(o.size[0], o.size[1]))
         if width > opening:
             return False, f"{o.id} ({width * 1e3:.0f} mm) is wider than the opening"
-        if abs(d_G[0]) > self.cfg.pad_half_width_m or abs(d_G[2]) > self.cfg.pad_half_width_m + 0.01:
-            return False, f"missed {o.id}: its centre is {np.round(d_G * 1e3, 1).tolist()} mm off the pads"
+        if (
+            abs(d_G[0]) > self.cfg.pad_half_width_m
+            or abs(d_G[2]) > self.cfg.pad_half_width_m + 0.01
+        ):
+            return (
+                False,
+                f"missed {o.id}: its centre is {np.round(d_G * 1e3, 1).tolist()} mm off the pads",
+            )
         com = self.rng.uniform(*self.cfg.com_offset_m)
         ang = self.rng.uniform(0, 2 * np.pi)
         r_off = (float(d_G[0] + com * np.cos(ang)), float(d_G[2] + com * np.sin(ang)))
@@ -345,7 +368,13 @@ class SimWorld:
             mass=float(self.rng.uniform(*self.cfg.fruit_mass)), mu=float(self.rng.uniform(*self.cfg.fruit_mu)),
             k_a=float(self.rng.uniform(0.0032, 0.0038)), r_off=r_off, radius=0.5 * width,
         )  # fmt: skip
-        self._grasp = _Grasp(o.id, GraspPlant([f], GraspPlantParams(), np.random.default_rng(int(self.rng.integers(1 << 31)))), X_WG)
+        self._grasp = _Grasp(
+            o.id,
+            GraspPlant(
+                [f], GraspPlantParams(), np.random.default_rng(int(self.rng.integers(1 << 31)))
+            ),
+            X_WG,
+        )
         return True, f"closed on {o.id}"
 
     def tactile(self) -> tuple[TactileReading, TactileReading]:
@@ -385,11 +414,15 @@ class SimWorld:
             return False, f"dropped {g.obj}", details
         # placed elsewhere: it leaves the scene
         self.removed.append(g.obj)
-        self.scene = Scene(tuple(o for o in self.scene.objects if o.id != g.obj), self.scene.table_extent, self.scene.crate)
+        self.scene = Scene(
+            tuple(o for o in self.scene.objects if o.id != g.obj),
+            self.scene.table_extent,
+            self.scene.crate,
+        )
         return True, f"picked and placed {g.obj}", details
 
 
 def _c_uniform(a: float, b: float) -> float:
-    from control_worker.pusher_slider import PusherSlider
+    from control_worker.push.pusher_slider import PusherSlider
 
     return PusherSlider(a, b, 0.19).c

@@ -20,7 +20,9 @@ class Procs:
         self.procs: list[Any] = []
 
     def start(self, target: Callable[..., Any], cfg: Any) -> Any:
-        p = self.ctx.Process(target=target, args=(cfg,), daemon=False)  # may have children (renderer)
+        p = self.ctx.Process(
+            target=target, args=(cfg,), daemon=False
+        )  # may have children (renderer)
         p.start()
         self.procs.append(p)
         return p

@@ -51,7 +51,16 @@ class FakeDriver(CellDriver):
                 max_gripper_width_m=0.1,
                 max_grip_force_n=20.0,
             ),
-            cameras=[CameraInfo(name="wrist", width=64, height=48, K=K, encodings=["rgb8", "depth_m_f32"], rate_hz=10.0)],
+            cameras=[
+                CameraInfo(
+                    name="wrist",
+                    width=64,
+                    height=48,
+                    K=K,
+                    encodings=["rgb8", "depth_m_f32"],
+                    rate_hz=10.0,
+                )
+            ],
             capabilities=["push", "grasp", "rgbd"],
             objects=["box_0"],
         )
@@ -87,7 +96,11 @@ class FakeDriver(CellDriver):
             if clipped:
                 v *= MAX_SPEED / speed
             self.v = v
-            return Applied((float(v[0]), float(v[1])), clipped, f"speed {speed:.3f} > {MAX_SPEED} m/s" if clipped else "")
+            return Applied(
+                (float(v[0]), float(v[1])),
+                clipped,
+                f"speed {speed:.3f} > {MAX_SPEED} m/s" if clipped else "",
+            )
         if cmd.kind == "place" and cmd.p_WP is not None:
             lo, hi = np.array(WORKSPACE[0]), np.array(WORKSPACE[1])
             p = np.clip(np.array(cmd.p_WP, dtype=float), lo, hi)

@@ -21,7 +21,9 @@ TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
 
 def make_client(tmp: Path, backend: FakeBackend, key: str | None = KEY) -> TestClient:
     cfg = load_config(env={}, overrides={"orchestrator.data_dir": str(tmp)})
-    return TestClient(create_app(cfg, backend, api_key=key), headers={"X-API-Key": key} if key else {})
+    return TestClient(
+        create_app(cfg, backend, api_key=key), headers={"X-API-Key": key} if key else {}
+    )
 
 
 @pytest.fixture
@@ -58,7 +60,9 @@ PUSH = {"kind": "push", "object_id": "brick_0", "target": {"x": 0.5, "y": 0.05, 
 def test_auth_everywhere_but_healthz(client: TestClient) -> None:
     assert client.get("/healthz", headers={"X-API-Key": ""}).status_code == 200
     schema = client.get("/openapi.json").json()
-    routes = [(m, p.replace("{job_id}", "0" * 16)) for p, ops in schema["paths"].items() for m in ops]
+    routes = [
+        (m, p.replace("{job_id}", "0" * 16)) for p, ops in schema["paths"].items() for m in ops
+    ]
     assert len(routes) >= 14
     for method, path in [*routes, ("get", "/openapi.json")]:
         for headers in ({"X-API-Key": ""}, {"X-API-Key": KEY + "x"}):
@@ -86,9 +90,13 @@ def test_generated_key_is_stored_and_reused(tmp_path: Path, world: FakeBackend) 
         assert c.get("/jobs", headers={"X-API-Key": "nope"}).status_code == 401
 
 
-def test_push_job_auto_succeeds_with_the_full_event_log(client: TestClient, world: FakeBackend) -> None:
+def test_push_job_auto_succeeds_with_the_full_event_log(
+    client: TestClient, world: FakeBackend
+) -> None:
     job = submit(client, PUSH)
-    assert job["state"] == "queued" and job["kind"] == "push" and job["spec"]["object_id"] == "brick_0"
+    assert (
+        job["state"] == "queued" and job["kind"] == "push" and job["spec"]["object_id"] == "brick_0"
+    )
     done = wait_state(client, job["id"], TERMINAL)
     assert done["state"] == "succeeded", done
     assert done["reason"] == "done" and done["progress"] == 1.0
@@ -96,7 +104,14 @@ def test_push_job_auto_succeeds_with_the_full_event_log(client: TestClient, worl
     assert done["result"]["final"]["success"] is True
     assert done["started_at"] >= done["created_at"] and done["ended_at"] >= done["started_at"]
     states = [e["data"]["state"] for e in _sse(client, job["id"]) if e["event"] == "job"]
-    assert states == ["queued", "perceiving", "planning", "awaiting_approval", "executing", "succeeded"]
+    assert states == [
+        "queued",
+        "perceiving",
+        "planning",
+        "awaiting_approval",
+        "executing",
+        "succeeded",
+    ]
     assert len([c for c in world.commands if c[1] == job["id"]]) == world.periods
 
 
@@ -115,10 +130,17 @@ def test_operator_approval_waits_then_approve_executes(client: TestClient) -> No
 def test_who_approved_is_logged_in_the_job_events(client: TestClient) -> None:
     job = submit(client, PUSH, approval="operator")
     wait_state(client, job["id"], {"awaiting_approval"})
-    assert client.post(f"/jobs/{job['id']}/approve", headers={"X-Operator": "dashboard-client-7"}).status_code == 200
+    assert (
+        client.post(
+            f"/jobs/{job['id']}/approve", headers={"X-Operator": "dashboard-client-7"}
+        ).status_code
+        == 200
+    )
     assert wait_state(client, job["id"], TERMINAL)["state"] == "succeeded"
     acts = [e for e in _events_now(client, job["id"]) if "operator" in e["data"]]
-    assert [(e["data"]["operator"], e["data"]["action"]) for e in acts] == [("dashboard-client-7", "approve")]
+    assert [(e["data"]["operator"], e["data"]["action"]) for e in acts] == [
+        ("dashboard-client-7", "approve")
+    ]
     assert acts[0]["message"] == "approve by dashboard-client-7"
 
 
@@ -131,7 +153,11 @@ def test_pick_with_a_push_needs_two_approvals(client: TestClient, world: FakeBac
     # the second approval is for the grasp, after the push and a new perception
     deadline = time.monotonic() + 10
     while True:
-        events = [e for e in _events_now(client, job["id"]) if e["message"].startswith("awaiting approval")]
+        events = [
+            e
+            for e in _events_now(client, job["id"])
+            if e["message"].startswith("awaiting approval")
+        ]
         if len(events) == 2:
             break
         assert time.monotonic() < deadline
@@ -174,7 +200,9 @@ def test_cancel_during_execution_stops_motion(client: TestClient, world: FakeBac
     assert len([c for c in world.commands if c[1] == job["id"]]) < 2000
 
 
-def test_estop_ends_running_and_queued_jobs_and_latches(client: TestClient, world: FakeBackend) -> None:
+def test_estop_ends_running_and_queued_jobs_and_latches(
+    client: TestClient, world: FakeBackend
+) -> None:
     world.periods, world.period_s = 2000, 0.005
     running = submit(client, PUSH)
     wait_state(client, running["id"], {"executing"})
@@ -204,7 +232,10 @@ def test_lost_control_worker_fails_the_running_job(client: TestClient, world: Fa
     world.kill("cell0", "control")
     done = wait_state(client, job["id"], TERMINAL)
     assert done["state"] == "failed" and done["reason"] == "control worker lost"
-    assert {w["role"] for w in client.get("/workers").json() if w["cell"] == "cell0"} == {"cell", "perception"}
+    assert {w["role"] for w in client.get("/workers").json() if w["cell"] == "cell0"} == {
+        "cell",
+        "perception",
+    }
 
 
 def test_io_failure_fails_the_job_with_the_reason(client: TestClient, world: FakeBackend) -> None:
@@ -221,7 +252,9 @@ def test_io_failure_fails_the_job_with_the_reason(client: TestClient, world: Fak
 def test_idempotency_key(client: TestClient) -> None:
     h = {"Idempotency-Key": "abc-1"}
     r1 = client.post("/jobs", json={"approval": "operator", "spec": PUSH}, headers=h)
-    r2 = client.post("/jobs", json={"spec": PUSH, "approval": "operator"}, headers=h)  # same body, other order
+    r2 = client.post(
+        "/jobs", json={"spec": PUSH, "approval": "operator"}, headers=h
+    )  # same body, other order
     assert r1.status_code == 201 and r2.status_code == 200
     assert r1.json()["id"] == r2.json()["id"] and r2.headers["Idempotent-Replayed"] == "true"
     r3 = client.post("/jobs", json={"approval": "auto", "spec": PUSH}, headers=h)
@@ -230,9 +263,20 @@ def test_idempotency_key(client: TestClient) -> None:
 
 
 def test_not_found_and_bad_bodies(client: TestClient) -> None:
-    for method, path in [("get", "/jobs/nope"), ("post", "/jobs/nope/approve"), ("get", "/jobs/nope/events"), ("get", "/jobs/nope/recording")]:
+    for method, path in [
+        ("get", "/jobs/nope"),
+        ("post", "/jobs/nope/approve"),
+        ("get", "/jobs/nope/events"),
+        ("get", "/jobs/nope/recording"),
+    ]:
         assert client.request(method, path).status_code == 404
-    for body in [{}, {"spec": {"kind": "fly"}}, {"spec": PUSH, "cell": "bad cell!"}, {"spec": {"kind": "pick", "max_pushes": 99}}, {"spec": PUSH, "extra": 1}]:
+    for body in [
+        {},
+        {"spec": {"kind": "fly"}},
+        {"spec": PUSH, "cell": "bad cell!"},
+        {"spec": {"kind": "pick", "max_pushes": 99}},
+        {"spec": PUSH, "extra": 1},
+    ]:
         r = client.post("/jobs", json=body)
         assert r.status_code == 422 and r.json()["detail"], body
     assert client.get("/jobs?limit=0").status_code == 422
@@ -260,9 +304,13 @@ def test_sse_streams_telemetry_and_resumes(client: TestClient, world: FakeBacken
     with client.stream("GET", f"/jobs/{job['id']}/events") as r:
         assert r.status_code == 200 and r.headers["content-type"].startswith("text/event-stream")
         lines = r.iter_lines()
-        got += _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] == "awaiting_approval")
+        got += _read_until(
+            lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] == "awaiting_approval"
+        )
         client.post(f"/jobs/{job['id']}/approve")
-        got += _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] in TERMINAL)
+        got += _read_until(
+            lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] in TERMINAL
+        )
     tele = [e for e in got if e["event"] == "telemetry"]
     assert len(tele) == world.periods and tele[-1]["data"]["progress"] == 1.0
     assert tele[0]["data"]["costs"]["SR"] is None  # NaN became null on the wire
@@ -280,13 +328,19 @@ def test_sse_sends_stored_events_a_broadcast_skipped_in_order(client: TestClient
     store, orch = client.app.state.store, client.app.state.orch  # type: ignore[attr-defined]
     with client.stream("GET", f"/jobs/{job['id']}/events") as r:
         lines = r.iter_lines()
-        first = _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] == "awaiting_approval")
+        first = _read_until(
+            lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] == "awaiting_approval"
+        )
         store.transition(job["id"], JobState.awaiting_approval, "note A")  # its broadcast is late
         b = store.transition(job["id"], JobState.awaiting_approval, "note B")
         orch._broadcast(job["id"], b)
-        got = _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["message"] == "note B")
+        got = _read_until(
+            lines, lambda ev: ev["event"] == "job" and ev["data"]["message"] == "note B"
+        )
         client.post(f"/jobs/{job['id']}/reject")
-        got += _read_until(lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] in TERMINAL)
+        got += _read_until(
+            lines, lambda ev: ev["event"] == "job" and ev["data"]["state"] in TERMINAL
+        )
     msgs = [e["data"]["message"] for e in got if e["event"] == "job"]
     assert msgs[:2] == ["note A", "note B"] and msgs.count("note A") == 1
     ids = [int(e["id"]) for e in first + got if e["event"] == "job"]
@@ -308,7 +362,15 @@ def test_recording_is_a_complete_mcap(client: TestClient) -> None:
     reader = make_reader(io.BytesIO(r.content))
     summary = reader.get_summary()
     topics = {ch.topic for ch in summary.channels.values()}
-    assert {"/job/events", "/perception/estimate", "/plan/push", "/control/telemetry", "/control/result", "/cell/cmd", "/camera/rgb"} <= topics
+    assert {
+        "/job/events",
+        "/perception/estimate",
+        "/plan/push",
+        "/control/telemetry",
+        "/control/result",
+        "/cell/cmd",
+        "/camera/rgb",
+    } <= topics
     schemas = {s.name: s for s in summary.schemas.values()}
     assert schemas["SceneEstimateMsg"].encoding == "jsonschema"
     assert "properties" in json.loads(schemas["PushPlanMsg"].data)
@@ -390,9 +452,13 @@ def _events_now(c: TestClient, job_id: str) -> list[dict]:
     return [e["data"] for e in _sse(c, job_id, follow=False) if e["event"] == "job"]
 
 
-def _sse(c: TestClient, job_id: str, headers: dict | None = None, follow: bool = True) -> list[dict]:
+def _sse(
+    c: TestClient, job_id: str, headers: dict | None = None, follow: bool = True
+) -> list[dict]:
     """All events of a finished job's stream (it closes after the terminal event)."""
-    with c.stream("GET", f"/jobs/{job_id}/events?follow={str(follow).lower()}", headers=headers or {}) as r:
+    with c.stream(
+        "GET", f"/jobs/{job_id}/events?follow={str(follow).lower()}", headers=headers or {}
+    ) as r:
         assert r.status_code == 200
         return _read_until(r.iter_lines(), lambda ev: False)
 
@@ -403,7 +469,11 @@ def _read_until(lines: Iterator[str], stop) -> list[dict]:
     for line in lines:
         if line == "":
             if "data" in cur:
-                ev = {"event": cur.get("event", "message"), "id": cur.get("id"), "data": json.loads(cur["data"])}
+                ev = {
+                    "event": cur.get("event", "message"),
+                    "id": cur.get("id"),
+                    "data": json.loads(cur["data"]),
+                }
                 out.append(ev)
                 if stop(ev):
                     return out

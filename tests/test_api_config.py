@@ -17,7 +17,9 @@ from server.metrics import Metrics
 REPO = Path(__file__).resolve().parents[1]
 
 
-def test_defaults_are_the_embedded_loopback_setup(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+def test_defaults_are_the_embedded_loopback_setup(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
     monkeypatch.chdir(tmp_path)  # no ./pushpick.toml here
     cfg = load_config(env={})
     assert cfg == Config()
@@ -28,8 +30,14 @@ def test_defaults_are_the_embedded_loopback_setup(tmp_path: Path, monkeypatch: p
 
 def test_precedence_file_env_flags(tmp_path: Path) -> None:
     f = tmp_path / "p.toml"
-    f.write_text('[orchestrator]\nport = 9000\nhost = "127.0.0.2"\n[cells]\ncount = 2\n[bus]\nconnect = ["tcp/10.0.0.2:7447"]\n')
-    env = {"PUSHPICK_ORCHESTRATOR_PORT": "9100", "PUSHPICK_DASHBOARD_ENABLED": "false", "PUSHPICK_BUS_LISTEN": "tcp/127.0.0.1:0, tcp/127.0.0.1:5"}
+    f.write_text(
+        '[orchestrator]\nport = 9000\nhost = "127.0.0.2"\n[cells]\ncount = 2\n[bus]\nconnect = ["tcp/10.0.0.2:7447"]\n'
+    )
+    env = {
+        "PUSHPICK_ORCHESTRATOR_PORT": "9100",
+        "PUSHPICK_DASHBOARD_ENABLED": "false",
+        "PUSHPICK_BUS_LISTEN": "tcp/127.0.0.1:0, tcp/127.0.0.1:5",
+    }
     cfg = load_config(f, env=env, overrides={"cells.count": 3, "orchestrator.host": None})
     assert cfg.orchestrator.port == 9100  # env over file
     assert cfg.orchestrator.host == "127.0.0.2"  # a None flag does not override
@@ -91,15 +99,23 @@ def test_json_logs_carry_worker_cell_and_job() -> None:
         logging.getLogger().handlers.clear()
     lines = [json.loads(x) for x in buf.getvalue().splitlines()]
     assert len(lines) == 3
-    assert lines[0]["worker"] == "control" and lines[0]["cell"] == "cell3" and lines[0]["job_id"] is None
-    assert lines[1]["job_id"] == "job-42" and lines[1]["msg"] == "inside 7" and lines[1]["period"] == 3
+    assert (
+        lines[0]["worker"] == "control"
+        and lines[0]["cell"] == "cell3"
+        and lines[0]["job_id"] is None
+    )
+    assert (
+        lines[1]["job_id"] == "job-42" and lines[1]["msg"] == "inside 7" and lines[1]["period"] == 3
+    )
     assert lines[1]["cell"] == "cell7" and lines[2]["cell"] == "cell3"
     assert lines[1]["level"] == "WARNING" and lines[1]["ts"].endswith("Z")
     assert "ValueError: boom" in lines[2]["exc"]
 
 
 def test_metrics_render_prometheus_text() -> None:
-    m = Metrics(lambda: {("pick", "succeeded"): 2, ("push", "failed"): 1}, lambda: {("cell0", "control"): 1})
+    m = Metrics(
+        lambda: {("pick", "succeeded"): 2, ("push", "failed"): 1}, lambda: {("cell0", "control"): 1}
+    )
     m.mpc_solve.labels(cell="cell0").observe(0.004)
     m.bus_latency.labels(cell="cell0", role="cell", op="estop").observe(0.0007)
     m.job_duration.labels(kind="pick", state="succeeded").observe(12.0)
@@ -107,7 +123,10 @@ def test_metrics_render_prometheus_text() -> None:
     assert 'pushpick_jobs{kind="pick",state="succeeded"} 2.0' in text
     assert 'pushpick_workers_alive{cell="cell0",role="control"} 1.0' in text
     assert 'pushpick_mpc_solve_seconds_bucket{cell="cell0",le="0.005"} 1.0' in text
-    assert 'pushpick_bus_latency_seconds_bucket{cell="cell0",le="0.001",op="estop",role="cell"} 1.0' in text
+    assert (
+        'pushpick_bus_latency_seconds_bucket{cell="cell0",le="0.001",op="estop",role="cell"} 1.0'
+        in text
+    )
     assert 'pushpick_job_duration_seconds_sum{kind="pick",state="succeeded"} 12.0' in text
 
 
@@ -128,8 +147,12 @@ def test_service_commands_reject_bad_input_with_one_line(tmp_path: Path) -> None
             ["config", "--port", "99999"],
         ]
         for argv in cases:
-            r = subprocess.run([exe, *argv], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+            r = subprocess.run(
+                [exe, *argv], capture_output=True, text=True, cwd=tmp_path, timeout=60
+            )
             assert r.returncode == 2, (argv, r.stderr)
             assert r.stderr.count("\n") == 1 and r.stderr.startswith("pushpick: error: "), r.stderr
-    r = subprocess.run([exe, "config", "--example"], capture_output=True, text=True, cwd=tmp_path, timeout=60)
+    r = subprocess.run(
+        [exe, "config", "--example"], capture_output=True, text=True, cwd=tmp_path, timeout=60
+    )
     assert r.returncode == 0 and r.stdout == example_toml()

@@ -33,7 +33,11 @@ from server.protocol import (
 
 def _obj(oid: str, kind: str, x: float, y: float) -> ObjectEstimateMsg:
     return ObjectEstimateMsg(
-        id=oid, kind=kind, X_WO=Pose3D(p=[x, y, 0.03], q_wxyz=[1, 0, 0, 0]), size_m=[0.06, 0.06, 0.06], confidence=0.9  # type: ignore[arg-type]
+        id=oid,
+        kind=kind,
+        X_WO=Pose3D(p=[x, y, 0.03], q_wxyz=[1, 0, 0, 0]),
+        size_m=[0.06, 0.06, 0.06],
+        confidence=0.9,  # type: ignore[arg-type]
     )
 
 
@@ -54,7 +58,11 @@ def push_plan(object_id: str = "brick_0") -> PushPlanMsg:
 
 def grasp_plan(target: str = "apple_0") -> GraspPlanMsg:
     cand = GraspCandidateMsg(
-        X_WG=Pose3D(p=[0.3, 0.1, 0.1], q_wxyz=[1, 0, 0, 0]), azimuth_rad=0.0, elevation_rad=0.5, feasible=True, clearance_m=0.02
+        X_WG=Pose3D(p=[0.3, 0.1, 0.1], q_wxyz=[1, 0, 0, 0]),
+        azimuth_rad=0.0,
+        elevation_rad=0.5,
+        feasible=True,
+        clearance_m=0.02,
     )
     return GraspPlanMsg(target_id=target, candidates=[cand], chosen=0, width_m=0.08, success=True)
 
@@ -82,13 +90,20 @@ class FakeIO:
             return push_plan(spec.object_id)
         return AssemblyPlanMsg(success=True, plan={"primitives": ["dual_tip_push"], "n": 1})
 
-    def execute(self, ctx: JobContext, plan: Any, on_telemetry: Callable[[TelemetryMsg], None]) -> ExecResultMsg:
+    def execute(
+        self, ctx: JobContext, plan: Any, on_telemetry: Callable[[TelemetryMsg], None]
+    ) -> ExecResultMsg:
         t0 = time.monotonic()
         n = self.world.periods
         for i in range(n):
             reason = ctx.stop_reason()
             if reason:
-                return ExecResultMsg(job_id=ctx.job_id, success=False, reason=reason, duration_s=time.monotonic() - t0)
+                return ExecResultMsg(
+                    job_id=ctx.job_id,
+                    success=False,
+                    reason=reason,
+                    duration_s=time.monotonic() - t0,
+                )
             with self.world.lock:
                 self.world.commands.append((self.cell, ctx.job_id, i))
             on_telemetry(
@@ -108,8 +123,11 @@ class FakeIO:
             )
             time.sleep(self.world.period_s)
         return ExecResultMsg(
-            job_id=ctx.job_id, success=not self.world.fail_execute, reason="done" if not self.world.fail_execute else "slider lost",
-            duration_s=time.monotonic() - t0, final=Pose2D(x=0.5, y=0.05, theta=0.0),
+            job_id=ctx.job_id,
+            success=not self.world.fail_execute,
+            reason="done" if not self.world.fail_execute else "slider lost",
+            duration_s=time.monotonic() - t0,
+            final=Pose2D(x=0.5, y=0.05, theta=0.0),
         )
 
     def stop(self, ctx: JobContext, reason: str) -> None:
@@ -120,7 +138,9 @@ class FakeIO:
 class FakeBackend:
     """Cells that always answer; presence set by the test."""
 
-    def __init__(self, cells: tuple[str, ...] = ("cell0",), periods: int = 5, period_s: float = 0.01) -> None:
+    def __init__(
+        self, cells: tuple[str, ...] = ("cell0",), periods: int = 5, period_s: float = 0.01
+    ) -> None:
         self.lock = threading.Lock()
         self.periods, self.period_s = periods, period_s
         self.pushes_needed = 0
@@ -170,7 +190,9 @@ class FakeBackend:
         rng = np.random.default_rng(0)
         return rng.integers(0, 255, size=(480, 640, 3), dtype=np.uint8)
 
-    def watch_commands(self, cell: str, sink: Callable[[dict[str, Any]], None]) -> Callable[[], None]:
+    def watch_commands(
+        self, cell: str, sink: Callable[[dict[str, Any]], None]
+    ) -> Callable[[], None]:
         sink({"cell": cell, "kind": "place", "p_WP": [0.35, 0.0]})
         return lambda: None
 

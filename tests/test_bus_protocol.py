@@ -33,7 +33,10 @@ def test_messages_round_trip_with_the_schema_field() -> None:
     raw = p.encode(cmd)
     assert json.loads(raw)["schema"] == p.SCHEMA_VERSION
     assert p.decode(p.CellCommand, raw) == cmd
-    req = p.PlanRequest(job_id="j", spec=p.PushJobSpec(object_id="brick_0", target=p.Pose2D(x=0.1, y=0.0, theta=0.0)))
+    req = p.PlanRequest(
+        job_id="j",
+        spec=p.PushJobSpec(object_id="brick_0", target=p.Pose2D(x=0.1, y=0.0, theta=0.0)),
+    )
     back = p.decode(p.PlanRequest, p.encode(req))
     assert isinstance(back.spec, p.PushJobSpec) and back.spec.object_id == "brick_0"
 
@@ -55,7 +58,9 @@ def test_session_config_is_loopback_without_multicast() -> None:
     c = zenoh_config(BusConfig())
     assert json.loads(c.get_json("scouting/multicast/enabled")) is False
     assert json.loads(c.get_json("listen/endpoints")) == ["tcp/127.0.0.1:0"]
-    r = zenoh_config(BusConfig(mode="router", listen=("tcp/127.0.0.1:7999",), connect=("tcp/127.0.0.1:7998",)))
+    r = zenoh_config(
+        BusConfig(mode="router", listen=("tcp/127.0.0.1:7999",), connect=("tcp/127.0.0.1:7998",))
+    )
     assert json.loads(r.get_json("mode")) == "router"
     assert json.loads(r.get_json("connect/endpoints")) == ["tcp/127.0.0.1:7998"]
 
@@ -77,9 +82,23 @@ def test_frame_payload_layout_is_checked() -> None:
     depth = np.linspace(0.1, 0.6, 6, dtype="<f4").reshape(2, 3)
     arrays = [
         p.ArrayHeader(dtype="uint8", shape=[2, 3, 3], encoding="rgb8", stamp_s=0.0, frame="C"),
-        p.ArrayHeader(dtype="float32", shape=[2, 3], encoding="depth_m_f32", stamp_s=0.0, frame="C", offset=rgb.nbytes),
+        p.ArrayHeader(
+            dtype="float32",
+            shape=[2, 3],
+            encoding="depth_m_f32",
+            stamp_s=0.0,
+            frame="C",
+            offset=rgb.nbytes,
+        ),
     ]
-    h = p.FrameHeader(cell="c", camera="wrist", stamp_s=0.0, K=[[1, 0, 0], [0, 1, 0], [0, 0, 1]], X_WC=p.Pose3D(p=[0, 0, 1], q_wxyz=[1, 0, 0, 0]), arrays=arrays)
+    h = p.FrameHeader(
+        cell="c",
+        camera="wrist",
+        stamp_s=0.0,
+        K=[[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+        X_WC=p.Pose3D(p=[0, 0, 1], q_wxyz=[1, 0, 0, 0]),
+        arrays=arrays,
+    )
     h = p.decode(p.FrameHeader, p.encode(h))
     payload = rgb.tobytes() + depth.tobytes()
     parts = p.split_arrays(payload, h)
@@ -95,7 +114,9 @@ def test_the_compose_file_runs_commands_the_cli_accepts() -> None:
     yaml = pytest.importorskip("yaml")
     from server.cli import build_parser
 
-    compose = yaml.safe_load((Path(__file__).resolve().parents[1] / "docker" / "compose.yaml").read_text())
+    compose = yaml.safe_load(
+        (Path(__file__).resolve().parents[1] / "docker" / "compose.yaml").read_text()
+    )
     commands = [s["command"] for s in compose["services"].values() if "command" in s]
     assert len(commands) >= 5
     parser = build_parser()

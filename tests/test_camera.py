@@ -17,7 +17,9 @@ def _down(height):
 def test_depth_is_z_not_range_and_noise_free_without_rng():
     cam = RgbdCamera.scaled(0.25, X_WC=look_at([0.0, 0.0, 0.6], [0.0, 0.0, 0.0]))
     f = cam.render(Scene(()))
-    assert f.rgb.shape == (120, 160, 3) and f.rgb.dtype == np.uint8 and f.depth_m.dtype == np.float32
+    assert (
+        f.rgb.shape == (120, 160, 3) and f.rgb.dtype == np.uint8 and f.depth_m.dtype == np.float32
+    )
     # Looking straight down at the table: z-depth is 0.6 at the centre *and* at the corners.
     assert np.allclose(f.depth_m, 0.6, atol=1e-5)
     assert np.all(f.instance == -1)
@@ -34,7 +36,9 @@ def test_pixel_convention_matches_opencv_projection():
     top = f.mask("brick_0") & (np.abs(f.depth_m - (0.5 - brick.size[2])) < 1e-4)
     vv, uu = np.nonzero(top)
     assert np.hypot(uu.mean() - uv[0], vv.mean() - uv[1]) < 0.15
-    assert f.depth_true_m[int(round(uv[1])), int(round(uv[0]))] == pytest.approx(0.5 - brick.size[2], abs=1e-5)
+    assert f.depth_true_m[int(round(uv[1])), int(round(uv[0]))] == pytest.approx(
+        0.5 - brick.size[2], abs=1e-5
+    )
 
 
 def test_masks_poses_and_truth():

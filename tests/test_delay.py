@@ -5,8 +5,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_worker.delay import DelayCompensator
-from control_worker.pusher_slider import PusherSlider
+from control_worker.push.delay import DelayCompensator
+from control_worker.push.pusher_slider import PusherSlider
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 
 MODEL = PusherSlider(0.062, 0.082, 0.19)
@@ -31,7 +31,7 @@ def test_prediction_is_exact_with_a_perfect_model(d):
         plant.apply(v)
         plant.step()
     truth, preds = np.array(truth), np.array(preds)
-    err = np.abs(preds[: -d] - truth[d:]).max()
+    err = np.abs(preds[:-d] - truth[d:]).max()
     assert err < 1e-9
     # the reference code's off-by-one (integrating one command too many or too few) is wrong
     assert np.abs(preds[: -d - 1] - truth[d + 1 :]).max() > 1e3 * max(err, 1e-12)

@@ -5,8 +5,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_worker.grasp_exec import GraspMotionParams, GraspSession, min_jerk, quintic_to_rest
-from control_worker.grasp_force import (
+from control_worker.grasp.execution import (
+    GraspMotionParams,
+    GraspSession,
+    min_jerk,
+    quintic_to_rest,
+)
+from control_worker.grasp.force import (
     TORSION_FACTOR,
     GraspForceController,
     GraspForceParams,
@@ -62,7 +67,9 @@ def test_lift_off_is_gentle_and_the_lift_stays_within_the_baselines_acceleration
     assert vz[z <= m.liftoff_m].max() <= m.liftoff_speed_m_s * (1 + 1e-9)
     assert z[-1] == pytest.approx(m.lift_m) and vz[-1] == pytest.approx(0.0, abs=1e-9)
     # position, velocity, acceleration consistent and continuous (finite differences)
-    assert np.allclose(np.gradient(z, ts), vz, atol=1e-4) and np.allclose(np.gradient(vz, ts), az, atol=0.05)
+    assert np.allclose(np.gradient(z, ts), vz, atol=1e-4) and np.allclose(
+        np.gradient(vz, ts), az, atol=0.05
+    )
     # the fixed-force baseline is sized for the minimum-jerk peak 5.77 lift_m / lift_s²
     assert np.abs(az).max() <= 5.7735 * m.lift_m / m.lift_s**2
     assert s.phase_at(t1 - 1e-6) == "lift" and s.phase_at(t1 + 1e-6) == "transport"
@@ -82,7 +89,10 @@ def test_dynamic_part_does_not_stack_on_the_static_part_and_the_lead_only_raises
     assert max(c.f_n for c in cmds[:20]) > f_ns_heavy
     assert all(c.f_n >= min(c.f_ns, ctrl.p.f_max) - 1e-9 for c in cmds)
     # … and never exceeds the larger of f_ns and the slow static level plus f_nd by more than the lead
-    assert max(c.f_n for c in cmds) < f_ns_heavy + max(c.f_nd for c in cmds) + ctrl.p.actuator_tau_s * 1e3
+    assert (
+        max(c.f_n for c in cmds)
+        < f_ns_heavy + max(c.f_nd for c in cmds) + ctrl.p.actuator_tau_s * 1e3
+    )
     # back to the light load: no lead below what the static law asks
     for _ in range(500):
         c = ctrl.step(steady, steady)
@@ -140,7 +150,9 @@ def test_closed_loop_holds_every_fruit_with_less_force_than_the_baseline() -> No
     res = run_grasp_experiment(cfg)
     assert res["controller"]["drops"] == 0
     assert res["controller"]["above_bruise_limit"] == 0
-    assert res["baseline_force_n"] == pytest.approx(baseline_force(GraspForceParams(), GraspMotionParams(), cfg))
+    assert res["baseline_force_n"] == pytest.approx(
+        baseline_force(GraspForceParams(), GraspMotionParams(), cfg)
+    )
     # the controller adapts to the fruit: its worst over-squeeze is well below the fixed force's,
     # and its typical peak within issue 5's 1.5× of the force that would just have held the fruit
     assert res["controller"]["force_ratio_max"] < res["baseline"]["force_ratio_max"]

@@ -8,7 +8,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
-from control_worker.grasp import (
+from control_worker.grasp.gripper import GripperModel
+from control_worker.grasp.selection import (
     Obstacle,
     X_from_pose3d,
     candidate_frame,
@@ -17,15 +18,18 @@ from control_worker.grasp import (
     select_grasp,
     signed_distance,
 )
-from control_worker.gripper import GripperModel
 from server.protocol import ObjectEstimateMsg, Pose3D, SceneEstimateMsg
 
 BRICK = [0.082, 0.062, 0.044]
 
 
-def obj(oid: str, kind: str, x: float, y: float, z: float, size: list[float], yaw: float = 0.0) -> ObjectEstimateMsg:
+def obj(
+    oid: str, kind: str, x: float, y: float, z: float, size: list[float], yaw: float = 0.0
+) -> ObjectEstimateMsg:
     q = Rotation.from_euler("z", yaw).as_quat(scalar_first=True)
-    return ObjectEstimateMsg(id=oid, kind=kind, X_WO=Pose3D(p=[x, y, z], q_wxyz=list(q)), size_m=size, confidence=1.0)  # type: ignore[arg-type]
+    return ObjectEstimateMsg(
+        id=oid, kind=kind, X_WO=Pose3D(p=[x, y, z], q_wxyz=list(q)), size_m=size, confidence=1.0
+    )  # type: ignore[arg-type]
 
 
 def scene(*bricks: tuple[float, float], apple_size: float = 0.09) -> SceneEstimateMsg:
@@ -44,7 +48,9 @@ def test_signed_distance_pinned() -> None:
     np.testing.assert_allclose(d, [0.2, 0.1, -0.05, np.hypot(0.1, 0.1)], atol=1e-12)
     sph = Obstacle("s", "sphere", np.eye(4), np.array([0.04, 0, 0]))
     np.testing.assert_allclose(signed_distance(sph, np.array([[0.0, 0.1, 0.0]])), [0.06])
-    np.testing.assert_allclose(signed_distance(Obstacle("t", "table"), np.array([[1.0, 2.0, -0.01]])), [-0.01])
+    np.testing.assert_allclose(
+        signed_distance(Obstacle("t", "table"), np.array([[1.0, 2.0, -0.01]])), [-0.01]
+    )
 
 
 @settings(max_examples=30, deadline=None)
@@ -64,9 +70,16 @@ def test_candidate_frame_points_at_centre(az: float, el: float, r: float) -> Non
 def test_free_apple_is_graspable_and_from_above_when_tall_enough() -> None:
     # the pushing extension protrudes 36 mm below the right fingertip: a vertical grasp needs the
     # fruit centre high enough for it to clear the table (the seed's "gripper design" limit)
-    tall = SceneEstimateMsg(cell="c", stamp_s=0.0, success=True, objects=[obj("apple", "apple", 0.0, 0.0, 0.065, [0.1, 0.1, 0.13])])
+    tall = SceneEstimateMsg(
+        cell="c",
+        stamp_s=0.0,
+        success=True,
+        objects=[obj("apple", "apple", 0.0, 0.0, 0.065, [0.1, 0.1, 0.13])],
+    )
     big = select_grasp(obstacles_from_scene(tall), "apple")
-    assert big.success and big.best is not None and big.best.elevation_rad == pytest.approx(np.pi / 2)
+    assert (
+        big.success and big.best is not None and big.best.elevation_rad == pytest.approx(np.pi / 2)
+    )
     small = select_grasp(obstacles_from_scene(scene(apple_size=0.09)), "apple")
     assert small.success and small.best is not None and small.best.elevation_rad < np.pi / 2
     vertical = [c for c in small.candidates if c.elevation_rad == pytest.approx(np.pi / 2)]
@@ -77,7 +90,11 @@ def test_one_brick_blocks_only_the_candidates_that_close_onto_it() -> None:
     free = select_grasp(obstacles_from_scene(scene()), "apple")
     sel = select_grasp(obstacles_from_scene(scene((0.09, 0.0))), "apple")
     assert sel.success
-    newly = [c for c, f in zip(sel.candidates, free.candidates, strict=True) if f.feasible and not c.feasible]
+    newly = [
+        c
+        for c, f in zip(sel.candidates, free.candidates, strict=True)
+        if f.feasible and not c.feasible
+    ]
     assert newly and all("brick_0" in c.blocked_by for c in newly)
     best = sel.best
     assert best is not None and best.feasible and best.clearance_m >= 0.004
@@ -99,8 +116,15 @@ def test_bad_targets_get_reasons() -> None:
     assert "not in the scene" in select_grasp(g, "pear").reason
     wide = select_grasp(obstacles_from_scene(scene(apple_size=0.13)), "apple")
     assert not wide.success and "gripper opens" in wide.reason
-    far = SceneEstimateMsg(cell="c", stamp_s=0, objects=[obj("apple", "apple", 2.0, 0.0, 0.045, [0.09] * 3)], success=True)
-    assert "outside the reachable workspace" in select_grasp(obstacles_from_scene(far), "apple").reason
+    far = SceneEstimateMsg(
+        cell="c",
+        stamp_s=0,
+        objects=[obj("apple", "apple", 2.0, 0.0, 0.045, [0.09] * 3)],
+        success=True,
+    )
+    assert (
+        "outside the reachable workspace" in select_grasp(obstacles_from_scene(far), "apple").reason
+    )
 
 
 def test_gripper_model_opening_and_points() -> None:

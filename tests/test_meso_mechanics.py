@@ -25,7 +25,9 @@ Q0 = np.zeros(3)
 
 
 def _contact(p, n, u, mu=0.3, gap=0.0, label="c"):
-    return Contact(np.array(p, float), np.array(n, float), gap, np.array(u, float), mu, "tip", label)
+    return Contact(
+        np.array(p, float), np.array(n, float), gap, np.array(u, float), mu, "tip", label
+    )
 
 
 # id: (contacts, mu, expected (vx µm/s, vy µm/s, ω mrad/s)) — reference note §3.2, ρ² = 376 903.5 µm²
@@ -38,17 +40,37 @@ ORACLE = {
     "L1": ([((0, -418.5), (0, 1), (0, 10))], 0.3, (0.0, 10.0, 0.0)),
     "L2": ([((400, -418.5), (0, 1), (0, 10))], 0.3, (-2.3233, 7.7443, 5.6392)),
     "L3": ([((808, -418.5), (0, 1), (0, 10))], 0.3, (-1.2180, 4.0600, 7.3514)),
-    "D1": ([((-600, -418.5), (0, 1), (0, 10)), ((600, -418.5), (0, 1), (0, 10))], 0.3, (0.0, 10.0, 0.0)),
-    "D2": ([((-600, -418.5), (0, 1), (2, 10)), ((600, -418.5), (0, 1), (2, 10))], 0.3, (2.0, 10.0, 0.0)),
-    "D3": ([((-600, -418.5), (0, 1), (5, 10)), ((600, -418.5), (0, 1), (5, 10))], 0.3, (3.0, 10.0, 0.0)),
-    "D4": ([((808, -300), (-1, 0), (-10, 0)), ((808, 300), (-1, 0), (-10, 0))], 0.3, (-10.0, 0.0, 0.0)),
+    "D1": (
+        [((-600, -418.5), (0, 1), (0, 10)), ((600, -418.5), (0, 1), (0, 10))],
+        0.3,
+        (0.0, 10.0, 0.0),
+    ),
+    "D2": (
+        [((-600, -418.5), (0, 1), (2, 10)), ((600, -418.5), (0, 1), (2, 10))],
+        0.3,
+        (2.0, 10.0, 0.0),
+    ),
+    "D3": (
+        [((-600, -418.5), (0, 1), (5, 10)), ((600, -418.5), (0, 1), (5, 10))],
+        0.3,
+        (3.0, 10.0, 0.0),
+    ),
+    "D4": (
+        [((808, -300), (-1, 0), (-10, 0)), ((808, 300), (-1, 0), (-10, 0))],
+        0.3,
+        (-10.0, 0.0, 0.0),
+    ),
 }
 
 
 def _solve(case, params=NOTE, h=1.0):
     specs, mu, _ = ORACLE[case]
     cts = [_contact(p, n, u, mu, label=f"c{i}") for i, (p, n, u) in enumerate(specs)]
-    return cts, solve_step(cts, Q0, params.with_(mu=mu), h), enumerate_modes(cts, Q0, params.with_(mu=mu), h)
+    return (
+        cts,
+        solve_step(cts, Q0, params.with_(mu=mu), h),
+        enumerate_modes(cts, Q0, params.with_(mu=mu), h),
+    )
 
 
 @pytest.mark.parametrize("case", sorted(ORACLE))

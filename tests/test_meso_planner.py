@@ -47,7 +47,13 @@ def test_seed_task_has_a_robust_plan(robust_plan):
     assert abs(fin["x_m"]) <= 76e-6 and abs(fin["y_m"]) <= 76e-6
     assert abs(math.remainder(fin["theta_rad"] - math.pi / 2, math.pi)) <= math.radians(5)
     # the seed's closed-form conditions were checked and hold
-    flags = [v for sec in d["checks"].values() if isinstance(sec, dict) for k, v in sec.items() if k.endswith("_ok")]
+    flags = [
+        v
+        for sec in d["checks"].values()
+        if isinstance(sec, dict)
+        for k, v in sec.items()
+        if k.endswith("_ok")
+    ]
     assert flags and all(flags)
 
 
@@ -55,7 +61,12 @@ def test_robust_plan_in_uncertain_worlds(robust_plan):
     outs = run_trials(robust_plan, 12, seed=3)
     assert all(o.success for o in outs), [o.reason for o in outs if not o.success]
     # the nominal world (no error at all) ends where the plan predicted
-    w = draw_world(np.random.default_rng(0), P, MesoUncertainty(0, 0, 0, 0.3, 0.3, 0, 0), len(robust_plan.steps))
+    w = draw_world(
+        np.random.default_rng(0),
+        P,
+        MesoUncertainty(0, 0, 0, 0.3, 0.3, 0, 0),
+        len(robust_plan.steps),
+    )
     o = execute(robust_plan, w)
     assert o.success
     np.testing.assert_allclose(o.final[:2], robust_plan.predicted_final[:2], atol=1e-6)
@@ -68,14 +79,19 @@ def test_adaptive_stepper_matches_fixed_fine_steps(robust_plan, monkeypatch):
     import sim.meso_plant as plant
 
     rng = np.random.default_rng(7)
-    worlds = [draw_world(rng, robust_plan.params, robust_plan.bounds, len(robust_plan.steps)) for _ in range(3)]
+    worlds = [
+        draw_world(rng, robust_plan.params, robust_plan.bounds, len(robust_plan.steps))
+        for _ in range(3)
+    ]
     adaptive = [execute(robust_plan, w, keep=True) for w in worlds]
     run_step = plant.run_step
     monkeypatch.setattr(plant, "run_step", lambda *a, **k: run_step(*a, **{**k, "tol_um": 0.0}))
     fine = [execute(robust_plan, w, step_um=1.0, keep=True) for w in worlds]
     for a, f in zip(adaptive, fine):
         assert a.success == f.success, (a.reason, f.reason)
-        assert np.abs(np.subtract(a.final[:2], f.final[:2])).max() < 3.0  # µm; 50 µm of local error gives 5.4
+        assert (
+            np.abs(np.subtract(a.final[:2], f.final[:2])).max() < 3.0
+        )  # µm; 50 µm of local error gives 5.4
         assert abs(math.remainder(a.final[2] - f.final[2], math.pi)) < math.radians(0.1)
         n_a = sum(len(tr.t) for tr in a.trajectories)
         n_f = sum(len(tr.t) for tr in f.trajectories)
@@ -118,11 +134,15 @@ def test_no_robust_plan_says_why():
 
 def test_synthesis_halves_dispersion_and_reports_no_robust_motion():
     seen = []
-    res = first_admissible((0.0,), (100.0,), 5.0, lambda u: seen.append(u) or True, lambda u: False, lambda u: 0.0)
+    res = first_admissible(
+        (0.0,), (100.0,), 5.0, lambda u: seen.append(u) or True, lambda u: False, lambda u: 0.0
+    )
     assert not res.success and "no robust motion" in res.reason
     assert res.dispersion * 100.0 <= 5.0  # stopped at the actuation bound
     assert len(seen) == len(set(seen)) == 2**4  # 100 / 2^(4+1) ≤ 5: four rounds, new points only
-    res = first_admissible((0.0,), (100.0,), 5.0, lambda u: u[0] > 60, lambda u: u[0] > 80, lambda u: -u[0])
+    res = first_admissible(
+        (0.0,), (100.0,), 5.0, lambda u: u[0] > 60, lambda u: u[0] > 80, lambda u: -u[0]
+    )
     assert res.success and res.u[0] > 80
 
 
@@ -167,8 +187,12 @@ def test_two_point_sticking_property_on_real_pushes():
 
 def test_lemma3_condition_reading():
     assert lemma3_condition(P.with_(misalign=0.0), d_lever=100.0)
-    assert not lemma3_condition(P.with_(misalign=0.0), d_lever=0.0)  # no lever: no first-touching tip
-    assert not lemma3_condition(P.with_(misalign=math.atan(P.mu * 1.1)), d_lever=1e6)  # outside the cone
+    assert not lemma3_condition(
+        P.with_(misalign=0.0), d_lever=0.0
+    )  # no lever: no first-touching tip
+    assert not lemma3_condition(
+        P.with_(misalign=math.atan(P.mu * 1.1)), d_lever=1e6
+    )  # outside the cone
     small = math.atan(50.0 / P.tip_spacing)
     assert lemma3_condition(P.with_(misalign=small), d_lever=60.0)
     assert not lemma3_condition(P.with_(misalign=small), d_lever=40.0)

@@ -9,12 +9,12 @@ import sys
 import numpy as np
 import pytest
 
-from control_worker import mit_push
+from control_worker.push import mit_push
 
 
 def test_loader_rejects_non_recordings(tmp_path):
     bad = tmp_path / "bad.json"
-    bad.write_text("{\"foo\": 1}")
+    bad.write_text('{"foo": 1}')
     with pytest.raises(ValueError, match="not an MIT Push recording"):
         mit_push.load_recording(bad)
     (tmp_path / "broken.json").write_text("{")
@@ -47,8 +47,13 @@ def test_real_recordings_beat_the_baseline(mit_push_dir):
     agg = mit_push.aggregate(results)
     assert agg["files"] == len(files)
     assert agg["beats_baseline_position"] == len(files)
-    assert agg["final_position_error_m"]["median"] < 0.5 * agg["baseline_position_error_m"]["median"]
-    assert agg["final_orientation_error_rad"]["median"] < agg["baseline_orientation_error_rad"]["median"]
+    assert (
+        agg["final_position_error_m"]["median"] < 0.5 * agg["baseline_position_error_m"]["median"]
+    )
+    assert (
+        agg["final_orientation_error_rad"]["median"]
+        < agg["baseline_orientation_error_rad"]["median"]
+    )
     fr = mit_push.fit(recs[:3], mu_p0=0.3, fit_c=False)
     assert 0.01 < fr.mu_p < 1.5
     base = mit_push.pose_loss([mit_push.replay(r, 0.3) for r in recs[:3]], fr.c)

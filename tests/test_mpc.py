@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from control_worker.mpc import FamilyMPC, family_schedules
-from control_worker.push_params import PushControlParams
-from control_worker.pusher_slider import MODES
+from control_worker.push.mpc import FamilyMPC, family_schedules
+from control_worker.push.params import PushControlParams
+from control_worker.push.pusher_slider import MODES
 
 
 def test_family_nine():
@@ -100,7 +100,9 @@ def test_qp_matches_independent_solve(dx0):
 
 def test_algorithm1_keeps_previous_mode_within_epsilon():
     dx0 = np.array([0.0, 0.002, 0.02, 0.004])
-    p0 = replace(PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False)  # the seed's Algorithm 1
+    p0 = replace(
+        PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False
+    )  # the seed's Algorithm 1
     free = FamilyMPC(p0).solve(dx0)
     costs = np.array(free.costs, dtype=float)
     order = np.argsort(costs)
@@ -132,7 +134,9 @@ def test_a_slide_keeps_its_bonus_only_toward_the_face_centre():
             mpc.prev_mode = slide
             assert mpc.solve(dx0).mode == expected, (slide, toward_centre)
             mirrored = FamilyMPC(replace(p0, epsilon=eps, eps_toward_centre=toward_centre))
-            mirrored.prev_mode = "SL" if slide == "SR" else "SR"  # the mirror image: p_y below the centre
+            mirrored.prev_mode = (
+                "SL" if slide == "SR" else "SR"
+            )  # the mirror image: p_y below the centre
             assert mirrored.solve(-dx0).mode == {"SR": "SL", "SL": "SR", "ST": "ST"}[expected]
 
 
@@ -195,7 +199,7 @@ def test_cli_bench_prints_one_json_object():
 
 
 def test_scalar_first_step_matrix_matches_model():
-    from control_worker.mpc import _input_matrix_scalar
+    from control_worker.push.mpc import _input_matrix_scalar
 
     m = PushControlParams().model()
     rng = np.random.default_rng(2)
@@ -204,17 +208,21 @@ def test_scalar_first_step_matrix_matches_model():
         g_l, g_r = m.gamma(py)
         for mode in MODES:
             G = np.array(_input_matrix_scalar(m, th, py, mode, g_l, g_r)).reshape(4, 2)
-            np.testing.assert_allclose(G, m.input_matrix(np.array([0, 0, th, py]), mode), atol=1e-14)
+            np.testing.assert_allclose(
+                G, m.input_matrix(np.array([0, 0, th, py]), mode), atol=1e-14
+            )
 
 
 def test_riccati_terminal_weight():
     from scipy.linalg import solve_discrete_are  # noqa: F401  (the reference equation)
 
-    from control_worker.mpc import terminal_weight
+    from control_worker.push.mpc import terminal_weight
 
     p = PushControlParams()
     m = p.model()
-    np.testing.assert_array_equal(terminal_weight(m, replace(p, riccati_terminal=False)), np.diag(p.W_H))
+    np.testing.assert_array_equal(
+        terminal_weight(m, replace(p, riccati_terminal=False)), np.diag(p.W_H)
+    )
     pr = replace(p, riccati_terminal=True, H=6, H_m=2)
     WH = terminal_weight(m, pr)
     Ad, Bd = m.discretize(*m.linearize(np.zeros(4), p.u_nom, "ST"), p.Ts)

@@ -7,8 +7,8 @@ from dataclasses import replace
 
 import numpy as np
 
-from control_worker.push_control import PushController
-from control_worker.push_params import PushControlParams
+from control_worker.push.control import PushController
+from control_worker.push.params import PushControlParams
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 
 
@@ -97,7 +97,9 @@ def test_pose_filter_takes_a_jump_seen_twice_but_not_one_outlier():
         return ctl._filter(np.asarray(z, float)).copy()
 
     small = see([0.0, 0.002, 0.0, 0.002])
-    np.testing.assert_allclose(small, [0, p.pose_filter_gain * 0.002, 0, p.contact_filter_gain * 0.002])
+    np.testing.assert_allclose(
+        small, [0, p.pose_filter_gain * 0.002, 0, p.contact_filter_gain * 0.002]
+    )
     see([0.0, 0.0, 0.0, 0.0])
     outlier = see([0.0, 0.008, 0.0, 0.0])  # one 8 mm outlier is blended, not believed
     assert 0.0 < outlier[1] < 0.5 * 0.008

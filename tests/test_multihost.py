@@ -41,10 +41,15 @@ def _peer(router: str) -> BusConfig:
     return BusConfig(connect=(router,), listen=("tcp/127.0.0.1:0",))
 
 
-def test_cell_behind_router_b_is_seen_and_served_from_router_a(two_hosts: tuple[str, str, Procs]) -> None:
+def test_cell_behind_router_b_is_seen_and_served_from_router_a(
+    two_hosts: tuple[str, str, Procs],
+) -> None:
     a, b, ps = two_hosts
     cell = "mh0"
-    ps.start(run_cell, CellProcessConfig(cell=cell, bus=_peer(b), driver=FAKE, clock="realtime", period_s=0.02))
+    ps.start(
+        run_cell,
+        CellProcessConfig(cell=cell, bus=_peer(b), driver=FAKE, clock="realtime", period_s=0.02),
+    )
     ops = Bus.open(_peer(a))
     try:
         presence = ops.presence(alive_selector(cell, "*"))
@@ -79,7 +84,10 @@ def test_a_pick_job_across_two_routers(two_hosts: tuple[str, str, Procs]) -> Non
 
     a, b, ps = two_hosts
     cell = "mhjob"
-    ps.start(run_cell, CellProcessConfig(cell=cell, bus=_peer(b), driver="sim", clock="lockstep", seed=19))
+    ps.start(
+        run_cell,
+        CellProcessConfig(cell=cell, bus=_peer(b), driver="sim", clock="lockstep", seed=19),
+    )
     ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=_peer(b)))
     ps.start(run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=_peer(b)))
     ops = Bus.open(_peer(a))

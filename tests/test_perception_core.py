@@ -28,7 +28,9 @@ K = np.array([[610.6, 0.0, 317.7], [0.0, 610.6, 238.1], [0.0, 0.0, 1.0]])
 
 
 def _rot(axis, deg):
-    R, _ = cv2.Rodrigues(np.asarray(axis, float).reshape(3, 1) / np.linalg.norm(axis) * np.radians(deg))
+    R, _ = cv2.Rodrigues(
+        np.asarray(axis, float).reshape(3, 1) / np.linalg.norm(axis) * np.radians(deg)
+    )
     return R
 
 
@@ -81,7 +83,9 @@ def test_scale_ambiguity_of_rgb_only_pnp():
     X[:3, :3] = _rot([1, 0, 0], 160)
     X[:3, 3] = [0.03, 0.02, 0.50]
     for scale in (0.8, 1.25):
-        det = SimulatedDopeDetector([TruthObject("apple_0", "apple", X, APPLE_CAD_SIZE * scale, 5000)], pixel_sigma=0.0)
+        det = SimulatedDopeDetector(
+            [TruthObject("apple_0", "apple", X, APPLE_CAD_SIZE * scale, 5000)], pixel_sigma=0.0
+        )
         (d,) = det.detect(np.zeros((480, 640, 3), np.uint8), np.zeros((480, 640)), K)
         assert np.allclose(d.cuboid_size, APPLE_CAD_SIZE)
         r = solve_cuboid_pnp(d.keypoints_px, d.cuboid_size, K)
@@ -96,9 +100,14 @@ def test_simulated_dope_skips_hidden_objects_and_marks_outside_keypoints():
     X2 = X.copy()
     X2[:3, 3] = [0.28, 0.0, 0.5]  # partly beyond the right image border
     edge = TruthObject("b", "brick", X2, np.array([0.062, 0.082, 0.056]), 3000)
-    dets = SimulatedDopeDetector([hidden, edge], pixel_sigma=0.0).detect(None, np.zeros((480, 640)), K)
+    dets = SimulatedDopeDetector([hidden, edge], pixel_sigma=0.0).detect(
+        None, np.zeros((480, 640)), K
+    )
     assert [d.truth_id for d in dets] == ["b"]
-    assert np.isnan(dets[0].keypoints_px).any() and np.isfinite(dets[0].keypoints_px).all(axis=1).sum() >= 4
+    assert (
+        np.isnan(dets[0].keypoints_px).any()
+        and np.isfinite(dets[0].keypoints_px).all(axis=1).sum() >= 4
+    )
 
 
 def test_dope_map_decoder_recovers_two_objects():
@@ -124,7 +133,7 @@ def test_dope_decoder_missing_keypoint_and_bad_shapes():
     kp = project_cuboid(_rot([1, 0, 0], 150), np.array([0.0, 0.0, 0.5]), size, K)
     kp[3] = np.nan
     belief, aff = synthesize_dope_maps([kp], (480, 640))
-    (got, sc), = decode_dope_maps(belief, aff)
+    ((got, sc),) = decode_dope_maps(belief, aff)
     assert np.isnan(got[3]).all() and sc[3] == 0
     assert np.isfinite(got[[0, 1, 2, 4, 5, 6, 7, 8]]).all()
     with pytest.raises(ValueError):

@@ -26,7 +26,9 @@ def test_scene_estimate_with_simulated_dope():
     rng = np.random.default_rng(11)
     scene = random_pick_scene(rng, apple_scale=1.2)
     f = RgbdCamera().render(scene, rng)
-    est = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC, source=SimulatedDopeDetector(f.truth(), rng=rng))
+    est = estimate_scene(
+        f.rgb, f.depth_m, f.K, f.X_WC, source=SimulatedDopeDetector(f.truth(), rng=rng)
+    )
     assert est.success and len(est.of_kind("apple")) == 1 and len(est.of_kind("brick")) == 3
     assert {o.truth_id for o in est.objects} == set(scene.ids)
     for o in est.objects:
@@ -36,7 +38,14 @@ def test_scene_estimate_with_simulated_dope():
         assert np.all(np.abs(ratio - 1) < 0.03)
     assert est.timings["total"] >= est.timings["refine"] > 0
     # Without refinement the 1.2× apple is ~8 cm off (the seed's Table 2 failure mode).
-    raw = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC, source=SimulatedDopeDetector(f.truth(), rng=rng), refine=False)
+    raw = estimate_scene(
+        f.rgb,
+        f.depth_m,
+        f.K,
+        f.X_WC,
+        source=SimulatedDopeDetector(f.truth(), rng=rng),
+        refine=False,
+    )
     (a,) = raw.of_kind("apple")
     assert not a.refined and _pos_err(scene, a)[0] > 0.05
 
@@ -88,12 +97,18 @@ def test_dope_network_source_through_the_pipeline():
     rng = np.random.default_rng(13)
     scene = random_pick_scene(rng)
     f = RgbdCamera().render(scene, rng)
-    kps = [project_cuboid(t.X_CO[:3, :3], t.X_CO[:3, 3], t.size, f.K) for t in f.truth() if t.kind == "brick"]
+    kps = [
+        project_cuboid(t.X_CO[:3, :3], t.X_CO[:3, 3], t.size, f.K)
+        for t in f.truth()
+        if t.kind == "brick"
+    ]
 
     def network(rgb):  # stands in for a trained DOPE: maps of the true keypoints
         return synthesize_dope_maps(kps, rgb.shape[:2])
 
-    est = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC, source=DopeNetworkSource(network, "brick", BRICK_SIZE))
+    est = estimate_scene(
+        f.rgb, f.depth_m, f.K, f.X_WC, source=DopeNetworkSource(network, "brick", BRICK_SIZE)
+    )
     assert len(est.of_kind("brick")) == 3
     for o in est.objects:
         assert _pos_err(scene, o)[0] < 4e-3
@@ -109,7 +124,12 @@ def test_bad_frames_give_reasons_not_exceptions():
     assert not no_depth.success and "depth" in no_depth.reason
     shape = estimate_scene(f.rgb[:10], f.depth_m, K, X)
     assert not shape.success and "bad frame" in shape.reason
-    empty = cam.render(random_pick_scene(rng, n_bricks=0).with_pose("apple_0", np.diag([1.0, 1, 1, 1]) + np.array([[0, 0, 0, 3.0]] + [[0] * 4] * 3)), rng)
+    empty = cam.render(
+        random_pick_scene(rng, n_bricks=0).with_pose(
+            "apple_0", np.diag([1.0, 1, 1, 1]) + np.array([[0, 0, 0, 3.0]] + [[0] * 4] * 3)
+        ),
+        rng,
+    )
     none = estimate_scene(empty.rgb, empty.depth_m, K, X)
     assert not none.success and none.reason == "no objects detected"
 
@@ -130,7 +150,11 @@ def test_bad_frames_give_reasons_not_exceptions():
             return (KeypointDetection("brick", kp, np.ones(9), BRICK_SIZE, "garbage"),)
 
     g = estimate_scene(f.rgb, f.depth_m, K, X, source=Garbage())
-    assert not g.success and not g.objects[0].success and g.objects[0].reason.startswith(("PnP", "refinement"))
+    assert (
+        not g.success
+        and not g.objects[0].success
+        and g.objects[0].reason.startswith(("PnP", "refinement"))
+    )
 
 
 def test_an_apple_detected_on_bare_table_is_rejected():

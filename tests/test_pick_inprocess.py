@@ -31,18 +31,33 @@ def test_blocked_pick_pushes_then_grasps() -> None:
     assert pushes and all(p["success"] for p in pushes) and not w.faults.items
     assert any(m == "telemetry" for _, m, _ in events)
     # the same scene without pushing fails for the stated reason
-    go = run_job(_ctx("g"), PickJobSpec(max_pushes=0), InProcessIO(blocked_world(), perception="truth"), AutoApprover())
+    go = run_job(
+        _ctx("g"),
+        PickJobSpec(max_pushes=0),
+        InProcessIO(blocked_world(), perception="truth"),
+        AutoApprover(),
+    )
     assert go.state == JobState.failed and failure_cause(go) == "grasp blocked (no pushes left)"
 
 
 def test_push_job_and_bad_input_end_with_reasons() -> None:
     w = blocked_world()
     io = InProcessIO(w, perception="truth", band_runs=0)
-    bad = run_job(_ctx("b"), PushJobSpec(object_id="brick_9", target=Pose2D(x=0.2, y=0.0, theta=0.0)), io, AutoApprover())
+    bad = run_job(
+        _ctx("b"),
+        PushJobSpec(object_id="brick_9", target=Pose2D(x=0.2, y=0.0, theta=0.0)),
+        io,
+        AutoApprover(),
+    )
     assert bad.state == JobState.failed and "not a pushable object" in bad.reason
     missing = run_job(_ctx("m"), PickJobSpec(target="pear"), io, AutoApprover())
     assert missing.state == JobState.failed and "not in the scene" in missing.reason
-    ok = run_job(_ctx("p"), PushJobSpec(object_id="brick_0", target=Pose2D(x=0.08, y=0.06, theta=0.0)), io, AutoApprover())
+    ok = run_job(
+        _ctx("p"),
+        PushJobSpec(object_id="brick_0", target=Pose2D(x=0.08, y=0.06, theta=0.0)),
+        io,
+        AutoApprover(),
+    )
     assert ok.state == JobState.succeeded, ok.reason
     assert np.hypot(*(np.array(w.state().poses["brick_0"][:2]) - [0.08, 0.06])) < 0.012
 
@@ -56,5 +71,11 @@ def test_summary_counts() -> None:
     ]  # fmt: skip
     s = summarize([*recs, {"scene": 2, "skipped": "could not place"}], 3, 0, 3, 0, "truth")
     assert s["skipped"] == 1 and s["scenes"] == 2
-    assert s["needed_push_fraction"] == 0.5 and s["success_with_push"] == 1.0 and s["success_grasp_only"] == 0.5
-    assert s["pushes_histogram"] == {"0": 1, "1": 1} and s["failures_grasp_only"] == {"grasp blocked (no pushes left)": 1}
+    assert (
+        s["needed_push_fraction"] == 0.5
+        and s["success_with_push"] == 1.0
+        and s["success_grasp_only"] == 0.5
+    )
+    assert s["pushes_histogram"] == {"0": 1, "1": 1} and s["failures_grasp_only"] == {
+        "grasp blocked (no pushes left)": 1
+    }

@@ -32,7 +32,11 @@ POSE = Pose3D(p=[0.0, 0.0, 0.04], q_wxyz=[1.0, 0.0, 0.0, 0.0])
 
 def grasp(feasible: bool) -> GraspPlanMsg:
     cand = GraspCandidateMsg(
-        X_WG=POSE, azimuth_rad=0.0, elevation_rad=1.57, feasible=feasible, clearance_m=0.01 if feasible else -0.01
+        X_WG=POSE,
+        azimuth_rad=0.0,
+        elevation_rad=1.57,
+        feasible=feasible,
+        clearance_m=0.01 if feasible else -0.01,
     )
     return GraspPlanMsg(
         target_id="apple",
@@ -87,18 +91,35 @@ class FakeIO:
         blocked = self.rounds < self.blocked_rounds
         self.rounds += 1
         return PickPlanMsg(
-            target_id="apple", grasp=grasp(not blocked), push=push_plan() if blocked else None, success=True
+            target_id="apple",
+            grasp=grasp(not blocked),
+            push=push_plan() if blocked else None,
+            success=True,
         )
 
     def execute(self, ctx: JobContext, plan: Any, on_telemetry: Any) -> ExecResultMsg:
         self.calls.append(f"exec:{type(plan).__name__}")
         on_telemetry(
             TelemetryMsg(
-                job_id=ctx.job_id, seq=0, t_s=0.0, x=[0, 0, 0, 0], x_ref=[0, 0, 0, 0], u=[0.005, 0.0],
-                mode="ST", costs={}, statuses={}, solve_ms=1.0, progress=0.5,
+                job_id=ctx.job_id,
+                seq=0,
+                t_s=0.0,
+                x=[0, 0, 0, 0],
+                x_ref=[0, 0, 0, 0],
+                u=[0.005, 0.0],
+                mode="ST",
+                costs={},
+                statuses={},
+                solve_ms=1.0,
+                progress=0.5,
             )
         )
-        return ExecResultMsg(job_id=ctx.job_id, success=self.exec_ok, reason="ok" if self.exec_ok else self.exec_reason, duration_s=1.0)
+        return ExecResultMsg(
+            job_id=ctx.job_id,
+            success=self.exec_ok,
+            reason="ok" if self.exec_ok else self.exec_reason,
+            duration_s=1.0,
+        )
 
     def stop(self, ctx: JobContext, reason: str) -> None:
         self.stopped.append(reason)
@@ -114,7 +135,9 @@ class Scripted:
         return self.answers.pop(0)
 
 
-def make_ctx(stop: list[str | None] | None = None) -> tuple[JobContext, list[tuple[JobState, str, dict]]]:
+def make_ctx(
+    stop: list[str | None] | None = None,
+) -> tuple[JobContext, list[tuple[JobState, str, dict]]]:
     events: list[tuple[JobState, str, dict]] = []
     stops = stop or []
 
@@ -143,9 +166,15 @@ def test_pick_pushes_then_perceives_again_then_grasps() -> None:
     out = run_job(ctx, PickJobSpec(max_pushes=3), io, AutoApprover())
     assert out.state == JobState.succeeded and out.result["pushes"] == 2
     assert io.calls == [
-        "perceive", "plan0", "exec:PushPlanMsg",
-        "perceive", "plan1", "exec:PushPlanMsg",
-        "perceive", "plan2", "exec:GraspPlanMsg",
+        "perceive",
+        "plan0",
+        "exec:PushPlanMsg",
+        "perceive",
+        "plan1",
+        "exec:PushPlanMsg",
+        "perceive",
+        "plan2",
+        "exec:GraspPlanMsg",
     ]
 
 
@@ -162,7 +191,8 @@ def test_pick_fails_when_pushes_run_out() -> None:
 
 
 @pytest.mark.parametrize(
-    ("answer", "state"), [("reject", JobState.rejected), ("cancel", JobState.cancelled), ("maybe", JobState.failed)]
+    ("answer", "state"),
+    [("reject", JobState.rejected), ("cancel", JobState.cancelled), ("maybe", JobState.failed)],
 )
 def test_approval_decisions(answer: str, state: JobState) -> None:
     ctx, _ = make_ctx()
@@ -184,7 +214,11 @@ def test_operator_sees_push_plan_then_grasp_plan() -> None:
 
 @pytest.mark.parametrize(
     ("reason", "state"),
-    [("estop: operator", JobState.estopped), ("cancelled by user", JobState.cancelled), ("worker lost: control", JobState.failed)],
+    [
+        ("estop: operator", JobState.estopped),
+        ("cancelled by user", JobState.cancelled),
+        ("worker lost: control", JobState.failed),
+    ],
 )
 def test_stop_reason_between_steps(reason: str, state: JobState) -> None:
     ctx, _ = make_ctx(stop=[None, None, reason])  # stop noticed at the third check
@@ -197,16 +231,29 @@ def test_stop_reason_between_steps(reason: str, state: JobState) -> None:
 
 def test_io_exceptions_and_failed_results_end_the_job_failed() -> None:
     out = run_job(make_ctx()[0], PickJobSpec(), FakeIO(fail_on="perceive"), AutoApprover())
-    assert out.state == JobState.failed and "camera unplugged" in out.reason and out.result["stage"] == "perceive"
+    assert (
+        out.state == JobState.failed
+        and "camera unplugged" in out.reason
+        and out.result["stage"] == "perceive"
+    )
     io = FakeIO(exec_ok=False)
     out = run_job(make_ctx()[0], PickJobSpec(), io, AutoApprover())
-    assert out.state == JobState.failed and "dropped" in out.reason and out.result["stage"] == "execute_grasp"
+    assert (
+        out.state == JobState.failed
+        and "dropped" in out.reason
+        and out.result["stage"] == "execute_grasp"
+    )
     assert out.result["final"]["success"] is False and io.stopped
 
 
 def test_execution_ended_by_the_cells_estop_latch_is_estopped() -> None:
     # The latch can reach the cell (bus broadcast) before any stop reason reaches the job.
-    out = run_job(make_ctx()[0], PushJobSpec(object_id="brick_1"), FakeIO(exec_ok=False, exec_reason="estop"), AutoApprover())
+    out = run_job(
+        make_ctx()[0],
+        PushJobSpec(object_id="brick_1"),
+        FakeIO(exec_ok=False, exec_reason="estop"),
+        AutoApprover(),
+    )
     assert out.state == JobState.estopped and "estop" in out.reason
 
 

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from control_worker.push_params import PushControlParams
+from control_worker.push.params import PushControlParams
 from sim.push_experiments import (
     Conditions,
     TargetsConfig,
@@ -107,7 +107,9 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
     ],
 )
 def test_cli_rejects_bad_input_with_one_line(argv):
-    proc = subprocess.run([sys.executable, "-m", "server.cli", "sim", *argv], capture_output=True, text=True)
+    proc = subprocess.run(
+        [sys.executable, "-m", "server.cli", "sim", *argv], capture_output=True, text=True
+    )
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1
 
@@ -115,7 +117,9 @@ def test_cli_rejects_bad_input_with_one_line(argv):
 def test_push_targets_off_axis_riccati_lands_closer_than_table_4(tmp_path):
     cfg = TargetsConfig(n=3, distance_m=(0.08, 0.10), bearing_rad=(0.4, 0.6))
     ours = run_push_targets(seed=0, config=cfg)
-    table4 = run_push_targets(seed=0, config=cfg, params=replace(PushControlParams(), riccati_terminal=False))
+    table4 = run_push_targets(
+        seed=0, config=cfg, params=replace(PushControlParams(), riccati_terminal=False)
+    )
     m = ours["metrics"]
     assert m["statuses"] == {"goal_reached": 3} and len(m["runs"]) == 3
     assert m["within_tolerance"] == 1.0 and m["final_distance_m_max"] < 0.005

@@ -6,12 +6,14 @@ import numpy as np
 import pytest
 from test_grasp_selection import obj, scene
 
-from control_worker.grasp import obstacles_from_scene, select_grasp
+from control_worker.grasp.selection import obstacles_from_scene, select_grasp
 from control_worker.pick_planning import plan_pick, plan_push_job
-from control_worker.push_planner import PushPlanner, PushPlannerParams, face_frame, footprint_points
+from control_worker.push.planner import PushPlanner, PushPlannerParams, face_frame, footprint_points
 from server.protocol import PickJobSpec, Pose2D, PushJobSpec, SceneEstimateMsg
 
-BLOCKED = scene((0.09, 0.0), (-0.09, 0.0), (0.0, 0.095))  # brick_0 and brick_1 equally close; brick_2 farther
+BLOCKED = scene(
+    (0.09, 0.0), (-0.09, 0.0), (0.0, 0.095)
+)  # brick_0 and brick_1 equally close; brick_2 farther
 FAST = PushPlannerParams(band_runs=3)
 
 
@@ -20,7 +22,9 @@ def test_face_frame_swaps_extents_on_odd_faces() -> None:
     assert face_frame(0.3, size, 0) == pytest.approx((0.3, 0.062, 0.082))
     assert face_frame(0.3, size, 1) == pytest.approx((0.3 + np.pi / 2, 0.082, 0.062))
     pts = footprint_points(np.zeros(2), 0.0, size, n=5)
-    assert np.max(np.abs(pts[:, 0])) == pytest.approx(0.031) and np.max(np.abs(pts[:, 1])) == pytest.approx(0.041)
+    assert np.max(np.abs(pts[:, 0])) == pytest.approx(0.031) and np.max(
+        np.abs(pts[:, 1])
+    ) == pytest.approx(0.041)
 
 
 def test_blocked_grasp_gets_a_push_of_the_closest_brick_that_frees_it() -> None:
@@ -33,7 +37,9 @@ def test_blocked_grasp_gets_a_push_of_the_closest_brick_that_frees_it() -> None:
     # (each leaves the other blocking), so the planner moves on to the next closest that can
     planner = PushPlanner(PushPlannerParams(band_runs=0))
     sel = select_grasp(geom, "apple")
-    helps = {k: any(c.grasp.success for c in planner.candidates(geom, "apple", k, -1.0)[0]) for k in d}
+    helps = {
+        k: any(c.grasp.success for c in planner.candidates(geom, "apple", k, -1.0)[0]) for k in d
+    }
     assert not helps["brick_0"] and not helps["brick_1"] and helps["brick_2"]
     assert push.object_id == min((k for k in d if helps[k]), key=lambda k: d[k])
     assert planner.obstacle_order(geom, "apple", sel)[-1] == "brick_2"
@@ -46,7 +52,11 @@ def test_blocked_grasp_gets_a_push_of_the_closest_brick_that_frees_it() -> None:
     # everything an operator must see
     assert push.band is not None and push.band.runs == 3 and len(push.band.trajectories) == 3
     assert 0.0 <= push.band.success_fraction <= 1.0
-    assert len(push.predicted) > 2 and len(push.pusher_path_W) == len(push.predicted) or push.pusher_path_W
+    assert (
+        len(push.predicted) > 2
+        and len(push.pusher_path_W) == len(push.predicted)
+        or push.pusher_path_W
+    )
     end = push.predicted[-1]
     assert np.hypot(end.x - push.target.x, end.y - push.target.y) < 0.012
     assert push.expected_duration_s == pytest.approx(push.push_length_m / 0.005, rel=0.3)
@@ -56,10 +66,12 @@ def test_blocked_grasp_gets_a_push_of_the_closest_brick_that_frees_it() -> None:
 
 def test_band_flags_a_push_that_grazes_an_object() -> None:
     # a brick right beside the pushed one's path: the nominal sweep is clear by 8 mm, noise is not
-    planner = PushPlanner(PushPlannerParams(band_runs=4, clearance_m=0.0005, pose_noise_xy_m=0.004, band_seed=1))
+    planner = PushPlanner(
+        PushPlannerParams(band_runs=4, clearance_m=0.0005, pose_noise_xy_m=0.004, band_seed=1)
+    )
     geom = obstacles_from_scene(scene((0.10, 0.0), (0.18, 0.0634)))
-    from control_worker.grasp import GraspSelection
-    from control_worker.push_planner import PushCandidate
+    from control_worker.grasp.selection import GraspSelection
+    from control_worker.push.planner import PushCandidate
 
     start = np.array([0.10, 0.0, 0.0])
     cand = PushCandidate("brick_0", 0, 0.08, start, np.array([0.18, 0.0, 0.0]), np.array([0.059, 0.0]),
@@ -85,12 +97,18 @@ def test_no_push_can_help_and_bad_targets_end_with_reasons() -> None:
     assert not missing.success and "not in the scene" in missing.reason
     grasp_only = plan_pick(BLOCKED, PickJobSpec(), params=FAST, plan_push=False)
     assert not grasp_only.success and grasp_only.push is None
-    bad = plan_push_job(BLOCKED, PushJobSpec(object_id="apple", target=Pose2D(x=0.2, y=0, theta=0)), params=FAST)
+    bad = plan_push_job(
+        BLOCKED, PushJobSpec(object_id="apple", target=Pose2D(x=0.2, y=0, theta=0)), params=FAST
+    )
     assert not bad.success and "not a pushable" in bad.reason
 
 
 def test_push_job_to_a_given_target() -> None:
-    plan = plan_push_job(scene((0.15, 0.0)), PushJobSpec(object_id="brick_0", target=Pose2D(x=0.22, y=0.0, theta=0.0)), params=FAST)
+    plan = plan_push_job(
+        scene((0.15, 0.0)),
+        PushJobSpec(object_id="brick_0", target=Pose2D(x=0.22, y=0.0, theta=0.0)),
+        params=FAST,
+    )
     assert plan.success and plan.push_length_m == pytest.approx(0.07)
     # 5 mm behind the −x face (brick 82 mm along x)
     assert plan.pusher_start_W[0] == pytest.approx(0.15 - 0.041 - PushPlannerParams().standoff_m)

@@ -8,7 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.integrate import dblquad
 
-from control_worker.pusher_slider import (
+from control_worker.push.pusher_slider import (
     PusherSlider,
     c_from_max_torque,
     rectangle_mean_distance,
@@ -25,9 +25,7 @@ def test_contact_face_is_the_back_face():
     assert PusherSlider(0.062, 0.082, 0.19).p_x == pytest.approx(-0.031)
 
 
-@pytest.mark.parametrize(
-    ("a", "b", "expected"), [(0.09, 0.09, 0.034434), (0.068, 0.082, 0.028771)]
-)
+@pytest.mark.parametrize(("a", "b", "expected"), [(0.09, 0.09, 0.034434), (0.068, 0.082, 0.028771)])
 def test_mean_distance_closed_form(a, b, expected):
     assert rectangle_mean_distance(a, b) == pytest.approx(expected, abs=1e-6)
     num, _ = dblquad(lambda y, x: np.hypot(x, y), -a / 2, a / 2, -b / 2, b / 2)
@@ -182,9 +180,7 @@ def test_mirror_symmetry(theta, p_y, v_n, v_t):
 
 
 @settings(max_examples=30, deadline=None)
-@given(
-    theta=st.floats(-3.0, 3.0), p_y=st.floats(-0.04, 0.04), v_n=st.floats(0.001, 0.05)
-)
+@given(theta=st.floats(-3.0, 3.0), p_y=st.floats(-0.04, 0.04), v_n=st.floats(0.001, 0.05))
 def test_world_input_is_a_rotation(theta, p_y, v_n):
     x = np.array([0.0, 0.0, theta, p_y])
     u = np.array([v_n, 0.3 * v_n])

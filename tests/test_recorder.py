@@ -31,8 +31,17 @@ def _read(path: Path) -> tuple[dict, dict[str, list[dict]]]:
 
 def _tele(i: int) -> TelemetryMsg:
     return TelemetryMsg(
-        job_id="j", seq=i, t_s=0.05 * i, x=[0, 0, 0, 0], x_ref=[0, 0, 0, 0], u=[0.01, 0.0], mode="ST",
-        costs={"ST": 1.0, "SL": float("inf")}, statuses={}, solve_ms=2.0, progress=0.5,
+        job_id="j",
+        seq=i,
+        t_s=0.05 * i,
+        x=[0, 0, 0, 0],
+        x_ref=[0, 0, 0, 0],
+        u=[0.01, 0.0],
+        mode="ST",
+        costs={"ST": 1.0, "SL": float("inf")},
+        statuses={},
+        solve_ms=2.0,
+        progress=0.5,
     )
 
 

@@ -91,11 +91,15 @@ def test_robust_to_an_occluder_in_front():
 def test_accepts_open3d_meshes_and_nan_depth():
     f, X, pnp, _ = _frame(1.1, seed=4)
     V, F = mesh_arrays(APPLE)
-    legacy = o3d.geometry.TriangleMesh(o3d.utility.Vector3dVector(V.copy()), o3d.utility.Vector3iVector(F.astype(np.int32)))
+    legacy = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(V.copy()), o3d.utility.Vector3iVector(F.astype(np.int32))
+    )
     depth = f.depth_m.astype(float, copy=True)
     depth[depth == 0] = np.nan
     r1 = refine_pose(depth, f.K, pnp.R_CO, pnp.t_CO, legacy)
-    r2 = refine_pose(f.depth_m, f.K, pnp.R_CO, pnp.t_CO, o3d.t.geometry.TriangleMesh.from_legacy(legacy))
+    r2 = refine_pose(
+        f.depth_m, f.K, pnp.R_CO, pnp.t_CO, o3d.t.geometry.TriangleMesh.from_legacy(legacy)
+    )
     r3 = refine_pose(f.depth_m, f.K, pnp.R_CO, pnp.t_CO, (V, F))
     assert r1.success and r2.success and r3.success
     assert np.allclose(r1.t_CO, r3.t_CO, atol=1e-9) and np.allclose(r2.t_CO, r3.t_CO, atol=1e-9)
@@ -121,7 +125,9 @@ def test_bad_frames_fail_with_a_reason():
         assert not r.success, name
         assert r.reason and r.reason != "ok", name
         if np.all(np.isfinite(t_)):
-            assert np.allclose(r.t_CO, np.asarray(t_, float)), name  # the input pose is returned unchanged
+            assert np.allclose(r.t_CO, np.asarray(t_, float)), (
+                name
+            )  # the input pose is returned unchanged
     empty = refine_pose(f.depth_m, f.K, R, t, (np.zeros((0, 3)), np.zeros((0, 3), int)))
     assert not empty.success
 
@@ -161,5 +167,7 @@ def test_closed_form_is_exact_on_noise_free_scaled_depth(mu, axis, angle, xy):
     depth[roi.rows[hit], roi.cols[hit]] = z[hit]
     r = refine_pose(depth, K, R, t, APPLE)
     assert r.success and r.mu == pytest.approx(mu, abs=1e-5)
-    assert np.allclose(r.t_CO, mu * t, atol=1e-5) and np.allclose(r.size, mu * APPLE.size, rtol=1e-5)
+    assert np.allclose(r.t_CO, mu * t, atol=1e-5) and np.allclose(
+        r.size, mu * APPLE.size, rtol=1e-5
+    )
     assert r.residual_m < 1e-5

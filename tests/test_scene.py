@@ -42,7 +42,9 @@ def test_random_pick_scene_layout(seed):
         for j in range(i + 1, 3):
             p, q = bricks[i].X_WO[:2, 3], bricks[j].X_WO[:2, 3]
             assert np.linalg.norm(p - q) >= 2 * R_JUICE
-            assert not _rects_overlap(_footprint_corners(p, 0.0, BRICK_SIZE), _footprint_corners(q, 0.0, BRICK_SIZE))
+            assert not _rects_overlap(
+                _footprint_corners(p, 0.0, BRICK_SIZE), _footprint_corners(q, 0.0, BRICK_SIZE)
+            )
 
 
 def test_layout_is_reproducible_and_varies():
@@ -55,7 +57,9 @@ def test_layout_is_reproducible_and_varies():
 
 def test_bricks_spread_like_a_gaussian_around_the_apple():
     rng = np.random.default_rng(0)
-    xy = np.array([b.X_WO[:2, 3] for _ in range(60) for b in random_pick_scene(rng).of_kind("brick")])
+    xy = np.array(
+        [b.X_WO[:2, 3] for _ in range(60) for b in random_pick_scene(rng).of_kind("brick")]
+    )
     assert np.all(np.abs(xy.mean(axis=0)) < 0.02)  # centred on the apple
     assert xy[:, 0].std() > 0.04 and xy[:, 1].std() > 0.04
 
@@ -74,7 +78,9 @@ def test_apple_mesh_is_lobed_with_a_dimple_not_a_sphere():
     r = np.linalg.norm(v / (APPLE_CAD_SIZE / 2), axis=1)
     assert r.max() - r.min() > 0.15  # far from an ellipsoid
     top = v[np.argmax(v[:, 2])]
-    assert np.hypot(*top[:2]) > 0.005  # the highest point is on the shoulder: the stem sits in a dimple
+    assert (
+        np.hypot(*top[:2]) > 0.005
+    )  # the highest point is on the shoulder: the stem sits in a dimple
 
 
 def test_with_pose_moves_one_object_only():
@@ -94,4 +100,6 @@ def test_apple_scale_and_crate():
     s = random_pick_scene(np.random.default_rng(2), apple_scale=1.2, crate=True)
     assert np.allclose(s["apple_0"].size, APPLE_CAD_SIZE * 1.2)
     assert s.crate is not None and s.crate.kind == "crate" and len(s.bodies()) == 5
-    assert make_apple("apple_1", (0.1, 0.0), 0.9).X_WO[2, 3] == pytest.approx(APPLE_CAD_SIZE[2] * 0.45)
+    assert make_apple("apple_1", (0.1, 0.0), 0.9).X_WO[2, 3] == pytest.approx(
+        APPLE_CAD_SIZE[2] * 0.45
+    )

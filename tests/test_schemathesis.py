@@ -35,7 +35,9 @@ class ServerThread:
         self.sock.bind(("127.0.0.1", 0))
         self.url = f"http://127.0.0.1:{self.sock.getsockname()[1]}"
         self.server = uvicorn.Server(uvicorn.Config(app, log_level="warning", lifespan="on"))
-        self.thread = threading.Thread(target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True)
+        self.thread = threading.Thread(
+            target=self.server.run, kwargs={"sockets": [self.sock]}, daemon=True
+        )
 
     def __enter__(self) -> ServerThread:
         self.thread.start()
@@ -55,7 +57,9 @@ class ServerThread:
 def server(tmp_path_factory: pytest.TempPathFactory) -> Iterator[ServerThread]:
     tmp: Path = tmp_path_factory.mktemp("schemathesis")
     cfg = load_config(env={}, overrides={"orchestrator.data_dir": str(tmp)})
-    with ServerThread(create_app(cfg, FakeBackend(cells=("cell0",), periods=2, period_s=0.001), api_key=KEY)) as s:
+    with ServerThread(
+        create_app(cfg, FakeBackend(cells=("cell0",), periods=2, period_s=0.001), api_key=KEY)
+    ) as s:
         yield s
 
 
@@ -63,16 +67,28 @@ def _checker(op, mode: GenerationMode, url: str, counter: itertools.count):
     # Negative cases: the server may ignore what HTTP lets it ignore (an unknown query
     # parameter, a header it does not need); what must hold is no 5xx and only documented
     # statuses, content types and bodies.
-    excluded = [negative_data_rejection, missing_required_header] if mode == GenerationMode.NEGATIVE else []
+    excluded = (
+        [negative_data_rejection, missing_required_header]
+        if mode == GenerationMode.NEGATIVE
+        else []
+    )
 
     @given(case=op.as_strategy(generation_mode=mode))
-    @settings(max_examples=25, deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
+    @settings(
+        max_examples=25,
+        deadline=None,
+        suppress_health_check=list(HealthCheck),
+        database=None,
+        derandomize=True,
+    )
     def check(case) -> None:
         if case.headers and "Idempotency-Key" in case.headers:
             # A key generated twice with two bodies is a (correct, documented) 422 that
             # depends on history; keep keys unique so every case is judged on its own.
             case.headers["Idempotency-Key"] = f"{case.headers['Idempotency-Key']}-{next(counter)}"
-        case.call_and_validate(base_url=url, headers={"X-API-Key": KEY}, timeout=30, excluded_checks=excluded)
+        case.call_and_validate(
+            base_url=url, headers={"X-API-Key": KEY}, timeout=30, excluded_checks=excluded
+        )
 
     return check
 

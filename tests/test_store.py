@@ -14,25 +14,38 @@ import pytest
 from server.protocol import JobState
 from server.store import RESTART_REASON, IdempotencyConflict, JobNotFound, JobRecord, JobStore
 
-REQ = {"cell": "cell0", "approval": "auto", "spec": {"kind": "push", "object_id": "brick_0", "target": None, "waypoints_W": None}}
+REQ = {
+    "cell": "cell0",
+    "approval": "auto",
+    "spec": {"kind": "push", "object_id": "brick_0", "target": None, "waypoints_W": None},
+}
 
 
 def test_create_transition_and_events(tmp_path: Path) -> None:
     s = JobStore(tmp_path / "j.sqlite3")
     job, created = s.create_job(REQ)
-    assert created and job.state == JobState.queued and job.kind == "push" and job.started_at is None
+    assert (
+        created and job.state == JobState.queued and job.kind == "push" and job.started_at is None
+    )
     s.transition(job.id, JobState.perceiving, "perceiving the scene")
     s.transition(job.id, JobState.planning, "planning", {"pushes_done": 0})
     s.set_plan(job.id, {"object_id": "brick_0", "cost": float("nan")})
     s.set_progress(job.id, 1.7)  # clamped
-    s.transition(job.id, JobState.succeeded, "done", {"pushes": 1}, reason="done", result={"pushes": 1})
+    s.transition(
+        job.id, JobState.succeeded, "done", {"pushes": 1}, reason="done", result={"pushes": 1}
+    )
     got = s.get(job.id)
     assert got.state == JobState.succeeded and got.reason == "done" and got.result == {"pushes": 1}
     assert got.plan == {"object_id": "brick_0", "cost": None}  # NaN is not JSON: stored as null
     assert got.progress == 1.0 and got.started_at is not None and got.ended_at is not None
     evs = s.events(job.id)
     assert [e.seq for e in evs] == [1, 2, 3, 4]
-    assert [e.state for e in evs] == [JobState.queued, JobState.perceiving, JobState.planning, JobState.succeeded]
+    assert [e.state for e in evs] == [
+        JobState.queued,
+        JobState.perceiving,
+        JobState.planning,
+        JobState.succeeded,
+    ]
     assert [e.seq for e in s.events(job.id, after_seq=2)] == [3, 4]
     # a terminal job stays terminal; a late event is still logged
     s.transition(job.id, JobState.failed, "late")

@@ -32,7 +32,9 @@ def test_footprint_fit_of_a_sampled_rectangle():
     fp = fit_footprint(xy, np.full(4000, H))
     assert fp is not None
     assert np.allclose(fp.center_xy, [0.1, -0.05], atol=1e-3)
-    assert abs(wrap_half_turn(fp.yaw - yaw)) < np.radians(0.5) or abs(wrap_half_turn(fp.yaw - yaw - np.pi / 2)) < np.radians(0.5)
+    assert abs(wrap_half_turn(fp.yaw - yaw)) < np.radians(0.5) or abs(
+        wrap_half_turn(fp.yaw - yaw - np.pi / 2)
+    ) < np.radians(0.5)
     assert np.allclose(sorted(fp.dims), [0.062, 0.082], atol=2e-3)
     assert fit_footprint(xy[:5], np.full(5, H)) is None
 
@@ -67,13 +69,17 @@ def test_marker_tracking_and_fallback_to_depth():
         return Scene((make_brick("brick_0", (x, y), th, marker=mk),))
 
     poses = [(0.05 - 0.003 * k, -0.02, 2.9 + 0.05 * k) for k in range(6)]  # crosses θ = π
-    tr = SliderTracker(np.array([0.062, 0.082, H]), np.array(poses[0]), marker=MarkerSpec(mk.dictionary, 5, 0.04))
+    tr = SliderTracker(
+        np.array([0.062, 0.082, H]), np.array(poses[0]), marker=MarkerSpec(mk.dictionary, 5, 0.04)
+    )
     errs = _track(tr, cam, scene_of, poses, rng)
     assert all(e[2] == "marker" for e in errs)
     assert max(e[0] for e in errs) < 2e-3 and np.degrees(max(e[1] for e in errs)) < 1.5
     assert tr.pose[2] > np.pi  # unwrapped across ±π
     # A tracker expecting another marker id falls back to the depth footprint.
-    tr2 = SliderTracker(np.array([0.062, 0.082, H]), np.array(poses[-1]), marker=MarkerSpec(mk.dictionary, 9, 0.04))
+    tr2 = SliderTracker(
+        np.array([0.062, 0.082, H]), np.array(poses[-1]), marker=MarkerSpec(mk.dictionary, 9, 0.04)
+    )
     f = cam.render(scene_of(*poses[-1]), rng)
     r = tr2.update(f.depth_m, f.rgb, f.K, f.X_WC)
     assert r.success and r.source == "depth"
@@ -118,7 +124,10 @@ def test_partly_hidden_top_face_keeps_the_centre():
     errs = {0.003: [], 10.0: []}
     rng = np.random.default_rng(4)
     x, y = 0.03, 0.0
-    trackers = {tol: SliderTracker(size, np.array([x, y, 0.0]), params=TrackerParams(occlusion_tol_m=tol)) for tol in errs}
+    trackers = {
+        tol: SliderTracker(size, np.array([x, y, 0.0]), params=TrackerParams(occlusion_tol_m=tol))
+        for tol in errs
+    }
     for _ in range(4):
         x += 0.002  # pushed away from the occluder, which follows
         wall = make_brick("gripper", (x - 0.043, y), 0.0, size=np.array([0.012, 0.10, 0.10]))

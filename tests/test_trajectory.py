@@ -7,12 +7,14 @@ import math
 import numpy as np
 import pytest
 
-from control_worker.trajectory import Trajectory, error_in_frame, pose_matrix
+from control_worker.push.trajectory import Trajectory, error_in_frame, pose_matrix
 
 
 def test_pose_matrix_of_the_seed_example():
     X = pose_matrix([(0.07, 0.0), (0.12, 0.10)], start_xy=(0, 0), start_heading=0.0)
-    np.testing.assert_allclose(X, [[0.07, 0, 0], [0.07, 0, 1.1071], [0.12, 0.10, 1.1071]], atol=1e-4)
+    np.testing.assert_allclose(
+        X, [[0.07, 0, 0], [0.07, 0, 1.1071], [0.12, 0.10, 1.1071]], atol=1e-4
+    )
 
 
 def test_pose_matrix_uses_absolute_headings_and_turns_the_short_way():
@@ -45,7 +47,9 @@ def test_translation_reference_and_state_based_switch():
 
 
 def test_rotation_ramp_and_timeout():
-    tr = Trajectory([(0.0, 0.1)], v=0.005, alpha=math.radians(5), timeout_factor=1.0, timeout_slack=1.0)
+    tr = Trajectory(
+        [(0.0, 0.1)], v=0.005, alpha=math.radians(5), timeout_factor=1.0, timeout_slack=1.0
+    )
     tr.start(np.zeros(4), 0.0)
     f = tr.frame
     assert f.kind == "rotate" and f.sign == 1.0
@@ -71,7 +75,11 @@ def test_error_in_frame():
 def test_line_hold_follows_the_planned_line_when_close_and_re_aims_when_far():
     wps = [(0.07, 0.0), (0.12, 0.10)]
     theta = math.atan2(0.10, 0.05)
-    for hold, pos, expect_line in ((0.03, (0.08, -0.01), True), (0.03, (0.12, 0.0), False), (0.0, (0.08, -0.01), False)):
+    for hold, pos, expect_line in (
+        (0.03, (0.08, -0.01), True),
+        (0.03, (0.12, 0.0), False),
+        (0.0, (0.08, -0.01), False),
+    ):
         tr = Trajectory(wps, v=0.005, alpha=math.radians(5), line_hold=hold)
         tr.start(np.zeros(4), 0.0)
         tr.update(np.array([0.0695, 0.0, 0.0, 0.0]), 14.0)  # → the rotation
@@ -82,10 +90,16 @@ def test_line_hold_follows_the_planned_line_when_close_and_re_aims_when_far():
         lateral = -s * (pos[0] - 0.12) + c * (pos[1] - 0.10)
         if expect_line:  # on P1→P2 at the slider's projection, along Θ: it ends heading Θ
             assert f.heading0 == pytest.approx(theta)
-            assert -s * (f.origin[0] - 0.12) + c * (f.origin[1] - 0.10) == pytest.approx(0.0, abs=1e-12)
-            assert tr.error(np.array([pos[0], pos[1], theta, 0.0]), 30.0)[1] == pytest.approx(lateral)
+            assert -s * (f.origin[0] - 0.12) + c * (f.origin[1] - 0.10) == pytest.approx(
+                0.0, abs=1e-12
+            )
+            assert tr.error(np.array([pos[0], pos[1], theta, 0.0]), 30.0)[1] == pytest.approx(
+                lateral
+            )
         else:  # the seed's re-anchoring: from where the slider is, straight at P2
-            assert f.origin == pos and f.heading0 == pytest.approx(math.atan2(0.10 - pos[1], 0.12 - pos[0]))
+            assert f.origin == pos and f.heading0 == pytest.approx(
+                math.atan2(0.10 - pos[1], 0.12 - pos[0])
+            )
         end = np.array(f.origin) + f.length * np.array([math.cos(f.heading0), math.sin(f.heading0)])
         np.testing.assert_allclose(end, [0.12, 0.10], atol=1e-12)
 

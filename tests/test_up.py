@@ -41,7 +41,11 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Service]:
         yield s
     finally:
         s.stop()
-        children = [c["pid"] for c in s.state["children"].values() if c["pid"]] if (s.tmp / "data" / "up.json").exists() else []
+        children = (
+            [c["pid"] for c in s.state["children"].values() if c["pid"]]
+            if (s.tmp / "data" / "up.json").exists()
+            else []
+        )
         time.sleep(1.0)
         leftover = [p for p in children if _alive(p)]
         for p in leftover:
@@ -98,7 +102,9 @@ def test_up_prints_urls_key_and_starts_everything(svc: Service) -> None:
     assert svc.ready["cells"] == [f"cell{i}" for i in range(CELLS)]
     with svc.client() as c:
         roles = {(w["cell"], w["role"]) for w in c.get("/workers").json()}
-    assert {(f"cell{i}", r) for i in range(CELLS) for r in ("cell", "control", "perception")} <= roles
+    assert {
+        (f"cell{i}", r) for i in range(CELLS) for r in ("cell", "control", "perception")
+    } <= roles
     if svc.ready["dashboard_url"]:
         r = httpx.get(svc.ready["dashboard_url"], timeout=10)
         assert r.status_code == 200
@@ -153,7 +159,10 @@ def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
 
 def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
     with svc.client() as c:
-        targets = {cell: push_spec(c.get("/scene", params={"cell": cell, "refresh": "true"}).json()) for cell in (f"cell{i}" for i in range(CELLS))}
+        targets = {
+            cell: push_spec(c.get("/scene", params={"cell": cell, "refresh": "true"}).json())
+            for cell in (f"cell{i}" for i in range(CELLS))
+        }
         ids: list[str] = []
         lock = threading.Lock()
 
@@ -179,7 +188,11 @@ def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
             assert ev[0]["state"] == "queued" and ev[-1]["state"] == job["state"]
             assert job["reason"]
         counts = {s: sum(1 for j in ends.values() if j["state"] == s) for s in TERMINAL}
-        print("push job ends:", counts, {i: ends[i]["reason"][:80] for i in ids if ends[i]["state"] != "succeeded"})
+        print(
+            "push job ends:",
+            counts,
+            {i: ends[i]["reason"][:80] for i in ids if ends[i]["state"] != "succeeded"},
+        )
         metrics = c.get("/metrics").text
         assert 'pushpick_jobs{kind="push"' in metrics
         executed = [i for i in ids if any(e["state"] == "executing" for e in events(c, i))]
@@ -195,11 +208,16 @@ def test_estop_latches_the_cell_and_ends_its_running_job(svc: Service) -> None:
         wait_state(c, job["id"], {"executing"} | TERMINAL)
         t_estop = time.time()
         r = c.post("/estop", json={"cell": "cell3", "source": "test_up"})
-        assert r.status_code == 200 and r.json() == {"cells": {"cell3": True}, "all_confirmed": True}
+        assert r.status_code == 200 and r.json() == {
+            "cells": {"cell3": True},
+            "all_confirmed": True,
+        }
         end = wait_state(c, job["id"], TERMINAL, timeout_s=30)
         if end["ended_at"] > t_estop:  # it was still running when the e-stop came
             assert end["state"] == "estopped" and end["reason"].startswith("estop"), end
-        refused = c.post("/jobs", json={"cell": "cell3", "approval": "auto", "spec": {"kind": "pick"}})
+        refused = c.post(
+            "/jobs", json={"cell": "cell3", "approval": "auto", "spec": {"kind": "pick"}}
+        )
         assert refused.status_code == 409
         rel = c.post("/estop/release", json={"cell": "cell3", "source": "test_up"})
         assert rel.status_code == 200 and rel.json()["all_confirmed"] is True
@@ -214,17 +232,31 @@ def test_schemathesis_against_the_running_service(svc: Service) -> None:
     from hypothesis import HealthCheck, given, settings
 
     key = svc.ready["api_key"]
-    schema = schemathesis.openapi.from_url(f"{svc.ready['api_url']}/openapi.json", headers={"X-API-Key": key})
+    schema = schemathesis.openapi.from_url(
+        f"{svc.ready['api_url']}/openapi.json", headers={"X-API-Key": key}
+    )
     failures = []
     for result in schema.get_all_operations():
         op = result.ok()
-        if (op.method.upper(), op.path) in {("POST", "/jobs"), ("POST", "/estop"), ("POST", "/estop/release")}:
+        if (op.method.upper(), op.path) in {
+            ("POST", "/jobs"),
+            ("POST", "/estop"),
+            ("POST", "/estop/release"),
+        }:
             continue
 
         @given(case=op.as_strategy())
-        @settings(max_examples=6, deadline=None, suppress_health_check=list(HealthCheck), database=None, derandomize=True)
+        @settings(
+            max_examples=6,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            database=None,
+            derandomize=True,
+        )
         def check(case) -> None:
-            case.call_and_validate(base_url=svc.ready["api_url"], headers={"X-API-Key": key}, timeout=60)
+            case.call_and_validate(
+                base_url=svc.ready["api_url"], headers={"X-API-Key": key}, timeout=60
+            )
 
         try:
             check()

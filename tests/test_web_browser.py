@@ -33,8 +33,10 @@ from web.dashboard import Dashboard, DashboardConfig
 CHROMIUM = shutil.which("chromium-headless-shell") or "/usr/bin/chromium-headless-shell"
 SIZE = (1280, 800)
 
-pytestmark = pytest.mark.skipif(not Path(CHROMIUM).exists(), reason="chromium-headless-shell is not installed "
-                                "(scripts/install-system-deps.sh installs it)")
+pytestmark = pytest.mark.skipif(
+    not Path(CHROMIUM).exists(),
+    reason="chromium-headless-shell is not installed (scripts/install-system-deps.sh installs it)",
+)
 
 
 class Chromium:
@@ -44,22 +46,50 @@ class Chromium:
         profile.mkdir(parents=True, exist_ok=True)
         self._log = log.open("wb")
         self.proc = subprocess.Popen(
-            [CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
-             "--disable-background-networking", "--disable-component-update", "--disable-sync",
-             f"--user-data-dir={profile}", "--use-angle=swiftshader", "--enable-unsafe-swiftshader",
-             f"--window-size={SIZE[0]},{SIZE[1]}", "--remote-debugging-address=127.0.0.1",
-             "--remote-debugging-port=0", "about:blank"],
+            [
+                CHROMIUM,
+                "--headless",
+                "--no-sandbox",
+                "--disable-gpu",
+                "--disable-quic",
+                "--no-first-run",
+                "--disable-background-networking",
+                "--disable-component-update",
+                "--disable-sync",
+                f"--user-data-dir={profile}",
+                "--use-angle=swiftshader",
+                "--enable-unsafe-swiftshader",
+                f"--window-size={SIZE[0]},{SIZE[1]}",
+                "--remote-debugging-address=127.0.0.1",
+                "--remote-debugging-port=0",
+                "about:blank",
+            ],
             # Debian's chromium-headless-shell is a shell wrapper around the real binary: give the
             # browser its own process group so close() stops all of it, not just the wrapper.
-            stdout=self._log, stderr=self._log, start_new_session=True)
+            stdout=self._log,
+            stderr=self._log,
+            start_new_session=True,
+        )
         self.ws: Any = None
         self._ids = itertools.count(1)
         try:
             port_file = profile / "DevToolsActivePort"
-            port = int(wait_until(lambda: port_file.exists() and port_file.read_text().split("\n")[0], timeout=60))
-            pages = wait_until(lambda: [t for t in httpx.get(f"http://127.0.0.1:{port}/json/list").json()
-                                        if t["type"] == "page"], timeout=20)
-            self.ws = websockets.sync.client.connect(pages[0]["webSocketDebuggerUrl"], max_size=None)
+            port = int(
+                wait_until(
+                    lambda: port_file.exists() and port_file.read_text().split("\n")[0], timeout=60
+                )
+            )
+            pages = wait_until(
+                lambda: [
+                    t
+                    for t in httpx.get(f"http://127.0.0.1:{port}/json/list").json()
+                    if t["type"] == "page"
+                ],
+                timeout=20,
+            )
+            self.ws = websockets.sync.client.connect(
+                pages[0]["webSocketDebuggerUrl"], max_size=None
+            )
         except BaseException:
             self.close()  # never leave a browser behind
             raise
@@ -96,25 +126,39 @@ class Chromium:
         self.call("Page.navigate", url=url)
 
     def js(self, expr: str) -> Any:
-        return self.call("Runtime.evaluate", expression=expr, returnByValue=True)["result"].get("value")
+        return self.call("Runtime.evaluate", expression=expr, returnByValue=True)["result"].get(
+            "value"
+        )
 
     def text(self) -> str:
         return str(self.js("document.body ? document.body.innerText : ''") or "")
 
     def click_button(self, label: str) -> bool:
         """Click the enabled page button whose text is ``label`` (False if none)."""
-        return bool(self.js(
-            f"(() => {{ const b = [...document.querySelectorAll('button')].find("
-            f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled); if (b) b.click(); return !!b; }})()"))
+        return bool(
+            self.js(
+                f"(() => {{ const b = [...document.querySelectorAll('button')].find("
+                f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled); if (b) b.click(); return !!b; }})()"
+            )
+        )
 
     def button_enabled(self, label: str) -> bool:
-        return bool(self.js(f"[...document.querySelectorAll('button')].some("
-                            f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled)"))
+        return bool(
+            self.js(
+                f"[...document.querySelectorAll('button')].some("
+                f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled)"
+            )
+        )
 
     def dismiss_notifications(self) -> int:
         """Close every notification (the software-WebGL toast would hide part of the scene)."""
-        return int(self.js("(() => { const b = [...document.querySelectorAll('[role=alert] button')];"
-                           " b.forEach(x => x.click()); return b.length; })()") or 0)
+        return int(
+            self.js(
+                "(() => { const b = [...document.querySelectorAll('[role=alert] button')];"
+                " b.forEach(x => x.click()); return b.length; })()"
+            )
+            or 0
+        )
 
     def screenshot(self, path: Path) -> np.ndarray:
         png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
@@ -142,7 +186,7 @@ def redish(img: np.ndarray) -> float:
 def columns(img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Left chart panel, 3D canvas, right control panel (the layout the dashboard docks)."""
     w = img.shape[1]
-    return img[:, : int(0.28 * w)], img[:, int(0.32 * w): int(0.68 * w)], img[:, int(0.72 * w):]
+    return img[:, : int(0.28 * w)], img[:, int(0.32 * w) : int(0.68 * w)], img[:, int(0.72 * w) :]
 
 
 def assert_rendered(img: np.ndarray) -> None:
@@ -151,7 +195,9 @@ def assert_rendered(img: np.ndarray) -> None:
     _, scene, controls = columns(img)
     assert redish(scene) > 0.002, "no fruit drawn in the 3D view"
     assert redish(controls) > 0.003, "no E-STOP button"
-    assert len(np.unique(scene.reshape(-1, 3)[::7], axis=0)) > 200, "3D view is flat (WebGL did not render)"
+    assert len(np.unique(scene.reshape(-1, 3)[::7], axis=0)) > 200, (
+        "3D view is flat (WebGL did not render)"
+    )
 
 
 def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 30.0) -> np.ndarray:
@@ -170,11 +216,20 @@ def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 30.0) 
 
 
 @pytest.fixture(scope="module")
-def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FakeOrchestrator, Dashboard, Chromium, Path]]:
+def stack(
+    tmp_path_factory: pytest.TempPathFactory,
+) -> Iterator[tuple[FakeOrchestrator, Dashboard, Chromium, Path]]:
     out = tmp_path_factory.mktemp("web-browser")
     fake = FakeOrchestrator(period_s=0.03, periods=3000)  # a long push so the page can watch it
-    dash = Dashboard(DashboardConfig(orchestrator_url=fake.url, api_key=API_KEY, port=0,
-                                     zenoh_connect=(fake.zenoh_endpoint,), poll_s=0.15)).start()
+    dash = Dashboard(
+        DashboardConfig(
+            orchestrator_url=fake.url,
+            api_key=API_KEY,
+            port=0,
+            zenoh_connect=(fake.zenoh_endpoint,),
+            poll_s=0.15,
+        )
+    ).start()
     browser = Chromium(out / "profile", out / "chromium.log")
     try:
         yield fake, dash, browser, out
@@ -184,14 +239,22 @@ def stack(tmp_path_factory: pytest.TempPathFactory) -> Iterator[tuple[FakeOrches
         fake.close()
 
 
-def test_page_renders_start_plan_and_push_and_estop_works(stack: tuple[FakeOrchestrator, Dashboard, Chromium, Path]) -> None:
+def test_page_renders_start_plan_and_push_and_estop_works(
+    stack: tuple[FakeOrchestrator, Dashboard, Chromium, Path],
+) -> None:
     fake, dash, browser, out = stack
     browser.goto(f"http://127.0.0.1:{dash.port}/")
-    wait_until(lambda: "Submit pick job" in browser.text() and "E-STOP" in browser.text(), timeout=40)
-    wait_until(lambda: any(c.camera is not None for c in dash.server.get_clients().values()), timeout=20)  # type: ignore[union-attr]
+    wait_until(
+        lambda: "Submit pick job" in browser.text() and "E-STOP" in browser.text(), timeout=40
+    )
+    wait_until(
+        lambda: any(c.camera is not None for c in dash.server.get_clients().values()), timeout=20
+    )  # type: ignore[union-attr]
 
     # 1. At the start: scene (fruit, bricks, table) and controls.
-    img = shot_until(browser, out / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, timeout=40)
+    img = shot_until(
+        browser, out / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, timeout=40
+    )
     assert_rendered(img)
     text = browser.text()
     assert "Version mismatch" not in text and "Workers (liveliness)" in text
@@ -209,7 +272,10 @@ def test_page_renders_start_plan_and_push_and_estop_works(stack: tuple[FakeOrche
     before = set(fake.jobs)
     assert browser.click_button("Submit pick job")
     job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
-    wait_until(lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"), timeout=20)
+    wait_until(
+        lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"),
+        timeout=20,
+    )
     img = browser.screenshot(out / "2-plan.png")
     assert_rendered(img)
     _, scene, controls = columns(img)
@@ -220,7 +286,9 @@ def test_page_renders_start_plan_and_push_and_estop_works(stack: tuple[FakeOrche
     assert browser.click_button("Approve")
     wait_until(lambda: fake.last_seq.get(job_id, -1) >= 30, timeout=20)
     wait_until(lambda: "executing" in browser.text(), timeout=10)
-    img = shot_until(browser, out / "3-push.png", lambda i: frac(columns(i)[0], (31, 119, 180), 40) > 0.001)
+    img = shot_until(
+        browser, out / "3-push.png", lambda i: frac(columns(i)[0], (31, 119, 180), 40) > 0.001
+    )
     assert_rendered(img)
     assert "mode" in browser.text() and "solve" in browser.text()
 

@@ -63,11 +63,41 @@ def _pose3(x: float, y: float, z: float, yaw: float = 0.0) -> P.Pose3D:
 
 def fake_scene(cell: str) -> P.SceneEstimateMsg:
     objs = [
-        P.ObjectEstimateMsg(id="apple_0", kind="apple", X_WO=_pose3(0.40, 0.05, 0.04), size_m=[0.08, 0.08, 0.08], confidence=0.93),
-        P.ObjectEstimateMsg(id="apple_1", kind="apple", X_WO=_pose3(0.52, -0.16, 0.04), size_m=[0.078, 0.078, 0.078], confidence=0.88),
-        P.ObjectEstimateMsg(id="apple_2", kind="apple", X_WO=_pose3(0.22, -0.20, 0.04), size_m=[0.08, 0.08, 0.08], confidence=0.81),
-        P.ObjectEstimateMsg(id="brick_0", kind="brick", X_WO=_pose3(0.30, 0.05, 0.025, 0.2), size_m=[0.06, 0.12, 0.05], confidence=0.95),
-        P.ObjectEstimateMsg(id="brick_1", kind="brick", X_WO=_pose3(0.22, -0.08, 0.025), size_m=[0.12, 0.06, 0.05], confidence=0.90),
+        P.ObjectEstimateMsg(
+            id="apple_0",
+            kind="apple",
+            X_WO=_pose3(0.40, 0.05, 0.04),
+            size_m=[0.08, 0.08, 0.08],
+            confidence=0.93,
+        ),
+        P.ObjectEstimateMsg(
+            id="apple_1",
+            kind="apple",
+            X_WO=_pose3(0.52, -0.16, 0.04),
+            size_m=[0.078, 0.078, 0.078],
+            confidence=0.88,
+        ),
+        P.ObjectEstimateMsg(
+            id="apple_2",
+            kind="apple",
+            X_WO=_pose3(0.22, -0.20, 0.04),
+            size_m=[0.08, 0.08, 0.08],
+            confidence=0.81,
+        ),
+        P.ObjectEstimateMsg(
+            id="brick_0",
+            kind="brick",
+            X_WO=_pose3(0.30, 0.05, 0.025, 0.2),
+            size_m=[0.06, 0.12, 0.05],
+            confidence=0.95,
+        ),
+        P.ObjectEstimateMsg(
+            id="brick_1",
+            kind="brick",
+            X_WO=_pose3(0.22, -0.08, 0.025),
+            size_m=[0.12, 0.06, 0.05],
+            confidence=0.90,
+        ),
     ]
     # Camera above the table looking down (OpenCV frame: z forward = -z of W).
     X_WC = P.Pose3D(p=[0.35, -0.45, 0.55], q_wxyz=[0.0, 0.9239, 0.0, 0.0])
@@ -84,42 +114,88 @@ def fake_plan(target: str, rng: np.random.Generator) -> P.PickPlanMsg:
         az = 2 * math.pi * k / 8
         p = [t.X_WO.p[0] + 0.12 * math.cos(az), t.X_WO.p[1] + 0.12 * math.sin(az), 0.06]
         feasible = target == "apple_1" and k % 2 == 0
-        cands.append(P.GraspCandidateMsg(X_WG=P.Pose3D(p=p, q_wxyz=[1, 0, 0, 0]), azimuth_rad=az, elevation_rad=0.3,
-                                         feasible=feasible, clearance_m=0.02 if feasible else 0.004,
-                                         blocked_by=[] if feasible else ["brick_0"]))
+        cands.append(
+            P.GraspCandidateMsg(
+                X_WG=P.Pose3D(p=p, q_wxyz=[1, 0, 0, 0]),
+                azimuth_rad=az,
+                elevation_rad=0.3,
+                feasible=feasible,
+                clearance_m=0.02 if feasible else 0.004,
+                blocked_by=[] if feasible else ["brick_0"],
+            )
+        )
     chosen = 0 if target == "apple_1" else None
-    grasp = P.GraspPlanMsg(target_id=target, candidates=cands, chosen=chosen, width_m=0.085 if chosen is not None else None,
-                           success=chosen is not None, reason="" if chosen is not None else "every candidate blocked by brick_0")
+    grasp = P.GraspPlanMsg(
+        target_id=target,
+        candidates=cands,
+        chosen=chosen,
+        width_m=0.085 if chosen is not None else None,
+        success=chosen is not None,
+        reason="" if chosen is not None else "every candidate blocked by brick_0",
+    )
     if target == "apple_1":
         return P.PickPlanMsg(target_id=target, grasp=grasp, success=True)
     obst = "brick_0" if target == "apple_0" else "brick_1"
     o = scene[obst]
     x0, y0 = o.X_WO.p[0], o.X_WO.p[1]
     n = 20
-    pred = [P.Pose2D(x=x0, y=y0 - 0.12 * i / (n - 1), theta=0.2 * (1 - i / (n - 1))) for i in range(n)]
-    band = [[P.Pose2D(x=p.x + float(e[0]) * i / n, y=p.y, theta=p.theta + float(e[1]))
-             for i, p in enumerate(pred)] for e in rng.normal(0, 0.01, size=(12, 2))]
+    pred = [
+        P.Pose2D(x=x0, y=y0 - 0.12 * i / (n - 1), theta=0.2 * (1 - i / (n - 1))) for i in range(n)
+    ]
+    band = [
+        [
+            P.Pose2D(x=p.x + float(e[0]) * i / n, y=p.y, theta=p.theta + float(e[1]))
+            for i, p in enumerate(pred)
+        ]
+        for e in rng.normal(0, 0.01, size=(12, 2))
+    ]
     flagged = target == "apple_2"
-    push = P.PushPlanMsg(object_id=obst, start=pred[0], target=pred[-1], pusher_start_W=[x0, y0 + 0.08],
-                         waypoints_W=[[x0, y0 - 0.12]], pusher_path_W=[[x0, y0 + 0.08 - 0.12 * i / 9] for i in range(10)],
-                         predicted=pred, band=P.OutcomeBand(trajectories=band, success_fraction=0.4 if flagged else 0.92, runs=12),
-                         push_length_m=0.12, expected_duration_s=2.4, flagged=flagged,
-                         flag_reason="predicted success 40% is below 80%" if flagged else "", success=True)
+    push = P.PushPlanMsg(
+        object_id=obst,
+        start=pred[0],
+        target=pred[-1],
+        pusher_start_W=[x0, y0 + 0.08],
+        waypoints_W=[[x0, y0 - 0.12]],
+        pusher_path_W=[[x0, y0 + 0.08 - 0.12 * i / 9] for i in range(10)],
+        predicted=pred,
+        band=P.OutcomeBand(trajectories=band, success_fraction=0.4 if flagged else 0.92, runs=12),
+        push_length_m=0.12,
+        expected_duration_s=2.4,
+        flagged=flagged,
+        flag_reason="predicted success 40% is below 80%" if flagged else "",
+        success=True,
+    )
     return P.PickPlanMsg(target_id=target, grasp=grasp, push=push, success=True)
 
 
 MESO_PLAN = {  # the shape of control_worker.meso.planner.MesoPlan.as_dict()
-    "success": True, "reason": "", "part": {"length_m": 2.0e-3, "width_m": 0.9e-3},
+    "success": True,
+    "reason": "",
+    "part": {"length_m": 2.0e-3, "width_m": 0.9e-3},
     "slot": {"walls_m": [[[-0.5e-3, 1e-3], [-0.5e-3, -1e-3]], [[0.5e-3, 1e-3], [0.5e-3, -1e-3]]]},
     "start_X_WP": {"x_m": 2.06e-3, "y_m": 92e-6, "theta_rad": 0.087},
     "goal_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": math.pi / 2},
     "steps": [
-        {"primitive": "y-translation", "phase": "tilt",
-         "probes": {"dtp_tips_start_m": [[3e-3, 1e-3], [3e-3, -1e-3]], "dtp_tips_end_m": [[2.5e-3, 1e-3], [2.5e-3, -1e-3]], "stp_m": None},
-         "predicted_X_WP": {"x_m": 1.6e-3, "y_m": 10e-6, "theta_rad": 0.5}},
-        {"primitive": "rotation", "phase": "rotate",
-         "probes": {"dtp_tips_start_m": [[2e-3, 1e-3], [2e-3, -1e-3]], "dtp_tips_end_m": [[1e-3, 1e-3], [1e-3, -1e-3]], "stp_m": [1e-3, -1e-3]},
-         "predicted_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": 1.5}},
+        {
+            "primitive": "y-translation",
+            "phase": "tilt",
+            "probes": {
+                "dtp_tips_start_m": [[3e-3, 1e-3], [3e-3, -1e-3]],
+                "dtp_tips_end_m": [[2.5e-3, 1e-3], [2.5e-3, -1e-3]],
+                "stp_m": None,
+            },
+            "predicted_X_WP": {"x_m": 1.6e-3, "y_m": 10e-6, "theta_rad": 0.5},
+        },
+        {
+            "primitive": "rotation",
+            "phase": "rotate",
+            "probes": {
+                "dtp_tips_start_m": [[2e-3, 1e-3], [2e-3, -1e-3]],
+                "dtp_tips_end_m": [[1e-3, 1e-3], [1e-3, -1e-3]],
+                "stp_m": [1e-3, -1e-3],
+            },
+            "predicted_X_WP": {"x_m": 0.0, "y_m": 0.0, "theta_rad": 1.5},
+        },
     ],
 }
 
@@ -130,18 +206,42 @@ def fake_frame(cell: str, width: int = 160, height: int = 120) -> tuple[P.FrameH
     assert X_WC is not None
     K = np.array([[150.0, 0, width / 2], [0, 150.0, height / 2], [0, 0, 1]])
     w, x, y, z = X_WC.q_wxyz
-    R = np.array([[1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-                  [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-                  [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)]])
+    R = np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
     v, u = np.mgrid[0:height, 0:width]
-    rays_W = np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1) @ R.T
+    rays_W = (
+        np.stack([(u - K[0, 2]) / K[0, 0], (v - K[1, 2]) / K[1, 1], np.ones_like(u, float)], -1)
+        @ R.T
+    )
     with np.errstate(divide="ignore", invalid="ignore"):
         depth = np.where(rays_W[..., 2] < 0, -X_WC.p[2] / rays_W[..., 2], np.nan).astype("<f4")
     rgb = np.full((height, width, 3), 200, np.uint8)
-    arrays = [P.ArrayHeader(dtype="uint8", shape=[height, width, 3], encoding="rgb8", stamp_s=1.0, frame="C", offset=0),
-              P.ArrayHeader(dtype="float32", shape=[height, width], encoding="depth_m_f32", stamp_s=1.0, frame="C",
-                            offset=rgb.nbytes)]
-    header = P.FrameHeader(cell=cell, camera="rgbd", stamp_s=1.0, K=K.tolist(), X_WC=X_WC, arrays=arrays)
+    arrays = [
+        P.ArrayHeader(
+            dtype="uint8",
+            shape=[height, width, 3],
+            encoding="rgb8",
+            stamp_s=1.0,
+            frame="C",
+            offset=0,
+        ),
+        P.ArrayHeader(
+            dtype="float32",
+            shape=[height, width],
+            encoding="depth_m_f32",
+            stamp_s=1.0,
+            frame="C",
+            offset=rgb.nbytes,
+        ),
+    ]
+    header = P.FrameHeader(
+        cell=cell, camera="rgbd", stamp_s=1.0, K=K.tolist(), X_WC=X_WC, arrays=arrays
+    )
     return header, rgb.tobytes() + depth.tobytes()
 
 
@@ -154,7 +254,9 @@ class _Uvicorn:
     """A real uvicorn server in a thread; ``port`` is the bound one (0 asks the OS)."""
 
     def __init__(self, app: FastAPI, port: int = 0) -> None:
-        self.server = uvicorn.Server(uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off"))
+        self.server = uvicorn.Server(
+            uvicorn.Config(app, host="127.0.0.1", port=port, log_level="warning", lifespan="off")
+        )
         self.thread = threading.Thread(target=self.server.run, daemon=True)
         self.thread.start()
         wait_until(lambda: self.server.started, timeout=10)
@@ -194,10 +296,14 @@ class FakeOrchestrator:
             header, payload = fake_frame("cell0")
             query.reply(query.key_expr, payload, attachment=P.encode(header))
 
-        self.frame_q = self.session.declare_queryable(P.key("cell0", "cell", P.CELL_FRAME), on_frame)
+        self.frame_q = self.session.declare_queryable(
+            P.key("cell0", "cell", P.CELL_FRAME), on_frame
+        )
         self.bus_estops: list[P.EstopRequest] = []  # what reached the broadcast e-stop key
         self.estop_sub = self.session.declare_subscriber(
-            P.ESTOP_ALL, lambda smp: self.bus_estops.append(P.decode(P.EstopRequest, smp.payload.to_bytes())))
+            P.ESTOP_ALL,
+            lambda smp: self.bus_estops.append(P.decode(P.EstopRequest, smp.payload.to_bytes())),
+        )
         self.app = self._build()
         self.http = _Uvicorn(self.app)
         self.url = f"http://127.0.0.1:{self.http.port}"
@@ -248,31 +354,67 @@ class FakeOrchestrator:
                     return
                 s = k / (self.periods - 1)
                 ref = [x0.x, x0.y - 0.12 * s, x0.theta * (1 - s), 0.0]
-                meas = [ref[0] + 0.004 * math.sin(k / 5), ref[1] + 0.002, ref[2] + 0.01 * math.cos(k / 7), 0.003 * math.sin(k / 4)]
+                meas = [
+                    ref[0] + 0.004 * math.sin(k / 5),
+                    ref[1] + 0.002,
+                    ref[2] + 0.01 * math.cos(k / 7),
+                    0.003 * math.sin(k / 4),
+                ]
                 mode = modes[k % len(modes)]
-                costs: dict[str, float | None] = {"ST": 1.0 + 0.1 * math.sin(k / 3), "SL": 1.3 + 0.1 * s, "SR": None if k % 10 == 0 else 1.6}
-                tel = P.TelemetryMsg(job_id=job_id, seq=k, t_s=k * self.period_s, x=meas, x_ref=ref,
-                                     u=[0.05, 0.01 * math.sin(k / 6)], mode=mode, costs=costs,
-                                     statuses={"ST": "solved", "SL": "solved", "SR": "infeasible"},
-                                     solve_ms=3.0 + (k % 7) * 0.4, progress=(k + 1) / self.periods)
+                costs: dict[str, float | None] = {
+                    "ST": 1.0 + 0.1 * math.sin(k / 3),
+                    "SL": 1.3 + 0.1 * s,
+                    "SR": None if k % 10 == 0 else 1.6,
+                }
+                tel = P.TelemetryMsg(
+                    job_id=job_id,
+                    seq=k,
+                    t_s=k * self.period_s,
+                    x=meas,
+                    x_ref=ref,
+                    u=[0.05, 0.01 * math.sin(k / 6)],
+                    mode=mode,
+                    costs=costs,
+                    statuses={"ST": "solved", "SL": "solved", "SR": "infeasible"},
+                    solve_ms=3.0 + (k % 7) * 0.4,
+                    progress=(k + 1) / self.periods,
+                )
                 pub.put(P.encode(tel))
                 self.telemetry.setdefault(job_id, []).append(tel.model_dump(mode="json"))
                 self.last_seq[job_id] = k
                 self._set(job_id, progress=tel.progress)
                 time.sleep(self.period_s)
-            self._set(job_id, state="succeeded", reason="pushed brick and picked the fruit", progress=1.0,
-                      result={"success": True, "duration_s": self.periods * self.period_s})
+            self._set(
+                job_id,
+                state="succeeded",
+                reason="pushed brick and picked the fruit",
+                progress=1.0,
+                result={"success": True, "duration_s": self.periods * self.period_s},
+            )
         finally:
             pub.undeclare()
 
     def _assemble(self, body: P.JobRequest) -> dict[str, Any]:
         jid = uuid.uuid4().hex[:8]
         now = time.time()
-        plan = P.AssemblyPlanMsg(success=True, plan=MESO_PLAN).model_dump(mode="json", by_alias=True)
+        plan = P.AssemblyPlanMsg(success=True, plan=MESO_PLAN).model_dump(
+            mode="json", by_alias=True
+        )
         with self.lock:
-            self.jobs[jid] = {"id": jid, "kind": "assemble", "cell": body.cell, "approval": body.approval,
-                              "request": body.model_dump(mode="json"), "state": "awaiting_approval", "reason": "",
-                              "plan": plan, "progress": 0.0, "result": None, "created_at": now, "updated_at": now}
+            self.jobs[jid] = {
+                "id": jid,
+                "kind": "assemble",
+                "cell": body.cell,
+                "approval": body.approval,
+                "request": body.model_dump(mode="json"),
+                "state": "awaiting_approval",
+                "reason": "",
+                "plan": plan,
+                "progress": 0.0,
+                "result": None,
+                "created_at": now,
+                "updated_at": now,
+            }
         return self.jobs[jid]
 
     # -- the app ------------------------------------------------------------------------------------
@@ -307,9 +449,20 @@ class FakeOrchestrator:
             jid = uuid.uuid4().hex[:8]
             now = time.time()
             with self.lock:
-                self.jobs[jid] = {"id": jid, "kind": "pick", "cell": body.cell, "approval": body.approval,
-                                  "request": body.model_dump(mode="json"), "state": "queued", "reason": "",
-                                  "plan": None, "progress": 0.0, "result": None, "created_at": now, "updated_at": now}
+                self.jobs[jid] = {
+                    "id": jid,
+                    "kind": "pick",
+                    "cell": body.cell,
+                    "approval": body.approval,
+                    "request": body.model_dump(mode="json"),
+                    "state": "queued",
+                    "reason": "",
+                    "plan": None,
+                    "progress": 0.0,
+                    "result": None,
+                    "created_at": now,
+                    "updated_at": now,
+                }
             self._plan_soon(jid, target)
             return self.jobs[jid]
 
@@ -326,7 +479,9 @@ class FakeOrchestrator:
 
         def transition(job_id: str, action: str, who: str | None) -> dict[str, Any]:
             j = job(job_id)
-            if j["state"] in {s.value for s in P.TERMINAL_STATES} or (action != "cancel" and j["state"] != "awaiting_approval"):
+            if j["state"] in {s.value for s in P.TERMINAL_STATES} or (
+                action != "cancel" and j["state"] != "awaiting_approval"
+            ):
                 raise HTTPException(409, f"job {job_id} is {j['state']}, cannot {action}")
             self.audit.append((action, job_id, who or ""))
             if action == "approve":
@@ -334,15 +489,24 @@ class FakeOrchestrator:
                 plan = P.PickPlanMsg.model_validate(j["plan"])
                 threading.Thread(target=self._execute, args=(job_id, plan), daemon=True).start()
             else:
-                self._set(job_id, state="rejected" if action == "reject" else "cancelled",
-                          reason=f"{action}ed by operator")
+                self._set(
+                    job_id,
+                    state="rejected" if action == "reject" else "cancelled",
+                    reason=f"{action}ed by operator",
+                )
             return self.jobs[job_id]
 
         for action in ("approve", "reject", "cancel"):
-            def route(job_id: str, x_api_key: str | None = Header(None), x_operator: str | None = Header(None),
-                      _a: str = action) -> dict[str, Any]:
+
+            def route(
+                job_id: str,
+                x_api_key: str | None = Header(None),
+                x_operator: str | None = Header(None),
+                _a: str = action,
+            ) -> dict[str, Any]:
                 auth(x_api_key)
                 return transition(job_id, _a, x_operator)
+
             app.post(f"/jobs/{{job_id}}/{action}")(route)
 
         @app.get("/estop")
@@ -351,7 +515,9 @@ class FakeOrchestrator:
             return {"all": self.estop.is_set(), "cells": ["cell0"] if self.estop.is_set() else []}
 
         @app.post("/estop")
-        def estop(body: dict[str, Any] | None = None, x_api_key: str | None = Header(None)) -> dict[str, Any]:
+        def estop(
+            body: dict[str, Any] | None = None, x_api_key: str | None = Header(None)
+        ) -> dict[str, Any]:
             auth(x_api_key)
             self.audit.append(("estop", "", (body or {}).get("source", "")))
             self.estop.set()
@@ -361,7 +527,9 @@ class FakeOrchestrator:
             return {"latched": True}
 
         @app.post("/estop/release")
-        def release(body: dict[str, Any] | None = None, x_api_key: str | None = Header(None)) -> dict[str, Any]:
+        def release(
+            body: dict[str, Any] | None = None, x_api_key: str | None = Header(None)
+        ) -> dict[str, Any]:
             auth(x_api_key)
             self.estop.clear()
             self.estop_latched.clear()
@@ -370,11 +538,16 @@ class FakeOrchestrator:
         @app.get("/workers")
         def workers(x_api_key: str | None = Header(None)) -> list[dict[str, Any]]:
             auth(x_api_key)
-            return [{"cell": c, "role": r, "id": f"{r}-{c}", "alive": True}
-                    for c in ("cell0", "cell1") for r in ("cell", "perception", "control")]
+            return [
+                {"cell": c, "role": r, "id": f"{r}-{c}", "alive": True}
+                for c in ("cell0", "cell1")
+                for r in ("cell", "perception", "control")
+            ]
 
         @app.get("/scene")
-        def scene(cell: str = "cell0", refresh: bool = False, x_api_key: str | None = Header(None)) -> dict[str, Any]:
+        def scene(
+            cell: str = "cell0", refresh: bool = False, x_api_key: str | None = Header(None)
+        ) -> dict[str, Any]:
             auth(x_api_key)
             if refresh:
                 self.refreshed.add(cell)
@@ -407,7 +580,10 @@ class FakeOrchestrator:
         def recording(job_id: str, x_api_key: str | None = Header(None)) -> Response:
             auth(x_api_key)
             j = job(job_id)
-            return Response(content=b"\x89MCAP0\r\n" + json.dumps(j).encode(), media_type="application/octet-stream")
+            return Response(
+                content=b"\x89MCAP0\r\n" + json.dumps(j).encode(),
+                media_type="application/octet-stream",
+            )
 
         return app
 
@@ -422,18 +598,22 @@ def decode_frame(frame: bytes) -> list[dict[str, Any]]:
     ``{"__binary_index": i, "dtype": ...}`` placeholders."""
     n_raw = int.from_bytes(frame[:8], "little")
     n_z = int.from_bytes(frame[8:16], "little")
-    inner = msgspec.msgpack.decode(zstandard.ZstdDecompressor().decompress(frame[16:16 + n_z], max_output_size=n_raw))
+    inner = msgspec.msgpack.decode(
+        zstandard.ZstdDecompressor().decompress(frame[16 : 16 + n_z], max_output_size=n_raw)
+    )
     bufs = []
     off = 16 + n_z
     for n in inner.get("binaryBufferLengths", ()):
         off += (8 - off % 8) % 8
-        bufs.append(frame[off:off + n])
+        bufs.append(frame[off : off + n])
         off += n
 
     def fill(v: Any) -> Any:
         if isinstance(v, dict):
             if "__binary_index" in v:
-                return np.frombuffer(bufs[v["__binary_index"]], dtype=np.dtype(v.get("dtype", "<f8")))
+                return np.frombuffer(
+                    bufs[v["__binary_index"]], dtype=np.dtype(v.get("dtype", "<f8"))
+                )
             return {k: fill(x) for k, x in v.items()}
         if isinstance(v, list):
             return [fill(x) for x in v]
@@ -447,7 +627,8 @@ class ViserClient:
 
     def __init__(self, port: int) -> None:
         self.ws = websockets.sync.client.connect(
-            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None)  # type: ignore[list-item]
+            f"ws://127.0.0.1:{port}", subprotocols=[f"viser-v{viser.__version__}"], max_size=None
+        )  # type: ignore[list-item]
         self.gui: dict[str, dict[str, Any]] = {}
         self.scene: dict[str, dict[str, Any]] = {}
         self.notifications: list[dict[str, Any]] = []
@@ -459,9 +640,20 @@ class ViserClient:
         self.thread.start()
         assert self.replayed.wait(10), "no ReplayDoneMessage from the dashboard"
         # A client counts as connected only after its first camera message.
-        self.send({"type": "ViewerCameraMessage", "wxyz": [1.0, 0.0, 0.0, 0.0], "position": [0.5, -0.8, 0.8],
-                   "fov": 1.0, "near": 0.01, "far": 100.0, "image_height": 800, "image_width": 1280,
-                   "look_at": [0.3, 0.0, 0.0], "up_direction": [0.0, 0.0, 1.0]})
+        self.send(
+            {
+                "type": "ViewerCameraMessage",
+                "wxyz": [1.0, 0.0, 0.0, 0.0],
+                "position": [0.5, -0.8, 0.8],
+                "fov": 1.0,
+                "near": 0.01,
+                "far": 100.0,
+                "image_height": 800,
+                "image_width": 1280,
+                "look_at": [0.3, 0.0, 0.0],
+                "up_direction": [0.0, 0.0, 1.0],
+            }
+        )
 
     def close(self) -> None:
         self.closed = True
@@ -489,8 +681,12 @@ class ViserClient:
             if t == "ReplayDoneMessage":
                 self.replayed.set()
             elif t.startswith("Gui") and "uuid" in m and "props" in m:
-                self.gui[m["uuid"]] = {"type": t, "props": dict(m["props"]), "value": m.get("value"),
-                                       "container": m.get("container_uuid")}
+                self.gui[m["uuid"]] = {
+                    "type": t,
+                    "props": dict(m["props"]),
+                    "value": m.get("value"),
+                    "container": m.get("container_uuid"),
+                }
             elif t == "GuiUpdateMessage" and m["uuid"] in self.gui:
                 for k, v in m["updates"].items():
                     if k == "value":
@@ -520,14 +716,21 @@ class ViserClient:
     def find(self, label: str, kind: str | None = None) -> dict[str, Any]:
         """The GUI element with ``label`` (markdown: none; use ``markdown_containing``)."""
         with self.lock:
-            hits = [dict(g, uuid=u) for u, g in self.gui.items() if g["props"].get("label") == label
-                    and (kind is None or g["type"] == kind)]
+            hits = [
+                dict(g, uuid=u)
+                for u, g in self.gui.items()
+                if g["props"].get("label") == label and (kind is None or g["type"] == kind)
+            ]
         assert hits, f"no GUI element labelled {label!r}"
         return hits[0]
 
     def markdown(self) -> list[str]:
         with self.lock:
-            return [g["props"].get("_markdown", "") for g in self.gui.values() if g["type"] == "GuiMarkdownMessage"]
+            return [
+                g["props"].get("_markdown", "")
+                for g in self.gui.values()
+                if g["type"] == "GuiMarkdownMessage"
+            ]
 
     def markdown_containing(self, text: str) -> str | None:
         return next((md for md in self.markdown() if text in md), None)
@@ -545,15 +748,36 @@ class ViserClient:
 
     # -- actions ------------------------------------------------------------------------------------
     def click(self, label: str) -> None:
-        self.send({"type": "GuiUpdateMessage", "uuid": self.find(label)["uuid"], "updates": {"value": True}})
+        self.send(
+            {
+                "type": "GuiUpdateMessage",
+                "uuid": self.find(label)["uuid"],
+                "updates": {"value": True},
+            }
+        )
 
     def set_value(self, label: str, value: Any) -> None:
-        self.send({"type": "GuiUpdateMessage", "uuid": self.find(label)["uuid"], "updates": {"value": value}})
+        self.send(
+            {
+                "type": "GuiUpdateMessage",
+                "uuid": self.find(label)["uuid"],
+                "updates": {"value": value},
+            }
+        )
 
     def click_node(self, name: str) -> None:
-        self.send({"type": "SceneNodeClickMessage", "name": name, "instance_index": None,
-                   "ray_origin": [0.4, 0.05, 1.0], "ray_direction": [0.0, 0.0, -1.0], "screen_pos": [0.5, 0.5],
-                   "modifier": None, "owner": ""})
+        self.send(
+            {
+                "type": "SceneNodeClickMessage",
+                "name": name,
+                "instance_index": None,
+                "ray_origin": [0.4, 0.05, 1.0],
+                "ray_direction": [0.0, 0.0, -1.0],
+                "screen_pos": [0.5, 0.5],
+                "modifier": None,
+                "owner": "",
+            }
+        )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -46,8 +46,13 @@ def test_plan_checks_pass_flag_and_fail_with_reasons() -> None:
     blocked = fake_plan("apple_0", RNG).grasp  # every candidate blocked and no push
     assert not check_plan(P.PickPlanMsg(target_id="apple_0", grasp=blocked, success=True)).ok
     assert check_plan(blocked).reason == "every candidate blocked by brick_0"
-    failed_push = fake_plan("apple_0", RNG).push.model_copy(update={"success": False, "reason": "no contact face"})  # type: ignore[union-attr]
-    assert check_plan(failed_push) == check_plan(failed_push) and check_plan(failed_push).reason == "no contact face"
+    failed_push = fake_plan("apple_0", RNG).push.model_copy(
+        update={"success": False, "reason": "no contact face"}
+    )  # type: ignore[union-attr]
+    assert (
+        check_plan(failed_push) == check_plan(failed_push)
+        and check_plan(failed_push).reason == "no contact face"
+    )
     assert not check_plan(None).ok
 
     asm = P.AssemblyPlanMsg(success=False, reason="start outside the workspace", plan={"steps": []})
@@ -66,19 +71,69 @@ def test_parse_plan_finds_the_wire_model() -> None:
 
 
 def test_parse_job_reads_the_usual_names() -> None:
-    j = parse_job({"job_id": "a1", "status": "awaiting_approval", "request": {"cell": "cell3", "spec": {"kind": "pick", "target": "apple_2"}}})
-    assert (j.id, j.state, j.cell, j.kind, j.target, j.waiting, j.terminal) == ("a1", "awaiting_approval", "cell3", "pick", "apple_2", True, False)
-    j = parse_job({"id": "b", "state": "estopped", "kind": "push", "cell": "c", "spec": {"kind": "push", "object_id": "brick_1"},
-                   "progress": 0.4, "reason": "e-stop"})
+    j = parse_job(
+        {
+            "job_id": "a1",
+            "status": "awaiting_approval",
+            "request": {"cell": "cell3", "spec": {"kind": "pick", "target": "apple_2"}},
+        }
+    )
+    assert (j.id, j.state, j.cell, j.kind, j.target, j.waiting, j.terminal) == (
+        "a1",
+        "awaiting_approval",
+        "cell3",
+        "pick",
+        "apple_2",
+        True,
+        False,
+    )
+    j = parse_job(
+        {
+            "id": "b",
+            "state": "estopped",
+            "kind": "push",
+            "cell": "c",
+            "spec": {"kind": "push", "object_id": "brick_1"},
+            "progress": 0.4,
+            "reason": "e-stop",
+        }
+    )
     assert j.target == "brick_1" and j.terminal and j.progress == 0.4 and j.reason == "e-stop"
 
 
 def test_workers_from_lists_maps_and_alive_keys() -> None:
     want = [("cell0", "control", "c1"), ("cell0", "perception", "p1")]
-    assert workers_from([{"cell": "cell0", "role": "control", "id": "c1"}, {"cell": "cell0", "role": "perception", "id": "p1"}]) == want
-    assert workers_from({"workers": [P.alive_key("cell0", "control", "c1"), P.alive_key("cell0", "perception", "p1")]}) == want
-    assert workers_from({"cell0": [{"cell": "cell0", "role": "control", "id": "c1", "alive": True},
-                                   {"cell": "cell0", "role": "cell", "id": "x", "alive": False}]}) == want[:1]
+    assert (
+        workers_from(
+            [
+                {"cell": "cell0", "role": "control", "id": "c1"},
+                {"cell": "cell0", "role": "perception", "id": "p1"},
+            ]
+        )
+        == want
+    )
+    assert (
+        workers_from(
+            {
+                "workers": [
+                    P.alive_key("cell0", "control", "c1"),
+                    P.alive_key("cell0", "perception", "p1"),
+                ]
+            }
+        )
+        == want
+    )
+    assert (
+        workers_from(
+            {
+                "cell0": [
+                    {"cell": "cell0", "role": "control", "id": "c1", "alive": True},
+                    {"cell": "cell0", "role": "cell", "id": "x", "alive": False},
+                ]
+            }
+        )
+        == want[:1]
+    )
     assert workers_from("nothing") == []
 
 
@@ -91,14 +146,26 @@ def test_step_series_holds_each_value_until_the_next_sample() -> None:
 
 
 def _tel(job: str, seq: int, mode: str = "ST", sr: float | None = 2.0) -> P.TelemetryMsg:
-    return P.TelemetryMsg(job_id=job, seq=seq, t_s=0.05 * seq, x=[0.1 * seq, 0.0, 0.01, 0.002], x_ref=[0.1 * seq, 0.0, 0.0, 0.0],
-                          u=[0.05, -0.01], mode=mode, costs={"ST": 1.0, "SL": 1.5, "SR": sr}, statuses={}, solve_ms=2.5,
-                          progress=min(1.0, seq / 10))
+    return P.TelemetryMsg(
+        job_id=job,
+        seq=seq,
+        t_s=0.05 * seq,
+        x=[0.1 * seq, 0.0, 0.01, 0.002],
+        x_ref=[0.1 * seq, 0.0, 0.0, 0.0],
+        u=[0.05, -0.01],
+        mode=mode,
+        costs={"ST": 1.0, "SL": 1.5, "SR": sr},
+        statuses={},
+        solve_ms=2.5,
+        progress=min(1.0, seq / 10),
+    )
 
 
 def test_telemetry_buffer_orders_resets_and_fills_charts() -> None:
     b = TelemetryBuffer(maxlen=5)
-    assert len(b.chart("x")[0]) == 2 and np.isnan(b.chart("x")[1]).all()  # placeholder: nothing drawn
+    assert (
+        len(b.chart("x")[0]) == 2 and np.isnan(b.chart("x")[1]).all()
+    )  # placeholder: nothing drawn
     assert b.append(_tel("j", 0)) and b.append(_tel("j", 1, "SL", None))
     assert not b.append(_tel("j", 1)) and not b.append(_tel("j", 0))  # repeated / late
     for k in range(2, 8):
@@ -135,10 +202,22 @@ def test_yaw_quaternion_round_trip(theta: float) -> None:
 
 
 @settings(max_examples=50)
-@given(st.lists(st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.02, 0.2)), min_size=1, max_size=6))
+@given(
+    st.lists(
+        st.tuples(st.floats(-1, 1), st.floats(-1, 1), st.floats(0.02, 0.2)), min_size=1, max_size=6
+    )
+)
 def test_table_holds_every_object(objs: list[tuple[float, float, float]]) -> None:
-    msgs = [P.ObjectEstimateMsg(id=f"o{i}", kind="brick", X_WO=P.Pose3D(p=[x, y, s / 2], q_wxyz=[1, 0, 0, 0]),
-                                size_m=[s, s, s], confidence=1.0) for i, (x, y, s) in enumerate(objs)]
+    msgs = [
+        P.ObjectEstimateMsg(
+            id=f"o{i}",
+            kind="brick",
+            X_WO=P.Pose3D(p=[x, y, s / 2], q_wxyz=[1, 0, 0, 0]),
+            size_m=[s, s, s],
+            confidence=1.0,
+        )
+        for i, (x, y, s) in enumerate(objs)
+    ]
     (cx, cy), (sx, sy) = table_extent(msgs, margin=0.1, minimum=0.5)
     assert sx >= 0.5 and sy >= 0.5
     for x, y, s in objs:
@@ -157,7 +236,9 @@ def test_depth_back_projection_of_a_table_seen_from_above() -> None:
     centre = p_W[np.argmin(np.linalg.norm(p_W[:, :2] - [0.3, -0.1], axis=1))]
     assert np.allclose(centre, [0.3, -0.1, 0.0], atol=1e-6)  # the principal point is straight below
     # pixel (u, v) = (320 + 80, 240): x_C = 0.8 * 80 / 500 -> +x in W; v down in the image -> -y in W
-    i = np.where(np.isclose(p_W[:, 0], 0.3 + 0.128, atol=1e-6) & np.isclose(p_W[:, 1], -0.1, atol=1e-6))[0]
+    i = np.where(
+        np.isclose(p_W[:, 0], 0.3 + 0.128, atol=1e-6) & np.isclose(p_W[:, 1], -0.1, atol=1e-6)
+    )[0]
     assert len(i) == 1
     fov, aspect = fov_from_K(K, 640, 480)
     assert math.isclose(fov, 2 * math.atan(240 / 500)) and aspect == pytest.approx(4 / 3)
@@ -168,8 +249,16 @@ def test_depth_back_projection_of_a_table_seen_from_above() -> None:
 def test_meso_geometry_reads_the_planner_dict() -> None:
     g = meso_geometry(MESO_PLAN)
     assert g.part_m == (0.9e-3, 2.0e-3) and g.walls_m.shape == (2, 2, 2)
-    assert g.poses[0] == (2.06e-3, 92e-6, 0.087) and g.poses[-1] == (0.0, 0.0, 1.5) and len(g.poses) == 3
-    assert g.steps[1].stp_m == (1e-3, -1e-3) and g.steps[0].stp_m is None and len(g.steps[0].dtp_end_m) == 2
+    assert (
+        g.poses[0] == (2.06e-3, 92e-6, 0.087)
+        and g.poses[-1] == (0.0, 0.0, 1.5)
+        and len(g.poses) == 3
+    )
+    assert (
+        g.steps[1].stp_m == (1e-3, -1e-3)
+        and g.steps[0].stp_m is None
+        and len(g.steps[0].dtp_end_m) == 2
+    )
     assert g.goal == (0.0, 0.0, math.pi / 2)
 
 
@@ -206,20 +295,32 @@ def test_client_turns_failures_into_one_line_errors() -> None:
         if req.url.path.endswith("/approve"):
             return httpx.Response(409, json={"detail": "job j1 is executing"})
         if req.url.path == "/jobs" and req.method == "POST":
-            return httpx.Response(201, json={"id": "j2", "state": "queued", "spec": {"kind": "pick", "target": "apple_1"}})
+            return httpx.Response(
+                201,
+                json={"id": "j2", "state": "queued", "spec": {"kind": "pick", "target": "apple_1"}},
+            )
         if req.url.path == "/scene":
-            return httpx.Response(200, json=fake_scene("cell0").model_dump(mode="json", by_alias=True))
+            return httpx.Response(
+                200, json=fake_scene("cell0").model_dump(mode="json", by_alias=True)
+            )
         return httpx.Response(401, json={"detail": "missing or bad API key"})
 
     api = ApiClient("http://orch", "secret", transport=httpx.MockTransport(handler))
     res = api.transition("j1", "approve", client="dashboard-client-3")
     assert not res.ok and res.status == 409 and res.error == "HTTP 409: job j1 is executing"
-    assert seen[-1].headers["X-API-Key"] == "secret" and seen[-1].headers["X-Operator"] == "dashboard-client-3"
+    assert (
+        seen[-1].headers["X-API-Key"] == "secret"
+        and seen[-1].headers["X-Operator"] == "dashboard-client-3"
+    )
     sub = api.submit_pick("cell0", "apple_1")
     assert sub.ok and sub.data.id == "j2" and sub.data.target == "apple_1"
-    assert P.JobRequest.model_validate_json(seen[-1].content).spec == P.PickJobSpec(target="apple_1")
+    assert P.JobRequest.model_validate_json(seen[-1].content).spec == P.PickJobSpec(
+        target="apple_1"
+    )
     sc = api.scene("cell0")
-    assert sc.ok and isinstance(sc.data, P.SceneEstimateMsg) and seen[-1].url.params["cell"] == "cell0"
+    assert (
+        sc.ok and isinstance(sc.data, P.SceneEstimateMsg) and seen[-1].url.params["cell"] == "cell0"
+    )
     assert api.workers().error == "HTTP 401: missing or bad API key"
     with pytest.raises(ValueError):
         api.transition("j1", "explode")
@@ -229,14 +330,34 @@ def test_config_from_the_service_config(tmp_path) -> None:  # type: ignore[no-un
     config = pytest.importorskip("server.config")
     (tmp_path / "api_key").write_text("stored-key\n")
     cfg = config.Config()
-    cfg = cfg.__class__(orchestrator=cfg.orchestrator.__class__(data_dir=str(tmp_path), port=8123),
-                        dashboard=cfg.dashboard.__class__(port=0))
+    cfg = cfg.__class__(
+        orchestrator=cfg.orchestrator.__class__(data_dir=str(tmp_path), port=8123),
+        dashboard=cfg.dashboard.__class__(port=0),
+    )
     d = DashboardConfig.from_any(cfg)
-    assert d.api_key == "stored-key" and d.orchestrator_url.endswith(":8123") and d.port == 0 and d.host == "127.0.0.1"
+    assert (
+        d.api_key == "stored-key"
+        and d.orchestrator_url.endswith(":8123")
+        and d.port == 0
+        and d.host == "127.0.0.1"
+    )
     assert d.cells == tuple(cfg.cell_names) and d.zenoh_connect == tuple(cfg.bus_endpoints())
-    m = DashboardConfig.from_any({"api_url": "http://x:1", "key": "k", "dashboard_port": 9, "cells": 3, "endpoints": "tcp/127.0.0.1:1"})
+    m = DashboardConfig.from_any(
+        {
+            "api_url": "http://x:1",
+            "key": "k",
+            "dashboard_port": 9,
+            "cells": 3,
+            "endpoints": "tcp/127.0.0.1:1",
+        }
+    )
     assert (m.orchestrator_url, m.api_key, m.port, m.cells, m.zenoh_connect) == (
-        "http://x:1", "k", 9, ("cell0", "cell1", "cell2"), ("tcp/127.0.0.1:1",))
+        "http://x:1",
+        "k",
+        9,
+        ("cell0", "cell1", "cell2"),
+        ("tcp/127.0.0.1:1",),
+    )
     assert DashboardConfig.from_any(None) == DashboardConfig()
 
 

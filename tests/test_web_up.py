@@ -72,8 +72,9 @@ def ui(svc: Service) -> Iterator[ViserClient]:
     c.close()
 
 
-def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float = 240.0,
-                    on_plan: Any = None) -> dict[str, Any]:
+def drive_approvals(
+    svc: Service, ui: ViserClient, job_id: str, timeout_s: float = 240.0, on_plan: Any = None
+) -> dict[str, Any]:
     """Approve every plan of ``job_id`` in the dashboard as it arrives (``on_plan()`` first
     sees it on screen); the final job."""
     deadline = time.monotonic() + timeout_s
@@ -84,35 +85,63 @@ def drive_approvals(svc: Service, ui: ViserClient, job_id: str, timeout_s: float
             return j | {"approvals": approved}
         assert time.monotonic() < deadline, f"job stuck in {j['state']}"
         if j["state"] == "awaiting_approval":
-            md = wait_until(lambda: ui.markdown_containing(f"Job `{job_id}`") if "waits for approval" in
-                            (ui.markdown_containing(f"Job `{job_id}`") or "") else None, timeout=20)
-            assert "passed its checks" in md, md  # the sim's plans must pass; if not, the dashboard says why
+            md = wait_until(
+                lambda: (
+                    ui.markdown_containing(f"Job `{job_id}`")
+                    if "waits for approval" in (ui.markdown_containing(f"Job `{job_id}`") or "")
+                    else None
+                ),
+                timeout=20,
+            )
+            assert "passed its checks" in md, (
+                md
+            )  # the sim's plans must pass; if not, the dashboard says why
             wait_until(lambda: ui.find("Approve")["props"]["disabled"] is False, timeout=10)
             if on_plan is not None:
                 on_plan()
             ui.click("Approve")
             approved += 1
-            wait_until(lambda prev=j["updated_at"]: (k := svc.job(job_id))["state"] != "awaiting_approval"
-                       or k["updated_at"] != prev, timeout=30)
+            wait_until(
+                lambda prev=j["updated_at"]: (
+                    (k := svc.job(job_id))["state"] != "awaiting_approval"
+                    or k["updated_at"] != prev
+                ),
+                timeout=30,
+            )
         time.sleep(0.1)
 
 
-def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient, browser: Chromium | None) -> None:
-    scene = wait_until(lambda: (r := svc.http.get("/scene", params={"cell": "cell0"})).status_code == 200 and r.json(),
-                       timeout=60)  # the dashboard asks perception for the first estimate
+def test_operator_picks_a_fruit_in_the_dashboard(
+    svc: Service, ui: ViserClient, browser: Chromium | None
+) -> None:
+    scene = wait_until(
+        lambda: (
+            (r := svc.http.get("/scene", params={"cell": "cell0"})).status_code == 200 and r.json()
+        ),
+        timeout=60,
+    )  # the dashboard asks perception for the first estimate
     fruit = sorted(o["id"] for o in scene["objects"] if o["kind"] == "apple")
     assert fruit, scene
     wait_until(lambda: all(f"/objects/{o['id']}" in ui.scene for o in scene["objects"]), timeout=30)
-    wait_until(lambda: list(ui.find("Target fruit")["props"]["options"]) == ["auto", *fruit], timeout=10)
+    wait_until(
+        lambda: list(ui.find("Target fruit")["props"]["options"]) == ["auto", *fruit], timeout=10
+    )
     if browser is not None:  # the page renders the real scene and the controls
-        assert_rendered(shot_until(browser, svc.tmp / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, 60))
+        assert_rendered(
+            shot_until(
+                browser, svc.tmp / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, 60
+            )
+        )
 
     target = fruit[0]
     ui.click_node(f"/objects/{target}")
     wait_until(lambda: ui.find("Target fruit")["value"] == target)
     before = {j["id"] for j in svc.http.get("/jobs").json()}
     ui.click("Submit pick job")
-    job_id = wait_until(lambda: next(iter({j["id"] for j in svc.http.get("/jobs").json()} - before), None), timeout=20)
+    job_id = wait_until(
+        lambda: next(iter({j["id"] for j in svc.http.get("/jobs").json()} - before), None),
+        timeout=20,
+    )
     req = svc.job(job_id)
     assert req["state"] not in TERMINAL or req["state"] == "succeeded"
 
@@ -121,10 +150,17 @@ def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient, 
     def on_plan() -> None:
         if browser is None or shots:
             return
-        wait_until(lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"), timeout=20)
+        wait_until(
+            lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"),
+            timeout=20,
+        )
         browser.dismiss_notifications()
         shots.append(svc.tmp / "2-plan.png")
-        assert_rendered(shot_until(browser, shots[0], lambda i: frac(columns(i)[2], (64, 192, 87), 45) > 0.002, 30))
+        assert_rendered(
+            shot_until(
+                browser, shots[0], lambda i: frac(columns(i)[2], (64, 192, 87), 45) > 0.002, 30
+            )
+        )
         if os.environ.get("PUSHPICK_UPDATE_SCREENSHOT"):
             shutil.copy(shots[0], REPO / "docs" / "dashboard.png")
 
@@ -132,20 +168,35 @@ def test_operator_picks_a_fruit_in_the_dashboard(svc: Service, ui: ViserClient, 
     assert done["state"] == "succeeded", done
     assert done["approvals"] >= 1
     wait_until(lambda: f"Job {job_id} succeeded" in ui.titles(), timeout=20)
-    row = wait_until(lambda: next((ln for ln in (ui.markdown_containing("| job |") or "").splitlines()
-                                   if f"`{job_id}`" in ln and "**succeeded**" in ln), None), timeout=10)
+    row = wait_until(
+        lambda: next(
+            (
+                ln
+                for ln in (ui.markdown_containing("| job |") or "").splitlines()
+                if f"`{job_id}`" in ln and "**succeeded**" in ln
+            ),
+            None,
+        ),
+        timeout=10,
+    )
     assert target in row
     activity = ui.markdown_containing("**Activity**") or ""
     assert f"approve job {job_id} (ok)" in activity and "client " in activity
 
 
-def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClient, browser: Chromium | None) -> None:
+def test_estop_in_the_dashboard_ends_a_running_push(
+    svc: Service, ui: ViserClient, browser: Chromium | None
+) -> None:
     import zenoh
 
     scene = svc.http.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
     brick = next(o for o in scene["objects"] if o["kind"] in ("brick", "crate"))
     x, y = brick["X_WO"]["p"][:2]
-    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.10, "y": y, "theta": 0.0}}
+    spec = {
+        "kind": "push",
+        "object_id": brick["id"],
+        "target": {"x": x + 0.10, "y": y, "theta": 0.0},
+    }
 
     tel: list[tuple[float, P.TelemetryMsg]] = []
     states: list[tuple[float, P.CellState]] = []
@@ -154,10 +205,18 @@ def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClien
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{svc.router}"]))
     with zenoh.open(c) as z:
-        z.declare_subscriber(P.key("cell0", "control", P.CONTROL_TELEMETRY),
-                             lambda s: tel.append((time.monotonic(), P.decode(P.TelemetryMsg, s.payload.to_bytes()))))
-        z.declare_subscriber(P.key("cell0", "cell", P.CELL_STATE),
-                             lambda s: states.append((time.monotonic(), P.decode(P.CellState, s.payload.to_bytes()))))
+        z.declare_subscriber(
+            P.key("cell0", "control", P.CONTROL_TELEMETRY),
+            lambda s: tel.append(
+                (time.monotonic(), P.decode(P.TelemetryMsg, s.payload.to_bytes()))
+            ),
+        )
+        z.declare_subscriber(
+            P.key("cell0", "cell", P.CELL_STATE),
+            lambda s: states.append(
+                (time.monotonic(), P.decode(P.CellState, s.payload.to_bytes()))
+            ),
+        )
         r = svc.http.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})
         assert r.status_code == 201, r.text
         job_id = r.json()["id"]
@@ -169,7 +228,9 @@ def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClien
         t_click = time.monotonic()
         ui.click("E-STOP")
         end = wait_until(lambda: (j := svc.job(job_id))["state"] in TERMINAL and j, timeout=20)
-        t_latch, latched = wait_until(lambda: next(((t, st) for t, st in states if st.estopped), None), timeout=10)
+        t_latch, latched = wait_until(
+            lambda: next(((t, st) for t, st in states if st.estopped), None), timeout=10
+        )
         time.sleep(0.5)
         after = [st for t, st in states if t > t_latch]
     # Motion latched off within one control period: at most the one period already in flight
@@ -178,14 +239,31 @@ def test_estop_in_the_dashboard_ends_a_running_push(svc: Service, ui: ViserClien
     mine = [m for _, m in tel if m.job_id == job_id]
     late = [m for m in mine if m.t_s >= latched.t_s]
     period = (mine[-1].t_s - mine[0].t_s) / max(1, len(mine) - 1)
-    print(f"\ne-stop from the dashboard: click -> cell latched {1e3 * (t_latch - t_click):.0f} ms wall; "
-          f"{len(mine)} periods of {1e3 * period:.1f} ms, {len(late)} computed at or after the latch; job {end['state']}")
+    print(
+        f"\ne-stop from the dashboard: click -> cell latched {1e3 * (t_latch - t_click):.0f} ms wall; "
+        f"{len(mine)} periods of {1e3 * period:.1f} ms, {len(late)} computed at or after the latch; job {end['state']}"
+    )
     assert len(late) <= 1, [m.seq for m in late]
     assert latched.v_WP == [0.0, 0.0] and all(st.estopped and st.v_WP == [0.0, 0.0] for st in after)
-    if browser is not None:  # the lockstep push is faster than a screenshot: the page after it, charts drawn
-        assert_rendered(shot_until(browser, svc.tmp / "3-pushed.png",
-                                   lambda i: frac(columns(i)[0], (31, 119, 180), 40) > 0.001, 30))
-    wait_until(lambda: "E-STOP ACTIVE" in (ui.markdown_containing("**Orchestrator**") or ""), timeout=10)
+    if (
+        browser is not None
+    ):  # the lockstep push is faster than a screenshot: the page after it, charts drawn
+        assert_rendered(
+            shot_until(
+                browser,
+                svc.tmp / "3-pushed.png",
+                lambda i: frac(columns(i)[0], (31, 119, 180), 40) > 0.001,
+                30,
+            )
+        )
+    wait_until(
+        lambda: "E-STOP ACTIVE" in (ui.markdown_containing("**Orchestrator**") or ""), timeout=10
+    )
     ui.click("Release E-STOP")
-    wait_until(lambda: "E-STOP ACTIVE" not in (ui.markdown_containing("**Orchestrator**") or "E-STOP ACTIVE"), timeout=20)
+    wait_until(
+        lambda: (
+            "E-STOP ACTIVE" not in (ui.markdown_containing("**Orchestrator**") or "E-STOP ACTIVE")
+        ),
+        timeout=20,
+    )
     assert end["state"] == "estopped", end

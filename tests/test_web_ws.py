@@ -27,8 +27,15 @@ def fake() -> Iterator[FakeOrchestrator]:
 
 @pytest.fixture(scope="module")
 def dash(fake: FakeOrchestrator) -> Iterator[Dashboard]:
-    d = Dashboard(DashboardConfig(orchestrator_url=fake.url, api_key=API_KEY, port=0,
-                                  zenoh_connect=(fake.zenoh_endpoint,), poll_s=0.1)).start()
+    d = Dashboard(
+        DashboardConfig(
+            orchestrator_url=fake.url,
+            api_key=API_KEY,
+            port=0,
+            zenoh_connect=(fake.zenoh_endpoint,),
+            poll_s=0.1,
+        )
+    ).start()
     yield d
     d.stop()
 
@@ -73,7 +80,12 @@ def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestr
     assert isinstance(est, dict) and "cell0" in fake.refreshed
     fruit = sorted(o["id"] for o in est["objects"] if o["kind"] == "apple")
     # The scene is drawn over several viser frames: wait for its last parts before reading it.
-    wait_until(lambda: "/camera" in client.scene and all(f"/objects/{o['id']}/label" in client.scene for o in est["objects"]))
+    wait_until(
+        lambda: (
+            "/camera" in client.scene
+            and all(f"/objects/{o['id']}/label" in client.scene for o in est["objects"])
+        )
+    )
     wait_until(lambda: list(client.find("Target fruit")["props"]["options"]) == ["auto", *fruit])
     for o in est["objects"]:
         node = client.scene[f"/objects/{o['id']}"]
@@ -85,10 +97,14 @@ def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestr
     wait_until(lambda: "Workers (liveliness)" in (client.markdown_containing("Workers") or ""))
 
 
-def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrator, dash: Dashboard) -> None:
+def test_click_submit_approve_succeeds(
+    client: ViserClient, fake: FakeOrchestrator, dash: Dashboard
+) -> None:
     client.click_node("/objects/apple_0")
     wait_until(lambda: client.find("Target fruit")["value"] == "apple_0")
-    wait_until(lambda: tuple(client.scene["/objects/apple_0"]["props"]["color"]) == S.FRUIT_SELECTED)
+    wait_until(
+        lambda: tuple(client.scene["/objects/apple_0"]["props"]["color"]) == S.FRUIT_SELECTED
+    )
     assert tuple(client.scene["/objects/apple_1"]["props"]["color"]) == S.FRUIT
 
     job_id = submit_pick(client, fake)
@@ -97,7 +113,14 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     # The plan arrives: figures, geometry, and Approve enabled only now.
     md = wait_until(lambda: client.markdown_containing("waits for approval"))
     assert job_id in md and "passed its checks" in md and "92% of 12 runs" in md and "12.0 cm" in md
-    for node in ("/plan/grasps", "/plan/obstacle", "/plan/pusher_path", "/plan/predicted", "/plan/band", "/plan/target"):
+    for node in (
+        "/plan/grasps",
+        "/plan/obstacle",
+        "/plan/pusher_path",
+        "/plan/predicted",
+        "/plan/band",
+        "/plan/target",
+    ):
         assert node in client.scene, node
     assert client.scene["/plan/target"]["props"]["opacity"] == pytest.approx(0.35)  # ghost box
     wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
@@ -105,7 +128,9 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     client.click("Approve")
     wait_until(lambda: fake.jobs[job_id]["state"] in ("executing", "succeeded"))
     # Who approved is logged with the viser client id (orchestrator header and dashboard log).
-    assert fake.audit[-1][:2] == ("approve", job_id) and fake.audit[-1][2].startswith("dashboard-client-")
+    assert fake.audit[-1][:2] == ("approve", job_id) and fake.audit[-1][2].startswith(
+        "dashboard-client-"
+    )
     wait_until(lambda: any(f"approve job {job_id}" in a for a in dash.activity))
 
     wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
@@ -118,7 +143,9 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     assert set(np.unique(m)) == {-1.0, 0.0, 1.0}
     # The slider's estimate and reference in 3D sit where the last telemetry put them.
     est, ref = client.scene["/live/estimate"], client.scene["/live/reference"]
-    assert est["position"][:2] == pytest.approx(tuple(x[-1:]) + (client.uplot("y (m)")[1][-1],), abs=1e-9)
+    assert est["position"][:2] == pytest.approx(
+        tuple(x[-1:]) + (client.uplot("y (m)")[1][-1],), abs=1e-9
+    )
     assert ref["position"][:2] == pytest.approx((x_ref[-1], client.uplot("y (m)")[2][-1]), abs=1e-9)
     # What the dashboard shows agrees with the REST API.
     state = rest(fake, f"/jobs/{job_id}")["state"]  # type: ignore[index]
@@ -126,9 +153,13 @@ def test_click_submit_approve_succeeds(client: ViserClient, fake: FakeOrchestrat
     wait_until(lambda: client.find("Approve")["props"]["disabled"] is True)
 
 
-def test_flagged_plan_cannot_be_approved_and_can_be_rejected(client: ViserClient, fake: FakeOrchestrator) -> None:
+def test_flagged_plan_cannot_be_approved_and_can_be_rejected(
+    client: ViserClient, fake: FakeOrchestrator
+) -> None:
     client.set_value("Target fruit", "apple_2")
-    wait_until(lambda: tuple(client.scene["/objects/apple_2"]["props"]["color"]) == S.FRUIT_SELECTED)
+    wait_until(
+        lambda: tuple(client.scene["/objects/apple_2"]["props"]["color"]) == S.FRUIT_SELECTED
+    )
     job_id = submit_pick(client, fake)
     md = wait_until(lambda: client.markdown_containing(f"Job `{job_id}` (pick apple_2) waits"))
     assert "cannot be approved" in md and "below 80%" in md
@@ -137,12 +168,16 @@ def test_flagged_plan_cannot_be_approved_and_can_be_rejected(client: ViserClient
     # A stale page can still send the click: the dashboard refuses it and says why.
     client.click("Approve")
     wait_until(lambda: any(t == f"Cannot approve job {job_id}" for t in client.titles()))
-    assert fake.jobs[job_id]["state"] == "awaiting_approval" and ("approve", job_id) not in [a[:2] for a in fake.audit]
+    assert fake.jobs[job_id]["state"] == "awaiting_approval" and ("approve", job_id) not in [
+        a[:2] for a in fake.audit
+    ]
     client.click("Reject")
     wait_until(lambda: fake.jobs[job_id]["state"] == "rejected")
 
 
-def test_stale_approve_and_second_operator_get_a_notification(dash: Dashboard, fake: FakeOrchestrator) -> None:
+def test_stale_approve_and_second_operator_get_a_notification(
+    dash: Dashboard, fake: FakeOrchestrator
+) -> None:
     a, b = ViserClient(dash.port), ViserClient(dash.port)
     try:
         wait_until(lambda: "/objects/apple_1" in b.scene)
@@ -183,10 +218,16 @@ def test_estop_ends_the_running_push(client: ViserClient, fake: FakeOrchestrator
     wait_until(lambda: f"Job {job_id} estopped" in client.titles())
     client.click("Release E-STOP")
     wait_until(lambda: not fake.estop.is_set())
-    wait_until(lambda: "E-STOP ACTIVE" not in (client.markdown_containing("Orchestrator") or "x E-STOP ACTIVE"))
+    wait_until(
+        lambda: (
+            "E-STOP ACTIVE" not in (client.markdown_containing("Orchestrator") or "x E-STOP ACTIVE")
+        )
+    )
 
 
-def test_orchestrator_down_is_a_visible_notification(client: ViserClient, fake: FakeOrchestrator) -> None:
+def test_orchestrator_down_is_a_visible_notification(
+    client: ViserClient, fake: FakeOrchestrator
+) -> None:
     fake.http.stop()
     try:
         wait_until(lambda: "unreachable" in (client.markdown_containing("Orchestrator") or ""))
@@ -203,7 +244,11 @@ def test_orchestrator_down_is_a_visible_notification(client: ViserClient, fake: 
         fake.restart_http()
     wait_until(lambda: "**up**" in (client.markdown_containing("Orchestrator") or ""))
     client.click("Release E-STOP")
-    wait_until(lambda: "E-STOP ACTIVE" not in (client.markdown_containing("Orchestrator") or "E-STOP ACTIVE"))
+    wait_until(
+        lambda: (
+            "E-STOP ACTIVE" not in (client.markdown_containing("Orchestrator") or "E-STOP ACTIVE")
+        )
+    )
 
 
 def test_depth_point_cloud_from_the_cells_frame(client: ViserClient) -> None:
@@ -217,14 +262,23 @@ def test_depth_point_cloud_from_the_cells_frame(client: ViserClient) -> None:
 
 
 def test_assembly_plan_is_played_back(client: ViserClient, fake: FakeOrchestrator) -> None:
-    r = httpx.post(f"{fake.url}/jobs", headers={"X-API-Key": API_KEY}, json={"cell": "cell0", "spec": {"kind": "assemble"}})
+    r = httpx.post(
+        f"{fake.url}/jobs",
+        headers={"X-API-Key": API_KEY},
+        json={"cell": "cell0", "spec": {"kind": "assemble"}},
+    )
     assert r.status_code == 201
     wait_until(lambda: "/meso/peg" in client.scene and client.scene["/meso/peg"].get("position"))
     assert client.scene["/meso/peg"]["position"][:2] == pytest.approx((2.06e-3 * 100, 92e-6 * 100))
     assert "/meso/slot" in client.scene and "/meso/goal" in client.scene
     client.set_value("Step", 2)
     # Each step redraws the peg: between its create and its position messages it has none.
-    wait_until(lambda: client.scene["/meso/peg"].get("position", (1.0, 1.0))[:2] == pytest.approx((0.0, 0.0), abs=1e-9))
+    wait_until(
+        lambda: (
+            client.scene["/meso/peg"].get("position", (1.0, 1.0))[:2]
+            == pytest.approx((0.0, 0.0), abs=1e-9)
+        )
+    )
     wait_until(lambda: "/meso/probes/stp" in client.scene)
     md = wait_until(lambda: client.markdown_containing("push 2: rotation (rotate)"))
     assert md.startswith("2 pushes, drawn ×100")
@@ -232,9 +286,13 @@ def test_assembly_plan_is_played_back(client: ViserClient, fake: FakeOrchestrato
 
 
 def test_cell_chooser_follows_the_live_cells(client: ViserClient, fake: FakeOrchestrator) -> None:
-    wait_until(lambda: list(client.find("Cell")["props"]["options"]) == ["cell0", "cell1"])  # from GET /workers
+    wait_until(
+        lambda: list(client.find("Cell")["props"]["options"]) == ["cell0", "cell1"]
+    )  # from GET /workers
     client.set_value("Cell", "cell1")
-    wait_until(lambda: "cell1" in fake.refreshed)  # the first estimate of the other cell was asked for
+    wait_until(
+        lambda: "cell1" in fake.refreshed
+    )  # the first estimate of the other cell was asked for
     assert fake.jobs and all(j["cell"] == "cell0" for j in fake.jobs.values())
     wait_until(lambda: "No job is running." in client.markdown())  # cell0's jobs are not cell1's
     client.set_value("Cell", "cell0")
@@ -242,7 +300,9 @@ def test_cell_chooser_follows_the_live_cells(client: ViserClient, fake: FakeOrch
 
 
 def test_without_the_bus_telemetry_comes_from_the_job_events(fake: FakeOrchestrator) -> None:
-    d = Dashboard(DashboardConfig(orchestrator_url=fake.url, api_key=API_KEY, port=0, poll_s=0.1)).start()
+    d = Dashboard(
+        DashboardConfig(orchestrator_url=fake.url, api_key=API_KEY, port=0, poll_s=0.1)
+    ).start()
     c = ViserClient(d.port)
     try:
         assert d._zenoh is None
@@ -259,12 +319,18 @@ def test_without_the_bus_telemetry_comes_from_the_job_events(fake: FakeOrchestra
         d.stop()
 
 
-def test_download_recording_through_the_dashboard(client: ViserClient, fake: FakeOrchestrator) -> None:
+def test_download_recording_through_the_dashboard(
+    client: ViserClient, fake: FakeOrchestrator
+) -> None:
     done = next(j for j in fake.jobs.values() if j["state"] == "succeeded")
     wait_until(lambda: done["id"] in client.find("Job")["props"]["options"])
     client.set_value("Job", done["id"])
     wait_until(lambda: client.find("Job")["value"] == done["id"])
     client.click("Download recording")
-    d = wait_until(lambda: next((m for m in client.downloads if m["filename"] == f"{done['id']}.mcap"), None))
-    want = httpx.get(f"{fake.url}/jobs/{done['id']}/recording", headers={"X-API-Key": API_KEY}).content
+    d = wait_until(
+        lambda: next((m for m in client.downloads if m["filename"] == f"{done['id']}.mcap"), None)
+    )
+    want = httpx.get(
+        f"{fake.url}/jobs/{done['id']}/recording", headers={"X-API-Key": API_KEY}
+    ).content
     assert d["size_bytes"] == len(want)  # the browser needs no API key: the dashboard fetched it

@@ -57,7 +57,13 @@ def _plan(length: float) -> PushPlanMsg:
 class _Job:
     def __init__(self, io: ZenohPipelineIO, job_id: str) -> None:
         self.stop: str | None = None
-        self.ctx = JobContext(job_id=job_id, cell=io.cell, approval="auto", emit=lambda *a: None, stop_reason=lambda: self.stop or io.stop_reason(job_id))
+        self.ctx = JobContext(
+            job_id=job_id,
+            cell=io.cell,
+            approval="auto",
+            emit=lambda *a: None,
+            stop_reason=lambda: self.stop or io.stop_reason(job_id),
+        )
 
 
 class _Running:
@@ -69,7 +75,9 @@ class _Running:
         self.out: dict[str, Any] = {}
         plan = _plan(length)
         self.thread = threading.Thread(
-            target=lambda: self.out.setdefault("res", io.execute(self.job.ctx, plan, lambda t: self.started.set()))
+            target=lambda: self.out.setdefault(
+                "res", io.execute(self.job.ctx, plan, lambda t: self.started.set())
+            )
         )
         self.thread.start()
 
@@ -89,10 +97,14 @@ class _System:
 def _system(clock: str, ps: Any, bus: Bus, hub: str, cell: str) -> _System:
     """A cell and a control worker on the hub, and the orchestrator's IO once both are seen."""
     peer = BusConfig(connect=(hub,))
-    cell_proc = ps.start(run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD))  # type: ignore[arg-type]
+    cell_proc = ps.start(
+        run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD)
+    )  # type: ignore[arg-type]
     ctl = ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
     io = ZenohPipelineIO(bus, cell)
-    assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(cell, "cell", timeout_s=30)
+    assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(
+        cell, "cell", timeout_s=30
+    )
     return _System(cell_proc, ctl, peer, io)
 
 
@@ -150,7 +162,9 @@ def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) ->
         job.ctx.emit = lambda state, msg, data: first.set() if "telemetry" in data else None
 
         def run() -> None:
-            out["outcome"] = run_job(job.ctx, PushJobSpec(object_id="box_0"), job_io, AutoApprover())
+            out["outcome"] = run_job(
+                job.ctx, PushJobSpec(object_id="box_0"), job_io, AutoApprover()
+            )
             out["t_end"] = time.monotonic()
 
         th = threading.Thread(target=run)
@@ -171,7 +185,9 @@ def test_sigkill_during_a_realtime_push_stops_the_cell_and_fails_the_job(hub) ->
             if item is None:
                 continue
             s = decode(CellState, item.payload)
-            if s.v_WP == [0.0, 0.0] and (s.stopped_reason == "control worker lost" or s.stopped_reason.startswith("watchdog")):
+            if s.v_WP == [0.0, 0.0] and (
+                s.stopped_reason == "control worker lost" or s.stopped_reason.startswith("watchdog")
+            ):
                 stopped = s
                 break
         assert stopped is not None, "the cell kept moving"

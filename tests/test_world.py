@@ -5,16 +5,21 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from control_worker.grasp import candidate_frame
-from control_worker.gripper import GripperModel
+from control_worker.grasp.gripper import GripperModel
+from control_worker.grasp.selection import candidate_frame
 from sim.scene import Scene, make_apple, make_brick
 from sim.world import SimWorld, SimWorldConfig
 
 
 def world(*bricks: tuple[float, float], **cfg: float) -> SimWorld:
     # an apple tall enough for a vertical grasp (the extension clears the table)
-    objs = [make_apple("apple_0", (0.0, 0.0), 1.2)] + [make_brick(f"brick_{i}", xy) for i, xy in enumerate(bricks)]
-    return SimWorld(Scene(tuple(objs)), SimWorldConfig(seed=3, pose_noise_xy_m=0.0, pose_noise_theta_rad=0.0, **cfg))  # type: ignore[arg-type]
+    objs = [make_apple("apple_0", (0.0, 0.0), 1.2)] + [
+        make_brick(f"brick_{i}", xy) for i, xy in enumerate(bricks)
+    ]
+    return SimWorld(
+        Scene(tuple(objs)),
+        SimWorldConfig(seed=3, pose_noise_xy_m=0.0, pose_noise_theta_rad=0.0, **cfg),
+    )  # type: ignore[arg-type]
 
 
 def test_pusher_on_a_face_pushes_that_brick_and_nothing_else() -> None:
@@ -75,7 +80,7 @@ def test_grasp_checks_the_true_scene() -> None:
 
 
 def test_end_grasp_removes_a_held_fruit() -> None:
-    from control_worker.grasp_exec import GraspSession
+    from control_worker.grasp.execution import GraspSession
 
     w = world()
     apple = w.scene["apple_0"]

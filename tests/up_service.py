@@ -47,7 +47,9 @@ class UpService:
         t.join(timeout_s)
         if not box or not box[0].strip():
             self.stop()
-            raise AssertionError("pushpick up did not become ready:\n" + (self.tmp / "up.log").read_text()[-5000:])
+            raise AssertionError(
+                "pushpick up did not become ready:\n" + (self.tmp / "up.log").read_text()[-5000:]
+            )
         self.ready = json.loads(box[0])
 
     @property
@@ -56,7 +58,9 @@ class UpService:
 
     def client(self, key: str | None = None) -> httpx.Client:
         k = self.ready["api_key"] if key is None else key
-        return httpx.Client(base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0)
+        return httpx.Client(
+            base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0
+        )
 
     def stop(self) -> None:
         if self.proc.poll() is None:

@@ -95,7 +95,10 @@ class TelemetryBuffer:
         if name == "mode":
             return step_series(t, np.array([MODE_LEVEL[m.mode] for m in msgs], dtype=float))
         if name == "costs":
-            return (t, *(np.array([_num(m.costs.get(f)) for m in msgs], dtype=float) for f in FAMILIES))
+            return (
+                t,
+                *(np.array([_num(m.costs.get(f)) for m in msgs], dtype=float) for f in FAMILIES),
+            )
         return t, np.array([m.solve_ms for m in msgs], dtype=float)
 
 

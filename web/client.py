@@ -64,7 +64,9 @@ def _first(d: dict[str, Any], *names: str, default: Any = None) -> Any:
 def parse_job(d: dict[str, Any]) -> JobView:
     """Read a job resource; names the orchestrator may use for the same thing are accepted."""
     spec = d.get("spec") or (d.get("request") or {}).get("spec") or {}
-    target = spec.get("target") if isinstance(spec.get("target"), str) else spec.get("object_id", "")
+    target = (
+        spec.get("target") if isinstance(spec.get("target"), str) else spec.get("object_id", "")
+    )
     plan = _first(d, "plan", "pending_plan")
     result = _first(d, "result", "outcome")
     progress = _first(d, "progress")
@@ -103,8 +105,13 @@ def parse_plan(d: dict[str, Any] | None) -> BaseModel | None:
 class ApiClient:
     """Synchronous client of the REST API; one instance per dashboard (httpx pools connections)."""
 
-    def __init__(self, base_url: str, api_key: str, timeout_s: float = 3.0,
-                 transport: httpx.BaseTransport | None = None) -> None:
+    def __init__(
+        self,
+        base_url: str,
+        api_key: str,
+        timeout_s: float = 3.0,
+        transport: httpx.BaseTransport | None = None,
+    ) -> None:
         self.base_url = base_url.rstrip("/")
         self._http = httpx.Client(
             base_url=self.base_url,
@@ -117,22 +124,36 @@ class ApiClient:
         self._http.close()
 
     # -- the one IO method: everything goes through here ------------------------------------
-    def request(self, method: str, path: str, *, json: Any = None,
-                headers: dict[str, str] | None = None,
-                params: dict[str, str] | None = None) -> ApiResult:
+    def request(
+        self,
+        method: str,
+        path: str,
+        *,
+        json: Any = None,
+        headers: dict[str, str] | None = None,
+        params: dict[str, str] | None = None,
+    ) -> ApiResult:
         try:
             r = self._http.request(method, path, json=json, headers=headers, params=params)
         except httpx.TimeoutException:
-            return ApiResult(False, None, error=f"orchestrator at {self.base_url} did not answer in time")
+            return ApiResult(
+                False, None, error=f"orchestrator at {self.base_url} did not answer in time"
+            )
         except httpx.HTTPError as exc:
-            return ApiResult(False, None, error=f"orchestrator at {self.base_url} unreachable ({type(exc).__name__})")
+            return ApiResult(
+                False,
+                None,
+                error=f"orchestrator at {self.base_url} unreachable ({type(exc).__name__})",
+            )
         try:
             body: Any = r.json() if r.content else None
         except ValueError:
             body = r.text
         if r.is_success:
             return ApiResult(True, r.status_code, data=body)
-        return ApiResult(False, r.status_code, data=body, error=f"HTTP {r.status_code}: {_detail(body)}")
+        return ApiResult(
+            False, r.status_code, data=body, error=f"HTTP {r.status_code}: {_detail(body)}"
+        )
 
     # -- endpoints ----------------------------------------------------------------------------
     def healthz(self) -> ApiResult:
@@ -143,10 +164,16 @@ class ApiClient:
         res = self.request("GET", "/jobs")
         if not res.ok:
             return res
-        items = res.data.get("jobs", res.data.get("items", [])) if isinstance(res.data, dict) else res.data
+        items = (
+            res.data.get("jobs", res.data.get("items", []))
+            if isinstance(res.data, dict)
+            else res.data
+        )
         if not isinstance(items, list):
             return ApiResult(False, res.status, error="GET /jobs: unexpected body")
-        return ApiResult(True, res.status, data=[parse_job(j) for j in items if isinstance(j, dict)])
+        return ApiResult(
+            True, res.status, data=[parse_job(j) for j in items if isinstance(j, dict)]
+        )
 
     def job(self, job_id: str) -> ApiResult:
         res = self.request("GET", f"/jobs/{job_id}")
@@ -154,8 +181,9 @@ class ApiClient:
             return ApiResult(True, res.status, data=parse_job(res.data))
         return res
 
-    def submit_pick(self, cell: str, target: str, approval: str = "operator",
-                    client: str = "") -> ApiResult:
+    def submit_pick(
+        self, cell: str, target: str, approval: str = "operator", client: str = ""
+    ) -> ApiResult:
         body = P.JobRequest.model_validate(
             {"cell": cell, "approval": approval, "spec": {"kind": "pick", "target": target}}
         ).model_dump(mode="json")
@@ -175,14 +203,18 @@ class ApiClient:
         return self.request("POST", "/estop", json=_estop_body(client, cell), headers=_who(client))
 
     def estop_release(self, client: str = "", cell: str | None = None) -> ApiResult:
-        return self.request("POST", "/estop/release", json=_estop_body(client, cell), headers=_who(client))
+        return self.request(
+            "POST", "/estop/release", json=_estop_body(client, cell), headers=_who(client)
+        )
 
     def estop_status(self) -> ApiResult:
         """``data`` True when any cell is held e-stopped (``GET /estop``), None if unknown."""
         res = self.request("GET", "/estop")
         if not res.ok or not isinstance(res.data, dict):
             return ApiResult(res.ok, res.status, data=None, error=res.error)
-        return ApiResult(True, res.status, data=bool(res.data.get("all")) or bool(res.data.get("cells")))
+        return ApiResult(
+            True, res.status, data=bool(res.data.get("all")) or bool(res.data.get("cells"))
+        )
 
     def workers(self) -> ApiResult:
         return self.request("GET", "/workers")
@@ -208,7 +240,11 @@ class ApiClient:
         try:
             return ApiResult(True, res.status, data=P.SceneEstimateMsg.model_validate(body))
         except ValidationError as exc:
-            return ApiResult(False, res.status, error=f"GET /scene: not a scene estimate ({exc.error_count()} errors)")
+            return ApiResult(
+                False,
+                res.status,
+                error=f"GET /scene: not a scene estimate ({exc.error_count()} errors)",
+            )
 
     def stream_events(self, job_id: str, read_timeout_s: float = 30.0) -> Iterator[tuple[str, str]]:
         """(event, data) of ``GET /jobs/{id}/events`` (server-sent events) until the server ends
@@ -235,7 +271,11 @@ class ApiClient:
         try:
             r = self._http.get(f"/jobs/{job_id}/recording")
         except httpx.HTTPError as exc:
-            return ApiResult(False, None, error=f"orchestrator at {self.base_url} unreachable ({type(exc).__name__})")
+            return ApiResult(
+                False,
+                None,
+                error=f"orchestrator at {self.base_url} unreachable ({type(exc).__name__})",
+            )
         if not r.is_success:
             return ApiResult(False, r.status_code, error=f"HTTP {r.status_code}")
         return ApiResult(True, r.status_code, data=r.content)

@@ -79,7 +79,11 @@ class DashboardConfig:
             "zenoh_connect": ("zenoh_connect", "zenoh_endpoints", "connect", "endpoints"),
             "cells": ("cells",),
         }
-        get = (lambda k: cfg.get(k)) if isinstance(cfg, Mapping) else (lambda k: getattr(cfg, k, None))
+        get = (
+            (lambda k: cfg.get(k))
+            if isinstance(cfg, Mapping)
+            else (lambda k: getattr(cfg, k, None))
+        )
         values: dict[str, Any] = {}
         for f in fields(cls):
             for name in aliases.get(f.name, (f.name,)):
@@ -96,7 +100,6 @@ class DashboardConfig:
                 values[k] = tuple(values[k])
         return replace(cls(), **values)
 
-
     @classmethod
     def _from_service_config(cls, cfg: Any) -> DashboardConfig:
         """From the service's ``server.config.Config`` (read by duck typing: web/ imports
@@ -112,8 +115,14 @@ class DashboardConfig:
         eps = cfg.bus_endpoints() if callable(getattr(cfg, "bus_endpoints", None)) else ()
         cells = tuple(getattr(cfg, "cell_names", ()) or ("cell0",))
         url = str(getattr(cfg, "api_url", "") or cls.orchestrator_url)
-        return cls(orchestrator_url=url, api_key=key, host=str(cfg.dashboard.host), port=int(cfg.dashboard.port),
-                   zenoh_connect=tuple(eps), cells=cells)
+        return cls(
+            orchestrator_url=url,
+            api_key=key,
+            host=str(cfg.dashboard.host),
+            port=int(cfg.dashboard.port),
+            zenoh_connect=tuple(eps),
+            cells=cells,
+        )
 
 
 @dataclass(frozen=True)
@@ -133,13 +142,27 @@ def check_plan(plan: Any) -> PlanCheck:
     if isinstance(plan, P.PickPlanMsg):
         g = plan.grasp
         figs.append(("target", plan.target_id))
-        figs.append(("grasp candidates feasible", f"{sum(c.feasible for c in g.candidates)} / {len(g.candidates)}"))
+        figs.append(
+            (
+                "grasp candidates feasible",
+                f"{sum(c.feasible for c in g.candidates)} / {len(g.candidates)}",
+            )
+        )
         if g.chosen is not None and 0 <= g.chosen < len(g.candidates):
             c = g.candidates[g.chosen]
-            figs.append(("chosen grasp", f"az {math.degrees(c.azimuth_rad):.0f}°, clearance {c.clearance_m * 1e3:.1f} mm"))
+            figs.append(
+                (
+                    "chosen grasp",
+                    f"az {math.degrees(c.azimuth_rad):.0f}°, clearance {c.clearance_m * 1e3:.1f} mm",
+                )
+            )
         if plan.push is not None:
             sub = check_plan(plan.push)
-            return PlanCheck(sub.ok and plan.success, sub.reason if not sub.ok else plan.reason, tuple(figs) + sub.figures)
+            return PlanCheck(
+                sub.ok and plan.success,
+                sub.reason if not sub.ok else plan.reason,
+                tuple(figs) + sub.figures,
+            )
         if not plan.success:
             return PlanCheck(False, plan.reason or "planner reported failure", tuple(figs))
         if g.chosen is None:
@@ -148,18 +171,27 @@ def check_plan(plan: Any) -> PlanCheck:
     if isinstance(plan, P.PushPlanMsg):
         figs.append(("push", f"{plan.object_id}"))
         if plan.band is not None:
-            figs.append(("predicted success", f"{plan.band.success_fraction:.0%} of {plan.band.runs} runs"))
+            figs.append(
+                ("predicted success", f"{plan.band.success_fraction:.0%} of {plan.band.runs} runs")
+            )
             if plan.band.collides_with:
                 figs.append(("may collide with", ", ".join(plan.band.collides_with)))
         figs.append(("push length", f"{plan.push_length_m * 100:.1f} cm"))
         figs.append(("expected duration", f"{plan.expected_duration_s:.1f} s"))
         if plan.flagged:
-            return PlanCheck(False, f"flagged: {plan.flag_reason or 'no reason given'}", tuple(figs))
+            return PlanCheck(
+                False, f"flagged: {plan.flag_reason or 'no reason given'}", tuple(figs)
+            )
         if not plan.success:
             return PlanCheck(False, plan.reason or "planner reported failure", tuple(figs))
         return PlanCheck(True, "", tuple(figs))
     if isinstance(plan, P.GraspPlanMsg):
-        figs.append(("grasp candidates feasible", f"{sum(c.feasible for c in plan.candidates)} / {len(plan.candidates)}"))
+        figs.append(
+            (
+                "grasp candidates feasible",
+                f"{sum(c.feasible for c in plan.candidates)} / {len(plan.candidates)}",
+            )
+        )
         if not plan.success or plan.chosen is None:
             return PlanCheck(False, plan.reason or "no feasible grasp", tuple(figs))
         if plan.width_m is not None:
@@ -169,7 +201,11 @@ def check_plan(plan: Any) -> PlanCheck:
     inner = getattr(plan, "plan", None)
     if isinstance(inner, dict):
         figs.append(("steps", str(len(inner.get("steps", [])))))
-    return PlanCheck(success, "" if success else str(getattr(plan, "reason", "planner reported failure")), tuple(figs))
+    return PlanCheck(
+        success,
+        "" if success else str(getattr(plan, "reason", "planner reported failure")),
+        tuple(figs),
+    )
 
 
 def workers_from(body: Any) -> list[tuple[str, str, str]]:
@@ -185,7 +221,9 @@ def workers_from(body: Any) -> list[tuple[str, str, str]]:
             if "cell" in v and "role" in v:
                 alive = v.get("alive", True)
                 if alive:
-                    out.append((str(v["cell"]), str(v["role"]), str(v.get("id", v.get("ident", "")))))
+                    out.append(
+                        (str(v["cell"]), str(v["role"]), str(v.get("id", v.get("ident", ""))))
+                    )
             else:
                 for x in v.values():
                     walk(x)
@@ -202,7 +240,9 @@ class Dashboard:
 
     def __init__(self, cfg: DashboardConfig | None = None, api: ApiClient | None = None) -> None:
         self.cfg = cfg or DashboardConfig()
-        self.api = api or ApiClient(self.cfg.orchestrator_url, self.cfg.api_key, self.cfg.http_timeout_s)
+        self.api = api or ApiClient(
+            self.cfg.orchestrator_url, self.cfg.api_key, self.cfg.http_timeout_s
+        )
         self._actions: queue.Queue[tuple[str, Any, int | None]] = queue.Queue()
         self._estops: queue.Queue[tuple[str, int | None]] = queue.Queue()
         self._telemetry: queue.Queue[bytes] = queue.Queue(maxsize=10000)
@@ -236,13 +276,16 @@ class Dashboard:
         with contextlib.redirect_stdout(io.StringIO()):
             # viser 1.1.1 prints a banner to stdout even with verbose=False; stdout belongs to
             # `pushpick up --json` (one JSON object) and logs are JSON lines, so swallow it.
-            self.server = viser.ViserServer(host=self.cfg.host, port=self.cfg.port, label=self.cfg.title,
-                                            verbose=False)
+            self.server = viser.ViserServer(
+                host=self.cfg.host, port=self.cfg.port, label=self.cfg.title, verbose=False
+            )
         if self.cfg.port and self.server.get_port() != self.cfg.port:
             # viser silently moves to the next free port; an operator URL must not change.
             got = self.server.get_port()
             self.server.stop()
-            raise RuntimeError(f"dashboard port {self.cfg.port} is busy (viser would have used {got})")
+            raise RuntimeError(
+                f"dashboard port {self.cfg.port} is busy (viser would have used {got})"
+            )
         self._build_gui(self.server)
         self._open_bus()
         loops = [(self._loop, "dashboard-loop"), (self._estop_loop, "dashboard-estop")]
@@ -252,8 +295,13 @@ class Dashboard:
             t = threading.Thread(target=target, name=name, daemon=True)
             t.start()
             self._threads.append(t)
-        log.info("dashboard on http://%s:%d (orchestrator %s)", self.cfg.host, self.port, self.cfg.orchestrator_url,
-                 extra={"event": "dashboard_started", "url": f"http://{self.cfg.host}:{self.port}"})
+        log.info(
+            "dashboard on http://%s:%d (orchestrator %s)",
+            self.cfg.host,
+            self.port,
+            self.cfg.orchestrator_url,
+            extra={"event": "dashboard_started", "url": f"http://{self.cfg.host}:{self.port}"},
+        )
         return self
 
     def stop(self) -> None:
@@ -284,11 +332,16 @@ class Dashboard:
         try:
             self._zenoh = zenoh.open(c)
         except Exception as exc:  # the console still works over REST without the bus
-            log.warning("bus unavailable, live charts off: %s", exc, extra={"event": "bus_unavailable"})
+            log.warning(
+                "bus unavailable, live charts off: %s", exc, extra={"event": "bus_unavailable"}
+            )
             return
-        self._zenoh.declare_subscriber(P.key("*", "control", "telemetry"), self._on_telemetry_sample)
+        self._zenoh.declare_subscriber(
+            P.key("*", "control", "telemetry"), self._on_telemetry_sample
+        )
         self._token = self._zenoh.liveliness().declare_token(
-            P.alive_key("all", "dashboard", f"dashboard-{os.getpid()}"))  # serves every cell, like the orchestrator
+            P.alive_key("all", "dashboard", f"dashboard-{os.getpid()}")
+        )  # serves every cell, like the orchestrator
 
     def _on_telemetry_sample(self, sample: Any) -> None:
         try:
@@ -299,51 +352,87 @@ class Dashboard:
     # -- GUI -------------------------------------------------------------------------------------------
     def _build_gui(self, server: viser.ViserServer) -> None:
         gui = server.gui
-        gui.configure_theme(control_width="large", show_share_button=False, dark_mode=False, show_logo=False)
+        gui.configure_theme(
+            control_width="large", show_share_button=False, dark_mode=False, show_logo=False
+        )
         gui.main_panel.dock_right()
         server.initial_camera.position = (0.55, -0.85, 0.75)
         server.initial_camera.look_at = (0.3, 0.0, 0.0)
         self.view = SceneView(server.scene, self.cfg.style, on_object_click=self._enqueue_select)
 
-        self.estop_btn = gui.add_button("E-STOP", color="red", icon=viser.Icon.HAND_STOP,
-                                        hint="Stop all motion now (every cell)")
+        self.estop_btn = gui.add_button(
+            "E-STOP",
+            color="red",
+            icon=viser.Icon.HAND_STOP,
+            hint="Stop all motion now (every cell)",
+        )
         self.estop_btn.on_click(lambda ev: self._estops.put(("estop", ev.client_id)))
-        self.release_btn = gui.add_button("Release E-STOP", color="gray", hint="Release the e-stop latch (logged)")
+        self.release_btn = gui.add_button(
+            "Release E-STOP", color="gray", hint="Release the e-stop latch (logged)"
+        )
         self.release_btn.on_click(lambda ev: self._estops.put(("release", ev.client_id)))
         self.status_md = gui.add_markdown("**Orchestrator:** connecting…")
 
         with gui.add_folder("Pick a target"):
             self.cell_dd = gui.add_dropdown("Cell", options=tuple(self.cfg.cells) or ("cell0",))
-            self.cell_dd.on_update(lambda ev: self._actions.put(("cell", ev.target.value, _cid(ev))))
-            self.target_dd = gui.add_dropdown("Target fruit", options=("auto",), initial_value="auto",
-                                              hint="or click a fruit in the 3D view")
-            self.target_dd.on_update(lambda ev: self._actions.put(("select", ev.target.value, _cid(ev))))
-            self.approval_dd = gui.add_dropdown("Approval", options=("operator", "auto"), initial_value="operator")
+            self.cell_dd.on_update(
+                lambda ev: self._actions.put(("cell", ev.target.value, _cid(ev)))
+            )
+            self.target_dd = gui.add_dropdown(
+                "Target fruit",
+                options=("auto",),
+                initial_value="auto",
+                hint="or click a fruit in the 3D view",
+            )
+            self.target_dd.on_update(
+                lambda ev: self._actions.put(("select", ev.target.value, _cid(ev)))
+            )
+            self.approval_dd = gui.add_dropdown(
+                "Approval", options=("operator", "auto"), initial_value="operator"
+            )
             self.submit_btn = gui.add_button("Submit pick job", color="blue", icon=viser.Icon.SEND)
             self.submit_btn.on_click(lambda ev: self._actions.put(("submit", None, ev.client_id)))
-            self.refresh_btn = gui.add_button("Refresh scene", icon=viser.Icon.REFRESH,
-                                              hint="ask perception for a new estimate (idle cell only)")
+            self.refresh_btn = gui.add_button(
+                "Refresh scene",
+                icon=viser.Icon.REFRESH,
+                hint="ask perception for a new estimate (idle cell only)",
+            )
             self.refresh_btn.on_click(lambda ev: self._actions.put(("refresh", None, ev.client_id)))
-            self.depth_cb = gui.add_checkbox("Depth point cloud", initial_value=False,
-                                             hint="one RGB-D frame from the cell over the bus, back-projected")
-            self.depth_cb.on_update(lambda ev: self._actions.put(("depth", ev.target.value, _cid(ev))))
+            self.depth_cb = gui.add_checkbox(
+                "Depth point cloud",
+                initial_value=False,
+                hint="one RGB-D frame from the cell over the bus, back-projected",
+            )
+            self.depth_cb.on_update(
+                lambda ev: self._actions.put(("depth", ev.target.value, _cid(ev)))
+            )
 
         self.plan_folder = gui.add_folder("Plan awaiting approval")
         with self.plan_folder:
             self.plan_md = gui.add_markdown("No plan is waiting.")
-            self.approve_btn = gui.add_button("Approve", color="green", icon=viser.Icon.CHECK, disabled=True)
+            self.approve_btn = gui.add_button(
+                "Approve", color="green", icon=viser.Icon.CHECK, disabled=True
+            )
             # The job id on screen when the button was pressed travels with the click, so a job
             # that became the focus in between is never approved by mistake.
-            self.approve_btn.on_click(lambda ev: self._actions.put(("approve", self._shown_job, ev.client_id)))
-            self.reject_btn = gui.add_button("Reject", color="orange", icon=viser.Icon.X, disabled=True)
-            self.reject_btn.on_click(lambda ev: self._actions.put(("reject", self._shown_job, ev.client_id)))
+            self.approve_btn.on_click(
+                lambda ev: self._actions.put(("approve", self._shown_job, ev.client_id))
+            )
+            self.reject_btn = gui.add_button(
+                "Reject", color="orange", icon=viser.Icon.X, disabled=True
+            )
+            self.reject_btn.on_click(
+                lambda ev: self._actions.put(("reject", self._shown_job, ev.client_id))
+            )
 
         self.live_folder = gui.add_folder("Execution")
         with self.live_folder:
             self.live_md = gui.add_markdown("No job is running.")
             self.progress = gui.add_progress_bar(0.0, animated=False, color="blue")
             self.cancel_btn = gui.add_button("Cancel job", color="gray", disabled=True)
-            self.cancel_btn.on_click(lambda ev: self._actions.put(("cancel", self._shown_job, ev.client_id)))
+            self.cancel_btn.on_click(
+                lambda ev: self._actions.put(("cancel", self._shown_job, ev.client_id))
+            )
 
         # The live MPC charts get their own panel on the left so they stay in view during a push.
         self.chart_panel = gui.add_panel()
@@ -360,8 +449,14 @@ class Dashboard:
                         s["dash"] = (6.0, 4.0)
                     series.append(s)
                 self.charts[name] = gui.add_uplot(
-                    data=self.buffer.chart(name), series=tuple(series), title=spec.title, aspect=2.6,
-                    scales={"x": viser.uplot.Scale(time=False, auto=True), "y": viser.uplot.Scale(auto=True)},
+                    data=self.buffer.chart(name),
+                    series=tuple(series),
+                    title=spec.title,
+                    aspect=2.6,
+                    scales={
+                        "x": viser.uplot.Scale(time=False, auto=True),
+                        "y": viser.uplot.Scale(auto=True),
+                    },
                 )
 
         with gui.add_folder("Jobs and workers"):
@@ -369,14 +464,18 @@ class Dashboard:
             self.jobs_md = gui.add_markdown("No jobs yet.")
             self.job_dd = gui.add_dropdown("Job", options=("-",))
             self.download_btn = gui.add_button("Download recording", icon=viser.Icon.DOWNLOAD)
-            self.download_btn.on_click(lambda ev: self._actions.put(("download", self.job_dd.value, ev.client_id)))
+            self.download_btn.on_click(
+                lambda ev: self._actions.put(("download", self.job_dd.value, ev.client_id))
+            )
             self.activity_md = gui.add_markdown("")
 
         self.meso_folder = gui.add_folder("Meso-scale assembly", visible=False)
         with self.meso_folder:
             self.meso_md = gui.add_markdown("")
             self.meso_slider = gui.add_slider("Step", min=0, max=1, step=1, initial_value=0)
-            self.meso_slider.on_update(lambda ev: self._actions.put(("meso_step", ev.target.value, _cid(ev))))
+            self.meso_slider.on_update(
+                lambda ev: self._actions.put(("meso_step", ev.target.value, _cid(ev)))
+            )
             self.meso_play = gui.add_button("Play steps", icon=viser.Icon.PLAYER_PLAY)
             self.meso_play.on_click(lambda ev: self._actions.put(("meso_play", None, ev.client_id)))
 
@@ -384,25 +483,55 @@ class Dashboard:
         self._actions.put(("select", ident, client_id))
 
     # -- notifications and the audit trail -------------------------------------------------------------
-    def notify(self, title: str, body: str, client_id: int | None = None, color: str = "red",
-               seconds: float = 6.0) -> None:
+    def notify(
+        self,
+        title: str,
+        body: str,
+        client_id: int | None = None,
+        color: str = "red",
+        seconds: float = 6.0,
+    ) -> None:
         """Show a notification to one browser (the one that acted) or to all."""
         assert self.server is not None
         clients = self.server.get_clients()
-        targets = [clients[client_id]] if client_id in clients else ([] if client_id is not None else list(clients.values()))
+        targets = (
+            [clients[client_id]]
+            if client_id in clients
+            else ([] if client_id is not None else list(clients.values()))
+        )
         for c in targets:
             c.add_notification(title, body, auto_close_seconds=seconds, color=color)  # type: ignore[call-overload]
 
-    def _audit(self, action: str, client_id: int | None, detail: str, res: ApiResult | None = None,
-               job_id: str | None = None) -> None:
+    def _audit(
+        self,
+        action: str,
+        client_id: int | None,
+        detail: str,
+        res: ApiResult | None = None,
+        job_id: str | None = None,
+    ) -> None:
         """Who did what: one structured log line (fields via ``extra``; the service's JSON log
         formatter writes them out) and the activity list every browser sees."""
-        log.info("operator %s %s by client %s", action, detail, client_id,
-                 extra={"event": "operator_action", "action": action, "client_id": client_id, "detail": detail,
-                        "ok": None if res is None else res.ok, "status": None if res is None else res.status,
-                        "error": "" if res is None else res.error, "job_id": job_id})
+        log.info(
+            "operator %s %s by client %s",
+            action,
+            detail,
+            client_id,
+            extra={
+                "event": "operator_action",
+                "action": action,
+                "client_id": client_id,
+                "detail": detail,
+                "ok": None if res is None else res.ok,
+                "status": None if res is None else res.status,
+                "error": "" if res is None else res.error,
+                "job_id": job_id,
+            },
+        )
         mark = "" if res is None else (" (ok)" if res.ok else f" (failed: {res.error})")
-        self.activity.insert(0, f"{time.strftime('%H:%M:%S')} client {client_id}: {action} {detail}{mark}")
+        self.activity.insert(
+            0, f"{time.strftime('%H:%M:%S')} client {client_id}: {action} {detail}{mark}"
+        )
         del self.activity[8:]
         _text(self.activity_md, "**Activity**\n\n" + "\n\n".join(f"- {a}" for a in self.activity))
 
@@ -412,31 +541,48 @@ class Dashboard:
             kind, client_id = self._estops.get()
             if kind == "quit":
                 return
-            res = self.api.estop(_who(client_id)) if kind == "estop" else self.api.estop_release(_who(client_id))
+            res = (
+                self.api.estop(_who(client_id))
+                if kind == "estop"
+                else self.api.estop_release(_who(client_id))
+            )
             self._audit("E-STOP" if kind == "estop" else "release E-STOP", client_id, "", res)
             if res.ok:
                 self._estopped = kind == "estop"
                 self._next_slow = 0.0
-                self.notify("E-STOP" if kind == "estop" else "E-STOP released",
-                            "motion stopped; running jobs end as estopped" if kind == "estop" else "the latch is released",
-                            None, color="red" if kind == "estop" else "green")
+                self.notify(
+                    "E-STOP" if kind == "estop" else "E-STOP released",
+                    "motion stopped; running jobs end as estopped"
+                    if kind == "estop"
+                    else "the latch is released",
+                    None,
+                    color="red" if kind == "estop" else "green",
+                )
                 self._render_status()
             elif kind == "estop" and self._broadcast_estop(client_id, res.error):
                 # The orchestrator did not confirm (down, or a cell did not answer): every cell
                 # also obeys the broadcast e-stop key, so stop the motion over the bus directly.
                 self._estopped = True
-                self.notify("E-STOP sent on the bus", f"the orchestrator did not confirm ({res.error}); "
-                            "every cell latches on the broadcast", None)
+                self.notify(
+                    "E-STOP sent on the bus",
+                    f"the orchestrator did not confirm ({res.error}); "
+                    "every cell latches on the broadcast",
+                    None,
+                )
                 self._render_status()
             else:
-                self.notify("E-STOP failed" if kind == "estop" else "Release failed", res.error, client_id)
+                self.notify(
+                    "E-STOP failed" if kind == "estop" else "Release failed", res.error, client_id
+                )
 
     def _broadcast_estop(self, client_id: int | None, why: str) -> bool:
         if self._zenoh is None:
             return False
         who = _who(client_id)
         try:
-            self._zenoh.put(P.ESTOP_ALL, P.encode(P.EstopRequest(source=who, reason=f"e-stop by {who} (bus)")))
+            self._zenoh.put(
+                P.ESTOP_ALL, P.encode(P.EstopRequest(source=who, reason=f"e-stop by {who} (bus)"))
+            )
         except Exception as exc:  # the bus is gone too: the operator must be told
             log.error("broadcast e-stop failed: %s", exc)
             return False
@@ -448,7 +594,12 @@ class Dashboard:
         done: set[str] = set()
         while not self._stop.is_set():
             job = self.focus
-            if job is None or job.id != self._shown_job or job.state != "executing" or job.id in done:
+            if (
+                job is None
+                or job.id != self._shown_job
+                or job.state != "executing"
+                or job.id in done
+            ):
                 self._stop.wait(0.1)
                 continue
             try:
@@ -503,31 +654,57 @@ class Dashboard:
             self._poll()
         elif kind == "submit":
             target = self.target_dd.value
-            res = self.api.submit_pick(self.cell_dd.value, target, self.approval_dd.value, _who(client_id))
+            res = self.api.submit_pick(
+                self.cell_dd.value, target, self.approval_dd.value, _who(client_id)
+            )
             self._audit("submit pick", client_id, f"target {target} in {self.cell_dd.value}", res)
             if res.ok:
-                self.notify("Job submitted", f"pick {target}: job {res.data.id}", client_id, color="blue", seconds=4)
+                self.notify(
+                    "Job submitted",
+                    f"pick {target}: job {res.data.id}",
+                    client_id,
+                    color="blue",
+                    seconds=4,
+                )
                 self._poll()
             else:
                 self.notify("Submit failed", res.error, client_id)
         elif kind in ("approve", "reject", "cancel"):
             job = self.focus if self.focus is not None and self.focus.id == arg else None
             if job is None:
-                self.notify(f"Cannot {kind}", "the job on screen changed; look again" if arg else "no job selected",
-                            client_id)
+                self.notify(
+                    f"Cannot {kind}",
+                    "the job on screen changed; look again" if arg else "no job selected",
+                    client_id,
+                )
                 return
-            if kind == "approve" and job.waiting and not (chk := check_plan(parse_plan(job.plan))).ok:
+            if (
+                kind == "approve"
+                and job.waiting
+                and not (chk := check_plan(parse_plan(job.plan))).ok
+            ):
                 # The button is disabled for such a plan, but a stale page can still send the click.
                 self.notify(f"Cannot approve job {job.id}", chk.reason, client_id)
-                self._audit("approve refused", client_id, f"job {job.id}: {chk.reason}", None, job_id=job.id)
+                self._audit(
+                    "approve refused", client_id, f"job {job.id}: {chk.reason}", None, job_id=job.id
+                )
                 return
             res = self.api.transition(job.id, kind, _who(client_id))
             self._audit(kind, client_id, f"job {job.id}", res, job_id=job.id)
             if res.ok:
-                self.notify(f"{kind.capitalize()}d" if kind != "cancel" else "Cancelled", f"job {job.id}",
-                            client_id, color="green" if kind == "approve" else "yellow", seconds=4)
+                self.notify(
+                    f"{kind.capitalize()}d" if kind != "cancel" else "Cancelled",
+                    f"job {job.id}",
+                    client_id,
+                    color="green" if kind == "approve" else "yellow",
+                    seconds=4,
+                )
             elif res.status == 409:
-                self.notify(f"Cannot {kind} job {job.id}", f"it is no longer waiting ({res.error})", client_id)
+                self.notify(
+                    f"Cannot {kind} job {job.id}",
+                    f"it is no longer waiting ({res.error})",
+                    client_id,
+                )
             else:
                 self.notify(f"{kind.capitalize()} failed", res.error, client_id)
             self._poll()
@@ -620,7 +797,9 @@ class Dashboard:
                 self._estopped = bool(es.data)  # shared: every operator sees another's e-stop
             w = self.api.workers()
             workers = workers_from(w.data) if w.ok else []
-            cells = sorted(set(self.cfg.cells) | {c for c, _, _ in workers if c not in ("all", "*")})
+            cells = sorted(
+                set(self.cfg.cells) | {c for c, _, _ in workers if c not in ("all", "*")}
+            )
             if tuple(cells) != tuple(self.cell_dd.options):
                 self.cell_dd.options = tuple(cells)
             _text(self.workers_md, _workers_md(workers, w.error if not w.ok else ""))
@@ -652,7 +831,9 @@ class Dashboard:
         if not self._framed and est.objects:
             # Frame the first table we see, for browsers already open and for new ones.
             self._framed = True
-            pos, look = camera_for(*table_extent(est.objects, 0.08, 0.3))  # the objects, not the whole table
+            pos, look = camera_for(
+                *table_extent(est.objects, 0.08, 0.3)
+            )  # the objects, not the whole table
             assert self.server is not None
             self.server.initial_camera.position = pos
             self.server.initial_camera.look_at = look
@@ -679,18 +860,28 @@ class Dashboard:
         for j in self.jobs:
             before = self._states.get(j.id)
             if before is not None and before != j.state and j.terminal:
-                color = "green" if j.state == "succeeded" else ("yellow" if j.state in ("cancelled", "rejected") else "red")
-                self.notify(f"Job {j.id} {j.state}", j.reason or j.state, None, color=color, seconds=10)
+                color = (
+                    "green"
+                    if j.state == "succeeded"
+                    else ("yellow" if j.state in ("cancelled", "rejected") else "red")
+                )
+                self.notify(
+                    f"Job {j.id} {j.state}", j.reason or j.state, None, color=color, seconds=10
+                )
             self._states[j.id] = j.state
 
     def _set_enabled(self, *, approve: bool, reject: bool, cancel: bool) -> None:
-        for btn, on in ((self.approve_btn, approve), (self.reject_btn, reject), (self.cancel_btn, cancel)):
+        for btn, on in (
+            (self.approve_btn, approve),
+            (self.reject_btn, reject),
+            (self.cancel_btn, cancel),
+        ):
             if btn.disabled == on:
                 btn.disabled = not on
 
     def _render_status(self, error: str = "") -> None:
         up = self._orchestrator_up
-        s = ("**up**" if up else f"**UNREACHABLE** — {error}" if up is False else "connecting…")
+        s = "**up**" if up else f"**UNREACHABLE** — {error}" if up is False else "connecting…"
         estop = "\n\n**E-STOP ACTIVE** — release it to run jobs." if self._estopped else ""
         _text(self.status_md, f"**Orchestrator** `{self.cfg.orchestrator_url}`: {s}{estop}")
 
@@ -698,12 +889,17 @@ class Dashboard:
         if not self.jobs:
             _text(self.jobs_md, "No jobs yet.")
         else:
-            rows = ["| job | kind | target | state | reason | recording |", "|---|---|---|---|---|---|"]
+            rows = [
+                "| job | kind | target | state | reason | recording |",
+                "|---|---|---|---|---|---|",
+            ]
             for j in self.jobs[: self.cfg.max_jobs_listed]:
                 # The REST link needs the X-API-Key header (scripts, curl); browsers use the
                 # Download recording button, which fetches it through the dashboard.
                 rec = f"[mcap]({self.api.recording_url(j.id)})" if j.terminal else ""
-                rows.append(f"| `{j.id}` | {j.kind} | {j.target} | **{j.state}** | {_short(j.reason)} | {rec} |")
+                rows.append(
+                    f"| `{j.id}` | {j.kind} | {j.target} | **{j.state}** | {_short(j.reason)} | {rec} |"
+                )
             _text(self.jobs_md, "\n".join(rows))
         opts = tuple(j.id for j in self.jobs[: self.cfg.max_jobs_listed]) or ("-",)
         if tuple(self.job_dd.options) != opts:
@@ -735,18 +931,34 @@ class Dashboard:
             chk = check_plan(plan)
             figs = "\n".join(f"- **{k}**: {v}" for k, v in chk.figures)
             verdict = "passed its checks" if chk.ok else f"**cannot be approved**: {chk.reason}"
-            _text(self.plan_md, f"Job `{job.id}` ({job.kind} {job.target}) waits for approval — {verdict}\n\n{figs}")
+            _text(
+                self.plan_md,
+                f"Job `{job.id}` ({job.kind} {job.target}) waits for approval — {verdict}\n\n{figs}",
+            )
             self._set_enabled(approve=chk.ok, reject=True, cancel=True)
         else:
-            _text(self.plan_md, "No plan is waiting." if job.terminal else f"Job `{job.id}`: {job.state}")
+            _text(
+                self.plan_md,
+                "No plan is waiting." if job.terminal else f"Job `{job.id}`: {job.state}",
+            )
             self._set_enabled(approve=False, reject=False, cancel=not job.terminal)
         tel = self.buffer.last if self.buffer.job_id == job.id else None
         prog = tel.progress if tel is not None and job.state == "executing" else job.progress
         if job.state == "succeeded":
             prog = 1.0
         _set(self.progress, float(100.0 * (prog or 0.0)))
-        _text(self.live_md, (f"Job `{job.id}` **{job.state}**" + (f" — {job.reason}" if job.reason else "")
-                                + (f"\n\nmode **{tel.mode}**, solve {tel.solve_ms:.1f} ms, t = {tel.t_s:.2f} s" if tel else "")))
+        _text(
+            self.live_md,
+            (
+                f"Job `{job.id}` **{job.state}**"
+                + (f" — {job.reason}" if job.reason else "")
+                + (
+                    f"\n\nmode **{tel.mode}**, solve {tel.solve_ms:.1f} ms, t = {tel.t_s:.2f} s"
+                    if tel
+                    else ""
+                )
+            ),
+        )
 
     def _drain_telemetry(self) -> None:
         changed = False
@@ -770,7 +982,13 @@ class Dashboard:
             if last is not None:
                 obj = None
                 plan = parse_plan(self.focus.plan) if self.focus else None
-                push = plan.push if isinstance(plan, P.PickPlanMsg) else plan if isinstance(plan, P.PushPlanMsg) else None
+                push = (
+                    plan.push
+                    if isinstance(plan, P.PickPlanMsg)
+                    else plan
+                    if isinstance(plan, P.PushPlanMsg)
+                    else None
+                )
                 if push is not None:
                     obj = self.view.object(push.object_id)
                 self.view.show_live(last, obj.size_m if obj else None)
@@ -798,8 +1016,15 @@ class Dashboard:
             self.meso_slider.max = max(n, 1)
         steps = self._meso_plan.get("steps") or []
         k = self._meso_step
-        what = "start" if k == 0 or k > len(steps) else f"push {k}: {steps[k - 1].get('primitive', '')} ({steps[k - 1].get('phase', '')})"
-        _text(self.meso_md, f"{n} pushes, drawn ×{self.view.style.meso_scale:g} beside the table; showing {what}")
+        what = (
+            "start"
+            if k == 0 or k > len(steps)
+            else f"push {k}: {steps[k - 1].get('primitive', '')} ({steps[k - 1].get('phase', '')})"
+        )
+        _text(
+            self.meso_md,
+            f"{n} pushes, drawn ×{self.view.style.meso_scale:g} beside the table; showing {what}",
+        )
 
     def _advance_meso(self) -> None:
         if self._meso_step >= self.meso_slider.max:
@@ -814,7 +1039,9 @@ _DTYPES = {"uint8": np.uint8, "uint16": np.uint16, "float32": np.float32, "float
 
 def _array(payload: bytes, a: P.ArrayHeader) -> np.ndarray:
     n = int(np.prod(a.shape)) * np.dtype(_DTYPES[a.dtype]).itemsize
-    return np.frombuffer(payload[a.offset: a.offset + n], dtype=np.dtype(_DTYPES[a.dtype]).newbyteorder("<")).reshape(a.shape)
+    return np.frombuffer(
+        payload[a.offset : a.offset + n], dtype=np.dtype(_DTYPES[a.dtype]).newbyteorder("<")
+    ).reshape(a.shape)
 
 
 def _stamp(s: str) -> float:
@@ -860,7 +1087,9 @@ def _workers_md(workers: list[tuple[str, str, str]], error: str) -> str:
     by_cell: dict[str, list[str]] = {}
     for c, r, i in workers:
         by_cell.setdefault(c, []).append(f"{r}" + (f" `{i}`" if i else ""))
-    return "**Workers (liveliness)**\n\n" + "\n\n".join(f"- {c}: {', '.join(v)}" for c, v in sorted(by_cell.items()))
+    return "**Workers (liveliness)**\n\n" + "\n\n".join(
+        f"- {c}: {', '.join(v)}" for c, v in sorted(by_cell.items())
+    )
 
 
 def run_dashboard(cfg: Any = None) -> None:

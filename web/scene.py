@@ -58,8 +58,9 @@ def yaw_of(q_wxyz: Sequence[float]) -> float:
     return math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
 
 
-def table_extent(objects: Sequence[P.ObjectEstimateMsg], margin: float, minimum: float
-                 ) -> tuple[tuple[float, float], tuple[float, float]]:
+def table_extent(
+    objects: Sequence[P.ObjectEstimateMsg], margin: float, minimum: float
+) -> tuple[tuple[float, float], tuple[float, float]]:
     """(centre xy, size xy) of a table rectangle that holds every object with ``margin``."""
     if not objects:
         return (0.0, 0.0), (minimum, minimum)
@@ -72,7 +73,9 @@ def table_extent(objects: Sequence[P.ObjectEstimateMsg], margin: float, minimum:
     return (float(c[0]), float(c[1])), (float(size[0]), float(size[1]))
 
 
-def camera_for(center: tuple[float, float], size: tuple[float, float]) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+def camera_for(
+    center: tuple[float, float], size: tuple[float, float]
+) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
     """(position, look_at) of a viewer camera that frames a table of ``size`` at ``center``:
     from the front (−y), above, slightly to the right."""
     d = max(size)
@@ -83,20 +86,28 @@ def camera_for(center: tuple[float, float], size: tuple[float, float]) -> tuple[
 def rot_wxyz(q: Sequence[float]) -> np.ndarray:
     """3x3 rotation matrix of a unit quaternion (w, x, y, z)."""
     w, x, y, z = (float(v) for v in q)
-    return np.array([
-        [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
-        [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
-        [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
-    ])
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y)],
+            [2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x)],
+            [2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y)],
+        ]
+    )
 
 
-def depth_to_points(depth_m: np.ndarray, K: np.ndarray, X_WC: P.Pose3D, stride: int = 4,
-                    rgb: np.ndarray | None = None, max_depth_m: float = 5.0) -> tuple[np.ndarray, np.ndarray | None]:
+def depth_to_points(
+    depth_m: np.ndarray,
+    K: np.ndarray,
+    X_WC: P.Pose3D,
+    stride: int = 4,
+    rgb: np.ndarray | None = None,
+    max_depth_m: float = 5.0,
+) -> tuple[np.ndarray, np.ndarray | None]:
     """Back-project every ``stride``-th pixel of a depth image (OpenCV camera frame C, metres)
     into the world: (N, 3) points p_W and their (N, 3) uint8 colours (None without ``rgb``).
     Pixels without a valid depth are dropped."""
     d = depth_m[::stride, ::stride].astype(float)
-    v, u = np.mgrid[0:depth_m.shape[0]:stride, 0:depth_m.shape[1]:stride]
+    v, u = np.mgrid[0 : depth_m.shape[0] : stride, 0 : depth_m.shape[1] : stride]
     ok = np.isfinite(d) & (d > 0) & (d < max_depth_m)
     z = d[ok]
     x = (u[ok] - K[0, 2]) * z / K[0, 0]
@@ -138,8 +149,12 @@ def object_label(o: P.ObjectEstimateMsg) -> str:
 class SceneView:
     """The 3D scene of one dashboard (shared by every browser)."""
 
-    def __init__(self, scene: viser.SceneApi, style: SceneStyle | None = None,
-                 on_object_click: Callable[[str, int], None] | None = None) -> None:
+    def __init__(
+        self,
+        scene: viser.SceneApi,
+        style: SceneStyle | None = None,
+        on_object_click: Callable[[str, int], None] | None = None,
+    ) -> None:
         self.scene = scene
         self.style = style or SceneStyle()
         self._on_click = on_object_click
@@ -150,37 +165,67 @@ class SceneView:
         self._live: tuple[Any, ...] = ()
         self._live_size: tuple[float, float, float] | None = None
         scene.set_up_direction("+z")
-        scene.add_grid("/grid", width=2.0, height=2.0, cell_size=0.1, section_size=0.5,
-                       position=(0.0, 0.0, -0.002))
+        scene.add_grid(
+            "/grid",
+            width=2.0,
+            height=2.0,
+            cell_size=0.1,
+            section_size=0.5,
+            position=(0.0, 0.0, -0.002),
+        )
         scene.add_frame("/world", axes_length=0.1, axes_radius=0.004)
 
     # -- perception ---------------------------------------------------------------------------
     def show_scene(self, est: P.SceneEstimateMsg) -> bool:
         """Draw the table, objects (with labels) and camera of ``est``; False if nothing changed."""
-        key = tuple((o.id, tuple(o.X_WO.p), tuple(o.X_WO.q_wxyz), o.confidence) for o in est.objects)
+        key = tuple(
+            (o.id, tuple(o.X_WO.p), tuple(o.X_WO.q_wxyz), o.confidence) for o in est.objects
+        )
         if key == self._scene_key:
             return False
         self._scene_key = key
         st = self.style
         (cx, cy), (sx, sy) = table_extent(est.objects, st.table_margin_m, st.table_min_m)
-        self.scene.add_box("/table", color=TABLE, dimensions=(sx, sy, 0.01), position=(cx, cy, -0.005),
-                           receive_shadow=True, cast_shadow=False)
+        self.scene.add_box(
+            "/table",
+            color=TABLE,
+            dimensions=(sx, sy, 0.01),
+            position=(cx, cy, -0.005),
+            receive_shadow=True,
+            cast_shadow=False,
+        )
         seen = set()
         for o in est.objects:
             seen.add(o.id)
             name = f"/objects/{o.id}"
             h: Any
             if o.kind == "apple":
-                h = self.scene.add_icosphere(name, radius=max(o.size_m) / 2.0, color=self._fruit_color(o.id),
-                                             subdivisions=3, position=v3(o.X_WO.p), wxyz=q4(o.X_WO.q_wxyz))
+                h = self.scene.add_icosphere(
+                    name,
+                    radius=max(o.size_m) / 2.0,
+                    color=self._fruit_color(o.id),
+                    subdivisions=3,
+                    position=v3(o.X_WO.p),
+                    wxyz=q4(o.X_WO.q_wxyz),
+                )
                 if self._on_click is not None:
                     h.on_click(self._clicked(o.id))
             else:
-                h = self.scene.add_box(name, color=BRICK if o.kind == "brick" else CRATE,
-                                       dimensions=v3(o.size_m), position=v3(o.X_WO.p),
-                                       wxyz=q4(o.X_WO.q_wxyz), opacity=None if o.success else 0.5)
-            self.scene.add_label(f"{name}/label", object_label(o), position=(0.0, 0.0, o.size_m[2] / 2.0 + 0.03),
-                                 anchor="bottom-center", font_screen_scale=0.8)
+                h = self.scene.add_box(
+                    name,
+                    color=BRICK if o.kind == "brick" else CRATE,
+                    dimensions=v3(o.size_m),
+                    position=v3(o.X_WO.p),
+                    wxyz=q4(o.X_WO.q_wxyz),
+                    opacity=None if o.success else 0.5,
+                )
+            self.scene.add_label(
+                f"{name}/label",
+                object_label(o),
+                position=(0.0, 0.0, o.size_m[2] / 2.0 + 0.03),
+                anchor="bottom-center",
+                font_screen_scale=0.8,
+            )
             self._objects[o.id] = h
             self._kinds[o.id] = o
         for gone in set(self._objects) - seen:
@@ -188,9 +233,16 @@ class SceneView:
             self._objects.pop(gone)
             self._kinds.pop(gone)
         if est.X_WC is not None:
-            self.scene.add_camera_frustum("/camera", fov=st.camera_fov_rad, aspect=st.camera_aspect, scale=0.05,
-                                          color=(110, 110, 120), position=v3(est.X_WC.p),
-                                          wxyz=q4(est.X_WC.q_wxyz), thickness=0.003)
+            self.scene.add_camera_frustum(
+                "/camera",
+                fov=st.camera_fov_rad,
+                aspect=st.camera_aspect,
+                scale=0.05,
+                color=(110, 110, 120),
+                position=v3(est.X_WC.p),
+                wxyz=q4(est.X_WC.q_wxyz),
+                thickness=0.003,
+            )
         return True
 
     def show_points(self, points_W: np.ndarray | None, colors: np.ndarray | None = None) -> None:
@@ -198,8 +250,12 @@ class SceneView:
         if points_W is None or len(points_W) == 0:
             self.scene.remove_by_name("/depth")
             return
-        self.scene.add_point_cloud("/depth", points=points_W.astype(np.float32),
-                                   colors=colors if colors is not None else (90, 90, 255), point_size=0.004)
+        self.scene.add_point_cloud(
+            "/depth",
+            points=points_W.astype(np.float32),
+            colors=colors if colors is not None else (90, 90, 255),
+            point_size=0.004,
+        )
 
     def set_intrinsics(self, fov_rad: float, aspect: float) -> None:
         """Draw the frustum with the cell's real intrinsics from now on."""
@@ -219,6 +275,7 @@ class SceneView:
         def cb(ev: viser.SceneNodePointerEvent) -> None:
             assert self._on_click is not None
             self._on_click(ident, ev.client_id)  # enqueue only (viser's thread pool)
+
         return cb
 
     def select(self, ident: str | None) -> None:
@@ -254,33 +311,65 @@ class SceneView:
             return
         c_W = np.array(target.X_WO.p) if target else np.array(g.candidates[0].X_WG.p)
         pts = np.array([[c.X_WG.p, c_W] for c in g.candidates], dtype=float)
-        cols = np.array([[FEASIBLE if c.feasible else BLOCKED] * 2 for c in g.candidates], dtype=np.uint8)
+        cols = np.array(
+            [[FEASIBLE if c.feasible else BLOCKED] * 2 for c in g.candidates], dtype=np.uint8
+        )
         self.scene.add_line_segments("/plan/grasps", points=pts, colors=cols, thickness=0.002)
         for k, c in enumerate(g.candidates):
-            self.scene.add_icosphere(f"/plan/grasp_tips/{k}", radius=0.004 if k != g.chosen else 0.012,
-                                     color=FEASIBLE if c.feasible else BLOCKED, position=v3(c.X_WG.p))
+            self.scene.add_icosphere(
+                f"/plan/grasp_tips/{k}",
+                radius=0.004 if k != g.chosen else 0.012,
+                color=FEASIBLE if c.feasible else BLOCKED,
+                position=v3(c.X_WG.p),
+            )
 
     def _push(self, push: P.PushPlanMsg) -> None:
         o = self._kinds.get(push.object_id)
         size = o.size_m if o else [0.08, 0.08, 0.05]
         z = size[2] / 2.0
         if o is not None:  # the obstacle chosen for pushing, outlined
-            self.scene.add_box("/plan/obstacle", color=OBSTACLE, dimensions=v3([s + 0.01 for s in size]),
-                               wireframe=True, position=v3(o.X_WO.p), wxyz=q4(o.X_WO.q_wxyz))
+            self.scene.add_box(
+                "/plan/obstacle",
+                color=OBSTACLE,
+                dimensions=v3([s + 0.01 for s in size]),
+                wireframe=True,
+                position=v3(o.X_WO.p),
+                wxyz=q4(o.X_WO.q_wxyz),
+            )
         if len(push.pusher_path_W) >= 2:
-            self.scene.add_spline_catmull_rom("/plan/pusher_path", points=polyline_3d(push.pusher_path_W, PUSHER_Z_M),
-                                              color=PUSHER, thickness=0.006)
+            self.scene.add_spline_catmull_rom(
+                "/plan/pusher_path",
+                points=polyline_3d(push.pusher_path_W, PUSHER_Z_M),
+                color=PUSHER,
+                thickness=0.006,
+            )
         if len(push.predicted) >= 2:
-            self.scene.add_spline_catmull_rom("/plan/predicted",
-                                              points=polyline_3d([(p.x, p.y) for p in push.predicted], 0.003),
-                                              color=PREDICTED, thickness=0.008)
+            self.scene.add_spline_catmull_rom(
+                "/plan/predicted",
+                points=polyline_3d([(p.x, p.y) for p in push.predicted], 0.003),
+                color=PREDICTED,
+                thickness=0.008,
+            )
         if push.band is not None and push.band.trajectories:
-            segs = [segments(polyline_3d([(p.x, p.y) for p in tr], 0.002)) for tr in push.band.trajectories if len(tr) >= 2]
+            segs = [
+                segments(polyline_3d([(p.x, p.y) for p in tr], 0.002))
+                for tr in push.band.trajectories
+                if len(tr) >= 2
+            ]
             if segs:
-                self.scene.add_line_segments("/plan/band", points=np.concatenate(segs), colors=BAND, thickness=0.0015)
+                self.scene.add_line_segments(
+                    "/plan/band", points=np.concatenate(segs), colors=BAND, thickness=0.0015
+                )
         t = push.target
-        self.scene.add_box("/plan/target", color=GHOST, dimensions=v3(size), opacity=0.35,
-                           position=(t.x, t.y, z), wxyz=wxyz_from_theta(t.theta), cast_shadow=False)
+        self.scene.add_box(
+            "/plan/target",
+            color=GHOST,
+            dimensions=v3(size),
+            opacity=0.35,
+            position=(t.x, t.y, z),
+            wxyz=wxyz_from_theta(t.theta),
+            cast_shadow=False,
+        )
 
     # -- live execution --------------------------------------------------------------------------
     def show_live(self, tel: P.TelemetryMsg, size_m: Sequence[float] | None) -> None:
@@ -293,8 +382,16 @@ class SceneView:
         if self._live_size != size:
             self._live_size = size
             self._live = (
-                self.scene.add_box("/live/estimate", color=ESTIMATE, dimensions=size, wireframe=True),
-                self.scene.add_box("/live/reference", color=REFERENCE, dimensions=size, opacity=0.3, cast_shadow=False),
+                self.scene.add_box(
+                    "/live/estimate", color=ESTIMATE, dimensions=size, wireframe=True
+                ),
+                self.scene.add_box(
+                    "/live/reference",
+                    color=REFERENCE,
+                    dimensions=size,
+                    opacity=0.3,
+                    cast_shadow=False,
+                ),
             )
         for h, (px, py, pth) in zip(self._live, ((x, y, th), (xr, yr, thr))):
             h.position = (px, py, size[2] / 2.0)
@@ -305,7 +402,9 @@ class SceneView:
         self._live_size = None
 
     # -- meso-scale --------------------------------------------------------------------------------
-    def show_meso(self, plan: dict[str, Any], step: int, origin: Sequence[float] = (0.0, -0.75, 0.0)) -> int:
+    def show_meso(
+        self, plan: dict[str, Any], step: int, origin: Sequence[float] = (0.0, -0.75, 0.0)
+    ) -> int:
         """Peg, slot walls and probes of an assembly plan after ``step`` pushes (0: the start),
         drawn ``meso_scale`` times larger beside the table. Returns the number of pushes."""
         geo = meso_geometry(plan)
@@ -313,36 +412,67 @@ class SceneView:
         root = "/meso"
         self.scene.add_frame(root, show_axes=False, position=v3(origin))
         if len(geo.walls_m):
-            self.scene.add_line_segments(f"{root}/slot", points=np.column_stack(
-                [geo.walls_m.reshape(-1, 2) * s, np.full(len(geo.walls_m) * 2, 0.01)]).reshape(-1, 2, 3),
-                colors=(70, 70, 80), thickness=0.006)
+            self.scene.add_line_segments(
+                f"{root}/slot",
+                points=np.column_stack(
+                    [geo.walls_m.reshape(-1, 2) * s, np.full(len(geo.walls_m) * 2, 0.01)]
+                ).reshape(-1, 2, 3),
+                colors=(70, 70, 80),
+                thickness=0.006,
+            )
         w, h = geo.part_m
         if geo.goal is not None:
-            self.scene.add_box(f"{root}/goal", color=GHOST, dimensions=(w * s, h * s, 0.01), opacity=0.3,
-                               position=(geo.goal[0] * s, geo.goal[1] * s, 0.005), wxyz=wxyz_from_theta(geo.goal[2]),
-                               cast_shadow=False)
+            self.scene.add_box(
+                f"{root}/goal",
+                color=GHOST,
+                dimensions=(w * s, h * s, 0.01),
+                opacity=0.3,
+                position=(geo.goal[0] * s, geo.goal[1] * s, 0.005),
+                wxyz=wxyz_from_theta(geo.goal[2]),
+                cast_shadow=False,
+            )
         k = int(np.clip(step, 0, len(geo.poses) - 1)) if geo.poses else 0
         if geo.poses:
             x, y, th = geo.poses[k]
-            self.scene.add_box(f"{root}/peg", color=(230, 190, 60), dimensions=(w * s, h * s, 0.02),
-                               position=(x * s, y * s, 0.01), wxyz=wxyz_from_theta(th))
+            self.scene.add_box(
+                f"{root}/peg",
+                color=(230, 190, 60),
+                dimensions=(w * s, h * s, 0.02),
+                position=(x * s, y * s, 0.01),
+                wxyz=wxyz_from_theta(th),
+            )
             path = np.array([[px * s, py * s, 0.021] for px, py, _ in geo.poses[: k + 1]])
             if len(path) >= 2:
-                self.scene.add_line_segments(f"{root}/path", points=segments(path), colors=PUSHER, thickness=0.003)
+                self.scene.add_line_segments(
+                    f"{root}/path", points=segments(path), colors=PUSHER, thickness=0.003
+                )
             else:
                 self.scene.remove_by_name(f"{root}/path")
         self.scene.remove_by_name(f"{root}/probes")
         if 1 <= k <= len(geo.steps):
             st = geo.steps[k - 1]  # the push that led to pose k
             for j, ((x0, y0), (x1, y1)) in enumerate(zip(st.dtp_start_m, st.dtp_end_m)):
-                self.scene.add_cylinder(f"{root}/probes/dtp{j}", radius=0.004, height=0.05, color=(60, 60, 60),
-                                        position=(x1 * s, y1 * s, 0.025))
-                self.scene.add_line_segments(f"{root}/probes/dtp{j}_travel",
-                                             points=np.array([[[x0 * s, y0 * s, 0.025], [x1 * s, y1 * s, 0.025]]]),
-                                             colors=(60, 60, 60), thickness=0.002)
+                self.scene.add_cylinder(
+                    f"{root}/probes/dtp{j}",
+                    radius=0.004,
+                    height=0.05,
+                    color=(60, 60, 60),
+                    position=(x1 * s, y1 * s, 0.025),
+                )
+                self.scene.add_line_segments(
+                    f"{root}/probes/dtp{j}_travel",
+                    points=np.array([[[x0 * s, y0 * s, 0.025], [x1 * s, y1 * s, 0.025]]]),
+                    colors=(60, 60, 60),
+                    thickness=0.002,
+                )
             if st.stp_m is not None:
-                self.scene.add_cylinder(f"{root}/probes/stp", radius=0.004, height=0.05, color=(160, 40, 160),
-                                        position=(st.stp_m[0] * s, st.stp_m[1] * s, 0.025))
+                self.scene.add_cylinder(
+                    f"{root}/probes/stp",
+                    radius=0.004,
+                    height=0.05,
+                    color=(160, 40, 160),
+                    position=(st.stp_m[0] * s, st.stp_m[1] * s, 0.025),
+                )
         return len(geo.steps)
 
     def clear_meso(self) -> None:
@@ -382,7 +512,9 @@ def _pts(v: Any) -> tuple[tuple[float, float], ...]:
 def meso_geometry(plan: dict[str, Any]) -> MesoGeometry:
     """The drawable geometry of the meso planner's ``MesoPlan.as_dict()`` (SI units)."""
     part = plan.get("part") or {}
-    walls = np.array(((plan.get("slot") or {}).get("walls_m")) or np.zeros((0, 2, 2)), dtype=float).reshape(-1, 2, 2)
+    walls = np.array(
+        ((plan.get("slot") or {}).get("walls_m")) or np.zeros((0, 2, 2)), dtype=float
+    ).reshape(-1, 2, 2)
     steps, poses = [], []
     start = _xyt(plan.get("start_X_WP"))
     if start is not None:
@@ -390,10 +522,22 @@ def meso_geometry(plan: dict[str, Any]) -> MesoGeometry:
     for st in plan.get("steps") or ():
         pr = st.get("probes") or {}
         stp = pr.get("stp_m")
-        steps.append(MesoStep(str(st.get("primitive", "")), str(st.get("phase", "")), _pts(pr.get("dtp_tips_start_m")),
-                              _pts(pr.get("dtp_tips_end_m")), None if stp is None else (float(stp[0]), float(stp[1]))))
+        steps.append(
+            MesoStep(
+                str(st.get("primitive", "")),
+                str(st.get("phase", "")),
+                _pts(pr.get("dtp_tips_start_m")),
+                _pts(pr.get("dtp_tips_end_m")),
+                None if stp is None else (float(stp[0]), float(stp[1])),
+            )
+        )
         pose = _xyt(st.get("predicted_X_WP"))
         if pose is not None:
             poses.append(pose)
-    return MesoGeometry((float(part.get("width_m", 0.0)), float(part.get("length_m", 0.0))), walls, tuple(poses),
-                        _xyt(plan.get("goal_X_WP")), tuple(steps))
+    return MesoGeometry(
+        (float(part.get("width_m", 0.0)), float(part.get("length_m", 0.0))),
+        walls,
+        tuple(poses),
+        _xyt(plan.get("goal_X_WP")),
+        tuple(steps),
+    )

@@ -78,15 +78,21 @@ def lemke(M: np.ndarray, q: np.ndarray, max_pivots: int | None = None) -> LcpRes
         col = T[:, entering]
         rows = np.nonzero(col > PIVOT_TOL * max(1.0, float(np.abs(col).max())))[0]
         if rows.size == 0:
-            return LcpResult(False, "secondary ray: no solution found", np.zeros(n), q.copy(), pivots)
+            return LcpResult(
+                False, "secondary ray: no solution found", np.zeros(n), q.copy(), pivots
+            )
         r = _lex_min_row(T, col, rows, n)
     else:
-        return LcpResult(False, f"no termination after {max_pivots} pivots", np.zeros(n), q.copy(), pivots)
+        return LcpResult(
+            False, f"no termination after {max_pivots} pivots", np.zeros(n), q.copy(), pivots
+        )
     x = np.zeros(2 * n + 1)
     x[basis] = T[:, -1]
     z = np.maximum(x[n : 2 * n], 0.0)
     w = M @ z + q
-    return LcpResult(True, "solved", z, w, pivots, tuple(n <= b < 2 * n for b in basis_sorted(basis, n)))
+    return LcpResult(
+        True, "solved", z, w, pivots, tuple(n <= b < 2 * n for b in basis_sorted(basis, n))
+    )
 
 
 def basis_sorted(basis: list[int], n: int) -> list[int]:
@@ -121,7 +127,9 @@ def solve_with_basis(M: np.ndarray, q: np.ndarray, zbasic: tuple[bool, ...]) -> 
     z = np.zeros(n)
     if idx.size:
         Mbb = M[idx[:, None], idx]
-        _, _, zb, info = dgesv(Mbb, -q[idx])  # LAPACK directly: np.linalg.solve's checks cost more here
+        _, _, zb, info = dgesv(
+            Mbb, -q[idx]
+        )  # LAPACK directly: np.linalg.solve's checks cost more here
         if info != 0 or not np.isfinite(zb).all() or zb.min() < -1e-10:
             return None
         z[idx] = np.maximum(zb, 0.0)

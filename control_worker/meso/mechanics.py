@@ -76,7 +76,9 @@ class StepResult:
 
 def part_vertices(q: np.ndarray, part: PartGeometry) -> np.ndarray:
     R = rot(q[2])
-    corners = np.array([[part.hx, part.hy], [-part.hx, part.hy], [-part.hx, -part.hy], [part.hx, -part.hy]])
+    corners = np.array(
+        [[part.hx, part.hy], [-part.hx, part.hy], [-part.hx, -part.hy], [part.hx, -part.hy]]
+    )
     return corners @ R.T + q[:2]
 
 
@@ -85,7 +87,13 @@ _FACE_NAMES = ("+x", "-x", "+y", "-y")
 
 
 def tip_contacts(
-    q: np.ndarray, p: np.ndarray | tuple[float, float], u: np.ndarray, mu: float, part: PartGeometry, reach: float, label: str
+    q: np.ndarray,
+    p: np.ndarray | tuple[float, float],
+    u: np.ndarray,
+    mu: float,
+    part: PartGeometry,
+    reach: float,
+    label: str,
 ) -> list[Contact]:
     """Candidate contacts of a point tip at ``p`` (moving at ``u``) with the part's faces.
 
@@ -122,9 +130,17 @@ def tip_contacts(
         gap = dk if abs(tau) <= text[k] else float(math.hypot(dk, abs(tau) - text[k]))
         if u_arr is None:
             u_arr = np.array(u, dtype=float)
-        out.append(Contact(np.array([c * cbx - s * cby + qx, s * cbx + c * cby + qy]),
-                           np.array([-(c * nbx - s * nby), -(s * nbx + c * nby)]),
-                           gap, u_arr, mu, "tip", f"{label}:face{_FACE_NAMES[k]}"))
+        out.append(
+            Contact(
+                np.array([c * cbx - s * cby + qx, s * cbx + c * cby + qy]),
+                np.array([-(c * nbx - s * nby), -(s * nbx + c * nby)]),
+                gap,
+                u_arr,
+                mu,
+                "tip",
+                f"{label}:face{_FACE_NAMES[k]}",
+            )
+        )
     return out
 
 
@@ -139,8 +155,14 @@ def _wall_arrays(walls: tuple[Wall, ...]) -> list[tuple[np.ndarray, np.ndarray, 
     return out
 
 
-def wall_contacts(q: np.ndarray, walls: tuple[Wall, ...], mu: float, part: PartGeometry, reach: float,
-                  _arrays: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] | None = None) -> list[Contact]:
+def wall_contacts(
+    q: np.ndarray,
+    walls: tuple[Wall, ...],
+    mu: float,
+    part: PartGeometry,
+    reach: float,
+    _arrays: list[tuple[np.ndarray, np.ndarray, np.ndarray, float]] | None = None,
+) -> list[Contact]:
     """Part vertices against fixed wall segments (u = 0)."""
     out: list[Contact] = []
     if not walls:
@@ -167,7 +189,9 @@ def wall_contacts(q: np.ndarray, walls: tuple[Wall, ...], mu: float, part: PartG
     return out
 
 
-def _wrench_rows(contacts: list[Contact] | tuple[Contact, ...], c: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _wrench_rows(
+    contacts: list[Contact] | tuple[Contact, ...], c: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
     """Rows (n, r × n) and (t, r × t) of every contact, r from ``c`` (vectorised over contacts)."""
     P = np.array([ct.point for ct in contacts]) - c
     Nn = np.array([ct.normal for ct in contacts])
@@ -188,7 +212,13 @@ def admittance(q: np.ndarray, params: MesoParams) -> np.ndarray:
     ix, iy = 1.0 / params.e_x, 1.0 / params.e_y
     off = c * s * (ix - iy)
     # R diag(1/e_x, 1/e_y) Rᵀ written out: a 3×3 numpy product per step costs more than the step
-    return np.array([[c * c * ix + s * s * iy, off, 0.0], [off, s * s * ix + c * c * iy, 0.0], [0.0, 0.0, 1.0 / params.e_theta]])
+    return np.array(
+        [
+            [c * c * ix + s * s * iy, off, 0.0],
+            [off, s * s * ix + c * c * iy, 0.0],
+            [0.0, 0.0, 1.0 / params.e_theta],
+        ]
+    )
 
 
 @functools.lru_cache(maxsize=16)
@@ -203,7 +233,11 @@ def _lcp_template(m: int) -> np.ndarray:
 
 
 def build_lcp(
-    contacts: list[Contact] | tuple[Contact, ...], q: np.ndarray, params: MesoParams, h: float, L: float
+    contacts: list[Contact] | tuple[Contact, ...],
+    q: np.ndarray,
+    params: MesoParams,
+    h: float,
+    L: float,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """Scaled LCP (M, q) of note §2.2 for one step; also returns N, T and the scaled admittance.
 
@@ -249,7 +283,16 @@ def solve_step(
     if res is None:
         res = lemke(M, qv)
     if not res.success:
-        return StepResult(False, f"LCP: {res.reason} (jammed?)", np.zeros(3), contacts, (), np.zeros(m), np.zeros(m), res)
+        return StepResult(
+            False,
+            f"LCP: {res.reason} (jammed?)",
+            np.zeros(3),
+            contacts,
+            (),
+            np.zeros(m),
+            np.zeros(m),
+            res,
+        )
     z = res.z
     lam_n_s, beta_s, sigma_s = z[:m], z[m : 3 * m], z[3 * m :]
     lam_t_s = beta_s[0::2] - beta_s[1::2]
@@ -286,7 +329,10 @@ def enumerate_modes(
     bt = np.array([ct.tangent @ ct.u for ct in contacts])
     psi = np.array([ct.gap for ct in contacts])
     # try the mode combinations with the most separations first: the trivial answer wins if valid
-    combos = sorted(itertools.product((SEPARATE, STICK, SLIDE_POS, SLIDE_NEG), repeat=m), key=lambda c: -c.count(SEPARATE))
+    combos = sorted(
+        itertools.product((SEPARATE, STICK, SLIDE_POS, SLIDE_NEG), repeat=m),
+        key=lambda c: -c.count(SEPARATE),
+    )
     fs = params.e_x * 10.0  # force scale for tolerances (10 µm/s against e_x)
     for combo in combos:
         cols, rows, rhs, owners = [], [], [], []
@@ -328,7 +374,10 @@ def enumerate_modes(
             if mode == SEPARATE:
                 ok = psi[k] + h * vn >= -1e-9
             elif mode == STICK:
-                ok = lam_n[k] >= -1e-9 * fs and abs(lam_t[k]) <= contacts[k].mu * lam_n[k] + 1e-9 * fs
+                ok = (
+                    lam_n[k] >= -1e-9 * fs
+                    and abs(lam_t[k]) <= contacts[k].mu * lam_n[k] + 1e-9 * fs
+                )
             else:
                 sgn = 1.0 if mode == SLIDE_POS else -1.0
                 ok = lam_n[k] >= -1e-9 * fs and sgn * vt >= -1e-9
@@ -336,7 +385,9 @@ def enumerate_modes(
                 break
         if ok:
             return StepResult(True, "enumerated", v, contacts, combo, lam_n, lam_t)
-    return StepResult(False, "no consistent contact mode", np.zeros(3), contacts, (), np.zeros(m), np.zeros(m))
+    return StepResult(
+        False, "no consistent contact mode", np.zeros(3), contacts, (), np.zeros(m), np.zeros(m)
+    )
 
 
 @dataclass(frozen=True)
@@ -406,7 +457,9 @@ def simulate(
     wall_arrays = _wall_arrays(walls)
     # bounding box of all fixed obstacles: farther than hx + hy + reach from it, the part can have
     # no corner or wall candidate (both candidate tests reject at that distance), so skip them
-    obst = np.array([c for c in corners] + [pt for w in walls for pt in (w.a, w.b)], float).reshape(-1, 2)
+    obst = np.array([c for c in corners] + [pt for w in walls for pt in (w.a, w.b)], float).reshape(
+        -1, 2
+    )
     has_obst = obst.size > 0
     obst_lo = obst.min(axis=0) if has_obst else np.zeros(2)
     obst_hi = obst.max(axis=0) if has_obst else np.zeros(2)
@@ -428,7 +481,9 @@ def simulate(
                 oy = max(obst_lo[1] - q[1], 0.0, q[1] - obst_hi[1])
                 if ox * ox + oy * oy <= (part_span + reach) ** 2:
                     for corner, lab in zip(corner_pts, corner_labels):
-                        cts += tip_contacts(q, corner, zero2, params.wall_mu, params.part, reach, lab)
+                        cts += tip_contacts(
+                            q, corner, zero2, params.wall_mu, params.part, reach, lab
+                        )
                     cts += wall_contacts(q, walls, params.wall_mu, params.part, reach, wall_arrays)
             if n_probe == len(cts) or h <= h0:
                 break
@@ -440,7 +495,9 @@ def simulate(
         key = tuple(ct.label for ct in cts)
         res = solve_step(cts, q, params, h, warm if key == warm_key else None)
         if not res.success:
-            return Trajectory(False, res.reason, np.array(ts), np.array(qs), tuple(modes_log), wall_force, min_gap)
+            return Trajectory(
+                False, res.reason, np.array(ts), np.array(qs), tuple(modes_log), wall_force, min_gap
+            )
         for k in range(n_probe, len(cts)):
             ln = float(res.lam_n[k])
             if ln > 0:
@@ -449,7 +506,9 @@ def simulate(
         t += h
         ts.append(t)
         qs.append(q)
-        touching = tuple((ct.label, md) for ct, md in zip(res.contacts, res.modes) if md != SEPARATE)
+        touching = tuple(
+            (ct.label, md) for ct, md in zip(res.contacts, res.modes) if md != SEPARATE
+        )
         modes_log.append(touching)
         # adapt the next step
         if tol_um > 0.0:
@@ -469,4 +528,6 @@ def simulate(
                     h = min(h * 1.5, 10.0 * h0)
         warm_key, warm = key, (res.lcp.basis if res.lcp is not None else None)
         v_prev = res.v
-    return Trajectory(True, "done", np.array(ts), np.array(qs), tuple(modes_log), wall_force, min_gap)
+    return Trajectory(
+        True, "done", np.array(ts), np.array(qs), tuple(modes_log), wall_force, min_gap
+    )

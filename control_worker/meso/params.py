@@ -100,5 +100,11 @@ class MesoUncertainty:
         misalign_rad: float = DTP_MISALIGN_MAX_RAD,
     ) -> MesoUncertainty:
         return cls(
-            sense_pos_m * UM_PER_M, sense_theta_rad, actuation_m * UM_PER_M, mu[0], mu[1], damping_rel, misalign_rad
+            sense_pos_m * UM_PER_M,
+            sense_theta_rad,
+            actuation_m * UM_PER_M,
+            mu[0],
+            mu[1],
+            damping_rel,
+            misalign_rad,
         )

@@ -82,7 +82,10 @@ class SlotGeometry:
             "x_back_m": self.x_back(params, tol_x) * 1e-6,
             "half_width_m": self.half_width(params) * 1e-6,
             "clearance_m": self.clearance * 1e-6,
-            "walls_m": [[[w.a[0] * 1e-6, w.a[1] * 1e-6], [w.b[0] * 1e-6, w.b[1] * 1e-6]] for w in self.walls(params, tol_x)],
+            "walls_m": [
+                [[w.a[0] * 1e-6, w.a[1] * 1e-6], [w.b[0] * 1e-6, w.b[1] * 1e-6]]
+                for w in self.walls(params, tol_x)
+            ],
         }
 
 
@@ -99,13 +102,21 @@ class MesoTask:
     def check(self) -> str | None:
         """Why the task is malformed, or None."""
         x, y, th = self.start
-        if not all(math.isfinite(v) for v in (*self.start, *self.goal, self.tol_position, self.tol_theta)):
+        if not all(
+            math.isfinite(v) for v in (*self.start, *self.goal, self.tol_position, self.tol_theta)
+        ):
             return "task values must be finite"
         if self.tol_position <= 0 or self.tol_theta <= 0:
             return f"tolerances must be > 0 (got {self.tol_position * 1e6:g} µm, {math.degrees(self.tol_theta):g}°)"
-        if self.goal[0] != 0.0 or self.goal[1] != 0.0 or abs(math.remainder(self.goal[2] - math.pi / 2, math.pi)) > 1e-12:
+        if (
+            self.goal[0] != 0.0
+            or self.goal[1] != 0.0
+            or abs(math.remainder(self.goal[2] - math.pi / 2, math.pi)) > 1e-12
+        ):
             return "the goal is the slot: (0, 0, π/2) in the world frame"
-        if not (WORKSPACE_X[0] < x <= WORKSPACE_X[1]) or not (WORKSPACE_Y[0] <= y <= WORKSPACE_Y[1]):
+        if not (WORKSPACE_X[0] < x <= WORKSPACE_X[1]) or not (
+            WORKSPACE_Y[0] <= y <= WORKSPACE_Y[1]
+        ):
             return (
                 f"start ({x * 1e6:.1f}, {y * 1e6:.1f}) µm is outside the workspace "
                 f"x ∈ (0, {WORKSPACE_X[1] * 1e6:.0f}], y ∈ [{WORKSPACE_Y[0] * 1e6:.0f}, {WORKSPACE_Y[1] * 1e6:.0f}] µm"
@@ -143,16 +154,32 @@ class MesoPlan:
             "part": {"length_m": 2 * p.part.hy * 1e-6, "width_m": 2 * p.part.hx * 1e-6},
             "dtp": {"tip_spacing_m": p.tip_spacing * 1e-6},
             "slot": self.task.slot.as_dict(p, tol_x),
-            "start_X_WP": {"x_m": self.task.start[0], "y_m": self.task.start[1], "theta_rad": self.task.start[2]},
-            "goal_X_WP": {"x_m": self.task.goal[0], "y_m": self.task.goal[1], "theta_rad": self.task.goal[2]},
+            "start_X_WP": {
+                "x_m": self.task.start[0],
+                "y_m": self.task.start[1],
+                "theta_rad": self.task.start[2],
+            },
+            "goal_X_WP": {
+                "x_m": self.task.goal[0],
+                "y_m": self.task.goal[1],
+                "theta_rad": self.task.goal[2],
+            },
             "tolerances": {"position_m": self.task.tol_position, "theta_rad": self.task.tol_theta},
             "steps": [s.as_dict(p) for s in self.steps],
             "predicted_final_X_WP": None
             if self.predicted_final is None
-            else {"x_m": self.predicted_final[0] * 1e-6, "y_m": self.predicted_final[1] * 1e-6, "theta_rad": self.predicted_final[2]},
+            else {
+                "x_m": self.predicted_final[0] * 1e-6,
+                "y_m": self.predicted_final[1] * 1e-6,
+                "theta_rad": self.predicted_final[2],
+            },
             "error_bounds": None
             if self.error_bounds is None
-            else {"x_m": self.error_bounds[0] * 1e-6, "y_m": self.error_bounds[1] * 1e-6, "theta_rad": self.error_bounds[2]},
+            else {
+                "x_m": self.error_bounds[0] * 1e-6,
+                "y_m": self.error_bounds[1] * 1e-6,
+                "theta_rad": self.error_bounds[2],
+            },
             "checks": self.checks,
         }
 
@@ -167,21 +194,44 @@ def _theta_err(th: float, goal: float) -> float:
 class _Ctx:
     """What every step's synthesis needs (internal units)."""
 
-    def __init__(self, task: MesoTask, unc: MesoUncertainty, params: MesoParams, robust: bool, step_um: float):
-        self.task, self.unc, self.params, self.robust, self.step_um = task, unc, params, robust, step_um
+    def __init__(
+        self, task: MesoTask, unc: MesoUncertainty, params: MesoParams, robust: bool, step_um: float
+    ):
+        self.task, self.unc, self.params, self.robust, self.step_um = (
+            task,
+            unc,
+            params,
+            robust,
+            step_um,
+        )
         self.tol_p = task.tol_position * UM_PER_M
         self.tol_th = task.tol_theta
         self.walls = task.slot.walls(params, self.tol_p)
         self.corners = task.slot.corners(params)
         self.goal = np.array([task.goal[0] * UM_PER_M, task.goal[1] * UM_PER_M, task.goal[2]])
 
-    def run(self, q: np.ndarray, step: PushStep, world: World | None = None, walls: bool = False) -> Trajectory:
+    def run(
+        self, q: np.ndarray, step: PushStep, world: World | None = None, walls: bool = False
+    ) -> Trajectory:
         if world is None:
-            return run_step(q, step, self.params, self.walls if walls else (), self.corners if walls else (), step_um=self.step_um)
+            return run_step(
+                q,
+                step,
+                self.params,
+                self.walls if walls else (),
+                self.corners if walls else (),
+                step_um=self.step_um,
+            )
         q0 = q + np.array(world.d_pose)
         return run_step(
-            q0, step, world.params, self.walls if walls else (), self.corners if walls else (),
-            np.array(world.dtp_err), np.array(world.stp_err), step_um=self.step_um,
+            q0,
+            step,
+            world.params,
+            self.walls if walls else (),
+            self.corners if walls else (),
+            np.array(world.dtp_err),
+            np.array(world.stp_err),
+            step_um=self.step_um,
         )
 
     def worlds(self, box: tuple[float, float, float], use_stp: bool) -> list[World]:
@@ -197,15 +247,29 @@ class _Ctx:
         e = self.unc.actuation + box[1]
         r = self.unc.damping_rel
         for mu, (fx, fth), es, eb, dth in itertools.product(
-            sorted({self.unc.mu_lo, self.unc.mu_hi}), [(1 - r, 1 + r), (1 + r, 1 - r)], (-e, e), (-e, e), (-box[2], box[2])
+            sorted({self.unc.mu_lo, self.unc.mu_hi}),
+            [(1 - r, 1 + r), (1 + r, 1 - r)],
+            (-e, e),
+            (-e, e),
+            (-box[2], box[2]),
         ):
-            p = self.params.with_(mu=mu, e_x=self.params.e_x * fx, e_y=self.params.e_y * fx, e_theta=self.params.e_theta * fth)
+            p = self.params.with_(
+                mu=mu,
+                e_x=self.params.e_x * fx,
+                e_y=self.params.e_y * fx,
+                e_theta=self.params.e_theta * fth,
+            )
             out.append(World(p, (box[0], 0.0, dth), (0.0, eb), (0.0, es)))
         return out
 
 
 def _spread(finals: list[np.ndarray], nominal: np.ndarray) -> tuple[float, float, float]:
-    d = np.array([[f[0] - nominal[0], f[1] - nominal[1], math.remainder(f[2] - nominal[2], math.pi)] for f in finals])
+    d = np.array(
+        [
+            [f[0] - nominal[0], f[1] - nominal[1], math.remainder(f[2] - nominal[2], math.pi)]
+            for f in finals
+        ]
+    )
     return tuple(float(v) for v in np.abs(d).max(axis=0))  # type: ignore[return-value]
 
 
@@ -215,8 +279,9 @@ FLUSH_EXTRA_UM = 80.0  # push beyond the nominal moment of two-point contact (co
 # --- step 1: y-translation ---------------------------------------------------------------------
 
 
-def _ytrans_steps(ctx: _Ctx, q: np.ndarray, sA: float, sB: float, tilt: float, sign: int,
-                  speed: float) -> tuple[PushStep, PushStep] | None:
+def _ytrans_steps(
+    ctx: _Ctx, q: np.ndarray, sA: float, sB: float, tilt: float, sign: int, speed: float
+) -> tuple[PushStep, PushStep] | None:
     """Build the two pushes of a y-translation (None if the nominal tilt is never reached).
 
     sign = −1 lowers the part: the top tip tilts it clockwise from below the centre (the bottom
@@ -230,7 +295,9 @@ def _ytrans_steps(ctx: _Ctx, q: np.ndarray, sA: float, sB: float, tilt: float, s
     top = dtp_start(q, d2A, p)
     th_target = q[2] + sign * tilt  # sign −1: clockwise (θ decreases)
     dur = (STANDOFF_UM + 1500.0) / speed
-    stepA = PushStep("y-translation", "tilt", (float(top[0]), float(top[1])), None, speed, dur, d2A, (0, 0, 0))
+    stepA = PushStep(
+        "y-translation", "tilt", (float(top[0]), float(top[1])), None, speed, dur, d2A, (0, 0, 0)
+    )
     tr = ctx.run(q, stepA)
     if not tr.success:
         return None
@@ -239,8 +306,16 @@ def _ytrans_steps(ctx: _Ctx, q: np.ndarray, sA: float, sB: float, tilt: float, s
     if hit.size == 0:
         return None
     i = int(hit[0])
-    stepA = PushStep("y-translation", "tilt", stepA.dtp_top, None, speed, float(tr.t[i]), d2A,
-                     (float(tr.q[i, 0]), float(tr.q[i, 1]), float(tr.q[i, 2])))
+    stepA = PushStep(
+        "y-translation",
+        "tilt",
+        stepA.dtp_top,
+        None,
+        speed,
+        float(tr.t[i]),
+        d2A,
+        (float(tr.q[i, 0]), float(tr.q[i, 1]), float(tr.q[i, 2])),
+    )
     qA = np.array(stepA.predicted)
     return stepA, _flush_step(ctx, qA, sB, sign, speed)
 
@@ -251,19 +326,47 @@ def _flush_step(ctx: _Ctx, q: np.ndarray, sB: float, sign: int, speed: float) ->
     d2B = sB if sign < 0 else sB + p.tip_spacing
     top = dtp_start(q, d2B, p)
     dur = (STANDOFF_UM + 900.0) / speed
-    step = PushStep("y-translation", "to-two-contact", (float(top[0]), float(top[1])), None, speed, dur, d2B, (0, 0, 0))
+    step = PushStep(
+        "y-translation",
+        "to-two-contact",
+        (float(top[0]), float(top[1])),
+        None,
+        speed,
+        dur,
+        d2B,
+        (0, 0, 0),
+    )
     tr = ctx.run(q, step)
     # stop FLUSH_EXTRA_UM after both tips touch at nominal: the x travel left for later steps
     i_flush = first_two_point_step(tr)
     if i_flush is not None:
         dur = min(dur, float(tr.t[i_flush + 1]) + FLUSH_EXTRA_UM / speed)
-        tr = ctx.run(q, PushStep(step.primitive, step.phase, step.dtp_top, None, speed, dur, d2B, (0, 0, 0)))
+        tr = ctx.run(
+            q, PushStep(step.primitive, step.phase, step.dtp_top, None, speed, dur, d2B, (0, 0, 0))
+        )
     qf = tr.q_final
-    return PushStep(step.primitive, step.phase, step.dtp_top, None, speed, dur, d2B, (float(qf[0]), float(qf[1]), float(qf[2])))
+    return PushStep(
+        step.primitive,
+        step.phase,
+        step.dtp_top,
+        None,
+        speed,
+        dur,
+        d2B,
+        (float(qf[0]), float(qf[1]), float(qf[2])),
+    )
 
 
-def _ytrans_ok(ctx: _Ctx, q: np.ndarray, steps: tuple[PushStep, ...], sign: int, target_y: float,
-               world: World | None, band: float, flush_only: bool = False) -> tuple[bool, np.ndarray | None]:
+def _ytrans_ok(
+    ctx: _Ctx,
+    q: np.ndarray,
+    steps: tuple[PushStep, ...],
+    sign: int,
+    target_y: float,
+    world: World | None,
+    band: float,
+    flush_only: bool = False,
+) -> tuple[bool, np.ndarray | None]:
     qs = q
     for st in steps:
         tr = ctx.run(qs, st, world)
@@ -295,7 +398,9 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
     # (θ < 0) part after the tilt; a start tilted the other way is handled by the tilt itself
     margin = 20.0
     # active-tip offsets (|s| from the centre): phase A below/above with the other tip off the part
-    sA_lo, sA_hi = (-(hy - margin), ell - hy - margin) if sign < 0 else (hy - ell + margin, hy - margin)
+    sA_lo, sA_hi = (
+        (-(hy - margin), ell - hy - margin) if sign < 0 else (hy - ell + margin, hy - margin)
+    )
     sB_lo, sB_hi = (margin, hy - margin) if sign < 0 else (-(hy - margin), -margin)
     worlds = ctx.worlds(box, use_stp=False) if ctx.robust else []
     checks: dict = {}
@@ -320,7 +425,9 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
         travel = sum(s.speed * s.duration for s in steps)
         if travel > x_budget:
             return False
-        ok, qf = _ytrans_ok(ctx, q, steps, sign, q[1] + theory_dy(u), None, 1.0 + 0.05 * abs(theory_dy(u)))
+        ok, qf = _ytrans_ok(
+            ctx, q, steps, sign, q[1] + theory_dy(u), None, 1.0 + 0.05 * abs(theory_dy(u))
+        )
         if ok:
             cache[u] = steps
         return ok
@@ -337,18 +444,33 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
         cache[("finals", u)] = finals
         return True
 
-    res = first_admissible((sA_lo, sB_lo, math.radians(0.5)), (sA_hi, sB_hi, math.radians(15.0)),
-                           unc.actuation, nominal, robust if ctx.robust else None, cost)
+    res = first_admissible(
+        (sA_lo, sB_lo, math.radians(0.5)),
+        (sA_hi, sB_hi, math.radians(15.0)),
+        unc.actuation,
+        nominal,
+        robust if ctx.robust else None,
+        cost,
+    )
     if res.success and res.u is not None:
         steps = cache[res.u]
         sA, sB, tilt = res.u
         l_ag = abs(sA) + abs(sB)
         checks.update(_seed_dy_bound(l_ag, tilt, unc, ctx.tol_p))
         finals = cache.get(("finals", res.u), [])
-        post = _spread(finals, np.array(steps[-1].predicted)) if finals else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
-        checks["y_translation"] = {"l_ag_m": l_ag * 1e-6, "tilt_rad": tilt, "theory_dy_m": theory_dy(res.u) * 1e-6,
-                                   "simulated_dy_m": (steps[-1].predicted[1] - q[1]) * 1e-6,
-                                   "inputs_tried": res.tested, "robust_tested": res.robust_tested}
+        post = (
+            _spread(finals, np.array(steps[-1].predicted))
+            if finals
+            else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
+        )
+        checks["y_translation"] = {
+            "l_ag_m": l_ag * 1e-6,
+            "tilt_rad": tilt,
+            "theory_dy_m": theory_dy(res.u) * 1e-6,
+            "simulated_dy_m": (steps[-1].predicted[1] - q[1]) * 1e-6,
+            "inputs_tried": res.tested,
+            "robust_tested": res.robust_tested,
+        }
         return steps, post, checks
     # fall back: stand the part up with a t² push alone (no y change asked for)
     return _plan_flush_only(ctx, q, box, res.reason)
@@ -362,7 +484,7 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
     sign = 1 if q[2] > 0 else -1
     # the first tip touches close to the centre (≤ ¼ of the part length): small lever, so it
     # sticks for every μ in the interval and the stand-up is predictable in y
-    lo, hi = ((-hy / 4, -20.0) if sign > 0 else (20.0, hy / 4))
+    lo, hi = (-hy / 4, -20.0) if sign > 0 else (20.0, hy / 4)
     worlds = ctx.worlds(box, use_stp=False) if ctx.robust else []
     cache: dict = {}
 
@@ -384,14 +506,26 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
         cache[("finals", u)] = finals
         return True
 
-    res = first_admissible((lo,), (hi,), unc.actuation, nominal, robust if ctx.robust else None, lambda u: abs(u[0]))
+    res = first_admissible(
+        (lo,), (hi,), unc.actuation, nominal, robust if ctx.robust else None, lambda u: abs(u[0])
+    )
     if not res.success or res.u is None:
         return f"no robust y-translation ({why}) and no robust t² push ({res.reason})"
     st = cache[res.u]
     finals = cache.get(("finals", res.u), [])
-    post = _spread(finals, np.array(st.predicted)) if finals else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
-    checks = {"y_translation": {"note": f"flush push only (stands the part up; may slide before both tips touch): {why}", "simulated_dy_m": (st.predicted[1] - q[1]) * 1e-6,
-                                "inputs_tried": res.tested, "robust_tested": res.robust_tested}}
+    post = (
+        _spread(finals, np.array(st.predicted))
+        if finals
+        else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
+    )
+    checks = {
+        "y_translation": {
+            "note": f"flush push only (stands the part up; may slide before both tips touch): {why}",
+            "simulated_dy_m": (st.predicted[1] - q[1]) * 1e-6,
+            "inputs_tried": res.tested,
+            "robust_tested": res.robust_tested,
+        }
+    }
     return (st,), post, checks
 
 
@@ -402,7 +536,10 @@ def _seed_dy_bound(l_ag: float, th: float, unc: MesoUncertainty, tol_p: float) -
     d1 = abs(base - (l_ag - 2 * s - 2 * c) * (1 - math.cos(th - 2 * st)))
     d2 = abs(base - (l_ag + 2 * s + 2 * c) * (1 - math.cos(th + 2 * st)))
     dy = max(d1, d2)
-    return {"seed_delta_y_m": dy * 1e-6, "seed_y_bound_ok": bool(s + dy < tol_p and l_ag > 2 * s + 2 * c)}
+    return {
+        "seed_delta_y_m": dy * 1e-6,
+        "seed_y_bound_ok": bool(s + dy < tol_p and l_ag > 2 * s + 2 * c),
+    }
 
 
 # --- step 2: rotation -----------------------------------------------------------------------
@@ -481,8 +618,16 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box):
         qf = judge(st, None, 2.0)
         if qf is None:
             return False
-        cache[u] = PushStep(st.primitive, st.phase, st.dtp_top, st.stp, st.speed, st.duration, st.d2,
-                            (float(qf[0]), float(qf[1]), float(qf[2])))
+        cache[u] = PushStep(
+            st.primitive,
+            st.phase,
+            st.dtp_top,
+            st.stp,
+            st.speed,
+            st.duration,
+            st.d2,
+            (float(qf[0]), float(qf[1]), float(qf[2])),
+        )
         cache[("shift", u)] = shift
         return True
 
@@ -499,21 +644,38 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box):
 
     # cheapest first = the smallest spread: it turns the part furthest (least tilt left for the
     # insertion's stand-up), but the closer it gets to the wedge limit the likelier a jam
-    res = first_admissible((2 * p.part.hx + 20.0,), (2 * p.part.hx + 140.0,), unc.actuation, nominal,
-                           robust if ctx.robust else None, lambda u: u[0])
+    res = first_admissible(
+        (2 * p.part.hx + 20.0,),
+        (2 * p.part.hx + 140.0,),
+        unc.actuation,
+        nominal,
+        robust if ctx.robust else None,
+        lambda u: u[0],
+    )
     if not res.success or res.u is None:
         return f"no robust rotation: {res.reason}"
     st = cache[res.u]
     finals = cache.get(("finals", res.u), [])
-    post = _spread(finals, np.array(st.predicted)) if finals else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
+    post = (
+        _spread(finals, np.array(st.predicted))
+        if finals
+        else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
+    )
     s, c = unc.sense_pos, unc.actuation
     # seed (6) and (7), our reading: the couple's arm must exceed the part width by the position
     # errors of both contacts, and the final tilt bound must allow the robust x push
     eps = _theta_err(st.predicted[2], goal_th) + post[2]
-    checks = {"rotation": {"couple_spread_m": res.u[0] * 1e-6, "shift_m": cache[("shift", res.u)] * 1e-6,
-                           "seed_6_separation_ok": bool(res.u[0] >= 2 * p.part.hx + 2 * s + 2 * c),
-                           "seed_7_eps_theta_rad": eps, "seed_7_ok": bool(eps < th_max),
-                           "inputs_tried": res.tested, "robust_tested": res.robust_tested}}
+    checks = {
+        "rotation": {
+            "couple_spread_m": res.u[0] * 1e-6,
+            "shift_m": cache[("shift", res.u)] * 1e-6,
+            "seed_6_separation_ok": bool(res.u[0] >= 2 * p.part.hx + 2 * s + 2 * c),
+            "seed_7_eps_theta_rad": eps,
+            "seed_7_ok": bool(eps < th_max),
+            "inputs_tried": res.tested,
+            "robust_tested": res.robust_tested,
+        }
+    }
     return (st,), post, checks
 
 
@@ -530,7 +692,16 @@ def _insert_step(ctx: _Ctx, q: np.ndarray, d2: float, speed: float) -> PushStep:
     top = dtp_start(q, face_y + d2 - q[1], p)
     # after the t² flush the part translates with the tips: travel = gap + x distance to the goal
     travel = (top[0] - (q[0] + p.part.hy)) + (q[0] - ctx.goal[0])
-    return PushStep("x-translation", "insert", (float(top[0]), float(top[1])), None, speed, travel / speed, d2, (0, 0, 0))
+    return PushStep(
+        "x-translation",
+        "insert",
+        (float(top[0]), float(top[1])),
+        None,
+        speed,
+        travel / speed,
+        d2,
+        (0, 0, 0),
+    )
 
 
 def _plan_insertion(ctx: _Ctx, q: np.ndarray, box, nominal_only_probe: bool = False):
@@ -546,7 +717,10 @@ def _plan_insertion(ctx: _Ctx, q: np.ndarray, box, nominal_only_probe: bool = Fa
         if not chi_ends_flush(tr) or tr.wall_force > 0:
             return None
         qf = tr.q_final
-        if max(abs(qf[0] - goal[0]), abs(qf[1] - goal[1])) > ctx.tol_p or _theta_err(qf[2], goal[2]) > ctx.tol_th:
+        if (
+            max(abs(qf[0] - goal[0]), abs(qf[1] - goal[1])) > ctx.tol_p
+            or _theta_err(qf[2], goal[2]) > ctx.tol_th
+        ):
             return None
         return qf
 
@@ -556,12 +730,29 @@ def _plan_insertion(ctx: _Ctx, q: np.ndarray, box, nominal_only_probe: bool = Fa
         # stretch the push so that the nominal part ends exactly at the goal x
         if tr.success:
             extra = tr.q_final[0] - goal[0]
-            st = PushStep(st.primitive, st.phase, st.dtp_top, None, speed, max(st.duration + extra / speed, 0.0), st.d2, (0, 0, 0))
+            st = PushStep(
+                st.primitive,
+                st.phase,
+                st.dtp_top,
+                None,
+                speed,
+                max(st.duration + extra / speed, 0.0),
+                st.d2,
+                (0, 0, 0),
+            )
         qf = judge(st, None)
         if qf is None:
             return False
-        cache[u] = PushStep(st.primitive, st.phase, st.dtp_top, None, st.speed, st.duration, st.d2,
-                            (float(qf[0]), float(qf[1]), float(qf[2])))
+        cache[u] = PushStep(
+            st.primitive,
+            st.phase,
+            st.dtp_top,
+            None,
+            st.speed,
+            st.duration,
+            st.d2,
+            (float(qf[0]), float(qf[1]), float(qf[2])),
+        )
         return True
 
     def robust(u):
@@ -577,16 +768,27 @@ def _plan_insertion(ctx: _Ctx, q: np.ndarray, box, nominal_only_probe: bool = Fa
     lo, hi = ell - hx + 10.0, hx - 10.0  # both tips on the short edge
     if lo > hi:
         return "the DTP tips do not fit on the part's short edge"
-    res = first_admissible((lo,), (hi,), unc.actuation, nominal, robust if ctx.robust else None,
-                           lambda u: abs(u[0] - ell / 2))
+    res = first_admissible(
+        (lo,),
+        (hi,),
+        unc.actuation,
+        nominal,
+        robust if ctx.robust else None,
+        lambda u: abs(u[0] - ell / 2),
+    )
     if not res.success or res.u is None:
         return f"no robust x-translation: {res.reason}"
     st = cache[res.u]
     finals = cache.get(("finals", res.u), [])
     post = _spread(finals, np.array(st.predicted)) if finals else (0.0, 0.0, 0.0)
-    checks = {"x_translation": {"d2_m": res.u[0] * 1e-6,
-                                "seed_5_two_point_ok": bool(math.tan(unc.misalign) < unc.mu_lo),
-                                "inputs_tried": res.tested, "robust_tested": res.robust_tested}}
+    checks = {
+        "x_translation": {
+            "d2_m": res.u[0] * 1e-6,
+            "seed_5_two_point_ok": bool(math.tan(unc.misalign) < unc.mu_lo),
+            "inputs_tried": res.tested,
+            "robust_tested": res.robust_tested,
+        }
+    }
     return (st,), post, checks
 
 
@@ -600,8 +802,13 @@ def _insert_dy(ctx: _Ctx, q_rot_end: np.ndarray) -> float:
 # --- the planner -------------------------------------------------------------------------------
 
 
-def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | None = None,
-                  robust: bool = True, step_um: float = 4.0) -> MesoPlan:
+def plan_assembly(
+    task: MesoTask,
+    bounds: MesoUncertainty,
+    params: MesoParams | None = None,
+    robust: bool = True,
+    step_um: float = 4.0,
+) -> MesoPlan:
     """Plan the peg-in-slot pushes from the sensed start. ``robust=False`` builds the nominal
     plan (same primitives, inputs admissible at nominal values only)."""
     params = params or MesoParams()
@@ -612,15 +819,36 @@ def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | 
     q0 = np.array([task.start[0] * UM_PER_M, task.start[1] * UM_PER_M, task.start[2]])
     # the couple rotation moves the part ≥ (L − W)/2 toward the slot and the turned part must stay
     # clear of the jaws: a start closer than that has no plan with these primitives
-    x_min = task.slot.x_entry + params.part.hy + 30.0 + (params.part.hy - params.part.hx) + 2 * STANDOFF_UM
+    x_min = (
+        task.slot.x_entry
+        + params.part.hy
+        + 30.0
+        + (params.part.hy - params.part.hx)
+        + 2 * STANDOFF_UM
+    )
     if q0[0] < x_min:
-        return MesoPlan(False, f"no robust plan: the start is too close to the slot to turn the part "
-                        f"(x must be ≥ {x_min:.0f} µm, got {q0[0]:.0f} µm)", (), robust, None, None, task, params, bounds)
+        return MesoPlan(
+            False,
+            f"no robust plan: the start is too close to the slot to turn the part "
+            f"(x must be ≥ {x_min:.0f} µm, got {q0[0]:.0f} µm)",
+            (),
+            robust,
+            None,
+            None,
+            task,
+            params,
+            bounds,
+        )
     box = (bounds.sense_pos, bounds.sense_pos, bounds.sense_theta)
     checks: dict = {}
     steps: list[PushStep] = []
     # x travel the y-translation may use: leave the rotation (≥ (L − W)/2 + push) and the slot entry
-    x_budget = q0[0] - (task.slot.x_entry + params.part.hy + 30.0) - (params.part.hy - params.part.hx) - 1000.0
+    x_budget = (
+        q0[0]
+        - (task.slot.x_entry + params.part.hy + 30.0)
+        - (params.part.hy - params.part.hx)
+        - 1000.0
+    )
     out1 = _plan_ytranslation(ctx, q0, box, max(x_budget, 0.0))
     if isinstance(out1, str):
         return MesoPlan(False, out1, (), robust, None, None, task, params, bounds, checks)
@@ -639,7 +867,9 @@ def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | 
     for stage in (_plan_rotation, _plan_insertion):  # each starts where the previous one ends
         out = stage(ctx, q, _inflate(box))
         if isinstance(out, str):
-            return MesoPlan(False, out, tuple(steps), robust, None, None, task, params, bounds, checks)
+            return MesoPlan(
+                False, out, tuple(steps), robust, None, None, task, params, bounds, checks
+            )
         st, box, c = out
         steps += st
         checks.update(c)
@@ -647,11 +877,34 @@ def plan_assembly(task: MesoTask, bounds: MesoUncertainty, params: MesoParams | 
     qf = steps[-1].predicted
     reason = "robust plan" if robust else "nominal plan (not checked against the uncertainties)"
     if robust:
-        seed_ok = all(v for sec in checks.values() if isinstance(sec, dict) for k, v in sec.items() if k.endswith("_ok"))
+        seed_ok = all(
+            v
+            for sec in checks.values()
+            if isinstance(sec, dict)
+            for k, v in sec.items()
+            if k.endswith("_ok")
+        )
         seed_ok = seed_ok and checks.get("seed_y_bound_ok", True)
         if not seed_ok:
-            failed = [f"{k}" for sec in checks.values() if isinstance(sec, dict) for k, v in sec.items() if k.endswith("_ok") and not v]
-            return MesoPlan(False, f"the seed's error bounds fail: {', '.join(failed)}", tuple(steps), robust, qf, box, task, params, bounds, checks)
+            failed = [
+                f"{k}"
+                for sec in checks.values()
+                if isinstance(sec, dict)
+                for k, v in sec.items()
+                if k.endswith("_ok") and not v
+            ]
+            return MesoPlan(
+                False,
+                f"the seed's error bounds fail: {', '.join(failed)}",
+                tuple(steps),
+                robust,
+                qf,
+                box,
+                task,
+                params,
+                bounds,
+                checks,
+            )
     return MesoPlan(True, reason, tuple(steps), robust, qf, box, task, params, bounds, checks)
 
 

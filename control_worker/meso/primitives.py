@@ -52,9 +52,16 @@ class PushStep:
         return {
             "primitive": self.primitive,
             "phase": self.phase,
-            "inputs": {"d2_m": self.d2 * 1e-6, "v_p_m_s": self.speed * 1e-6, "t_p_s": self.duration},
+            "inputs": {
+                "d2_m": self.d2 * 1e-6,
+                "v_p_m_s": self.speed * 1e-6,
+                "t_p_s": self.duration,
+            },
             "probes": {
-                "dtp_tips_start_m": [[top[0] * 1e-6, top[1] * 1e-6], [bottom[0] * 1e-6, bottom[1] * 1e-6]],
+                "dtp_tips_start_m": [
+                    [top[0] * 1e-6, top[1] * 1e-6],
+                    [bottom[0] * 1e-6, bottom[1] * 1e-6],
+                ],
                 "dtp_tips_end_m": [
                     [(top[0] - travel) * 1e-6, top[1] * 1e-6],
                     [(bottom[0] - travel) * 1e-6, bottom[1] * 1e-6],
@@ -85,7 +92,9 @@ def boundary_x(q: np.ndarray, y: float, part: PartGeometry) -> float | None:
     return max(xs) if xs else None
 
 
-def dtp_start(q_hat: np.ndarray, d2: float, params: MesoParams, standoff: float = STANDOFF_UM) -> np.ndarray:
+def dtp_start(
+    q_hat: np.ndarray, d2: float, params: MesoParams, standoff: float = STANDOFF_UM
+) -> np.ndarray:
     """Top-tip start so that the nearer tip is ``standoff`` from the predicted part (nominal α = 0)."""
     top_y = q_hat[1] + d2
     nominal = params.with_(misalign=0.0)
@@ -99,13 +108,20 @@ def dtp_start(q_hat: np.ndarray, d2: float, params: MesoParams, standoff: float 
     return np.array([x_face + standoff, top_y])
 
 
-def probes_for(step: PushStep, params: MesoParams, dtp_err: np.ndarray | None = None,
-               stp_err: np.ndarray | None = None) -> tuple[Probe, ...]:
+def probes_for(
+    step: PushStep,
+    params: MesoParams,
+    dtp_err: np.ndarray | None = None,
+    stp_err: np.ndarray | None = None,
+) -> tuple[Probe, ...]:
     """The probes that execute ``step`` in a world with parameters ``params`` (and actuation errors)."""
     top = np.array(step.dtp_top, float) + (dtp_err if dtp_err is not None else 0.0)
     bottom = dtp_bottom(top, params)
     u = (-step.speed, 0.0)
-    out = [Probe((top[0], top[1]), u, params.mu, "dtp_top"), Probe((bottom[0], bottom[1]), u, params.mu, "dtp_bottom")]
+    out = [
+        Probe((top[0], top[1]), u, params.mu, "dtp_top"),
+        Probe((bottom[0], bottom[1]), u, params.mu, "dtp_bottom"),
+    ]
     if step.stp is not None:
         s = np.array(step.stp, float) + (stp_err if stp_err is not None else 0.0)
         out.append(Probe((s[0], s[1]), (0.0, 0.0), params.mu, "stp"))
@@ -123,7 +139,16 @@ def run_step(
     step_um: float = 4.0,
     tol_um: float = ADAPT_TOL_UM,
 ) -> Trajectory:
-    return simulate(q, probes_for(step, params, dtp_err, stp_err), step.duration, params, walls, corners, step_um, tol_um)
+    return simulate(
+        q,
+        probes_for(step, params, dtp_err, stp_err),
+        step.duration,
+        params,
+        walls,
+        corners,
+        step_um,
+        tol_um,
+    )
 
 
 # --- properties: characteristic functions over trajectories -----------------------------------
@@ -228,8 +253,9 @@ def final_flush(tr: Trajectory) -> bool:
 # --- closed-form sufficient conditions (initial point) --------------------------------------------
 
 
-def sticking_ratio(q: np.ndarray, p_contact: np.ndarray, normal: np.ndarray, push: np.ndarray,
-                   params: MesoParams) -> tuple[float, float]:
+def sticking_ratio(
+    q: np.ndarray, p_contact: np.ndarray, normal: np.ndarray, push: np.ndarray, params: MesoParams
+) -> tuple[float, float]:
     """(λ_n, |λ_t|/λ_n) of a single sticking contact that moves the contact point at ``push``.
 
     Closed form v = A Jᵀ (J A Jᵀ)⁻¹ u (note §2.5); the contact sticks iff λ_n > 0 and the ratio

@@ -44,8 +44,9 @@ class World:
     stp_err: tuple[float, float]
 
 
-def corner_worlds(nominal: MesoParams, unc: MesoUncertainty, box: tuple[float, float, float],
-                  use_stp: bool) -> list[World]:
+def corner_worlds(
+    nominal: MesoParams, unc: MesoUncertainty, box: tuple[float, float, float], use_stp: bool
+) -> list[World]:
     """Extreme worlds: μ at both ends, e_θ/e_x at both extremes, α at ±bound, part pose at the
     corners of ``box`` in (y, θ) (x only sets the standoff), probe y errors at ±actuation."""
     r = unc.damping_rel
@@ -57,8 +58,16 @@ def corner_worlds(nominal: MesoParams, unc: MesoUncertainty, box: tuple[float, f
     dths = sorted({-box[2], box[2]})
     acts = sorted({-unc.actuation, unc.actuation})
     stps = acts if use_stp else [0.0]
-    for mu, (fx, fth), a, dy, dth, ad, ast in itertools.product(mus, damp, alphas, dys, dths, acts, stps):
-        p = nominal.with_(mu=mu, e_x=nominal.e_x * fx, e_y=nominal.e_y * fx, e_theta=nominal.e_theta * fth, misalign=a)
+    for mu, (fx, fth), a, dy, dth, ad, ast in itertools.product(
+        mus, damp, alphas, dys, dths, acts, stps
+    ):
+        p = nominal.with_(
+            mu=mu,
+            e_x=nominal.e_x * fx,
+            e_y=nominal.e_y * fx,
+            e_theta=nominal.e_theta * fth,
+            misalign=a,
+        )
         out.append(World(p, (box[0], dy, dth), (0.0, ad), (0.0, ast)))
     return out
 
@@ -105,8 +114,21 @@ def first_admissible(
         disp = 0.5 * cell
         if float((span * disp).max(initial=0.0)) <= resolution or n >= MAX_POINTS:
             if robust_ok is None and best is not None:
-                return SynthesisResult(True, "cheapest input admissible at nominal", best, tested, 0, disp)
-            why = "dispersion reached the actuation bound" if n < MAX_POINTS else f"{MAX_POINTS} samples"
+                return SynthesisResult(
+                    True, "cheapest input admissible at nominal", best, tested, 0, disp
+                )
+            why = (
+                "dispersion reached the actuation bound"
+                if n < MAX_POINTS
+                else f"{MAX_POINTS} samples"
+            )
             what = "robust" if robust_ok is not None else "admissible"
-            return SynthesisResult(False, f"no {what} motion ({why}; {tested} inputs tried)", None, tested, robust_tested, disp)
+            return SynthesisResult(
+                False,
+                f"no {what} motion ({why}; {tested} inputs tried)",
+                None,
+                tested,
+                robust_tested,
+                disp,
+            )
         k += 1

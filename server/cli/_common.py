@@ -34,11 +34,17 @@ class Groups:
     def group(self, name: str, help_text: str) -> argparse._SubParsersAction:
         if name not in self._subs:
             p = self._top.add_parser(name, help=_escape(help_text), description=help_text)
-            self._subs[name] = p.add_subparsers(dest=f"{name}_command", metavar="WHAT", required=True)
+            self._subs[name] = p.add_subparsers(
+                dest=f"{name}_command", metavar="WHAT", required=True
+            )
         return self._subs[name]
 
     def command(
-        self, group: str | None, name: str, help_text: str, handler: Callable[[argparse.Namespace], int | None]
+        self,
+        group: str | None,
+        name: str,
+        help_text: str,
+        handler: Callable[[argparse.Namespace], int | None],
     ) -> argparse.ArgumentParser:
         """Add ``pushpick [group] name``; ``handler(args)`` returns the exit code."""
         subs = self._top if group is None else self._subs[group]

@@ -25,7 +25,9 @@ def _endpoints(values: list[str] | None, what: str) -> tuple[str, ...]:
             e = e.strip()
             if not e:
                 continue
-            if not _ENDPOINT.match(e) or (e.startswith(("tcp/", "udp/", "tls/", "quic/")) and ":" not in e):
+            if not _ENDPOINT.match(e) or (
+                e.startswith(("tcp/", "udp/", "tls/", "quic/")) and ":" not in e
+            ):
                 raise CliError(f"bad {what} endpoint {e!r}: expected e.g. tcp/127.0.0.1:7447")
             out.append(e)
     return tuple(out)
@@ -51,9 +53,14 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
         help="where this process listens (default: loopback, ephemeral port)",
     )
     p.add_argument(
-        "--mode", choices=("peer", "client"), default="peer", help="Zenoh session mode (default: peer)"
+        "--mode",
+        choices=("peer", "client"),
+        default="peer",
+        help="Zenoh session mode (default: peer)",
     )
-    p.add_argument("--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config; the flags above override it")
+    p.add_argument(
+        "--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config; the flags above override it"
+    )
 
 
 def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of --help)
@@ -75,7 +82,9 @@ def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of -
 def _run(fn, cfg, role: str, cell: str | None = None) -> int:  # noqa: ANN001 - entry function, config
     from server.logs import setup_logging
 
-    setup_logging(role, cell=cell)  # one JSON object a line on stderr, like `pushpick up`'s children
+    setup_logging(
+        role, cell=cell
+    )  # one JSON object a line on stderr, like `pushpick up`'s children
     try:
         fn(cfg)
     except Exception as exc:
@@ -125,7 +134,9 @@ def _cmd_router(args: argparse.Namespace) -> int:
     from server.cli.processes import RouterConfig, run_router
 
     listen = _endpoints(args.listen, "listen") or ("tcp/127.0.0.1:7447",)
-    cfg = RouterConfig(listen=listen, connect=_endpoints(args.connect, "connect"), config_file=args.zenoh_config)
+    cfg = RouterConfig(
+        listen=listen, connect=_endpoints(args.connect, "connect"), config_file=args.zenoh_config
+    )
     return _run(run_router, cfg, "router")
 
 
@@ -143,11 +154,25 @@ def register(groups: Groups) -> None:
         "(info, state, cmd, frame, estop) on the bus until Ctrl-C; writes nothing",
         _cmd_cell,
     )
-    p.add_argument("driver", nargs="?", default="sim", help="driver name ('sim') or package.module:Class")
+    p.add_argument(
+        "driver", nargs="?", default="sim", help="driver name ('sim') or package.module:Class"
+    )
     p.add_argument("--cell", default="cell0", help="cell name (default cell0)")
-    p.add_argument("--clock", choices=("lockstep", "realtime"), default="realtime", help="cell clock (default realtime)")
-    p.add_argument("--period", type=float, default=None, help="control period, s (default: the driver's)")
-    p.add_argument("--watchdog-periods", type=int, default=5, help="stop motion after N periods without a command")
+    p.add_argument(
+        "--clock",
+        choices=("lockstep", "realtime"),
+        default="realtime",
+        help="cell clock (default realtime)",
+    )
+    p.add_argument(
+        "--period", type=float, default=None, help="control period, s (default: the driver's)"
+    )
+    p.add_argument(
+        "--watchdog-periods",
+        type=int,
+        default=5,
+        help="stop motion after N periods without a command",
+    )
     p.add_argument("--seed", type=int, default=0, help="scene and noise seed of the sim driver")
     _bus_args(p)
 
@@ -169,9 +194,13 @@ def register(groups: Groups) -> None:
         "connect to, until Ctrl-C; writes nothing",
         _cmd_router,
     )
-    p.add_argument("--listen", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447")
+    p.add_argument(
+        "--listen", action="append", metavar="ENDPOINT", help="default tcp/127.0.0.1:7447"
+    )
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="other routers to join")
-    p.add_argument("--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config (TLS, access control)")
+    p.add_argument(
+        "--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config (TLS, access control)"
+    )
 
     p = groups.command(
         "bench",

@@ -44,9 +44,25 @@ class Embedded:
         peer = BusConfig(connect=(hub,))
         ctx = mp.get_context("spawn")
         self.procs = [
-            ctx.Process(target=pr.run_cell, args=(pr.CellProcessConfig(cell=cell, bus=peer, driver=driver, clock=clock, seed=seed),), daemon=False),  # type: ignore[arg-type]
-            ctx.Process(target=pr.run_control_worker, args=(pr.ControlWorkerConfig(cell=cell, bus=peer),), daemon=False),
-            ctx.Process(target=pr.run_perception_worker, args=(pr.PerceptionWorkerConfig(cell=cell, bus=peer),), daemon=False),
+            ctx.Process(
+                target=pr.run_cell,
+                args=(
+                    pr.CellProcessConfig(
+                        cell=cell, bus=peer, driver=driver, clock=clock, seed=seed
+                    ),
+                ),
+                daemon=False,
+            ),  # type: ignore[arg-type]
+            ctx.Process(
+                target=pr.run_control_worker,
+                args=(pr.ControlWorkerConfig(cell=cell, bus=peer),),
+                daemon=False,
+            ),
+            ctx.Process(
+                target=pr.run_perception_worker,
+                args=(pr.PerceptionWorkerConfig(cell=cell, bus=peer),),
+                daemon=False,
+            ),
         ]
         for p in self.procs:
             p.start()
@@ -77,7 +93,13 @@ def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None
 
     io = ZenohPipelineIO(bus, cell)
     job = f"bench-{time.time_ns()}"
-    ctx = JobContext(job_id=job, cell=cell, approval="auto", emit=lambda s, m, d: None, stop_reason=lambda: io.stop_reason(job))
+    ctx = JobContext(
+        job_id=job,
+        cell=cell,
+        approval="auto",
+        emit=lambda s, m, d: None,
+        stop_reason=lambda: io.stop_reason(job),
+    )
     scene = io.perceive(ctx)
     boxes = [o for o in scene.objects if o.success and o.kind != "apple"]
     if not boxes:
@@ -96,7 +118,9 @@ def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None
             if on_telemetry is not None:
                 on_telemetry(t)
 
-    ctx = JobContext(job_id=job, cell=cell, approval="auto", emit=emit, stop_reason=lambda: io.stop_reason(job))
+    ctx = JobContext(
+        job_id=job, cell=cell, approval="auto", emit=emit, stop_reason=lambda: io.stop_reason(job)
+    )
     outcome = run_job(ctx, spec, io, AutoApprover())
     latencies, seen = [], set()
     for item in inbox.drain():
@@ -166,12 +190,18 @@ def run_bench(args: argparse.Namespace) -> int:
 
     if not 0 < args.push_length <= 0.5:
         raise CliError("--push-length must be in (0, 0.5] m")
-    out: dict[str, Any] = {"driver": args.driver, "seed": args.seed, "push_length_m": args.push_length}
+    out: dict[str, Any] = {
+        "driver": args.driver,
+        "seed": args.seed,
+        "push_length_m": args.push_length,
+    }
     for clock in ("realtime", "lockstep"):
         info(f"bench bus: {clock} cell, spawning cell + workers …")
         emb = Embedded("bench0", args.driver, clock, args.seed)
         try:
-            cinfo = emb.bus.request(key("bench0", "cell", CELL_INFO), None, CellInfo, timeout_s=10.0)
+            cinfo = emb.bus.request(
+                key("bench0", "cell", CELL_INFO), None, CellInfo, timeout_s=10.0
+            )
             info(f"bench bus: {clock}: push job …")
             r = push_job(emb.bus, "bench0", args.push_length)
         finally:
@@ -185,7 +215,11 @@ def run_bench(args: argparse.Namespace) -> int:
             finally:
                 emb.close()
         tw = r["telemetry_wall"]
-        run: dict[str, Any] = {"job_state": r["state"], "job_reason": r["reason"], "period_s": cinfo.period_s}
+        run: dict[str, Any] = {
+            "job_state": r["state"],
+            "job_reason": r["reason"],
+            "period_s": cinfo.period_s,
+        }
         if clock == "realtime":
             lat = r["latencies_ms"]
             run.update(
@@ -202,7 +236,14 @@ def run_bench(args: argparse.Namespace) -> int:
             if len(tw) >= 2:
                 wall = tw[-1][0] - tw[0][0]
                 sim = tw[-1][1] - tw[0][1]
-                run.update({"periods": len(tw), "sim_s": sim, "wall_s": wall, "sim_s_per_wall_s": sim / wall if wall > 0 else None})
+                run.update(
+                    {
+                        "periods": len(tw),
+                        "sim_s": sim,
+                        "wall_s": wall,
+                        "sim_s_per_wall_s": sim / wall if wall > 0 else None,
+                    }
+                )
             else:
                 run.update({"periods": len(tw), "sim_s_per_wall_s": None})
         out[clock] = run

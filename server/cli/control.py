@@ -11,7 +11,7 @@ from typing import TYPE_CHECKING, Any
 from server.cli._common import CliError, Groups, emit_json, info, out_dir, progress, write_json
 
 if TYPE_CHECKING:
-    from control_worker.push_params import PushControlParams
+    from control_worker.push.params import PushControlParams
 
 SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "trajectory")
 
@@ -29,11 +29,19 @@ def register(groups: Groups) -> None:
     p.add_argument("--scenario", required=True, choices=SCENARIOS + ("all",))
     p.add_argument("--out", required=True, metavar="DIR", help="output folder (created)")
     p.add_argument("--seed", type=int, default=0, help="seed of the plant's noise (default 0)")
-    p.add_argument("--json", action="store_true",
-                   help="print the metrics as one JSON object (with 'all': keyed by scenario)")
-    p.add_argument("--plant-delay", type=int, default=None, metavar="D",
-                   help="actuation delay of the plant in periods (default 3; set the "
-                   "controller's with --set d=D)")
+    p.add_argument(
+        "--json",
+        action="store_true",
+        help="print the metrics as one JSON object (with 'all': keyed by scenario)",
+    )
+    p.add_argument(
+        "--plant-delay",
+        type=int,
+        default=None,
+        metavar="D",
+        help="actuation delay of the plant in periods (default 3; set the "
+        "controller's with --set d=D)",
+    )
     _add_set_option(p, "before the scenario's own settings; e.g. --set H=35 --set W_H=6,6000,6,0")
 
     t = groups.command(
@@ -46,8 +54,15 @@ def register(groups: Groups) -> None:
         _sim_push_targets,
     )
     t.add_argument("--n", type=int, default=16, help="number of pushes (default 16)")
-    t.add_argument("--seed", type=int, default=0, help="seed of targets, friction and noise (default 0)")
-    t.add_argument("--out", default="out/push_targets", metavar="DIR", help="output folder (default out/push_targets)")
+    t.add_argument(
+        "--seed", type=int, default=0, help="seed of targets, friction and noise (default 0)"
+    )
+    t.add_argument(
+        "--out",
+        default="out/push_targets",
+        metavar="DIR",
+        help="output folder (default out/push_targets)",
+    )
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_set_option(t, "e.g. --set riccati_terminal=false")
 
@@ -75,8 +90,11 @@ def register(groups: Groups) -> None:
     v.add_argument("files", nargs="+", help="MIT Push JSON files or folders holding them")
     v.add_argument("--mu-p", type=float, default=0.3, help="μ_p before fitting (default 0.3)")
     v.add_argument("--no-fit", action="store_true", help="only replay with --mu-p and exact c")
-    v.add_argument("--cv", action="store_true",
-                   help="also 2-fold cross-validate the fit (alternate files; ~2× the time)")
+    v.add_argument(
+        "--cv",
+        action="store_true",
+        help="also 2-fold cross-validate the fit (alternate files; ~2× the time)",
+    )
     v.add_argument("--out", metavar="DIR", help="also write the report to DIR/mit_push.json")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
 
@@ -84,14 +102,14 @@ def register(groups: Groups) -> None:
 def _add_set_option(p: argparse.ArgumentParser, example: str) -> None:
     p.add_argument(
         "--set", action="append", default=[], metavar="KEY=VALUE",
-        help=f"override a controller parameter of control_worker.push_params.PushControlParams "
+        help=f"override a controller parameter of control_worker.push.params.PushControlParams "
         f"(repeatable; {example})",
     )  # fmt: skip
 
 
 def _params_from_set(args: argparse.Namespace) -> PushControlParams:
     """The controller parameters with the ``--set`` overrides; a bad one is a CLI error."""
-    from control_worker.push_params import PushControlParams
+    from control_worker.push.params import PushControlParams
 
     try:
         return PushControlParams.from_strings(args.set)
@@ -175,8 +193,8 @@ def _bench_mpc(args: argparse.Namespace) -> int:
 
     import numpy as np
 
-    from control_worker.push_control import PushController
-    from control_worker.push_params import PushControlParams
+    from control_worker.push.control import PushController
+    from control_worker.push.params import PushControlParams
     from sim.push_experiments import Conditions, make_plant
 
     if args.horizon < 2 or args.horizon > 200:
@@ -244,7 +262,7 @@ def _bench_mpc(args: argparse.Namespace) -> int:
 
 # ---------------------------------------------------------------------- validate mit-push
 def _validate_mit_push(args: argparse.Namespace) -> int:
-    from control_worker import mit_push
+    from control_worker.push import mit_push
 
     paths: list[Path] = []
     for f in args.files:
@@ -266,7 +284,10 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
             recs.append(mit_push.load_recording(p))
         except ValueError as exc:
             raise CliError(str(exc)) from exc
-    report: dict[str, Any] = {"object": "rect1 0.09 × 0.09 m", "probe_radius_m": mit_push.PROBE_RADIUS}
+    report: dict[str, Any] = {
+        "object": "rect1 0.09 × 0.09 m",
+        "probe_radius_m": mit_push.PROBE_RADIUS,
+    }
     c_exact = mit_push.rectangle_mean_distance(*mit_push.RECT1)
     base = [mit_push.replay(r, args.mu_p) for r in progress(recs, desc="replay", total=len(recs))]
     report["initial"] = {"mu_p": args.mu_p, "c_m": c_exact, "aggregate": mit_push.aggregate(base)}

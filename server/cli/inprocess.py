@@ -18,11 +18,11 @@ from typing import Any
 
 import numpy as np
 
-from control_worker.grasp import GraspParams
-from control_worker.grasp_exec import GraspSession, grasp_approach
-from control_worker.gripper import GripperModel
+from control_worker.grasp.execution import GraspSession, grasp_approach
+from control_worker.grasp.gripper import GripperModel
+from control_worker.grasp.selection import GraspParams
 from control_worker.pick_planning import plan_pick, plan_push_job
-from control_worker.push_exec import PushSession
+from control_worker.push.execution import PushSession
 from server.pipeline import AutoApprover, JobContext, JobOutcome, run_job
 from server.protocol import (
     AssembleJobSpec,
@@ -74,10 +74,14 @@ class InProcessIO:
                          "truth_objects": len(self.world.scene.objects)})  # fmt: skip
         return msg
 
-    def plan(self, ctx: JobContext, scene: SceneEstimateMsg | None, spec: Any, pushes_done: int) -> Any:
+    def plan(
+        self, ctx: JobContext, scene: SceneEstimateMsg | None, spec: Any, pushes_done: int
+    ) -> Any:
         if isinstance(spec, PickJobSpec):
             assert scene is not None
-            plan = plan_pick(scene, spec, mc_runs=self.band_runs, plan_push=spec.max_pushes > pushes_done)
+            plan = plan_pick(
+                scene, spec, mc_runs=self.band_runs, plan_push=spec.max_pushes > pushes_done
+            )
             self.log.append({"event": "plan", "push": plan.push.object_id if plan.push else None,
                              "grasp": plan.grasp.success, "reason": plan.reason})  # fmt: skip
             return plan
@@ -88,7 +92,9 @@ class InProcessIO:
             raise RuntimeError("the simulated pick cell has no meso-scale probes")
         raise RuntimeError(f"unknown spec {type(spec).__name__}")
 
-    def execute(self, ctx: JobContext, plan: Any, on_telemetry: Callable[[TelemetryMsg], None]) -> ExecResultMsg:
+    def execute(
+        self, ctx: JobContext, plan: Any, on_telemetry: Callable[[TelemetryMsg], None]
+    ) -> ExecResultMsg:
         if isinstance(plan, PushPlanMsg):
             return self._push(ctx, plan, on_telemetry)
         if isinstance(plan, GraspPlanMsg):
@@ -100,14 +106,21 @@ class InProcessIO:
 
     # -- execution ------------------------------------------------------------------------------
 
-    def _push(self, ctx: JobContext, plan: PushPlanMsg, on_telemetry: Callable[[TelemetryMsg], None]) -> ExecResultMsg:
+    def _push(
+        self, ctx: JobContext, plan: PushPlanMsg, on_telemetry: Callable[[TelemetryMsg], None]
+    ) -> ExecResultMsg:
         w = self.world
         session = PushSession(plan, ctx.job_id)
         faults_before = len(w.faults.items)
         touched = w.place_pusher(session.pusher_start_W)
         if touched.startswith("inside"):
             w.release_pusher()
-            return ExecResultMsg(job_id=ctx.job_id, success=False, reason=f"the pusher start is {touched}", duration_s=0.0)
+            return ExecResultMsg(
+                job_id=ctx.job_id,
+                success=False,
+                reason=f"the pusher start is {touched}",
+                duration_s=0.0,
+            )
         max_steps = int(3 * plan.expected_duration_s / w.period_s) + 400
         k = 0
         for k in range(max_steps):
@@ -132,18 +145,36 @@ class InProcessIO:
         res = session.result()
         new_faults = w.faults.items[faults_before:]
         details = {**res.details, "steps": k + 1, "faults": new_faults, "touched": touched}
-        self.log.append({"event": "push", "object": plan.object_id, "success": res.success, "reason": res.reason, "faults": new_faults})
+        self.log.append(
+            {
+                "event": "push",
+                "object": plan.object_id,
+                "success": res.success,
+                "reason": res.reason,
+                "faults": new_faults,
+            }
+        )
         if new_faults:
-            return res.model_copy(update={"success": False, "reason": "; ".join(new_faults), "details": details})
+            return res.model_copy(
+                update={"success": False, "reason": "; ".join(new_faults), "details": details}
+            )
         if not session.done:
-            return res.model_copy(update={"success": False, "reason": f"push not finished after {k + 1} periods", "details": details})
+            return res.model_copy(
+                update={
+                    "success": False,
+                    "reason": f"push not finished after {k + 1} periods",
+                    "details": details,
+                }
+            )
         return res.model_copy(update={"details": details})
 
     def _grasp(self, ctx: JobContext, plan: GraspPlanMsg) -> ExecResultMsg:
         w = self.world
         approach = grasp_approach(plan, self.grasp_params, self.gripper)
         if approach is None:
-            return ExecResultMsg(job_id=ctx.job_id, success=False, reason="no grasp chosen", duration_s=0.0)
+            return ExecResultMsg(
+                job_id=ctx.job_id, success=False, reason="no grasp chosen", duration_s=0.0
+            )
         ok, why = w.begin_grasp(approach.X_WG, approach.opening_m, approach.pre_distance_m)
         if not ok:
             self.log.append({"event": "grasp", "success": False, "reason": why})
@@ -171,7 +202,15 @@ class InProcessIO:
         for o in self.world.scene.objects:
             X = np.array(o.X_WO, float)
             X[:2, 3] += rng.normal(0.0, 0.002, 2)
-            objs.append(ObjectEstimateMsg(id=o.id, kind=o.kind, X_WO=pose3d(X), size_m=[float(v) for v in o.size], confidence=1.0))
+            objs.append(
+                ObjectEstimateMsg(
+                    id=o.id,
+                    kind=o.kind,
+                    X_WO=pose3d(X),
+                    size_m=[float(v) for v in o.size],
+                    confidence=1.0,
+                )
+            )
         return SceneEstimateMsg(cell=cell, stamp_s=self.world.t, objects=objs, success=True)
 
 
@@ -181,7 +220,13 @@ class InProcessIO:
 
 
 def _ctx(job_id: str) -> JobContext:
-    return JobContext(job_id=job_id, cell="sim", approval="auto", emit=lambda s, m, d: None, stop_reason=lambda: None)
+    return JobContext(
+        job_id=job_id,
+        cell="sim",
+        approval="auto",
+        emit=lambda s, m, d: None,
+        stop_reason=lambda: None,
+    )
 
 
 def failure_cause(out: JobOutcome) -> str:
@@ -209,11 +254,17 @@ def failure_cause(out: JobOutcome) -> str:
     if stage == "plan" and "no collision-free grasp" in r:
         return "grasp blocked (no pushes left)"
     if stage == "plan":
-        return "no grasp (fruit)" if "wide" in r or "workspace" in r or "not in the scene" in r else "planning"
+        return (
+            "no grasp (fruit)"
+            if "wide" in r or "workspace" in r or "not in the scene" in r
+            else "planning"
+        )
     return stage or "other"
 
 
-def _nearest(tracked: dict[str, tuple[float, float, float]], x: float, y: float) -> tuple[float, float, float] | None:
+def _nearest(
+    tracked: dict[str, tuple[float, float, float]], x: float, y: float
+) -> tuple[float, float, float] | None:
     if not tracked:
         return None
     k = min(tracked, key=lambda i: (tracked[i][0] - x) ** 2 + (tracked[i][1] - y) ** 2)
@@ -245,7 +296,11 @@ def run_pick_scenes(
         scene_seed = int(child.generate_state(1)[0])
         rng = np.random.default_rng(scene_seed)
         try:
-            scene = random_pick_scene(rng) if sigma_xy is None else random_pick_scene(rng, sigma_xy=sigma_xy)
+            scene = (
+                random_pick_scene(rng)
+                if sigma_xy is None
+                else random_pick_scene(rng, sigma_xy=sigma_xy)
+            )
         except RuntimeError as exc:  # the generator could not place the bricks: count, go on
             records.append({"scene": i, "seed": scene_seed, "skipped": str(exc)})
             continue
@@ -255,10 +310,19 @@ def run_pick_scenes(
             if arm == "grasp_only":
                 rec["layout"] = _layout(world)
             io = InProcessIO(world, perception=perception, band_runs=band_runs, telemetry_every=20)
-            outcome = run_job(_ctx(f"scene{i}-{arm}"), PickJobSpec(target="auto", max_pushes=pushes), io, AutoApprover())
+            outcome = run_job(
+                _ctx(f"scene{i}-{arm}"),
+                PickJobSpec(target="auto", max_pushes=pushes),
+                io,
+                AutoApprover(),
+            )
             cause = failure_cause(outcome)
             seen = [e for e in io.log if e["event"] == "perceive"]
-            if cause.startswith("grasp collided") and seen and len(seen[-1]["objects"]) < seen[-1]["truth_objects"]:
+            if (
+                cause.startswith("grasp collided")
+                and seen
+                and len(seen[-1]["objects"]) < seen[-1]["truth_objects"]
+            ):
                 cause = "perception missed an obstacle (grasp collided)"
             rec[arm] = {
                 "success": outcome.success, "state": str(outcome.state), "reason": outcome.reason,
@@ -281,7 +345,14 @@ def run_pick_scenes(
     return res
 
 
-def summarize(records: list[dict[str, Any]], n: int, seed: int, max_pushes: int, band_runs: int, perception: str) -> dict[str, Any]:
+def summarize(
+    records: list[dict[str, Any]],
+    n: int,
+    seed: int,
+    max_pushes: int,
+    band_runs: int,
+    perception: str,
+) -> dict[str, Any]:
     skipped = sum(1 for r in records if "skipped" in r)
     records = [r for r in records if "skipped" not in r]
     n = len(records)
@@ -303,7 +374,11 @@ def summarize(records: list[dict[str, Any]], n: int, seed: int, max_pushes: int,
         "needed_push_fraction": need / n,
         "success_with_push": sum(w["success"] for w in wp) / n,
         "success_grasp_only": sum(g["success"] for g in go) / n,
-        "success_with_push_when_needed": (sum(r["with_push"]["success"] for r in records if r["needed_push"]) / need) if need else None,
+        "success_with_push_when_needed": (
+            sum(r["with_push"]["success"] for r in records if r["needed_push"]) / need
+        )
+        if need
+        else None,
         "pushes_per_scene_mean": float(np.mean(pushes)),
         "pushes_histogram": {str(k): v for k, v in sorted(Counter(pushes).items())},
         "failures_with_push": dict(Counter(w["cause"] for w in wp if not w["success"])),
@@ -334,17 +409,51 @@ def sample_figure(records: list[dict[str, Any]], path: Path, k: int = 6) -> None
         lay, fin = r["layout"], r.get("final_layout", {})
         apple = next(v for v in lay.values() if v["kind"] == "apple")
         a_xy = np.array(apple["xy"])
-        ax.add_patch(mpatches.Circle((float(a_xy[0]), float(a_xy[1])), 0.5 * max(apple["size"][:2]), color="tab:red", alpha=0.7))
-        ax.add_patch(mpatches.Rectangle((float(a_xy[0]) - 0.15, float(a_xy[1]) - 0.12), 0.30, 0.24, fill=False, ls=":", color="grey"))
+        ax.add_patch(
+            mpatches.Circle(
+                (float(a_xy[0]), float(a_xy[1])),
+                0.5 * max(apple["size"][:2]),
+                color="tab:red",
+                alpha=0.7,
+            )
+        )
+        ax.add_patch(
+            mpatches.Rectangle(
+                (float(a_xy[0]) - 0.15, float(a_xy[1]) - 0.12),
+                0.30,
+                0.24,
+                fill=False,
+                ls=":",
+                color="grey",
+            )
+        )
         # truth ids of what moved (the estimate's ids follow detection order, not the world's)
-        pushed = {k2 for k2, v2 in lay.items() if k2 in fin and np.hypot(*np.subtract(fin[k2]["xy"], v2["xy"])) > 0.005}
-        for j, (oid, v) in enumerate(sorted((k2, v2) for k2, v2 in lay.items() if v2["kind"] == "brick")):
-            _rect(ax, v, "tab:blue" if oid not in pushed else "tab:orange", ls="--" if oid in pushed else "-")
+        pushed = {
+            k2
+            for k2, v2 in lay.items()
+            if k2 in fin and np.hypot(*np.subtract(fin[k2]["xy"], v2["xy"])) > 0.005
+        }
+        for j, (oid, v) in enumerate(
+            sorted((k2, v2) for k2, v2 in lay.items() if v2["kind"] == "brick")
+        ):
+            _rect(
+                ax,
+                v,
+                "tab:blue" if oid not in pushed else "tab:orange",
+                ls="--" if oid in pushed else "-",
+            )
             d = float(np.linalg.norm(np.array(v["xy"]) - a_xy))
-            ax.text(v["xy"][0], v["xy"][1], f"d{j + 1}={d:.3f}", fontsize=7, ha="center", va="center")
+            ax.text(
+                v["xy"][0], v["xy"][1], f"d{j + 1}={d:.3f}", fontsize=7, ha="center", va="center"
+            )
             if oid in pushed and oid in fin:
                 _rect(ax, fin[oid], "tab:orange")
-                ax.annotate("", xy=fin[oid]["xy"], xytext=v["xy"], arrowprops={"arrowstyle": "->", "color": "k"})
+                ax.annotate(
+                    "",
+                    xy=fin[oid]["xy"],
+                    xytext=v["xy"],
+                    arrowprops={"arrowstyle": "->", "color": "k"},
+                )
         ok = "ok" if r["with_push"]["success"] else r["with_push"]["cause"]
         ax.set_title(f"scene {r['scene']}: {r['with_push']['pushes']} push(es), {ok}", fontsize=8)
         ax.set_aspect("equal")
@@ -362,4 +471,15 @@ def _rect(ax: Any, v: dict[str, Any], color: str, ls: str = "-") -> None:
     w, h = v["size"][0], v["size"][1]
     c, s = np.cos(v["yaw"]), np.sin(v["yaw"])
     corner = np.array(v["xy"]) - np.array([[c, -s], [s, c]]) @ np.array([w / 2, h / 2])
-    ax.add_patch(mpatches.Rectangle((float(corner[0]), float(corner[1])), w, h, angle=float(np.degrees(v["yaw"])), fill=False, ec=color, ls=ls, lw=1.5))
+    ax.add_patch(
+        mpatches.Rectangle(
+            (float(corner[0]), float(corner[1])),
+            w,
+            h,
+            angle=float(np.degrees(v["yaw"])),
+            fill=False,
+            ec=color,
+            ls=ls,
+            lw=1.5,
+        )
+    )

@@ -39,13 +39,22 @@ _RESTART_BACKOFF_S = (0.5, 1.0, 2.0, 5.0)
 _STOP_GRACE_S = 8.0
 # Stop order: lower first. The orchestrator goes first so that its jobs stop their motion
 # while the workers and cells are still there to obey.
-_STOP_RANK = {"orchestrator": 0, "dashboard": 1, "control": 2, "perception": 2, "cell": 3, "router": 4}
+_STOP_RANK = {
+    "orchestrator": 0,
+    "dashboard": 1,
+    "control": 2,
+    "perception": 2,
+    "cell": 3,
+    "router": 4,
+}
 
 
 # -- child entry points (top-level functions: spawn pickles them by name) ----------------------
 
 
-def _child(role: str, cell: str | None, level: str, target: Callable[[Any], None], arg: Any) -> None:
+def _child(
+    role: str, cell: str | None, level: str, target: Callable[[Any], None], arg: Any
+) -> None:
     from server.logs import setup_logging
 
     # Own process group: a Ctrl-C in the terminal reaches the launcher only, which then stops
@@ -73,7 +82,13 @@ def run_orchestrator(cfg: Config) -> None:
 
     app = create_app(cfg)
     # log_config=None: uvicorn's records go through our JSON handler instead of its own.
-    uvicorn.run(app, host=cfg.orchestrator.host, port=cfg.orchestrator.port, log_config=None, access_log=False)
+    uvicorn.run(
+        app,
+        host=cfg.orchestrator.host,
+        port=cfg.orchestrator.port,
+        log_config=None,
+        access_log=False,
+    )
 
 
 # -- the supervisor ------------------------------------------------------------------------------
@@ -122,18 +137,60 @@ class Launcher:
         bus = bus_config(cfg)
         out: list[Child] = []
         if cfg.bus.router:
-            out.append(Child("router", "router", None, run_router, RouterConfig(listen=(cfg.bus.router,), connect=tuple(cfg.bus.connect))))
+            out.append(
+                Child(
+                    "router",
+                    "router",
+                    None,
+                    run_router,
+                    RouterConfig(listen=(cfg.bus.router,), connect=tuple(cfg.bus.connect)),
+                )
+            )
         for i, cell in enumerate(cfg.cell_names):
             out.append(
-                Child(f"cell@{cell}", "cell", cell, run_cell, CellProcessConfig(cell=cell, bus=bus, driver=cfg.cells.driver, clock=cfg.cells.clock, seed=cfg.cells.seed + i))  # type: ignore[arg-type]
+                Child(
+                    f"cell@{cell}",
+                    "cell",
+                    cell,
+                    run_cell,
+                    CellProcessConfig(
+                        cell=cell,
+                        bus=bus,
+                        driver=cfg.cells.driver,
+                        clock=cfg.cells.clock,
+                        seed=cfg.cells.seed + i,
+                    ),
+                )  # type: ignore[arg-type]
             )
-            out.append(Child(f"control@{cell}", "control", cell, run_control_worker, ControlWorkerConfig(cell=cell, bus=bus, mc_runs=None if cfg.control.mc_runs < 0 else cfg.control.mc_runs)))
-            out.append(Child(f"perception@{cell}", "perception", cell, run_perception_worker, PerceptionWorkerConfig(cell=cell, bus=bus)))
+            out.append(
+                Child(
+                    f"control@{cell}",
+                    "control",
+                    cell,
+                    run_control_worker,
+                    ControlWorkerConfig(
+                        cell=cell,
+                        bus=bus,
+                        mc_runs=None if cfg.control.mc_runs < 0 else cfg.control.mc_runs,
+                    ),
+                )
+            )
+            out.append(
+                Child(
+                    f"perception@{cell}",
+                    "perception",
+                    cell,
+                    run_perception_worker,
+                    PerceptionWorkerConfig(cell=cell, bus=bus),
+                )
+            )
         out.append(Child("orchestrator", "orchestrator", None, run_orchestrator, cfg))
         if cfg.dashboard.enabled:
             from web.dashboard import run_dashboard
 
-            out.append(Child("dashboard", "dashboard", None, run_dashboard, self.dashboard_config()))
+            out.append(
+                Child("dashboard", "dashboard", None, run_dashboard, self.dashboard_config())
+            )
         return out
 
     def dashboard_config(self) -> dict[str, Any]:
@@ -170,8 +227,16 @@ class Launcher:
             try:
                 h = httpx.get(f"{self.cfg.api_url}/healthz", timeout=2.0)
                 if h.status_code == 200:
-                    ws = httpx.get(f"{self.cfg.api_url}/workers", headers={"X-API-Key": self.api_key}, timeout=5.0)
-                    have = {(w["cell"], w["role"]) for w in ws.json()} if ws.status_code == 200 else set()
+                    ws = httpx.get(
+                        f"{self.cfg.api_url}/workers",
+                        headers={"X-API-Key": self.api_key},
+                        timeout=5.0,
+                    )
+                    have = (
+                        {(w["cell"], w["role"]) for w in ws.json()}
+                        if ws.status_code == 200
+                        else set()
+                    )
                     if want <= have:
                         return True
             except httpx.HTTPError:
@@ -195,7 +260,13 @@ class Launcher:
                     ch.restarts = 0  # it ran fine for a while: start the back-off over
                     delay = _RESTART_BACKOFF_S[0]
                 ch.next_start = now + delay
-                log.warning("%s (pid %s) exited with %s; restarting in %.1f s", ch.name, ch.proc.pid, code, delay)
+                log.warning(
+                    "%s (pid %s) exited with %s; restarting in %.1f s",
+                    ch.name,
+                    ch.proc.pid,
+                    code,
+                    delay,
+                )
             elif now >= ch.next_start:
                 ch.restarts += 1
                 ch.next_start = 0.0
@@ -215,7 +286,9 @@ class Launcher:
         """Stop every child, in rank order; SIGTERM, then SIGKILL after a grace period."""
         self._stopping.set()
         for rank in sorted(set(_STOP_RANK.values())):
-            group = [c for c in self.children if _STOP_RANK.get(c.role, 9) == rank and c.proc is not None]
+            group = [
+                c for c in self.children if _STOP_RANK.get(c.role, 9) == rank and c.proc is not None
+            ]
             for c in group:
                 if c.proc is not None and c.proc.is_alive() and c.proc.pid is not None:
                     try:
@@ -259,7 +332,13 @@ class Launcher:
             "launcher_pid": os.getpid(),
             "stopped": stopped,
             "children": {
-                c.name: {"role": c.role, "cell": c.cell, "pid": c.proc.pid if c.proc else None, "restarts": c.restarts, "pids": c.history}
+                c.name: {
+                    "role": c.role,
+                    "cell": c.cell,
+                    "pid": c.proc.pid if c.proc else None,
+                    "restarts": c.restarts,
+                    "pids": c.history,
+                }
                 for c in self.children
             },
         }
@@ -287,7 +366,12 @@ def _wait_tcp(endpoint: str, timeout_s: float) -> None:
             time.sleep(0.1)
 
 
-def up(cfg: Config, api_key: str, restart: bool = True, on_ready: Callable[[Launcher], None] | None = None) -> int:
+def up(
+    cfg: Config,
+    api_key: str,
+    restart: bool = True,
+    on_ready: Callable[[Launcher], None] | None = None,
+) -> int:
     """Run the service until SIGINT/SIGTERM; returns the exit code."""
     launcher = Launcher(cfg, api_key, restart=restart)
     signal.signal(signal.SIGINT, launcher.request_stop)

@@ -14,29 +14,78 @@ from server.cli._common import CliError, Groups, emit_json, info, out_dir, write
 
 
 def _add_bounds(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--mu-lo", type=float, default=0.24, help="lower end of the probe–part friction interval (default 0.24)")
-    p.add_argument("--mu-hi", type=float, default=0.36, help="upper end of the friction interval (default 0.36)")
-    p.add_argument("--sense-um", type=float, default=5.0, help="± sensing error of the position, µm (default 5)")
-    p.add_argument("--sense-deg", type=float, default=0.3, help="± sensing error of the orientation, deg (default 0.3)")
-    p.add_argument("--actuation-um", type=float, default=5.0, help="± probe placement error, µm (default 5)")
-    p.add_argument("--damping-rel", type=float, default=0.10, help="± relative error of E (default 0.10)")
-    p.add_argument("--misalign-deg", type=float, default=0.5, help="± DTP tip-line angle α, deg (default 0.5)")
+    p.add_argument(
+        "--mu-lo",
+        type=float,
+        default=0.24,
+        help="lower end of the probe–part friction interval (default 0.24)",
+    )
+    p.add_argument(
+        "--mu-hi",
+        type=float,
+        default=0.36,
+        help="upper end of the friction interval (default 0.36)",
+    )
+    p.add_argument(
+        "--sense-um",
+        type=float,
+        default=5.0,
+        help="± sensing error of the position, µm (default 5)",
+    )
+    p.add_argument(
+        "--sense-deg",
+        type=float,
+        default=0.3,
+        help="± sensing error of the orientation, deg (default 0.3)",
+    )
+    p.add_argument(
+        "--actuation-um", type=float, default=5.0, help="± probe placement error, µm (default 5)"
+    )
+    p.add_argument(
+        "--damping-rel", type=float, default=0.10, help="± relative error of E (default 0.10)"
+    )
+    p.add_argument(
+        "--misalign-deg", type=float, default=0.5, help="± DTP tip-line angle α, deg (default 0.5)"
+    )
 
 
 def _add_task(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--x-um", type=float, default=2060.4, help="sensed start x, µm (default: the seed's 2060.4)")
+    p.add_argument(
+        "--x-um", type=float, default=2060.4, help="sensed start x, µm (default: the seed's 2060.4)"
+    )
     p.add_argument("--y-um", type=float, default=92.0, help="sensed start y, µm (default 92)")
-    p.add_argument("--theta-deg", type=float, default=5.0, help="sensed start tilt from upright, deg (default 5)")
-    p.add_argument("--tol-um", type=float, default=76.0, help="position tolerance in the slot, µm (default 76)")
-    p.add_argument("--tol-deg", type=float, default=5.0, help="orientation tolerance, deg (default 5)")
-    p.add_argument("--slot-clearance-um", type=float, default=120.0, help="slot clearance per side, µm (default 120)")
+    p.add_argument(
+        "--theta-deg",
+        type=float,
+        default=5.0,
+        help="sensed start tilt from upright, deg (default 5)",
+    )
+    p.add_argument(
+        "--tol-um", type=float, default=76.0, help="position tolerance in the slot, µm (default 76)"
+    )
+    p.add_argument(
+        "--tol-deg", type=float, default=5.0, help="orientation tolerance, deg (default 5)"
+    )
+    p.add_argument(
+        "--slot-clearance-um",
+        type=float,
+        default=120.0,
+        help="slot clearance per side, µm (default 120)",
+    )
 
 
 def _bounds(args: argparse.Namespace):
     from control_worker.meso.params import MesoUncertainty
 
-    b = MesoUncertainty(args.sense_um, math.radians(args.sense_deg), args.actuation_um, args.mu_lo, args.mu_hi,
-                        args.damping_rel, math.radians(args.misalign_deg))
+    b = MesoUncertainty(
+        args.sense_um,
+        math.radians(args.sense_deg),
+        args.actuation_um,
+        args.mu_lo,
+        args.mu_hi,
+        args.damping_rel,
+        math.radians(args.misalign_deg),
+    )
     bad = b.check()
     if bad:
         raise CliError(bad)
@@ -46,9 +95,12 @@ def _bounds(args: argparse.Namespace):
 def _task(args: argparse.Namespace):
     from control_worker.meso.planner import MesoTask, SlotGeometry
 
-    t = MesoTask(start=(args.x_um * 1e-6, args.y_um * 1e-6, math.radians(args.theta_deg)),
-                 tol_position=args.tol_um * 1e-6, tol_theta=math.radians(args.tol_deg),
-                 slot=SlotGeometry(clearance=args.slot_clearance_um))
+    t = MesoTask(
+        start=(args.x_um * 1e-6, args.y_um * 1e-6, math.radians(args.theta_deg)),
+        tol_position=args.tol_um * 1e-6,
+        tol_theta=math.radians(args.tol_deg),
+        slot=SlotGeometry(clearance=args.slot_clearance_um),
+    )
     bad = t.check()
     if bad:
         raise CliError(bad)
@@ -74,7 +126,9 @@ def cmd_plan(args: argparse.Namespace) -> int:
     write_json(d / "plan.json", res)
     if plan.steps:
         plan_figure(plan, d / "plan.png")
-    info(f"{'robust' if plan.robust else 'nominal'} plan: {plan.reason} ({len(plan.steps)} pushes, {dt:.1f} s) -> {d}")
+    info(
+        f"{'robust' if plan.robust else 'nominal'} plan: {plan.reason} ({len(plan.steps)} pushes, {dt:.1f} s) -> {d}"
+    )
     if args.json:
         emit_json(res)
     return 0 if plan.success else 1
@@ -126,8 +180,17 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     t0 = time.perf_counter()
     lip = lipschitz(seed=args.seed)
     plan = plan_assembly(MesoTask(), MesoUncertainty())
-    rows = mu_sweep(plan, tuple(widths), trials, args.seed, args.step_um, args.workers) if plan.success else []
-    res = {"lipschitz": lip, "robust_plan": plan.reason, "mu_sweep": rows, "run_time_s": time.perf_counter() - t0}
+    rows = (
+        mu_sweep(plan, tuple(widths), trials, args.seed, args.step_um, args.workers)
+        if plan.success
+        else []
+    )
+    res = {
+        "lipschitz": lip,
+        "robust_plan": plan.reason,
+        "mu_sweep": rows,
+        "run_time_s": time.perf_counter() - t0,
+    }
     write_json(d / "metrics.json", res)
     if rows:
         sweep_figure(rows, lip, d / "robustness.png")
@@ -139,39 +202,91 @@ def cmd_robustness(args: argparse.Namespace) -> int:
 
 def register(groups: Groups) -> None:
     """Add this area's commands to `groups`."""
-    p = groups.command("meso", "plan", "plan the robust peg-in-slot pushes from a sensed start; writes OUT/plan.json "
-                       "(steps with inputs, predicted configurations, geometry in metres) and OUT/plan.png (Fig. 10–11 style)", cmd_plan)
+    p = groups.command(
+        "meso",
+        "plan",
+        "plan the robust peg-in-slot pushes from a sensed start; writes OUT/plan.json "
+        "(steps with inputs, predicted configurations, geometry in metres) and OUT/plan.png (Fig. 10–11 style)",
+        cmd_plan,
+    )
     _add_task(p)
     _add_bounds(p)
-    p.add_argument("--nominal", action="store_true", help="build the nominal plan (inputs checked at nominal values only)")
+    p.add_argument(
+        "--nominal",
+        action="store_true",
+        help="build the nominal plan (inputs checked at nominal values only)",
+    )
     p.add_argument("--out", default="out/meso_plan", help="output folder (default out/meso_plan)")
-    p.add_argument("--json", action="store_true", help="print the plan as one JSON object on stdout")
+    p.add_argument(
+        "--json", action="store_true", help="print the plan as one JSON object on stdout"
+    )
 
-    p = groups.command("meso", "verify", "run the robust and the nominal plan open-loop in uncertain worlds; prints the "
-                       "success rates and the run time, writes OUT/metrics.json and OUT/plan_{robust,nominal}.png", cmd_verify)
+    p = groups.command(
+        "meso",
+        "verify",
+        "run the robust and the nominal plan open-loop in uncertain worlds; prints the "
+        "success rates and the run time, writes OUT/metrics.json and OUT/plan_{robust,nominal}.png",
+        cmd_verify,
+    )
     _add_task(p)
     _add_bounds(p)
-    p.add_argument("--trials", type=int, default=1000, help="uncertain worlds per plan (default 1000)")
+    p.add_argument(
+        "--trials", type=int, default=1000, help="uncertain worlds per plan (default 1000)"
+    )
     p.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
-    p.add_argument("--step-um", type=float, default=4.0, help="probe travel per time step, µm (default 4)")
+    p.add_argument(
+        "--step-um", type=float, default=4.0, help="probe travel per time step, µm (default 4)"
+    )
     p.add_argument("--workers", type=int, default=2, help="processes for the trials (default 2)")
-    p.add_argument("--out", default="out/meso_verify", help="output folder (default out/meso_verify)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object on stdout")
+    p.add_argument(
+        "--out", default="out/meso_verify", help="output folder (default out/meso_verify)"
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print the metrics as one JSON object on stdout"
+    )
 
-    p = groups.command("meso", "tables", "reproduce the seed's Tables I–III in simulation (nominal, theory, mean ± std over "
-                       "uncertain worlds, the seed's columns); writes OUT/metrics.json", cmd_tables)
-    p.add_argument("--worlds", type=int, default=100, help="uncertain worlds per table (default 100)")
+    p = groups.command(
+        "meso",
+        "tables",
+        "reproduce the seed's Tables I–III in simulation (nominal, theory, mean ± std over "
+        "uncertain worlds, the seed's columns); writes OUT/metrics.json",
+        cmd_tables,
+    )
+    p.add_argument(
+        "--worlds", type=int, default=100, help="uncertain worlds per table (default 100)"
+    )
     p.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
-    p.add_argument("--step-um", type=float, default=1.0, help="probe travel per time step, µm (default 1)")
-    p.add_argument("--out", default="out/meso_tables", help="output folder (default out/meso_tables)")
-    p.add_argument("--json", action="store_true", help="print the tables as one JSON object on stdout")
+    p.add_argument(
+        "--step-um", type=float, default=1.0, help="probe travel per time step, µm (default 1)"
+    )
+    p.add_argument(
+        "--out", default="out/meso_tables", help="output folder (default out/meso_tables)"
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print the tables as one JSON object on stdout"
+    )
 
-    p = groups.command("meso", "robustness", "Lipschitz constants of STP and DTP pushes, and the robust plan's success as "
-                       "the world's μ interval widens; writes OUT/metrics.json and OUT/robustness.png", cmd_robustness)
-    p.add_argument("--half-widths", default="0.06,0.09,0.12,0.15,0.18,0.21", help="μ half-widths around 0.30 to sweep")
+    p = groups.command(
+        "meso",
+        "robustness",
+        "Lipschitz constants of STP and DTP pushes, and the robust plan's success as "
+        "the world's μ interval widens; writes OUT/metrics.json and OUT/robustness.png",
+        cmd_robustness,
+    )
+    p.add_argument(
+        "--half-widths",
+        default="0.06,0.09,0.12,0.15,0.18,0.21",
+        help="μ half-widths around 0.30 to sweep",
+    )
     p.add_argument("--trials", type=int, default=200, help="worlds per sweep point (default 200)")
     p.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
-    p.add_argument("--step-um", type=float, default=4.0, help="probe travel per time step, µm (default 4)")
+    p.add_argument(
+        "--step-um", type=float, default=4.0, help="probe travel per time step, µm (default 4)"
+    )
     p.add_argument("--workers", type=int, default=2, help="processes for the trials (default 2)")
-    p.add_argument("--out", default="out/meso_robustness", help="output folder (default out/meso_robustness)")
-    p.add_argument("--json", action="store_true", help="print the metrics as one JSON object on stdout")
+    p.add_argument(
+        "--out", default="out/meso_robustness", help="output folder (default out/meso_robustness)"
+    )
+    p.add_argument(
+        "--json", action="store_true", help="print the metrics as one JSON object on stdout"
+    )

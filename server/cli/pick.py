@@ -19,13 +19,26 @@ def register(groups: Groups) -> None:
     )
     p.add_argument("--n", type=int, default=50, help="fruits (runs) per arm (default 50)")
     p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--mu-range", type=float, nargs=2, default=None, metavar=("LO", "HI"),
-                   help="fruit friction range (default 0.6 0.75)")
-    p.add_argument("--mu-hat", type=float, default=None, metavar="MU",
-                   help="the friction lower bound the controller (and the fixed-force baseline) assume "
-                        "(default 0.6, calibrated for the default range)")
+    p.add_argument(
+        "--mu-range",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("LO", "HI"),
+        help="fruit friction range (default 0.6 0.75)",
+    )
+    p.add_argument(
+        "--mu-hat",
+        type=float,
+        default=None,
+        metavar="MU",
+        help="the friction lower bound the controller (and the fixed-force baseline) assume "
+        "(default 0.6, calibrated for the default range)",
+    )
     p.add_argument("--out", default="out/grasp", help="output folder (default out/grasp)")
-    p.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    p.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON object on stdout"
+    )
 
     q = groups.command(
         "sim",
@@ -39,14 +52,38 @@ def register(groups: Groups) -> None:
     q.add_argument("--n", type=int, default=200, help="scenes (default 200)")
     q.add_argument("--seed", type=int, default=0)
     q.add_argument("--max-pushes", type=int, default=3)
-    q.add_argument("--band-runs", type=int, default=6, help="Monte-Carlo runs of each push plan's outcome band (0 = none)")
-    q.add_argument("--perception", choices=("camera", "truth"), default="camera",
-                   help="camera: render RGB-D and run the weight-free detectors (default); truth: noisy ground truth")
-    q.add_argument("--sigma", type=float, nargs=2, default=None, metavar=("SX", "SY"),
-                   help="std (m) of the bricks' Gaussian around the apple (the seed gives none; default: sim.scene's)")
-    q.add_argument("--camera-scale", type=float, default=1.0, help="image size factor of the 640x480 camera (default 1)")
-    q.add_argument("--out", default="out/pick_scenes", help="output folder (default out/pick_scenes)")
-    q.add_argument("--json", action="store_true", help="print the summary as one JSON object on stdout")
+    q.add_argument(
+        "--band-runs",
+        type=int,
+        default=6,
+        help="Monte-Carlo runs of each push plan's outcome band (0 = none)",
+    )
+    q.add_argument(
+        "--perception",
+        choices=("camera", "truth"),
+        default="camera",
+        help="camera: render RGB-D and run the weight-free detectors (default); truth: noisy ground truth",
+    )
+    q.add_argument(
+        "--sigma",
+        type=float,
+        nargs=2,
+        default=None,
+        metavar=("SX", "SY"),
+        help="std (m) of the bricks' Gaussian around the apple (the seed gives none; default: sim.scene's)",
+    )
+    q.add_argument(
+        "--camera-scale",
+        type=float,
+        default=1.0,
+        help="image size factor of the 640x480 camera (default 1)",
+    )
+    q.add_argument(
+        "--out", default="out/pick_scenes", help="output folder (default out/pick_scenes)"
+    )
+    q.add_argument(
+        "--json", action="store_true", help="print the summary as one JSON object on stdout"
+    )
 
 
 def _grasp(args: argparse.Namespace) -> int:
@@ -54,7 +91,7 @@ def _grasp(args: argparse.Namespace) -> int:
         raise CliError("--n must be >= 1")
     from dataclasses import replace
 
-    from control_worker.grasp_force import GraspForceParams
+    from control_worker.grasp.force import GraspForceParams
     from sim.pick_experiments import GraspExperimentConfig, run_grasp_experiment
 
     cfg = GraspExperimentConfig(n_runs=args.n, seed=args.seed)
@@ -74,12 +111,17 @@ def _grasp(args: argparse.Namespace) -> int:
     res["mu_hat"] = force.contact.mu
     write_json(out / "metrics.json", res)
     _grasp_figure(res, out / "grasp_forces.png")
-    summary = {k: res[k] for k in ("bruise_limit_n", "baseline_force_n", "mu_hat", "controller", "baseline")}
+    summary = {
+        k: res[k]
+        for k in ("bruise_limit_n", "baseline_force_n", "mu_hat", "controller", "baseline")
+    }
     summary["out"] = str(out)
     if args.json:
         emit_json(summary)
     else:
-        info(f"controller: {res['controller']}\nbaseline:   {res['baseline']}\nwrote {out}/metrics.json")
+        info(
+            f"controller: {res['controller']}\nbaseline:   {res['baseline']}\nwrote {out}/metrics.json"
+        )
     return 0
 
 
@@ -128,8 +170,13 @@ def _pick_scenes(args: argparse.Namespace) -> int:
 
     out = out_dir(args.out)
     res = run_pick_scenes(
-        n=args.n, seed=args.seed, max_pushes=args.max_pushes, band_runs=args.band_runs,
-        perception=args.perception, out=out, camera_scale=args.camera_scale,
+        n=args.n,
+        seed=args.seed,
+        max_pushes=args.max_pushes,
+        band_runs=args.band_runs,
+        perception=args.perception,
+        out=out,
+        camera_scale=args.camera_scale,
         sigma_xy=None if args.sigma is None else (args.sigma[0], args.sigma[1]),
     )
     if args.json:

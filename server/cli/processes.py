@@ -77,7 +77,9 @@ def run_cell(cfg: CellProcessConfig, stop: threading.Event | None = None) -> Non
 
     stop = stop or threading.Event()
     _stop_on_signals(stop)
-    driver = make_driver(cfg.driver, cell=cfg.cell, seed=cfg.seed, period_s=cfg.period_s, options=dict(cfg.options))
+    driver = make_driver(
+        cfg.driver, cell=cfg.cell, seed=cfg.seed, period_s=cfg.period_s, options=dict(cfg.options)
+    )
     rt_cfg = CellRuntimeConfig(
         cell=cfg.cell,
         clock=cfg.clock,
@@ -120,7 +122,9 @@ def run_perception_worker(cfg: PerceptionWorkerConfig, stop: threading.Event | N
     _stop_on_signals(stop)
     bus = Bus.open(cfg.bus)
     try:
-        settings = PerceptionWorkerSettings(cell=cfg.cell, detector=cfg.detector, cell_wait_s=cfg.cell_wait_s)
+        settings = PerceptionWorkerSettings(
+            cell=cfg.cell, detector=cfg.detector, cell_wait_s=cfg.cell_wait_s
+        )
         PerceptionWorker(bus, settings).run(stop)
     finally:
         bus.close()
@@ -132,7 +136,11 @@ def run_router(cfg: RouterConfig, stop: threading.Event | None = None) -> None:
 
     stop = stop or threading.Event()
     _stop_on_signals(stop)
-    session = open_session(BusConfig(mode="router", listen=cfg.listen, connect=cfg.connect, config_file=cfg.config_file))
+    session = open_session(
+        BusConfig(
+            mode="router", listen=cfg.listen, connect=cfg.connect, config_file=cfg.config_file
+        )
+    )
     log.info("router listening on %s", ", ".join(cfg.listen))
     try:
         while not stop.wait(0.5):

@@ -15,13 +15,26 @@ _COMMON_HELP = (
 
 
 def _add_common(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", metavar="PATH", help="pushpick.toml to read (default ./pushpick.toml when present)")
+    p.add_argument(
+        "--config",
+        metavar="PATH",
+        help="pushpick.toml to read (default ./pushpick.toml when present)",
+    )
     p.add_argument("--host", help="REST API bind address (orchestrator.host)")
     p.add_argument("--port", type=int, help="REST API port (orchestrator.port)")
-    p.add_argument("--data-dir", help="job store, API key and recordings folder (orchestrator.data_dir)")
+    p.add_argument(
+        "--data-dir", help="job store, API key and recordings folder (orchestrator.data_dir)"
+    )
     p.add_argument("--api-key", help="use this API key instead of the stored/generated one")
-    p.add_argument("--connect", action="append", metavar="ENDPOINT", help="extra Zenoh endpoint to join (repeatable)")
-    p.add_argument("--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging.level")
+    p.add_argument(
+        "--connect",
+        action="append",
+        metavar="ENDPOINT",
+        help="extra Zenoh endpoint to join (repeatable)",
+    )
+    p.add_argument(
+        "--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging.level"
+    )
 
 
 def _load(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> Any:
@@ -48,7 +61,9 @@ def _api_key(cfg: Any) -> str:
     try:
         return api_key_for(cfg)
     except OSError as exc:
-        raise CliError(f"cannot read or create the API key in {cfg.data_path}: {exc.strerror}") from None
+        raise CliError(
+            f"cannot read or create the API key in {cfg.data_path}: {exc.strerror}"
+        ) from None
 
 
 def _require_free(host: str, port: int, what: str) -> None:
@@ -129,7 +144,9 @@ def _serve(args: argparse.Namespace) -> int:
     cfg = _load(args)
     key = _api_key(cfg)
     setup_logging("orchestrator", level=cfg.logging.level)
-    info(f"pushpick: orchestrator on {cfg.api_url} (X-API-Key in {cfg.data_path / 'api_key'}); bus {list(cfg.bus_endpoints())}")
+    info(
+        f"pushpick: orchestrator on {cfg.api_url} (X-API-Key in {cfg.data_path / 'api_key'}); bus {list(cfg.bus_endpoints())}"
+    )
     del key
     run_orchestrator(cfg)
     return 0
@@ -169,8 +186,12 @@ def register(groups: Groups) -> None:
         "the MPC solve times of its telemetry, the shutdown time. Writes only the temporary dir.",
         _bench,
     )
-    p.add_argument("--cells", type=int, default=1, help="sim cells to start (default 1; the jobs run on cell0)")
-    p.add_argument("--push-length", type=float, default=0.03, help="push distance, m (default 0.03)")
+    p.add_argument(
+        "--cells", type=int, default=1, help="sim cells to start (default 1; the jobs run on cell0)"
+    )
+    p.add_argument(
+        "--push-length", type=float, default=0.03, help="push distance, m (default 0.03)"
+    )
     p.add_argument("--json", action="store_true", help="(the output is always one JSON object)")
 
     p = groups.command(
@@ -179,18 +200,23 @@ def register(groups: Groups) -> None:
         "start the whole service on this machine: a Zenoh router, N sim cells, a control and a "
         "perception worker per cell, the orchestrator (REST API) and the dashboard, all on loopback; "
         "prints the URLs and the API key; Ctrl-C stops everything. Writes <data_dir>/jobs.sqlite3, "
-        "<data_dir>/api_key, <data_dir>/recordings/<job>.mcap and <data_dir>/up.json (pids). " + _COMMON_HELP,
+        "<data_dir>/api_key, <data_dir>/recordings/<job>.mcap and <data_dir>/up.json (pids). "
+        + _COMMON_HELP,
         _up,
     )
     _add_common(p)
     p.add_argument("--cells", type=int, help="number of independent sim cells (cells.count)")
     p.add_argument("--clock", choices=("lockstep", "realtime"), help="sim clock mode (cells.clock)")
     p.add_argument("--driver", help="cell driver: sim or package.module:Class (cells.driver)")
-    p.add_argument("--router", metavar="ENDPOINT", help="endpoint of the embedded Zenoh router (bus.router)")
+    p.add_argument(
+        "--router", metavar="ENDPOINT", help="endpoint of the embedded Zenoh router (bus.router)"
+    )
     p.add_argument("--no-dashboard", action="store_true", help="do not start the dashboard")
     p.add_argument("--dashboard-port", type=int, help="dashboard port (dashboard.port)")
     p.add_argument("--no-restart", action="store_true", help="do not restart children that die")
-    p.add_argument("--json", action="store_true", help="print one JSON object (URLs, API key) once ready")
+    p.add_argument(
+        "--json", action="store_true", help="print one JSON object (URLs, API key) once ready"
+    )
 
     p = groups.command(
         None,
@@ -210,4 +236,6 @@ def register(groups: Groups) -> None:
         _config,
     )
     _add_common(p)
-    p.add_argument("--example", action="store_true", help="print the documented example pushpick.toml")
+    p.add_argument(
+        "--example", action="store_true", help="print the documented example pushpick.toml"
+    )

@@ -67,18 +67,32 @@ class CellClient:
                     return s
         raise AssertionError(f"no matching cell state within {timeout_s} s (latest {self.latest})")
 
-    def send(self, kind: str = "velocity", cmd_id: str | None = None, valid_for_s: float = 1.0, **kw: Any) -> str:
+    def send(
+        self, kind: str = "velocity", cmd_id: str | None = None, valid_for_s: float = 1.0, **kw: Any
+    ) -> str:
         self.n += 1
         cmd_id = cmd_id or f"test-{self.n}"
         t = self.latest.t_s if self.latest else 0.0
         self.cmd_pub.put(
-            CellCommand(cmd_id=cmd_id, valid_until_s=t + valid_for_s, kind=kind, sent_wall_s=time.time(), **kw)  # type: ignore[arg-type]
+            CellCommand(
+                cmd_id=cmd_id,
+                valid_until_s=t + valid_for_s,
+                kind=kind,
+                sent_wall_s=time.time(),
+                **kw,
+            )  # type: ignore[arg-type]
         )
         return cmd_id
 
 
 class RunningCell:
-    def __init__(self, driver_name: str, clock: str, watchdog_periods: int = 3, lockstep_watchdog_s: float = 0.3) -> None:
+    def __init__(
+        self,
+        driver_name: str,
+        clock: str,
+        watchdog_periods: int = 3,
+        lockstep_watchdog_s: float = 0.3,
+    ) -> None:
         self.cell = "ct" + str(os.getpid())
         endpoint = free_endpoint()
         self.server_bus = Bus.open(BusConfig(listen=(endpoint,)))
@@ -87,7 +101,10 @@ class RunningCell:
         self.runtime = CellRuntime(
             self.driver,
             CellRuntimeConfig(
-                cell=self.cell, clock=clock, watchdog_periods=watchdog_periods, lockstep_watchdog_s=lockstep_watchdog_s  # type: ignore[arg-type]
+                cell=self.cell,
+                clock=clock,
+                watchdog_periods=watchdog_periods,
+                lockstep_watchdog_s=lockstep_watchdog_s,  # type: ignore[arg-type]
             ),
             self.server_bus,
         )
@@ -95,7 +112,9 @@ class RunningCell:
         self.thread = threading.Thread(target=self.runtime.run, args=(self.stop,), daemon=True)
         presence = self.client_bus.presence(alive_selector(self.cell, "cell"))
         self.thread.start()
-        assert presence.wait_for(self.cell, "cell", timeout_s=10.0), "the cell never announced itself"
+        assert presence.wait_for(self.cell, "cell", timeout_s=10.0), (
+            "the cell never announced itself"
+        )
         self.client = CellClient(self.client_bus, self.cell)
         self.client.wait_state()
 

@@ -52,7 +52,9 @@ def test_info_is_typed_and_matches_the_runtime(lockstep_cell: RunningCell) -> No
     assert "W" in info.frames and info.limits.max_pusher_speed_m_s > 0
     lo, hi = info.limits.workspace_min_W, info.limits.workspace_max_W
     assert lo[0] < hi[0] and lo[1] < hi[1]
-    health = lockstep_cell.client_bus.request(key(lockstep_cell.cell, "cell", HEALTH), None, HealthMsg)
+    health = lockstep_cell.client_bus.request(
+        key(lockstep_cell.cell, "cell", HEALTH), None, HealthMsg
+    )
     assert health.ok and health.role == "cell" and health.status == "idle"
 
 
@@ -81,7 +83,9 @@ def test_duplicate_and_expired_commands_are_ignored(lockstep_cell: RunningCell) 
     c.send("hold", cmd_id="fresh")
     s2 = c.wait_state(lambda s: s.seq == s1.seq + 1)
     assert s2.applied is not None and s2.applied.cmd_id == "fresh"
-    detail = lockstep_cell.client_bus.request(key(lockstep_cell.cell, "cell", HEALTH), None, HealthMsg).detail
+    detail = lockstep_cell.client_bus.request(
+        key(lockstep_cell.cell, "cell", HEALTH), None, HealthMsg
+    ).detail
     assert detail["duplicate"] >= 1 and detail["expired"] >= 1
 
 
@@ -143,7 +147,9 @@ def test_estop_latches_within_one_period_and_needs_a_release(realtime_cell: Runn
     assert s2.estopped and _speed(s2.v_WP) == 0.0
     assert np.allclose(s2.p_WP, s1.p_WP, atol=1e-9)
     rel = realtime_cell.client_bus.request(
-        key(cell, "cell", CELL_ESTOP_RELEASE), EstopReleaseRequest(source="test-operator"), EstopReply
+        key(cell, "cell", CELL_ESTOP_RELEASE),
+        EstopReleaseRequest(source="test-operator"),
+        EstopReply,
     )
     assert not rel.latched
     c.send("velocity", v_WP=[0.02, 0.0])
@@ -166,7 +172,9 @@ def test_release_without_a_source_is_refused(lockstep_cell: RunningCell) -> None
     lockstep_cell.client_bus.put(ESTOP_ALL, EstopRequest(source="test"))
     lockstep_cell.client.wait_state(lambda s: s.estopped)
     with pytest.raises(BusError, match="release"):
-        lockstep_cell.client_bus.request_raw(key(lockstep_cell.cell, "cell", CELL_ESTOP_RELEASE), None, timeout_s=3.0)
+        lockstep_cell.client_bus.request_raw(
+            key(lockstep_cell.cell, "cell", CELL_ESTOP_RELEASE), None, timeout_s=3.0
+        )
     assert lockstep_cell.client.wait_state().estopped
 
 
@@ -174,7 +182,9 @@ def test_frame_is_raw_arrays_with_a_json_header(lockstep_cell: RunningCell) -> N
     info = _info(lockstep_cell)
     if "rgbd" not in info.capabilities:
         return
-    payload, att = lockstep_cell.client_bus.request_raw(key(lockstep_cell.cell, "cell", CELL_FRAME), None, timeout_s=20.0)
+    payload, att = lockstep_cell.client_bus.request_raw(
+        key(lockstep_cell.cell, "cell", CELL_FRAME), None, timeout_s=20.0
+    )
     assert att is not None
     h = decode(FrameHeader, att)
     cam = next(c for c in info.cameras if c.name == h.camera)

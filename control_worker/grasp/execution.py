@@ -26,14 +26,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from control_worker.grasp import GraspParams, X_from_pose3d
-from control_worker.grasp_force import (
+from control_worker.grasp.force import (
     GraspForceCommand,
     GraspForceController,
     GraspForceParams,
     TactileReading,
 )
-from control_worker.gripper import GripperModel
+from control_worker.grasp.gripper import GripperModel
+from control_worker.grasp.selection import GraspParams, X_from_pose3d
 from server.protocol import ExecResultMsg, GraspPlanMsg
 
 PHASES = ("close", "lift", "transport", "place", "release", "done")
@@ -66,7 +66,9 @@ class GraspMotionParams:
     close_s: float = 0.25
     lift_m: float = 0.15
     lift_s: float = 0.8  # main lift after the lift-off, quintic: peak acceleration ≤ 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
-    liftoff_m: float = 0.006  # lifted at the slow speed (covers the table/fruit compliance, a few mm)
+    liftoff_m: float = (
+        0.006  # lifted at the slow speed (covers the table/fruit compliance, a few mm)
+    )
     liftoff_speed_m_s: float = 0.03  # the load moves onto the pads at ≤ this speed / compliance
     liftoff_ramp_s: float = 0.05  # smooth ramp from rest to the lift-off speed
     transport_W: tuple[float, float] = (0.30, 0.0)  # m, horizontal displacement to the place point
@@ -76,7 +78,9 @@ class GraspMotionParams:
     control_period_s: float = 0.002  # tactile sensor / force loop rate (500 Hz)
 
 
-def quintic_to_rest(p0: float, v0: float, p1: float, T: float, t: float) -> tuple[float, float, float]:
+def quintic_to_rest(
+    p0: float, v0: float, p1: float, T: float, t: float
+) -> tuple[float, float, float]:
     """Minimum-jerk move from (p0, v0, a = 0) to rest at p1 in time T: position, velocity,
     acceleration at t ∈ [0, T] (clamped)."""
     s = min(max(t / T, 0.0), 1.0)

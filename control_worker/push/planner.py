@@ -22,7 +22,7 @@ When no grasp of the fruit is feasible:
    object, or succeeds less than ``min_band_success``, flags the plan. To keep a plan at a
    few seconds, the band's controller runs ``band_subsample`` × slower (T_s, H and d scaled).
 
-All geometry comes from ``control_worker.grasp`` (one obstacle model).
+All geometry comes from ``control_worker.grasp.selection`` (one obstacle model).
 """
 
 from __future__ import annotations
@@ -32,7 +32,8 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.grasp import (
+from control_worker.grasp.gripper import GripperModel
+from control_worker.grasp.selection import (
     GraspParams,
     GraspSelection,
     SceneGeometry,
@@ -41,10 +42,9 @@ from control_worker.grasp import (
     select_grasp,
     yaw_of,
 )
-from control_worker.gripper import GripperModel
-from control_worker.push_control import PushController
-from control_worker.push_params import PushControlParams
-from control_worker.pusher_slider import PusherSlider, rot_WS
+from control_worker.push.control import PushController
+from control_worker.push.params import PushControlParams
+from control_worker.push.pusher_slider import PusherSlider, rot_WS
 from server.protocol import OutcomeBand, Pose2D, PushPlanMsg
 
 Array = NDArray[np.float64]
@@ -218,7 +218,9 @@ class PushPlanner:
 
     # -- which object ---------------------------------------------------------------------------
 
-    def obstacle_order(self, geom: SceneGeometry, target_id: str, blocked: GraspSelection) -> list[str]:
+    def obstacle_order(
+        self, geom: SceneGeometry, target_id: str, blocked: GraspSelection
+    ) -> list[str]:
         """Pushable objects, closest to the fruit's centre first (the seed's choice)."""
         c = geom.X_WO[target_id][:3, 3]
         pushable = [k for k, kind in geom.kinds.items() if kind == "brick" and k != target_id]
@@ -227,7 +229,9 @@ class PushPlanner:
 
     # -- checks ---------------------------------------------------------------------------------
 
-    def _swept_clear(self, geom: SceneGeometry, obj: str, start: Array, target: Array, size: Array) -> tuple[bool, str]:
+    def _swept_clear(
+        self, geom: SceneGeometry, obj: str, start: Array, target: Array, size: Array
+    ) -> tuple[bool, str]:
         others = [o for o in geom.without(obj) if o.shape != "table"]
         # a brick that already sits closer than clearance_m may slide along (not towards) its
         # neighbour: it must then keep its present gap less 1 mm, and never less than 2 mm
@@ -241,7 +245,9 @@ class PushPlanner:
                 return False, f"swept area of {obj} comes within {max(d, 0) * 1e3:.0f} mm of {hit}"
         return True, ""
 
-    def _pusher_clear(self, geom: SceneGeometry, obj: str, p_tip: Array, push_dir: Array) -> tuple[bool, str]:
+    def _pusher_clear(
+        self, geom: SceneGeometry, obj: str, p_tip: Array, push_dir: Array
+    ) -> tuple[bool, str]:
         """Pusher tip at the start with the gripper above it (vertical, extension down), turned
         about the extension to the first of 8 headings that clears every other object (the
         fingers stand above the pushed object's top by construction of the extension)."""
@@ -268,7 +274,12 @@ class PushPlanner:
     # -- search ---------------------------------------------------------------------------------
 
     def candidates(
-        self, geom: SceneGeometry, target_id: str, obj: str, current_best: float, base: GraspSelection | None = None
+        self,
+        geom: SceneGeometry,
+        target_id: str,
+        obj: str,
+        current_best: float,
+        base: GraspSelection | None = None,
     ) -> tuple[list[PushCandidate], str]:
         """Helpful pushes of `obj`, best first; and the most informative reason when none helps."""
         X = geom.X_WO[obj]
@@ -285,7 +296,9 @@ class PushPlanner:
         for face in range(4):
             theta, a, _ = face_frame(psi, size, face)
             u = rot_WS(theta)[:, 0]
-            p_tip = start[:2] - (a / 2 + self.p.standoff_m) * u  # behind the centre of the rear face
+            p_tip = (
+                start[:2] - (a / 2 + self.p.standoff_m) * u
+            )  # behind the centre of the rear face
             ok, why = self._pusher_clear(geom, obj, p_tip, u)
             if not ok:
                 reasons.append(why)
@@ -303,7 +316,11 @@ class PushPlanner:
                 sel = reselect_with_moved(base, moved, obj, self.gripper, self.grasp_params)
                 best = max((c.clearance_m for c in sel.candidates), default=-np.inf)
                 cand = PushCandidate(obj, face, dist, start, tgt, p_tip, sel, best, size)
-                freed = sel.best is not None and sel.best.clearance_m >= self.grasp_params.min_clearance_m + self.p.grasp_margin_m
+                freed = (
+                    sel.best is not None
+                    and sel.best.clearance_m
+                    >= self.grasp_params.min_clearance_m + self.p.grasp_margin_m
+                )
                 if freed:
                     helpful.append(cand)
                     break  # the shortest helpful length on this face
@@ -311,7 +328,9 @@ class PushPlanner:
                 # candidate (the next push handles the rest), or clearly more room
                 if _fewest_blockers(sel) < blk0 or best > current_best + self.p.min_gain_m:
                     partial.append(cand)
-        helpful.sort(key=lambda c: (c.distance_m, -c.grasp.best.clearance_m if c.grasp.best else 0.0))
+        helpful.sort(
+            key=lambda c: (c.distance_m, -c.grasp.best.clearance_m if c.grasp.best else 0.0)
+        )
         partial.sort(key=lambda c: (_fewest_blockers(c.grasp), -c.grasp_clearance_m))
         reason = reasons[0] if reasons else "no push length frees a grasp"
         return helpful or partial, reason
@@ -338,7 +357,9 @@ class PushPlanner:
             return self._finish(geom, fallback, partial=True)
         return PushPlan(False, "no push can help: " + "; ".join(why))
 
-    def plan_to(self, geom: SceneGeometry, obj: str, target_xy: Array | None, waypoints: list[Array] | None) -> PushPlan:
+    def plan_to(
+        self, geom: SceneGeometry, obj: str, target_xy: Array | None, waypoints: list[Array] | None
+    ) -> PushPlan:
         """A push of `obj` to a given target (a push job): face chosen from the direction."""
         if obj not in geom.X_WO or geom.kinds.get(obj) != "brick":
             return PushPlan(False, f"object {obj!r} is not a pushable object of the scene estimate")
@@ -368,25 +389,40 @@ class PushPlanner:
             ok, why = self._swept_clear(geom, obj, np.array([*p0, psi]), np.array([*p1, psi]), size)
             if not ok:
                 return PushPlan(False, why)
-        dist = float(sum(np.linalg.norm(p1 - p0) for p0, p1 in zip(legs[:-1], legs[1:], strict=True)))
+        dist = float(
+            sum(np.linalg.norm(p1 - p0) for p0, p1 in zip(legs[:-1], legs[1:], strict=True))
+        )
         sel = GraspSelection("", (), None, None, False, "push job: no grasp")
         cand = PushCandidate(obj, face, dist, start, tgt, p_tip, sel, 0.0, size)
         return self._finish(geom, cand, partial=False, waypoints=pts)
 
     # -- band -----------------------------------------------------------------------------------
 
-    def _finish(self, geom: SceneGeometry, cand: PushCandidate, partial: bool, waypoints: list[Array] | None = None) -> PushPlan:
+    def _finish(
+        self,
+        geom: SceneGeometry,
+        cand: PushCandidate,
+        partial: bool,
+        waypoints: list[Array] | None = None,
+    ) -> PushPlan:
         wps = waypoints or [cand.target[:2]]
         band = self.outcome_band(geom, cand, wps)
         flagged, flag = False, ""
         if band.collides_with:
             flagged, flag = True, "outcome band touches " + ", ".join(band.collides_with)
         elif band.success and float(np.mean(band.success)) < self.p.min_band_success:
-            flagged, flag = True, f"only {np.mean(band.success):.0%} of the Monte-Carlo runs reach the target"
+            flagged, flag = (
+                True,
+                f"only {np.mean(band.success):.0%} of the Monte-Carlo runs reach the target",
+            )
         reason = "partial: frees room, another push will be needed" if partial else ""
-        return PushPlan(True, reason, cand, band, partial, flagged, flag, [np.asarray(w, float) for w in wps])
+        return PushPlan(
+            True, reason, cand, band, partial, flagged, flag, [np.asarray(w, float) for w in wps]
+        )
 
-    def outcome_band(self, geom: SceneGeometry, cand: PushCandidate, waypoints: list[Array]) -> BandResult:
+    def outcome_band(
+        self, geom: SceneGeometry, cand: PushCandidate, waypoints: list[Array]
+    ) -> BandResult:
         p = self.p
         size = geom.size[cand.object_id]
         psi = float(cand.start[2])
@@ -434,7 +470,10 @@ class PushPlanner:
 def _fewest_blockers(sel: GraspSelection) -> float:
     """Objects in the way of the least-blocked candidate (candidates the table blocks cannot be
     freed by pushing and do not count)."""
-    return min((len(c.blocked_by) for c in sel.candidates if c.per_object and "table" not in c.blocked_by), default=np.inf)
+    return min(
+        (len(c.blocked_by) for c in sel.candidates if c.per_object and "table" not in c.blocked_by),
+        default=np.inf,
+    )
 
 
 def _closed_loop(

@@ -181,7 +181,9 @@ class Trajectory:
     def start(self, x_measured, t: float) -> None:
         x = np.asarray(x_measured, dtype=float)
         start = (float(x[0]), float(x[1]))
-        self.X = pose_matrix(self.waypoints, start, start_heading=float(x[2]), min_turn=self.min_turn)
+        self.X = pose_matrix(
+            self.waypoints, start, start_heading=float(x[2]), min_turn=self.min_turn
+        )
         self.segments = segments_from_pose_matrix(self.X, start)
         self.done = False
         self._anchor(0, x, t)

@@ -12,7 +12,7 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, fields, replace
 from typing import Any
 
-from control_worker.pusher_slider import PusherSlider
+from control_worker.push.pusher_slider import PusherSlider
 
 
 @dataclass(frozen=True)
@@ -135,7 +135,9 @@ class PushControlParams:
             key, sep, text = pair.partition("=")
             key = key.strip()
             if not sep or key not in kinds:
-                raise ValueError(f"bad override {pair!r}: expected KEY=VALUE with KEY one of {', '.join(kinds)}")
+                raise ValueError(
+                    f"bad override {pair!r}: expected KEY=VALUE with KEY one of {', '.join(kinds)}"
+                )
             try:
                 if text.strip().lower() == "none":
                     values[key] = None

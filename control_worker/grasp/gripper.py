@@ -28,7 +28,9 @@ class GripperModel:
     """Dimensions in m, force in N. Defaults: WSG 32 (68 mm stroke, 45 N) with tactile fingers."""
 
     stroke_m: float = 0.068  # WSG 32 jaw travel (both jaws together)
-    min_opening_m: float = 0.075  # fingers on outward-offset jaws: opening 0.075 … 0.143 m (apples 8–12 cm)
+    min_opening_m: float = (
+        0.075  # fingers on outward-offset jaws: opening 0.075 … 0.143 m (apples 8–12 cm)
+    )
     max_force_n: float = 45.0  # WSG 32 nominal maximum grip force
     min_force_n: float = 2.0  # lowest force the force loop regulates reliably
     finger_width_m: float = 0.035  # along x_G (SUNTouch-sensorized finger)
@@ -37,7 +39,9 @@ class GripperModel:
     pad_length_m: float = 0.025  # tactile pad length along z_G at the fingertip
     palm_size_m: tuple[float, float, float] = (0.050, 0.150, 0.060)  # x, y, z of the WSG body
     wrist_size_m: tuple[float, float, float] = (0.070, 0.070, 0.120)  # flange + camera bracket
-    extension_length_m: float = 0.036  # beyond the right fingertip: long enough that the fingers clear a
+    extension_length_m: float = (
+        0.036  # beyond the right fingertip: long enough that the fingers clear a
+    )
     # 56 mm brick while the tip pushes at 25 mm, short enough for vertical grasps of an 8 cm apple
     extension_radius_m: float = 0.006  # half-width of the extension's square section
     open_margin_m: float = 0.008  # per side, between an open finger and the fruit
@@ -99,7 +103,9 @@ def box_surface_points(half: Array, spacing: float) -> Array:
 
 @lru_cache(maxsize=64)
 def _points_G(model: GripperModel, opening_m: float) -> Array:
-    parts = [c + box_surface_points(h, model.point_spacing_m) for _, c, h in model.boxes_G(opening_m)]
+    parts = [
+        c + box_surface_points(h, model.point_spacing_m) for _, c, h in model.boxes_G(opening_m)
+    ]
     out = np.concatenate(parts)
     out.setflags(write=False)
     return out

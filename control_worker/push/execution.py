@@ -15,16 +15,18 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from control_worker.push_control import ControlStep, PushController
-from control_worker.push_params import PushControlParams
-from control_worker.pusher_slider import rot_WS
+from control_worker.push.control import ControlStep, PushController
+from control_worker.push.params import PushControlParams
+from control_worker.push.pusher_slider import rot_WS
 from server.protocol import ExecResultMsg, Pose2D, PushPlanMsg, TelemetryMsg
 
 
 @dataclass(frozen=True)
 class PushExecParams:
     control: PushControlParams = PushControlParams()
-    size_m: tuple[float, float] | None = None  # object footprint (x, y extents); None: Table 4's a × b
+    size_m: tuple[float, float] | None = (
+        None  # object footprint (x, y extents); None: Table 4's a × b
+    )
     target_tol_m: float = 0.012  # the push succeeds if it ends this close to the target
     start_tol_m: float = 0.03  # the tracked object must start this close to the plan's start
 
@@ -39,7 +41,9 @@ def face_of(plan: PushPlanMsg) -> int:
 
 
 class PushSession:
-    def __init__(self, plan: PushPlanMsg, job_id: str = "", params: PushExecParams | None = None) -> None:
+    def __init__(
+        self, plan: PushPlanMsg, job_id: str = "", params: PushExecParams | None = None
+    ) -> None:
         self.plan, self.job_id = plan, job_id
         self.p = params or PushExecParams()
         c = self.p.control
@@ -68,12 +72,20 @@ class PushSession:
     def _state(self, pose: tuple[float, float, float], p_WP: tuple[float, float]) -> np.ndarray:
         theta = pose[2] + self.face * np.pi / 2
         if self._theta is not None:
-            theta = self._theta + float(np.arctan2(np.sin(2 * (theta - self._theta)), np.cos(2 * (theta - self._theta)))) / 2
+            theta = (
+                self._theta
+                + float(
+                    np.arctan2(np.sin(2 * (theta - self._theta)), np.cos(2 * (theta - self._theta)))
+                )
+                / 2
+            )
         self._theta = theta
         r = rot_WS(theta).T @ (np.asarray(p_WP, float) - np.asarray(pose[:2], float))
         return np.array([pose[0], pose[1], theta, r[1]])
 
-    def step(self, slider_pose_W: tuple[float, float, float], p_WP: tuple[float, float], t: float) -> tuple[np.ndarray, TelemetryMsg]:
+    def step(
+        self, slider_pose_W: tuple[float, float, float], p_WP: tuple[float, float], t: float
+    ) -> tuple[np.ndarray, TelemetryMsg]:
         """(world pusher velocity command (m/s), telemetry) for this control period."""
         pose = tuple(float(v) for v in slider_pose_W)
         x = self._state(pose, p_WP)  # type: ignore[arg-type]
@@ -81,9 +93,14 @@ class PushSession:
             self._t0 = t
             off = float(np.hypot(pose[0] - self.plan.start.x, pose[1] - self.plan.start.y))
             if off > self.p.start_tol_m:
-                self._failure = f"{self.plan.object_id} is {off * 1e3:.0f} mm from the plan's start pose"
+                self._failure = (
+                    f"{self.plan.object_id} is {off * 1e3:.0f} mm from the plan's start pose"
+                )
             else:
-                wps = [list(map(float, w)) for w in (self.plan.waypoints_W or [[self.plan.target.x, self.plan.target.y]])]
+                wps = [
+                    list(map(float, w))
+                    for w in (self.plan.waypoints_W or [[self.plan.target.x, self.plan.target.y]])
+                ]
                 self.ctl.reset(x, wps, t)
         if self._failure:
             v = np.zeros(2)
@@ -93,7 +110,10 @@ class PushSession:
         self._last = st
         self._last_pose = np.array(pose)
         self.max_abs_py = max(self.max_abs_py, abs(float(x[3])))
-        costs = {k: (None if v is None else float(v)) for k, v in zip(("ST", "SL", "SR"), st.costs, strict=True)}
+        costs = {
+            k: (None if v is None else float(v))
+            for k, v in zip(("ST", "SL", "SR"), st.costs, strict=True)
+        }
         statuses = dict(zip(("ST", "SL", "SR"), st.statuses, strict=True))
         tel = self._telemetry(t, x, st.x_ref, st.u, st.mode or "ST", costs, statuses, st.solve_ms)
         return np.asarray(st.v_WP, float), tel
@@ -113,12 +133,24 @@ class PushSession:
 
     def result(self) -> ExecResultMsg:
         last, pose = self._last, self._last_pose
-        final = None if pose is None else Pose2D(x=float(pose[0]), y=float(pose[1]), theta=float(pose[2]))
+        final = (
+            None
+            if pose is None
+            else Pose2D(x=float(pose[0]), y=float(pose[1]), theta=float(pose[2]))
+        )
         duration = 0.0 if (last is None or self._t0 is None) else float(last.t - self._t0)
         if self._failure:
-            return ExecResultMsg(job_id=self.job_id, success=False, reason=self._failure, duration_s=duration, final=final)
+            return ExecResultMsg(
+                job_id=self.job_id,
+                success=False,
+                reason=self._failure,
+                duration_s=duration,
+                final=final,
+            )
         if last is None or pose is None:
-            return ExecResultMsg(job_id=self.job_id, success=False, reason="the push never started", duration_s=0.0)
+            return ExecResultMsg(
+                job_id=self.job_id, success=False, reason="the push never started", duration_s=0.0
+            )
         err = float(np.hypot(pose[0] - self.plan.target.x, pose[1] - self.plan.target.y))
         ok = last.status == "goal_reached" and err <= self.p.target_tol_m
         reason = (

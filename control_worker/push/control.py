@@ -26,11 +26,11 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.delay import DelayCompensator
-from control_worker.mpc import FamilyMPC
-from control_worker.push_params import PushControlParams
-from control_worker.pusher_slider import PusherSlider, rot_WS
-from control_worker.trajectory import Trajectory, error_in_frame
+from control_worker.push.delay import DelayCompensator
+from control_worker.push.mpc import FamilyMPC
+from control_worker.push.params import PushControlParams
+from control_worker.push.pusher_slider import PusherSlider, rot_WS
+from control_worker.push.trajectory import Trajectory, error_in_frame
 
 Array = NDArray[np.float64]
 
@@ -117,7 +117,9 @@ class PushController:
         if self._x_est is None or p.pose_filter_gain >= 1.0:
             self._x_est = z.copy()
             return self._x_est
-        prior = self.model.integrate(self._x_est, self._executing, p.Ts, p.predictor_substeps, world=True)
+        prior = self.model.integrate(
+            self._x_est, self._executing, p.Ts, p.predictor_substeps, world=True
+        )
         r = z - prior
         r[2] = math.atan2(math.sin(r[2]), math.cos(r[2]))
         jump = bool(np.max(np.abs(r[[0, 1, 3]])) > p.filter_jump)
@@ -166,7 +168,11 @@ class PushController:
         assert traj is not None
         ref = traj.ref_pose(t)
         x_ref = np.array([ref[0], ref[1], ref[2], 0.0])
-        err = error_in_frame(x, ref) if np.all(np.isfinite(x)) and x.shape == (4,) else np.full(4, np.nan)
+        err = (
+            error_in_frame(x, ref)
+            if np.all(np.isfinite(x)) and x.shape == (4,)
+            else np.full(4, np.nan)
+        )
         return ControlStep(
             t=float(t), u=np.asarray(u, float), v_WP=np.asarray(v_WP, float), mode=mode,
             costs=tuple(costs), statuses=tuple(statuses), solve_ms=float(solve_ms),

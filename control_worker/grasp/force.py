@@ -82,7 +82,9 @@ class SoftContact:
             return np.inf if (f_t or tau) else 0.0
         return float(np.hypot(f_t / self.f_max(f_n), tau / self.tau_max(f_n)))
 
-    def min_normal_force(self, f_t: float, tau: float, margin: float = 1.0, f_hi: float = 1e4) -> float:
+    def min_normal_force(
+        self, f_t: float, tau: float, margin: float = 1.0, f_hi: float = 1e4
+    ) -> float:
         """Smallest f_n with (margin·f_t, margin·τ) inside the LS (∞ if above f_hi)."""
         ft, tq = abs(f_t) * margin, abs(tau) * margin
         if ft == 0.0 and tq == 0.0:
@@ -114,7 +116,9 @@ class GraspForceParams:
     f_min: float = 2.0  # N, never grip below (keeps contact and sensing)
     f_max: float = 45.0  # N, gripper limit
     f_hold_decay_s: float = 0.5  # the dynamic part decays with this time constant once slip stops
-    static_level_s: float = 0.3  # f_nd rides on f_ns low-passed with this time constant (no stacking)
+    static_level_s: float = (
+        0.3  # f_nd rides on f_ns low-passed with this time constant (no stacking)
+    )
     actuator_tau_s: float = 0.015  # nominal lag of the gripper's force loop, compensated by a lead
     rate_filter_s: float = 0.005  # filter of the command's rate used by the lead
 
@@ -202,7 +206,8 @@ class GraspForceController:
         f_meas = 0.5 * (left.f_n + right.f_n)
         # per-finger static requirement from the measured load; the worse finger decides
         f_ns = max(
-            p.contact.min_normal_force(float(np.hypot(*r.f_t)), r.tau_n, p.margin, f_hi=p.f_max) for r in (left, right)
+            p.contact.min_normal_force(float(np.hypot(*r.f_t)), r.tau_n, p.margin, f_hi=p.f_max)
+            for r in (left, right)
         )
         f_t = np.asarray(left.f_t) + np.asarray(right.f_t)
         tau = left.tau_n + right.tau_n

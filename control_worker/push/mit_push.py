@@ -9,7 +9,7 @@ trajectory alone:
   side); a disc overlapping the face pushes it;
 * the face is rotated onto the model's pushed face (p_x = −a/2, the face-local sizes
   swapped for the ±y faces), and the probe's motion becomes the velocity input
-  u = [overlap / dt, tangential velocity] of ``control_worker.pusher_slider`` — so the model
+  u = [overlap / dt, tangential velocity] of ``control_worker.push.pusher_slider`` — so the model
   moves the object just enough to stop the overlap (quasi-static), and nothing moves while
   the probe is away;
 * errors: the final position and orientation errors, also relative to the object's actual
@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.pusher_slider import PusherSlider, rectangle_mean_distance, rot_WS
+from control_worker.push.pusher_slider import PusherSlider, rectangle_mean_distance, rot_WS
 
 Array = NDArray[np.float64]
 
@@ -115,7 +115,9 @@ def load_recording(path: str | Path) -> Recording:
     keep = (tip[:, 0] >= t0) & (tip[:, 0] <= t1)
     t = tip[keep, 0]
     theta = np.unwrap(obj[:, 3])
-    o = np.column_stack([np.interp(t, obj[:, 0], obj[:, i]) for i in (1, 2)] + [np.interp(t, obj[:, 0], theta)])
+    o = np.column_stack(
+        [np.interp(t, obj[:, 0], obj[:, i]) for i in (1, 2)] + [np.interp(t, obj[:, 0], theta)]
+    )
     return Recording(p.name, t - t[0], tip[keep, 1:3], o)
 
 
@@ -201,7 +203,9 @@ def replay(
 
 def pose_loss(results: Sequence[ReplayResult], length: float) -> float:
     """Mean squared final pose error, orientation weighted by `length` (m)."""
-    e = [r.final_position_error_m**2 + (length * r.final_orientation_error_rad) ** 2 for r in results]
+    e = [
+        r.final_position_error_m**2 + (length * r.final_orientation_error_rad) ** 2 for r in results
+    ]
     return float(np.mean(e))
 
 
@@ -269,6 +273,10 @@ def aggregate(results: Sequence[ReplayResult]) -> dict[str, Any]:
         "relative_orientation_error": stats([r.relative_orientation_error for r in results]),
         "baseline_position_error_m": stats([r.actual_displacement_m for r in results]),
         "baseline_orientation_error_rad": stats([r.actual_rotation_rad for r in results]),
-        "beats_baseline_position": int(sum(r.final_position_error_m < r.actual_displacement_m for r in results)),
-        "beats_baseline_orientation": int(sum(r.final_orientation_error_rad < r.actual_rotation_rad for r in results)),
+        "beats_baseline_position": int(
+            sum(r.final_position_error_m < r.actual_displacement_m for r in results)
+        ),
+        "beats_baseline_orientation": int(
+            sum(r.final_orientation_error_rad < r.actual_rotation_rad for r in results)
+        ),
     }

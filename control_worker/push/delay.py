@@ -21,7 +21,7 @@ from collections.abc import Iterable
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.pusher_slider import PusherSlider
+from control_worker.push.pusher_slider import PusherSlider
 
 Array = NDArray[np.float64]
 

@@ -37,8 +37,8 @@ import osqp
 import scipy.sparse as sp
 from numpy.typing import NDArray
 
-from control_worker.push_params import PushControlParams
-from control_worker.pusher_slider import MODES, Mode, PusherSlider
+from control_worker.push.params import PushControlParams
+from control_worker.push.pusher_slider import MODES, Mode, PusherSlider
 
 Array = NDArray[np.float64]
 
@@ -260,7 +260,12 @@ def _input_matrix_scalar(
     den = c2 + px * px + p_y * p_y
     q11, q12, q22 = (c2 + px * px) / den, px * p_y / den, (c2 + p_y * p_y) / den
     ct, st = math.cos(theta), math.sin(theta)
-    r11, r12, r21, r22 = ct * q11 - st * q12, ct * q12 - st * q22, st * q11 + ct * q12, st * q12 + ct * q22
+    r11, r12, r21, r22 = (
+        ct * q11 - st * q12,
+        ct * q12 - st * q22,
+        st * q11 + ct * q12,
+        st * q12 + ct * q22,
+    )
     if mode == "ST":
         return [r11, r12, r21, r22, -p_y / den, px / den, 0.0, 0.0]
     g = g_l if mode == "SL" else g_r
@@ -278,6 +283,7 @@ def _csc_pos(A: sp.csc_matrix, r: int, c: int) -> int:
 
 def family_schedules(H: int, H_m: int) -> tuple[tuple[Mode, ...], ...]:
     """Family (9): all-sticking; H_m sliding-left then sticking; H_m sliding-right then sticking."""
+
     def run(mode: Mode, n: int) -> tuple[Mode, ...]:
         return tuple(mode for _ in range(n))
 
@@ -290,7 +296,9 @@ class FamilyMPC:
     def __init__(self, params: PushControlParams, model: PusherSlider | None = None):
         self.p = params
         self.model = model if model is not None else params.model()
-        self.qps = [_FamilyQP(self.model, params, s) for s in family_schedules(params.H, params.H_m)]
+        self.qps = [
+            _FamilyQP(self.model, params, s) for s in family_schedules(params.H, params.H_m)
+        ]
         self.prev_mode: Mode | None = None
 
     def reset(self) -> None:

@@ -25,7 +25,7 @@ import numpy as np
 from numpy.typing import NDArray
 from scipy.spatial.transform import Rotation
 
-from control_worker.gripper import GripperModel
+from control_worker.grasp.gripper import GripperModel
 from server.protocol import GraspCandidateMsg, GraspPlanMsg, Pose3D, SceneEstimateMsg
 
 Array = NDArray[np.float64]
@@ -131,7 +131,12 @@ def _crate_walls(cid: str, X: Array, size: Array, t: float) -> list[Obstacle]:
     walls = []
     L, W, H = size
     for k, (dx, dy, hx, hy) in enumerate(
-        [((L - t) / 2, 0, t / 2, W / 2), (-(L - t) / 2, 0, t / 2, W / 2), (0, (W - t) / 2, L / 2, t / 2), (0, -(W - t) / 2, L / 2, t / 2)]
+        [
+            ((L - t) / 2, 0, t / 2, W / 2),
+            (-(L - t) / 2, 0, t / 2, W / 2),
+            (0, (W - t) / 2, L / 2, t / 2),
+            (0, -(W - t) / 2, L / 2, t / 2),
+        ]
     ):
         Xw = X.copy()
         Xw[:3, 3] = X[:3, 3] + X[:3, :3] @ np.array([dx, dy, 0.0])
@@ -175,7 +180,9 @@ class GraspCandidate:
     clearance_m: float
     blocked_by: tuple[str, ...]
     reason: str
-    per_object: dict[str, float] = field(default_factory=dict, compare=False)  # clearance to each obstacle
+    per_object: dict[str, float] = field(
+        default_factory=dict, compare=False
+    )  # clearance to each obstacle
 
     def to_msg(self) -> GraspCandidateMsg:
         return GraspCandidateMsg(
@@ -224,7 +231,13 @@ class GraspSelection:
 
 def candidate_frame(center_W: Array, azimuth: float, elevation: float, distance: float) -> Array:
     """X_WG with origin `distance` from the centre along (az, el), z_G pointing at the centre."""
-    d = np.array([np.cos(elevation) * np.cos(azimuth), np.cos(elevation) * np.sin(azimuth), np.sin(elevation)])
+    d = np.array(
+        [
+            np.cos(elevation) * np.cos(azimuth),
+            np.cos(elevation) * np.sin(azimuth),
+            np.sin(elevation),
+        ]
+    )
     z = -d
     y = np.array([-np.sin(azimuth), np.cos(azimuth), 0.0])  # horizontal closing axis
     x = np.cross(y, z)
@@ -234,7 +247,9 @@ def candidate_frame(center_W: Array, azimuth: float, elevation: float, distance:
     return X
 
 
-def approach_points_W(gripper: GripperModel, X_WG_grasp: Array, opening: float, pre_distance: float, n_path: int) -> Array:
+def approach_points_W(
+    gripper: GripperModel, X_WG_grasp: Array, opening: float, pre_distance: float, n_path: int
+) -> Array:
     """Gripper surface points over the straight approach from the pre-grasp to the grasp pose."""
     pts_G = gripper.points_G(opening)
     R, p = X_WG_grasp[:3, :3], X_WG_grasp[:3, 3]
@@ -253,20 +268,31 @@ def select_grasp(
     gripper = gripper or GripperModel()
     params = params or GraspParams()
     if target_id not in geometry.X_WO:
-        return GraspSelection(target_id, (), None, None, False, f"target {target_id!r} is not in the scene estimate")
+        return GraspSelection(
+            target_id, (), None, None, False, f"target {target_id!r} is not in the scene estimate"
+        )
     c = geometry.X_WO[target_id][:3, 3]
     size = geometry.size[target_id]
     lo, hi = np.asarray(params.workspace_lo_W), np.asarray(params.workspace_hi_W)
     if np.any(c < lo) or np.any(c > hi):
         return GraspSelection(
-            target_id, (), None, None, False, f"target {target_id!r} at {np.round(c, 3).tolist()} m is outside the reachable workspace"
+            target_id,
+            (),
+            None,
+            None,
+            False,
+            f"target {target_id!r} at {np.round(c, 3).tolist()} m is outside the reachable workspace",
         )
     # fruit is nearly round: the width across the fingers is its largest horizontal extent
     width = float(max(size[0], size[1]))
     opening = gripper.opening_for(width)
     if opening > gripper.max_opening_m:
         return GraspSelection(
-            target_id, (), None, width, False,
+            target_id,
+            (),
+            None,
+            width,
+            False,
             f"target {target_id!r} is {width * 1e3:.0f} mm wide; the gripper opens {gripper.max_opening_m * 1e3:.0f} mm",
         )
     obstacles = geometry.without(target_id)
@@ -279,9 +305,15 @@ def select_grasp(
             X_grasp[:3, 3] = c
             pre_p = X_pre[:3, 3]
             if np.any(pre_p < lo) or np.any(pre_p > hi):
-                cands.append(GraspCandidate(X_pre, az, float(el), False, -np.inf, (), "pre-grasp outside the workspace"))
+                cands.append(
+                    GraspCandidate(
+                        X_pre, az, float(el), False, -np.inf, (), "pre-grasp outside the workspace"
+                    )
+                )
                 continue
-            pts = approach_points_W(gripper, X_grasp, opening, params.sphere_radius_m, params.n_path)
+            pts = approach_points_W(
+                gripper, X_grasp, opening, params.sphere_radius_m, params.n_path
+            )
             clr, per = clearance(pts, obstacles)
             blocked = tuple(sorted(k2 for k2, d in per.items() if d < params.min_clearance_m))
             ok = clr >= params.min_clearance_m
@@ -291,11 +323,19 @@ def select_grasp(
     if not feasible:
         blockers = sorted({b for cd in cands for b in cd.blocked_by})
         return GraspSelection(
-            target_id, tuple(cands), None, width, False,
-            "no collision-free grasp; blocked by " + (", ".join(blockers) if blockers else "the workspace"),
+            target_id,
+            tuple(cands),
+            None,
+            width,
+            False,
+            "no collision-free grasp; blocked by "
+            + (", ".join(blockers) if blockers else "the workspace"),
         )
     cap = params.enough_clearance_m
-    best = max(feasible, key=lambda i: (round(min(cands[i].clearance_m, cap), 4), cands[i].elevation_rad, -i))
+    best = max(
+        feasible,
+        key=lambda i: (round(min(cands[i].clearance_m, cap), 4), cands[i].elevation_rad, -i),
+    )
     return GraspSelection(target_id, tuple(cands), best, width, True, "")
 
 
@@ -330,7 +370,9 @@ def reselect_with_moved(
         else:
             X_grasp = cd.X_WG.copy()
             X_grasp[:3, 3] = cd.X_WG[:3, 3] + params.sphere_radius_m * cd.X_WG[:3, 2]
-            pts = approach_points_W(gripper, X_grasp, opening, params.sphere_radius_m, params.n_path)
+            pts = approach_points_W(
+                gripper, X_grasp, opening, params.sphere_radius_m, params.n_path
+            )
             d_m, _ = clearance(pts, moved_obs)
         per = {**others, moved_id: d_m}
         clr = min(per.values())
@@ -344,7 +386,9 @@ def reselect_with_moved(
         return GraspSelection(base.target_id, tuple(out), None, base.width_m, False,
                               "no collision-free grasp; blocked by " + (", ".join(blockers) or "the workspace"))  # fmt: skip
     cap = params.enough_clearance_m
-    best = max(feasible, key=lambda i: (round(min(out[i].clearance_m, cap), 4), out[i].elevation_rad, -i))
+    best = max(
+        feasible, key=lambda i: (round(min(out[i].clearance_m, cap), 4), out[i].elevation_rad, -i)
+    )
     return GraspSelection(base.target_id, tuple(out), best, base.width_m, True, "")
 
 
