@@ -38,10 +38,10 @@ def scene_to_msg(
         objects.append(
             ObjectEstimateMsg(
                 id=o.id,
-                kind=o.kind,
+                kind=o.kind,  # type: ignore[arg-type]
                 X_WO=pose3d(X),
                 size_m=size,
-                confidence=min(max(conf, 0.0), 1.0),  # type: ignore[arg-type]
+                confidence=min(max(conf, 0.0), 1.0),
                 success=ok,
                 reason=o.reason if ok or o.reason else "non-finite estimate",
                 refined=bool(o.refined),

@@ -612,8 +612,12 @@ class Orchestrator:
         for job_id in job_ids:
             job = self.store.get(job_id)
             ctx = JobContext(
-                job_id, job.cell, job.approval, lambda *_: None, lambda: RESTART_REASON
-            )  # type: ignore[arg-type]
+                job_id,
+                job.cell,
+                job.approval,  # type: ignore[arg-type]
+                lambda *_: None,
+                lambda: RESTART_REASON,
+            )
             try:
                 self.backend.io(job.cell).stop(ctx, RESTART_REASON)
             except Exception as exc:  # noqa: BLE001

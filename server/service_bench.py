@@ -81,9 +81,9 @@ def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -
         proc = subprocess.Popen(argv, cwd=tmp, stdout=subprocess.PIPE, stderr=log, env=env)
         try:
             box: list[bytes] = []
-            reader = threading.Thread(
-                target=lambda: box.append(proc.stdout.readline()), daemon=True
-            )  # type: ignore[union-attr]
+            stdout = proc.stdout
+            assert stdout is not None  # Popen(stdout=PIPE)
+            reader = threading.Thread(target=lambda: box.append(stdout.readline()), daemon=True)
             reader.start()
             reader.join(timeout_s)
             if not box or not box[0].strip():

@@ -48,7 +48,11 @@ class Embedded:
                 target=pr.run_cell,
                 args=(
                     pr.CellProcessConfig(
-                        cell=cell, bus=peer, driver=driver, clock=clock, seed=seed
+                        cell=cell,
+                        bus=peer,
+                        driver=driver,
+                        clock=clock,  # type: ignore[arg-type]
+                        seed=seed,
                     ),
                 ),
                 daemon=False,

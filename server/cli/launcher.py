@@ -157,7 +157,7 @@ class Launcher:
                         cell=cell,
                         bus=bus,
                         driver=cfg.cells.driver,
-                        clock=cfg.cells.clock,
+                        clock=cfg.cells.clock,  # type: ignore[arg-type]
                         seed=cfg.cells.seed + i,
                     ),
                 )  # type: ignore[arg-type]
