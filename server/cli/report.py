@@ -1,0 +1,430 @@
+"""`pushpick report [--quick] [--out DIR]`: the figures the README quotes, regenerated.
+
+The experiment list below is the single place that says which command prints which figure and
+what its target is; ``server/report.py`` runs it and writes ``DIR/results.md``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+from pathlib import Path
+
+from server.cli._common import CliError, Groups, info
+from server.report import (
+    Experiment,
+    Figure,
+    at,
+    ge,
+    le,
+    one,
+    render,
+    run_all,
+    share,
+    worst,
+)
+
+MM = 1e3
+DEG = 180.0 / math.pi
+
+
+def _straight_ok(r: dict) -> bool:
+    return abs(r["final_y_m"]) <= 0.003 and r["mode_switches_after_2s"] <= 4
+
+
+def _shoves_ok(r: dict) -> bool:
+    rec = r["recovery"]
+    return bool(rec) and all(s["recovery_s"] is not None and s["recovery_s"] <= 5.0 for s in rec)
+
+
+def _worst_recovery(runs: list[dict]) -> float:
+    times = [s["recovery_s"] for r in runs for s in r["recovery"]]
+    return math.inf if any(t is None for t in times) else max(times)
+
+
+def _proposed(
+    plant: str, feedback: str, seeds: tuple[int, ...], quick: tuple[int, ...]
+) -> Experiment:
+    return Experiment(
+        key=f"push-proposed-{plant}-{feedback}",
+        area="Pushing MPC",
+        what=f"`proposed`, {plant} plant, {feedback} feedback",
+        command=f"sim push --scenario proposed --plant {plant} --feedback {feedback} "
+        "--seed {seed} --out {out} --json",
+        seeds=seeds,
+        quick_seeds=quick,
+        figures=(
+            Figure(
+                "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+                share(_straight_ok),
+                "{}",
+                "≥ 90 % of runs",
+                ge(0.9),
+            ),
+            Figure(
+                "worst final |y|",
+                worst("final_y_m", absolute=True),
+                "{:.2f} mm",
+                "≤ 3 mm",
+                le(0.003),
+                MM,
+            ),
+            Figure(
+                "most mode switches after 2 s",
+                worst("mode_switches_after_2s"),
+                "{:d}",
+                "≤ 4",
+                le(4),
+            ),
+        ),
+    )
+
+
+def _scenario(name: str, plant: str, feedback: str, figures: tuple[Figure, ...]) -> Experiment:
+    return Experiment(
+        key=f"push-{name}-{plant}-{feedback}",
+        area="Pushing MPC",
+        what=f"`{name}`, {plant} plant, {feedback} feedback",
+        command=f"sim push --scenario {name} --plant {plant} --feedback {feedback} "
+        "--seed {seed} --out {out} --json",
+        seeds=(0, 1, 2, 3, 4),
+        quick_seeds=(0,),
+        figures=figures,
+    )
+
+
+DISTURBANCE = (
+    Figure(
+        "runs with every shove back under 5 mm within 5 s",
+        share(_shoves_ok),
+        "{}",
+        "all runs",
+        ge(1.0),
+    ),
+    Figure("slowest recovery", _worst_recovery, "{:.2f} s", "≤ 5 s", le(5.0)),
+)
+TRAJECTORY = (
+    Figure(
+        "worst distance from P2",
+        worst("final_position_error_m"),
+        "{:.1f} mm",
+        "≤ 5 mm",
+        le(0.005),
+        MM,
+    ),
+    Figure(
+        "worst heading error",
+        worst("final_heading_error_rad", absolute=True),
+        "{:.2f}°",
+        "≤ 3°",
+        le(math.radians(3.0)),
+        DEG,
+    ),
+    Figure("runs completed", share(lambda r: bool(r["completed"])), "{}", "all runs", ge(1.0)),
+)
+BASELINE = (
+    Figure(
+        "fewest mode switches after 2 s",
+        lambda runs: min(r["mode_switches_after_2s"] for r in runs),
+        "{:d}",
+    ),
+    Figure(
+        "smallest input total variation",
+        lambda runs: min(r["u_total_variation"] for r in runs),
+        "{:.3f} m/s",
+    ),
+)
+
+# Each of our contributions switched off on its own (issue: "what each contribution does").
+ABLATIONS = (
+    ("pose filter off", "--set pose_filter_gain=1 --set contact_filter_gain=1"),
+    ("Algorithm 1's ε off", "--set epsilon=0"),
+    ("H_m = 1", "--set H_m=1"),
+    ("d = 0 (no delay compensation)", "--set d=0"),
+    ("Table 4's W_H (no Riccati terminal weight)", "--set riccati_terminal=false"),
+)
+
+
+def _ablation(label: str, sets: str, plant: str) -> Experiment:
+    slug = label.split(" (")[0].replace(" ", "-").replace("'", "").replace("=", "")
+    return Experiment(
+        key=f"ablation-{slug}-{plant}".lower(),
+        area="Pushing MPC: ablations (`proposed` with one contribution off)",
+        what=f"{label}, {plant} plant",
+        command=f"sim push --scenario proposed --plant {plant} --feedback tracker {sets} "
+        "--seed {seed} --out {out} --json",
+        seeds=(0, 1, 2),
+        quick_seeds=(0,),
+        figures=(
+            Figure("worst final |y|", worst("final_y_m", absolute=True), "{:.2f} mm", "", None, MM),
+            Figure("most mode switches after 2 s", worst("mode_switches_after_2s"), "{:d}"),
+            Figure("largest input total variation", worst("u_total_variation"), "{:.3f} m/s"),
+        ),
+    )
+
+
+def experiments() -> list[Experiment]:
+    """Every experiment and bench the README quotes, in the order results.md shows them."""
+    seeds20 = tuple(range(20))
+    exps: list[Experiment] = []
+    for plant in ("model", "mujoco"):
+        for feedback in ("tracker", "noisy-truth"):
+            seeds = seeds20 if (plant, feedback) == ("model", "tracker") else (0, 1, 2, 3, 4)
+            exps.append(_proposed(plant, feedback, seeds, (0, 1)))
+        exps.append(_scenario("disturbance", plant, "tracker", DISTURBANCE))
+        exps.append(_scenario("trajectory", plant, "tracker", TRAJECTORY))
+    for name in ("std-mpc", "dc-mpc"):
+        exps.append(_scenario(name, "model", "tracker", BASELINE))
+    for plant in ("model", "mujoco"):
+        exps += [_ablation(label, sets, plant) for label, sets in ABLATIONS]
+    exps += [
+        Experiment(
+            key=f"push-targets-{feedback}",
+            area="Pushing MPC",
+            what=f"push jobs to random targets, {feedback} feedback",
+            command=f"sim push-targets --n 100 --feedback {feedback} --seed 1 --out {{out}} --json",
+            quick_command=f"sim push-targets --n 10 --feedback {feedback} --seed 1 --out {{out}} --json",
+            figures=(
+                Figure(
+                    "median final distance to the target",
+                    one("final_distance_m_p50"),
+                    "{:.2f} mm",
+                    "",
+                    None,
+                    MM,
+                ),
+                Figure(
+                    "p90 final distance", one("final_distance_m_p90"), "{:.2f} mm", "", None, MM
+                ),
+                Figure(
+                    "within the 12 mm tolerance",
+                    one("within_tolerance"),
+                    "{:.0%}",
+                    "100 %",
+                    ge(1.0),
+                ),
+            ),
+        )
+        for feedback in ("tracker", "noisy-truth")
+    ]
+    exps += [
+        Experiment(
+            key="validate-mit-push",
+            area="Pushing MPC",
+            what="the model against 20 real MIT Push recordings",
+            command="validate mit-push ../shared/data/mit_push --cv --json",
+            quick_command="validate mit-push ../shared/data/mit_push --json",
+            figures=(
+                Figure(
+                    "median final position error, fitted",
+                    one("fit.median_final_position_error_m"),
+                    "{:.1f} mm",
+                    "",
+                    None,
+                    MM,
+                ),
+            ),
+        ),
+        Experiment(
+            key="bench-mpc",
+            area="Speed",
+            what="one control period (three OSQP QPs with their updates), H = 20",
+            command="bench mpc --json",
+            figures=(
+                Figure("median", one("step_ms_p50"), "{:.2f} ms", "≤ 1 ms", le(1.0)),
+                Figure("p99", one("step_ms_p99"), "{:.2f} ms", "≤ 3 ms", le(3.0)),
+            ),
+        ),
+    ]
+    exps += _perception_and_pick()
+    exps += _meso()
+    return exps
+
+
+def _perception_and_pick() -> list[Experiment]:
+    return [
+        Experiment(
+            key="perception-table",
+            area="Perception",
+            what="the seed's Tables 2–3: grasp success by apple size and place",
+            command="sim perception-table --out {out} --json",
+            quick_command="sim perception-table --attempts 1 --out {out} --json",
+            figures=(
+                Figure("grasp success without depth refinement", one("overall_without"), "{:.0%}"),
+                Figure(
+                    "grasp success with depth refinement",
+                    one("overall_with"),
+                    "{:.0%}",
+                    "100 %",
+                    ge(1.0),
+                ),
+            ),
+        ),
+        Experiment(
+            key="perception-accuracy",
+            area="Perception",
+            what="6D pose accuracy over random scenes",
+            command="sim perception-accuracy --scenes 200 --out {out} --json",
+            quick_command="sim perception-accuracy --scenes 20 --out {out} --json",
+            figures=(
+                Figure(
+                    "apple position, PnP alone (median)",
+                    one("position_error_mm.apple_pnp.median"),
+                    "{:.1f} mm",
+                ),
+                Figure(
+                    "apple position, refined (median)",
+                    one("position_error_mm.apple_refined.median"),
+                    "{:.2f} mm",
+                    "≤ 5 mm",
+                    le(5.0),
+                ),
+                Figure(
+                    "apple position, refined (p95)",
+                    one("position_error_mm.apple_refined.p95"),
+                    "{:.2f} mm",
+                    "≤ 10 mm",
+                    le(10.0),
+                ),
+                Figure(
+                    "apple dimensions (p95)",
+                    one("dimension_error_pct.apple_dim.p95"),
+                    "{:.2f} %",
+                    "≤ 3 %",
+                    le(3.0),
+                ),
+            ),
+        ),
+        Experiment(
+            key="grasp",
+            area="Pick pipeline",
+            what="tactile grasp force control over random fruits",
+            command="sim grasp --n 50 --seed {seed} --out {out} --json",
+            quick_command="sim grasp --n 10 --seed {seed} --out {out} --json",
+            seeds=(0, 1, 2),
+            quick_seeds=(0,),
+            figures=(
+                Figure(
+                    "drops",
+                    lambda runs: sum(at(r, "controller.drops") for r in runs),
+                    "{:d}",
+                    "0",
+                    le(0),
+                ),
+                Figure(
+                    "peak force ÷ minimal holding force (worst median)",
+                    worst("controller.force_ratio_median"),
+                    "{:.2f}×",
+                ),
+                Figure(
+                    "largest peak force",
+                    worst("controller.peak_force_n_max"),
+                    "{:.1f} N",
+                    "< 25 N (bruise limit)",
+                    le(25.0),
+                ),
+                Figure(
+                    "fixed-force baseline (worst median)",
+                    worst("baseline.force_ratio_median"),
+                    "{:.2f}×",
+                ),
+            ),
+        ),
+        *[
+            Experiment(
+                key=f"pick-scenes-{plant}-{feedback}",
+                area="Pick pipeline",
+                what=f"cluttered-scene picks, {plant} plant, {feedback} feedback",
+                command=f"sim pick-scenes --n 200 --seed 1 --plant {plant} --feedback {feedback} "
+                "--camera-scale 0.5 --out {out} --json",
+                quick_command=f"sim pick-scenes --n 10 --seed 1 --plant {plant} "
+                f"--feedback {feedback} --camera-scale 0.5 --out {{out}} --json",
+                figures=(
+                    Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
+                    Figure(
+                        "success with pushing",
+                        one("success_with_push"),
+                        "{:.1%}",
+                        "≥ 95 %",
+                        ge(0.95),
+                    ),
+                    Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
+                ),
+            )
+            for plant, feedback in (
+                ("model", "tracker"),
+                ("model", "noisy-truth"),
+                ("mujoco", "tracker"),
+            )
+        ],
+        Experiment(
+            key="bench-perception",
+            area="Speed",
+            what="perception steps on one frame",
+            command="bench perception --json",
+            quick_command="bench perception --repeat 10 --json",
+            figures=(
+                Figure("depth refinement (median)", one("refine_ms_p50"), "{:.1f} ms"),
+                Figure(
+                    "tracker update (median)", one("track_ms_p50"), "{:.2f} ms", "≤ 5 ms", le(5.0)
+                ),
+            ),
+        ),
+    ]
+
+
+def _meso() -> list[Experiment]:
+    return [
+        Experiment(
+            key="meso-verify",
+            area="Meso-scale assembly",
+            what="the robust plan in 1000 uncertain worlds",
+            command="meso verify --trials 1000 --out {out} --json",
+            quick_command="meso verify --trials 100 --out {out} --json",
+            figures=(
+                Figure(
+                    "robust plan success", one("robust.success_rate"), "{:.1%}", "100 %", ge(1.0)
+                ),
+                Figure("nominal plan success", one("nominal.success_rate"), "{:.1%}"),
+            ),
+        ),
+    ]
+
+
+def register(groups: Groups) -> None:
+    """Add `pushpick report`."""
+    p = groups.command(
+        None,
+        "report",
+        "run the experiments and benches the README quotes; writes one JSON per experiment and "
+        "DIR/results.md (a table per area: command, figure, target, met or missed)",
+        _report,
+    )
+    p.add_argument(
+        "--quick",
+        action="store_true",
+        help="fewer seeds and scenes (≤ 10 minutes): what a contributor runs before a change",
+    )
+    p.add_argument("--out", default="docs/results", help="output folder (default docs/results)")
+    p.add_argument("--jobs", type=int, default=2, help="experiments run at once (default 2)")
+    p.add_argument(
+        "--only",
+        metavar="KEY",
+        action="append",
+        help="run only experiments whose key starts with KEY (repeatable)",
+    )
+
+
+def _report(args: argparse.Namespace) -> int:
+    if not 1 <= args.jobs <= 64:
+        raise CliError("--jobs must be in [1, 64]")
+    exps = experiments()
+    if args.only:
+        exps = [e for e in exps if any(e.key.startswith(k) for k in args.only)]
+        if not exps:
+            raise CliError(f"--only {args.only}: no experiment key starts with that")
+    out = Path(args.out)
+    outcomes = run_all(exps, out, args.quick, args.jobs, info)
+    (out / "results.md").write_text(render(outcomes, args.quick))
+    info(f"wrote {out / 'results.md'}")
+    return 0

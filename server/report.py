@@ -1,0 +1,259 @@
+"""`pushpick report`: run the experiments and benches the README quotes, and write the results.
+
+Each :class:`Experiment` is one ``pushpick … --json`` command, run once per seed in a fresh
+process (the exact command a reader can re-run), its JSON kept in ``DIR/<key>.json``. Each
+:class:`Figure` reduces those runs to one number and compares it with its target.
+``DIR/results.md`` is a table per area: what was run, the command, the figure, the target, met or
+missed, under one header line with the commit, the date, the CPU count and the load.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shlex
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from pathlib import Path
+from typing import Any, NamedTuple
+
+Runs = list[dict[str, Any]]
+
+
+class Share(NamedTuple):
+    """k of n runs: shown as "k of n", judged as the fraction k / n."""
+
+    k: int
+    n: int
+
+    def __float__(self) -> float:
+        return self.k / self.n if self.n else 0.0
+
+
+@dataclass(frozen=True)
+class Figure:
+    """One number reduced from an experiment's runs, with its target."""
+
+    label: str
+    value: Callable[[Runs], Any]
+    fmt: str  # e.g. "{:.2f} mm"; the value is scaled by `scale` first (a Share shows "k of n")
+    target: str = ""  # human text, e.g. "≤ 3 mm"; empty: reported, no target
+    met: Callable[[Any], bool] | None = None
+    scale: float = 1.0
+
+
+@dataclass(frozen=True)
+class Experiment:
+    """One command (``{seed}`` and ``{out}`` are filled in), run for each seed."""
+
+    key: str
+    area: str
+    what: str
+    command: str
+    figures: tuple[Figure, ...]
+    seeds: tuple[int, ...] = (0,)
+    quick_seeds: tuple[int, ...] | None = None  # None: the same as `seeds`
+    quick_command: str | None = None  # None: the same as `command`
+    timeout_s: float = 3600.0
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What running one experiment gave: its runs, or why it failed."""
+
+    experiment: Experiment
+    command: str
+    seeds: tuple[int, ...]
+    runs: Runs
+    error: str = ""
+    wall_s: float = 0.0
+    values: dict[str, Any] = field(default_factory=dict)
+
+
+# ---------------------------------------------------------------------- reducers
+def at(run: dict[str, Any], path: str) -> Any:
+    """The value at a dotted path (`a.b.0.c`) of one run's JSON."""
+    cur: Any = run
+    for part in path.split("."):
+        cur = cur[int(part)] if isinstance(cur, list) else cur[part]
+    return cur
+
+
+def one(path: str) -> Callable[[Runs], Any]:
+    """The value at `path` of the only run."""
+    return lambda runs: at(runs[0], path)
+
+
+def count(pred: Callable[[dict[str, Any]], bool]) -> Callable[[Runs], int]:
+    """How many runs satisfy `pred`."""
+    return lambda runs: sum(1 for r in runs if pred(r))
+
+
+def share(pred: Callable[[dict[str, Any]], bool]) -> Callable[[Runs], Share]:
+    """How many of the runs satisfy `pred`, as a Share."""
+    return lambda runs: Share(sum(1 for r in runs if pred(r)), len(runs))
+
+
+def worst(path: str, absolute: bool = False) -> Callable[[Runs], float]:
+    """The largest value (or |value|) at `path` over the runs."""
+    return lambda runs: max(abs(at(r, path)) if absolute else at(r, path) for r in runs)
+
+
+def best(path: str) -> Callable[[Runs], float]:
+    """The smallest value at `path` over the runs."""
+    return lambda runs: min(at(r, path) for r in runs)
+
+
+def le(bound: float) -> Callable[[Any], bool]:
+    """Met when the value (a Share: its fraction) is at most `bound`."""
+    return lambda v: float(v) <= bound
+
+
+def ge(bound: float) -> Callable[[Any], bool]:
+    """Met when the value (a Share: its fraction) is at least `bound`."""
+    return lambda v: float(v) >= bound
+
+
+# ---------------------------------------------------------------------- running
+def _argv(command: str, seed: int, out: Path) -> list[str]:
+    text = command.format(seed=seed, out=shlex.quote(str(out)))
+    return [sys.executable, "-m", "server.cli", *shlex.split(text)]
+
+
+def run_experiment(exp: Experiment, out: Path, quick: bool) -> Outcome:
+    """Run every seed of `exp` (sequentially) and reduce the runs to its figures."""
+    command = (exp.quick_command or exp.command) if quick else exp.command
+    seeds = (exp.quick_seeds or exp.seeds) if quick else exp.seeds
+    runs: Runs = []
+    t0 = time.perf_counter()
+    for seed in seeds:
+        argv = _argv(command, seed, out / "runs" / exp.key / str(seed))
+        try:
+            proc = subprocess.run(argv, capture_output=True, text=True, timeout=exp.timeout_s)
+        except subprocess.TimeoutExpired:
+            return Outcome(
+                exp, command, seeds, runs, f"seed {seed}: timed out", time.perf_counter() - t0
+            )
+        if proc.returncode not in (0, 1) or not proc.stdout.strip():
+            last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
+            error = f"seed {seed}: exit {proc.returncode}: {last}"
+            return Outcome(exp, command, seeds, runs, error, time.perf_counter() - t0)
+        runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    values: dict[str, Any] = {}
+    for fig in exp.figures:
+        try:
+            values[fig.label] = fig.value(runs)
+        except (KeyError, IndexError, TypeError, ValueError) as exc:
+            values[fig.label] = None
+            print(f"report: {exp.key}: {fig.label}: {exc!r}", file=sys.stderr)
+    return Outcome(exp, command, seeds, runs, "", time.perf_counter() - t0, values)
+
+
+def run_all(
+    experiments: Sequence[Experiment], out: Path, quick: bool, jobs: int, log: Callable[[str], None]
+) -> list[Outcome]:
+    """Run the experiments, `jobs` at a time, writing each one's JSON as it ends."""
+    out.mkdir(parents=True, exist_ok=True)
+
+    def task(exp: Experiment) -> Outcome:
+        res = run_experiment(exp, out, quick)
+        state = f"failed ({res.error})" if res.error else "done"
+        log(f"{exp.key}: {state} in {res.wall_s:.0f} s")
+        record = {
+            "key": exp.key,
+            "area": exp.area,
+            "what": exp.what,
+            "command": "pushpick " + res.command,
+            "seeds": list(res.seeds),
+            "error": res.error,
+            "wall_s": res.wall_s,
+            "figures": res.values,
+            "runs": res.runs,
+        }
+        (out / f"{exp.key}.json").write_text(json.dumps(record, indent=1) + "\n")
+        return res
+
+    with ThreadPoolExecutor(max_workers=max(1, jobs)) as pool:
+        return list(pool.map(task, experiments))
+
+
+# ---------------------------------------------------------------------- results.md
+def header(quick: bool) -> str:
+    """One line: commit, date, CPU count, load, and which run this is."""
+    try:
+        commit = subprocess.run(
+            ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
+        ).stdout.strip()
+    except (OSError, subprocess.CalledProcessError):
+        commit = "unknown"
+    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
+    date = datetime.now(UTC).strftime("%Y-%m-%d")
+    kind = "quick" if quick else "full"
+    return f"commit {commit} · {date} · {os.cpu_count()} CPUs · load {load} · {kind} run"
+
+
+def _seed_text(seeds: tuple[int, ...]) -> str:
+    if len(seeds) <= 1:
+        return ""
+    if list(seeds) == list(range(seeds[0], seeds[-1] + 1)):
+        return f", seeds {seeds[0]}–{seeds[-1]}"
+    return ", seeds " + ",".join(str(s) for s in seeds)
+
+
+def format_value(fig: Figure, value: Any) -> str:
+    """The figure as text ("n/a" when it could not be computed)."""
+    if value is None:
+        return "n/a"
+    if isinstance(value, Share):
+        return f"{value.k} of {value.n}"
+    if isinstance(value, float) and not math.isfinite(value):
+        return str(value)
+    return fig.fmt.format(value * fig.scale)
+
+
+def verdict(fig: Figure, value: Any) -> str:
+    """met / missed / blank (no target)."""
+    if fig.met is None:
+        return ""
+    if value is None:
+        return "missed"
+    return "met" if fig.met(value) else "missed"
+
+
+def render(outcomes: Sequence[Outcome], quick: bool) -> str:
+    """The whole results.md."""
+    lines = ["# pushpick results", "", header(quick), ""]
+    lines.append("Generated by `pushpick report" + (" --quick" if quick else "") + "`; ")
+    lines[-1] += "every row's command prints its figure (`--json`)."
+    areas: dict[str, list[Outcome]] = {}
+    for o in outcomes:
+        areas.setdefault(o.experiment.area, []).append(o)
+    for area, group in areas.items():
+        lines += ["", f"## {area}", "", "| what | command | figure | value | target | |"]
+        lines.append("|---|---|---|---|---|---|")
+        for o in group:
+            cmd = "`pushpick " + o.command.format(seed="S", out="DIR") + "`"
+            cmd += _seed_text(o.seeds)
+            if o.error:
+                lines.append(f"| {o.experiment.what} | {cmd} | — | failed: {o.error} | | |")
+                continue
+            for i, fig in enumerate(o.experiment.figures):
+                v = o.values.get(fig.label)
+                what = o.experiment.what if i == 0 else ""
+                shown_cmd = cmd if i == 0 else ""
+                row = [
+                    what,
+                    shown_cmd,
+                    fig.label,
+                    format_value(fig, v),
+                    fig.target,
+                    verdict(fig, v),
+                ]
+                lines.append("| " + " | ".join(row) + " |")
+    return "\n".join(lines) + "\n"
