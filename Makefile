@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: run test lint unit venv system-deps clean
+.PHONY: run test lint unit venv system-deps clean figures figures-quick
 
 system-deps:
 	@bash scripts/install-system-deps.sh
@@ -31,6 +31,13 @@ unit: venv
 	$(BIN)/python -m pytest -q tests
 
 test: lint unit
+
+# The figures the README quotes (docs/results/results.md); --quick is the pre-change check.
+figures: venv
+	$(BIN)/pushpick report
+
+figures-quick: venv
+	$(BIN)/pushpick report --quick --out out/results-quick
 
 clean:
 	rm -rf $(VENV) .pytest_cache .mypy_cache .ruff_cache
