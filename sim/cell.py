@@ -242,6 +242,7 @@ class CellRuntime:
         self.moving = False
         self.periods_since_cmd = 0
         self.last_cmd_wall = time.monotonic()
+        self._stopped_wall = 0.0  # commands received (wall clock) before the last stop are void
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
         self._frames: queue.Queue[tuple[Any, Callable[[], Frame | None], float]] = queue.Queue(
@@ -254,6 +255,7 @@ class CellRuntime:
             "invalid": 0,
             "watchdog": 0,
             "estop": 0,
+            "dropped": 0,
         }
         self._started = time.monotonic()
 
@@ -275,6 +277,10 @@ class CellRuntime:
             cmd = decode(CellCommand, payload)
         except ValueError:
             self.counters["invalid"] += 1
+            return None
+        if received_wall_s <= self._stopped_wall:
+            # Queued before a stop (e.g. sent by a worker that is gone): a stop drops them all.
+            self.counters["dropped"] += 1
             return None
         if not self._remember(cmd.cmd_id):
             self.counters["duplicate"] += 1
@@ -308,6 +314,9 @@ class CellRuntime:
         return min(cmd.dt_s, self.period_s) if cmd.dt_s else self.period_s
 
     def stop_motion(self, reason: str) -> None:
+        """Every stop (e-stop, watchdog, control worker lost, hold): the driver halts the
+        actuator now (its queued motion flushed) and commands already queued here are dropped."""
+        self._stopped_wall = time.time()
         self.driver.stop()
         if self.moving or not self.stopped_reason:
             log.warning("cell %s: motion stopped: %s", self.cfg.cell, reason)

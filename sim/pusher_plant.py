@@ -13,6 +13,7 @@ adds what the controller's model leaves out:
 * **pose measurement noise** (σ on x, y and θ) — p_y is measured as a tracker + robot
   kinematics would: the true pusher position seen from the noisy slider pose;
 * **actuation delay** of d control periods (FIFO: the command applied now runs d periods later);
+  ``halt()`` flushes it (a robot's stop discards the trajectory it had queued);
 * **process noise**: a random pusher velocity error per period;
 * **scripted shoves**: the slider displaced by Δy (world) at time t, the pusher staying put.
 
@@ -84,6 +85,7 @@ class PusherSliderPlant:
         self.reason = ""
         self.t = 0.0
         self._fifo: deque[Array] = deque(np.zeros(2) for _ in range(self.params.d))
+        self._halted = False  # after halt(): stand still (no process noise) until the next apply
         self._pending_shoves = sorted(self.params.shoves)
         self.executed = np.zeros(2)  # world command executed during the last period
         self.contact_force_N = 0.0
@@ -95,12 +97,19 @@ class PusherSliderPlant:
         if not np.all(np.isfinite(v)):
             v = np.zeros(2)  # a robot driver refuses non-finite commands: stand still
         self._fifo.append(v.copy())
+        self._halted = self._halted and not np.any(v)  # a zero command keeps a halted pusher still
+
+    def halt(self) -> None:
+        """Stop now: drop every command still in the delay line, so the pusher stands still from
+        the next period on (the line keeps its length: a later command still runs d periods on)."""
+        self._fifo = deque(np.zeros(2) for _ in range(self.params.d))
+        self._halted = True
 
     def step(self) -> None:
         """Advance one control period with the oldest queued command (zero if none)."""
         cmd = self._fifo.popleft() if self._fifo else np.zeros(2)
         p = self.params
-        if p.process_noise_v > 0:
+        if p.process_noise_v > 0 and not self._halted:
             cmd = cmd + self._rng_proc.normal(0.0, p.process_noise_v, 2)
         self.executed = cmd
         for _ in range(self.n_sub):

@@ -199,8 +199,11 @@ class SimWorld:
         return (float(v[0]), float(v[1])), reason
 
     def stop_motion(self) -> None:
+        """Stop the pusher now: zero velocity and nothing left in the actuation delay line."""
         self._v = np.zeros(2)
         self._clip = "stopped"
+        if self._push is not None:
+            self._push.plant.halt()
 
     def tick(self) -> None:
         """Advance one period."""
