@@ -549,9 +549,14 @@ class ControlWorker:
             )
         state = self._latest_state(ex)
         cid = self._command(
-            self.cmd_pub, state, ex.job_id, "grasp", X_WG=pose3d_from_X(approach.X_WG),
-            opening_m=approach.opening_m, pre_distance_m=approach.pre_distance_m,
-        )  # fmt: skip
+            self.cmd_pub,
+            state,
+            ex.job_id,
+            "grasp",
+            X_WG=pose3d_from_X(approach.X_WG),
+            opening_m=approach.opening_m,
+            pre_distance_m=approach.pre_distance_m,
+        )
         state = self._wait_applied(ex, state, cid)
         assert state.applied is not None
         if not state.applied.ok:
@@ -570,9 +575,17 @@ class ControlWorker:
                 if cmd.phase in ("release", "done"):
                     break
                 self._command(
-                    self.cmd_pub, state, ex.job_id, "gripper", force_n=max(0.0, float(cmd.force_n)),
-                    p_WG=list(cmd.p_WG), v_WG=list(cmd.v_WG), a_WG=list(cmd.a_WG), phase=cmd.phase, dt_s=dt,
-                )  # fmt: skip
+                    self.cmd_pub,
+                    state,
+                    ex.job_id,
+                    "gripper",
+                    force_n=max(0.0, float(cmd.force_n)),
+                    p_WG=list(cmd.p_WG),
+                    v_WG=list(cmd.v_WG),
+                    a_WG=list(cmd.a_WG),
+                    phase=cmd.phase,
+                    dt_s=dt,
+                )
                 state = self._fresh_state(ex, state.seq)
         finally:
             cid = self._command(self.cmd_pub, state, ex.job_id, "release")

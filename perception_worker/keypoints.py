@@ -110,7 +110,10 @@ def synthesize_dope_maps(
 def _peaks(
     belief_map: np.ndarray, sigma: float, thresh: float
 ) -> list[tuple[float, float, float, int, int]]:
-    """DOPE's peaks of one map: (x, y, score, row, col); x, y sub-pixel in map px, offset included."""
+    """DOPE's peaks of one map: (x, y, score, row, col).
+
+    x, y are sub-pixel in map px, offset included.
+    """
     sm = gaussian_filter(belief_map, sigma=sigma)
     p = np.pad(sm, 1, mode="constant", constant_values=-np.inf)
     c = p[1:-1, 1:-1]
@@ -123,7 +126,7 @@ def _peaks(
     )
     out = []
     H, W = belief_map.shape
-    for r, q in zip(*np.nonzero(is_peak)):
+    for r, q in zip(*np.nonzero(is_peak), strict=True):
         r0, r1, q0, q1 = max(r - 2, 0), min(r + 3, H), max(q - 2, 0), min(q + 3, W)
         win = belief_map[r0:r1, q0:q1]
         wsum = win.sum()
@@ -192,7 +195,10 @@ def decode_dope_maps(
 
 
 class DopeNetworkSource:
-    """A trained DOPE network behind the keypoint interface: ``network(rgb) -> (belief, affinity)``."""
+    """A trained DOPE network behind the keypoint interface.
+
+    ``network(rgb) -> (belief, affinity)``.
+    """
 
     def __init__(
         self,

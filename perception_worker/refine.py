@@ -332,7 +332,8 @@ def refine_pose(
             if explained < params.min_explained:
                 return out(
                     False,
-                    f"the model explains only {explained:.0%} of the depth relief (wrong object or place)",
+                    f"the model explains only {explained:.0%} of the depth relief"
+                    " (wrong object or place)",
                     mu,
                     resid,
                     n,

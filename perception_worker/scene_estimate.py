@@ -122,8 +122,19 @@ def estimate_scene(
                 )
             )
         except Exception as exc:  # one bad detection must not take the frame (or the worker) down
-            out.append(ObjectEstimate(f"{det.kind}_?", det.kind, np.full((4, 4), np.nan), np.full(3, np.nan), 0.0, False,
-                                      f"internal error: {type(exc).__name__}: {exc}", False, float("nan")))  # fmt: skip
+            out.append(
+                ObjectEstimate(
+                    f"{det.kind}_?",
+                    det.kind,
+                    np.full((4, 4), np.nan),
+                    np.full(3, np.nan),
+                    0.0,
+                    False,
+                    f"internal error: {type(exc).__name__}: {exc}",
+                    False,
+                    float("nan"),
+                )
+            )
     timings["total"] = time.perf_counter() - t_all
     ok = any(o.success for o in out)
     reason = (
@@ -199,7 +210,10 @@ def _estimate_object(
             ref = replace(
                 ref,
                 success=False,
-                reason=f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm into the table",
+                reason=(
+                    f"refined {det.kind} would sink {(table_z - z_min) * 1000:.0f} mm"
+                    " into the table"
+                ),
             )
     if ref.success:
         return estimate(X_ref, ref.size, True, "ok", True, ref.residual_m)

@@ -234,7 +234,10 @@ class SliderTracker:
         swap = abs(d[0] - b) + abs(d[1] - a) < abs(d[0] - a) + abs(d[1] - b)
         dims = d[::-1] if swap else d
         if np.any(np.abs(dims / self.size[:2] - 1) > self.params.max_dim_error):
-            return f"depth: footprint {dims[0] * 1000:.0f} × {dims[1] * 1000:.0f} mm does not match the slider (occluded?)"
+            return (
+                f"depth: footprint {dims[0] * 1000:.0f} × {dims[1] * 1000:.0f} mm"
+                " does not match the slider (occluded?)"
+            )
         yaw = wrap_half_turn(fp.yaw + (np.pi / 2 if swap else 0.0))
         theta = _unwrap(yaw, th, np.pi / 2 if self._square else np.pi)
         center = fp.center_xy.copy()

@@ -45,9 +45,13 @@ def scene_to_msg(
                 success=ok,
                 reason=o.reason if ok or o.reason else "non-finite estimate",
                 refined=bool(o.refined),
-            )  # fmt: skip
+            )
         )
     return SceneEstimateMsg(
-        cell=cell, stamp_s=float(stamp), objects=objects, success=bool(est.success), reason=est.reason,
+        cell=cell,
+        stamp_s=float(stamp),
+        objects=objects,
+        success=bool(est.success),
+        reason=est.reason,
         X_WC=None if X_WC is None else pose3d(X_WC),
-    )  # fmt: skip
+    )

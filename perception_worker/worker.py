@@ -73,7 +73,10 @@ def pose3d_matrix(p: Pose3D) -> np.ndarray:
 
 
 def decode_frame(payload: bytes, header: FrameHeader) -> dict[str, np.ndarray]:
-    """The arrays of a ``cell/frame`` reply by encoding (``rgb8``, ``depth_m_f32``), plus K, X_WC."""
+    """The arrays of a ``cell/frame`` reply by encoding, plus K and X_WC.
+
+    Encodings: ``rgb8``, ``depth_m_f32``.
+    """
     out: dict[str, np.ndarray] = {
         "K": np.asarray(header.K, float),
         "X_WC": pose3d_matrix(header.X_WC),

@@ -357,9 +357,9 @@ def create_app(
             **_E404,
             **_E422,
             200: {
-                "description": "server-sent events: `job` (id = event seq, data = EventView) for every "
-                "stored event, `telemetry` (data = TelemetryMsg) every control period; the stream ends "
-                "after the terminal event. Resume with Last-Event-ID.",
+                "description": "server-sent events: `job` (id = event seq, data = EventView) "
+                "for every stored event, `telemetry` (data = TelemetryMsg) every control period; "
+                "the stream ends after the terminal event. Resume with Last-Event-ID.",
                 "content": {"text/event-stream": {"schema": {"type": "string"}}},
             },
         },

@@ -178,7 +178,10 @@ class ZenohBackend:
     # -- internals ---------------------------------------------------------------------------
 
     def stop_reason(self, cell: str, job_id: str) -> str | None:
-        """A worker loss ``ZenohPipelineIO`` noticed during the job (chained into the job's stop)."""
+        """A worker loss ``ZenohPipelineIO`` noticed during the job.
+
+        It is chained into the job's stop.
+        """
         with self._lock:
             io = self._ios.get(cell)
         return None if io is None else io.stop_reason(job_id)

@@ -7,7 +7,8 @@ context variable so that code deep in a job thread logs it without passing it ar
 
     setup_logging("control", cell="cell0")
     with job_context("job-1"):
-        log.info("push started")   # {"ts": ..., "level": "INFO", "worker": "control", "cell": "cell0", "job_id": "job-1", ...}
+        log.info("push started")
+        # {"ts": ..., "level": "INFO", "worker": "control", "cell": "cell0", "job_id": "job-1", ...}
 """
 
 from __future__ import annotations

@@ -2,7 +2,7 @@
 
     pushpick_jobs{kind, state}                      jobs in the store (gauge, read at scrape time)
     pushpick_job_duration_seconds{kind, state}      submission → end, per terminal state
-    pushpick_mpc_solve_seconds{cell}                MPC solve time of each control period (telemetry)
+    pushpick_mpc_solve_seconds{cell}                MPC solve time of each control period
     pushpick_bus_latency_seconds{cell, role, op}    round trip of orchestrator bus queries
     pushpick_workers_alive{cell, role}              processes holding a liveliness token
 

@@ -85,7 +85,10 @@ class Backend(Protocol):
     def watch_commands(
         self, cell: str, sink: Callable[[dict[str, Any]], None]
     ) -> Callable[[], None]:
-        """Call ``sink`` with every command the cell receives until the returned function is called."""
+        """Call ``sink`` with every command the cell receives.
+
+        Until the returned function is called.
+        """
         ...
 
     def close(self) -> None: ...
@@ -287,7 +290,10 @@ class Orchestrator:
         self._watcher.start()
 
     def shutdown(self, timeout_s: float = 5.0) -> None:
-        """Stop running jobs (they end ``failed``: the orchestrator is going away) and the threads."""
+        """Stop running jobs and the threads.
+
+        The jobs end ``failed``: the orchestrator is going away.
+        """
         self._closing.set()
         with self._lock:
             controls = [self._controls[j] for j in self._running.values() if j in self._controls]

@@ -246,7 +246,8 @@ class _Run:
                 blocked = plan.grasp.reason or "no feasible grasp"
                 raise _End(
                     JobState.failed,
-                    f"grasp still blocked after {self.pushes} push(es) (max_pushes={spec.max_pushes}): {blocked}",
+                    f"grasp still blocked after {self.pushes} push(es)"
+                    f" (max_pushes={spec.max_pushes}): {blocked}",
                 )
             if not plan.push.success:
                 raise _End(JobState.failed, f"no push can help: {plan.push.reason}")

@@ -527,7 +527,8 @@ def split_arrays(payload: bytes, header: FrameHeader) -> dict[str, tuple[ArrayHe
             n *= d
         if a.offset + n > len(payload):
             raise ValueError(
-                f"array {a.encoding} ({n} bytes at {a.offset}) exceeds the {len(payload)}-byte payload"
+                f"array {a.encoding} ({n} bytes at {a.offset})"
+                f" exceeds the {len(payload)}-byte payload"
             )
         out[a.encoding] = (a, view[a.offset : a.offset + n])
     return out

@@ -31,8 +31,11 @@ def _free_port() -> int:
 
 
 def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
-    """A short push of the first brick, in the direction that keeps the pusher's start point and
-    the target farthest from the other objects (so the planner does not refuse it for a collision)."""
+    """A short push of the first brick.
+
+    In the direction that keeps the pusher's start point and the target farthest from the other
+    objects (so the planner does not refuse it for a collision).
+    """
     objs = scene["objects"]
     brick = next((o for o in objs if o["kind"] in ("brick", "crate")), objs[0])
     bx, by = brick["X_WO"]["p"][:2]

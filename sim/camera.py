@@ -101,7 +101,7 @@ class Frame:
 
         return tuple(
             TruthObject(i, k, self.X_CO(i), s, int(np.count_nonzero(self.instance == n)))
-            for n, (i, k, s) in enumerate(zip(self.object_ids, self.kinds, self.sizes))
+            for n, (i, k, s) in enumerate(zip(self.object_ids, self.kinds, self.sizes, strict=True))
         )
 
 

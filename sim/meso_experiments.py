@@ -202,8 +202,8 @@ def tables(n_worlds: int = 100, seed: int = 0, step_um: float = 1.0) -> dict:
         if which == "I":
             steps = _table_steps("I", q0, nominal, step_um)
             tilt = abs(steps[0].predicted[2] - q0[2])
-            # l_ag is measured along the pushed edge, in the part frame: the flush tip's world height
-            # above the tilted part's centre maps to (d2 + w sin θ) / cos θ along the edge
+            # l_ag is measured along the pushed edge, in the part frame: the flush tip's world
+            # height above the tilted part's centre maps to (d2 + w sin θ) / cos θ along the edge
             half_w = nominal.part.hx
             s_b = (Y_FLUSH_OFFSET + half_w * math.sin(tilt)) / math.cos(tilt)
             l_ag = abs(Y_TILT_OFFSET) + s_b
@@ -250,21 +250,24 @@ def tables(n_worlds: int = 100, seed: int = 0, step_um: float = 1.0) -> dict:
 
 GAPS = {
     "I": (
-        "Signs: our part is lowered (y < 0) and pushed toward −x; the seed reports magnitudes. The seed's "
-        "inputs are not given. With ρ = 614 µm and μ = 0.30 the t² stand-up push only sticks (which the "
-        "theory l_ag(1 − cos θ) assumes) for small tilts and offsets, so we use θ = 10° and l_ag = 525 µm (along the edge): "
-        "8 µm instead of the seed's 11 µm; x is the tilt push plus the (slow, small-lever) stand-up push."
+        "Signs: our part is lowered (y < 0) and pushed toward −x; the seed reports magnitudes. "
+        "The seed's inputs are not given. With ρ = 614 µm and μ = 0.30 the t² stand-up push only "
+        "sticks (which the theory l_ag(1 − cos θ) assumes) for small tilts and offsets, so we use "
+        "θ = 10° and l_ag = 525 µm (along the edge): 8 µm instead of the seed's 11 µm; x is the "
+        "tilt push plus the (slow, small-lever) stand-up push."
     ),
     "II": (
-        "The seed's probe placement and push length are not given. Our couple rotation (STP 450 µm below, "
-        "pushing tip 450 µm above the centre) stops when the tip slides off the corner, at ~84°, not 90°: "
-        "the x-translation's t² push stands the part the rest of the way. The turn about a point inside "
-        "the part moves x by ~350 µm (seed 295) and y by ~−40 µm (seed 0.05): with rigid held probes a "
-        "symmetric placement wedges the part (no quasi-static motion), so ours is asymmetric."
+        "The seed's probe placement and push length are not given. Our couple rotation "
+        "(STP 450 µm below, pushing tip 450 µm above the centre) stops when the tip slides off "
+        "the corner, at ~84°, not 90°: the x-translation's t² push stands the part the rest of "
+        "the way. The turn about a point inside the part moves x by ~350 µm (seed 295) and y by "
+        "~−40 µm (seed 0.05): with rigid held probes a symmetric placement wedges the part "
+        "(no quasi-static motion), so ours is asymmetric."
     ),
     "III": (
-        "Two-point sticking translates the part rigidly with the tips: 950 µm of travel minus the 1 µm "
-        "start gap gives 949 µm, y = 0, θ = 0 at nominal; the seed's 0.2 µm in y is a misalignment effect."
+        "Two-point sticking translates the part rigidly with the tips: 950 µm of travel minus "
+        "the 1 µm start gap gives 949 µm, y = 0, θ = 0 at nominal; the seed's 0.2 µm in y is a "
+        "misalignment effect."
     ),
 }
 
@@ -407,7 +410,7 @@ def verify(
     return out, robust, nominal
 
 
-# --- robustness: Lipschitz constants and the μ sweep ------------------------------------------------
+# --- robustness: Lipschitz constants and the μ sweep ----------------------------------------------
 
 LIP_PARAMS = ("x0_um", "y0_um", "theta0_rad", "d2_um", "E_rel", "mu")
 
@@ -518,7 +521,7 @@ def mu_sweep(
     return rows
 
 
-# --- figures ---------------------------------------------------------------------------------------
+# --- figures --------------------------------------------------------------------------------------
 
 
 def _draw_part(ax, q, part, **kw) -> None:
@@ -543,7 +546,8 @@ def plan_figure(plan: MesoPlan, path: Path, world_trajs=None) -> None:
     n = max(1, len(plan.steps))
     fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 4.4), squeeze=False)
     q = np.array([plan.task.start[0] * 1e6, plan.task.start[1] * 1e6, plan.task.start[2]])
-    for k, (ax, st) in enumerate(zip(axes[0], plan.steps)):
+    # one panel even for an empty plan, so axes[0] may be longer than the steps
+    for k, (ax, st) in enumerate(zip(axes[0], plan.steps, strict=False)):
         for wall in plan.task.slot.walls(p, tol):
             ax.plot([wall.a[0], wall.b[0]], [wall.a[1], wall.b[1]], "k-", lw=2)
         _draw_part(ax, q, p.part, fill=False, ls="--", ec="gray")

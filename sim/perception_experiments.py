@@ -176,6 +176,7 @@ def plot_table(metrics: dict[str, Any], path: Path) -> None:
         axes,
         ("success_rate_without_refinement", "success_rate_with_refinement"),
         ("Table 2: without pose refinement", "Table 3: with pose refinement"),
+        strict=True,
     ):
         g = np.asarray(metrics[key]) * 100
         im = ax.imshow(g, vmin=0, vmax=100, cmap="RdYlGn")
@@ -435,7 +436,7 @@ def plot_accuracy(metrics: dict[str, Any], path: Path) -> None:
 
     raw = metrics["_raw_mm"]
     fig, axes = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
-    for ax, kind in zip(axes, ("apple", "brick")):
+    for ax, kind in zip(axes, ("apple", "brick"), strict=True):
         for key, lab in (
             (f"{kind}_pnp", "PnP (CAD size)"),
             (f"{kind}_refined", "after refinement"),
@@ -536,6 +537,7 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
     for name, (fn, n) in timed.items():
         out[f"{name}_ms"], out[f"{name}_cpu_ms"] = _median_ms(fn, n)
     out["note"] = (
-        "medians; *_ms is wall clock, *_cpu_ms process CPU over all threads; the 2-core machine is shared, so wall times are inflated by other jobs"
+        "medians; *_ms is wall clock, *_cpu_ms process CPU over all threads; on a shared "
+        "machine the wall times are inflated by other jobs"
     )
     return out

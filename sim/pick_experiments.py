@@ -18,7 +18,8 @@ from control_worker.grasp.execution import GraspMotionParams, GraspSession, min_
 from control_worker.grasp.force import GraspForceParams
 from sim.grasp_plant import G, GraspPlant, GraspPlantParams, draw_fruit
 
-# pad-plane axes of a vertical grasp (azimuth 0): x_G = −x_W, z_G = −z_W (see control_worker.grasp.gripper)
+# pad-plane axes of a vertical grasp (azimuth 0): x_G = −x_W, z_G = −z_W
+# (see control_worker.grasp.gripper)
 X_G_W = np.array([-1.0, 0.0, 0.0])
 Z_G_W = np.array([0.0, 0.0, -1.0])
 

@@ -86,12 +86,22 @@ def make_plant(
     ``cond`` (noise, delay) and its own friction ``mu_p``."""
     return PusherSliderPlant(
         PlantParams(
-            a=p.a, b=p.b, c=p.c, mu_g=p.mu_g, mass=p.mass, Ts=p.Ts, mu_p=mu_p, d=cond.plant_delay,
-            pose_noise_xy=cond.pose_noise_xy, pose_noise_theta=cond.pose_noise_theta,
-            process_noise_v=cond.process_noise_v, shoves=shoves,
+            a=p.a,
+            b=p.b,
+            c=p.c,
+            mu_g=p.mu_g,
+            mass=p.mass,
+            Ts=p.Ts,
+            mu_p=mu_p,
+            d=cond.plant_delay,
+            pose_noise_xy=cond.pose_noise_xy,
+            pose_noise_theta=cond.pose_noise_theta,
+            process_noise_v=cond.process_noise_v,
+            shoves=shoves,
         ),
-        x0=tuple(x0), seed=seed,
-    )  # fmt: skip
+        x0=tuple(x0),
+        seed=seed,
+    )
 
 
 def controller_record(p: PushControlParams) -> dict[str, Any]:
@@ -109,8 +119,14 @@ def run_scenario(
     cond = conditions if conditions is not None else Conditions()
     p = scenario_params(name, params)
     waypoints = cond.trajectory_points if name == "trajectory" else ((cond.line_length, 0.0),)
-    plant = make_plant(p, cond, p.mu_p * (1.0 + cond.mu_p_mismatch), cond.x0, seed,
-                       shoves=cond.shoves if name == "disturbance" else ())  # fmt: skip
+    plant = make_plant(
+        p,
+        cond,
+        p.mu_p * (1.0 + cond.mu_p_mismatch),
+        cond.x0,
+        seed,
+        shoves=cond.shoves if name == "disturbance" else (),
+    )
     ctl = PushController(p)
     x_meas = plant.measure()
     ctl.reset(x_meas, waypoints, t0=0.0)
@@ -124,10 +140,20 @@ def run_scenario(
     rows: dict[str, list[Any]] = {
         k: []
         for k in (
-            "t", "x_true", "x_meas", "x_ref", "err_true", "u", "v_WP", "mode", "costs",
-            "solve_ms", "segment", "in_contact",
+            "t",
+            "x_true",
+            "x_meas",
+            "x_ref",
+            "err_true",
+            "u",
+            "v_WP",
+            "mode",
+            "costs",
+            "solve_ms",
+            "segment",
+            "in_contact",
         )
-    }  # fmt: skip
+    }
     status, reason = "running", ""
     it: Iterable[int] = range(n_max)
     if progress is not None:
@@ -180,8 +206,9 @@ def run_scenario(
     log = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
     metrics = compute_metrics(name, log, status, reason, cond, waypoints, traj.X, p)
     wps = tuple((float(w[0]), float(w[1])) for w in waypoints)
-    return ScenarioRun(name, seed, log, metrics, wps,
-                       {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon})  # fmt: skip
+    return ScenarioRun(
+        name, seed, log, metrics, wps, {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon}
+    )
 
 
 def _switches(modes: Array) -> int:
@@ -203,9 +230,15 @@ def recovery_times(t: Array, y: Array, shoves, threshold: float = 0.005) -> list
         after = np.nonzero(yw[k:] < threshold)[0]
         rec = float(tw[k + after[0]] - tw[k]) if after.size else None
         out.append(
-            {"t_shove": ts, "dy": dy, "t_peak": float(tw[k]), "peak_m": float(yw[k]),
-             "recovery_s": rec, "recovered": rec is not None}
-        )  # fmt: skip
+            {
+                "t_shove": ts,
+                "dy": dy,
+                "t_peak": float(tw[k]),
+                "peak_m": float(yw[k]),
+                "recovery_s": rec,
+                "recovered": rec is not None,
+            }
+        )
     return out
 
 
@@ -278,7 +311,7 @@ def write_figures(run: ScenarioRun, out: Path) -> list[Path]:
     fig, ax = plt.subplots(3, 2, figsize=(11, 9), sharex=True)
     labels = [("x (m)", 0), ("y (m)", 1), ("θ (deg)", 2), ("p_y (mm)", 3)]
     scale = [1.0, 1.0, 180 / math.pi, 1000.0]
-    for (lab, i), a in zip(labels, ax.flat[:4]):
+    for (lab, i), a in zip(labels, ax.flat[:4], strict=True):
         a.plot(t, xt[:, i] * scale[i], label="true")
         a.plot(t, log["x_meas"][:, i] * scale[i], lw=0.5, alpha=0.5, label="measured")
         a.plot(t, xr[:, i] * scale[i], "k--", lw=1, label="reference")
@@ -379,12 +412,19 @@ def run_push_targets(
             path.append(plant.true_state[:2].copy())
         xt = plant.true_state
         dist = float(math.hypot(xt[0] - target[0], xt[1] - target[1]))
-        runs.append({
-            "target_m": list(target), "bearing_rad": float(b), "plant_mu_p": p.mu_p * scale,
-            "status": status, "reason": reason, "final_distance_m": dist,
-            "within_tolerance": dist <= cfg.tolerance_m, "duration_s": plant.t,
-            "final_theta_rad": float(xt[2]),
-        })  # fmt: skip
+        runs.append(
+            {
+                "target_m": list(target),
+                "bearing_rad": float(b),
+                "plant_mu_p": p.mu_p * scale,
+                "status": status,
+                "reason": reason,
+                "final_distance_m": dist,
+                "within_tolerance": dist <= cfg.tolerance_m,
+                "duration_s": plant.t,
+                "final_theta_rad": float(xt[2]),
+            }
+        )
         paths.append(np.asarray(path))
     d = np.array([run["final_distance_m"] for run in runs])
     statuses: dict[str, int] = {}
@@ -399,11 +439,14 @@ def run_push_targets(
         "within_tolerance": float(np.mean(d <= cfg.tolerance_m)),
         "tolerance_m": cfg.tolerance_m,
         "statuses": statuses,
-        "config": {"distance_m": list(cfg.distance_m), "bearing_rad": list(cfg.bearing_rad),
-                   "mu_p_scale": list(cfg.mu_p_scale)},
+        "config": {
+            "distance_m": list(cfg.distance_m),
+            "bearing_rad": list(cfg.bearing_rad),
+            "mu_p_scale": list(cfg.mu_p_scale),
+        },
         "controller": controller_record(p),
         "runs": runs,
-    }  # fmt: skip
+    }
     return {"metrics": summary, "paths": paths}
 
 

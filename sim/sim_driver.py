@@ -7,8 +7,8 @@ onto a ``Reading``. Driver options (``pushpick.toml`` / ``CellProcessConfig.opti
 beside the control loop). The scene is the seed's section-6 layout drawn from ``seed``.
 
 Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
-period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp.execution``). In a
-lockstep cell the world advances exactly ``dt_s`` per command; in a realtime cell the latest
+period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp.execution``). In
+a lockstep cell the world advances exactly ``dt_s`` per command; in a realtime cell the latest
 command is held over the cell period (the force loop then runs at the cell's rate).
 """
 

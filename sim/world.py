@@ -175,10 +175,15 @@ class SimWorld:
         a, b = (o.size[0], o.size[1]) if face % 2 == 0 else (o.size[1], o.size[0])
         r = rot_WS(theta).T @ (p - np.array([x, y]))
         params = PlantParams(
-            a=float(a), b=float(b), mu_p=self.cfg.mu_p, Ts=self.period_s, d=self.cfg.delay_periods,
-            pose_noise_xy=self.cfg.pose_noise_xy_m, pose_noise_theta=self.cfg.pose_noise_theta_rad,
+            a=float(a),
+            b=float(b),
+            mu_p=self.cfg.mu_p,
+            Ts=self.period_s,
+            d=self.cfg.delay_periods,
+            pose_noise_xy=self.cfg.pose_noise_xy_m,
+            pose_noise_theta=self.cfg.pose_noise_theta_rad,
             c=None if self.cfg.c_scale == 1.0 else _c_uniform(a, b) * self.cfg.c_scale,
-        )  # fmt: skip
+        )
         plant = PusherSliderPlant(
             params, x0=(x, y, theta, float(r[1])), seed=int(self.rng.integers(1 << 31))
         )
@@ -299,7 +304,10 @@ class SimWorld:
     def gripper_collisions(
         self, X_WG: np.ndarray, opening: float, pre_distance: float, n_path: int = 7
     ) -> list[str]:
-        """Objects (and the table) the gripper hits along the approach to X_WG, against the truth."""
+        """Objects (and the table) the gripper hits along the approach to X_WG.
+
+        Checked against the truth.
+        """
         from control_worker.grasp.selection import approach_points_W
 
         pts = approach_points_W(self.gripper, X_WG, opening, pre_distance, n_path)
@@ -368,9 +376,12 @@ class SimWorld:
         ang = self.rng.uniform(0, 2 * np.pi)
         r_off = (float(d_G[0] + com * np.cos(ang)), float(d_G[2] + com * np.sin(ang)))
         f = Fruit(
-            mass=float(self.rng.uniform(*self.cfg.fruit_mass)), mu=float(self.rng.uniform(*self.cfg.fruit_mu)),
-            k_a=float(self.rng.uniform(0.0032, 0.0038)), r_off=r_off, radius=0.5 * width,
-        )  # fmt: skip
+            mass=float(self.rng.uniform(*self.cfg.fruit_mass)),
+            mu=float(self.rng.uniform(*self.cfg.fruit_mu)),
+            k_a=float(self.rng.uniform(0.0032, 0.0038)),
+            r_off=r_off,
+            radius=0.5 * width,
+        )
         self._grasp = _Grasp(
             o.id,
             GraspPlant(

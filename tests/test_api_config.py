@@ -31,7 +31,9 @@ def test_defaults_are_the_embedded_loopback_setup(
 def test_precedence_file_env_flags(tmp_path: Path) -> None:
     f = tmp_path / "p.toml"
     f.write_text(
-        '[orchestrator]\nport = 9000\nhost = "127.0.0.2"\n[cells]\ncount = 2\n[bus]\nconnect = ["tcp/10.0.0.2:7447"]\n'
+        '[orchestrator]\nport = 9000\nhost = "127.0.0.2"\n'
+        "[cells]\ncount = 2\n"
+        '[bus]\nconnect = ["tcp/10.0.0.2:7447"]\n'
     )
     env = {
         "PUSHPICK_ORCHESTRATOR_PORT": "9100",

@@ -29,7 +29,8 @@ def test_pixel_convention_matches_opencv_projection():
     cam = RgbdCamera(X_WC=_down(0.5), noise=DepthNoise.none())
     brick = make_brick("brick_0", (0.03, -0.02), 0.3)
     f = cam.render(Scene((brick,)))
-    # The brick's top face centre projects (OpenCV, pixel centres at integers) onto the mask's centroid.
+    # The brick's top face centre projects (OpenCV, pixel centres at integers) onto the mask's
+    # centroid.
     top_W = brick.X_WO[:3, 3] + [0, 0, brick.size[2] / 2]
     X_CW = np.linalg.inv(f.X_WC)
     uv = project_points((X_CW[:3, :3] @ top_W + X_CW[:3, 3])[None], f.K)[0]

@@ -88,7 +88,8 @@ def test_dynamic_part_does_not_stack_on_the_static_part_and_the_lead_only_raises
     cmds = [ctrl.step(heavy, heavy) for _ in range(500)]
     assert max(c.f_n for c in cmds[:20]) > f_ns_heavy
     assert all(c.f_n >= min(c.f_ns, ctrl.p.f_max) - 1e-9 for c in cmds)
-    # … and never exceeds the larger of f_ns and the slow static level plus f_nd by more than the lead
+    # … and never exceeds the larger of f_ns and the slow static level plus f_nd by more than
+    # the lead
     assert (
         max(c.f_n for c in cmds)
         < f_ns_heavy + max(c.f_nd for c in cmds) + ctrl.p.actuator_tau_s * 1e3

@@ -30,7 +30,8 @@ def _contact(p, n, u, mu=0.3, gap=0.0, label="c"):
     )
 
 
-# id: (contacts, mu, expected (vx µm/s, vy µm/s, ω mrad/s)) — reference note §3.2, ρ² = 376 903.5 µm²
+# id: (contacts, mu, expected (vx µm/s, vy µm/s, ω mrad/s))
+# reference note §3.2, ρ² = 376 903.5 µm²
 ORACLE = {
     "S1": ([((808, 0), (-1, 0), (-10, 0))], 0.3, (-10.0, 0.0, 0.0)),
     "S2": ([((808, 300), (-1, 0), (-10, 0))], 0.3, (-9.1963, -2.1647, 2.6791)),

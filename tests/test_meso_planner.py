@@ -87,7 +87,7 @@ def test_adaptive_stepper_matches_fixed_fine_steps(robust_plan, monkeypatch):
     run_step = plant.run_step
     monkeypatch.setattr(plant, "run_step", lambda *a, **k: run_step(*a, **{**k, "tol_um": 0.0}))
     fine = [execute(robust_plan, w, step_um=1.0, keep=True) for w in worlds]
-    for a, f in zip(adaptive, fine):
+    for a, f in zip(adaptive, fine, strict=True):
         assert a.success == f.success, (a.reason, f.reason)
         assert (
             np.abs(np.subtract(a.final[:2], f.final[:2])).max() < 3.0

@@ -28,8 +28,8 @@ def test_synthetic_straight_push_is_reproduced(tmp_path):
     tip_x = -0.045 - mit_push.PROBE_RADIUS - 0.005 + 0.1 * t  # starts 5 mm away
     obj_x = np.maximum(0.0, tip_x + 0.045 + mit_push.PROBE_RADIUS)
     data = {
-        "tip_pose": [[ti, xi, 0.0, 0.0] for ti, xi in zip(t, tip_x)],
-        "object_pose": [[ti, xi, 0.0, 0.0] for ti, xi in zip(t, obj_x)],
+        "tip_pose": [[ti, xi, 0.0, 0.0] for ti, xi in zip(t, tip_x, strict=True)],
+        "object_pose": [[ti, xi, 0.0, 0.0] for ti, xi in zip(t, obj_x, strict=True)],
     }
     f = tmp_path / "synthetic.json"
     f.write_text(json.dumps(data))
@@ -65,7 +65,8 @@ def test_cli_bad_file_is_one_line_exit_2(tmp_path):
     bad.write_text("[]")
     proc = subprocess.run(
         [sys.executable, "-m", "server.cli", "validate", "mit-push", str(bad), "--json"],
-        capture_output=True, text=True,
-    )  # fmt: skip
+        capture_output=True,
+        text=True,
+    )
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1

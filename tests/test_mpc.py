@@ -70,9 +70,14 @@ def _reference_cost(p: PushControlParams, schedule, dx0, xdot_ref, WH=None):
     hi = np.tile(np.array([p.u_n_max, p.u_t_max]) - u_nom, H)
     best = None
     for start in (np.zeros(2 * H), np.tile([0.0, 0.01 if schedule[0] == "SL" else -0.01], H)):
-        res = minimize(cost, np.clip(start, lo, hi), method="SLSQP", bounds=list(zip(lo, hi)),
-                       constraints=[{"type": "ineq", "fun": ineq}],
-                       options={"ftol": 1e-14, "maxiter": 500})  # fmt: skip
+        res = minimize(
+            cost,
+            np.clip(start, lo, hi),
+            method="SLSQP",
+            bounds=list(zip(lo, hi, strict=True)),
+            constraints=[{"type": "ineq", "fun": ineq}],
+            options={"ftol": 1e-14, "maxiter": 500},
+        )
         if res.success and (best is None or res.fun < best.fun):
             best = res
     assert best is not None
@@ -142,9 +147,15 @@ def test_a_slide_keeps_its_bonus_only_toward_the_face_centre():
 
 def test_all_families_infeasible_gives_safe_stop():
     p = replace(
-        PushControlParams(), H=5, H_m=1, u_n_max=0.002, u_nom=(0.0015, 0.0),
-        u_t_min=0.01, u_t_max=0.02, cone_margin=0.05,
-    )  # fmt: skip
+        PushControlParams(),
+        H=5,
+        H_m=1,
+        u_n_max=0.002,
+        u_nom=(0.0015, 0.0),
+        u_t_min=0.01,
+        u_t_max=0.02,
+        cone_margin=0.05,
+    )
     sol = FamilyMPC(p).solve(np.zeros(4))
     assert not sol.feasible and sol.status == "infeasible"
     np.testing.assert_array_equal(sol.u, [0.0, 0.0])
@@ -189,9 +200,22 @@ def test_cli_bench_prints_one_json_object():
     import sys
 
     proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "bench", "mpc", "--json", "--steps", "20", "--horizon", "8"],
-        capture_output=True, text=True, timeout=120,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "bench",
+            "mpc",
+            "--json",
+            "--steps",
+            "20",
+            "--horizon",
+            "8",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert {"horizon", "families", "step_ms_p50", "step_ms_p99", "steps"} <= set(out)

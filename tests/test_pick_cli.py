@@ -1,4 +1,7 @@
-"""CLI of the pick area: bad input is one line and exit code 2; a tiny grasp run writes its files."""
+"""CLI of the pick area.
+
+Bad input is one line and exit code 2; a tiny grasp run writes its files.
+"""
 
 from __future__ import annotations
 

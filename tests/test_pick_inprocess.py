@@ -64,11 +64,21 @@ def test_push_job_and_bad_input_end_with_reasons() -> None:
 
 def test_summary_counts() -> None:
     recs = [
-        {"needed_push": True, "with_push": {"success": True, "pushes": 1, "cause": "none"},
-         "grasp_only": {"success": False, "pushes": 0, "cause": "grasp blocked (no pushes left)"}},
-        {"needed_push": False, "with_push": {"success": True, "pushes": 0, "cause": "none"},
-         "grasp_only": {"success": True, "pushes": 0, "cause": "none"}},
-    ]  # fmt: skip
+        {
+            "needed_push": True,
+            "with_push": {"success": True, "pushes": 1, "cause": "none"},
+            "grasp_only": {
+                "success": False,
+                "pushes": 0,
+                "cause": "grasp blocked (no pushes left)",
+            },
+        },
+        {
+            "needed_push": False,
+            "with_push": {"success": True, "pushes": 0, "cause": "none"},
+            "grasp_only": {"success": True, "pushes": 0, "cause": "none"},
+        },
+    ]
     s = summarize([*recs, {"scene": 2, "skipped": "could not place"}], 3, 0, 3, 0, "truth")
     assert s["skipped"] == 1 and s["scenes"] == 2
     assert (

@@ -23,13 +23,23 @@ from sim.push_experiments import (
     write_targets_figure,
 )
 
-SHORT = Conditions(line_length=0.04, trajectory_points=((0.02, 0.0), (0.03, 0.02)),
-                   shoves=((3.0, 0.01),))  # fmt: skip
+SHORT = Conditions(
+    line_length=0.04, trajectory_points=((0.02, 0.0), (0.03, 0.02)), shoves=((3.0, 0.01),)
+)
 FAST = replace(PushControlParams(), H=10)
 KEYS = {
-    "completed", "rms_y_m", "final_y_m", "rms_theta_rad", "final_theta_rad", "max_abs_py_m",
-    "mode_switches", "mode_switches_after_2s", "u_total_variation", "solve_ms_p50", "solve_ms_p99",
-}  # fmt: skip
+    "completed",
+    "rms_y_m",
+    "final_y_m",
+    "rms_theta_rad",
+    "final_theta_rad",
+    "max_abs_py_m",
+    "mode_switches",
+    "mode_switches_after_2s",
+    "u_total_variation",
+    "solve_ms_p50",
+    "solve_ms_p99",
+}
 
 
 def test_scenario_controller_settings():
@@ -87,10 +97,22 @@ def test_recovery_times():
 
 def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sim", "push", "--scenario", "open-loop",
-         "--out", str(tmp_path), "--json"],
-        capture_output=True, text=True, timeout=240,
-    )  # fmt: skip
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "sim",
+            "push",
+            "--scenario",
+            "open-loop",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["scenario"] == "open-loop"

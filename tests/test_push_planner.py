@@ -74,8 +74,17 @@ def test_band_flags_a_push_that_grazes_an_object() -> None:
     from control_worker.push.planner import PushCandidate
 
     start = np.array([0.10, 0.0, 0.0])
-    cand = PushCandidate("brick_0", 0, 0.08, start, np.array([0.18, 0.0, 0.0]), np.array([0.059, 0.0]),
-                         GraspSelection("", (), None, None, False, ""), 0.0, geom.size["brick_0"])  # fmt: skip
+    cand = PushCandidate(
+        "brick_0",
+        0,
+        0.08,
+        start,
+        np.array([0.18, 0.0, 0.0]),
+        np.array([0.059, 0.0]),
+        GraspSelection("", (), None, None, False, ""),
+        0.0,
+        geom.size["brick_0"],
+    )
     band = planner.outcome_band(geom, cand, [cand.target[:2]])
     assert len(band.trajectories) == 4
     plan = planner._finish(geom, cand, partial=False)
@@ -89,8 +98,15 @@ def test_no_push_can_help_and_bad_targets_end_with_reasons() -> None:
     strict = PushPlannerParams(band_runs=0, min_gain_m=1.0)
     plan = plan_pick(boxed, PickJobSpec(), params=strict)
     assert not plan.success and "no push can help" in plan.reason
-    crated = SceneEstimateMsg(cell="c", stamp_s=0.0, success=True, objects=[
-        obj("apple", "apple", 0.0, 0.0, 0.045, [0.09] * 3), obj("crate", "crate", 0.0, 0.0, 0.06, [0.13, 0.13, 0.12])])  # fmt: skip
+    crated = SceneEstimateMsg(
+        cell="c",
+        stamp_s=0.0,
+        success=True,
+        objects=[
+            obj("apple", "apple", 0.0, 0.0, 0.045, [0.09] * 3),
+            obj("crate", "crate", 0.0, 0.0, 0.06, [0.13, 0.13, 0.12]),
+        ],
+    )
     boxed_in = plan_pick(crated, PickJobSpec(), params=FAST)
     assert not boxed_in.success and "no pushable object" in boxed_in.reason
     missing = plan_pick(BLOCKED, PickJobSpec(target="pear"), params=FAST)

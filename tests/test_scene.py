@@ -51,7 +51,7 @@ def test_layout_is_reproducible_and_varies():
     a = random_pick_scene(np.random.default_rng(7))
     b = random_pick_scene(np.random.default_rng(7))
     c = random_pick_scene(np.random.default_rng(8))
-    assert all(np.array_equal(x.X_WO, y.X_WO) for x, y in zip(a.objects, b.objects))
+    assert all(np.array_equal(x.X_WO, y.X_WO) for x, y in zip(a.objects, b.objects, strict=True))
     assert not np.allclose(a["brick_0"].X_WO, c["brick_0"].X_WO)
 
 

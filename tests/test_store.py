@@ -1,4 +1,7 @@
-"""The SQLite job store: transactions, idempotency, restart recovery, durability across processes."""
+"""The SQLite job store.
+
+Transactions, idempotency, restart recovery, durability across processes.
+"""
 
 from __future__ import annotations
 

@@ -19,8 +19,11 @@ def test_pose_matrix_of_the_seed_example():
 
 def test_pose_matrix_uses_absolute_headings_and_turns_the_short_way():
     X = pose_matrix([(1, 0), (1, 1), (0, 1), (0, 0)], start_heading=0.0)
-    np.testing.assert_allclose(X[:, 2], [0, math.pi / 2, math.pi / 2, math.pi, math.pi,
-                                         3 * math.pi / 2, 3 * math.pi / 2], atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        X[:, 2],
+        [0, math.pi / 2, math.pi / 2, math.pi, math.pi, 3 * math.pi / 2, 3 * math.pi / 2],
+        atol=1e-12,
+    )
     X = pose_matrix([(1, 0), (2, -0.5)], start_heading=0.0)
     assert X[1, 2] == pytest.approx(math.atan2(-0.5, 1))
     with pytest.raises(ValueError):
@@ -33,8 +36,11 @@ def test_translation_reference_and_state_based_switch():
     f = tr.frame
     assert f.kind == "translate" and f.origin == (0.0, 0.002)
     assert f.heading0 == pytest.approx(math.atan2(-0.002, 0.07))  # towards P1 from where it is
-    np.testing.assert_allclose(tr.ref_pose(2.0)[:2], np.array(f.origin) + 0.01 * np.array(
-        [math.cos(f.heading0), math.sin(f.heading0)]), atol=1e-12)  # fmt: skip
+    np.testing.assert_allclose(
+        tr.ref_pose(2.0)[:2],
+        np.array(f.origin) + 0.01 * np.array([math.cos(f.heading0), math.sin(f.heading0)]),
+        atol=1e-12,
+    )
     v = tr.horizon_velocities(13.93, 4, 0.05)  # the nominal end: L / v = 14.006 s
     np.testing.assert_allclose(v[:, 0], [0.005, 0.005, 0.0, 0.0])
     # the clock alone does not switch: still short of the end at t = 20 s

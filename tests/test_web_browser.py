@@ -138,7 +138,8 @@ class Chromium:
         return bool(
             self.js(
                 f"(() => {{ const b = [...document.querySelectorAll('button')].find("
-                f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled); if (b) b.click(); return !!b; }})()"
+                f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled);"
+                " if (b) b.click(); return !!b; })()"
             )
         )
 
@@ -212,7 +213,7 @@ def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 30.0) 
     return box[0]
 
 
-# -- the test ---------------------------------------------------------------------------------------
+# -- the test --------------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")

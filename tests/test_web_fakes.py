@@ -417,7 +417,7 @@ class FakeOrchestrator:
             }
         return self.jobs[jid]
 
-    # -- the app ------------------------------------------------------------------------------------
+    # -- the app -----------------------------------------------------------------------------------
     def _build(self) -> FastAPI:
         app = FastAPI()
 
@@ -569,7 +569,8 @@ class FakeOrchestrator:
                         yield f"event: telemetry\ndata: {json.dumps(t)}\n\n"
                     sent += len(new)
                     if ended:
-                        yield f"event: job\nid: 1\ndata: {json.dumps({'state': self.jobs[job_id]['state']})}\n\n"
+                        data = json.dumps({"state": self.jobs[job_id]["state"]})
+                        yield f"event: job\nid: 1\ndata: {data}\n\n"
                         return
                     yield ": keep-alive\n\n"
                     time.sleep(0.05)
@@ -746,7 +747,7 @@ class ViserClient:
         with self.lock:
             return [n.get("title", "") for n in self.notifications]
 
-    # -- actions ------------------------------------------------------------------------------------
+    # -- actions -----------------------------------------------------------------------------------
     def click(self, label: str) -> None:
         self.send(
             {

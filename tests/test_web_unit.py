@@ -137,7 +137,7 @@ def test_workers_from_lists_maps_and_alive_keys() -> None:
     assert workers_from("nothing") == []
 
 
-# -- charts ------------------------------------------------------------------------------------------
+# -- charts ----------------------------------------------------------------------------------------
 
 
 def test_step_series_holds_each_value_until_the_next_sample() -> None:
@@ -191,7 +191,7 @@ def test_telemetry_buffer_orders_resets_and_fills_charts() -> None:
         b.chart("nope")
 
 
-# -- geometry -------------------------------------------------------------------------------------------
+# -- geometry --------------------------------------------------------------------------------------
 
 
 @given(st.floats(-math.pi + 1e-6, math.pi - 1e-6))
@@ -235,7 +235,8 @@ def test_depth_back_projection_of_a_table_seen_from_above() -> None:
     assert np.allclose(p_W[:, 2], 0.0, atol=1e-6)  # every point on the table plane (float32 depth)
     centre = p_W[np.argmin(np.linalg.norm(p_W[:, :2] - [0.3, -0.1], axis=1))]
     assert np.allclose(centre, [0.3, -0.1, 0.0], atol=1e-6)  # the principal point is straight below
-    # pixel (u, v) = (320 + 80, 240): x_C = 0.8 * 80 / 500 -> +x in W; v down in the image -> -y in W
+    # pixel (u, v) = (320 + 80, 240): x_C = 0.8 * 80 / 500 -> +x in W;
+    # v down in the image -> -y in W
     i = np.where(
         np.isclose(p_W[:, 0], 0.3 + 0.128, atol=1e-6) & np.isclose(p_W[:, 1], -0.1, atol=1e-6)
     )[0]
@@ -281,7 +282,7 @@ def test_meso_playback_draws_peg_and_probes() -> None:
         server.stop()
 
 
-# -- REST client and config -----------------------------------------------------------------------------
+# -- REST client and config ------------------------------------------------------------------------
 
 
 def test_client_turns_failures_into_one_line_errors() -> None:

@@ -240,8 +240,10 @@ def test_estop_in_the_dashboard_ends_a_running_push(
     late = [m for m in mine if m.t_s >= latched.t_s]
     period = (mine[-1].t_s - mine[0].t_s) / max(1, len(mine) - 1)
     print(
-        f"\ne-stop from the dashboard: click -> cell latched {1e3 * (t_latch - t_click):.0f} ms wall; "
-        f"{len(mine)} periods of {1e3 * period:.1f} ms, {len(late)} computed at or after the latch; job {end['state']}"
+        "\ne-stop from the dashboard: click -> cell latched"
+        f" {1e3 * (t_latch - t_click):.0f} ms wall; "
+        f"{len(mine)} periods of {1e3 * period:.1f} ms,"
+        f" {len(late)} computed at or after the latch; job {end['state']}"
     )
     assert len(late) <= 1, [m.seq for m in late]
     assert latched.v_WP == [0.0, 0.0] and all(st.estopped and st.v_WP == [0.0, 0.0] for st in after)

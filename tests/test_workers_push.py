@@ -7,6 +7,7 @@ from __future__ import annotations
 import threading
 import time
 from dataclasses import dataclass
+from itertools import pairwise
 from typing import Any
 
 import pytest
@@ -129,7 +130,7 @@ def test_lockstep_push_runs_the_mpc_over_the_bus(hub) -> None:
         # one telemetry message per control period, in order, with the MPC's figures
         assert len(tel) >= 0.03 / 0.005 / PERIOD * 0.8
         assert [t.seq for t in tel] == sorted(t.seq for t in tel)
-        assert all(abs(b.t_s - a.t_s - PERIOD) < 1e-6 for a, b in zip(tel, tel[1:]))
+        assert all(abs(b.t_s - a.t_s - PERIOD) < 1e-6 for a, b in pairwise(tel))
         assert all(t.mode in ("ST", "SL", "SR") and t.solve_ms >= 0 for t in tel)
         assert any(v is not None for t in tel for v in t.costs.values())
         # a second job on the same worker (it is free again)

@@ -31,12 +31,25 @@ class UpService:
         clean = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
         self.proc = subprocess.Popen(
             [
-                str(Path(sys.executable).parent / "pushpick"), "up", "--cells", str(cells), "--json",
-                "--port", str(self.port), "--router", f"tcp/127.0.0.1:{self.router}",
-                "--dashboard-port", str(self.dash), "--data-dir", str(tmp / "data"),
+                str(Path(sys.executable).parent / "pushpick"),
+                "up",
+                "--cells",
+                str(cells),
+                "--json",
+                "--port",
+                str(self.port),
+                "--router",
+                f"tcp/127.0.0.1:{self.router}",
+                "--dashboard-port",
+                str(self.dash),
+                "--data-dir",
+                str(tmp / "data"),
             ],
-            cwd=tmp, stdout=subprocess.PIPE, stderr=self.log, env={**clean, **(env or {})},
-        )  # fmt: skip
+            cwd=tmp,
+            stdout=subprocess.PIPE,
+            stderr=self.log,
+            env={**clean, **(env or {})},
+        )
         self.ready: dict[str, Any] = {}
 
     def wait_ready(self, timeout_s: float = 240.0) -> None:

@@ -1,1 +1,4 @@
-"""The operator console: a viser dashboard over the REST API and the Zenoh bus (``web.dashboard``)."""
+"""The operator console: a viser dashboard over the REST API and the Zenoh bus.
+
+The entry point is ``web.dashboard``.
+"""

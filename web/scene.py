@@ -393,7 +393,7 @@ class SceneView:
                     cast_shadow=False,
                 ),
             )
-        for h, (px, py, pth) in zip(self._live, ((x, y, th), (xr, yr, thr))):
+        for h, (px, py, pth) in zip(self._live, ((x, y, th), (xr, yr, thr)), strict=True):
             h.position = (px, py, size[2] / 2.0)
             h.wxyz = wxyz_from_theta(pth)
 
@@ -451,7 +451,9 @@ class SceneView:
         self.scene.remove_by_name(f"{root}/probes")
         if 1 <= k <= len(geo.steps):
             st = geo.steps[k - 1]  # the push that led to pose k
-            for j, ((x0, y0), (x1, y1)) in enumerate(zip(st.dtp_start_m, st.dtp_end_m)):
+            for j, ((x0, y0), (x1, y1)) in enumerate(
+                zip(st.dtp_start_m, st.dtp_end_m, strict=True)
+            ):
                 self.scene.add_cylinder(
                     f"{root}/probes/dtp{j}",
                     radius=0.004,

@@ -65,7 +65,8 @@ def grasp_approach(
 class GraspMotionParams:
     close_s: float = 0.25
     lift_m: float = 0.15
-    lift_s: float = 0.8  # main lift after the lift-off, quintic: peak acceleration ≤ 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
+    # main lift after the lift-off, quintic: peak acceleration ≤ 5.77 · 0.15 / 0.8² ≈ 1.35 m/s²
+    lift_s: float = 0.8
     liftoff_m: float = (
         0.006  # lifted at the slow speed (covers the table/fruit compliance, a few mm)
     )
@@ -93,7 +94,10 @@ def quintic_to_rest(
 
 
 def min_jerk(s: float) -> tuple[float, float, float]:
-    """Position, velocity, acceleration of the unit minimum-jerk profile at s ∈ [0, 1] (per unit time)."""
+    """Position, velocity, acceleration of the unit minimum-jerk profile at s ∈ [0, 1].
+
+    Derivatives are per unit time (s runs from 0 to 1 over the move).
+    """
     s = min(max(s, 0.0), 1.0)
     p = 10 * s**3 - 15 * s**4 + 6 * s**5
     v = 30 * s**2 - 60 * s**3 + 30 * s**4

@@ -281,7 +281,8 @@ def select_grasp(
             None,
             None,
             False,
-            f"target {target_id!r} at {np.round(c, 3).tolist()} m is outside the reachable workspace",
+            f"target {target_id!r} at {np.round(c, 3).tolist()} m"
+            " is outside the reachable workspace",
         )
     # fruit is nearly round: the width across the fingers is its largest horizontal extent
     width = float(max(size[0], size[1]))
@@ -293,7 +294,8 @@ def select_grasp(
             None,
             width,
             False,
-            f"target {target_id!r} is {width * 1e3:.0f} mm wide; the gripper opens {gripper.max_opening_m * 1e3:.0f} mm",
+            f"target {target_id!r} is {width * 1e3:.0f} mm wide;"
+            f" the gripper opens {gripper.max_opening_m * 1e3:.0f} mm",
         )
     obstacles = geometry.without(target_id)
     cands: list[GraspCandidate] = []
@@ -378,13 +380,27 @@ def reselect_with_moved(
         clr = min(per.values())
         blocked = tuple(sorted(k for k, d in per.items() if d < params.min_clearance_m))
         ok = clr >= params.min_clearance_m
-        out.append(replace(cd, feasible=ok, clearance_m=clr, blocked_by=blocked,
-                           reason="" if ok else "collides with " + ", ".join(blocked), per_object=per))  # fmt: skip
+        out.append(
+            replace(
+                cd,
+                feasible=ok,
+                clearance_m=clr,
+                blocked_by=blocked,
+                reason="" if ok else "collides with " + ", ".join(blocked),
+                per_object=per,
+            )
+        )
     feasible = [i for i, cd in enumerate(out) if cd.feasible]
     if not feasible:
         blockers = sorted({b for cd in out for b in cd.blocked_by})
-        return GraspSelection(base.target_id, tuple(out), None, base.width_m, False,
-                              "no collision-free grasp; blocked by " + (", ".join(blockers) or "the workspace"))  # fmt: skip
+        return GraspSelection(
+            base.target_id,
+            tuple(out),
+            None,
+            base.width_m,
+            False,
+            "no collision-free grasp; blocked by " + (", ".join(blockers) or "the workspace"),
+        )
     cap = params.enough_clearance_m
     best = max(
         feasible, key=lambda i: (round(min(out[i].clearance_m, cap), 4), out[i].elevation_rad, -i)

@@ -38,7 +38,7 @@ def _lex_min_row(T: np.ndarray, col: np.ndarray, rows: np.ndarray, n: int) -> in
         ratios = key[cand] / col[cand]
         best = ratios.min()
         scale = max(1.0, abs(best))
-        cand = [r for r, v in zip(cand, ratios) if v <= best + 1e-9 * scale]
+        cand = [r for r, v in zip(cand, ratios, strict=True) if v <= best + 1e-9 * scale]
         if len(cand) == 1:
             break
     return cand[0]
@@ -108,7 +108,10 @@ def basis_sorted(basis: list[int], n: int) -> list[int]:
 
 @functools.lru_cache(maxsize=256)
 def _basis_index(zbasic: tuple[bool, ...]) -> tuple[np.ndarray, np.ndarray]:
-    """Indices of the basic z and the mask of the basic w (a time step reuses a handful of bases)."""
+    """Indices of the basic z and the mask of the basic w.
+
+    Cached: a time step reuses a handful of bases.
+    """
     idx = np.flatnonzero(zbasic)
     free = ~np.array(zbasic, dtype=bool)
     idx.flags.writeable = free.flags.writeable = False

@@ -55,7 +55,10 @@ class Contact:
 
 @dataclass(frozen=True)
 class Wall:
-    """A fixed straight wall segment from ``a`` to ``b``; ``n`` is its unit normal toward free space."""
+    """A fixed straight wall segment from ``a`` to ``b``.
+
+    ``n`` is its unit normal toward free space.
+    """
 
     a: tuple[float, float]
     b: tuple[float, float]
@@ -359,7 +362,7 @@ def enumerate_modes(
         else:
             f, v = np.zeros(0), np.zeros(3)
         lam_n, lam_t = np.zeros(m), np.zeros(m)
-        for (k, kind), fk in zip(owners, f):
+        for (k, kind), fk in zip(owners, f, strict=True):
             if kind == "n":
                 lam_n[k] = fk
             elif kind == "t":
@@ -434,7 +437,8 @@ def simulate(
     (and returns there whenever the touching contacts or their modes change, or a wall or slot
     corner comes within reach of a longer step) and grows up to 10× while the part's velocity
     barely changes from step to step (local error estimate ½·h·|Δv| ≤ ``tol_um``),
-    e.g. during a two-point sticking translation, and shrinks down to step_um/8 when it changes fast.
+    e.g. during a two-point sticking translation, and shrinks down to step_um/8 when it changes
+    fast.
     Set ``tol_um=0`` for fixed steps (convergence checks).
     """
     q = np.array(q0, dtype=float)
@@ -472,7 +476,7 @@ def simulate(
         while True:
             reach = 3.0 * h * vmax + 2.0
             cts: list[Contact] = []
-            for p, u in zip(probes, U):
+            for p, u in zip(probes, U, strict=True):
                 tip = (p.p0[0] + p.u[0] * t, p.p0[1] + p.u[1] * t)
                 cts += tip_contacts(q, tip, u, p.mu, params.part, reach, p.label)
             n_probe = len(cts)
@@ -480,7 +484,7 @@ def simulate(
                 ox = max(obst_lo[0] - q[0], 0.0, q[0] - obst_hi[0])
                 oy = max(obst_lo[1] - q[1], 0.0, q[1] - obst_hi[1])
                 if ox * ox + oy * oy <= (part_span + reach) ** 2:
-                    for corner, lab in zip(corner_pts, corner_labels):
+                    for corner, lab in zip(corner_pts, corner_labels, strict=True):
                         cts += tip_contacts(
                             q, corner, zero2, params.wall_mu, params.part, reach, lab
                         )
@@ -507,7 +511,7 @@ def simulate(
         ts.append(t)
         qs.append(q)
         touching = tuple(
-            (ct.label, md) for ct, md in zip(res.contacts, res.modes) if md != SEPARATE
+            (ct.label, md) for ct, md in zip(res.contacts, res.modes, strict=True) if md != SEPARATE
         )
         modes_log.append(touching)
         # adapt the next step

@@ -21,7 +21,8 @@ PART_LENGTH_UM = 1616.0  # long side (part y)
 PART_WIDTH_UM = 837.0  # short side (part x)
 E_X = 160.89  # N·s/m == µN·s/µm
 E_Y = 160.89
-# The seed's "60.64 N·m·s" lost its µ sign: 60.64 µN·m·s = 60.64e6 µN·µm·s, ρ = sqrt(e_θ/e_x) ≈ 614 µm
+# The seed's "60.64 N·m·s" lost its µ sign: 60.64 µN·m·s = 60.64e6 µN·µm·s,
+# ρ = sqrt(e_θ/e_x) ≈ 614 µm
 E_THETA = 60.64e6  # µN·µm·s
 MU_NOMINAL = 0.30
 MU_INTERVAL = (0.24, 0.36)  # the seed's "0.3 ± 0.36" read as an interval around 0.30

@@ -107,7 +107,10 @@ class MesoTask:
         ):
             return "task values must be finite"
         if self.tol_position <= 0 or self.tol_theta <= 0:
-            return f"tolerances must be > 0 (got {self.tol_position * 1e6:g} µm, {math.degrees(self.tol_theta):g}°)"
+            return (
+                f"tolerances must be > 0 (got {self.tol_position * 1e6:g} µm,"
+                f" {math.degrees(self.tol_theta):g}°)"
+            )
         if (
             self.goal[0] != 0.0
             or self.goal[1] != 0.0
@@ -119,10 +122,14 @@ class MesoTask:
         ):
             return (
                 f"start ({x * 1e6:.1f}, {y * 1e6:.1f}) µm is outside the workspace "
-                f"x ∈ (0, {WORKSPACE_X[1] * 1e6:.0f}], y ∈ [{WORKSPACE_Y[0] * 1e6:.0f}, {WORKSPACE_Y[1] * 1e6:.0f}] µm"
+                f"x ∈ (0, {WORKSPACE_X[1] * 1e6:.0f}],"
+                f" y ∈ [{WORKSPACE_Y[0] * 1e6:.0f}, {WORKSPACE_Y[1] * 1e6:.0f}] µm"
             )
         if abs(math.remainder(th, math.pi)) > WORKSPACE_THETA:
-            return f"start orientation {math.degrees(th):.1f}° is more than {math.degrees(WORKSPACE_THETA):.0f}° from upright"
+            return (
+                f"start orientation {math.degrees(th):.1f}° is more than"
+                f" {math.degrees(WORKSPACE_THETA):.0f}° from upright"
+            )
         if self.slot.clearance <= 0:
             return "slot clearance must be > 0"
         return None
@@ -150,7 +157,10 @@ class MesoPlan:
             "success": self.success,
             "reason": self.reason,
             "robust": self.robust,
-            "frame": "world W: x right, y up, DTP pushes along -x; X_WP theta=0 upright part, pi/2 in the slot",
+            "frame": (
+                "world W: x right, y up, DTP pushes along -x;"
+                " X_WP theta=0 upright part, pi/2 in the slot"
+            ),
             "part": {"length_m": 2 * p.part.hy * 1e-6, "width_m": 2 * p.part.hx * 1e-6},
             "dtp": {"tip_spacing_m": p.tip_spacing * 1e-6},
             "slot": self.task.slot.as_dict(p, tol_x),
@@ -520,7 +530,9 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
     )
     checks = {
         "y_translation": {
-            "note": f"flush push only (stands the part up; may slide before both tips touch): {why}",
+            "note": (
+                f"flush push only (stands the part up; may slide before both tips touch): {why}"
+            ),
             "simulated_dy_m": (st.predicted[1] - q[1]) * 1e-6,
             "inputs_tried": res.tested,
             "robust_tested": res.robust_tested,
@@ -530,7 +542,10 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
 
 
 def _seed_dy_bound(l_ag: float, th: float, unc: MesoUncertainty, tol_p: float) -> dict:
-    """Seed §IV-E step 1: δy = max(δ1, δ2) and the conditions s_p + δy < ε_p, l_ag > 2 s_p + 2 c_p."""
+    """Seed §IV-E step 1: δy = max(δ1, δ2).
+
+    Also the conditions s_p + δy < ε_p and l_ag > 2 s_p + 2 c_p.
+    """
     s, c, st = unc.sense_pos, unc.actuation, unc.sense_theta
     base = l_ag * (1 - math.cos(th))
     d1 = abs(base - (l_ag - 2 * s - 2 * c) * (1 - math.cos(th - 2 * st)))
@@ -909,5 +924,8 @@ def plan_assembly(
 
 
 def _inflate(box: tuple[float, float, float]) -> tuple[float, float, float]:
-    """Extreme-world spreads are sampled, not a certificate: add 10 % and a floor of 0.5 µm / 0.01°."""
+    """Extreme-world spreads are sampled, not a certificate.
+
+    So add 10 % and a floor of 0.5 µm / 0.01°.
+    """
     return (1.1 * box[0] + 0.5, 1.1 * box[1] + 0.5, 1.1 * box[2] + math.radians(0.01))

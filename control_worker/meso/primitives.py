@@ -95,7 +95,10 @@ def boundary_x(q: np.ndarray, y: float, part: PartGeometry) -> float | None:
 def dtp_start(
     q_hat: np.ndarray, d2: float, params: MesoParams, standoff: float = STANDOFF_UM
 ) -> np.ndarray:
-    """Top-tip start so that the nearer tip is ``standoff`` from the predicted part (nominal α = 0)."""
+    """Top-tip start so that the nearer tip is ``standoff`` from the predicted part.
+
+    Nominal α = 0.
+    """
     top_y = q_hat[1] + d2
     nominal = params.with_(misalign=0.0)
     xs = []
@@ -114,7 +117,10 @@ def probes_for(
     dtp_err: np.ndarray | None = None,
     stp_err: np.ndarray | None = None,
 ) -> tuple[Probe, ...]:
-    """The probes that execute ``step`` in a world with parameters ``params`` (and actuation errors)."""
+    """The probes that execute ``step`` in a world with parameters ``params``.
+
+    The actuation errors, if given, offset the tips.
+    """
     top = np.array(step.dtp_top, float) + (dtp_err if dtp_err is not None else 0.0)
     bottom = dtp_bottom(top, params)
     u = (-step.speed, 0.0)
@@ -188,7 +194,10 @@ def chi_one_point_sticking(tr: Trajectory, tip: str, sense: int) -> bool:
 
 
 def chi_to_two_contact(tr: Trajectory, first: str = "dtp_top") -> bool:
-    """Lemma 3 property t²: one-point sticking on ``first`` followed by two-point sticking to the end."""
+    """Lemma 3 property t².
+
+    One-point sticking on ``first`` followed by two-point sticking to the end.
+    """
     if not tr.success:
         return False
     phase = 0  # 0 = no contact yet, 1 = one-point, 2 = two-point

@@ -1,12 +1,12 @@
 """Robust-input synthesis of seed 000 §IV-C, and the "maximal uncertainty" worlds it tests.
 
-The input box is sampled with a low-dispersion Sobol set (scipy ``qmc``, scrambled with a fixed
-seed so runs are reproducible); round k uses the first 2^(k·d) points, whose per-axis dispersion halves
-each round. Rounds stop once the dispersion reaches the actuation bound. Within a round, new
-points are tried cheapest first. The first input admissible at the nominal state and
-parameters AND under every maximal-uncertainty world is returned. Without a robust test (the
-nominal plan the verify command compares against) the search runs to the final dispersion and
-returns the cheapest input admissible at nominal: what a planner that trusts the model picks.
+The input box is sampled with a low-dispersion Sobol set (scipy ``qmc``, scrambled with a fixed seed
+so runs are reproducible); round k uses the first 2^(k·d) points, whose per-axis dispersion halves
+each round. Rounds stop once the dispersion reaches the actuation bound. Within a round, new points
+are tried cheapest first. The first input admissible at the nominal state and parameters AND under
+every maximal-uncertainty world is returned. Without a robust test (the nominal plan the verify
+command compares against) the search runs to the final dispersion and returns the cheapest input
+admissible at nominal: what a planner that trusts the model picks.
 """
 
 from __future__ import annotations

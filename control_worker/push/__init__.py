@@ -1,1 +1,4 @@
-"""Pushing: the pusher–slider model, the family-of-modes MPC, delay compensation, trajectories, push planning and execution."""
+"""Pushing: the pusher–slider model, the family-of-modes MPC, delay compensation.
+
+Also trajectories, identification, push planning and execution.
+"""

@@ -9,9 +9,10 @@
         send(step.v_WP)                     # world-frame planar pusher velocity (m/s)
         if step.done: break
 
-Each period: filter the measured pose (``pose_filter_gain``, ``contact_filter_gain``), switch segments on the state (re-anchoring the frame), predict the
-state d periods ahead through the commands in flight (§3.3), take the reference d periods
-ahead too, solve the three QPs (§3.2, Algorithm 1), and record the command in the FIFO.
+Each period: filter the measured pose (``pose_filter_gain``, ``contact_filter_gain``), switch
+segments on the state (re-anchoring the frame), predict the state d periods ahead through the
+commands in flight (§3.3), take the reference d periods ahead too, solve the three QPs (§3.2,
+Algorithm 1), and record the command in the FIFO.
 States are world-frame ``[x, y, θ, p_y]`` (slider pose in W, contact position in S).
 Nothing here raises on bad measurements: the step carries a safe-stop command and a reason.
 """
@@ -66,8 +67,8 @@ class ControlStep:
             "u": fl(self.u),
             "v_WP": fl(self.v_WP),
             "mode": self.mode,
-            "costs": dict(zip(FAMILIES, self.costs)),
-            "statuses": dict(zip(FAMILIES, self.statuses)),
+            "costs": dict(zip(FAMILIES, self.costs, strict=True)),
+            "statuses": dict(zip(FAMILIES, self.statuses, strict=True)),
             "solve_ms": float(self.solve_ms),
             "x_measured": fl(self.x_measured),
             "x_predicted": fl(self.x_predicted),
@@ -98,10 +99,16 @@ class PushController:
         """Start a push from state x0 through `waypoints` (world (x, y) points, m)."""
         p = self.params
         self.trajectory = Trajectory(
-            waypoints, v=p.u_nom[0], alpha=p.alpha, goal_tol=p.goal_tol, rot_tol=p.rot_tol,
-            timeout_factor=p.timeout_factor, timeout_slack=p.timeout_slack, line_hold=p.line_hold,
+            waypoints,
+            v=p.u_nom[0],
+            alpha=p.alpha,
+            goal_tol=p.goal_tol,
+            rot_tol=p.rot_tol,
+            timeout_factor=p.timeout_factor,
+            timeout_slack=p.timeout_slack,
+            line_hold=p.line_hold,
             min_turn=p.min_turn,
-        )  # fmt: skip
+        )
         self.trajectory.start(np.asarray(x0, dtype=float), t0)
         self.delay.reset()
         self.mpc.reset()
@@ -153,14 +160,38 @@ class PushController:
         sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts))
         if not sol.feasible:
             self._executing = self.delay.push(np.zeros(2))
-            return self._make(x, t, x_hat, np.zeros(2), np.zeros(2), sol.mode, sol.costs,
-                              sol.statuses, sol.solve_ms, False, "safe_stop", sol.reason)  # fmt: skip
+            return self._make(
+                x,
+                t,
+                x_hat,
+                np.zeros(2),
+                np.zeros(2),
+                sol.mode,
+                sol.costs,
+                sol.statuses,
+                sol.solve_ms,
+                False,
+                "safe_stop",
+                sol.reason,
+            )
         v_WP = rot_WS(float(x_hat[2])) @ sol.u  # executed d periods from now, at θ̂
         self._executing = self.delay.push(v_WP)
         status = "tracking"
         reason = event.reason if event.status == "tracking" else f"{event.status}: {event.reason}"
-        return self._make(x, t, x_hat, sol.u, v_WP, sol.mode, sol.costs, sol.statuses,
-                          sol.solve_ms, False, status, reason)  # fmt: skip
+        return self._make(
+            x,
+            t,
+            x_hat,
+            sol.u,
+            v_WP,
+            sol.mode,
+            sol.costs,
+            sol.statuses,
+            sol.solve_ms,
+            False,
+            status,
+            reason,
+        )
 
     # ------------------------------------------------------------------ helpers
     def _make(self, x, t, x_hat, u, v_WP, mode, costs, statuses, solve_ms, done, status, reason):
@@ -174,15 +205,38 @@ class PushController:
             else np.full(4, np.nan)
         )
         return ControlStep(
-            t=float(t), u=np.asarray(u, float), v_WP=np.asarray(v_WP, float), mode=mode,
-            costs=tuple(costs), statuses=tuple(statuses), solve_ms=float(solve_ms),
-            x_measured=x.copy(), x_predicted=np.asarray(x_hat, float), x_ref=x_ref, error=err,
-            segment=traj.segment, done=done, status=status, reason=reason,
-        )  # fmt: skip
+            t=float(t),
+            u=np.asarray(u, float),
+            v_WP=np.asarray(v_WP, float),
+            mode=mode,
+            costs=tuple(costs),
+            statuses=tuple(statuses),
+            solve_ms=float(solve_ms),
+            x_measured=x.copy(),
+            x_predicted=np.asarray(x_hat, float),
+            x_ref=x_ref,
+            error=err,
+            segment=traj.segment,
+            done=done,
+            status=status,
+            reason=reason,
+        )
 
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:
         self._executing = self.delay.push(np.zeros(2))
         self.mpc.reset()
         xs = x if x.shape == (4,) else np.full(4, np.nan)
-        return self._make(xs, t, xs, np.zeros(2), np.zeros(2), None, (None, None, None),
-                          ("skipped",) * 3, 0.0, done, status, reason)  # fmt: skip
+        return self._make(
+            xs,
+            t,
+            xs,
+            np.zeros(2),
+            np.zeros(2),
+            None,
+            (None, None, None),
+            ("skipped",) * 3,
+            0.0,
+            done,
+            status,
+            reason,
+        )

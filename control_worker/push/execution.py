@@ -126,10 +126,18 @@ class PushSession:
     def _telemetry(self, t, x, x_ref, u, mode, costs, statuses, solve_ms) -> TelemetryMsg:  # noqa: ANN001
         self._seq += 1
         return TelemetryMsg(
-            job_id=self.job_id, seq=self._seq, t_s=float(t), x=[float(v) for v in x], x_ref=[float(v) for v in x_ref],
-            u=[float(u[0]), float(u[1])], mode=mode, costs=costs, statuses=statuses, solve_ms=float(solve_ms),
+            job_id=self.job_id,
+            seq=self._seq,
+            t_s=float(t),
+            x=[float(v) for v in x],
+            x_ref=[float(v) for v in x_ref],
+            u=[float(u[0]), float(u[1])],
+            mode=mode,
+            costs=costs,
+            statuses=statuses,
+            solve_ms=float(solve_ms),
             progress=self._progress(x),
-        )  # fmt: skip
+        )
 
     def result(self) -> ExecResultMsg:
         last, pose = self._last, self._last_pose
@@ -154,10 +162,20 @@ class PushSession:
         err = float(np.hypot(pose[0] - self.plan.target.x, pose[1] - self.plan.target.y))
         ok = last.status == "goal_reached" and err <= self.p.target_tol_m
         reason = (
-            f"reached the target ({err * 1e3:.1f} mm off)" if ok
+            f"reached the target ({err * 1e3:.1f} mm off)"
+            if ok
             else f"{last.status}: {last.reason}; ended {err * 1e3:.1f} mm from the target"
-        )  # fmt: skip
+        )
         return ExecResultMsg(
-            job_id=self.job_id, success=ok, reason=reason, duration_s=duration, final=final,
-            details={"final_error_m": err, "status": last.status, "max_abs_p_y_m": self.max_abs_py, "face": self.face},
-        )  # fmt: skip
+            job_id=self.job_id,
+            success=ok,
+            reason=reason,
+            duration_s=duration,
+            final=final,
+            details={
+                "final_error_m": err,
+                "status": last.status,
+                "max_abs_p_y_m": self.max_abs_py,
+                "face": self.face,
+            },
+        )

@@ -244,15 +244,23 @@ def fit(
         return pose_loss([replay(r, mu, c, size, probe_radius) for r in recs], c_ref)
 
     if not fit_c:
-        res1 = minimize_scalar(lambda m: loss(m, c_ref), bounds=(0.01, 1.5), method="bounded",
-                               options={"xatol": 1e-3})  # fmt: skip
+        res1 = minimize_scalar(
+            lambda m: loss(m, c_ref), bounds=(0.01, 1.5), method="bounded", options={"xatol": 1e-3}
+        )
         return FitResult(float(res1.x), c_ref, float(res1.fun), count)
     res = minimize(
-        lambda z: loss(z[0], z[1]), np.array([mu_p0, c_ref]), method="Nelder-Mead",
-        options={"xatol": 1e-4, "fatol": 1e-9, "maxfev": 120,
-                 "initial_simplex": np.array([[mu_p0, c_ref], [mu_p0 * 1.5, c_ref],
-                                              [mu_p0, c_ref * 1.3]])},
-    )  # fmt: skip
+        lambda z: loss(z[0], z[1]),
+        np.array([mu_p0, c_ref]),
+        method="Nelder-Mead",
+        options={
+            "xatol": 1e-4,
+            "fatol": 1e-9,
+            "maxfev": 120,
+            "initial_simplex": np.array(
+                [[mu_p0, c_ref], [mu_p0 * 1.5, c_ref], [mu_p0, c_ref * 1.3]]
+            ),
+        },
+    )
     return FitResult(float(res.x[0]), float(res.x[1]), float(res.fun), count)
 
 

@@ -116,9 +116,18 @@ class PushPlan:
         if c is None:
             z = Pose2D(x=0.0, y=0.0, theta=0.0)
             return PushPlanMsg(
-                object_id="", start=z, target=z, pusher_start_W=[0.0, 0.0], waypoints_W=[], pusher_path_W=[],
-                predicted=[], push_length_m=0.0, expected_duration_s=0.0, success=False, reason=self.reason,
-            )  # fmt: skip
+                object_id="",
+                start=z,
+                target=z,
+                pusher_start_W=[0.0, 0.0],
+                waypoints_W=[],
+                pusher_path_W=[],
+                predicted=[],
+                push_length_m=0.0,
+                expected_duration_s=0.0,
+                success=False,
+                reason=self.reason,
+            )
         band = None
         nominal: list[Pose2D] = []
         pusher: list[list[float]] = []
@@ -181,10 +190,14 @@ def footprint_points(xy: Array, psi: float, size: Array, n: int = 10) -> Array:
     """Points on the sides of an upright box (for swept-area checks), in W."""
     hx, hy, hz = size / 2
     s = np.linspace(-1, 1, n)
-    ring = np.concatenate([
-        np.stack([s * hx, np.full(n, hy)], 1), np.stack([s * hx, np.full(n, -hy)], 1),
-        np.stack([np.full(n, hx), s * hy], 1), np.stack([np.full(n, -hx), s * hy], 1),
-    ])  # fmt: skip
+    ring = np.concatenate(
+        [
+            np.stack([s * hx, np.full(n, hy)], 1),
+            np.stack([s * hx, np.full(n, -hy)], 1),
+            np.stack([np.full(n, hx), s * hy], 1),
+            np.stack([np.full(n, -hx), s * hy], 1),
+        ]
+    )
     R = rot_WS(psi)
     ring_W = ring @ R.T + xy
     zs = np.array([0.2, 0.5, 0.9]) * 2 * hz
@@ -428,8 +441,15 @@ class PushPlanner:
         psi = float(cand.start[2])
         theta, a, b = face_frame(psi, size, cand.face)
         k = max(1, int(p.band_subsample))
-        base = replace(self.control, a=a, b=b, Ts=self.control.Ts * k, H=max(2, self.control.H // k),
-                       d=int(round(self.control.d / k)), H_m=max(1, min(self.control.H_m, self.control.H // k)))  # fmt: skip
+        base = replace(
+            self.control,
+            a=a,
+            b=b,
+            Ts=self.control.Ts * k,
+            H=max(2, self.control.H // k),
+            d=int(round(self.control.d / k)),
+            H_m=max(1, min(self.control.H_m, self.control.H // k)),
+        )
         rng = np.random.default_rng(p.band_seed)
         others = [o for o in geom.without(cand.object_id) if o.shape != "table"]
         runs: list[Array] = []
@@ -446,8 +466,20 @@ class PushPlanner:
                 c_scale = float(rng.uniform(*p.c_scale_range))
                 delay = int(rng.choice(p.delay_periods))
                 noise = (p.pose_noise_xy_m, p.pose_noise_theta_rad)
-            traj, pusher, status, t_end = _closed_loop(base, a, b, mu_p, c_scale, max(0, round(delay / k)),
-                                                       noise, cand, theta, waypoints, rng, p.max_band_steps)  # fmt: skip
+            traj, pusher, status, t_end = _closed_loop(
+                base,
+                a,
+                b,
+                mu_p,
+                c_scale,
+                max(0, round(delay / k)),
+                noise,
+                cand,
+                theta,
+                waypoints,
+                rng,
+                p.max_band_steps,
+            )
             poses = traj.copy()
             poses[:, 2] = poses[:, 2] - cand.face * np.pi / 2  # back to the object's yaw
             step = max(1, len(poses) // 25)

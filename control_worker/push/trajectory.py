@@ -200,21 +200,40 @@ class Trajectory:
             along, lateral = c * rx + sn * ry, -sn * rx + c * ry
             if abs(lateral) <= self.line_hold and along < -self.goal_tol:
                 self.frame = SegmentFrame(
-                    i, "translate", t, (tx + c * along, ty + sn * along), psi, -along, 1.0, self.v,
-                )  # fmt: skip
+                    i,
+                    "translate",
+                    t,
+                    (tx + c * along, ty + sn * along),
+                    psi,
+                    -along,
+                    1.0,
+                    self.v,
+                )
                 return
         if seg.kind == "translate":
             dx, dy = tx - x[0], ty - x[1]
             self.frame = SegmentFrame(
-                i, "translate", t, (float(x[0]), float(x[1])), math.atan2(dy, dx),
-                float(math.hypot(dx, dy)), 1.0, self.v,
-            )  # fmt: skip
+                i,
+                "translate",
+                t,
+                (float(x[0]), float(x[1])),
+                math.atan2(dy, dx),
+                float(math.hypot(dx, dy)),
+                1.0,
+                self.v,
+            )
         else:
             delta = wrap_angle(th - x[2])
             self.frame = SegmentFrame(
-                i, "rotate", t, (float(x[0]), float(x[1])), float(x[2]), abs(delta),
-                1.0 if delta >= 0 else -1.0, self.alpha,
-            )  # fmt: skip
+                i,
+                "rotate",
+                t,
+                (float(x[0]), float(x[1])),
+                float(x[2]),
+                abs(delta),
+                1.0 if delta >= 0 else -1.0,
+                self.alpha,
+            )
 
     @property
     def segment(self) -> int:

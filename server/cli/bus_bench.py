@@ -256,7 +256,8 @@ def run_bench(args: argparse.Namespace) -> int:
     else:
         rt, ls = out["realtime"], out["lockstep"]
         print(
-            f"command→cell latency at {rt.get('control_rate_hz', 0):.0f} Hz: median {rt.get('cmd_to_cell_latency_ms_median')} ms, "
+            f"command→cell latency at {rt.get('control_rate_hz', 0):.0f} Hz:"
+            f" median {rt.get('cmd_to_cell_latency_ms_median')} ms, "
             f"p99 {rt.get('cmd_to_cell_latency_ms_p99')} ms ({rt.get('commands')} commands); "
             f"lockstep push: {ls.get('sim_s_per_wall_s')} simulated s per wall s"
         )

@@ -101,10 +101,13 @@ def register(groups: Groups) -> None:
 
 def _add_set_option(p: argparse.ArgumentParser, example: str) -> None:
     p.add_argument(
-        "--set", action="append", default=[], metavar="KEY=VALUE",
+        "--set",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
         help=f"override a controller parameter of control_worker.push.params.PushControlParams "
         f"(repeatable; {example})",
-    )  # fmt: skip
+    )
 
 
 def _params_from_set(args: argparse.Namespace) -> PushControlParams:
@@ -145,7 +148,8 @@ def _sim_push(args: argparse.Namespace) -> int:
         _save_log(run, folder / "log.npz")
         m = run.metrics
         info(
-            f"{name}: {m['status']} after {m['duration_s']:.1f} s; final y {m['final_y_m'] * 1e3:+.2f} mm, "
+            f"{name}: {m['status']} after {m['duration_s']:.1f} s;"
+            f" final y {m['final_y_m'] * 1e3:+.2f} mm, "
             f"RMS y (last 10 s) {m['rms_y_last10s_m'] * 1e3:.2f} mm, final θ "
             f"{math.degrees(m['final_theta_rad']):+.2f}°, mode switches after 2 s "
             f"{m['mode_switches_after_2s']}, input TV {m['u_total_variation']:.3f} m/s → {folder}"
@@ -164,16 +168,21 @@ def _sim_push_targets(args: argparse.Namespace) -> int:
     params = _params_from_set(args)
     root = out_dir(args.out)
     result = run_push_targets(
-        seed=args.seed, config=TargetsConfig(n=args.n), params=params,
+        seed=args.seed,
+        config=TargetsConfig(n=args.n),
+        params=params,
         progress=lambda it, total: progress(it, desc="sim push-targets", total=total),
-    )  # fmt: skip
+    )
     m = result["metrics"]
     write_json(root / "metrics.json", m)
     write_targets_figure(result, root)
     info(
-        f"{m['n']} pushes: final distance to the target median {m['final_distance_m_p50'] * 1e3:.1f} mm, "
-        f"p90 {m['final_distance_m_p90'] * 1e3:.1f} mm, max {m['final_distance_m_max'] * 1e3:.1f} mm; "
-        f"{m['within_tolerance']:.0%} within {m['tolerance_m'] * 1e3:.0f} mm; {m['statuses']} → {root}"
+        f"{m['n']} pushes: final distance to the target"
+        f" median {m['final_distance_m_p50'] * 1e3:.1f} mm,"
+        f" p90 {m['final_distance_m_p90'] * 1e3:.1f} mm,"
+        f" max {m['final_distance_m_max'] * 1e3:.1f} mm;"
+        f" {m['within_tolerance']:.0%} within {m['tolerance_m'] * 1e3:.0f} mm;"
+        f" {m['statuses']} → {root}"
     )
     if args.json:
         emit_json({k: v for k, v in m.items() if k != "runs"})
@@ -296,10 +305,13 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
         fr = _fit_with_bar(mit_push, recs, args.mu_p, "fit μ_p, c")
         final = [mit_push.replay(r, fr.mu_p, fr.c) for r in recs]
         report["fitted"] = {
-            "mu_p": fr.mu_p, "c_m": fr.c, "loss_m2": fr.loss, "evaluations": fr.evaluations,
+            "mu_p": fr.mu_p,
+            "c_m": fr.c,
+            "loss_m2": fr.loss,
+            "evaluations": fr.evaluations,
             "aggregate": mit_push.aggregate(final),
             "note": "fitted and evaluated on the same files (no held-out split)",
-        }  # fmt: skip
+        }
         if args.cv:
             if len(recs) < 4:
                 raise CliError("--cv needs at least 4 files")
@@ -316,8 +328,10 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
     report["per_file"] = [r.as_dict() for r in final]
     agg = (report.get("fitted") or report["initial"])["aggregate"]
     info(
-        f"{len(recs)} files: median final position error {agg['final_position_error_m']['median'] * 1e3:.1f} mm "
-        f"(baseline {agg['baseline_position_error_m']['median'] * 1e3:.1f} mm), median orientation error "
+        f"{len(recs)} files: median final position error"
+        f" {agg['final_position_error_m']['median'] * 1e3:.1f} mm"
+        f" (baseline {agg['baseline_position_error_m']['median'] * 1e3:.1f} mm),"
+        " median orientation error "
         f"{math.degrees(agg['final_orientation_error_rad']['median']):.1f}° (baseline "
         f"{math.degrees(agg['baseline_orientation_error_rad']['median']):.1f}°)"
     )

@@ -70,8 +70,14 @@ class InProcessIO:
         est = estimate_scene(f.rgb, f.depth_m, f.K, f.X_WC)
         msg = scene_to_msg(est, ctx.cell, self.world.t, f.X_WC)
         # the truth count is for the experiment's bookkeeping only (never used to plan)
-        self.log.append({"event": "perceive", "objects": [o.id for o in msg.objects if o.success], "success": msg.success,
-                         "truth_objects": len(self.world.scene.objects)})  # fmt: skip
+        self.log.append(
+            {
+                "event": "perceive",
+                "objects": [o.id for o in msg.objects if o.success],
+                "success": msg.success,
+                "truth_objects": len(self.world.scene.objects),
+            }
+        )
         return msg
 
     def plan(
@@ -82,8 +88,14 @@ class InProcessIO:
             plan = plan_pick(
                 scene, spec, mc_runs=self.band_runs, plan_push=spec.max_pushes > pushes_done
             )
-            self.log.append({"event": "plan", "push": plan.push.object_id if plan.push else None,
-                             "grasp": plan.grasp.success, "reason": plan.reason})  # fmt: skip
+            self.log.append(
+                {
+                    "event": "plan",
+                    "push": plan.push.object_id if plan.push else None,
+                    "grasp": plan.grasp.success,
+                    "reason": plan.reason,
+                }
+            )
             return plan
         if isinstance(spec, PushJobSpec):
             assert scene is not None
@@ -272,8 +284,15 @@ def _nearest(
 
 
 def _layout(world: SimWorld) -> dict[str, Any]:
-    return {o.id: {"kind": o.kind, "xy": [float(o.X_WO[0, 3]), float(o.X_WO[1, 3])], "yaw": float(np.arctan2(o.X_WO[1, 0], o.X_WO[0, 0])),
-                   "size": [float(v) for v in o.size]} for o in world.scene.objects}  # fmt: skip
+    return {
+        o.id: {
+            "kind": o.kind,
+            "xy": [float(o.X_WO[0, 3]), float(o.X_WO[1, 3])],
+            "yaw": float(np.arctan2(o.X_WO[1, 0], o.X_WO[0, 0])),
+            "size": [float(v) for v in o.size],
+        }
+        for o in world.scene.objects
+    }
 
 
 def run_pick_scenes(
@@ -325,9 +344,13 @@ def run_pick_scenes(
             ):
                 cause = "perception missed an obstacle (grasp collided)"
             rec[arm] = {
-                "success": outcome.success, "state": str(outcome.state), "reason": outcome.reason,
-                "cause": cause, "pushes": outcome.result.get("pushes", 0), "log": io.log,
-            }  # fmt: skip
+                "success": outcome.success,
+                "state": str(outcome.state),
+                "reason": outcome.reason,
+                "cause": cause,
+                "pushes": outcome.result.get("pushes", 0),
+                "log": io.log,
+            }
             if arm == "with_push":
                 rec["final_layout"] = _layout(world)
                 rec["pushed"] = [e for e in io.log if e["event"] == "push"]
@@ -362,8 +385,14 @@ def summarize(
     go = [r["grasp_only"] for r in records]
     pushes = [w["pushes"] for w in wp]
     need = sum(r["needed_push"] for r in records)
-    missed = sum(any(len(e["objects"]) < e.get("truth_objects", 0) for e in r["with_push"].get("log", []) if e["event"] == "perceive")
-                 for r in records)  # fmt: skip
+    missed = sum(
+        any(
+            len(e["objects"]) < e.get("truth_objects", 0)
+            for e in r["with_push"].get("log", [])
+            if e["event"] == "perceive"
+        )
+        for r in records
+    )
     return {
         "scenes": n,
         "skipped": skipped,
@@ -404,7 +433,7 @@ def sample_figure(records: list[dict[str, Any]], path: Path, k: int = 6) -> None
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.6 * rows), squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, r in zip(axes.ravel(), chosen, strict=False):
+    for ax, r in zip(axes.ravel(), chosen, strict=True):
         ax.axis("on")
         lay, fin = r["layout"], r.get("final_layout", {})
         apple = next(v for v in lay.values() if v["kind"] == "apple")

@@ -1,9 +1,9 @@
 """``pushpick up``: the embedded single-machine service, every part a spawned process.
 
-Starts, in this order, a Zenoh router (a Python session in router mode; every process connects
-to it, so any one of them can die and come back without the others losing their links), one sim
-cell per configured cell, a control and a perception worker per cell, the orchestrator (uvicorn
-serving ``server.app``) and the dashboard (unless ``[dashboard] enabled = false``). Children are started
+Starts, in this order, a Zenoh router (a Python session in router mode; every process connects to
+it, so any one of them can die and come back without the others losing their links), one sim cell
+per configured cell, a control and a perception worker per cell, the orchestrator (uvicorn serving
+``server.app``) and the dashboard (unless ``[dashboard] enabled = false``). Children are started
 with the ``spawn`` method (a forked child of a process holding a Zenoh session hangs or drops
 everything) and each sets up JSON logging with its role and cell.
 

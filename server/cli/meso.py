@@ -127,7 +127,8 @@ def cmd_plan(args: argparse.Namespace) -> int:
     if plan.steps:
         plan_figure(plan, d / "plan.png")
     info(
-        f"{'robust' if plan.robust else 'nominal'} plan: {plan.reason} ({len(plan.steps)} pushes, {dt:.1f} s) -> {d}"
+        f"{'robust' if plan.robust else 'nominal'} plan: {plan.reason}"
+        f" ({len(plan.steps)} pushes, {dt:.1f} s) -> {d}"
     )
     if args.json:
         emit_json(res)
@@ -206,7 +207,8 @@ def register(groups: Groups) -> None:
         "meso",
         "plan",
         "plan the robust peg-in-slot pushes from a sensed start; writes OUT/plan.json "
-        "(steps with inputs, predicted configurations, geometry in metres) and OUT/plan.png (Fig. 10–11 style)",
+        "(steps with inputs, predicted configurations, geometry in metres) and OUT/plan.png "
+        "(Fig. 10–11 style)",
         cmd_plan,
     )
     _add_task(p)

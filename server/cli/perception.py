@@ -43,7 +43,7 @@ def _scales(text: str) -> tuple[float, ...]:
 def _summary_table(m: dict) -> str:
     lines = ["success rate (%)  without refinement | with refinement"]
     for i, (a, b) in enumerate(
-        zip(m["success_rate_without_refinement"], m["success_rate_with_refinement"])
+        zip(m["success_rate_without_refinement"], m["success_rate_with_refinement"], strict=True)
     ):
         lines.append(
             f"apple {i + 1} x{m['apple_scales'][i]:.2f}: "
@@ -102,17 +102,20 @@ def _accuracy(args: argparse.Namespace) -> int:
         p = m["position_error_mm"]
         for k, v in p.items():
             print(
-                f"{k:15s} position error median {v['median']:.2f} mm, p95 {v['p95']:.2f} mm (n={v['n']})"
+                f"{k:15s} position error median {v['median']:.2f} mm,"
+                f" p95 {v['p95']:.2f} mm (n={v['n']})"
             )
         for k, v in m["dimension_error_pct"].items():
             print(f"{k:15s} dimension error median {v['median']:.2f} %, p95 {v['p95']:.2f} %")
         print(f"AUC of ADD(-S) < 10 cm: {m['auc_add_10cm']}")
         t = m["tracking"]
         print(
-            f"tracking (depth): {t['depth_position_mm']['median']:.2f} mm, {t['depth_yaw_deg']['median']:.2f} deg median"
+            f"tracking (depth): {t['depth_position_mm']['median']:.2f} mm,"
+            f" {t['depth_yaw_deg']['median']:.2f} deg median"
         )
         print(
-            f"tracking (marker): {t['marker_position_mm']['median']:.2f} mm, {t['marker_yaw_deg']['median']:.2f} deg median"
+            f"tracking (marker): {t['marker_position_mm']['median']:.2f} mm,"
+            f" {t['marker_yaw_deg']['median']:.2f} deg median"
         )
         print(f"targets: {m['targets']}")
     info(f"wrote {out / 'metrics.json'} and {out / 'perception_accuracy.png'}")
@@ -155,7 +158,8 @@ def register(groups: Groups) -> None:
         "--scales",
         type=_scales,
         default=(1.00, 0.93, 1.03, 0.86, 0.80),
-        help="apple sizes as scales of the CAD apple, comma-separated (default: 1.00,0.93,1.03,0.86,0.80)",
+        help="apple sizes as scales of the CAD apple, comma-separated "
+        "(default: 1.00,0.93,1.03,0.86,0.80)",
     )
     p.add_argument(
         "--json",
@@ -195,7 +199,8 @@ def register(groups: Groups) -> None:
         "--shape-jitter",
         type=_fraction,
         default=0.0,
-        help="real apples' proportions differ from the CAD's by up to this fraction per axis (default: %(default)s)",
+        help="real apples' proportions differ from the CAD's by up to this fraction per axis "
+        "(default: %(default)s)",
     )
     p.add_argument("--json", action="store_true", help="print the metrics as one JSON object")
 

@@ -1,4 +1,7 @@
-"""CLI of the pick area: `pushpick sim grasp` and `pushpick sim pick-scenes` (seed 001, §4.1 and §6)."""
+"""CLI of the pick area: `pushpick sim grasp` and `pushpick sim pick-scenes`.
+
+Seed 001, §4.1 and §6.
+"""
 
 from __future__ import annotations
 
@@ -62,7 +65,8 @@ def register(groups: Groups) -> None:
         "--perception",
         choices=("camera", "truth"),
         default="camera",
-        help="camera: render RGB-D and run the weight-free detectors (default); truth: noisy ground truth",
+        help="camera: render RGB-D and run the weight-free detectors (default); "
+        "truth: noisy ground truth",
     )
     q.add_argument(
         "--sigma",
@@ -70,7 +74,8 @@ def register(groups: Groups) -> None:
         nargs=2,
         default=None,
         metavar=("SX", "SY"),
-        help="std (m) of the bricks' Gaussian around the apple (the seed gives none; default: sim.scene's)",
+        help="std (m) of the bricks' Gaussian around the apple "
+        "(the seed gives none; default: sim.scene's)",
     )
     q.add_argument(
         "--camera-scale",
@@ -120,7 +125,9 @@ def _grasp(args: argparse.Namespace) -> int:
         emit_json(summary)
     else:
         info(
-            f"controller: {res['controller']}\nbaseline:   {res['baseline']}\nwrote {out}/metrics.json"
+            f"controller: {res['controller']}\n"
+            f"baseline:   {res['baseline']}\n"
+            f"wrote {out}/metrics.json"
         )
     return 0
 

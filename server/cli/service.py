@@ -72,7 +72,8 @@ def _require_free(host: str, port: int, what: str) -> None:
     if port == 0:
         return
     with socket.socket(socket.AF_INET6 if ":" in host else socket.AF_INET) as s:
-        # SO_REUSEADDR as the servers set it: a port in TIME_WAIT is free, one with a listener is not.
+        # SO_REUSEADDR as the servers set it: a port in TIME_WAIT is free, one with a listener
+        # is not.
         s.setsockopt(socket.SOL_SOCKET, socket.SO_REUSEADDR, 1)
         try:
             s.bind((host, port))
@@ -145,7 +146,8 @@ def _serve(args: argparse.Namespace) -> int:
     key = _api_key(cfg)
     setup_logging("orchestrator", level=cfg.logging.level)
     info(
-        f"pushpick: orchestrator on {cfg.api_url} (X-API-Key in {cfg.data_path / 'api_key'}); bus {list(cfg.bus_endpoints())}"
+        f"pushpick: orchestrator on {cfg.api_url} (X-API-Key in {cfg.data_path / 'api_key'});"
+        f" bus {list(cfg.bus_endpoints())}"
     )
     del key
     run_orchestrator(cfg)
@@ -198,7 +200,8 @@ def register(groups: Groups) -> None:
         None,
         "up",
         "start the whole service on this machine: a Zenoh router, N sim cells, a control and a "
-        "perception worker per cell, the orchestrator (REST API) and the dashboard, all on loopback; "
+        "perception worker per cell, the orchestrator (REST API) and the dashboard, all on "
+        "loopback; "
         "prints the URLs and the API key; Ctrl-C stops everything. Writes <data_dir>/jobs.sqlite3, "
         "<data_dir>/api_key, <data_dir>/recordings/<job>.mcap and <data_dir>/up.json (pids). "
         + _COMMON_HELP,
