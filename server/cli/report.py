@@ -183,7 +183,9 @@ def experiments() -> list[Experiment]:
             area="Pushing MPC",
             what=f"push jobs to random targets, {feedback} feedback",
             command=f"sim push-targets --n 100 --feedback {feedback} --seed 1 --out {{out}} --json",
-            quick_command=f"sim push-targets --n 10 --feedback {feedback} --seed 1 --out {{out}} --json",
+            quick_command=(
+                f"sim push-targets --n 10 --feedback {feedback} --seed 1 --out {{out}} --json"
+            ),
             figures=(
                 Figure(
                     "median final distance to the target",
