@@ -92,6 +92,20 @@ class ZenohBackend:
         replies = release_estop(self.bus, cell, source=source, timeout_s=2.0)
         return self._confirmations(cell, {r.cell: not r.latched for r in replies})
 
+    def latches(self, cells: list[str] | None) -> dict[str, bool]:
+        """Each cell's latch as the cell itself reports it (its health status ``estopped``)."""
+        out: dict[str, bool] = {}
+        for c in cells or ["*"]:
+            for r in self.bus.session.get(key(c, "cell", HEALTH), timeout=2.0):
+                if r.ok is None:
+                    continue
+                try:
+                    h = decode(HealthMsg, r.ok.payload.to_bytes())
+                except ValueError:
+                    continue
+                out[h.cell] = h.status == "estopped"
+        return out
+
     def workers(self) -> list[dict[str, Any]]:
         with self._lock:
             health = dict(self._health)

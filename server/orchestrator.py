@@ -66,6 +66,10 @@ class Backend(Protocol):
 
     def release(self, cell: str | None, source: str) -> dict[str, bool]: ...
 
+    def latches(self, cells: list[str] | None) -> dict[str, bool]:
+        """Each answering cell's own e-stop latch (``cells`` None: every cell); {cell: latched}."""
+        ...
+
     def workers(self) -> list[dict[str, Any]]:
         """Live processes: dicts with cell, role, id (and whatever health the backend knows)."""
         ...
@@ -284,6 +288,9 @@ class Orchestrator:
             threading.Thread(
                 target=self._stop_orphans, args=(running_before,), name="stop-orphans", daemon=True
             ).start()
+        # The cells hold the latch, not this process: a restarted orchestrator learns it from them
+        # before it accepts a job (and again whenever a cell appears, in the presence watch).
+        self._sync_latches(None)
         self._watcher = threading.Thread(
             target=self._watch_presence, name="presence-watch", daemon=True
         )
@@ -639,9 +646,44 @@ class Orchestrator:
             except Exception as exc:  # noqa: BLE001
                 log.warning("could not repair recording %s: %s", p, exc)
 
+    def _sync_latches(self, cells: list[str] | None) -> None:
+        """Take the e-stop latch from the cells (they are its truth). A cell that reports no latch
+        while this orchestrator holds one for it (it restarted unlatched) is latched again: only an
+        explicit release ends an e-stop."""
+        try:
+            got = self.backend.latches(cells)
+        except Exception as exc:  # noqa: BLE001 - a cell that does not answer now is asked again
+            log.warning("could not read the e-stop latch of %s: %s", cells or "the cells", exc)
+            return
+        relatch = []
+        with self._lock:
+            for cell, latched in got.items():
+                if latched:
+                    if cell not in self._estopped:
+                        log.warning("cell %s reports its e-stop latched", cell)
+                    self._estopped.add(cell)
+                elif cell in self._estopped or self._estop_all:
+                    relatch.append(cell)
+        for cell in relatch:
+            log.warning("cell %s came back unlatched while e-stopped: latching it again", cell)
+            try:
+                self.backend.estop(cell, "estop: kept across the cell's restart")
+            except Exception as exc:  # noqa: BLE001
+                log.error("could not latch cell %s again: %s", cell, exc)
+
     def _watch_presence(self) -> None:
-        """Stop a cell's running job when a process it depends on disappears."""
+        """Stop a cell's running job when a process it depends on disappears; read the latch of
+        every cell that appears."""
+        cells_seen: set[str] = set()
         while not self._closing.wait(0.05):
+            try:
+                cells_now = {w["cell"] for w in self.backend.workers() if w["role"] == "cell"}
+            except Exception:  # noqa: BLE001
+                cells_now = cells_seen
+            appeared = sorted(cells_now - cells_seen)
+            cells_seen = cells_now
+            if appeared:
+                self._sync_latches(appeared)
             try:
                 lost = self.backend.lost()
             except Exception:  # noqa: BLE001

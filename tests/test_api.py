@@ -225,6 +225,38 @@ def test_estop_ends_running_and_queued_jobs_and_latches(
     assert wait_state(client, again["id"], TERMINAL)["state"] == "succeeded"
 
 
+def test_the_cells_latch_survives_an_orchestrator_restart(
+    tmp_path: Path, world: FakeBackend
+) -> None:
+    with make_client(tmp_path, world) as c:
+        assert c.post("/estop", json={"cell": "cell1", "source": "test"}).status_code == 200
+    assert world.latched == {"cell1"}  # the cell holds the latch; the orchestrator is gone
+    with make_client(tmp_path, world) as c:
+        assert c.get("/estop").json() == {"all": False, "cells": ["cell1"]}
+        r = c.post("/jobs", json={"cell": "cell1", "approval": "auto", "spec": PUSH})
+        assert r.status_code == 409 and "e-stopped" in r.json()["detail"]
+        assert c.post("/estop/release", json={"cell": "cell1", "source": "test"}).status_code == 200
+        assert c.get("/estop").json() == {"all": False, "cells": []}
+        job = submit(c, PUSH, cell="cell1")
+        assert wait_state(c, job["id"], TERMINAL)["state"] == "succeeded"
+
+
+def test_a_cell_that_comes_back_unlatched_is_latched_again(
+    client: TestClient, world: FakeBackend
+) -> None:
+    assert client.post("/estop", json={"cell": "cell0", "source": "test"}).status_code == 200
+    world.kill("cell0", "cell")
+    world.latched.discard("cell0")  # a restarted cell process starts without its latch
+    time.sleep(0.2)
+    with world.lock:
+        world.alive.add(("cell0", "cell", "cell-cell0-2"))
+    deadline = time.monotonic() + 5.0
+    while "cell0" not in world.latched:
+        assert time.monotonic() < deadline, "the orchestrator did not latch the cell again"
+        time.sleep(0.02)
+    assert client.get("/estop").json()["cells"] == ["cell0"]
+
+
 def test_lost_control_worker_fails_the_running_job(client: TestClient, world: FakeBackend) -> None:
     world.periods, world.period_s = 2000, 0.005
     job = submit(client, PUSH)

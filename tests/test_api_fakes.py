@@ -166,6 +166,11 @@ class FakeBackend:
         self.latched -= set(cells)
         return {c: True for c in cells}
 
+    def latches(self, cells: list[str] | None) -> dict[str, bool]:
+        with self.lock:
+            live = {c for c, r, _ in self.alive if r == "cell"}
+        return {c: c in self.latched for c in sorted(live) if cells is None or c in cells}
+
     def workers(self) -> list[dict[str, Any]]:
         with self.lock:
             return [{"cell": c, "role": r, "id": i} for c, r, i in sorted(self.alive)]

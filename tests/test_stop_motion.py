@@ -72,7 +72,7 @@ class SimCell:
 
     def __init__(self, clock: str) -> None:
         self.cell = f"stop{clock}"
-        endpoint = free_endpoint()
+        self.endpoint = endpoint = free_endpoint()
         self.server_bus = Bus.open(BusConfig(listen=(endpoint,)))
         self.client_bus = Bus.open(BusConfig(connect=(endpoint,)))
         self.driver = make_driver("sim", cell=self.cell, seed=2, options={"camera_rate_hz": 1.0})
@@ -165,4 +165,20 @@ def test_losing_the_control_worker_stops_the_pusher_on_the_truth() -> None:
         travel = _travel_after(c, stopped, 6)
         assert travel <= STILL_M, f"the pusher moved {travel * 1e3:.3f} mm after the stop"
     finally:
+        c.close()
+
+
+def test_the_orchestrator_backend_reads_the_latch_from_the_cell() -> None:
+    from server.bus_backend import ZenohBackend
+    from server.bus_io import estop
+
+    c = SimCell("lockstep")
+    backend = ZenohBackend(Bus.open(BusConfig(connect=(c.endpoint,))))
+    try:
+        assert backend.latches(None) == {c.cell: False}
+        assert [r.latched for r in estop(c.client_bus, c.cell, "latch test")] == [True]
+        assert backend.latches(None) == {c.cell: True}
+        assert backend.latches([c.cell]) == {c.cell: True}
+    finally:
+        backend.close()
         c.close()
