@@ -88,6 +88,7 @@ def plan_push_job(
     mc_runs: int | None = None,
     params: PushPlannerParams | None = None,
 ) -> PushPlanMsg:
+    """Plan a push job from a scene estimate: the object to a target or along waypoints."""
     geom = obstacles_from_scene(scene)
     target = None if spec.target is None else np.array([spec.target.x, spec.target.y])
     wps = None if spec.waypoints_W is None else [np.asarray(w, float) for w in spec.waypoints_W]

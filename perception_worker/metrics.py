@@ -32,11 +32,13 @@ def add_s(
 
 
 def rotation_error_deg(R_est: np.ndarray, R_gt: np.ndarray) -> float:
+    """The angle (degrees) of the rotation between an estimated and a true rotation matrix."""
     c = (np.trace(np.asarray(R_est) @ np.asarray(R_gt).T) - 1.0) / 2.0
     return float(np.degrees(np.arccos(np.clip(c, -1.0, 1.0))))
 
 
 def translation_error(t_est: np.ndarray, t_gt: np.ndarray) -> float:
+    """The Euclidean distance between an estimated and a true position."""
     return float(
         np.linalg.norm(np.asarray(t_est, float).reshape(3) - np.asarray(t_gt, float).reshape(3))
     )
@@ -60,5 +62,6 @@ def auc_add(errors_m: np.ndarray, max_threshold_m: float = 0.1, n_steps: int = 3
 
 
 def accuracy_at(errors_m: np.ndarray, threshold_m: float) -> float:
+    """The fraction of errors at or below ``threshold_m`` (NaN, a failed estimate, misses)."""
     e = np.asarray(errors_m, float).reshape(-1)
     return float(np.mean(np.nan_to_num(e, nan=np.inf) <= threshold_m)) if e.size else float("nan")

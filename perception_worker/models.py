@@ -118,11 +118,13 @@ def apple_mesh(
 
 
 def apple_model() -> ObjectModel:
+    """The CAD apple, rotationally symmetric about its axis."""
     v, f = apple_mesh()
     return ObjectModel("apple", v, f, symmetric=True)
 
 
 def brick_model(size: np.ndarray = BRICK_SIZE) -> ObjectModel:
+    """A box model of ``size`` (m), not symmetric."""
     v, f = box_mesh(size)
     return ObjectModel("brick", v, f, symmetric=False)
 

@@ -14,6 +14,7 @@ KINDS = frozenset(get_args(ObjectKind))
 
 
 def pose3d(X: np.ndarray) -> Pose3D:
+    """The wire pose (position, quaternion w, x, y, z) of a 4×4 homogeneous transform."""
     X = np.asarray(X, float)
     q = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
     return Pose3D(p=[float(v) for v in X[:3, 3]], q_wxyz=[float(v) for v in q])

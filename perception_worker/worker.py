@@ -63,6 +63,7 @@ class PerceptionWorkerSettings:
 
 
 def pose3d_matrix(p: Pose3D) -> np.ndarray:
+    """The 4×4 homogeneous transform of a wire pose (quaternion w, x, y, z)."""
     from scipy.spatial.transform import Rotation
 
     w, x, y, z = p.q_wxyz

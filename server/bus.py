@@ -55,6 +55,7 @@ def free_endpoint(host: str = "127.0.0.1") -> str:
 
 
 def zenoh_config(cfg: BusConfig) -> Any:
+    """The Zenoh config of ``cfg``: its file (if any), mode, endpoints, no multicast scouting."""
     import zenoh
 
     c = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()

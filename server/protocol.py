@@ -97,6 +97,7 @@ class SchemaMismatch(ValueError):
 
 
 def encode(msg: BaseModel) -> bytes:
+    """The JSON bytes of a wire message (field aliases, as every peer reads them)."""
     return msg.model_dump_json(by_alias=True).encode()
 
 

@@ -59,6 +59,7 @@ def _quantile(xs: list[float], q: float) -> float | None:
 
 
 def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -> dict[str, Any]:
+    """Start ``pushpick up``, run a pick and a push through the REST API, stop it; the figures."""
     import httpx
     from mcap.reader import make_reader
 

@@ -83,6 +83,7 @@ def draw_fruit(
 
 
 def cross2(r: np.ndarray, f: np.ndarray) -> np.ndarray:
+    """The z component of planar cross products ``r × f``, over leading axes."""
     return r[..., 0] * f[..., 1] - r[..., 1] * f[..., 0]
 
 

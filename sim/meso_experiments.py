@@ -364,6 +364,7 @@ def verify(
     task: MesoTask | None = None,
     bounds: MesoUncertainty | None = None,
 ) -> tuple[dict, MesoPlan, MesoPlan]:
+    """Plan robustly and nominally, run both in ``trials`` sampled worlds; metrics and plans."""
     t0 = time.perf_counter()
     task = task or MesoTask()
     bounds = bounds or MesoUncertainty()
@@ -580,6 +581,7 @@ def plan_figure(plan: MesoPlan, path: Path, world_trajs=None) -> None:
 
 
 def sweep_figure(rows: list[dict], lip: dict, path: Path) -> None:
+    """Plot success against the μ interval width and the Lipschitz constants to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")

@@ -166,6 +166,7 @@ def run_table(
 
 
 def plot_table(metrics: dict[str, Any], path: Path) -> None:
+    """Plot the success-rate tables (without and with refinement) to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -429,6 +430,7 @@ def run_accuracy(
 
 
 def plot_accuracy(metrics: dict[str, Any], path: Path) -> None:
+    """Plot the position-error distributions of apples and bricks to ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")

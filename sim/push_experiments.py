@@ -116,6 +116,7 @@ def run_scenario(
     params: PushControlParams | None = None,
     progress: Callable[[Iterable[int], int], Iterable[int]] | None = None,
 ) -> ScenarioRun:
+    """Run one closed-loop pushing scenario of seed 001 §5 against the simulated plant."""
     cond = conditions if conditions is not None else Conditions()
     p = scenario_params(name, params)
     waypoints = cond.trajectory_points if name == "trajectory" else ((cond.line_length, 0.0),)
@@ -243,6 +244,7 @@ def recovery_times(t: Array, y: Array, shoves, threshold: float = 0.005) -> list
 
 
 def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p) -> dict[str, Any]:
+    """The metrics of one scenario run from its log: tracking errors, effort, switches, timing."""
     t = log["t"]
     err = log["err_true"]
     y, th = err[:, 1], err[:, 2]
@@ -451,6 +453,7 @@ def run_push_targets(
 
 
 def write_targets_figure(result: dict[str, Any], out: Path) -> Path:
+    """Plot the random-target pushes' paths and end points to ``out``; returns the file."""
     import matplotlib
 
     matplotlib.use("Agg")

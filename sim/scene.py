@@ -151,6 +151,7 @@ def make_brick(
     size: np.ndarray = BRICK_SIZE,
     marker: Marker | None = None,
 ) -> SceneObject:
+    """A brick of ``size`` resting on the table at ``xy`` with ``yaw``."""
     v, f = box_mesh(size)
     size = np.asarray(size, float)
     return SceneObject(

@@ -135,14 +135,17 @@ def segments(points: np.ndarray) -> np.ndarray:
 
 
 def v3(a: Sequence[float]) -> tuple[float, float, float]:
+    """A 3-tuple of floats, as viser takes positions."""
     return (float(a[0]), float(a[1]), float(a[2]))
 
 
 def q4(a: Sequence[float]) -> tuple[float, float, float, float]:
+    """A 4-tuple of floats, as viser takes quaternions (w, x, y, z)."""
     return (float(a[0]), float(a[1]), float(a[2]), float(a[3]))
 
 
 def object_label(o: P.ObjectEstimateMsg) -> str:
+    """The label of an estimated object: id, confidence and, if it failed, why."""
     return f"{o.id} {o.confidence:.2f}" + ("" if o.success else f" (failed: {o.reason})")
 
 

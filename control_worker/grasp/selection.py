@@ -37,6 +37,7 @@ FRUIT_KINDS = frozenset({"apple"})
 
 
 def X_from_pose3d(p: Pose3D) -> Array:
+    """The 4×4 homogeneous transform of a wire pose (quaternion w, x, y, z)."""
     X = np.eye(4)
     X[:3, :3] = Rotation.from_quat(p.q_wxyz, scalar_first=True).as_matrix()
     X[:3, 3] = p.p
@@ -44,6 +45,7 @@ def X_from_pose3d(p: Pose3D) -> Array:
 
 
 def pose3d_from_X(X: Array) -> Pose3D:
+    """The wire pose (position, quaternion w, x, y, z) of a 4×4 homogeneous transform."""
     q = Rotation.from_matrix(X[:3, :3]).as_quat(scalar_first=True)
     return Pose3D(p=[float(v) for v in X[:3, 3]], q_wxyz=[float(v) for v in q])
 

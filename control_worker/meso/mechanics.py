@@ -28,11 +28,13 @@ ADAPT_TOL_UM = 0.4
 
 
 def rot(th: float) -> np.ndarray:
+    """The 2×2 rotation matrix of angle ``th`` (rad)."""
     c, s = math.cos(th), math.sin(th)
     return np.array([[c, -s], [s, c]])
 
 
 def cross2(a: np.ndarray, b: np.ndarray) -> float:
+    """The z component of the cross product of two planar vectors."""
     return float(a[0] * b[1] - a[1] * b[0])
 
 
@@ -78,6 +80,7 @@ class StepResult:
 
 
 def part_vertices(q: np.ndarray, part: PartGeometry) -> np.ndarray:
+    """The part's four corners in the world (µm) at configuration ``q = (x, y, θ)``."""
     R = rot(q[2])
     corners = np.array(
         [[part.hx, part.hy], [-part.hx, part.hy], [-part.hx, -part.hy], [part.hx, -part.hy]]

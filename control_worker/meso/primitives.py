@@ -77,6 +77,7 @@ class PushStep:
 
 
 def dtp_bottom(top: np.ndarray, params: MesoParams) -> np.ndarray:
+    """The dual-tip probe's bottom tip: ``tip_spacing`` below ``top``, tilted by misalignment."""
     a = params.misalign
     return np.asarray(top, float) + params.tip_spacing * np.array([math.sin(a), -math.cos(a)])
 
@@ -145,6 +146,7 @@ def run_step(
     step_um: float = 4.0,
     tol_um: float = ADAPT_TOL_UM,
 ) -> Trajectory:
+    """Simulate one push ``step`` from ``q`` in a world with ``params`` (and actuation errors)."""
     return simulate(
         q,
         probes_for(step, params, dtp_err, stp_err),

@@ -142,6 +142,7 @@ def replay(
     probe_radius: float = PROBE_RADIUS,
     substeps: int = 2,
 ) -> ReplayResult:
+    """Replay a recording's pusher motion through the quasi-static model; predicted poses."""
     faces = _FaceModels(size, mu_p, c)
     hx, hy = faces.half
     q = rec.obj[0].copy()

@@ -17,6 +17,7 @@ AREAS = (control, meso, perception, pick, bus, service, report)
 
 
 def build_parser() -> OneLineParser:
+    """The ``pushpick`` argument parser with every command group registered."""
     parser = OneLineParser(
         prog="pushpick",
         description=(
@@ -37,6 +38,7 @@ def build_parser() -> OneLineParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
+    """Run the ``pushpick`` command line; returns the process exit code."""
     parser = build_parser()
     args = parser.parse_args(argv)
     handler = getattr(args, "handler", None)

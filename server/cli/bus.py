@@ -147,6 +147,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def register(groups: Groups) -> None:
+    """Add ``cell``, ``worker``, ``router`` and ``bench bus`` to the parser."""
     p = groups.command(
         None,
         "cell",

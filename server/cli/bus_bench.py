@@ -190,6 +190,7 @@ def measure_kill(emb: Embedded, cell: str, push_length_m: float) -> dict[str, An
 
 
 def run_bench(args: argparse.Namespace) -> int:
+    """``pushpick bench bus``: command-to-cell latency (realtime) and lockstep push speed."""
     from server.protocol import CELL_INFO, CellInfo, key
 
     if not 0 < args.push_length <= 0.5:

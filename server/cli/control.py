@@ -17,6 +17,7 @@ SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "traje
 
 
 def register(groups: Groups) -> None:
+    """Add ``sim push``, ``sim push-targets``, ``bench mpc`` and ``validate mit-push``."""
     p = groups.command(
         "sim",
         "push",

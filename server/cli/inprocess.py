@@ -376,6 +376,7 @@ def summarize(
     band_runs: int,
     perception: str,
 ) -> dict[str, Any]:
+    """Aggregate the per-scene pick records into the experiment's metrics."""
     skipped = sum(1 for r in records if "skipped" in r)
     records = [r for r in records if "skipped" not in r]
     n = len(records)

@@ -114,6 +114,7 @@ def _positive(v: int, name: str) -> int:
 
 
 def cmd_plan(args: argparse.Namespace) -> int:
+    """``pushpick meso plan``: plan the peg-in-slot pushes and write plan.json and plan.png."""
     from control_worker.meso.planner import plan_assembly
     from sim.meso_experiments import plan_figure
 
@@ -136,6 +137,7 @@ def cmd_plan(args: argparse.Namespace) -> int:
 
 
 def cmd_verify(args: argparse.Namespace) -> int:
+    """``pushpick meso verify``: Monte-Carlo success of the robust and the nominal plan."""
     from sim.meso_experiments import plan_figure, verify
 
     task, bounds = _task(args), _bounds(args)
@@ -154,6 +156,7 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
 
 def cmd_tables(args: argparse.Namespace) -> int:
+    """``pushpick meso tables``: the seed's Tables I–III, nominal and over uncertain worlds."""
     from sim.meso_experiments import tables
 
     worlds = _positive(args.worlds, "--worlds")
@@ -169,6 +172,7 @@ def cmd_tables(args: argparse.Namespace) -> int:
 
 
 def cmd_robustness(args: argparse.Namespace) -> int:
+    """``pushpick meso robustness``: Lipschitz constants and the μ sweep."""
     from control_worker.meso.params import MesoUncertainty
     from control_worker.meso.planner import MesoTask, plan_assembly
     from sim.meso_experiments import lipschitz, mu_sweep, sweep_figure

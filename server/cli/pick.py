@@ -12,6 +12,7 @@ from server.cli._common import CliError, Groups, emit_json, info, out_dir, write
 
 
 def register(groups: Groups) -> None:
+    """Add the pick experiments (``sim grasp``, ``sim pick-scenes``) to the parser."""
     p = groups.command(
         "sim",
         "grasp",

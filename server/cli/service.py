@@ -179,6 +179,7 @@ def _bench(args: argparse.Namespace) -> int:
 
 
 def register(groups: Groups) -> None:
+    """Add ``up``, ``serve``, ``config`` and ``bench service`` to the parser."""
     p = groups.command(
         "bench",
         "service",
