@@ -112,6 +112,15 @@ class EstopBody(BaseModel):
     )
 
 
+class ApproveBody(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+    override: bool = Field(
+        default=False,
+        description="approve a plan that failed its checks (flagged); needs an X-Operator header, "
+        "and both are recorded in the job's events",
+    )
+
+
 class EstopResult(BaseModel):
     cells: dict[str, bool] = Field(
         description="cell -> the cell confirmed the latch (or its release)"
@@ -228,6 +237,7 @@ def create_app(
                 recordings_dir=(data / "recordings") if cfg.recording.enabled else None,
                 max_image_width=cfg.recording.max_image_width,
                 approval_timeout_s=cfg.orchestrator.approval_timeout_s,
+                flagged_auto=cfg.orchestrator.flagged_auto,
             ),
         )
         app.state.orch = orch
@@ -580,19 +590,32 @@ def _require_discriminators(doc: dict[str, Any]) -> dict[str, Any]:
 def _add_transition(
     api: APIRouter, orch_of: Callable[[Request], Orchestrator], action: str, doc: str
 ) -> None:
+    operator_header = Header(
+        default=None,
+        alias="X-Operator",
+        max_length=64,
+        description="who acts (e.g. the dashboard's client id); logged in the job's events",
+    )
+
     async def transition(
-        request: Request,
-        job_id: str = JobId,
-        operator: str | None = Header(
-            default=None,
-            alias="X-Operator",
-            max_length=64,
-            description="who acts (e.g. the dashboard's client id); logged in the job's events",
-        ),
+        request: Request, job_id: str = JobId, operator: str | None = operator_header
     ) -> JobView:
         orch = orch_of(request)
         job = await asyncio.to_thread(getattr(orch, action), job_id, operator)
         return _view(job)
+
+    async def approve(
+        request: Request,
+        job_id: str = JobId,
+        operator: str | None = operator_header,
+        body: ApproveBody | None = None,
+    ) -> JobView:
+        override = body.override if body is not None else False
+        job = await asyncio.to_thread(orch_of(request).approve, job_id, operator, override)
+        return _view(job)
+
+    if action == "approve":
+        transition = approve  # type: ignore[assignment]
 
     transition.__name__ = f"{action}_job"
     api.add_api_route(

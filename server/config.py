@@ -53,6 +53,11 @@ class OrchestratorConfig:
     approval_timeout_s: float = _doc(
         "an operator approval not given within this time cancels the job, s (0: wait forever)", 0.0
     )
+    flagged_auto: str = _doc(
+        "an `approval: auto` job whose plan failed its checks (flagged): wait = it waits for an "
+        "operator (who must override), fail = it fails with the flag as its reason",
+        "wait",
+    )
 
 
 @dataclass(frozen=True)
@@ -155,6 +160,7 @@ _SECTIONS = tuple(f.name for f in dataclasses.fields(Config))
 _CHOICES = {
     "bus.mode": ("peer", "client", "router"),
     "cells.clock": ("lockstep", "realtime"),
+    "orchestrator.flagged_auto": ("wait", "fail"),
     "logging.level": ("DEBUG", "INFO", "WARNING", "ERROR"),
 }
 

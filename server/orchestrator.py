@@ -8,7 +8,9 @@ the pipeline
   recorded and measured but not stored as events (they would be thousands per push);
 - a ``stop_reason`` fed by cancel, e-stop and the loss of a worker the cell depends on;
 - an approver: ``AutoApprover`` or ``OperatorApprover``, which blocks until
-  ``POST /jobs/{id}/approve|reject`` (or a stop) decides;
+  ``POST /jobs/{id}/approve|reject`` (or a stop) decides; an ``auto`` job whose plan is flagged
+  waits for an operator too (``flagged_auto = "wait"``) or fails (``"fail"``), and approving a
+  flagged plan takes an explicit override and a named operator (``X-Operator``);
 - the cell's ``PipelineIO`` from a ``Backend`` (``ZenohBackend`` over the bus; tests give a
   fake), wrapped so that scene estimates, plans and results are recorded and cached.
 
@@ -32,7 +34,14 @@ from pydantic import BaseModel
 
 from server.logs import job_context
 from server.metrics import Metrics
-from server.pipeline import AutoApprover, Decision, JobContext, PipelineIO, classify_stop, run_job
+from server.pipeline import (
+    AutoApprover,
+    Decision,
+    JobContext,
+    PipelineIO,
+    classify_stop,
+    run_job,
+)
 from server.protocol import (
     TERMINAL_STATES,
     ExecResultMsg,
@@ -103,6 +112,7 @@ class OrchestratorSettings:
     recordings_dir: Path | None  # None: no recording
     max_image_width: int = 320
     approval_timeout_s: float = 0.0  # 0: wait forever
+    flagged_auto: str = "wait"  # an auto job's flagged plan: "wait" for an operator, or "fail"
 
 
 class _Control:
@@ -113,6 +123,7 @@ class _Control:
         self._stop: str | None = None
         self._round = 0  # one per awaiting_approval
         self._decided: dict[int, Decision] = {}
+        self.flag: str | None = None  # the flag of the plan an operator is asked about now
 
     def stop(self, reason: str) -> None:
         with self._cv:
@@ -123,9 +134,11 @@ class _Control:
     def stop_reason(self) -> str | None:
         return self._stop
 
-    def new_round(self) -> None:
+    def new_round(self, flag: str | None) -> None:
+        """A plan awaits approval; ``flag`` is why it failed its checks (None: it passed)."""
         with self._cv:
             self._round += 1
+            self.flag = flag
 
     def decide(self, decision: Decision) -> bool:
         """Record the operator's decision for the approval now pending; False if taken already."""
@@ -331,8 +344,12 @@ class Orchestrator:
             self._enqueue(job)
         return job, created
 
-    def approve(self, job_id: str, operator: str | None = None) -> JobRecord:
-        return self._decide(job_id, "approve", operator)
+    def approve(
+        self, job_id: str, operator: str | None = None, override: bool = False
+    ) -> JobRecord:
+        """Approve the waiting plan. A flagged plan (it failed its checks) is approved only with
+        ``override`` and a named ``operator``; both go into the job's events."""
+        return self._decide(job_id, "approve", operator, override)
 
     def reject(self, job_id: str, operator: str | None = None) -> JobRecord:
         return self._decide(job_id, "reject", operator)
@@ -458,24 +475,46 @@ class Orchestrator:
         with self._lock:
             return self._controls.setdefault(job_id, _Control())
 
-    def _decide(self, job_id: str, decision: Decision, operator: str | None = None) -> JobRecord:
+    def _decide(
+        self, job_id: str, decision: Decision, operator: str | None = None, override: bool = False
+    ) -> JobRecord:
         job = self.store.get(job_id)
         if job.state != JobState.awaiting_approval:
             raise Conflict(f"job {job_id} is {job.state.value}, not awaiting_approval")
-        if job.approval != "operator":
+        ctl = self._control(job_id)
+        flag = ctl.flag
+        if job.approval != "operator" and flag is None:
             raise Conflict(f"job {job_id} has approval policy {job.approval}")
-        if not self._control(job_id).decide(decision):
+        extra: dict[str, Any] = {}
+        if flag is not None:
+            extra["flag"] = flag
+            if decision == "approve":
+                if not (override and operator):
+                    raise Conflict(
+                        f"job {job_id}: the plan is flagged ({flag}); approving it needs "
+                        '"override": true in the body and an X-Operator header naming who approves'
+                    )
+                extra["override"] = True
+        if not ctl.decide(decision):
             raise Conflict(f"job {job_id}: this plan was decided already")
-        self._log_operator(job_id, job.state, decision, operator)
+        self._log_operator(job_id, job.state, decision, operator, extra)
         return self.store.get(job_id)
 
     def _log_operator(
-        self, job_id: str, state: JobState, action: str, operator: str | None
+        self,
+        job_id: str,
+        state: JobState,
+        action: str,
+        operator: str | None,
+        extra: dict[str, Any] | None = None,
     ) -> None:
         """Who did what, in the job's own event log (several operators share every job)."""
         who = operator or "anonymous"
+        what = f"{action} by {who}" + (
+            " (override of a flagged plan)" if extra and extra.get("override") else ""
+        )
         ev = self.store.transition(
-            job_id, state, f"{action} by {who}", {"operator": who, "action": action}
+            job_id, state, what, {"operator": who, "action": action, **(extra or {})}
         )
         self._broadcast(job_id, ev)
         log.info("operator %s: %s job %s", who, action, job_id, extra={"job_id": job_id})
@@ -536,7 +575,8 @@ class Orchestrator:
                 self._on_telemetry(job_id, job.cell, data["telemetry"], rec, last_progress)
                 return
             if state == JobState.awaiting_approval:
-                ctl.new_round()
+                # set before the state is stored: an approval can only see this round's flag
+                ctl.new_round(data.get("flag"))
             terminal = state in TERMINAL_STATES
             ev = self.store.transition(
                 job_id,
@@ -575,10 +615,11 @@ class Orchestrator:
             emit=emit,
             stop_reason=stop_reason,
         )
+        operator = OperatorApprover(ctl, self.settings.approval_timeout_s)
         approver = (
-            AutoApprover()
+            AutoApprover(operator if self.settings.flagged_auto == "wait" else None)
             if request.approval == "auto"
-            else OperatorApprover(ctl, self.settings.approval_timeout_s)
+            else operator
         )
         with job_context(job_id, job.cell):
             log.info("job %s (%s) started on %s", job_id, job.kind, job.cell)

@@ -17,6 +17,12 @@ state: ``"estop…"`` → ``estopped``, ``"cancel…"`` → ``cancelled``, anyth
 lost: control") → ``failed``. An IO that blocks (``execute``) is expected to watch
 ``ctx.stop_reason`` itself and return early; the machine classifies the stop afterwards.
 
+Approval. Every plan passes ``approve`` before it executes; ``plan_flag`` says whether it passed
+its checks (the planner flags a push whose outcome band touches another object or reaches the
+target in too few runs). ``AutoApprover`` (``approval: auto``) approves only plans that passed;
+a flagged plan goes to the operator's approver given to it (the job waits, the flag as its
+reason) or, without one, the job fails (``[orchestrator] flagged_auto = "fail"``).
+
 Errors. Every exception raised by the IO or the approver ends the job ``failed`` with the step
 and the exception text as the reason — never an exception out of ``run_job``.
 
@@ -48,7 +54,7 @@ from server.protocol import (
 JobSpecT = PickJobSpec | PushJobSpec | AssembleJobSpec
 PlanT = PickPlanMsg | PushPlanMsg | AssemblyPlanMsg
 ExecPlanT = PushPlanMsg | GraspPlanMsg | AssemblyPlanMsg
-Decision = Literal["approve", "reject", "cancel"]
+Decision = Literal["approve", "reject", "cancel", "refuse"]  # refuse: flagged, and auto may not
 
 
 @dataclass
@@ -84,8 +90,32 @@ class Approver(Protocol):
     def decide(self, ctx: JobContext, plan: BaseModel) -> Decision: ...
 
 
+def plan_flag(plan: BaseModel) -> str | None:
+    """Why ``plan`` did not pass its checks (the planner's flag), or None when it passed."""
+    if isinstance(plan, PushPlanMsg) and plan.flagged:
+        return plan.flag_reason or "flagged by the planner (no reason given)"
+    if isinstance(plan, PickPlanMsg) and plan.push is not None:
+        return plan_flag(plan.push)
+    return None
+
+
 class AutoApprover:
-    """Approves every plan (scripted runs, the experiments)."""
+    """``approval: auto``: approves a plan that passed its checks. A flagged plan is handed to
+    ``flagged`` (an operator's approver: the job waits for a person) or, when that is None,
+    refused (the job fails with the flag as its reason)."""
+
+    def __init__(self, flagged: Approver | None = None) -> None:
+        self.flagged = flagged
+
+    def decide(self, ctx: JobContext, plan: BaseModel) -> Decision:
+        if plan_flag(plan) is None:
+            return "approve"
+        return "refuse" if self.flagged is None else self.flagged.decide(ctx, plan)
+
+
+class ApproveAll:
+    """Approves every plan, flagged or not: the in-process experiments, which measure what the
+    planner and the controller do with each plan (not the service's approval policy)."""
 
     def decide(self, ctx: JobContext, plan: BaseModel) -> Decision:
         return "approve"
@@ -198,10 +228,20 @@ class _Run:
     def approve(self, plan: BaseModel, what: str) -> None:
         self.check_stop()
         self.stage = "approve"
-        self.ctx.emit(
-            JobState.awaiting_approval, f"awaiting approval of the {what}", {"plan": _dump(plan)}
-        )
+        flag = plan_flag(plan)
+        data: dict[str, Any] = {"plan": _dump(plan)}
+        message = f"awaiting approval of the {what}"
+        if flag is not None:
+            data["flag"] = flag
+            message += f" (flagged: {flag})"
+        self.ctx.emit(JobState.awaiting_approval, message, data)
         decision = self.call("approve", lambda: self.approver.decide(self.ctx, plan))
+        if decision == "refuse":
+            raise _End(
+                JobState.failed,
+                f"{what} not executed: flagged: {flag} (auto approval executes only plans that "
+                "passed their checks)",
+            )
         if decision == "reject":
             raise _End(JobState.rejected, f"{what} rejected by the operator")
         if decision == "cancel":

@@ -257,6 +257,71 @@ def test_a_cell_that_comes_back_unlatched_is_latched_again(
     assert client.get("/estop").json()["cells"] == ["cell0"]
 
 
+FLAG = "the band touches brick_1 in 3 of 16 runs"
+
+
+def test_auto_approval_does_not_execute_a_flagged_plan(
+    client: TestClient, world: FakeBackend
+) -> None:
+    world.flag = FLAG
+    job = submit(client, PUSH)
+    waiting = wait_state(client, job["id"], {"awaiting_approval"})
+    time.sleep(0.3)  # it stays there: nothing executes without an operator
+    assert client.get(f"/jobs/{job['id']}").json()["state"] == "awaiting_approval"
+    assert not [c for c in world.commands if c[1] == job["id"]]
+    ev = client.get(f"/jobs/{job['id']}/events", params={"follow": "false"}).text
+    assert FLAG in ev and waiting["plan"]["flagged"] is True
+    # approving it over REST needs an explicit override and a named operator
+    r = client.post(f"/jobs/{job['id']}/approve", headers={"X-Operator": "ann"})
+    assert r.status_code == 409 and "flagged" in r.json()["detail"], r.text
+    r = client.post(f"/jobs/{job['id']}/approve", json={"override": True})
+    assert r.status_code == 409 and "X-Operator" in r.json()["detail"], r.text
+    assert not [c for c in world.commands if c[1] == job["id"]]
+    r = client.post(
+        f"/jobs/{job['id']}/approve", json={"override": True}, headers={"X-Operator": "ann"}
+    )
+    assert r.status_code == 200, r.text
+    assert wait_state(client, job["id"], TERMINAL)["state"] == "succeeded"
+    assert [c for c in world.commands if c[1] == job["id"]]
+    events = [
+        json.loads(line[5:])
+        for line in client.get(
+            f"/jobs/{job['id']}/events", params={"follow": "false"}
+        ).text.splitlines()
+        if line.startswith("data:")
+    ]
+    approved = [e for e in events if e["data"].get("action") == "approve"]
+    assert len(approved) == 1
+    assert approved[0]["data"] == {
+        "operator": "ann",
+        "action": "approve",
+        "flag": FLAG,
+        "override": True,
+    }
+
+
+def test_an_unflagged_auto_job_cannot_be_approved_over_rest(
+    client: TestClient, world: FakeBackend
+) -> None:
+    world.periods, world.period_s = 2000, 0.005
+    job = submit(client, PUSH)
+    wait_state(client, job["id"], {"executing"})
+    assert client.post(f"/jobs/{job['id']}/approve").status_code == 409
+
+
+def test_flagged_auto_fail_fails_the_job_with_the_flag(tmp_path: Path, world: FakeBackend) -> None:
+    world.flag = FLAG
+    cfg = load_config(
+        env={},
+        overrides={"orchestrator.data_dir": str(tmp_path), "orchestrator.flagged_auto": "fail"},
+    )
+    with TestClient(create_app(cfg, world, api_key=KEY), headers={"X-API-Key": KEY}) as c:
+        job = submit(c, PUSH)
+        end = wait_state(c, job["id"], TERMINAL)
+    assert end["state"] == "failed" and FLAG in end["reason"], end
+    assert not [c for c in world.commands if c[1] == job["id"]]
+
+
 def test_lost_control_worker_fails_the_running_job(client: TestClient, world: FakeBackend) -> None:
     world.periods, world.period_s = 2000, 0.005
     job = submit(client, PUSH)

@@ -87,7 +87,10 @@ class FakeIO:
             grasp = grasp_plan(spec.target if spec.target != "auto" else "apple_0")
             return PickPlanMsg(target_id=grasp.target_id, grasp=grasp, push=push, success=True)
         if spec.kind == "push":
-            return push_plan(spec.object_id)
+            plan = push_plan(spec.object_id)
+            if self.world.flag:  # the outcome band's verdict, as the planner would flag it
+                plan = plan.model_copy(update={"flagged": True, "flag_reason": self.world.flag})
+            return plan
         return AssemblyPlanMsg(success=True, plan={"primitives": ["dual_tip_push"], "n": 1})
 
     def execute(
@@ -146,6 +149,7 @@ class FakeBackend:
         self.pushes_needed = 0
         self.fail_perceive = False
         self.fail_execute = False
+        self.flag = ""  # non-empty: push plans come back flagged with this reason
         self.commands: list[tuple[str, str, int]] = []
         self.stops: list[tuple[str, str, str]] = []
         self.latched: set[str] = set()

@@ -70,6 +70,7 @@ class FakeIO:
 
     blocked_rounds: int = 0
     fail_on: str = ""
+    flag: str = ""  # non-empty: every push plan is flagged with this reason
     exec_ok: bool = True
     exec_reason: str = "dropped"
     calls: list[str] = field(default_factory=list)
@@ -86,14 +87,17 @@ class FakeIO:
         self.calls.append(f"plan{pushes_done}")
         if isinstance(spec, AssembleJobSpec):
             return AssemblyPlanMsg(success=True, plan={"primitives": []})
+        push = push_plan(spec.object_id if isinstance(spec, PushJobSpec) else "brick_0")
+        if self.flag:
+            push = push.model_copy(update={"flagged": True, "flag_reason": self.flag})
         if isinstance(spec, PushJobSpec):
-            return push_plan(spec.object_id)
+            return push
         blocked = self.rounds < self.blocked_rounds
         self.rounds += 1
         return PickPlanMsg(
             target_id="apple",
             grasp=grasp(not blocked),
-            push=push_plan() if blocked else None,
+            push=push if blocked else None,
             success=True,
         )
 
@@ -265,3 +269,24 @@ def test_push_and_assemble_sequences() -> None:
     out = run_job(make_ctx()[0], AssembleJobSpec(), io, AutoApprover())
     assert out.success and io.calls == ["plan0", "exec:AssemblyPlanMsg"]
     assert out.state in TERMINAL_STATES
+
+
+@pytest.mark.parametrize("spec", [PushJobSpec(object_id="brick_0"), PickJobSpec(max_pushes=1)])
+def test_auto_approval_refuses_a_flagged_plan(spec: Any) -> None:
+    io = FakeIO(blocked_rounds=1, flag="touches brick_1")
+    ctx, events = make_ctx()
+    out = run_job(ctx, spec, io, AutoApprover())
+    assert out.state == JobState.failed and "flagged: touches brick_1" in out.reason
+    assert not [c for c in io.calls if c.startswith("exec")]
+    waiting = [d for s, _, d in events if s == JobState.awaiting_approval]
+    assert waiting and waiting[-1]["flag"] == "touches brick_1"
+
+
+def test_auto_approval_hands_a_flagged_plan_to_the_operator() -> None:
+    operator = Scripted("reject")
+    io = FakeIO(flag="too few runs reach the target")
+    out = run_job(make_ctx()[0], PushJobSpec(object_id="b"), io, AutoApprover(operator))
+    assert out.state == JobState.rejected and len(operator.seen) == 1
+    plain = Scripted()  # an unflagged plan never reaches the operator
+    out = run_job(make_ctx()[0], PushJobSpec(object_id="b"), FakeIO(), AutoApprover(plain))
+    assert out.success and not plain.seen

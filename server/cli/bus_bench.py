@@ -92,7 +92,7 @@ class Embedded:
 def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None) -> dict[str, Any]:
     """Run one push job of the first box the perception worker sees; what the cell applied."""
     from server.bus_io import ZenohPipelineIO
-    from server.pipeline import AutoApprover, JobContext, run_job
+    from server.pipeline import ApproveAll, JobContext, run_job
     from server.protocol import CELL_STATE, CellState, JobState, Pose2D, PushJobSpec, decode, key
 
     io = ZenohPipelineIO(bus, cell)
@@ -125,7 +125,7 @@ def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None
     ctx = JobContext(
         job_id=job, cell=cell, approval="auto", emit=emit, stop_reason=lambda: io.stop_reason(job)
     )
-    outcome = run_job(ctx, spec, io, AutoApprover())
+    outcome = run_job(ctx, spec, io, ApproveAll())
     latencies, seen = [], set()
     for item in inbox.drain():
         s = decode(CellState, item.payload)

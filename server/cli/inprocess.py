@@ -23,7 +23,7 @@ from control_worker.grasp.gripper import GripperModel
 from control_worker.grasp.selection import GraspParams
 from control_worker.pick_planning import plan_pick, plan_push_job
 from control_worker.push.execution import PushSession
-from server.pipeline import AutoApprover, JobContext, JobOutcome, run_job
+from server.pipeline import ApproveAll, JobContext, JobOutcome, run_job
 from server.protocol import (
     AssembleJobSpec,
     ExecResultMsg,
@@ -333,7 +333,7 @@ def run_pick_scenes(
                 _ctx(f"scene{i}-{arm}"),
                 PickJobSpec(target="auto", max_pushes=pushes),
                 io,
-                AutoApprover(),
+                ApproveAll(),
             )
             cause = failure_cause(outcome)
             seen = [e for e in io.log if e["event"] == "perceive"]
