@@ -74,6 +74,7 @@ class Outcome:
     error: str = ""
     wall_s: float = 0.0
     values: dict[str, Any] = field(default_factory=dict)
+    stamp: dict[str, Any] = field(default_factory=dict)  # commit, date, cpus, load at the start
 
 
 # ---------------------------------------------------------------------- reducers
@@ -131,20 +132,26 @@ def run_experiment(exp: Experiment, out: Path, quick: bool) -> Outcome:
     command = (exp.quick_command or exp.command) if quick else exp.command
     seeds = (exp.quick_seeds or exp.seeds) if quick else exp.seeds
     runs: Runs = []
+    stamp = machine_stamp()
     t0 = time.perf_counter()
     for seed in seeds:
         argv = _argv(command, seed, out / "runs" / exp.key / str(seed))
         try:
             proc = subprocess.run(argv, capture_output=True, text=True, timeout=exp.timeout_s)
         except subprocess.TimeoutExpired:
-            return Outcome(
-                exp, command, seeds, runs, f"seed {seed}: timed out", time.perf_counter() - t0
-            )
+            error = f"seed {seed}: timed out"
+            return Outcome(exp, command, seeds, runs, error, time.perf_counter() - t0, {}, stamp)
         if proc.returncode not in (0, 1) or not proc.stdout.strip():
             last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
             error = f"seed {seed}: exit {proc.returncode}: {last}"
-            return Outcome(exp, command, seeds, runs, error, time.perf_counter() - t0)
+            return Outcome(exp, command, seeds, runs, error, time.perf_counter() - t0, {}, stamp)
         runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
+    wall = time.perf_counter() - t0
+    return Outcome(exp, command, seeds, runs, "", wall, reduce(exp, runs), stamp)
+
+
+def reduce(exp: Experiment, runs: Runs) -> dict[str, Any]:
+    """Each figure of `exp` from its runs (None, with a line on stderr, when a key is missing)."""
     values: dict[str, Any] = {}
     for fig in exp.figures:
         try:
@@ -152,13 +159,27 @@ def run_experiment(exp: Experiment, out: Path, quick: bool) -> Outcome:
         except (KeyError, IndexError, TypeError, ValueError) as exc:
             values[fig.label] = None
             print(f"report: {exp.key}: {fig.label}: {exc!r}", file=sys.stderr)
-    return Outcome(exp, command, seeds, runs, "", time.perf_counter() - t0, values)
+    return values
+
+
+def load(exp: Experiment, out: Path) -> Outcome | None:
+    """The outcome an earlier run wrote to `out/<key>.json`, its figures reduced again."""
+    path = out / f"{exp.key}.json"
+    if not path.exists():
+        return None
+    rec = json.loads(path.read_text())
+    runs = rec["runs"]
+    values = reduce(exp, runs) if not rec["error"] else {}
+    command = rec["command"].removeprefix("pushpick ")
+    seeds = tuple(rec["seeds"])
+    return Outcome(exp, command, seeds, runs, rec["error"], rec["wall_s"], values, rec["stamp"])
 
 
 def run_all(
     experiments: Sequence[Experiment], out: Path, quick: bool, jobs: int, log: Callable[[str], None]
 ) -> list[Outcome]:
-    """Run the experiments, `jobs` at a time, writing each one's JSON as it ends."""
+    """Run the experiments, `jobs` at a time, writing each one's JSON (`out/<key>.json`) as it
+    ends."""
     out.mkdir(parents=True, exist_ok=True)
 
     def task(exp: Experiment) -> Outcome:
@@ -173,6 +194,7 @@ def run_all(
             "seeds": list(res.seeds),
             "error": res.error,
             "wall_s": res.wall_s,
+            "stamp": res.stamp,
             "figures": res.values,
             "runs": res.runs,
         }
@@ -184,18 +206,45 @@ def run_all(
 
 
 # ---------------------------------------------------------------------- results.md
-def header(quick: bool) -> str:
-    """One line: commit, date, CPU count, load, and which run this is."""
+def machine_stamp() -> dict[str, Any]:
+    """The commit, the date, the CPU count and the 1-minute load, as an experiment starts."""
     try:
         commit = subprocess.run(
             ["git", "rev-parse", "--short", "HEAD"], capture_output=True, text=True, check=True
         ).stdout.strip()
+        dirty = subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True,
+            text=True,
+            check=True,
+        ).stdout.strip()
+        commit += "+changes" if dirty else ""
     except (OSError, subprocess.CalledProcessError):
         commit = "unknown"
-    load = " ".join(f"{v:.2f}" for v in os.getloadavg())
     date = datetime.now(UTC).strftime("%Y-%m-%d")
+    return {"commit": commit, "date": date, "cpus": os.cpu_count(), "load": os.getloadavg()[0]}
+
+
+def header(outcomes: Sequence[Outcome], quick: bool) -> str:
+    """One line: the commit(s), the date(s), the CPU count, the load, and which run this is."""
+    stamps = [o.stamp for o in outcomes if o.stamp]
+    if not stamps:
+        return "no experiment run"
+
+    def counted(key: str) -> str:
+        seen: dict[str, int] = {}
+        for st in stamps:
+            seen[str(st[key])] = seen.get(str(st[key]), 0) + 1
+        if len(seen) == 1:
+            return next(iter(seen))
+        return ", ".join(f"{k} ({n} experiments)" for k, n in seen.items())
+
+    loads = [float(st["load"]) for st in stamps]
     kind = "quick" if quick else "full"
-    return f"commit {commit} · {date} · {os.cpu_count()} CPUs · load {load} · {kind} run"
+    return (
+        f"commit {counted('commit')} · {counted('date')} · {counted('cpus')} CPUs · "
+        f"1-min load at the start {min(loads):.1f}–{max(loads):.1f} · {kind} run"
+    )
 
 
 def _seed_text(seeds: tuple[int, ...]) -> str:
@@ -228,7 +277,7 @@ def verdict(fig: Figure, value: Any) -> str:
 
 def render(outcomes: Sequence[Outcome], quick: bool) -> str:
     """The whole results.md."""
-    lines = ["# pushpick results", "", header(quick), ""]
+    lines = ["# pushpick results", "", header(outcomes, quick), ""]
     lines.append("Generated by `pushpick report" + (" --quick" if quick else "") + "`; ")
     lines[-1] += "every row's command prints its figure (`--json`)."
     areas: dict[str, list[Outcome]] = {}

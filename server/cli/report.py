@@ -17,6 +17,7 @@ from server.report import (
     at,
     ge,
     le,
+    load,
     one,
     render,
     run_all,
@@ -420,13 +421,17 @@ def register(groups: Groups) -> None:
 def _report(args: argparse.Namespace) -> int:
     if not 1 <= args.jobs <= 64:
         raise CliError("--jobs must be in [1, 64]")
-    exps = experiments()
+    every = experiments()
+    exps = every
     if args.only:
-        exps = [e for e in exps if any(e.key.startswith(k) for k in args.only)]
+        exps = [e for e in every if any(e.key.startswith(k) for k in args.only)]
         if not exps:
             raise CliError(f"--only {args.only}: no experiment key starts with that")
     out = Path(args.out)
-    outcomes = run_all(exps, out, args.quick, args.jobs, info)
-    (out / "results.md").write_text(render(outcomes, args.quick))
+    ran = {o.experiment.key: o for o in run_all(exps, out, args.quick, args.jobs, info)}
+    # results.md shows every experiment: the ones just run, and (with --only) what earlier runs
+    # wrote for the others, each row under the commit it was run at.
+    outcomes = [ran.get(e.key) or load(e, out) for e in every]
+    (out / "results.md").write_text(render([o for o in outcomes if o], args.quick))
     info(f"wrote {out / 'results.md'}")
     return 0
