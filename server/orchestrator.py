@@ -188,7 +188,11 @@ class _ObservedIO:
     def __init__(
         self, inner: PipelineIO, orch: Orchestrator, job_id: str, cell: str, rec: JobRecorder | None
     ) -> None:
-        self._inner, self._orch, self._job, self._cell, self._rec = inner, orch, job_id, cell, rec
+        self._inner = inner
+        self._orch = orch
+        self._job = job_id
+        self._cell = cell
+        self._rec = rec
 
     def perceive(self, ctx: JobContext) -> SceneEstimateMsg:
         scene = self._inner.perceive(ctx)

@@ -175,7 +175,11 @@ def run_scenario(
                 status, reason = "goal_reached", "pushed the full length open loop"
         else:
             step = ctl.step(x_meas, t)
-            u, v_WP, mode, costs, solve_ms = step.u, step.v_WP, step.mode, step.costs, step.solve_ms
+            u = step.u
+            v_WP = step.v_WP
+            mode = step.mode
+            costs = step.costs
+            solve_ms = step.solve_ms
             ref = step.x_ref[:3]
             seg = step.segment
             done = step.done

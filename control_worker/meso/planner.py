@@ -207,13 +207,11 @@ class _Ctx:
     def __init__(
         self, task: MesoTask, unc: MesoUncertainty, params: MesoParams, robust: bool, step_um: float
     ):
-        self.task, self.unc, self.params, self.robust, self.step_um = (
-            task,
-            unc,
-            params,
-            robust,
-            step_um,
-        )
+        self.task = task
+        self.unc = unc
+        self.params = params
+        self.robust = robust
+        self.step_um = step_um
         self.tol_p = task.tol_position * UM_PER_M
         self.tol_th = task.tol_theta
         self.walls = task.slot.walls(params, self.tol_p)
