@@ -32,7 +32,8 @@ RUN pip install --no-cache-dir --no-deps .
 
 USER pushpick
 ENV PYTHONUNBUFFERED=1
-# Every process logs one JSON object a line on stderr; the orchestrator keeps its data here.
+# Every process logs JSON lines on stderr (text under `docker run -t` unless --log-format json);
+# the orchestrator keeps its data here.
 VOLUME ["/home/pushpick/data"]
 CMD ["pushpick", "--help"]
 

@@ -120,6 +120,10 @@ class RecordingConfig:
 @dataclass(frozen=True)
 class LoggingConfig:
     level: str = _doc("log level of every process: DEBUG, INFO, WARNING or ERROR", "INFO")
+    format: str = _doc(
+        "log lines on stderr; auto: text on a terminal, JSON lines otherwise",
+        "auto",
+    )
 
 
 @dataclass(frozen=True)
@@ -162,6 +166,7 @@ _CHOICES = {
     "cells.clock": ("lockstep", "realtime"),
     "orchestrator.flagged_auto": ("wait", "fail"),
     "logging.level": ("DEBUG", "INFO", "WARNING", "ERROR"),
+    "logging.format": ("auto", "text", "json"),
 }
 
 

@@ -11,7 +11,7 @@ import sys
 from collections.abc import Sequence
 
 from server.cli import bus, control, meso, perception, pick, report, service
-from server.cli._common import CliError, Groups, OneLineParser
+from server.cli._common import CliError, Groups, OneLineParser, add_log_format
 
 AREAS = (control, meso, perception, pick, bus, service, report)
 
@@ -26,6 +26,7 @@ def build_parser() -> OneLineParser:
             "that write metrics.json and figures."
         ),
     )
+    add_log_format(parser, top=True)
     top = parser.add_subparsers(dest="command", metavar="COMMAND", required=True)
     groups = Groups(top)
     groups.group("sim", "run a seed experiment in simulation (writes metrics.json + PNG figures)")

@@ -99,3 +99,20 @@ def out_dir(path: str | Path) -> Path:
     except OSError as exc:
         raise CliError(f"cannot create output folder {p}: {exc.strerror}") from exc
     return p
+
+
+def add_log_format(p: argparse.ArgumentParser, top: bool = False) -> None:
+    """``--log-format`` on ``p``: on the top-level parser, and again on a command.
+
+    A command's flag is SUPPRESSed when absent, so ``pushpick --log-format json up`` keeps the
+    top-level value instead of the command resetting it to its default.
+    """
+    from server.logs import LOG_FORMATS
+
+    p.add_argument(
+        "--log-format",
+        choices=LOG_FORMATS,
+        default=None if top else argparse.SUPPRESS,
+        help="log lines on stderr: auto (text on a terminal, JSON otherwise), text or json "
+        "(logging.format)",
+    )

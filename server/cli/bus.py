@@ -12,7 +12,7 @@ from __future__ import annotations
 import argparse
 import re
 
-from server.cli._common import CliError, Groups
+from server.cli._common import CliError, Groups, add_log_format
 
 _ENDPOINT = re.compile(r"^(tcp|udp|tls|quic|ws|unixsock-stream)/\S+$")
 _CELL = re.compile(r"^[A-Za-z0-9_\-]{1,32}$")
@@ -61,6 +61,7 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config; the flags above override it"
     )
+    add_log_format(p)
 
 
 def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of --help)
@@ -79,12 +80,11 @@ def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of -
     )
 
 
-def _run(fn, cfg, role: str, cell: str | None = None) -> int:  # noqa: ANN001 - entry function, config
+def _run(fn, cfg, role: str, cell: str | None, args: argparse.Namespace) -> int:  # noqa: ANN001
     from server.logs import setup_logging
 
-    setup_logging(
-        role, cell=cell
-    )  # one JSON object a line on stderr, like `pushpick up`'s children
+    # like `pushpick up`'s children: text on a terminal, JSON lines otherwise or when asked
+    setup_logging(role, cell=cell, fmt=getattr(args, "log_format", None))
     try:
         fn(cfg)
     except Exception as exc:
@@ -117,7 +117,7 @@ def _cmd_cell(args: argparse.Namespace) -> int:
         watchdog_periods=args.watchdog_periods,
         seed=args.seed,
     )
-    return _run(run_cell, cfg, "cell", cfg.cell)
+    return _run(run_cell, cfg, "cell", cfg.cell, args)
 
 
 def _cmd_worker(args: argparse.Namespace) -> int:
@@ -125,9 +125,9 @@ def _cmd_worker(args: argparse.Namespace) -> int:
 
     if args.role == "control":
         cfg = pr.ControlWorkerConfig(cell=_cell(args.cell), bus=_bus_config(args))
-        return _run(pr.run_control_worker, cfg, "control", cfg.cell)
+        return _run(pr.run_control_worker, cfg, "control", cfg.cell, args)
     pcfg = pr.PerceptionWorkerConfig(cell=_cell(args.cell), bus=_bus_config(args))
-    return _run(pr.run_perception_worker, pcfg, "perception", pcfg.cell)
+    return _run(pr.run_perception_worker, pcfg, "perception", pcfg.cell, args)
 
 
 def _cmd_router(args: argparse.Namespace) -> int:
@@ -137,7 +137,7 @@ def _cmd_router(args: argparse.Namespace) -> int:
     cfg = RouterConfig(
         listen=listen, connect=_endpoints(args.connect, "connect"), config_file=args.zenoh_config
     )
-    return _run(run_router, cfg, "router")
+    return _run(run_router, cfg, "router", None, args)
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -202,6 +202,7 @@ def register(groups: Groups) -> None:
     p.add_argument(
         "--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config (TLS, access control)"
     )
+    add_log_format(p)
 
     p = groups.command(
         "bench",

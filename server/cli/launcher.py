@@ -5,7 +5,7 @@ it, so any one of them can die and come back without the others losing their lin
 per configured cell, a control and a perception worker per cell, the orchestrator (uvicorn serving
 ``server.app``) and the dashboard (unless ``[dashboard] enabled = false``). Children are started
 with the ``spawn`` method (a forked child of a process holding a Zenoh session hangs or drops
-everything) and each sets up JSON logging with its role and cell.
+everything) and each sets up logging (``[logging] format``) with its role and cell.
 
 A child that dies is started again after a short back-off (a SIGKILLed orchestrator comes back
 and recovers its store; a killed worker comes back and serves the next job). SIGINT/SIGTERM stop
@@ -53,7 +53,12 @@ _STOP_RANK = {
 
 
 def _child(
-    role: str, cell: str | None, level: str, target: Callable[[Any], None], arg: Any
+    role: str,
+    cell: str | None,
+    level: str,
+    fmt: str,
+    target: Callable[[Any], None],
+    arg: Any,
 ) -> None:
     from server.logs import setup_logging
 
@@ -70,7 +75,7 @@ def _child(
                 return
 
     threading.Thread(target=orphan_watch, name="orphan-watch", daemon=True).start()
-    setup_logging(role, cell=cell, level=level)
+    setup_logging(role, cell=cell, level=level, fmt=fmt)
     target(arg)
 
 
@@ -310,7 +315,14 @@ class Launcher:
     def _spawn(self, ch: Child) -> None:
         p = self.ctx.Process(
             target=_child,
-            args=(ch.role, ch.cell, self.cfg.logging.level, ch.target, ch.arg),
+            args=(
+                ch.role,
+                ch.cell,
+                self.cfg.logging.level,
+                self.cfg.logging.format,
+                ch.target,
+                ch.arg,
+            ),
             name=f"pushpick-{ch.name}",
             daemon=False,
         )

@@ -6,7 +6,7 @@ from __future__ import annotations
 import argparse
 from typing import Any
 
-from server.cli._common import CliError, Groups, emit_json, info
+from server.cli._common import CliError, Groups, add_log_format, emit_json, info
 
 _COMMON_HELP = (
     "Settings come from pushpick.toml (or --config / $PUSHPICK_CONFIG), PUSHPICK_<SECTION>_<KEY> "
@@ -35,6 +35,7 @@ def _add_common(p: argparse.ArgumentParser) -> None:
     p.add_argument(
         "--log-level", choices=("DEBUG", "INFO", "WARNING", "ERROR"), help="logging.level"
     )
+    add_log_format(p)
 
 
 def _load(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> Any:
@@ -47,6 +48,7 @@ def _load(args: argparse.Namespace, extra: dict[str, Any] | None = None) -> Any:
         "orchestrator.api_key": args.api_key,
         "bus.connect": args.connect,
         "logging.level": args.log_level,
+        "logging.format": getattr(args, "log_format", None),
         **(extra or {}),
     }
     try:
@@ -107,7 +109,7 @@ def _up(args: argparse.Namespace) -> int:
         # viser would silently move to the next free port; the printed URL would be wrong.
         _require_free(cfg.dashboard.host, cfg.dashboard.port, "the dashboard (--dashboard-port)")
     key = _api_key(cfg)
-    setup_logging("launcher", level=cfg.logging.level)
+    setup_logging("launcher", level=cfg.logging.level, fmt=cfg.logging.format)
 
     def ready(launcher: Launcher) -> None:
         dash = next((c for c in launcher.children if c.role == "dashboard"), None)
@@ -144,7 +146,7 @@ def _serve(args: argparse.Namespace) -> int:
 
     cfg = _load(args)
     key = _api_key(cfg)
-    setup_logging("orchestrator", level=cfg.logging.level)
+    setup_logging("orchestrator", level=cfg.logging.level, fmt=cfg.logging.format)
     info(
         f"pushpick: orchestrator on {cfg.api_url} (X-API-Key in {cfg.data_path / 'api_key'});"
         f" bus {list(cfg.bus_endpoints())}"
