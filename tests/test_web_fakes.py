@@ -284,6 +284,14 @@ class FakeOrchestrator:
         self.last_seq: dict[str, int] = {}
         self.rng = np.random.default_rng(7)
         self.refreshed: set[str] = set()
+        # The world as perception sees it: a picked fruit leaves the table when
+        # ``remove_picked`` is set, and the stored estimate changes only on a refresh.
+        self.remove_picked = False
+        self.picked: set[str] = set()
+        self.scenes: dict[str, P.SceneEstimateMsg] = {}
+        # Other cells' and jobs' telemetry interleaved with every period of a push (what a
+        # dashboard subscribed to every cell receives).
+        self.crosstalk = False
         self.telemetry: dict[str, list[dict[str, Any]]] = {}  # what the SSE stream replays
         self.zenoh_endpoint = f"tcp/127.0.0.1:{free_port()}"
         c = zenoh.Config()
@@ -380,10 +388,22 @@ class FakeOrchestrator:
                     progress=(k + 1) / self.periods,
                 )
                 pub.put(P.encode(tel))
+                if self.crosstalk:
+                    for c, jid, dx in (("cell1", "job-of-cell1", 1.0), (cell, "stale-job", -1.0)):
+                        far = tel.model_copy(
+                            update={
+                                "job_id": jid,
+                                "x": [meas[0] + dx, *meas[1:]],
+                                "seq": 10_000 + k,
+                            }
+                        )
+                        self.session.put(P.key(c, "control", "telemetry"), P.encode(far))
                 self.telemetry.setdefault(job_id, []).append(tel.model_dump(mode="json"))
                 self.last_seq[job_id] = k
                 self._set(job_id, progress=tel.progress)
                 time.sleep(self.period_s)
+            if self.remove_picked:
+                self.picked.add(self.jobs[job_id]["fruit"])
             self._set(
                 job_id,
                 state="succeeded",
@@ -452,6 +472,7 @@ class FakeOrchestrator:
                 self.jobs[jid] = {
                     "id": jid,
                     "kind": "pick",
+                    "fruit": target,
                     "cell": body.cell,
                     "approval": body.approval,
                     "request": body.model_dump(mode="json"),
@@ -553,7 +574,11 @@ class FakeOrchestrator:
                 self.refreshed.add(cell)
             if cell not in self.refreshed:  # like the service: no estimate until perception ran
                 raise HTTPException(404, f"no scene estimate of {cell} yet")
-            return fake_scene(cell).model_dump(mode="json", by_alias=True)
+            if refresh or cell not in self.scenes:
+                est = fake_scene(cell)
+                kept = [o for o in est.objects if o.id not in self.picked]
+                self.scenes[cell] = est.model_copy(update={"objects": kept})
+            return self.scenes[cell].model_dump(mode="json", by_alias=True)
 
         @app.get("/jobs/{job_id}/events")
         def events(job_id: str, x_api_key: str | None = Header(None)) -> StreamingResponse:

@@ -14,7 +14,9 @@ from test_web_fakes import MESO_PLAN, fake_plan, fake_scene, free_port
 from server import protocol as P
 from web.charts import CHARTS, MODE_LEVEL, TelemetryBuffer, step_series
 from web.client import ApiClient, parse_job, parse_plan
-from web.dashboard import DashboardConfig, check_plan, workers_from
+from web.config import DashboardConfig
+from web.panels.jobs import workers_from
+from web.panels.plan import check_plan
 from web.scene import (
     depth_to_points,
     fov_from_K,

@@ -305,7 +305,7 @@ def test_without_the_bus_telemetry_comes_from_the_job_events(fake: FakeOrchestra
     ).start()
     c = ViserClient(d.port)
     try:
-        assert d._zenoh is None
+        assert not d.on_bus
         wait_until(lambda: "/objects/apple_1" in c.scene)
         c.set_value("Target fruit", "apple_1")
         job_id = submit_pick(c, fake)
@@ -334,3 +334,47 @@ def test_download_recording_through_the_dashboard(
         f"{fake.url}/jobs/{done['id']}/recording", headers={"X-API-Key": API_KEY}
     ).content
     assert d["size_bytes"] == len(want)  # the browser needs no API key: the dashboard fetched it
+
+
+def test_charts_and_overlays_show_only_the_selected_cells_job(
+    client: ViserClient, fake: FakeOrchestrator
+) -> None:
+    """Every period of the push, another cell's job and a stale job of the same cell publish
+    telemetry too (1 m away): the charts and the slider boxes show the shown job only."""
+    client.set_value("Target fruit", "apple_0")
+    job_id = submit_pick(client, fake)
+    wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
+    fake.crosstalk = True
+    try:
+        client.click("Approve")
+        wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
+    finally:
+        fake.crosstalk = False
+    mine = fake.telemetry[job_id]
+    want_x = np.array([m["x"][0] for m in mine])
+    t, x, x_ref = wait_until(lambda: d if len((d := client.uplot("x (m)"))[0]) == 60 else None)
+    assert np.allclose(x, want_x) and np.max(np.abs(x - x_ref)) < 0.01
+    est = client.scene["/live/estimate"]
+    assert est["position"][:2] == pytest.approx((mine[-1]["x"][0], mine[-1]["x"][1]), abs=1e-9)
+
+
+def test_the_scene_is_refreshed_when_a_job_ends(
+    client: ViserClient, fake: FakeOrchestrator
+) -> None:
+    """A picked fruit leaves the table: when the job ends the dashboard draws a new estimate."""
+    wait_until(lambda: "/objects/apple_1" in client.scene)
+    client.set_value("Target fruit", "apple_1")
+    fake.remove_picked = True
+    try:
+        job_id = submit_pick(client, fake)
+        wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
+        client.click("Approve")
+        wait_until(lambda: fake.jobs[job_id]["state"] == "succeeded", timeout=15)
+        wait_until(lambda: "/objects/apple_1" not in client.scene)
+        wait_until(lambda: "apple_1" not in client.find("Target fruit")["props"]["options"])
+        assert "/objects/apple_0" in client.scene
+    finally:
+        fake.remove_picked = False
+        fake.picked.clear()
+        rest(fake, "/scene?cell=cell0&refresh=true")  # the fruit is back for the next test
+    wait_until(lambda: "/objects/apple_1" in client.scene)

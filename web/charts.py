@@ -1,11 +1,14 @@
-"""Live MPC charts: a bounded buffer of telemetry and the uPlot data tuples drawn from it.
+"""Live MPC charts: bounded buffers of telemetry, one per (cell, job), and the uPlot data
+tuples drawn from one of them.
 
 Pure numpy, no viser: the dashboard assigns ``chart.data = buffer.chart(name)`` each refresh.
+Every cell's control worker publishes on ``pushpick/<cell>/control/telemetry``; the store keeps
+each cell's jobs apart so the charts show the selected cell's job and never a mix.
 """
 
 from __future__ import annotations
 
-from collections import deque
+from collections import OrderedDict, deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -109,3 +112,27 @@ def _num(v: float | None) -> float:
 
 def _col(rows: list[list[float]], i: int) -> np.ndarray:
     return np.array([r[i] if len(r) > i else np.nan for r in rows], dtype=float)
+
+
+class TelemetryStore:
+    """Telemetry buffers keyed by (cell, job), the ``jobs`` most recently fed kept."""
+
+    def __init__(self, maxlen: int = 600, jobs: int = 8) -> None:
+        self._maxlen = maxlen
+        self._jobs = jobs
+        self._buffers: OrderedDict[tuple[str, str], TelemetryBuffer] = OrderedDict()
+
+    def add(self, cell: str, msg: P.TelemetryMsg) -> bool:
+        """File ``msg`` under its cell and job; False for an out-of-order or repeated one."""
+        k = (cell, msg.job_id)
+        buf = self._buffers.get(k)
+        if buf is None:
+            buf = self._buffers[k] = TelemetryBuffer(self._maxlen)
+            while len(self._buffers) > self._jobs:
+                self._buffers.popitem(last=False)
+        self._buffers.move_to_end(k)
+        return buf.append(msg)
+
+    def get(self, cell: str, job_id: str | None) -> TelemetryBuffer | None:
+        """The buffer of ``job_id`` in ``cell`` (None: nothing received for it)."""
+        return None if job_id is None else self._buffers.get((cell, job_id))
