@@ -170,6 +170,7 @@ _CHOICES = {
 }
 
 
+# Not pydantic-settings: pydantic stays at the wire; comma lists and one-line errors need shims.
 def _section_types() -> dict[str, type]:
     hints = typing.get_type_hints(Config)
     return {name: hints[name] for name in _SECTIONS}

@@ -16,20 +16,12 @@ from __future__ import annotations
 
 import argparse
 import multiprocessing as mp
-import statistics
 import time
 from typing import Any
 
+import numpy as np
+
 from server.cli._common import CliError, emit_json, info
-
-
-def _percentile(xs: list[float], q: float) -> float:
-    ys = sorted(xs)
-    if not ys:
-        return float("nan")
-    k = (len(ys) - 1) * q
-    lo, hi = int(k), min(int(k) + 1, len(ys) - 1)
-    return ys[lo] + (ys[hi] - ys[lo]) * (k - lo)
 
 
 class Embedded:
@@ -231,8 +223,8 @@ def run_bench(args: argparse.Namespace) -> int:
                 {
                     "control_rate_hz": 1.0 / cinfo.period_s,
                     "commands": len(lat),
-                    "cmd_to_cell_latency_ms_median": statistics.median(lat) if lat else None,
-                    "cmd_to_cell_latency_ms_p99": _percentile(lat, 0.99) if lat else None,
+                    "cmd_to_cell_latency_ms_median": float(np.median(lat)) if lat else None,
+                    "cmd_to_cell_latency_ms_p99": float(np.percentile(lat, 99)) if lat else None,
                     "cmd_to_cell_latency_ms_max": max(lat) if lat else None,
                     "sigkill_of_the_control_worker": kill,
                 }
