@@ -1,17 +1,13 @@
-"""pushpick.toml loading and precedence, the shipped example file, JSON logs, metrics rendering."""
+"""pushpick.toml loading and precedence, the shipped example file, metrics rendering."""
 
 from __future__ import annotations
 
-import io
-import json
-import logging
 import tomllib
 from pathlib import Path
 
 import pytest
 
 from server.config import Config, ConfigError, example_toml, load_config
-from server.logs import job_context, setup_logging
 from server.metrics import Metrics
 
 REPO = Path(__file__).resolve().parents[1]
@@ -82,36 +78,6 @@ def test_example_file_documents_every_key_and_is_shipped() -> None:
     n_keys = sum(len(b) for b in parsed.values())
     assert text.count("[env PUSHPICK_") == n_keys  # a comment with the env var for every key
     assert (REPO / "pushpick.example.toml").read_text() == text  # the shipped file is current
-
-
-def test_json_logs_carry_worker_cell_and_job() -> None:
-    buf = io.StringIO()
-    setup_logging("control", cell="cell3", stream=buf)
-    try:
-        log = logging.getLogger("pushpick.test")
-        log.info("outside")
-        with job_context("job-42", cell="cell7"):
-            log.warning("inside %d", 7, extra={"period": 3})
-        try:
-            raise ValueError("boom")
-        except ValueError:
-            log.exception("failed")
-    finally:
-        setup_logging("pytest", stream=io.StringIO())
-        logging.getLogger().handlers.clear()
-    lines = [json.loads(x) for x in buf.getvalue().splitlines()]
-    assert len(lines) == 3
-    assert (
-        lines[0]["worker"] == "control"
-        and lines[0]["cell"] == "cell3"
-        and lines[0]["job_id"] is None
-    )
-    assert (
-        lines[1]["job_id"] == "job-42" and lines[1]["msg"] == "inside 7" and lines[1]["period"] == 3
-    )
-    assert lines[1]["cell"] == "cell7" and lines[2]["cell"] == "cell3"
-    assert lines[1]["level"] == "WARNING" and lines[1]["ts"].endswith("Z")
-    assert "ValueError: boom" in lines[2]["exc"]
 
 
 def test_metrics_render_prometheus_text() -> None:

@@ -77,26 +77,41 @@ def test_a_terminal_gets_readable_lines(terminal: tuple[int, io.TextIOWrapper]) 
             json.loads(line)
 
 
+def _check_json(lines: list[dict]) -> None:
+    assert [x["msg"] for x in lines] == ["outside", "inside 7", "failed", "end"]
+    assert [x["worker"] for x in lines] == ["control"] * 4
+    assert [x["cell"] for x in lines] == ["cell3", "cell7", "cell3", "cell3"]
+    assert [x["job_id"] for x in lines] == [None, "job-42", None, None]
+    assert lines[1]["period"] == 3 and lines[1]["level"] == "WARNING"
+    assert lines[1]["ts"].endswith("Z")
+    assert "ValueError: boom" in lines[2]["exc"]
+
+
 def test_json_on_a_terminal_when_asked(terminal: tuple[int, io.TextIOWrapper]) -> None:
     master, stream = terminal
     setup_logging("control", cell="cell3", stream=stream, fmt="json")
     _log_three()
-    lines = [json.loads(x) for x in _read(master, '"end"').splitlines()]
-    assert [x["msg"] for x in lines] == ["outside", "inside 7", "failed", "end"]
-    assert lines[1]["job_id"] == "job-42" and lines[1]["period"] == 3
+    _check_json([json.loads(x) for x in _read(master, '"end"').splitlines()])
 
 
-def test_not_a_terminal_gets_json_and_text_when_asked() -> None:
+def test_json_lines_when_not_a_terminal() -> None:
     buf = io.StringIO()
-    setup_logging("control", stream=buf)
-    logging.getLogger("pushpick.test").info("hello")
+    setup_logging("control", cell="cell3", stream=buf)
+    try:
+        _log_three()
+    finally:
+        setup_logging("pytest", stream=io.StringIO())
+        logging.getLogger().handlers.clear()
+    _check_json([json.loads(x) for x in buf.getvalue().splitlines()])
+
+
+def test_text_when_asked_on_a_pipe() -> None:
+    buf = io.StringIO()
     setup_logging("control", stream=buf, fmt="text")
     logging.getLogger("pushpick.test").info("again")
     setup_logging("pytest", stream=io.StringIO())
     logging.getLogger().handlers.clear()
-    first, second = buf.getvalue().splitlines()
-    assert json.loads(first)["msg"] == "hello"
-    assert second.endswith("INFO    control pushpick.test: again")
+    assert buf.getvalue().splitlines()[0].endswith("INFO    control pushpick.test: again")
 
 
 @pytest.mark.parametrize(
