@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -281,6 +282,22 @@ def _spread(finals: list[np.ndarray], nominal: np.ndarray) -> tuple[float, float
     return tuple(float(v) for v in np.abs(d).max(axis=0))  # type: ignore[return-value]
 
 
+def _sensed(unc: MesoUncertainty) -> tuple[float, float, float]:
+    """The sensing box (x, y, θ): what is known of the pose when no extreme world was run."""
+    return (unc.sense_pos, unc.sense_pos, unc.sense_theta)
+
+
+def _post_box(
+    cache: dict, u: Any, predicted: Any, fallback: tuple[float, float, float]
+) -> tuple[float, float, float]:
+    """The spread of the extreme worlds' final poses for input ``u`` around ``predicted``.
+
+    ``fallback`` when the robust test did not run for ``u`` (a nominal plan).
+    """
+    finals = cache.get(("finals", u), [])
+    return _spread(finals, np.array(predicted)) if finals else fallback
+
+
 FLUSH_EXTRA_UM = 80.0  # push beyond the nominal moment of two-point contact (covers slower worlds)
 
 
@@ -465,12 +482,7 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
         sA, sB, tilt = res.u
         l_ag = abs(sA) + abs(sB)
         checks.update(_seed_dy_bound(l_ag, tilt, unc, ctx.tol_p))
-        finals = cache.get(("finals", res.u), [])
-        post = (
-            _spread(finals, np.array(steps[-1].predicted))
-            if finals
-            else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
-        )
+        post = _post_box(cache, res.u, steps[-1].predicted, _sensed(unc))
         checks["y_translation"] = {
             "l_ag_m": l_ag * 1e-6,
             "tilt_rad": tilt,
@@ -520,12 +532,7 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
     if not res.success or res.u is None:
         return f"no robust y-translation ({why}) and no robust t² push ({res.reason})"
     st = cache[res.u]
-    finals = cache.get(("finals", res.u), [])
-    post = (
-        _spread(finals, np.array(st.predicted))
-        if finals
-        else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
-    )
+    post = _post_box(cache, res.u, st.predicted, _sensed(unc))
     checks = {
         "y_translation": {
             "note": (
@@ -668,12 +675,7 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box):
     if not res.success or res.u is None:
         return f"no robust rotation: {res.reason}"
     st = cache[res.u]
-    finals = cache.get(("finals", res.u), [])
-    post = (
-        _spread(finals, np.array(st.predicted))
-        if finals
-        else (unc.sense_pos, unc.sense_pos, unc.sense_theta)
-    )
+    post = _post_box(cache, res.u, st.predicted, _sensed(unc))
     s, c = unc.sense_pos, unc.actuation
     # seed (6) and (7), our reading: the couple's arm must exceed the part width by the position
     # errors of both contacts, and the final tilt bound must allow the robust x push
@@ -792,8 +794,7 @@ def _plan_insertion(ctx: _Ctx, q: np.ndarray, box, nominal_only_probe: bool = Fa
     if not res.success or res.u is None:
         return f"no robust x-translation: {res.reason}"
     st = cache[res.u]
-    finals = cache.get(("finals", res.u), [])
-    post = _spread(finals, np.array(st.predicted)) if finals else (0.0, 0.0, 0.0)
+    post = _post_box(cache, res.u, st.predicted, (0.0, 0.0, 0.0))
     checks = {
         "x_translation": {
             "d2_m": res.u[0] * 1e-6,
