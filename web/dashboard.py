@@ -164,7 +164,7 @@ class Dashboard:
         # Serves every cell, like the orchestrator.
         sh.bus.declare_alive(P.alive_key("all", "dashboard", f"dashboard-{os.getpid()}"))
 
-    # -- the consumer loop -------------------------------------------------------------------------------
+    # -- the consumer loop -------------------------------------------------------------------------
     def _loop(self) -> None:
         sh = self.sh
         assert sh is not None

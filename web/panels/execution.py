@@ -74,7 +74,7 @@ class ExecutionPanel:
                     },
                 )
 
-    # -- telemetry in -------------------------------------------------------------------------------
+    # -- telemetry in ------------------------------------------------------------------------------
     def subscribe(self, bus: Any) -> None:
         """Every cell's telemetry into the inbox (the callback only enqueues)."""
         bus.subscribe(P.key("*", "control", P.CONTROL_TELEMETRY), self.inbox, "telemetry")
@@ -109,7 +109,7 @@ class ExecutionPanel:
                 self.view.show_live(last, obj.size_m if obj else None)
                 set_value(self.progress, 100.0 * last.progress)
 
-    # -- rendering ------------------------------------------------------------------------------------
+    # -- rendering ---------------------------------------------------------------------------------
     def render(self, job: JobView | None) -> None:
         if job is None:
             set_text(self.md, "No job is running.")
@@ -134,7 +134,7 @@ class ExecutionPanel:
         if self.cancel_btn.disabled == on:
             self.cancel_btn.disabled = not on
 
-    # -- telemetry over REST when the dashboard is not on the bus -------------------------------------
+    # -- telemetry over REST when the dashboard is not on the bus ----------------------------------
     def sse_loop(self, stop: threading.Event) -> None:
         """Feed the inbox from the shown job's event stream while it executes."""
         done: set[str] = set()

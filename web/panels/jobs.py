@@ -91,7 +91,8 @@ class JobsPanel:
                 # Download recording button, which fetches it through the dashboard.
                 rec = f"[mcap]({sh.api.recording_url(j.id)})" if j.terminal else ""
                 rows.append(
-                    f"| `{j.id}` | {j.kind} | {j.target} | **{j.state}** | {short(j.reason)} | {rec} |"
+                    f"| `{j.id}` | {j.kind} | {j.target} | **{j.state}**"
+                    f" | {short(j.reason)} | {rec} |"
                 )
             set_text(self.jobs_md, "\n".join(rows))
         opts = tuple(j.id for j in listed) or ("-",)

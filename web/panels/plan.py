@@ -102,7 +102,8 @@ def check_plan(plan: Any) -> PlanCheck:
             figs.append(
                 (
                     "chosen grasp",
-                    f"az {math.degrees(c.azimuth_rad):.0f}°, clearance {c.clearance_m * 1e3:.1f} mm",
+                    f"az {math.degrees(c.azimuth_rad):.0f}°,"
+                    f" clearance {c.clearance_m * 1e3:.1f} mm",
                 )
             )
         if plan.push is not None:
@@ -207,7 +208,8 @@ class PlanPanel:
             verdict = "passed its checks" if chk.ok else f"**cannot be approved**: {chk.reason}"
             set_text(
                 self.md,
-                f"Job `{job.id}` ({job.kind} {job.target}) waits for approval — {verdict}\n\n{figs}",
+                f"Job `{job.id}` ({job.kind} {job.target}) waits for approval — {verdict}"
+                f"\n\n{figs}",
             )
             self.set_enabled(chk.ok, True)
         else:

@@ -128,7 +128,7 @@ class ScenePanel:
         if self.view.selected and self.view.selected not in opts:
             self.view.select(None)
 
-    # -- actions ------------------------------------------------------------------------------------
+    # -- actions -----------------------------------------------------------------------------------
     def _select(self, ident: Any, client_id: int | None) -> None:
         if ident != "auto" and ident not in self.view.fruit_ids():
             self.sh.notify("Not a fruit", f"{ident} cannot be picked", None)
