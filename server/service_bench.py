@@ -21,6 +21,8 @@ from collections import Counter
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
 
 
@@ -49,13 +51,6 @@ def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
     a = max((k * math.pi / 8 for k in range(16)), key=clearance)
     target = {"x": bx + length_m * math.cos(a), "y": by + length_m * math.sin(a), "theta": 0.0}
     return {"kind": "push", "object_id": brick["id"], "target": target}
-
-
-def _quantile(xs: list[float], q: float) -> float | None:
-    if not xs:
-        return None
-    s = sorted(xs)
-    return s[min(len(s) - 1, int(q * len(s)))]
 
 
 def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -> dict[str, Any]:
@@ -155,7 +150,7 @@ def _job(
         if solve:
             res["mpc_solve_ms"] = {
                 "periods": len(solve),
-                "median": _quantile(solve, 0.5),
-                "p95": _quantile(solve, 0.95),
+                "median": float(np.median(solve)),
+                "p95": float(np.percentile(solve, 95)),
             }
     return res
