@@ -1,19 +1,25 @@
 """The REST API of the orchestrator (FastAPI, served by uvicorn on 127.0.0.1:8000 by default).
 
-Every route except ``/healthz`` needs ``X-API-Key``; the key is generated on first start and
-stored with the data (``<data_dir>/api_key``, mode 0600) unless the config sets one, and is
-compared in constant time. ``/openapi.json`` is protected like the rest (it lists the
-operations); the interactive docs pages are off because they could not send the key.
+Every operation except ``/healthz`` needs ``X-API-Key``; the key is generated on first start
+and stored with the data (``<data_dir>/api_key``, mode 0600) unless the config sets one, and is
+compared in constant time, before the body is read. ``/docs`` (Swagger UI) and
+``/openapi.json`` are served without the key to loopback clients only (the machine that runs the
+service); Swagger's *Authorize* sends the key to every operation. From any other host
+``/openapi.json`` needs the key and ``/docs`` is 404.
 
-Errors: 401 missing or wrong key; 404 unknown job; 409 a transition the job's state does not
-allow (approve when not awaiting approval, cancel of a finished job, a job for an e-stopped
-cell); 422 a bad body or parameter, or an ``Idempotency-Key`` reused with another body; 503 a
-worker did not answer. Every status is declared in the OpenAPI schema.
+Errors: 401 missing or wrong key; 404 unknown job, or a cell that is neither configured nor
+alive; 405 a method the path does not have (``Allow`` lists every one; ``OPTIONS`` answers 204
+with it); 409 a transition the job's state does not allow (approve when not awaiting approval,
+cancel of a finished job, a job for an e-stopped cell); 413 a body over 64 KiB; 422 a bad body
+or parameter (NaN and ±Infinity included), or an ``Idempotency-Key`` reused with another body;
+503 a worker did not answer. Every status is declared in the OpenAPI schema.
 """
 
 from __future__ import annotations
 
 import asyncio
+import ipaddress
+import json
 import os
 import secrets
 from collections.abc import AsyncIterator, Callable
@@ -21,19 +27,44 @@ from contextlib import asynccontextmanager
 from typing import Any, Literal
 
 from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Query, Request
-from fastapi.responses import FileResponse, JSONResponse, Response
+from fastapi.encoders import jsonable_encoder
+from fastapi.exceptions import RequestValidationError
+from fastapi.openapi.docs import get_swagger_ui_html
+from fastapi.responses import FileResponse, HTMLResponse, JSONResponse, Response
 from fastapi.security import APIKeyHeader
 from fastapi.sse import EventSourceResponse, ServerSentEvent
 from pydantic import BaseModel, ConfigDict, Field
+from pydantic.json_schema import models_json_schema
+from starlette.routing import Match
+from starlette.types import ASGIApp, Message, Receive, Scope, Send
 
 from server.config import Config
 from server.metrics import CONTENT_TYPE, Metrics
-from server.orchestrator import Backend, Conflict, Orchestrator, OrchestratorSettings
-from server.protocol import TERMINAL_STATES, JobRequest, JobSpec, JobState, SceneEstimateMsg
+from server.orchestrator import (
+    Backend,
+    Conflict,
+    Orchestrator,
+    OrchestratorSettings,
+    UnknownCell,
+    request_problem,
+)
+from server.protocol import (
+    TERMINAL_STATES,
+    JobEvent,
+    JobRequest,
+    JobSpec,
+    JobState,
+    SceneEstimateMsg,
+    TelemetryMsg,
+    json_safe,
+)
 from server.store import IdempotencyConflict, JobNotFound, JobRecord, JobStore
 
 API_KEY_FILE = "api_key"
 VERSION = "0.1.0"
+MAX_BODY_BYTES = 64 * 1024  # a job request is a few hundred bytes; 64 KiB is generous
+PUBLIC_PATHS = frozenset({"/healthz"})
+LOOPBACK_PATHS = frozenset({"/docs", "/openapi.json"})  # no key from the service's own host
 
 # -- API key ----------------------------------------------------------------------------------
 
@@ -68,14 +99,21 @@ class ErrorBody(BaseModel):
 
 
 class JobView(BaseModel):
-    """A job as the API shows it: state, plan, progress, result, reason, timestamps (Unix s)."""
+    """A job as the API shows it: state, plan, progress, result, reason, timestamps (Unix s).
+
+    A stored job whose request no longer validates (written by an older version) is shown with
+    ``corrupt`` set to why, ``spec`` null and the stored request in ``raw_request``."""
 
     model_config = ConfigDict(extra="forbid")
     id: str
-    kind: Literal["pick", "push", "assemble"]
+    kind: Literal["pick", "push", "assemble"] | None = Field(description="null: corrupt row")
     cell: str
-    approval: Literal["operator", "auto"]
-    spec: JobSpec
+    approval: Literal["operator", "auto"] | None = Field(description="null: corrupt row")
+    spec: JobSpec | None = Field(description="null when the stored request is corrupt")
+    corrupt: str = Field(default="", description="why the stored request does not validate")
+    raw_request: dict[str, Any] | None = Field(
+        default=None, description="the stored request as it is, when it is corrupt"
+    )
     state: JobState
     reason: str = Field(description="why the job ended (empty while it runs)")
     plan: dict[str, Any] | None = Field(description="the latest plan (what an operator approves)")
@@ -85,14 +123,6 @@ class JobView(BaseModel):
     updated_at: float
     started_at: float | None
     ended_at: float | None
-
-
-class EventView(BaseModel):
-    seq: int
-    ts: float
-    state: JobState
-    message: str
-    data: dict[str, Any]
 
 
 class WorkerView(BaseModel):
@@ -139,12 +169,16 @@ class Health(BaseModel):
 
 
 def _view(job: JobRecord) -> JobView:
+    problem = request_problem(job.request)
+    spec = JobRequest.model_validate(job.request).spec if problem is None else None
     return JobView(
         id=job.id,
-        kind=job.kind,  # type: ignore[arg-type]
+        kind=job.kind if job.kind in ("pick", "push", "assemble") else None,  # type: ignore[arg-type]
         cell=job.cell,
-        approval=job.approval,  # type: ignore[arg-type]
-        spec=JobRequest.model_validate(job.request).spec,
+        approval=job.approval if job.approval in ("operator", "auto") else None,  # type: ignore[arg-type]
+        spec=spec,
+        corrupt=problem or "",
+        raw_request=job.request if problem is not None else None,
         state=job.state,
         reason=job.reason,
         plan=job.plan,
@@ -158,7 +192,7 @@ def _view(job: JobRecord) -> JobView:
 
 
 def _event(ev: Any) -> dict[str, Any]:
-    return EventView(
+    return JobEvent(
         seq=ev.seq, ts=ev.ts, state=ev.state, message=ev.message, data=ev.data
     ).model_dump(mode="json")
 
@@ -174,6 +208,10 @@ def _err(description: str) -> dict[str, Any]:
 
 _E401: dict[int | str, dict[str, Any]] = {401: _err("missing or wrong X-API-Key")}
 _E404: dict[int | str, dict[str, Any]] = {404: _err("no job with this id")}
+_E404_CELL: dict[int | str, dict[str, Any]] = {
+    404: _err("the cell is neither configured nor alive on the bus")
+}
+_E413: dict[int | str, dict[str, Any]] = {413: _err(f"the body is over {MAX_BODY_BYTES} bytes")}
 _E409: dict[int | str, dict[str, Any]] = {409: _err("not allowed in the job's current state")}
 _E503: dict[int | str, dict[str, Any]] = {503: _err("no worker or cell answered")}
 _E422: dict[int | str, dict[str, Any]] = {
@@ -185,7 +223,158 @@ _E422: dict[int | str, dict[str, Any]] = {
     }
 }
 
+
+def _sse_event(name: str, model: str) -> dict[str, Any]:
+    return {
+        "type": "object",
+        "required": ["event", "data"],
+        "properties": {
+            "event": {"const": name},
+            "id": {"type": "string"},
+            "data": {
+                "type": "string",
+                "contentMediaType": "application/json",
+                "contentSchema": {"$ref": f"#/components/schemas/{model}"},
+            },
+        },
+    }
+
+
+# One item of the event stream (OpenAPI 3.2 ``itemSchema`` of a sequential media type).
+_SSE_ITEM: dict[str, Any] = {
+    "oneOf": [_sse_event("job", "JobEvent"), _sse_event("telemetry", "TelemetryMsg")]
+}
+
 JobId = Path(min_length=1, max_length=64, description="job id")
+CellName = r"^[A-Za-z0-9_\-]{1,32}$"
+
+
+def _is_loopback(scope: Scope) -> bool:
+    client = scope.get("client")
+    try:
+        return client is not None and ipaddress.ip_address(client[0]).is_loopback
+    except ValueError:  # "testclient" and other non-addresses
+        return False
+
+
+async def _send_json(
+    send: Send, status: int, body: dict[str, Any], headers: list[tuple[bytes, bytes]]
+) -> None:
+    data = json.dumps(body).encode()
+    await send(
+        {
+            "type": "http.response.start",
+            "status": status,
+            "headers": [
+                (b"content-type", b"application/json"),
+                (b"content-length", str(len(data)).encode()),
+                *headers,
+            ],
+        }
+    )
+    await send({"type": "http.response.body", "body": data})
+
+
+class Gate:
+    """ASGI middleware in front of every route, before anything reads the body:
+
+    1. the API key (401), so a malformed body without a key is a 401, not a parser's 422;
+    2. methods: ``OPTIONS`` answers 204 and a method the path lacks 405, both with an ``Allow``
+       that lists every method of the path (Starlette's own 405 names one route's only);
+    3. the body size (413 over ``MAX_BODY_BYTES``), from ``Content-Length`` and, for a body
+       without one (chunked), counted as it streams in; the body is then handed on buffered.
+    """
+
+    def __init__(self, app: ASGIApp, key: bytes, routes: Callable[[], list[Any]]) -> None:
+        self.app, self.key, self.routes = app, key, routes
+
+    async def __call__(self, scope: Scope, receive: Receive, send: Send) -> None:
+        if scope["type"] != "http":
+            await self.app(scope, receive, send)
+            return
+        path: str = scope["path"]
+        headers = dict(scope["headers"])
+        if path not in PUBLIC_PATHS and not (path in LOOPBACK_PATHS and _is_loopback(scope)):
+            got = headers.get(b"x-api-key")
+            if got is None or not secrets.compare_digest(got, self.key):
+                await _send_json(
+                    send,
+                    401,
+                    {"detail": "missing or wrong X-API-Key"},
+                    [(b"www-authenticate", b"APIKey")],
+                )
+                return
+        allowed = self._allowed(scope)
+        method: str = scope["method"]
+        if allowed and (method == "OPTIONS" or method not in allowed):
+            allow = ", ".join(sorted(allowed | {"OPTIONS"}))
+            if method == "OPTIONS":
+                await send(
+                    {
+                        "type": "http.response.start",
+                        "status": 204,
+                        "headers": [(b"allow", allow.encode())],
+                    }
+                )
+                await send({"type": "http.response.body", "body": b""})
+            else:
+                await _send_json(
+                    send,
+                    405,
+                    {"detail": f"{method} is not allowed on {path}; allowed: {allow}"},
+                    [(b"allow", allow.encode())],
+                )
+            return
+        length = headers.get(b"content-length")
+        if length is not None:
+            if not length.isdigit():
+                await _send_json(send, 400, {"detail": "bad Content-Length"}, [])
+                return
+            if int(length) > MAX_BODY_BYTES:
+                await self._too_large(send)
+                return
+        if length is None and b"transfer-encoding" not in headers:
+            await self.app(scope, receive, send)
+            return
+        body = bytearray()
+        while True:
+            msg = await receive()
+            if msg["type"] != "http.request":
+                return  # the client went away
+            body += msg.get("body", b"")
+            if len(body) > MAX_BODY_BYTES:
+                await self._too_large(send)
+                return
+            if not msg.get("more_body", False):
+                break
+        replayed = False
+
+        async def replay() -> Message:
+            nonlocal replayed
+            if not replayed:
+                replayed = True
+                return {"type": "http.request", "body": bytes(body), "more_body": False}
+            return await receive()  # e.g. http.disconnect, which a stream waits for
+
+        await self.app(scope, replay, send)
+
+    def _allowed(self, scope: Scope) -> set[str]:
+        """Every method of the routes whose path matches (empty: no route has this path)."""
+        out: set[str] = set()
+        for route in self.routes():
+            methods = getattr(route, "methods", None)
+            if not methods:
+                continue
+            match, _ = route.matches({**scope, "method": next(iter(methods))})
+            if match == Match.FULL:
+                out |= set(methods)
+        return out
+
+    @staticmethod
+    async def _too_large(send: Send) -> None:
+        await _send_json(
+            send, 413, {"detail": f"the request body is over {MAX_BODY_BYTES} bytes"}, []
+        )
 
 
 def create_app(
@@ -238,6 +427,7 @@ def create_app(
                 max_image_width=cfg.recording.max_image_width,
                 approval_timeout_s=cfg.orchestrator.approval_timeout_s,
                 flagged_auto=cfg.orchestrator.flagged_auto,
+                cells=tuple(cfg.cell_names),
             ),
         )
         app.state.orch = orch
@@ -259,8 +449,13 @@ def create_app(
         openapi_url=None,
         docs_url=None,
         redoc_url=None,
+        # operationId = the route's name (submit_job, get_job, ...): generated clients get
+        # those names instead of FastAPI's default submit_jobs_post.
+        generate_unique_id_function=lambda route: route.name,
     )
     api = APIRouter(dependencies=[Depends(require_key)], responses=_E401)
+    # FastAPI nests an included router's routes; Gate matches paths against both lists.
+    app.add_middleware(Gate, key=key_bytes, routes=lambda: [*app.router.routes, *api.routes])
 
     def orch_of(request: Request) -> Orchestrator:
         return request.app.state.orch
@@ -273,6 +468,15 @@ def create_app(
     @app.exception_handler(JobNotFound)
     async def _not_found(request: Request, exc: JobNotFound) -> JSONResponse:
         return JSONResponse({"detail": f"no job {exc.args[0]}"}, status_code=404)
+
+    @app.exception_handler(RequestValidationError)
+    async def _invalid(request: Request, exc: RequestValidationError) -> JSONResponse:
+        # FastAPI's own handler echoes the input, which may hold NaN: not JSON, it became a 500.
+        return JSONResponse({"detail": json_safe(jsonable_encoder(exc.errors()))}, status_code=422)
+
+    @app.exception_handler(UnknownCell)
+    async def _unknown_cell(request: Request, exc: UnknownCell) -> JSONResponse:
+        return JSONResponse({"detail": str(exc)}, status_code=404)
 
     @app.exception_handler(Conflict)
     async def _conflict(request: Request, exc: Conflict) -> JSONResponse:
@@ -306,11 +510,13 @@ def create_app(
                 "model": JobView,
                 "description": "replay: this Idempotency-Key created the job before",
             },
+            404: _err("the cell is neither configured nor alive on the bus"),
             409: _err("the cell is e-stopped"),
+            **_E413,
             422: {"description": "bad body, or the Idempotency-Key was used with another body"},
         },
     )
-    async def submit(
+    async def submit_job(
         body: JobRequest,
         request: Request,
         response: Response,
@@ -367,15 +573,15 @@ def create_app(
             **_E404,
             **_E422,
             200: {
-                "description": "server-sent events: `job` (id = event seq, data = EventView) "
-                "for every stored event, `telemetry` (data = TelemetryMsg) every control period; "
-                "the stream ends after the terminal event. Resume with Last-Event-ID.",
-                "content": {"text/event-stream": {"schema": {"type": "string"}}},
+                "description": "server-sent events: `job` (id = event seq, data = JobEvent) for "
+                "every stored event, `telemetry` (data = TelemetryMsg) every control period; the "
+                "stream ends after the terminal event. Resume with Last-Event-ID.",
+                "content": {"text/event-stream": {"itemSchema": _SSE_ITEM}},
             },
         },
         summary="stream the job's events (SSE)",
     )
-    async def events(
+    async def stream_job_events(
         request: Request,
         job_id: str = Depends(existing_job),
         last_event_id: str | None = Header(default=None, alias="Last-Event-ID", max_length=18),
@@ -438,7 +644,7 @@ def create_app(
         },
         summary="download the job's MCAP recording",
     )
-    async def recording(request: Request, job_id: str = JobId) -> FileResponse:
+    async def get_job_recording(request: Request, job_id: str = JobId) -> FileResponse:
         path = await asyncio.to_thread(orch_of(request).recording, job_id)
         if path is None:
             raise HTTPException(404, f"job {job_id} has no recording")
@@ -452,7 +658,7 @@ def create_app(
         tags=["service"],
         summary="live processes (liveliness)",
     )
-    async def workers(request: Request) -> list[WorkerView]:
+    async def list_workers(request: Request) -> list[WorkerView]:
         ws = await asyncio.to_thread(orch_of(request).backend.workers)
         return [WorkerView(**w) for w in ws]
 
@@ -463,7 +669,7 @@ def create_app(
         responses={**_E503, 404: _err("no estimate of this cell yet")},
         summary="the latest scene estimate of a cell",
     )
-    async def scene(
+    async def get_scene(
         request: Request,
         cell: str = Query(default="cell0", pattern=r"^[A-Za-z0-9_\-]{1,32}$"),
         refresh: bool = Query(
@@ -482,11 +688,12 @@ def create_app(
         "/estop",
         response_model=EstopResult,
         tags=["safety"],
-        responses=_E503,
+        responses={**_E503, **_E404_CELL, **_E413},
         summary="e-stop one or every cell",
     )
     async def estop(request: Request, body: EstopBody | None = None) -> EstopResult:
         b = body or EstopBody()
+        orch_of(request).require_known(b.cell)
         try:
             res = await asyncio.to_thread(orch_of(request).estop, b.cell, b.source)
         except Exception as exc:  # noqa: BLE001
@@ -497,11 +704,12 @@ def create_app(
         "/estop/release",
         response_model=EstopResult,
         tags=["safety"],
-        responses=_E503,
+        responses={**_E503, **_E404_CELL, **_E413},
         summary="release the e-stop latch",
     )
-    async def estop_release(request: Request, body: EstopBody | None = None) -> EstopResult:
+    async def release_estop(request: Request, body: EstopBody | None = None) -> EstopResult:
         b = body or EstopBody()
+        orch_of(request).require_known(b.cell)
         try:
             res = await asyncio.to_thread(orch_of(request).release, b.cell, b.source)
         except Exception as exc:  # noqa: BLE001
@@ -514,7 +722,7 @@ def create_app(
         tags=["safety"],
         summary="cells the orchestrator holds e-stopped",
     )
-    async def estop_status(request: Request) -> EstopStatus:
+    async def get_estop(request: Request) -> EstopStatus:
         return EstopStatus(**orch_of(request).estopped_cells())
 
     @api.get(
@@ -529,13 +737,25 @@ def create_app(
         },
         summary="Prometheus metrics",
     )
-    async def metrics(request: Request) -> Response:
+    async def get_metrics(request: Request) -> Response:
         body = await asyncio.to_thread(request.app.state.metrics.render)
         return Response(body, media_type=CONTENT_TYPE)
 
-    @api.get("/openapi.json", include_in_schema=False)
+    # The key is checked by Gate (loopback clients need none here); not in the router, whose
+    # dependency would ask every client for it.
+    @app.get("/openapi.json", include_in_schema=False)
     async def openapi(request: Request) -> JSONResponse:
         return JSONResponse(request.app.openapi())
+
+    @app.get("/docs", include_in_schema=False)
+    async def docs(request: Request) -> HTMLResponse:
+        if not _is_loopback(request.scope):
+            raise HTTPException(404, "Not Found")
+        return get_swagger_ui_html(
+            openapi_url="/openapi.json",
+            title="pushpick orchestrator",
+            swagger_ui_parameters={"persistAuthorization": True},
+        )
 
     app.include_router(api)
     base_openapi = app.openapi
@@ -543,9 +763,16 @@ def create_app(
     def openapi_with_required_tags() -> dict[str, Any]:
         if app.openapi_schema is None:
             doc = _require_discriminators(base_openapi())
-            doc.setdefault("components", {}).setdefault("schemas", {})["ErrorBody"] = (
-                ErrorBody.model_json_schema()
+            comps = doc.setdefault("components", {}).setdefault("schemas", {})
+            comps["ErrorBody"] = ErrorBody.model_json_schema()
+            # The SSE items' data (not a response model, so FastAPI does not list them).
+            _, defs = models_json_schema(
+                [(JobEvent, "serialization"), (TelemetryMsg, "serialization")],
+                ref_template="#/components/schemas/{model}",
+                by_alias=True,
             )
+            for name, sch in defs.get("$defs", {}).items():
+                comps.setdefault(name, sch)
             # A body that is not even text (bad UTF-8) is answered 400 by FastAPI before validation.
             for item in doc.get("paths", {}).values():
                 for op in item.values():
@@ -622,9 +849,10 @@ def _add_transition(
         f"/jobs/{{job_id}}/{action}",
         transition,
         methods=["POST"],
+        name=f"{action}_job",
         response_model=JobView,
         tags=["jobs"],
-        responses={**_E404, **_E409},
+        responses={**_E404, **_E409, **(_E413 if action == "approve" else {})},
         summary=doc,
     )
 

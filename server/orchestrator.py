@@ -30,7 +30,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from pydantic import BaseModel
+from pydantic import BaseModel, ValidationError
 
 from server.logs import job_context
 from server.metrics import Metrics
@@ -44,7 +44,9 @@ from server.pipeline import (
 )
 from server.protocol import (
     TERMINAL_STATES,
+    CellCommand,
     ExecResultMsg,
+    JobEvent,
     JobRequest,
     JobState,
     SceneEstimateMsg,
@@ -62,6 +64,25 @@ _PROGRESS_EVERY_S = 0.5  # progress written to the store at most this often per 
 
 class Conflict(Exception):
     """The request is not allowed in the job's (or cell's) current state: HTTP 409."""
+
+
+class UnknownCell(LookupError):
+    """A cell that is neither configured nor alive on the bus: HTTP 404."""
+
+
+def request_problem(request: dict[str, Any]) -> str | None:
+    """Why a stored request no longer validates as a ``JobRequest`` (None: it does).
+
+    Rows written before the models refused NaN hold a null where a number belongs; such a job
+    can neither run nor be shown as it was submitted.
+    """
+    try:
+        JobRequest.model_validate(request)
+    except ValidationError as exc:
+        errs = exc.errors(include_url=False, include_input=False)
+        where = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in errs[:3])
+        return f"stored request does not validate ({where})"
+    return None
 
 
 class Backend(Protocol):
@@ -113,6 +134,7 @@ class OrchestratorSettings:
     max_image_width: int = 320
     approval_timeout_s: float = 0.0  # 0: wait forever
     flagged_auto: str = "wait"  # an auto job's flagged plan: "wait" for an operator, or "fail"
+    cells: tuple[str, ...] = ()  # configured cells; a live cell on the bus is known too
 
 
 class _Control:
@@ -222,7 +244,7 @@ class _ObservedIO:
         if rec is not None:
             stop_watch = self._orch.backend.watch_commands(
                 self._cell,
-                lambda c: rec.log("/cell/cmd", {"__schema__": "pushpick.CellCommand", **c}),
+                lambda c: rec.log_dict("/cell/cmd", CellCommand, c),
             )
         try:
             result = self._inner.execute(ctx, plan, on_telemetry)
@@ -278,6 +300,7 @@ class Orchestrator:
         # job id -> set once its recorder has written the MCAP summary: a job reads as ended a
         # moment before its recorder is closed, and a download in between would be cut short.
         self._recorders: dict[str, threading.Event] = {}
+        self._live_recs: dict[str, JobRecorder] = {}  # job id -> its open recorder
         self._closing = threading.Event()
         self._watcher: threading.Thread | None = None
 
@@ -291,7 +314,13 @@ class Orchestrator:
             if not j.terminal and j.state != JobState.queued
         ]
         for job_id in self.store.recover():
-            self._enqueue(self.store.get(job_id))
+            job = self.store.get(job_id)
+            problem = request_problem(job.request)
+            if problem is not None:
+                log.warning("job %s failed at start: %s", job_id, problem)
+                self._end_unstarted(job_id, JobState.failed, problem)
+                continue
+            self._enqueue(job)
         for job_id in running_before:
             self._repair_recording(job_id)
         if running_before:
@@ -335,7 +364,11 @@ class Orchestrator:
     # -- jobs --------------------------------------------------------------------------------
 
     def submit(self, request: JobRequest, idem_key: str | None) -> tuple[JobRecord, bool]:
-        """Store and queue a job; (job, created). Raises Conflict for an e-stopped cell."""
+        """Store and queue a job; (job, created).
+
+        Raises UnknownCell for a cell nobody knows (no runner thread is started for it) and
+        Conflict for an e-stopped cell."""
+        self.require_known(request.cell)
         if self._estop_all or request.cell in self._estopped:
             raise Conflict(
                 f"cell {request.cell} is e-stopped; release it first (POST /estop/release)"
@@ -347,6 +380,20 @@ class Orchestrator:
             self._broadcast(job.id, self.store.events(job.id)[-1])
             self._enqueue(job)
         return job, created
+
+    def known(self, cell: str) -> bool:
+        """The cell is configured, or some process of it is alive on the bus."""
+        if cell in self.settings.cells:
+            return True
+        try:
+            return any(w["cell"] == cell for w in self.backend.workers())
+        except Exception:  # noqa: BLE001 - presence unknown: only configured cells are known
+            return False
+
+    def require_known(self, cell: str | None) -> None:
+        """Raise UnknownCell unless ``cell`` is None (every cell) or known."""
+        if cell is not None and not self.known(cell):
+            raise UnknownCell(f"no cell {cell!r}: it is not configured and nothing of it is alive")
 
     def approve(
         self, job_id: str, operator: str | None = None, override: bool = False
@@ -381,6 +428,7 @@ class Orchestrator:
         out: a push cut short by the latch then ends ``estopped``, not ``failed`` with the
         control worker's result, which can arrive before the latch query returns.
         """
+        self.require_known(cell)
         reason = f"estop: e-stop by {source}"
         with self._lock:
             if cell is None:
@@ -406,6 +454,7 @@ class Orchestrator:
         }
 
     def release(self, cell: str | None, source: str = "operator") -> dict[str, Any]:
+        self.require_known(cell)
         released = self.backend.release(cell, source)
         with self._lock:
             if cell is None:
@@ -520,6 +569,10 @@ class Orchestrator:
         ev = self.store.transition(
             job_id, state, what, {"operator": who, "action": action, **(extra or {})}
         )
+        with self._lock:
+            rec = self._live_recs.get(job_id)
+        if rec is not None:  # the audit of who decided belongs in the recording too
+            self._record_event(rec, ev)
         self._broadcast(job_id, ev)
         log.info("operator %s: %s job %s", who, action, job_id, extra={"job_id": job_id})
 
@@ -545,21 +598,58 @@ class Orchestrator:
             job_id = q.get()
             if job_id is None:
                 return
-            if self.store.get(job_id).state != JobState.queued:
-                continue  # cancelled or e-stopped while waiting
-            with self._lock:
-                self._running[cell] = job_id
-            t = threading.Thread(
-                target=self._run_job, args=(job_id,), name=f"job-{job_id}", daemon=True
-            )
-            t.start()
-            t.join()
-            with self._lock:
-                self._running.pop(cell, None)
-                self._controls.pop(job_id, None)
+            try:
+                if self.store.get(job_id).state != JobState.queued:
+                    continue  # cancelled or e-stopped while waiting
+                with self._lock:
+                    self._running[cell] = job_id
+                t = threading.Thread(
+                    target=self._run_job, args=(job_id,), name=f"job-{job_id}", daemon=True
+                )
+                t.start()
+                t.join()
+            except Exception as exc:  # noqa: BLE001 - the runner outlives any one job
+                log.exception("runner of %s: job %s", cell, job_id)
+                self._fail_quietly(job_id, f"internal: {type(exc).__name__}: {exc}")
+            finally:
+                with self._lock:
+                    if self._running.get(cell) == job_id:
+                        self._running.pop(cell, None)
+                    self._controls.pop(job_id, None)
+
+    def _fail_quietly(self, job_id: str, reason: str) -> None:
+        """End ``job_id`` failed with ``reason`` if it is still open; never raises."""
+        try:
+            if not self.store.get(job_id).terminal:
+                self._broadcast(
+                    job_id,
+                    self.store.transition(
+                        job_id, JobState.failed, reason, {"stage": "internal"}, reason=reason
+                    ),
+                )
+        except Exception:  # noqa: BLE001 - the store itself is failing: logged, nothing else to do
+            log.exception("could not fail job %s (%s)", job_id, reason)
 
     def _run_job(self, job_id: str) -> None:
+        """The job thread: every exception on the job's path ends the job with its reason."""
+        try:
+            self._run_job_inner(job_id)
+        except Exception as exc:  # noqa: BLE001 - e.g. the recording could not be opened
+            log.exception("job %s could not run", job_id)
+            self._fail_quietly(job_id, f"internal: {type(exc).__name__}: {exc}")
+        finally:
+            with self._lock:  # normally released by the job's own end; never left waiting
+                self._live_recs.pop(job_id, None)
+                closed = self._recorders.pop(job_id, None)
+            if closed is not None:
+                closed.set()
+
+    def _run_job_inner(self, job_id: str) -> None:
         job = self.store.get(job_id)
+        problem = request_problem(job.request)
+        if problem is not None:
+            self._fail_quietly(job_id, problem)
+            return
         request = JobRequest.model_validate(job.request)
         ctl = self._control(job_id)
         rec = None
@@ -571,7 +661,12 @@ class Orchestrator:
             )
             with self._lock:
                 self._recorders[job_id] = threading.Event()
-            rec.log("/job/request", {"__schema__": "pushpick.JobRequest", **job.request})
+                self._live_recs[job_id] = rec
+            rec.log("/job/request", request)
+            # What happened before the job started (``queued``, an operator's early cancel):
+            # events logged from now on are recorded as they are stored.
+            for ev in self.store.events(job_id):
+                self._record_event(rec, ev)
         last_progress = [0.0]
 
         def emit(state: JobState, message: str, data: dict[str, Any]) -> None:
@@ -591,17 +686,7 @@ class Orchestrator:
                 result=data if terminal else None,
             )
             if rec is not None:
-                rec.log(
-                    "/job/events",
-                    {
-                        "__schema__": "pushpick.JobEvent",
-                        "seq": ev.seq,
-                        "state": ev.state.value,
-                        "message": ev.message,
-                        "data": ev.data,
-                    },
-                    ev.ts,
-                )
+                self._record_event(rec, ev)
             self._broadcast(job_id, ev)
 
         backend_reason = getattr(self.backend, "stop_reason", None)
@@ -637,10 +722,20 @@ class Orchestrator:
             finally:
                 if rec is not None:
                     try:
+                        with self._lock:
+                            self._live_recs.pop(job_id, None)
                         rec.close()
                     finally:
                         with self._lock:
                             self._recorders.pop(job_id).set()
+
+    @staticmethod
+    def _record_event(rec: JobRecorder, ev: EventRecord) -> None:
+        rec.log(
+            "/job/events",
+            JobEvent(seq=ev.seq, ts=ev.ts, state=ev.state, message=ev.message, data=ev.data),
+            ev.ts,
+        )
 
     def _on_telemetry(
         self, job_id: str, cell: str, t: dict[str, Any], rec: JobRecorder | None, last: list[float]
@@ -649,8 +744,12 @@ class Orchestrator:
         if isinstance(solve_ms, int | float):
             self.metrics.mpc_solve.labels(cell=cell).observe(float(solve_ms) / 1000.0)
         if rec is not None:
-            rec.log(
-                "/control/telemetry", {"__schema__": "pushpick.TelemetryMsg", **t}, t.get("t_s")
+            stamp = t.get("t_s")
+            rec.log_dict(
+                "/control/telemetry",
+                TelemetryMsg,
+                t,
+                float(stamp) if isinstance(stamp, int | float) else None,
             )
         now = time.monotonic()
         if now - last[0] >= _PROGRESS_EVERY_S and isinstance(t.get("progress"), int | float):

@@ -16,7 +16,7 @@ import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
 SCHEMA_VERSION = 1
 
@@ -82,10 +82,23 @@ def parse_alive_key(k: str) -> tuple[str, str, str] | None:
 # ---------------------------------------------------------------------------------------------
 
 
+# Every model refuses NaN and ±Infinity: JSON has neither, the store and the recorder could not
+# keep them, and a non-finite number in a command or a target is never meaningful.
+STRICT = ConfigDict(extra="forbid", frozen=True, allow_inf_nan=False)
+
+# Bounds of the REST inputs (they show in the OpenAPI): an id or a name, a planar coordinate.
+NAME_MAX = 64
+COORD_MAX_M = 100.0  # |x|, |y| of a planar pose in W; a table is a metre or two
+ANGLE_MAX_RAD = 100.0  # |θ|; an unwrapped angle may exceed 2π, not by this much
+WAYPOINTS_MAX = 100
+
+
 class Msg(BaseModel):
     """Base of every wire message: carries the schema version, forbids unknown fields."""
 
-    model_config = ConfigDict(extra="forbid", populate_by_name=True, frozen=True)
+    model_config = ConfigDict(
+        extra="forbid", populate_by_name=True, frozen=True, allow_inf_nan=False
+    )
     schema_version: int = Field(default=SCHEMA_VERSION, alias="schema")
 
 
@@ -138,23 +151,25 @@ class ArrayHeader(Msg):
 # Geometry
 # ---------------------------------------------------------------------------------------------
 
+Coord = Annotated[float, Field(ge=-COORD_MAX_M, le=COORD_MAX_M)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
+Point2 = Annotated[list[Coord], Field(min_length=2, max_length=2)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
 
 
 class Pose2D(BaseModel):
     """Planar pose (x, y in m, θ in rad) of a body in the world frame W."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
-    x: float
-    y: float
-    theta: float
+    model_config = STRICT
+    x: float = Field(ge=-COORD_MAX_M, le=COORD_MAX_M)
+    y: float = Field(ge=-COORD_MAX_M, le=COORD_MAX_M)
+    theta: float = Field(ge=-ANGLE_MAX_RAD, le=ANGLE_MAX_RAD)
 
 
 class Pose3D(BaseModel):
     """Pose X_WB: position in m and unit quaternion (w, x, y, z)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     p: Vec3
     q_wxyz: Annotated[list[float], Field(min_length=4, max_length=4)]
 
@@ -167,7 +182,7 @@ ObjectKind = Literal["apple", "brick", "crate"]
 
 
 class ObjectEstimateMsg(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     id: str
     kind: ObjectKind
     X_WO: Pose3D
@@ -193,12 +208,14 @@ class SceneEstimateMsg(Msg):
 
 
 class GraspCandidateMsg(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     X_WG: Pose3D = Field(description="pre-grasp pose of the gripper G")
     azimuth_rad: float
     elevation_rad: float
     feasible: bool
-    clearance_m: float
+    clearance_m: float | None = Field(
+        description="closest obstacle distance, m (null: not measured, e.g. outside the workspace)"
+    )
     blocked_by: list[str] = Field(default_factory=list)
     reason: str = ""
 
@@ -215,7 +232,7 @@ class GraspPlanMsg(Msg):
 class OutcomeBand(BaseModel):
     """Monte-Carlo predictions of a push: slider trajectories and the fraction that succeeds."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     trajectories: list[list[Pose2D]]
     success_fraction: float = Field(ge=0.0, le=1.0)
     runs: int
@@ -273,8 +290,10 @@ class TelemetryMsg(Msg):
     job_id: str
     seq: int
     t_s: float
-    x: list[float] = Field(description="[x, y, θ, p_y] measured")
-    x_ref: list[float]
+    x: list[float | None] = Field(
+        max_length=4, description="[x, y, θ, p_y] measured (null: not measured)"
+    )
+    x_ref: list[float | None] = Field(max_length=4)
     u: Vec2 = Field(description="[v_n, v_t] slider-frame pusher velocity, m/s")
     mode: Mode
     costs: dict[str, float | None]
@@ -318,28 +337,64 @@ ApprovalPolicy = Literal["operator", "auto"]
 
 
 class PickJobSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     kind: Literal["pick"] = "pick"
-    target: str = Field(default="auto", description="fruit id from the scene estimate, or 'auto'")
+    target: str = Field(
+        default="auto",
+        min_length=1,
+        max_length=NAME_MAX,
+        description="fruit id from the scene estimate, or 'auto'",
+    )
     max_pushes: int = Field(default=3, ge=0, le=10)
 
 
+# The push planner translates the object along straight legs and keeps its orientation
+# (control_worker/push/planner.py ``plan_to``: the target pose is (x, y, ψ_now)); it has no
+# rotation primitive, so a requested θ could not be honoured and is refused rather than ignored.
+PUSH_THETA_REFUSED = (
+    "a push target's theta cannot be honoured: the push planner translates the object and "
+    "keeps its current orientation; omit theta (or send null)"
+)
+
+
+class PushTarget(BaseModel):
+    """Where a push job moves the object: a position in W (m); its orientation is kept."""
+
+    model_config = STRICT
+    x: float = Field(ge=-COORD_MAX_M, le=COORD_MAX_M)
+    y: float = Field(ge=-COORD_MAX_M, le=COORD_MAX_M)
+    theta: None = Field(
+        default=None,
+        description="must be null or absent: a push keeps the object's orientation "
+        "(a number is refused with 422)",
+    )
+
+    @field_validator("theta", mode="before")
+    @classmethod
+    def _no_theta(cls, v: Any) -> None:
+        if v is not None:
+            raise ValueError(PUSH_THETA_REFUSED)
+        return None
+
+
 class PushJobSpec(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     kind: Literal["push"] = "push"
-    object_id: str
-    target: Pose2D | None = Field(default=None, description="target planar pose of the object")
-    waypoints_W: list[Vec2] | None = Field(default=None, description="world waypoints, m")
+    object_id: str = Field(min_length=1, max_length=NAME_MAX)
+    target: PushTarget | None = Field(default=None, description="target position of the object")
+    waypoints_W: list[Point2] | None = Field(
+        default=None, max_length=WAYPOINTS_MAX, description="world waypoints, m"
+    )
 
 
 class AssembleJobSpec(BaseModel):
     """The meso-scale peg-in-slot task; SI units (the seed's 2060.4 µm is 2.0604e-3 m)."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     kind: Literal["assemble"] = "assemble"
     start: Pose2D = Pose2D(x=2.0604e-3, y=92e-6, theta=0.0872664626)
-    tol_position_m: float = Field(default=76e-6, gt=0.0)
-    tol_theta_rad: float = Field(default=0.0872664626, gt=0.0)
+    tol_position_m: float = Field(default=76e-6, gt=0.0, le=0.01)
+    tol_theta_rad: float = Field(default=0.0872664626, gt=0.0, le=math.pi)
 
 
 JobSpec = Annotated[PickJobSpec | PushJobSpec | AssembleJobSpec, Field(discriminator="kind")]
@@ -348,10 +403,23 @@ JobSpec = Annotated[PickJobSpec | PushJobSpec | AssembleJobSpec, Field(discrimin
 class JobRequest(BaseModel):
     """Body of POST /jobs."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     cell: str = Field(default="cell0", pattern=r"^[A-Za-z0-9_\-]{1,32}$")
     approval: ApprovalPolicy = "operator"
     spec: JobSpec
+
+
+class JobEvent(BaseModel):
+    """One event of a job's log (REST, SSE and the recording's ``/job/events``)."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    seq: int = Field(ge=1, description="1, 2, ... per job")
+    ts: float = Field(description="Unix time, s")
+    state: JobState
+    message: str
+    data: dict[str, Any] = Field(
+        description="e.g. the operator's name and action of a decision, a result"
+    )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -362,7 +430,7 @@ ClockMode = Literal["lockstep", "realtime"]
 
 
 class CameraInfo(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     name: str
     width: int = Field(gt=0)
     height: int = Field(gt=0)
@@ -375,7 +443,7 @@ class CameraInfo(BaseModel):
 
 
 class CellLimits(BaseModel):
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     workspace_min_W: Vec2 = Field(description="pusher workspace, lower corner (x, y), m")
     workspace_max_W: Vec2
     max_pusher_speed_m_s: float = Field(gt=0.0)
@@ -452,7 +520,7 @@ class CellCommand(Msg):
 class AppliedCommand(BaseModel):
     """What the cell actually did with the last command (after clipping), and why."""
 
-    model_config = ConfigDict(extra="forbid", frozen=True)
+    model_config = STRICT
     cmd_id: str
     kind: CommandKind
     v_WP: Vec2 = Field(default_factory=lambda: [0.0, 0.0])

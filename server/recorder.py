@@ -1,13 +1,17 @@
 """One MCAP file per job: JSON-schema channels that Foxglove opens as they are.
 
-Topics (one channel each, the schema taken from the pydantic model that travels on the bus):
+Topics (one channel each; its schema is the JSON Schema of the pydantic model that travels on
+the bus, so a reader can validate every message against its channel):
 
-    /job/events            every job event (state, message, data)
+    /job/request           JobRequest, as submitted
+    /job/events            JobEvent: every job event, from ``queued`` on, including each
+                           operator decision (approve, reject, cancel) with the operator's name
     /perception/estimate   SceneEstimateMsg
     /plan/<kind>           PickPlanMsg, PushPlanMsg, GraspPlanMsg, AssemblyPlanMsg ...
     /control/telemetry     TelemetryMsg, one per MPC period
     /control/result        ExecResultMsg
-    /cell/cmd              the commands the cell received (JSON as on the bus)
+    /cell/cmd              CellCommand: the commands the cell received
+    <topic>/invalid        InvalidRecord: what arrived on <topic> but did not validate
     /camera/rgb            foxglove.CompressedImage, downsampled JPEG
 
 Messages are JSON; images are shrunk to at most ``max_image_width`` pixels wide and JPEG
@@ -28,7 +32,7 @@ from pathlib import Path
 from typing import IO, Any
 
 from mcap.writer import Writer
-from pydantic import BaseModel
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from server.protocol import json_safe
 
@@ -49,6 +53,19 @@ _COMPRESSED_IMAGE_SCHEMA = {
         "format": {"type": "string"},
     },
 }
+
+
+class InvalidRecord(BaseModel):
+    """Something that arrived for a topic but is not a valid message of its model."""
+
+    model_config = ConfigDict(extra="forbid", frozen=True)
+    error: str = Field(description="why it does not validate")
+    payload: dict[str, Any] = Field(description="what arrived, as JSON")
+
+
+def channel_schema(model: type[BaseModel]) -> dict[str, Any]:
+    """The JSON Schema a channel of ``model`` carries: the model's own (aliases as on the wire)."""
+    return model.model_json_schema(by_alias=True)
 
 
 class JobRecorder:
@@ -73,32 +90,37 @@ class JobRecorder:
 
     # -- writing ---------------------------------------------------------------------------
 
-    def log(
-        self, topic: str, msg: BaseModel | dict[str, Any], stamp_s: float | None = None
-    ) -> None:
-        """Record ``msg`` on ``topic``; the schema comes from the model class on first use.
+    def log(self, topic: str, msg: BaseModel, stamp_s: float | None = None) -> None:
+        """Record ``msg`` on ``topic``; the channel's schema is the model's, on first use.
 
         ``stamp_s`` (the message's own time, e.g. the simulated time of a telemetry period)
         becomes the publish time; the log time is the wall clock of the recording.
         """
-        if isinstance(msg, BaseModel):
-            schema_name = type(msg).__name__
-            data = msg.model_dump(mode="json", by_alias=True)
-            schema: dict[str, Any] | None = None  # built lazily, only for a new channel
-        else:
-            schema_name = str(msg.get("__schema__", topic.strip("/").replace("/", ".")))
-            data = {k: v for k, v in msg.items() if k != "__schema__"}
-            schema = {"title": schema_name, "type": "object"}
+        schema_name = type(msg).__name__
+        data = msg.model_dump(mode="json", by_alias=True)
         with self._lock:
             if self._closed:
                 return
             cid = self._channels.get(topic)
             if cid is None:
-                if schema is None:
-                    assert isinstance(msg, BaseModel)
-                    schema = type(msg).model_json_schema(by_alias=True)
-                cid = self._channel(topic, schema_name, schema)
+                cid = self._channel(topic, schema_name, channel_schema(type(msg)))
             self._write(cid, json.dumps(json_safe(data), allow_nan=False).encode(), stamp_s)
+
+    def log_dict(
+        self, topic: str, model: type[BaseModel], data: dict[str, Any], stamp_s: float | None = None
+    ) -> None:
+        """Record ``data`` (JSON from the bus) as ``model`` on ``topic``; when it does not
+        validate, as an ``InvalidRecord`` on ``<topic>/invalid`` (nothing is dropped)."""
+        try:
+            msg: BaseModel = model.model_validate(data)
+        except ValidationError as exc:
+            err = "; ".join(
+                f"{'.'.join(map(str, e['loc']))}: {e['msg']}"
+                for e in exc.errors(include_url=False, include_input=False)[:3]
+            )
+            self.log(f"{topic}/invalid", InvalidRecord(error=err, payload=json_safe(data)), stamp_s)
+            return
+        self.log(topic, msg, stamp_s)
 
     def log_image(
         self, topic: str, rgb: Any, stamp_s: float | None = None, frame_id: str = "C"

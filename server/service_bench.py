@@ -49,7 +49,7 @@ def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
         return min((math.dist(p, q) for p in pts for q in others), default=1.0)
 
     a = max((k * math.pi / 8 for k in range(16)), key=clearance)
-    target = {"x": bx + length_m * math.cos(a), "y": by + length_m * math.sin(a), "theta": 0.0}
+    target = {"x": bx + length_m * math.cos(a), "y": by + length_m * math.sin(a)}
     return {"kind": "push", "object_id": brick["id"], "target": target}
 
 

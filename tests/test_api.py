@@ -54,7 +54,7 @@ def submit(c: TestClient, spec: dict, approval: str = "auto", cell: str = "cell0
     return r.json()
 
 
-PUSH = {"kind": "push", "object_id": "brick_0", "target": {"x": 0.5, "y": 0.05, "theta": 0.0}}
+PUSH = {"kind": "push", "object_id": "brick_0", "target": {"x": 0.5, "y": 0.05}}
 
 
 def test_auth_everywhere_but_healthz(client: TestClient) -> None:

@@ -118,7 +118,7 @@ class FakeIO:
                     x_ref=[0.4 + 0.001 * i, 0.0, 0.0, 0.0],
                     u=[0.05, 0.0],
                     mode="ST",
-                    costs={"ST": 1.0, "SL": 2.0, "SR": float("nan")},
+                    costs={"ST": 1.0, "SL": 2.0, "SR": None},
                     statuses={"ST": "solved"},
                     solve_ms=3.0 + (i % 3),
                     progress=(i + 1) / n,
@@ -202,7 +202,9 @@ class FakeBackend:
     def watch_commands(
         self, cell: str, sink: Callable[[dict[str, Any]], None]
     ) -> Callable[[], None]:
-        sink({"cell": cell, "kind": "place", "p_WP": [0.35, 0.0]})
+        sink(
+            {"cmd_id": f"{cell}-place", "valid_until_s": 1.0, "kind": "place", "p_WP": [0.35, 0.0]}
+        )
         return lambda: None
 
     def close(self) -> None:

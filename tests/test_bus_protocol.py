@@ -35,7 +35,7 @@ def test_messages_round_trip_with_the_schema_field() -> None:
     assert p.decode(p.CellCommand, raw) == cmd
     req = p.PlanRequest(
         job_id="j",
-        spec=p.PushJobSpec(object_id="brick_0", target=p.Pose2D(x=0.1, y=0.0, theta=0.0)),
+        spec=p.PushJobSpec(object_id="brick_0", target=p.PushTarget(x=0.1, y=0.0)),
     )
     back = p.decode(p.PlanRequest, p.encode(req))
     assert isinstance(back.spec, p.PushJobSpec) and back.spec.object_id == "brick_0"

@@ -6,7 +6,7 @@ import numpy as np
 
 from server.cli.inprocess import InProcessIO, _ctx, failure_cause, summarize
 from server.pipeline import AutoApprover, JobContext, run_job
-from server.protocol import JobState, PickJobSpec, Pose2D, PushJobSpec
+from server.protocol import JobState, PickJobSpec, PushJobSpec, PushTarget
 from sim.scene import Scene, make_apple, make_brick
 from sim.world import SimWorld, SimWorldConfig
 
@@ -45,7 +45,7 @@ def test_push_job_and_bad_input_end_with_reasons() -> None:
     io = InProcessIO(w, perception="truth", band_runs=0)
     bad = run_job(
         _ctx("b"),
-        PushJobSpec(object_id="brick_9", target=Pose2D(x=0.2, y=0.0, theta=0.0)),
+        PushJobSpec(object_id="brick_9", target=PushTarget(x=0.2, y=0.0)),
         io,
         AutoApprover(),
     )
@@ -54,7 +54,7 @@ def test_push_job_and_bad_input_end_with_reasons() -> None:
     assert missing.state == JobState.failed and "not in the scene" in missing.reason
     ok = run_job(
         _ctx("p"),
-        PushJobSpec(object_id="brick_0", target=Pose2D(x=0.08, y=0.06, theta=0.0)),
+        PushJobSpec(object_id="brick_0", target=PushTarget(x=0.08, y=0.06)),
         io,
         AutoApprover(),
     )

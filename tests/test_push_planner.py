@@ -9,7 +9,7 @@ from test_grasp_selection import obj, scene
 from control_worker.grasp.selection import obstacles_from_scene, select_grasp
 from control_worker.pick_planning import plan_pick, plan_push_job
 from control_worker.push.planner import PushPlanner, PushPlannerParams, face_frame, footprint_points
-from server.protocol import PickJobSpec, Pose2D, PushJobSpec, SceneEstimateMsg
+from server.protocol import PickJobSpec, PushJobSpec, PushTarget, SceneEstimateMsg
 
 BLOCKED = scene(
     (0.09, 0.0), (-0.09, 0.0), (0.0, 0.095)
@@ -114,7 +114,7 @@ def test_no_push_can_help_and_bad_targets_end_with_reasons() -> None:
     grasp_only = plan_pick(BLOCKED, PickJobSpec(), params=FAST, plan_push=False)
     assert not grasp_only.success and grasp_only.push is None
     bad = plan_push_job(
-        BLOCKED, PushJobSpec(object_id="apple", target=Pose2D(x=0.2, y=0, theta=0)), params=FAST
+        BLOCKED, PushJobSpec(object_id="apple", target=PushTarget(x=0.2, y=0)), params=FAST
     )
     assert not bad.success and "not a pushable" in bad.reason
 
@@ -122,7 +122,7 @@ def test_no_push_can_help_and_bad_targets_end_with_reasons() -> None:
 def test_push_job_to_a_given_target() -> None:
     plan = plan_push_job(
         scene((0.15, 0.0)),
-        PushJobSpec(object_id="brick_0", target=Pose2D(x=0.22, y=0.0, theta=0.0)),
+        PushJobSpec(object_id="brick_0", target=PushTarget(x=0.22, y=0.0)),
         params=FAST,
     )
     assert plan.success and plan.push_length_m == pytest.approx(0.07)

@@ -13,7 +13,7 @@ import cv2
 import numpy as np
 from mcap.reader import make_reader
 
-from server.protocol import Pose2D, TelemetryMsg
+from server.protocol import JobEvent, JobState, Pose2D, TelemetryMsg
 from server.recorder import JobRecorder, is_complete, repair
 
 
@@ -38,7 +38,7 @@ def _tele(i: int) -> TelemetryMsg:
         x_ref=[0, 0, 0, 0],
         u=[0.01, 0.0],
         mode="ST",
-        costs={"ST": 1.0, "SL": float("inf")},
+        costs={"ST": 1.0, "SL": None},
         statuses={},
         solve_ms=2.0,
         progress=0.5,
@@ -50,20 +50,22 @@ def test_channels_schemas_and_images(tmp_path: Path) -> None:
     rec = JobRecorder(p, {"job_id": "j", "cell": "cell0"}, max_image_width=160)
     for i in range(3):
         rec.log("/control/telemetry", _tele(i), stamp_s=0.05 * i)
-    rec.log("/job/events", {"__schema__": "pushpick.JobEvent", "seq": 1, "state": "queued"})
+    rec.log("/job/events", JobEvent(seq=1, ts=1.0, state=JobState.queued, message="", data={}))
     rgb = np.zeros((120, 200, 3), np.uint8)
     rgb[:, :100] = (255, 0, 0)  # left half red
     rec.log_image("/camera/rgb", rgb, stamp_s=12.5)
     rec.close()
-    rec.log("/job/events", {"seq": 2})  # after close: ignored, no error
+    rec.log(
+        "/job/events", JobEvent(seq=2, ts=2.0, state=JobState.failed, message="", data={})
+    )  # after close: ignored, no error
     assert is_complete(p)
     info, msgs = _read(p)
     sch = info["schemas"]["/control/telemetry"]
     assert sch.name == "TelemetryMsg" and sch.encoding == "jsonschema"
     assert "solve_ms" in json.loads(sch.data)["properties"]
     assert [m["seq"] for m in msgs["/control/telemetry"]] == [0, 1, 2]
-    assert msgs["/control/telemetry"][0]["costs"]["SL"] is None  # inf → null, valid JSON
-    assert info["schemas"]["/job/events"].name == "pushpick.JobEvent"
+    assert msgs["/control/telemetry"][0]["costs"]["SL"] is None  # an infeasible family: null
+    assert info["schemas"]["/job/events"].name == "JobEvent"
     assert info["schemas"]["/camera/rgb"].name == "foxglove.CompressedImage"
     img = msgs["/camera/rgb"][0]
     assert img["timestamp"] == {"sec": 12, "nsec": 500000000} and img["format"] == "jpeg"
@@ -77,7 +79,7 @@ def _record_forever(path: str, ready) -> None:
     rec = JobRecorder(path, {"job_id": "k"})
     i = 0
     while True:
-        rec.log("/pose", Pose2D(x=float(i), y=0.0, theta=0.0))
+        rec.log("/pose", Pose2D(x=(i % 50_000) * 1e-3, y=0.0, theta=0.0))
         i += 1
         if i == 3000:
             ready.set()
@@ -98,5 +100,5 @@ def test_a_killed_writer_leaves_a_repairable_file(tmp_path: Path) -> None:
     assert is_complete(p) and repair(p) == -1
     info, msgs = _read(p)
     xs = [m["x"] for m in msgs["/pose"]]
-    assert xs == [float(i) for i in range(len(xs))] and len(xs) == kept
+    assert xs == [(i % 50_000) * 1e-3 for i in range(len(xs))] and len(xs) == kept
     assert "repair" in info["meta"] and info["meta"]["job"] == {"job_id": "k"}

@@ -195,7 +195,7 @@ def test_estop_in_the_dashboard_ends_a_running_push(
     spec = {
         "kind": "push",
         "object_id": brick["id"],
-        "target": {"x": x + 0.10, "y": y, "theta": 0.0},
+        "target": {"x": x + 0.10, "y": y},
     }
 
     tel: list[tuple[float, P.TelemetryMsg]] = []

@@ -17,6 +17,7 @@ the pick code turns a scene estimate into geometry; the push planner reuses it.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from typing import Literal
@@ -192,7 +193,7 @@ class GraspCandidate:
             azimuth_rad=self.azimuth_rad,
             elevation_rad=self.elevation_rad,
             feasible=self.feasible,
-            clearance_m=float(self.clearance_m),
+            clearance_m=float(self.clearance_m) if math.isfinite(self.clearance_m) else None,
             blocked_by=list(self.blocked_by),
             reason=self.reason,
         )

@@ -18,7 +18,7 @@ import numpy as np
 from control_worker.push.control import ControlStep, PushController
 from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import rot_WS
-from server.protocol import ExecResultMsg, Pose2D, PushPlanMsg, TelemetryMsg
+from server.protocol import ExecResultMsg, Pose2D, PushPlanMsg, TelemetryMsg, json_safe
 
 
 @dataclass(frozen=True)
@@ -129,11 +129,11 @@ class PushSession:
             job_id=self.job_id,
             seq=self._seq,
             t_s=float(t),
-            x=[float(v) for v in x],
-            x_ref=[float(v) for v in x_ref],
+            x=json_safe([float(v) for v in x]),
+            x_ref=json_safe([float(v) for v in x_ref]),
             u=[float(u[0]), float(u[1])],
             mode=mode,
-            costs=costs,
+            costs=json_safe(costs),
             statuses=statuses,
             solve_ms=float(solve_ms),
             progress=self._progress(x),

@@ -85,7 +85,15 @@ def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None
     """Run one push job of the first box the perception worker sees; what the cell applied."""
     from server.bus_io import ZenohPipelineIO
     from server.pipeline import ApproveAll, JobContext, run_job
-    from server.protocol import CELL_STATE, CellState, JobState, Pose2D, PushJobSpec, decode, key
+    from server.protocol import (
+        CELL_STATE,
+        CellState,
+        JobState,
+        PushJobSpec,
+        PushTarget,
+        decode,
+        key,
+    )
 
     io = ZenohPipelineIO(bus, cell)
     job = f"bench-{time.time_ns()}"
@@ -102,7 +110,7 @@ def push_job(bus: Any, cell: str, push_length_m: float, on_telemetry: Any = None
         raise CliError(f"the perception worker found no box to push in {cell}: {scene.reason}")
     box = boxes[0]
     x, y = box.X_WO.p[0], box.X_WO.p[1]
-    spec = PushJobSpec(object_id=box.id, target=Pose2D(x=x + push_length_m, y=y, theta=0.0))
+    spec = PushJobSpec(object_id=box.id, target=PushTarget(x=x + push_length_m, y=y))
     inbox = bus.inbox()
     bus.subscribe(key(cell, "cell", CELL_STATE), inbox, "state")
     telemetry_wall: list[tuple[float, float]] = []

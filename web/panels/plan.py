@@ -102,8 +102,8 @@ def check_plan(plan: Any) -> PlanCheck:
             figs.append(
                 (
                     "chosen grasp",
-                    f"az {math.degrees(c.azimuth_rad):.0f}°,"
-                    f" clearance {c.clearance_m * 1e3:.1f} mm",
+                    f"az {math.degrees(c.azimuth_rad):.0f}°, clearance "
+                    + ("n/a" if c.clearance_m is None else f"{c.clearance_m * 1e3:.1f} mm"),
                 )
             )
         if plan.push is not None:
