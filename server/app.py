@@ -26,7 +26,7 @@ from collections.abc import AsyncIterator, Callable
 from contextlib import asynccontextmanager
 from typing import Any, Literal
 
-from fastapi import APIRouter, Depends, FastAPI, Header, HTTPException, Path, Query, Request
+from fastapi import APIRouter, Body, Depends, FastAPI, Header, HTTPException, Path, Query, Request
 from fastapi.encoders import jsonable_encoder
 from fastapi.exceptions import RequestValidationError
 from fastapi.openapi.docs import get_swagger_ui_html
@@ -244,6 +244,11 @@ def _sse_event(name: str, model: str) -> dict[str, Any]:
 _SSE_ITEM: dict[str, Any] = {
     "oneOf": [_sse_event("job", "JobEvent"), _sse_event("telemetry", "TelemetryMsg")]
 }
+
+# An optional body is documented as optional, not as "object or null": generated clients
+# (openapi-python-client) then leave it out when it is not given instead of failing on it.
+_OPTIONAL_ESTOP = Body(default_factory=lambda: EstopBody())
+_OPTIONAL_APPROVE = Body(default_factory=lambda: ApproveBody())
 
 JobId = Path(min_length=1, max_length=64, description="job id")
 CellName = r"^[A-Za-z0-9_\-]{1,32}$"
@@ -691,8 +696,8 @@ def create_app(
         responses={**_E503, **_E404_CELL, **_E413},
         summary="e-stop one or every cell",
     )
-    async def estop(request: Request, body: EstopBody | None = None) -> EstopResult:
-        b = body or EstopBody()
+    async def estop(request: Request, body: EstopBody = _OPTIONAL_ESTOP) -> EstopResult:
+        b = body
         orch_of(request).require_known(b.cell)
         try:
             res = await asyncio.to_thread(orch_of(request).estop, b.cell, b.source)
@@ -707,8 +712,8 @@ def create_app(
         responses={**_E503, **_E404_CELL, **_E413},
         summary="release the e-stop latch",
     )
-    async def release_estop(request: Request, body: EstopBody | None = None) -> EstopResult:
-        b = body or EstopBody()
+    async def release_estop(request: Request, body: EstopBody = _OPTIONAL_ESTOP) -> EstopResult:
+        b = body
         orch_of(request).require_known(b.cell)
         try:
             res = await asyncio.to_thread(orch_of(request).release, b.cell, b.source)
@@ -835,9 +840,9 @@ def _add_transition(
         request: Request,
         job_id: str = JobId,
         operator: str | None = operator_header,
-        body: ApproveBody | None = None,
+        body: ApproveBody = _OPTIONAL_APPROVE,
     ) -> JobView:
-        override = body.override if body is not None else False
+        override = body.override
         job = await asyncio.to_thread(orch_of(request).approve, job_id, operator, override)
         return _view(job)
 
