@@ -16,9 +16,10 @@ the bus, so a reader can validate every message against its channel):
 
 Messages are JSON; images are shrunk to at most ``max_image_width`` pixels wide and JPEG
 encoded (base64 in the JSON, as Foxglove's JSON encoding of ``bytes`` expects), so an hour of
-recording stays small. Chunks are small and flushed as they fill, so a crash loses at most one
-chunk; ``repair()`` rewrites a file whose writer died before ``finish`` (no footer) into a
-complete one.
+recording stays small. The chunk in progress is written out at least every ``FLUSH_EVERY_S``
+(when it fills, on the next message after that time, and by a small flusher thread when the
+job is quiet), so a crash loses at most the last second; ``repair()`` rewrites a file whose
+writer died before ``finish`` (no footer) into a complete one.
 """
 
 from __future__ import annotations
@@ -38,6 +39,7 @@ from server.protocol import json_safe
 
 LIBRARY = "pushpick-recorder"
 _CHUNK_BYTES = 64 * 1024
+FLUSH_EVERY_S = 0.5  # a crash loses at most this much (plus a flusher wake-up) of recording
 
 # Foxglove's well-known schema for compressed images (JSON encoding: bytes as base64).
 _COMPRESSED_IMAGE_SCHEMA = {
@@ -85,8 +87,14 @@ class JobRecorder:
         self._channels: dict[str, int] = {}
         self._seq: dict[int, int] = {}
         self._closed = False
+        self._unflushed_since: float | None = None  # monotonic time of the oldest unwritten message
         if metadata:
             self._writer.add_metadata("job", {k: str(v) for k, v in metadata.items()})
+        self._wake = threading.Event()
+        self._flusher = threading.Thread(
+            target=self._flush_loop, name=f"mcap-flush-{self.path.stem}", daemon=True
+        )
+        self._flusher.start()
 
     # -- writing ---------------------------------------------------------------------------
 
@@ -169,6 +177,17 @@ class JobRecorder:
             self._closed = True
             self._writer.finish()
             self._file.close()
+        self._wake.set()
+        if self._flusher is not threading.current_thread():
+            self._flusher.join(2.0)
+
+    def _flush_loop(self) -> None:
+        """Write out the chunk in progress of a quiet recording (no message to trigger it)."""
+        while not self._wake.wait(FLUSH_EVERY_S / 4):
+            with self._lock:
+                if self._closed:
+                    return
+                self._flush_if_due()
 
     # -- internals (lock held) -------------------------------------------------------------
 
@@ -191,7 +210,15 @@ class JobRecorder:
         self._writer.add_message(
             channel_id=cid, log_time=now, data=data, publish_time=pub, sequence=seq
         )
-        self._file.flush()
+        if self._unflushed_since is None:
+            self._unflushed_since = time.monotonic()
+        self._flush_if_due()
+
+    def _flush_if_due(self) -> None:
+        t = self._unflushed_since
+        if t is not None and time.monotonic() - t >= FLUSH_EVERY_S:
+            self._writer.flush()  # finishes the chunk in progress and flushes the file
+            self._unflushed_since = None
 
 
 def is_complete(path: str | Path) -> bool:

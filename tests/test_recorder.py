@@ -102,3 +102,37 @@ def test_a_killed_writer_leaves_a_repairable_file(tmp_path: Path) -> None:
     xs = [m["x"] for m in msgs["/pose"]]
     assert xs == [(i % 50_000) * 1e-3 for i in range(len(xs))] and len(xs) == kept
     assert "repair" in info["meta"] and info["meta"]["job"] == {"job_id": "k"}
+
+
+def _record_slowly(path: str, ready) -> None:
+    """A quiet job: a small message every 50 ms (a chunk would take minutes to fill)."""
+    import time
+
+    rec = JobRecorder(path, {"job_id": "s"})
+    i = 0
+    while True:
+        rec.log("/pose", Pose2D(x=time.time(), y=float(i), theta=0.0))
+        i += 1
+        if i == 40:
+            ready.set()
+        time.sleep(0.05)
+
+
+def test_a_crash_loses_at_most_the_last_second(tmp_path: Path) -> None:
+    import time
+
+    p = tmp_path / "s.mcap"
+    ctx = mp.get_context("spawn")
+    ready = ctx.Event()
+    proc = ctx.Process(target=_record_slowly, args=(str(p), ready))
+    proc.start()
+    assert ready.wait(60)
+    t_kill = time.time()
+    os.kill(proc.pid, signal.SIGKILL)  # type: ignore[arg-type]
+    proc.join(10)
+    kept = repair(p)
+    assert kept >= 20
+    _, msgs = _read(p)
+    stamps = [m["x"] for m in msgs["/pose"]]
+    assert [m["y"] for m in msgs["/pose"]] == [float(i) for i in range(kept)]
+    assert max(stamps) >= t_kill - 1.0, f"lost the last {t_kill - max(stamps):.2f} s"
