@@ -12,7 +12,14 @@ per-period push and grasp steps are ``control_worker.push.execution.PushSession`
 This module only moves their inputs and outputs over the bus: it reads ``cell/state`` (never
 trusting a state older than a few periods), sends ``cell/cmd`` with ids and deadlines, and
 stops motion (a zero command, then nothing: the cell's watchdog does the rest) when it is
-asked to, on an e-stop, or when it loses the cell.
+asked to, on an e-stop, when it loses the cell, or when it loses its orchestrator.
+
+The lease: an execution belongs to the orchestrators alive when it was accepted (their
+liveliness tokens, ``pushpick/alive/all/orchestrator/<id>``, which Zenoh drops when the process
+or its link dies). Every period of the loop checks them; once none is left the execution stops
+(``orchestrator lost``) within that period, so the pusher halts within 2 control periods of
+the loss. An execution accepted with no orchestrator alive (a script driving the worker
+directly) is unsupervised, and the worker logs that it is.
 
 Threads: the bus callbacks only enqueue; the main thread answers queries; one planning thread
 (plans take seconds: Monte-Carlo outcome bands) and one execution thread (one execution at a
@@ -90,9 +97,10 @@ class ExecutionStopped(Exception):
 class _Execution:
     """One running execution: its job id and the flag the main thread raises to stop it."""
 
-    def __init__(self, job_id: str) -> None:
+    def __init__(self, job_id: str, owners: frozenset[str] = frozenset()) -> None:
         self.job_id = job_id
         self.stop_reason: str | None = None
+        self.owners = owners  # liveliness ids of the orchestrators holding the lease
 
 
 class ControlWorker:
@@ -171,6 +179,7 @@ class ControlWorker:
         self.bus.subscribe(estop_key(cell), inbox, "estop")
         self.bus.subscribe(ESTOP_ALL, inbox, "estop")
         cells = self.bus.presence(alive_selector(cell, "cell"))
+        self.orchestrators = self.bus.presence(alive_selector("all", "orchestrator"))
         self.telemetry_pub = self.bus.publisher(key(cell, "control", CONTROL_TELEMETRY))
         self.result_pub = self.bus.publisher(key(cell, "control", CONTROL_RESULT), never_drop=True)
         self.cmd_pub = self.bus.publisher(key(cell, "cell", CELL_CMD), never_drop=True)
@@ -287,7 +296,12 @@ class ControlWorker:
                     reason=f"busy with job {self.current.job_id}",
                     worker=self.ident,
                 )
-            ex = _Execution(req.job_id)
+            owners = frozenset(i for _, _, i in self._orchestrators_alive())
+            if not owners:
+                log.warning(
+                    "job %s: no orchestrator alive, the execution is unsupervised", req.job_id
+                )
+            ex = _Execution(req.job_id, owners)
             self.current = ex
         self.estopped = False  # a new execution is an explicit operator decision after a release
         self._execs.put((ex, req))
@@ -392,6 +406,7 @@ class ControlWorker:
         while True:
             if ex.stop_reason:
                 raise ExecutionStopped(ex.stop_reason)
+            self._check_lease(ex)
             item = self.state_inbox.get(timeout=0.01)
             if item is not None:
                 try:
@@ -414,6 +429,17 @@ class ControlWorker:
                 if not self.cells.alive(self.cell, "cell"):
                     raise ExecutionStopped("cell lost")
                 raise ExecutionStopped(f"cell lost: no fresh state for {wait_s:g} s")
+
+    def _orchestrators_alive(self) -> list[tuple[str, str, str]]:
+        presence = getattr(self, "orchestrators", None)
+        return [] if presence is None else presence.alive(role="orchestrator")
+
+    def _check_lease(self, ex: _Execution) -> None:
+        """Raise ``ExecutionStopped("orchestrator lost")`` once no orchestrator of the lease is
+        alive (checked every pass of the state wait, i.e. many times per period)."""
+        if ex.owners and not any(i in ex.owners for _, _, i in self._orchestrators_alive()):
+            log.error("job %s: orchestrator lost (lease lapsed): stopping motion", ex.job_id)
+            raise ExecutionStopped("orchestrator lost")
 
     def _drop_old_states(self) -> None:
         items = list(self.state_inbox.drain())
@@ -453,6 +479,7 @@ class ControlWorker:
                 self.telemetry_pub.put(telemetry)
                 if session.done:
                     break
+                self._check_lease(ex)  # again after the solve: no motion past a lapsed lease
                 self._command(
                     self.cmd_pub,
                     state,
@@ -574,6 +601,7 @@ class ControlWorker:
                 cmd = session.step(reading(state.tactile, 0), reading(state.tactile, 1))
                 if cmd.phase in ("release", "done"):
                     break
+                self._check_lease(ex)
                 self._command(
                     self.cmd_pub,
                     state,

@@ -59,7 +59,9 @@ log = logging.getLogger("pushpick.orchestrator")
 
 # Roles a cell's jobs depend on; losing one of them stops the cell's running job.
 DEPENDS_ON = ("cell", "control", "perception")
-_PROGRESS_EVERY_S = 0.5  # progress written to the store at most this often per job
+_PROGRESS_EVERY_S = 0.5
+# Why a job that was executing when its orchestrator died ends (its worker's lease lapsed).
+ORCHESTRATOR_LOST = "orchestrator lost"  # progress written to the store at most this often per job
 
 
 class Conflict(Exception):
@@ -308,11 +310,24 @@ class Orchestrator:
 
     def start(self) -> None:
         """Recover the store (jobs of a dead orchestrator), re-queue queued jobs, watch presence."""
-        running_before = [
-            j.id
+        left = [
+            j
             for j in self.store.list_jobs(limit=1_000_000)
             if not j.terminal and j.state != JobState.queued
         ]
+        running_before = [j.id for j in left]
+        for j in left:
+            if j.state == JobState.executing:
+                # Its worker held a lease on the dead orchestrator and stopped the motion when it
+                # lapsed; the job ends with that reason (what was recorded until then is kept).
+                ev = self.store.transition(
+                    j.id,
+                    JobState.failed,
+                    ORCHESTRATOR_LOST,
+                    {"stage": "execute", "recovered_by": "restarted orchestrator"},
+                    reason=ORCHESTRATOR_LOST,
+                )
+                self._broadcast(j.id, ev)
         for job_id in self.store.recover():
             job = self.store.get(job_id)
             problem = request_problem(job.request)

@@ -1,0 +1,142 @@
+"""A SIGKILLed orchestrator mid-push, against a real ``pushpick up --cells 1``.
+
+The control worker holds a lease on the orchestrator that started the push (its liveliness
+token): when it lapses the worker stops the motion, so the pusher (the sim cell's truth, read
+from its state) moves for at most 2 control periods after the kill. The restarted orchestrator
+ends the job ``failed: orchestrator lost``, and the repaired recording keeps what was recorded
+up to about a second before the kill.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import math
+import os
+import signal
+import threading
+import time
+from collections.abc import Iterator
+
+import httpx
+import pytest
+from mcap.reader import make_reader
+
+from server import protocol as P
+from tests.up_service import UpService
+
+pytestmark = pytest.mark.timeout(600)
+MOVED_M = 1e-6  # a period in which the pusher moved more than this counts as motion
+
+
+@pytest.fixture(scope="module")
+def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UpService]:
+    # two Monte-Carlo runs besides the nominal one keep the plan short; the band is not under test
+    s = UpService(tmp_path_factory.mktemp("orch-loss"), 1, env={"PUSHPICK_CONTROL_MC_RUNS": "2"})
+    try:
+        s.wait_ready()
+        yield s
+    finally:
+        s.stop()
+
+
+def _zenoh(svc: UpService):  # noqa: ANN202 - zenoh.Session
+    import zenoh
+
+    c = zenoh.Config()
+    c.insert_json5("mode", '"peer"')
+    c.insert_json5("scouting/multicast/enabled", "false")
+    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{svc.router}"]))
+    return zenoh.open(c)
+
+
+def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService) -> None:
+    http = svc.client()
+    deadline = time.monotonic() + 120
+    while (r := http.get("/scene", params={"cell": "cell0", "refresh": "true"})).status_code != 200:
+        assert time.monotonic() < deadline, f"no scene estimate: {r.text}"
+        time.sleep(1.0)  # the perception worker is still starting
+    scene = r.json()
+    brick = next(o for o in scene["objects"] if o["kind"] in ("brick", "crate"))
+    x, y = brick["X_WO"]["p"][:2]
+    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.10, "y": y, "theta": 0}}
+    lock = threading.Lock()
+    tel: list[P.TelemetryMsg] = []
+    states: list[tuple[float, P.CellState]] = []
+
+    def on_state(s) -> None:  # noqa: ANN001
+        st = P.decode(P.CellState, s.payload.to_bytes())
+        with lock:
+            states.append((time.monotonic(), st))
+
+    def on_tel(s) -> None:  # noqa: ANN001
+        with lock:
+            tel.append(P.decode(P.TelemetryMsg, s.payload.to_bytes()))
+
+    with _zenoh(svc) as z:
+        z.declare_subscriber(P.key("cell0", "cell", P.CELL_STATE), on_state)
+        z.declare_subscriber(P.key("cell0", "control", P.CONTROL_TELEMETRY), on_tel)
+        r = http.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})
+        assert r.status_code == 201, r.text
+        job_id = r.json()["id"]
+        deadline = time.monotonic() + 180
+        while http.get(f"/jobs/{job_id}").json()["state"] != "awaiting_approval":
+            assert time.monotonic() < deadline, "the push was never planned"
+            time.sleep(0.1)
+        # override: the test needs the push to run whatever its band says
+        r = http.post(
+            f"/jobs/{job_id}/approve", json={"override": True}, headers={"X-Operator": "test"}
+        )
+        assert r.status_code == 200, r.text
+        deadline = time.monotonic() + 60
+        while sum(1 for m in list(tel) if m.job_id == job_id) < 10:
+            assert time.monotonic() < deadline, "the push never ran"
+            time.sleep(0.01)
+        pid = svc.state["children"]["orchestrator"]["pid"]
+        t_kill, t_kill_wall = time.monotonic(), time.time()
+        os.kill(pid, signal.SIGKILL)
+        time.sleep(2.0)
+        with lock:
+            got = sorted({st.seq: (t, st) for t, st in states}.values(), key=lambda v: v[1].seq)
+            mine = [m for m in tel if m.job_id == job_id]
+    before = [st for t, st in got if t < t_kill]
+    after = [st for _, st in got if st.seq > before[-1].seq]
+    period = mine[-1].t_s - mine[-2].t_s
+    # Periods in which the tip moved along the table (a retract lifts it off: not a push).
+    placed = [st for st in after if st.p_WP[2] == before[-1].p_WP[2]]
+    moving = [
+        b.seq
+        for a, b in zip([before[-1], *placed], placed, strict=False)
+        if math.dist(a.p_WP[:2], b.p_WP[:2]) > MOVED_M
+    ]
+    travel = math.dist(before[-1].p_WP[:2], placed[-1].p_WP[:2]) if placed else 0.0
+    trace = [(st.seq, st.applied.kind if st.applied else "", st.p_WP) for st in after[:8]]
+    print(
+        f"\norchestrator SIGKILL: the pusher moved in {len(moving)} periods of "
+        f"{period * 1e3:.0f} ms after the kill ({travel * 1e3:.2f} mm)"
+    )
+    assert len(moving) <= 2, f"the pusher kept moving for {len(moving)} periods: {trace}"
+
+    # the restarted orchestrator ends the job with the reason, the recording kept
+    deadline = time.monotonic() + 120
+    while True:
+        st = svc.state["children"]["orchestrator"]
+        if st["pid"] != pid:
+            try:
+                if httpx.get(f"{svc.ready['api_url']}/healthz", timeout=2).status_code == 200:
+                    break
+            except httpx.HTTPError:
+                pass
+        assert time.monotonic() < deadline, "the orchestrator did not come back"
+        time.sleep(0.2)
+    http = svc.client()
+    job = http.get(f"/jobs/{job_id}").json()
+    assert job["state"] == "failed" and job["reason"] == "orchestrator lost", job
+    r = http.get(f"/jobs/{job_id}/recording")
+    assert r.status_code == 200, r.text
+    reader = make_reader(io.BytesIO(r.content))
+    logged = [m.log_time / 1e9 for _, _, m in reader.iter_messages(topics=["/control/telemetry"])]
+    assert logged and max(logged) >= t_kill_wall - 1.0, (
+        f"the recording ends {t_kill_wall - max(logged, default=0):.2f} s before the kill"
+    )
+    http.close()
