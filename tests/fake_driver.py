@@ -1,9 +1,11 @@
-"""A loopback fake cell driver: a kinematic pusher tip and one box it drags while in contact.
+"""A loopback fake cell driver: a kinematic pusher tip and one box it drags while in contact,
+and a gripper that can pick one fruit.
 
 Used by the contract suite (``tests/contract``) beside the sim driver, and by the worker and
 bus tests when the real world is not needed. It implements the whole ``CellDriver`` interface
-with its own clipping so the runtime's behaviour can be checked against a driver that is not
-the simulator.
+and every command kind the control worker sends (``server.protocol.CommandKind``: velocity,
+place, retract, hold, grasp, gripper, release) with its own clipping, so the runtime's
+behaviour can be checked against a driver that is not the simulator.
 """
 
 from __future__ import annotations
@@ -18,6 +20,10 @@ from sim.cell import Applied, CellDriver, DriverConfig, Frame, Reading
 MAX_SPEED = 0.2  # m/s
 WORKSPACE = ((-0.5, -0.5), (0.5, 0.5))
 BOX_HALF = 0.04  # m, the box's half side
+FRUIT_W = (0.25, 0.25, 0.04)  # m, where the one fruit sits (its centre)
+FRUIT_WIDTH = 0.07  # m
+GRASP_TOL = 0.02  # m, the closed fingers hold the fruit when the TCP is this close to its centre
+PARKED_Z = 0.30  # m, where a retracted pusher tip waits
 
 
 class FakeDriver(CellDriver):
@@ -33,6 +39,11 @@ class FakeDriver(CellDriver):
         self.box = np.array([0.0, 0.0, 0.0])  # x, y, θ
         self.width = 0.08
         self.force = 0.0
+        self.placed = True  # the tip starts on the table (the worker and bus tests push at once)
+        self.holding = ""
+        self.X_WG: np.ndarray | None = None  # grasp pose while holding
+        self.z = 0.0  # gripper displacement above the grasp pose (lift)
+        self.fruit = np.array(FRUIT_W)
 
     def info(self) -> CellInfo:
         K = [[60.0, 0.0, 32.0], [0.0, 60.0, 24.0], [0.0, 0.0, 1.0]]
@@ -61,8 +72,8 @@ class FakeDriver(CellDriver):
                     rate_hz=10.0,
                 )
             ],
-            capabilities=["push", "grasp", "rgbd"],
-            objects=["box_0"],
+            capabilities=["push", "grasp", "rgbd", "tactile"],
+            objects=["box_0", "fruit_0"],
         )
 
     def connect(self) -> None:
@@ -72,16 +83,22 @@ class FakeDriver(CellDriver):
         self.connected = False
 
     def read(self) -> Reading:
-        contact = self._contact()
+        contact = self.placed and self._contact()
+        f = self.force if self.holding else 0.0
         return Reading(
             p_WP=(float(self.p[0]), float(self.p[1]), float(self.p[2])),
             v_WP=(float(self.v[0]), float(self.v[1])),
             contact=contact,
-            objects={"box_0": (float(self.box[0]), float(self.box[1]), float(self.box[2]))},
+            objects={
+                "box_0": (float(self.box[0]), float(self.box[1]), float(self.box[2])),
+                "fruit_0": (float(self.fruit[0]), float(self.fruit[1]), 0.0),
+            },
             gripper_width_m=self.width,
-            gripper_force_n=self.force,
-            tactile=(self.force, 0.0, 0.0, 0.0, self.force, 0.0, 0.0, 0.0),
+            gripper_force_n=f,
+            gripper_z_m=self.z,
+            tactile=(f, 0.0, 0.0, 0.0, f, 0.0, 0.0, 0.0),
             touching="box_0" if contact else "",
+            holding=self.holding,
         )
 
     def _contact(self) -> bool:
@@ -90,6 +107,8 @@ class FakeDriver(CellDriver):
 
     def apply(self, cmd: CellCommand) -> Applied:
         if cmd.kind == "velocity" and cmd.v_WP is not None:
+            if not self.placed:
+                return Applied(ok=False, reason="the pusher is not placed")
             v = np.array(cmd.v_WP, dtype=float)
             speed = float(np.hypot(*v))
             clipped = speed > MAX_SPEED
@@ -105,18 +124,58 @@ class FakeDriver(CellDriver):
             lo, hi = np.array(WORKSPACE[0]), np.array(WORKSPACE[1])
             p = np.clip(np.array(cmd.p_WP, dtype=float), lo, hi)
             clipped = bool(np.any(p != np.array(cmd.p_WP)))
-            self.p[:2] = p
+            self.p[:2], self.p[2] = p, 0.0
             self.v = np.zeros(2)
+            self.placed = True
             return Applied((0.0, 0.0), clipped, "outside the workspace" if clipped else "")
+        if cmd.kind == "retract":
+            self.v = np.zeros(2)
+            self.placed = False
+            self.p[2] = PARKED_Z
+            return Applied(reason="retracted")
+        if cmd.kind == "grasp" and cmd.X_WG is not None:
+            return self._grasp(cmd)
         if cmd.kind == "gripper":
+            self.v = np.zeros(2)
             if cmd.width_m is not None:
                 self.width = min(cmd.width_m, 0.1)
             if cmd.force_n is not None:
                 self.force = min(cmd.force_n, 20.0)
+            if cmd.p_WG is not None:
+                self.z = float(cmd.p_WG[2])
+                if self.holding and self.X_WG is not None:
+                    self.fruit = self.X_WG[:3, 3] + np.asarray(cmd.p_WG, dtype=float)
+            return Applied(reason=cmd.phase)
+        if cmd.kind == "release":
+            if not self.holding:
+                return Applied(ok=False, reason="nothing grasped")
+            held, self.holding, self.force = self.holding, "", 0.0
+            self.fruit[2] = FRUIT_W[2]  # set down where the gripper took it
+            return Applied(
+                reason=f"released {held}", details={"placed_W": [float(v) for v in self.fruit]}
+            )
+        if cmd.kind == "hold":
             self.v = np.zeros(2)
             return Applied()
-        self.v = np.zeros(2)  # hold
-        return Applied()
+        return Applied(ok=False, reason=f"incomplete {cmd.kind} command")
+
+    def _grasp(self, cmd: CellCommand) -> Applied:
+        from scipy.spatial.transform import Rotation
+
+        assert cmd.X_WG is not None
+        w, x, y, z = cmd.X_WG.q_wxyz
+        X = np.eye(4)
+        X[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+        X[:3, 3] = cmd.X_WG.p
+        if self.holding:
+            return Applied(ok=False, reason=f"holding {self.holding} already")
+        if float(np.linalg.norm(X[:3, 3] - self.fruit)) > GRASP_TOL:
+            return Applied(ok=False, reason="missed fruit_0: the grasp pose is off its centre")
+        if (cmd.opening_m or 0.0) < FRUIT_WIDTH:
+            return Applied(ok=False, reason="fruit_0 is wider than the opening")
+        self.holding, self.X_WG, self.z = "fruit_0", X, 0.0
+        self.width = FRUIT_WIDTH
+        return Applied(reason="closed on fruit_0")
 
     def stop(self) -> None:
         self.v = np.zeros(2)

@@ -142,3 +142,47 @@ def realtime_cell(driver_name: str) -> Iterator[RunningCell]:
     c = RunningCell(driver_name, "realtime")
     yield c
     c.close()
+
+
+def pick_target(c: RunningCell) -> dict[str, Any]:
+    """What the suite's whole pick grasps: {fruit, X_WG (Pose3D dict), opening_m,
+    pre_distance_m}. A real driver gives it in ``PUSHPICK_CONTRACT_PICK`` (JSON, a fruit placed
+    where it says); for the built-in drivers it is taken from their worlds (the suite does not
+    perceive)."""
+    import json
+
+    import numpy as np
+
+    from control_worker.grasp.selection import candidate_frame, pose3d_from_X
+
+    env = os.environ.get("PUSHPICK_CONTRACT_PICK")
+    if env:
+        return dict(json.loads(env))
+    world = getattr(c.driver, "world", None)
+    if world is None:  # the fake driver: one fruit at a fixed place
+        from tests import fake_driver
+
+        X = np.eye(4)
+        X[:3, :3] = np.diag([1.0, -1.0, -1.0])  # z_G down: a grasp from above
+        X[:3, 3] = fake_driver.FRUIT_W
+        return {
+            "fruit": "fruit_0",
+            "X_WG": pose3d_from_X(X).model_dump(),
+            "opening_m": 0.09,
+            "pre_distance_m": 0.1,
+        }
+    for o in world.scene.of_kind("apple"):  # the sim: a fruit a grasp reaches freely
+        centre = o.X_WO[:3, 3]
+        opening = world.gripper.opening_for(float(max(o.size[:2])))
+        for el in (0.3, 0.6, 0.9, np.pi / 2):
+            for az in np.arange(8) * np.pi / 4:
+                X = candidate_frame(centre, float(az), el, 0.12)
+                X[:3, 3] = centre
+                if not world.gripper_collisions(X, opening, 0.12):
+                    return {
+                        "fruit": o.id,
+                        "X_WG": pose3d_from_X(X).model_dump(),
+                        "opening_m": opening,
+                        "pre_distance_m": 0.12,
+                    }
+    raise AssertionError("no fruit in the sim scene can be grasped")

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import time
+from typing import Any
 
 import numpy as np
 
@@ -207,3 +208,85 @@ def test_losing_the_control_worker_stops_motion(lockstep_cell: RunningCell) -> N
     tok.undeclare()
     s = c.wait_state(lambda s: s.stopped_reason == "control worker lost", timeout_s=2.0)
     assert _speed(s.v_WP) == 0.0
+
+
+def test_every_command_kind_the_workers_send_is_served(lockstep_cell: RunningCell) -> None:
+    from typing import get_args
+
+    from server.protocol import CommandKind
+
+    c = lockstep_cell.client
+    c.wait_state()
+    for kind in get_args(CommandKind):  # a bare command: done, or refused with a reason
+        cid = c.send(kind)
+        s = c.wait_state(lambda s, cid=cid: s.applied is not None and s.applied.cmd_id == cid)
+        assert s.applied is not None and s.applied.kind == kind
+        assert s.applied.ok or s.applied.reason, f"{kind} refused without a reason"
+
+
+def test_a_whole_pick(lockstep_cell: RunningCell) -> None:
+    """place, retract, grasp, the tactile force loop (close, lift, transport, place), release,
+    as the control worker sends them (``GraspSession``), on every driver."""
+    from control_worker.grasp.execution import GraspMotionParams, GraspSession
+    from control_worker.grasp.force import TactileReading
+    from tests.contract.conftest import pick_target
+
+    cell, c = lockstep_cell, lockstep_cell.client
+    info = _info(cell)
+    assert {"push", "grasp"} <= set(info.capabilities)
+    target = pick_target(cell)
+
+    def applied(cid: str) -> Any:
+        s = c.wait_state(lambda s: s.applied is not None and s.applied.cmd_id == cid)
+        assert s.applied is not None
+        return s
+
+    _place_free(cell)  # place
+    s = applied(c.send("retract"))
+    assert s.applied.ok and not s.contact
+    s = applied(
+        c.send(
+            "grasp",
+            X_WG=target["X_WG"],
+            opening_m=target["opening_m"],
+            pre_distance_m=target["pre_distance_m"],
+        )
+    )
+    assert s.applied.ok, s.applied.reason
+    # a short pick: the same phases, fewer 2 ms periods
+    motion = GraspMotionParams(
+        lift_m=0.05, lift_s=0.4, transport_W=(0.05, 0.0), transport_s=0.4, place_s=0.3
+    )
+    session = GraspSession(None, "contract", motion=motion)
+
+    def reading(v: list[float], i: int) -> TactileReading:
+        if len(v) < 8:
+            return TactileReading(0.0, (0.0, 0.0), 0.0)
+        return TactileReading(v[4 * i], (v[4 * i + 1], v[4 * i + 2]), v[4 * i + 3])
+
+    top, phases = 0.0, set()
+    while not session.done:
+        cmd = session.step(reading(s.tactile, 0), reading(s.tactile, 1))
+        if cmd.phase in ("release", "done"):
+            break
+        s = applied(
+            c.send(
+                "gripper", force_n=max(0.0, float(cmd.force_n)), p_WG=list(cmd.p_WG),
+                v_WG=list(cmd.v_WG), a_WG=list(cmd.a_WG), phase=cmd.phase,
+                dt_s=motion.control_period_s,
+            )
+        )  # fmt: skip
+        assert s.applied.ok, s.applied.reason
+        phases.add(cmd.phase)
+        if cmd.phase in ("lift", "transport"):
+            assert s.holding == target["fruit"], f"{cmd.phase}: holding {s.holding!r}"
+            if "tactile" in info.capabilities:
+                assert s.gripper_force_n > 0.0 and max(s.tactile) > 0.0
+        top = max(top, s.gripper_z_m)
+    assert {"close", "lift", "transport", "place"} <= phases
+    assert top >= 0.9 * motion.lift_m  # lifted
+    s = applied(c.send("release"))
+    assert s.applied.ok, s.applied.reason
+    assert s.holding == ""
+    s = applied(c.send("retract"))
+    assert s.applied.ok
