@@ -595,7 +595,8 @@ def test_jobs_of_a_dead_orchestrator_fail_and_their_motion_is_stopped(tmp_path: 
     w = FakeBackend(periods=2, period_s=0.001)
     with make_client(tmp_path, w) as c:
         r = c.get(f"/jobs/{running.id}").json()
-        assert r["state"] == "failed" and r["reason"] == "orchestrator restarted"
+        # it was executing: its worker's lease lapsed with the old orchestrator
+        assert r["state"] == "failed" and r["reason"] == "orchestrator lost"
         assert wait_state(c, queued.id, TERMINAL)["state"] == "succeeded"  # queued jobs still run
         deadline = time.monotonic() + 5
         while not any(st[1] == running.id for st in w.stops):
