@@ -1,160 +1,139 @@
-"""The dashboard in a real browser: Debian's headless Chromium, driven over the DevTools protocol.
+"""The dashboard in a real browser: Debian's headless Chromium, driven by Playwright.
 
-The page must render the scene and the controls (not a blank or an error page) at the start,
-while a plan waits, and during a push; the E-STOP button pressed in the page ends the push as
-``estopped``. Screenshots of the run are kept under the test's temporary folder. (The README's
-``docs/dashboard.png`` comes from the real service: ``PUSHPICK_UPDATE_SCREENSHOT=1`` on
-``test_web_up.py``.)
+Playwright's Python package drives the Chromium that ``scripts/install-system-deps.sh``
+installs (``chromium-headless-shell``; its binary is found with ``dpkg -L``) through
+``executable_path``: no browser download. The page must render the scene and the controls (not
+a blank or an error page) at the start, while a plan waits, and during a push; the E-STOP
+button pressed in the page ends the push as ``estopped``. Then, under two CPU burners, the
+E-STOP is clicked again and again while a real cell process (``pushpick cell``) listens: every
+click must latch the cell, and the click-to-latch times are printed as median / p95 (figures,
+never asserted). Screenshots of the run are kept under the test's temporary folder. (The
+README's ``docs/dashboard.png`` comes from the real service: ``PUSHPICK_UPDATE_SCREENSHOT=1``
+on ``test_web_up.py``.)
 """
 
 from __future__ import annotations
 
-import base64
-import itertools
 import json
 import os
 import shutil
-import signal
 import subprocess
+import sys
+import threading
 import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import cv2
-import httpx
 import numpy as np
 import pytest
-import websockets.sync.client
 from test_web_fakes import API_KEY, FakeOrchestrator, ViserClient, wait_until
 
+from server import protocol as P
+from server.bus import Bus, BusConfig
 from web.dashboard import Dashboard, DashboardConfig
 
-CHROMIUM = shutil.which("chromium-headless-shell") or "/usr/bin/chromium-headless-shell"
+REPO = Path(__file__).resolve().parents[1]
 SIZE = (1280, 800)
 
-pytestmark = pytest.mark.skipif(
-    not Path(CHROMIUM).exists(),
-    reason="chromium-headless-shell is not installed (scripts/install-system-deps.sh installs it)",
-)
+
+def chromium_binary() -> str | None:
+    """The real binary of Debian's ``chromium-headless-shell`` (``/usr/bin``'s is a wrapper)."""
+    try:
+        files = subprocess.run(
+            ["dpkg", "-L", "chromium-headless-shell"], capture_output=True, text=True, timeout=30
+        ).stdout.split()
+    except (OSError, subprocess.SubprocessError):
+        files = []
+    for f in files:
+        if f.endswith("/chromium-headless-shell") and "/lib/" in f and os.access(f, os.X_OK):
+            return f
+    return shutil.which("chromium-headless-shell")
+
+
+CHROMIUM = chromium_binary() or "/usr/lib/chromium/chromium-headless-shell"
+
+pytestmark = [
+    pytest.mark.skipif(
+        not Path(CHROMIUM).exists(),
+        reason="chromium-headless-shell is not installed (scripts/install-system-deps.sh)",
+    ),
+    pytest.mark.timeout(900),
+]
 
 
 class Chromium:
-    """One headless Chromium with an empty profile, no network beyond loopback, one page."""
+    """One headless Chromium page (empty profile, loopback only) driven by Playwright."""
 
     def __init__(self, profile: Path, log: Path) -> None:
+        from playwright.sync_api import sync_playwright
+
         profile.mkdir(parents=True, exist_ok=True)
-        self._log = log.open("wb")
-        self.proc = subprocess.Popen(
-            [
-                CHROMIUM,
-                "--headless",
-                "--no-sandbox",
-                "--disable-gpu",
-                "--disable-quic",
-                "--no-first-run",
-                "--disable-background-networking",
-                "--disable-component-update",
-                "--disable-sync",
-                f"--user-data-dir={profile}",
-                "--use-angle=swiftshader",
-                "--enable-unsafe-swiftshader",
-                f"--window-size={SIZE[0]},{SIZE[1]}",
-                "--remote-debugging-address=127.0.0.1",
-                "--remote-debugging-port=0",
-                "about:blank",
-            ],
-            # Debian's chromium-headless-shell is a shell wrapper around the real binary: give the
-            # browser its own process group so close() stops all of it, not just the wrapper.
-            stdout=self._log,
-            stderr=self._log,
-            start_new_session=True,
-        )
-        self.ws: Any = None
-        self._ids = itertools.count(1)
+        self._log = log
+        self._pw = sync_playwright().start()
         try:
-            port_file = profile / "DevToolsActivePort"
-            port = int(
-                wait_until(
-                    lambda: port_file.exists() and port_file.read_text().split("\n")[0], timeout=60
-                )
-            )
-            pages = wait_until(
-                lambda: [
-                    t
-                    for t in httpx.get(f"http://127.0.0.1:{port}/json/list").json()
-                    if t["type"] == "page"
+            self.context = self._pw.chromium.launch_persistent_context(
+                str(profile),
+                executable_path=CHROMIUM,
+                headless=True,
+                viewport={"width": SIZE[0], "height": SIZE[1]},
+                args=[
+                    "--no-sandbox",
+                    "--disable-gpu",
+                    "--disable-quic",
+                    "--disable-background-networking",
+                    "--disable-component-update",
+                    "--use-angle=swiftshader",
+                    "--enable-unsafe-swiftshader",
                 ],
-                timeout=20,
+                timeout=120_000,  # a cold start on a loaded 2-core machine
             )
-            self.ws = websockets.sync.client.connect(
-                pages[0]["webSocketDebuggerUrl"], max_size=None
-            )
+            self.context.set_default_timeout(120_000)  # software WebGL on a loaded machine
+            self.page = self.context.pages[0] if self.context.pages else self.context.new_page()
+            self.console: list[str] = []
+            self.page.on("console", lambda m: self.console.append(m.text))
         except BaseException:
-            self.close()  # never leave a browser behind
+            self._pw.stop()
             raise
 
     def close(self) -> None:
         try:
-            if self.ws is not None:
-                self.ws.close()
+            self._log.write_text("\n".join(self.console))
+            self.context.close()
         finally:
-            for sig in (signal.SIGTERM, signal.SIGKILL):
-                try:
-                    os.killpg(self.proc.pid, sig)  # the group's id is the wrapper's pid
-                except ProcessLookupError:
-                    break
-                try:
-                    self.proc.wait(10)
-                    time.sleep(0.5)  # let the group's other members exit too
-                except subprocess.TimeoutExpired:
-                    continue
-            self._log.close()
-
-    def call(self, method: str, **params: Any) -> dict[str, Any]:
-        i = next(self._ids)
-        self.ws.send(json.dumps({"id": i, "method": method, "params": params}))
-        while True:
-            m = json.loads(self.ws.recv(timeout=120))  # software WebGL on a loaded machine is slow
-            if m.get("id") == i:
-                if "error" in m:
-                    raise RuntimeError(f"{method}: {m['error']}")
-                return m.get("result", {})
+            self._pw.stop()
 
     def goto(self, url: str) -> None:
-        self.call("Page.enable")
-        self.call("Page.navigate", url=url)
-
-    def js(self, expr: str) -> Any:
-        return self.call("Runtime.evaluate", expression=expr, returnByValue=True)["result"].get(
-            "value"
-        )
+        self.page.goto(url, wait_until="domcontentloaded")
 
     def text(self) -> str:
-        return str(self.js("document.body ? document.body.innerText : ''") or "")
+        return str(self.page.evaluate("document.body ? document.body.innerText : ''") or "")
+
+    def _button(self, label: str) -> Any:
+        return self.page.get_by_role("button", name=label, exact=True)
 
     def click_button(self, label: str) -> bool:
         """Click the enabled page button whose text is ``label`` (False if none)."""
-        return bool(
-            self.js(
-                f"(() => {{ const b = [...document.querySelectorAll('button')].find("
-                f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled);"
-                " if (b) b.click(); return !!b; })()"
-            )
-        )
+        b = self._button(label)
+        if b.count() == 0 or not b.first.is_enabled():
+            return False
+        b.first.click()
+        return True
 
     def button_enabled(self, label: str) -> bool:
-        return bool(
-            self.js(
-                f"[...document.querySelectorAll('button')].some("
-                f"x => x.innerText.trim() === {json.dumps(label)} && !x.disabled)"
-            )
-        )
+        b = self._button(label)
+        return b.count() > 0 and b.first.is_enabled()
+
+    def button_center(self, label: str) -> tuple[float, float]:
+        box = self._button(label).first.bounding_box()
+        assert box is not None, f"button {label!r} is not on screen"
+        return box["x"] + box["width"] / 2.0, box["y"] + box["height"] / 2.0
 
     def dismiss_notifications(self) -> int:
         """Close every notification (the software-WebGL toast would hide part of the scene)."""
         return int(
-            self.js(
+            self.page.evaluate(
                 "(() => { const b = [...document.querySelectorAll('[role=alert] button')];"
                 " b.forEach(x => x.click()); return b.length; })()"
             )
@@ -162,14 +141,13 @@ class Chromium:
         )
 
     def screenshot(self, path: Path) -> np.ndarray:
-        png = base64.b64decode(self.call("Page.captureScreenshot", format="png")["data"])
-        path.write_bytes(png)
+        png = self.page.screenshot(path=str(path))
         img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
         assert img is not None
         return img[:, :, ::-1]  # RGB
 
 
-# -- what "renders" means, in pixels -------------------------------------------------------------
+# -- what "renders" means, in pixels ---------------------------------------------------------------
 
 
 def frac(img: np.ndarray, rgb: tuple[int, int, int], tol: int = 40) -> float:
@@ -201,7 +179,7 @@ def assert_rendered(img: np.ndarray) -> None:
     )
 
 
-def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 30.0) -> np.ndarray:
+def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 60.0) -> np.ndarray:
     """Screenshots until ``cond(img)`` holds (WebGL in software needs a moment to draw)."""
     box: list[np.ndarray] = []
 
@@ -213,7 +191,64 @@ def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 30.0) 
     return box[0]
 
 
-# -- the test --------------------------------------------------------------------------------------
+# -- a real cell and CPU burners -------------------------------------------------------------------
+
+
+class CellProcess:
+    """``pushpick cell`` (the simulator, realtime clock) on the fake's bus, and a watcher of its
+    ``cell/state`` that stamps every latch change on arrival."""
+
+    def __init__(self, endpoint: str, out: Path, cell: str = "cell0") -> None:
+        self._err = (out / "cell.log").open("wb")
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "server.cli", "cell", "sim", "--cell", cell]
+            + ["--clock", "realtime", "--connect", endpoint],
+            cwd=REPO,
+            stdout=subprocess.DEVNULL,
+            stderr=self._err,
+        )
+        self.bus = Bus.open(BusConfig(connect=(endpoint,)))
+        self.latched: list[tuple[float, bool]] = []  # (monotonic arrival, estopped) on change
+        self._lock = threading.Lock()
+
+        def on_state(sample: Any) -> None:
+            st = P.decode(P.CellState, sample.payload.to_bytes())
+            now = time.monotonic()
+            with self._lock:
+                if not self.latched or self.latched[-1][1] != st.estopped:
+                    self.latched.append((now, st.estopped))
+
+        self.bus.session.declare_subscriber(P.key(cell, "cell", P.CELL_STATE), on_state)
+        wait_until(lambda: self.latched, timeout=120)  # the cell is up and publishing
+
+    def latch_after(self, t0: float, estopped: bool = True) -> float | None:
+        with self._lock:
+            return next((t for t, e in self.latched if t >= t0 and e == estopped), None)
+
+    def state(self) -> bool | None:
+        with self._lock:
+            return self.latched[-1][1] if self.latched else None
+
+    def close(self) -> None:
+        self.bus.close()
+        self.proc.terminate()
+        try:
+            self.proc.wait(20)
+        except subprocess.TimeoutExpired:
+            self.proc.kill()
+            self.proc.wait(10)
+        self._err.close()
+
+
+BURN = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:\n    pass\n"
+
+
+def burners(n: int, seconds: float) -> list[subprocess.Popen[bytes]]:
+    """``n`` busy-loop processes that end by themselves after ``seconds``."""
+    return [subprocess.Popen([sys.executable, "-c", BURN.format(s=seconds)]) for _ in range(n)]
+
+
+# -- the tests -------------------------------------------------------------------------------------
 
 
 @pytest.fixture(scope="module")
@@ -246,47 +281,47 @@ def test_page_renders_start_plan_and_push_and_estop_works(
     fake, dash, browser, out = stack
     browser.goto(f"http://127.0.0.1:{dash.port}/")
     wait_until(
-        lambda: "Submit pick job" in browser.text() and "E-STOP" in browser.text(), timeout=40
+        lambda: "Submit pick job" in browser.text() and "E-STOP" in browser.text(), timeout=90
     )
+    assert dash.server is not None
     wait_until(
-        lambda: any(c.camera is not None for c in dash.server.get_clients().values()), timeout=20
-    )  # type: ignore[union-attr]
+        lambda: any(c.camera is not None for c in dash.server.get_clients().values()),  # type: ignore[union-attr]
+        timeout=30,
+    )
 
     # 1. At the start: scene (fruit, bricks, table) and controls.
-    img = shot_until(
-        browser, out / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, timeout=40
-    )
+    img = shot_until(browser, out / "1-start.png", lambda i: redish(columns(i)[1]) > 0.002, 90)
     assert_rendered(img)
     text = browser.text()
     assert "Version mismatch" not in text and "Workers (liveliness)" in text
     if "Software WebGL" in text:
         browser.dismiss_notifications()
-        wait_until(lambda: "Software WebGL" not in browser.text(), timeout=10)
+        wait_until(lambda: "Software WebGL" not in browser.text(), timeout=20)
 
     # 2. A plan waits: pick apple_0 (selected over the websocket protocol), submit in the page.
     py = ViserClient(dash.port)
     try:
         py.click_node("/objects/apple_0")
-        wait_until(lambda: py.find("Target fruit")["value"] == "apple_0")
+        wait_until(lambda: py.find("Target fruit")["value"] == "apple_0", timeout=20)
     finally:
         py.close()
     before = set(fake.jobs)
     assert browser.click_button("Submit pick job")
-    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None))
+    job_id = wait_until(lambda: next(iter(set(fake.jobs) - before), None), timeout=20)
     wait_until(
         lambda: "waits for approval" in browser.text() and browser.button_enabled("Approve"),
-        timeout=20,
+        timeout=40,
     )
-    img = browser.screenshot(out / "2-plan.png")
+    img = shot_until(
+        browser, out / "2-plan.png", lambda i: frac(columns(i)[2], (64, 192, 87), 45) > 0.002, 60
+    )
     assert_rendered(img)
-    _, scene, controls = columns(img)
-    assert frac(controls, (64, 192, 87), 45) > 0.002, "no green Approve button"
-    assert "92% of 12 runs" in browser.text()
+    assert "92% of 12 runs" in browser.text() and "final poses vs target" in browser.text()
 
     # 3. During the push: live charts in the left panel fill with the telemetry.
     assert browser.click_button("Approve")
-    wait_until(lambda: fake.last_seq.get(job_id, -1) >= 30, timeout=20)
-    wait_until(lambda: "executing" in browser.text(), timeout=10)
+    wait_until(lambda: fake.last_seq.get(job_id, -1) >= 30, timeout=40)
+    wait_until(lambda: "executing" in browser.text(), timeout=20)
     img = shot_until(
         browser, out / "3-push.png", lambda i: frac(columns(i)[0], (31, 119, 180), 40) > 0.001
     )
@@ -296,11 +331,62 @@ def test_page_renders_start_plan_and_push_and_estop_works(
     # 4. E-STOP pressed in the page ends the running push as estopped.
     assert fake.jobs[job_id]["state"] == "executing"
     assert browser.click_button("E-STOP")
-    wait_until(lambda: fake.jobs[job_id]["state"] == "estopped", timeout=10)
+    wait_until(lambda: fake.jobs[job_id]["state"] == "estopped", timeout=20)
     assert fake.last_seq[job_id] == fake.estop_seq[job_id] < fake.periods - 1
-    wait_until(lambda: "E-STOP ACTIVE" in browser.text(), timeout=10)
+    assert fake.bus_estops and fake.bus_estops[-1].source.startswith("dashboard-client-")
+    wait_until(lambda: "E-STOP ACTIVE" in browser.text(), timeout=20)
     browser.screenshot(out / "4-estopped.png")
     assert browser.click_button("Release E-STOP")
-    wait_until(lambda: not fake.estop.is_set())
+    wait_until(lambda: not fake.estop.is_set(), timeout=20)
     for name in ("1-start.png", "2-plan.png", "3-push.png", "4-estopped.png"):
         assert (out / name).stat().st_size > 10_000
+
+
+CLICKS = 12
+
+
+def test_estop_click_latches_the_cell_under_two_cpu_burners(
+    stack: tuple[FakeOrchestrator, Dashboard, Chromium, Path],
+) -> None:
+    """Each click of E-STOP in the page latches a real cell process, with two busy loops
+    competing for the two cores; the click-to-latch times are printed, not asserted."""
+    fake, dash, browser, out = stack
+    cell = CellProcess(fake.zenoh_endpoint, out)
+    burn = burners(2, seconds=300.0)
+    latencies: list[float] = []
+    try:
+        # The page the first test loaded (reloading it on a loaded machine costs a minute).
+        wait_until(lambda: browser.button_enabled("E-STOP"), timeout=120)
+        wait_until(lambda: "E-STOP ACTIVE" not in browser.text(), timeout=60)
+        browser.dismiss_notifications()
+        x, y = browser.button_center("E-STOP")
+        n_bus = len(fake.bus_estops)
+        for k in range(CLICKS):
+            wait_until(lambda: cell.state() is False, timeout=60)
+            time.sleep(0.3)  # let the page settle between presses, like an operator would
+            t0 = time.monotonic()
+            browser.page.mouse.click(x, y)
+            t_latch = wait_until(lambda t0=t0: cell.latch_after(t0), timeout=60)
+            latencies.append(t_latch - t0)
+            assert browser.click_button("Release E-STOP"), f"click {k}: no Release button"
+            wait_until(lambda t=t_latch: cell.latch_after(t, estopped=False), timeout=60)
+    finally:
+        for b in burn:
+            b.kill()
+            b.wait(10)
+        cell.close()
+    ms = 1e3 * np.asarray(latencies)
+    figures = {
+        "clicks": len(ms),
+        "burners": 2,
+        "click_to_latch_median_ms": round(float(np.median(ms)), 1),
+        "click_to_latch_p95_ms": round(float(np.percentile(ms, 95)), 1),
+        "click_to_latch_max_ms": round(float(ms.max()), 1),
+    }
+    print(f"\ne-stop click -> cell latch (two CPU burners): {json.dumps(figures)}")
+    (out / "estop_latency.json").write_text(json.dumps(figures | {"ms": ms.tolist()}))
+    assert len(latencies) == CLICKS  # every click latched the cell
+    got = fake.bus_estops[n_bus:]
+    assert len(got) == CLICKS and all(e.source.startswith("dashboard-client-") for e in got)
+    records = [a for a in fake.audit if a[0] == "estop"]
+    assert len(records) >= CLICKS + 1  # and each press was recorded over REST

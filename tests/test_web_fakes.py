@@ -554,6 +554,12 @@ class FakeOrchestrator:
             auth(x_api_key)
             self.estop.clear()
             self.estop_latched.clear()
+            # Like the orchestrator: release every cell's latch on the bus (an explicit request).
+            req = P.EstopReleaseRequest(source=(body or {}).get("source") or "fake-orchestrator")
+            for _ in self.session.get(
+                P.key("*", "cell", P.CELL_ESTOP_RELEASE), payload=P.encode(req), timeout=3.0
+            ):
+                pass
             return {"latched": False}
 
         @app.get("/workers")

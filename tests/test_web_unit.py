@@ -377,3 +377,48 @@ def test_a_busy_port_is_refused_in_one_line(caplog: pytest.LogCaptureFixture) ->
             run_dashboard({"port": port, "orchestrator_url": f"http://127.0.0.1:{free_port()}"})
     assert exc.value.code == 2
     assert any(f"dashboard port {port} is busy" in r.getMessage() for r in caplog.records)
+
+
+@settings(max_examples=50, deadline=None)
+@given(
+    st.floats(-1.0, 1.0),
+    st.floats(-1.0, 1.0),
+    st.floats(-math.pi, math.pi),
+    st.floats(0.01, 0.3),
+    st.floats(0.01, 0.3),
+)
+def test_footprint_outline_is_the_rotated_rectangle(
+    x: float, y: float, th: float, sx: float, sy: float
+) -> None:
+    from web.scene import footprint_segments
+
+    seg = footprint_segments([(x, y, th), (0.0, 0.0, 0.0)], (sx, sy), 0.004)
+    assert seg.shape == (8, 2, 3) and np.allclose(seg[..., 2], 0.004)
+    corners = seg[:4, 0, :2]
+    # Every corner is half a diagonal from the centre; consecutive corners are one side apart.
+    assert np.allclose(np.hypot(*(corners - (x, y)).T), math.hypot(sx, sy) / 2.0)
+    sides = np.linalg.norm(seg[:4, 1, :2] - seg[:4, 0, :2], axis=1)
+    assert np.allclose(sorted(sides), sorted([sx, sx, sy, sy]))
+    # The side along the slider's own x axis points along θ.
+    d = seg[1, 1, :2] - seg[1, 0, :2]  # corner (-hx, hy) -> (-hx, -hy): along -y_S
+    assert np.allclose(d / np.linalg.norm(d), (math.sin(th), -math.cos(th)), atol=1e-9)
+
+
+def test_band_figures_state_the_spread_and_the_interval() -> None:
+    from web.panels.plan import band_figures, band_spread
+
+    push = fake_plan("apple_0", RNG).push
+    assert push is not None and push.band is not None
+    spread = band_spread(push.band, push.target)
+    assert spread is not None and spread.runs == 12
+    finals = np.array([[tr[-1].x, tr[-1].y] for tr in push.band.trajectories])
+    d = np.hypot(*(finals - (push.target.x, push.target.y)).T)
+    assert spread.median_m == pytest.approx(np.median(d)) and spread.worst_m == pytest.approx(
+        d.max()
+    )
+    figs = dict(band_figures(push))
+    assert figs["predicted success"] == "92% of 12 runs"
+    assert figs["final poses vs target"].startswith(f"median {np.median(d) * 1e3:.1f} mm")
+    band = push.band.model_copy(update={"success_interval": (0.7, 0.99)})  # a stated interval
+    with_iv = dict(band_figures(push.model_copy(update={"band": band})))
+    assert with_iv["predicted success"] == "92% of 12 runs (interval 70%–99%)"

@@ -119,10 +119,17 @@ def test_click_submit_approve_succeeds(
         "/plan/pusher_path",
         "/plan/predicted",
         "/plan/band",
+        "/plan/band_finals",
         "/plan/target",
     ):
         assert node in client.scene, node
     assert client.scene["/plan/target"]["props"]["opacity"] == pytest.approx(0.35)  # ghost box
+    # Every Monte-Carlo run's final footprint (4 sides each), the spread named in the figures.
+    assert (
+        len(np.asarray(client.scene["/plan/band_finals"]["props"]["points"]).reshape(-1, 2, 3))
+        == 4 * 12
+    )
+    assert "final poses vs target" in md
     wait_until(lambda: client.find("Approve")["props"]["disabled"] is False)
 
     client.click("Approve")

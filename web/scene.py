@@ -28,6 +28,7 @@ BLOCKED = (220, 40, 40)
 PUSHER = (255, 160, 0)
 PREDICTED = (30, 120, 255)
 BAND = (150, 150, 170)
+BAND_FINAL = (90, 60, 200)  # where each Monte-Carlo run ends: the slider's footprint
 GHOST = (30, 200, 255)
 ESTIMATE = (255, 60, 200)
 REFERENCE = (60, 220, 120)
@@ -132,6 +133,22 @@ def polyline_3d(xy: Sequence[Sequence[float]], z: float) -> np.ndarray:
 def segments(points: np.ndarray) -> np.ndarray:
     """(N-1, 2, 3) consecutive segments of an (N, 3) polyline."""
     return np.stack([points[:-1], points[1:]], axis=1)
+
+
+def footprint_segments(
+    poses: Sequence[tuple[float, float, float]], size_xy: Sequence[float], z: float
+) -> np.ndarray:
+    """(4N, 2, 3) outline segments of a slider's rectangular footprint (``size_xy`` along its
+    own x and y axes) at each planar pose (x, y, θ) in W, drawn at height ``z``."""
+    hx, hy = float(size_xy[0]) / 2.0, float(size_xy[1]) / 2.0
+    corners_S = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    out = np.empty((4 * len(poses), 2, 3))
+    for k, (x, y, th) in enumerate(poses):
+        c, s = math.cos(th), math.sin(th)
+        p_W = corners_S @ np.array([[c, s], [-s, c]]) + (x, y)
+        pts = polyline_3d(p_W, z)
+        out[4 * k : 4 * k + 4] = np.stack([pts, np.roll(pts, -1, axis=0)], axis=1)
+    return out
 
 
 def v3(a: Sequence[float]) -> tuple[float, float, float]:
@@ -362,6 +379,15 @@ class SceneView:
             if segs:
                 self.scene.add_line_segments(
                     "/plan/band", points=np.concatenate(segs), colors=BAND, thickness=0.0015
+                )
+            # The spread of the outcome: every run's final footprint, not only a percentage.
+            finals = [(tr[-1].x, tr[-1].y, tr[-1].theta) for tr in push.band.trajectories if tr]
+            if finals:
+                self.scene.add_line_segments(
+                    "/plan/band_finals",
+                    points=footprint_segments(finals, push.size_m or size[:2], 0.004),
+                    colors=BAND_FINAL,
+                    thickness=0.0015,
                 )
         t = push.target
         self.scene.add_box(
