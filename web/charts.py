@@ -9,6 +9,7 @@ each cell's jobs apart so the charts show the selected cell's job and never a mi
 from __future__ import annotations
 
 from collections import OrderedDict, deque
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numpy as np
@@ -110,8 +111,11 @@ def _num(v: float | None) -> float:
     return float("nan") if v is None else float(v)
 
 
-def _col(rows: list[list[float]], i: int) -> np.ndarray:
-    return np.array([r[i] if len(r) > i else np.nan for r in rows], dtype=float)
+def _col(rows: Sequence[Sequence[float | None]], i: int) -> np.ndarray:
+    # A value the worker did not measure (null) or did not send is a gap.
+    return np.array(
+        [r[i] if len(r) > i and r[i] is not None else np.nan for r in rows], dtype=float
+    )
 
 
 class TelemetryStore:

@@ -423,8 +423,12 @@ class SceneView:
                 ),
             )
         for h, (px, py, pth) in zip(self._live, ((x, y, th), (xr, yr, thr)), strict=True):
+            if px is None or py is None:
+                continue  # not measured this period: the box stays where it was
             h.position = (px, py, size[2] / 2.0)
-            h.wxyz = wxyz_from_theta(pth)
+            # A push with a free heading has no θ reference: the box takes the estimate's.
+            heading = pth if pth is not None else th
+            h.wxyz = wxyz_from_theta(heading if heading is not None else 0.0)
 
     def clear_live(self) -> None:
         self.scene.remove_by_name("/live")
