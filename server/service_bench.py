@@ -2,6 +2,13 @@
 script would see it — start ``pushpick up`` on free loopback ports, run a pick and a push with
 ``auto`` approval through the REST API, read their events, recordings and metrics, stop it.
 
+With ``--stops`` it also stops three pushes mid-way — an e-stop (``POST /estop``), a SIGKILLed
+control worker, a SIGKILLed orchestrator — and measures each stop as motion on the cell's truth:
+the sim cell's ``cell/state`` pusher position (the plant's own), read over the bus, from the
+moment the stop was confirmed (e-stop: the REST answer, which comes after the cell latched) or
+the process was killed: how far the pusher went, in how many control periods it moved, and when
+it last moved.
+
 Everything is measured in one run and reported as one JSON object (wall-clock seconds).
 """
 
@@ -53,14 +60,18 @@ def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
     return {"kind": "push", "object_id": brick["id"], "target": target}
 
 
-def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -> dict[str, Any]:
-    """Start ``pushpick up``, run a pick and a push through the REST API, stop it; the figures."""
+def run(
+    cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0, stops: bool = False
+) -> dict[str, Any]:
+    """Start ``pushpick up``, run a pick and a push through the REST API (and, with ``stops``,
+    the three stops), stop it; the figures."""
     import httpx
     from mcap.reader import make_reader
 
     tmp = Path(tempfile.mkdtemp(prefix="pushpick-bench-"))
     exe = str(Path(sys.executable).parent / "pushpick")
     env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
+    router = f"tcp/127.0.0.1:{_free_port()}"
     argv = [
         exe,
         "up",
@@ -71,7 +82,7 @@ def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -
         "--port",
         str(_free_port()),
         "--router",
-        f"tcp/127.0.0.1:{_free_port()}",
+        router,
         "--data-dir",
         str(tmp / "data"),
     ]
@@ -99,6 +110,8 @@ def run(cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0) -
             }
             for name, spec in jobs.items():
                 out[name] = _job(c, spec, Path(ready["data_dir"]), make_reader, timeout_s)
+            if stops:
+                out["stops"] = _stops(c, ready, router, tmp / "data" / "up.json", timeout_s)
             metrics = c.get("/metrics").text
             out["metrics_lines"] = sum(
                 1 for line in metrics.splitlines() if line.startswith("pushpick_")
@@ -124,9 +137,14 @@ def _job(
 ) -> dict[str, Any]:
     job = c.post("/jobs", json={"cell": "cell0", "approval": "auto", "spec": spec}).json()
     deadline = time.monotonic() + timeout_s
+    overridden: list[str] = []
     while job["state"] not in TERMINAL and time.monotonic() < deadline:
         time.sleep(0.2)
         job = c.get(f"/jobs/{job['id']}").json()
+        if job["state"] == "awaiting_approval":  # an auto job waits only for a flagged plan
+            r = _approve(c, job["id"])
+            if r.status_code == 200:
+                overridden.append((job.get("plan") or {}).get("flag_reason", "flagged"))
     with c.stream("GET", f"/jobs/{job['id']}/events", params={"follow": "false"}) as r:
         events = [json.loads(line[5:]) for line in r.iter_lines() if line.startswith("data:")]
     t0 = events[0]["ts"] if events else 0.0
@@ -136,6 +154,7 @@ def _job(
         "reason": job["reason"],
         "wall_s": round((job["ended_at"] or time.time()) - job["created_at"], 2),
         "events": [[e["state"], round(e["ts"] - t0, 2)] for e in events],
+        "flagged_plans_overridden": overridden,
     }
     rec = data_dir / "recordings" / f"{job['id']}.mcap"
     if rec.is_file():
@@ -154,3 +173,127 @@ def _job(
                 "p95": float(np.percentile(solve, 95)),
             }
     return res
+
+
+def _approve(c: Any, job_id: str) -> Any:
+    """Approve the waiting plan, overriding a flag (the bench names itself as the operator)."""
+    return c.post(
+        f"/jobs/{job_id}/approve", json={"override": True}, headers={"X-Operator": "bench"}
+    )
+
+
+def pusher_motion_after(
+    states: list[tuple[float, Any]], t_stop: float, moved_m: float = 1e-6
+) -> dict[str, Any]:
+    """How the pusher moved after ``t_stop`` (monotonic): ``states`` are (arrival time,
+    ``CellState``) of one cell. The reference is the last state that arrived before ``t_stop``;
+    a period counts as moving when the tip went more than ``moved_m`` along the table (a retract
+    lifts it off the table: not counted). Returns travel_m (farthest from the reference),
+    moving_periods and last_moved_s (arrival of the last moving state after ``t_stop``)."""
+    by_seq = sorted({st.seq: (t, st) for t, st in states}.values(), key=lambda v: v[1].seq)
+    before = [st for t, st in by_seq if t < t_stop]
+    if not before:
+        raise ValueError("no cell state before the stop")
+    ref = before[-1]
+    after = [(t, st) for t, st in by_seq if st.seq > ref.seq and st.p_WP[2] == ref.p_WP[2]]
+    moving, travel, last = 0, 0.0, 0.0
+    prev = ref
+    for t, st in after:
+        if math.dist(prev.p_WP[:2], st.p_WP[:2]) > moved_m:
+            moving += 1
+            last = t - t_stop
+        travel = max(travel, math.dist(ref.p_WP[:2], st.p_WP[:2]))
+        prev = st
+    return {"travel_m": travel, "moving_periods": moving, "last_moved_s": round(last, 3)}
+
+
+def _stops(
+    c: Any, ready: dict[str, Any], router: str, up_json: Path, timeout_s: float
+) -> dict[str, Any]:
+    """Stop three pushes on cell0 (e-stop, control worker killed, orchestrator killed); each
+    stop's motion on the cell's truth (``pusher_motion_after``)."""
+    import httpx
+    import zenoh
+
+    from server import protocol as P
+
+    lock = threading.Lock()
+    states: list[tuple[float, Any]] = []
+    tel: list[Any] = []
+
+    def on_state(smp: Any) -> None:
+        st = P.decode(P.CellState, smp.payload.to_bytes())
+        with lock:
+            states.append((time.monotonic(), st))
+
+    def on_tel(smp: Any) -> None:
+        m = P.decode(P.TelemetryMsg, smp.payload.to_bytes())
+        with lock:
+            tel.append(m)
+
+    def pid(child: str) -> int:
+        return int(json.loads(up_json.read_text())["children"][child]["pid"])
+
+    def wait(pred: Any, what: str, limit_s: float = timeout_s) -> Any:
+        deadline = time.monotonic() + limit_s
+        while not (got := pred()):
+            if time.monotonic() > deadline:
+                raise RuntimeError(f"bench service --stops: {what} (log: {up_json.parent})")
+            time.sleep(0.05)
+        return got
+
+    def healthy() -> bool:
+        try:
+            return httpx.get(f"{ready['api_url']}/healthz", timeout=2).status_code == 200
+        except httpx.HTTPError:
+            return False
+
+    zc = zenoh.Config()
+    zc.insert_json5("mode", '"peer"')
+    zc.insert_json5("scouting/multicast/enabled", "false")
+    zc.insert_json5("connect/endpoints", json.dumps([router]))
+    out: dict[str, Any] = {}
+    with zenoh.open(zc) as z:
+        z.declare_subscriber(P.key("cell0", "cell", P.CELL_STATE), on_state)
+        z.declare_subscriber(P.key("cell0", "control", P.CONTROL_TELEMETRY), on_tel)
+        for stop in ("estop", "control_worker_lost", "orchestrator_lost"):
+            wait(lambda: any(w["cell"] == "cell0" and w["role"] == "control"
+                             for w in c.get("/workers").json()), "no control worker")  # fmt: skip
+            scene = c.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
+            spec = push_spec(scene, 0.10)
+            job = c.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})
+            job_id = job.json()["id"]
+            wait(lambda j=job_id: c.get(f"/jobs/{j}").json()["state"] == "awaiting_approval",
+                 "the push was not planned")  # fmt: skip
+            _approve(c, job_id)
+            wait(lambda j=job_id: sum(1 for m in list(tel) if m.job_id == j) >= 10,
+                 "the push did not run", 60.0)  # fmt: skip
+            t0 = time.monotonic()
+            res: dict[str, Any] = {}
+            if stop == "estop":
+                r = c.post("/estop", json={"cell": "cell0", "source": "bench"})
+                t_stop = time.monotonic()
+                res["confirmed_after_s"] = round(t_stop - t0, 3)
+                res["confirmed"] = bool(r.json().get("all_confirmed"))
+            else:
+                child = "control@cell0" if stop == "control_worker_lost" else "orchestrator"
+                old = pid(child)
+                os.kill(old, signal.SIGKILL)
+                t_stop = t0
+            time.sleep(1.5)
+            with lock:
+                res.update(pusher_motion_after(list(states), t_stop))
+                mine = [m for m in tel if m.job_id == job_id]
+            res["period_s"] = round(mine[-1].t_s - mine[-2].t_s, 4) if len(mine) > 1 else None
+            if stop == "estop":
+                c.post("/estop/release", json={"cell": "cell0", "source": "bench"})
+            else:
+                wait(lambda child=child, old=old: pid(child) != old, f"{child} did not restart")
+                wait(healthy, "the orchestrator did not come back")
+            end = wait(
+                lambda i=job_id: (j := c.get(f"/jobs/{i}").json())["state"] in TERMINAL and j,
+                "the stopped job did not end",
+            )
+            res["job"] = f"{end['state']}: {end['reason']}"
+            out[stop] = res
+    return out

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import io
 import json
-import math
 import os
 import signal
 import threading
@@ -23,10 +22,10 @@ import pytest
 from mcap.reader import make_reader
 
 from server import protocol as P
+from server.service_bench import pusher_motion_after
 from tests.up_service import UpService
 
 pytestmark = pytest.mark.timeout(600)
-MOVED_M = 1e-6  # a period in which the pusher moved more than this counts as motion
 
 
 @pytest.fixture(scope="module")
@@ -97,25 +96,15 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
         os.kill(pid, signal.SIGKILL)
         time.sleep(2.0)
         with lock:
-            got = sorted({st.seq: (t, st) for t, st in states}.values(), key=lambda v: v[1].seq)
+            got = list(states)
             mine = [m for m in tel if m.job_id == job_id]
-    before = [st for t, st in got if t < t_kill]
-    after = [st for _, st in got if st.seq > before[-1].seq]
+    motion = pusher_motion_after(got, t_kill)
     period = mine[-1].t_s - mine[-2].t_s
-    # Periods in which the tip moved along the table (a retract lifts it off: not a push).
-    placed = [st for st in after if st.p_WP[2] == before[-1].p_WP[2]]
-    moving = [
-        b.seq
-        for a, b in zip([before[-1], *placed], placed, strict=False)
-        if math.dist(a.p_WP[:2], b.p_WP[:2]) > MOVED_M
-    ]
-    travel = math.dist(before[-1].p_WP[:2], placed[-1].p_WP[:2]) if placed else 0.0
-    trace = [(st.seq, st.applied.kind if st.applied else "", st.p_WP) for st in after[:8]]
     print(
-        f"\norchestrator SIGKILL: the pusher moved in {len(moving)} periods of "
-        f"{period * 1e3:.0f} ms after the kill ({travel * 1e3:.2f} mm)"
+        f"\norchestrator SIGKILL: the pusher moved in {motion['moving_periods']} periods of "
+        f"{period * 1e3:.0f} ms after the kill ({motion['travel_m'] * 1e3:.2f} mm)"
     )
-    assert len(moving) <= 2, f"the pusher kept moving for {len(moving)} periods: {trace}"
+    assert motion["moving_periods"] <= 2, f"the pusher kept moving: {motion}"
 
     # the restarted orchestrator ends the job with the reason, the recording kept
     deadline = time.monotonic() + 120

@@ -30,7 +30,12 @@ class Service(UpService):
     def __init__(self, tmp: Path) -> None:
         # A coarser outcome band (2 Monte-Carlo runs besides the nominal one instead of the
         # planner's 6) keeps 20 push plans on 2 cores short; the band itself is not under test.
-        super().__init__(tmp, CELLS, env={"PUSHPICK_CONTROL_MC_RUNS": "2"})
+        # A flagged plan fails its auto job instead of waiting for an operator nobody plays.
+        super().__init__(
+            tmp,
+            CELLS,
+            env={"PUSHPICK_CONTROL_MC_RUNS": "2", "PUSHPICK_ORCHESTRATOR_FLAGGED_AUTO": "fail"},
+        )
 
 
 @pytest.fixture(scope="module")
@@ -150,7 +155,10 @@ def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
             j = wait_state(c, job["id"], TERMINAL | {"awaiting_approval"})
             if j["state"] in TERMINAL:
                 break
-            r = c.post(f"/jobs/{job['id']}/approve")
+            # the operator overrides a flagged plan (a coarse band may flag one); recorded
+            r = c.post(
+                f"/jobs/{job['id']}/approve", json={"override": True}, headers={"X-Operator": "t"}
+            )
             assert r.status_code in (200, 409)  # 409: decided already, the job moved on
             time.sleep(0.2)
         assert j["state"] == "succeeded", j

@@ -174,7 +174,7 @@ def _bench(args: argparse.Namespace) -> int:
     if not 0.0 < args.push_length <= 0.2:
         raise CliError("--push-length must be in (0, 0.2] m")
     try:
-        emit_json(run(cells=args.cells, push_length_m=args.push_length))
+        emit_json(run(cells=args.cells, push_length_m=args.push_length, stops=args.stops))
     except RuntimeError as exc:
         raise CliError(str(exc)) from None
     return 0
@@ -196,6 +196,12 @@ def register(groups: Groups) -> None:
     )
     p.add_argument(
         "--push-length", type=float, default=0.03, help="push distance, m (default 0.03)"
+    )
+    p.add_argument(
+        "--stops",
+        action="store_true",
+        help="also stop three pushes (e-stop, control worker SIGKILL, orchestrator SIGKILL) and "
+        "report each stop as the pusher's travel (m) and moving periods on the cell's truth",
     )
     p.add_argument("--json", action="store_true", help="(the output is always one JSON object)")
 
