@@ -103,7 +103,7 @@ def run(
             c = httpx.Client(
                 base_url=ready["api_url"], headers={"X-API-Key": ready["api_key"]}, timeout=120.0
             )
-            scene = c.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
+            scene = _scene(c, timeout_s)
             jobs = {
                 "pick": {"kind": "pick", "target": "auto"},
                 "push": push_spec(scene, push_length_m),
@@ -173,6 +173,16 @@ def _job(
                 "p95": float(np.percentile(solve, 95)),
             }
     return res
+
+
+def _scene(c: Any, timeout_s: float) -> dict[str, Any]:
+    """A fresh scene estimate of cell0 (the perception worker may still be starting)."""
+    deadline = time.monotonic() + timeout_s
+    while (r := c.get("/scene", params={"cell": "cell0", "refresh": "true"})).status_code != 200:
+        if time.monotonic() > deadline:
+            raise RuntimeError(f"no scene estimate of cell0: {r.text}")
+        time.sleep(1.0)
+    return dict(r.json())
 
 
 def _approve(c: Any, job_id: str) -> Any:
@@ -259,8 +269,7 @@ def _stops(
         for stop in ("estop", "control_worker_lost", "orchestrator_lost"):
             wait(lambda: any(w["cell"] == "cell0" and w["role"] == "control"
                              for w in c.get("/workers").json()), "no control worker")  # fmt: skip
-            scene = c.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
-            spec = push_spec(scene, 0.10)
+            spec = push_spec(_scene(c, timeout_s), 0.10)
             job = c.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})
             job_id = job.json()["id"]
             wait(lambda j=job_id: c.get(f"/jobs/{j}").json()["state"] == "awaiting_approval",
