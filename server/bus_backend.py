@@ -96,7 +96,7 @@ class ZenohBackend:
         """Each cell's latch as the cell itself reports it (its health status ``estopped``)."""
         out: dict[str, bool] = {}
         for c in cells or ["*"]:
-            for r in self.bus.session.get(key(c, "cell", HEALTH), timeout=2.0):
+            for r in self.bus.session.get(key(c, "cell", HEALTH), timeout=1.0):
                 if r.ok is None:
                     continue
                 try:
