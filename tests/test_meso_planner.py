@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -127,9 +128,10 @@ def test_no_robust_plan_says_why():
     # too close to the slot: the turned part would overlap the slot's jaws
     plan = plan_assembly(MesoTask(start=(300e-6, 0.0, 0.0)), MesoUncertainty())
     assert not plan.success and "no robust plan" in plan.reason and "too close" in plan.reason
-    # a friction interval reaching down to 0.02: no stand-up push sticks, no rotation is certain
-    res = first_admissible((0.0,), (1.0,), 0.1, lambda u: True, lambda u: False, lambda u: 0.0)
-    assert "no robust motion" in res.reason
+    # a friction interval reaching down to 0.02: no rotation is certain under every μ in it
+    slippery = plan_assembly(MesoTask(), replace(MesoUncertainty(), mu_lo=0.02))
+    assert not slippery.success and slippery.steps == ()
+    assert slippery.reason.startswith("no robust rotation: no robust motion"), slippery.reason
 
 
 def test_synthesis_halves_dispersion_and_reports_no_robust_motion():
@@ -212,16 +214,15 @@ def test_dtp_is_more_robust_than_stp():
         (["meso", "plan", "--tol-um", "0"], "tolerances must be > 0"),
         (["meso", "verify", "--mu-lo", "0.5", "--mu-hi", "0.3"], "impossible friction interval"),
         (["meso", "verify", "--trials", "0"], "--trials must be > 0"),
-        (["meso", "robustness", "--half-widths", "x"], None),
+        (["meso", "robustness", "--half-widths", "x"], "--half-widths: not a number: 'x'"),
+        (["meso", "robustness", "--half-widths", "0.5"], "each must lie in (0, 0.3]"),
     ],
 )
 def test_cli_bad_input_exit_2(argv, words, capsys, tmp_path):
     try:
         code = main([*argv, "--out", str(tmp_path)])
-    except (SystemExit, ValueError) as exc:  # argparse/type errors
-        code = exc.code if isinstance(exc, SystemExit) else 2
+    except SystemExit as exc:  # argparse (and its type functions) refuse with exit 2
+        code = exc.code
     assert code == 2
     err = capsys.readouterr().err
-    assert "Traceback" not in err
-    if words:
-        assert words in err and len(err.strip().splitlines()) == 1
+    assert words in err and len(err.strip().splitlines()) == 1, err

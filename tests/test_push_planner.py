@@ -52,11 +52,11 @@ def test_blocked_grasp_gets_a_push_of_the_closest_brick_that_frees_it() -> None:
     # everything an operator must see
     assert push.band is not None and push.band.runs == 3 and len(push.band.trajectories) == 3
     assert 0.0 <= push.band.success_fraction <= 1.0
-    assert (
-        len(push.predicted) > 2
-        and len(push.pusher_path_W) == len(push.predicted)
-        or push.pusher_path_W
-    )
+    # the nominal slider poses and the pusher's path (sampled more finely), both from the start
+    assert len(push.predicted) > 2
+    assert len(push.pusher_path_W) > len(push.predicted)
+    assert np.hypot(push.predicted[0].x - push.start.x, push.predicted[0].y - push.start.y) < 1e-3
+    assert np.linalg.norm(np.subtract(push.pusher_path_W[0], push.pusher_start_W)) < 0.01
     end = push.predicted[-1]
     assert np.hypot(end.x - push.target.x, end.y - push.target.y) < 0.012
     assert push.expected_duration_s == pytest.approx(push.push_length_m / 0.005, rel=0.3)
@@ -87,9 +87,13 @@ def test_band_flags_a_push_that_grazes_an_object() -> None:
     )
     band = planner.outcome_band(geom, cand, [cand.target[:2]])
     assert len(band.trajectories) == 4
+    assert band.collides_with == ["brick_1"]  # seeded: the noisy runs graze brick_1
     plan = planner._finish(geom, cand, partial=False)
-    if band.collides_with:
-        assert plan.flagged and "brick_1" in plan.flag_reason
+    assert plan.flagged and plan.flag_reason == "outcome band touches brick_1"
+    # the same push with brick_1 out of the way: nothing grazed, nothing flagged
+    clear = obstacles_from_scene(scene((0.10, 0.0), (0.18, 0.20)))
+    assert planner.outcome_band(clear, cand, [cand.target[:2]]).collides_with == []
+    assert not planner._finish(clear, cand, partial=False).flagged
 
 
 def test_no_push_can_help_and_bad_targets_end_with_reasons() -> None:

@@ -208,21 +208,23 @@ def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
             assert "pushpick_mpc_solve_seconds_count" in metrics
 
 
-def test_estop_latches_the_cell_and_ends_its_running_job(svc: Service) -> None:
+def test_estop_latches_the_cell_and_ends_its_unfinished_job(svc: Service) -> None:
+    # The job waits for an operator, so it is certainly unfinished when the e-stop comes (a
+    # sim pick can end before an e-stop sent at "executing" arrives). An e-stop in the middle
+    # of a push is tested against the fake world (test_api.py) and the real workers
+    # (test_workers_push.py).
     with svc.client() as c:
         job = submit(c, "cell3", {"kind": "pick", "target": "auto"}, approval="operator")
-        wait_state(c, job["id"], {"awaiting_approval"} | TERMINAL)
-        c.post(f"/jobs/{job['id']}/approve")
-        wait_state(c, job["id"], {"executing"} | TERMINAL)
-        t_estop = time.time()
+        assert wait_state(c, job["id"], {"awaiting_approval"} | TERMINAL)["state"] == (
+            "awaiting_approval"
+        )
         r = c.post("/estop", json={"cell": "cell3", "source": "test_up"})
         assert r.status_code == 200 and r.json() == {
             "cells": {"cell3": True},
             "all_confirmed": True,
         }
         end = wait_state(c, job["id"], TERMINAL, timeout_s=30)
-        if end["ended_at"] > t_estop:  # it was still running when the e-stop came
-            assert end["state"] == "estopped" and end["reason"].startswith("estop"), end
+        assert end["state"] == "estopped" and end["reason"] == "estop: e-stop by test_up", end
         refused = c.post(
             "/jobs", json={"cell": "cell3", "approval": "auto", "spec": {"kind": "pick"}}
         )

@@ -21,7 +21,9 @@ class OneLineParser(argparse.ArgumentParser):
     """argparse that reports bad arguments as one line on stderr and exits with 2."""
 
     def error(self, message: str) -> NoReturn:
-        self.exit(2, f"{self.prog}: error: {message}\n")
+        """Print ``prog: error: message`` as one line (a newline in an argument is escaped)."""
+        one = message.replace("\r", "\\r").replace("\n", "\\n")
+        self.exit(2, f"{self.prog}: error: {one}\n")
 
 
 class Groups:

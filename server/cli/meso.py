@@ -171,6 +171,17 @@ def cmd_tables(args: argparse.Namespace) -> int:
     return 0
 
 
+def _half_widths(text: str) -> list[float]:
+    """``--half-widths``: comma-separated numbers in (0, 0.3] (argparse reports a bad one)."""
+    try:
+        widths = [float(w) for w in text.split(",") if w.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not widths or any(not (0 < w <= 0.3) for w in widths):
+        raise argparse.ArgumentTypeError(f"each must lie in (0, 0.3], got {text!r}")
+    return widths
+
+
 def cmd_robustness(args: argparse.Namespace) -> int:
     """``pushpick meso robustness``: Lipschitz constants and the μ sweep."""
     from control_worker.meso.params import MesoUncertainty
@@ -178,9 +189,7 @@ def cmd_robustness(args: argparse.Namespace) -> int:
     from sim.meso_experiments import lipschitz, mu_sweep, sweep_figure
 
     trials = _positive(args.trials, "--trials")
-    widths = [float(w) for w in args.half_widths.split(",") if w.strip()]
-    if not widths or any(not (0 < w <= 0.3) for w in widths):
-        raise CliError("--half-widths must be a comma-separated list of numbers in (0, 0.3]")
+    widths = args.half_widths
     d = out_dir(args.out)
     t0 = time.perf_counter()
     lip = lipschitz(seed=args.seed)
@@ -281,8 +290,9 @@ def register(groups: Groups) -> None:
     )
     p.add_argument(
         "--half-widths",
-        default="0.06,0.09,0.12,0.15,0.18,0.21",
-        help="μ half-widths around 0.30 to sweep",
+        type=_half_widths,
+        default=_half_widths("0.06,0.09,0.12,0.15,0.18,0.21"),
+        help="μ half-widths around 0.30 to sweep, comma-separated, each in (0, 0.3]",
     )
     p.add_argument("--trials", type=int, default=200, help="worlds per sweep point (default 200)")
     p.add_argument("--seed", type=int, default=0, help="RNG seed (default 0)")
