@@ -20,11 +20,14 @@ from numpy.typing import NDArray
 from control_worker.push.control import PushController
 from control_worker.push.params import PushControlParams
 from control_worker.push.trajectory import error_in_frame
+from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 
 Array = NDArray[np.float64]
 
 SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "trajectory")
+PLANTS = ("model", "mujoco")
+Plant = PusherSliderPlant | MuJoCoPusherPlant
 MODE_CODE = {"ST": 0, "SL": 1, "SR": -1}
 
 
@@ -44,6 +47,23 @@ class Conditions:
     trajectory_points: tuple[tuple[float, float], ...] = ((0.07, 0.0), (0.12, 0.10))
     shoves: tuple[tuple[float, float], ...] = ((6.0, 0.024), (36.0, 0.020))  # (t, Δy)
     t_max_factor: float = 1.6  # run at most this × the nominal duration (+10 s)
+    # a run is `completed` when the controller reached its goal and the true final pose is
+    # within these of the last waypoint and the planned final heading
+    goal_position_tol: float = 0.005  # m
+    goal_heading_tol: float = math.radians(3.0)  # rad
+    # the world: "model" integrates the quasi-static equations (with c × c_scale), "mujoco"
+    # is the physics plant (sim/mujoco_plant.py) with the brick on `support`, and a table
+    # whose halves y ≥ 0 / y < 0 have the friction mu_g_split (None: the controller's μ_g)
+    plant: str = "model"
+    c_scale: float = 1.0
+    support: str = "corners"
+    mu_g_split: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if self.plant not in PLANTS:
+            raise ValueError(f"plant must be one of {', '.join(PLANTS)}, got {self.plant!r}")
+        if self.c_scale <= 0:
+            raise ValueError("c_scale must be > 0")
 
 
 @dataclass(frozen=True)
@@ -81,14 +101,34 @@ def make_plant(
     x0: Sequence[float],
     seed: int,
     shoves: tuple[tuple[float, float], ...] = (),
-) -> PusherSliderPlant:
+) -> Plant:
     """The plant the controller ``p`` is told about (slider, period), with the realistic
-    ``cond`` (noise, delay) and its own friction ``mu_p``."""
+    ``cond`` (noise, delay, which world: ``cond.plant``) and its own friction ``mu_p``."""
+    if cond.plant == "mujoco":
+        return MuJoCoPusherPlant(
+            MuJoCoPlantParams(
+                a=p.a,
+                b=p.b,
+                mu_g=p.mu_g,
+                mu_g_split=cond.mu_g_split,
+                mass=p.mass,
+                Ts=p.Ts,
+                mu_p=mu_p,
+                d=cond.plant_delay,
+                support=cond.support,
+                pose_noise_xy=cond.pose_noise_xy,
+                pose_noise_theta=cond.pose_noise_theta,
+                process_noise_v=cond.process_noise_v,
+                shoves=shoves,
+            ),
+            x0=tuple(x0),
+            seed=seed,
+        )
     return PusherSliderPlant(
         PlantParams(
             a=p.a,
             b=p.b,
-            c=p.c,
+            c=p.model().c * cond.c_scale,
             mu_g=p.mu_g,
             mass=p.mass,
             Ts=p.Ts,
@@ -102,6 +142,14 @@ def make_plant(
         x0=tuple(x0),
         seed=seed,
     )
+
+
+def plant_record(cond: Conditions) -> dict[str, Any]:
+    """What distinguishes the world beyond noise and delay, for metrics.json."""
+    if cond.plant == "mujoco":
+        split = None if cond.mu_g_split is None else list(cond.mu_g_split)
+        return {"support": cond.support, "table_mu_g_split": split}
+    return {"plant_c_scale": cond.c_scale}
 
 
 def controller_record(p: PushControlParams) -> dict[str, Any]:
@@ -256,9 +304,18 @@ def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p
     u = log["u"]
     solve = log["solve_ms"][np.isfinite(log["solve_ms"])]
     modes = log["mode"]
+    goal = np.asarray(waypoints[-1])
+    xt_end = log["x_true"][-1]
+    pos_err = float(np.hypot(*(xt_end[:2] - goal)))
+    head_err = float(math.atan2(math.sin(xt_end[2] - X[-1, 2]), math.cos(xt_end[2] - X[-1, 2])))
+    within = pos_err <= cond.goal_position_tol and abs(head_err) <= cond.goal_heading_tol
     m: dict[str, Any] = {
         "scenario": name,
-        "completed": status == "goal_reached",
+        "completed": status == "goal_reached" and within,
+        "final_position_error_m": pos_err,
+        "final_heading_error_rad": head_err,
+        "goal_position_tol_m": cond.goal_position_tol,
+        "goal_heading_tol_rad": cond.goal_heading_tol,
         "status": status,
         "reason": reason,
         "duration_s": float(t[-1]),
@@ -282,6 +339,8 @@ def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p
             "model_mu_p": p.mu_p,
             "process_noise_v": cond.process_noise_v,
             "x0": list(cond.x0),
+            "plant": cond.plant,
+            **plant_record(cond),
         },
     }
     if name == "open-loop":
@@ -292,14 +351,8 @@ def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p
     if name == "disturbance":
         m["recovery"] = recovery_times(t, y, cond.shoves)
     if name == "trajectory":
-        goal = np.asarray(waypoints[-1])
-        xt = log["x_true"][-1]
-        m["final_position_error_m"] = float(np.hypot(*(xt[:2] - goal)))
-        m["final_heading_rad"] = float(xt[2])
+        m["final_heading_rad"] = float(xt_end[2])
         m["planned_final_heading_rad"] = float(X[-1, 2])
-        m["final_heading_error_rad"] = float(
-            math.atan2(math.sin(xt[2] - X[-1, 2]), math.cos(xt[2] - X[-1, 2]))
-        )
         m["final_heading_error_vs_segment_rad"] = float(th[-1])
         m["pose_matrix_X"] = np.asarray(X).tolist()
     return m
@@ -449,6 +502,8 @@ def run_push_targets(
             "distance_m": list(cfg.distance_m),
             "bearing_rad": list(cfg.bearing_rad),
             "mu_p_scale": list(cfg.mu_p_scale),
+            "plant": cond.plant,
+            **plant_record(cond),
         },
         "controller": controller_record(p),
         "runs": runs,

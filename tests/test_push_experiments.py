@@ -15,6 +15,7 @@ from control_worker.push.params import PushControlParams
 from sim.push_experiments import (
     Conditions,
     TargetsConfig,
+    compute_metrics,
     recovery_times,
     run_push_targets,
     run_scenario,
@@ -148,3 +149,90 @@ def test_push_targets_off_axis_riccati_lands_closer_than_table_4(tmp_path):
     assert m["final_distance_m_p50"] < table4["metrics"]["final_distance_m_p50"]
     assert [r["target_m"] for r in m["runs"]] == [r["target_m"] for r in table4["metrics"]["runs"]]
     assert write_targets_figure(ours, tmp_path).stat().st_size > 10_000
+
+
+def _log(x_end, n=10):
+    x = np.tile(np.asarray(x_end, float), (n, 1))
+    return {
+        "t": np.arange(n) * 0.05,
+        "x_true": x,
+        "err_true": np.zeros((n, 4)),
+        "u": np.zeros((n, 2)),
+        "solve_ms": np.ones(n),
+        "mode": np.zeros(n),
+    }
+
+
+def test_completed_means_within_tolerance_of_the_goal():
+    """A run the controller called goal_reached but that ends 8 mm off (or 5° turned) is not
+    completed; its final errors are measured against the goal and the planned heading."""
+    X = np.array([[0.30, 0.0, 0.0]])
+    args = (Conditions(), ((0.30, 0.0),), X, PushControlParams())
+    near = compute_metrics("proposed", _log([0.299, 0.002, 0.01, 0.0]), "goal_reached", "", *args)
+    assert near["completed"]
+    assert near["final_position_error_m"] == pytest.approx(math.hypot(0.001, 0.002))
+    assert near["final_heading_error_rad"] == pytest.approx(0.01)
+    off = compute_metrics("proposed", _log([0.299, 0.008, 0.0, 0.0]), "goal_reached", "", *args)
+    assert not off["completed"] and off["final_position_error_m"] > 0.005
+    turned = compute_metrics(
+        "proposed", _log([0.3, 0.0, math.radians(5), 0.0]), "goal_reached", "", *args
+    )
+    assert not turned["completed"]
+
+
+def test_scenario_on_the_mujoco_plant(tmp_path):
+    cond = replace(SHORT, plant="mujoco")
+    run = run_scenario("proposed", seed=0, conditions=cond, params=FAST)
+    m = run.metrics
+    assert m["conditions"]["plant"] == "mujoco" and m["conditions"]["support"] == "corners"
+    assert m["completed"], m["reason"]
+    assert m["final_position_error_m"] < 0.005
+    with pytest.raises(ValueError, match="plant"):
+        Conditions(plant="drake")
+
+
+def test_cli_sim_push_plant_option(tmp_path):
+    proc = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "sim",
+            "push",
+            "--scenario",
+            "open-loop",
+            "--plant",
+            "mujoco",
+            "--split-friction",
+            "0.4,0.25",
+            "--out",
+            str(tmp_path),
+            "--json",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=240,
+    )
+    assert proc.returncode == 0, proc.stderr
+    out = json.loads(proc.stdout)
+    assert out["conditions"]["plant"] == "mujoco"
+    assert out["conditions"]["table_mu_g_split"] == [0.4, 0.25]
+    assert {"final_position_error_m", "final_heading_error_rad"} <= set(out)
+    bad = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "sim",
+            "push",
+            "--scenario",
+            "proposed",
+            "--split-friction",
+            "0.4",
+            "--out",
+            str(tmp_path),
+        ],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1

@@ -116,3 +116,29 @@ def test_min_turn_decides_whether_a_turn_is_a_pure_rotation():
         tr.start(np.zeros(4), 0.0)
         assert len(tr.X) == rows
         assert tr.frame.kind == ("rotate" if rows == 2 else "translate")
+
+
+def test_translation_ends_on_its_lateral_and_heading_error_too():
+    """Along-track progress alone is not the goal: beside the line, the line is extended by
+    end_overshoot, and still beside it at the extension's end the push is goal_missed."""
+    kw = dict(
+        v=0.005,
+        alpha=0.1,
+        end_lateral_tol=0.003,
+        end_heading_tol=math.radians(2.0),
+        end_overshoot=0.003,
+    )
+    tr = Trajectory([(0.1, 0.0)], **kw)
+    tr.start(np.zeros(4), 0.0)
+    ev = tr.update(np.array([0.0995, 0.006, 0.0, 0.0]), 25.0)  # 6 mm beside the line
+    assert ev.status == "tracking" and not tr.done and "extended" in ev.reason
+    ev = tr.update(np.array([0.1015, 0.005, 0.0, 0.0]), 25.5)  # still correcting
+    assert ev.status == "tracking"
+    ev = tr.update(np.array([0.1025, 0.005, 0.0, 0.0]), 26.0)  # at the extension's end
+    assert ev.status == "goal_missed" and tr.done and "+5.0 mm" in ev.reason
+    turned = Trajectory([(0.1, 0.0)], **kw)
+    turned.start(np.zeros(4), 0.0)
+    ev = turned.update(np.array([0.0995, 0.0, math.radians(4.0), 0.0]), 25.0)
+    assert ev.status == "tracking" and not turned.done  # heading beyond 2°: not done
+    back = turned.update(np.array([0.101, 0.001, math.radians(1.0), 0.0]), 25.5)
+    assert back.status == "goal_reached"  # corrected on the extension

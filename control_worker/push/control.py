@@ -55,7 +55,8 @@ class ControlStep:
     error: Array  # measured deviation from x_ref in the reference frame
     segment: int
     done: bool
-    status: str  # "tracking" | "goal_reached" | "safe_stop" | "segment_timeout" | "contact_lost"
+    # "tracking" | "goal_reached" | "goal_missed" | "safe_stop" | "segment_timeout" | "contact_lost"
+    status: str
     reason: str
 
     def as_dict(self) -> dict[str, Any]:
@@ -108,6 +109,9 @@ class PushController:
             timeout_slack=p.timeout_slack,
             line_hold=p.line_hold,
             min_turn=p.min_turn,
+            end_lateral_tol=p.end_lateral_tol,
+            end_heading_tol=p.end_heading_tol,
+            end_overshoot=p.end_overshoot,
         )
         self.trajectory.start(np.asarray(x0, dtype=float), t0)
         self.delay.reset()

@@ -82,6 +82,13 @@ class PushControlParams:
     min_turn: float = math.radians(50.0)
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
+    # a translation ends only on its line and heading too: within end_lateral_tol (m) of the
+    # line and end_heading_tol (rad) of its direction; beyond, the line is extended by
+    # end_overshoot (m) to correct, and a last segment still beyond there is "goal_missed".
+    # Tighter than the 5 mm / 3° a scenario is judged by, since they act on the estimate.
+    end_lateral_tol: float = 0.003
+    end_heading_tol: float = math.radians(2.0)
+    end_overshoot: float = 0.003
     timeout_factor: float = 2.0  # a segment times out after factor × nominal duration + slack
     timeout_slack: float = 5.0  # s
 
@@ -117,6 +124,8 @@ class PushControlParams:
             problems.append("pose_filter_gain must be in (0, 1]")
         if not 0 < self.contact_filter_gain <= 1:
             problems.append("contact_filter_gain must be in (0, 1]")
+        if min(self.end_lateral_tol, self.end_heading_tol) <= 0 or self.end_overshoot < 0:
+            problems.append("need end_lateral_tol, end_heading_tol > 0 and end_overshoot >= 0")
         if self.filter_jump <= 0:
             problems.append("filter_jump must be > 0")
         if problems:

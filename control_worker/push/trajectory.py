@@ -15,7 +15,11 @@ References (in world coordinates, with the velocity in the reference's own frame
 * rotation, (14): p* = o, θ*(t) = θ_0 + sign(Δ) · min(α (t − t0), |Δ|); ẋ* = [0, 0, ±α, 0].
 
 Segments switch on the state, not on the clock: a translation ends when the slider has
-covered its length (to ``goal_tol``), a rotation when the heading is within ``rot_tol`` of
+covered its length (to ``goal_tol``) with its lateral error within ``end_lateral_tol`` and
+its heading error within ``end_heading_tol``; if it covered the length beyond them, its line
+is extended by ``end_overshoot`` for the controller to correct, and a last segment that is
+still beyond them there ends as ``goal_missed`` (an intermediate one hands over to the next,
+which may still reach the goal). A rotation ends when the heading is within ``rot_tol`` of
 its target; a segment that takes longer than ``timeout_factor`` × its nominal duration +
 ``timeout_slack`` is abandoned with status ``segment_timeout``.
 
@@ -143,7 +147,7 @@ def error_in_frame(x_world: Array, pose_ref: Array) -> Array:
 
 @dataclass(frozen=True)
 class TrajectoryEvent:
-    status: str  # "tracking" | "segment_done" | "segment_timeout" | "goal_reached"
+    status: str  # "tracking" | "segment_done" | "segment_timeout" | "goal_reached" | "goal_missed"
     reason: str
 
 
@@ -161,9 +165,17 @@ class Trajectory:
         timeout_slack: float = 5.0,
         line_hold: float = 0.0,
         min_turn: float = math.radians(10.0),
+        end_lateral_tol: float = math.inf,
+        end_heading_tol: float = math.inf,
+        end_overshoot: float = 0.02,
     ):
         if v <= 0 or alpha <= 0:
             raise ValueError("reference speeds must be positive")
+        if min(end_lateral_tol, end_heading_tol) <= 0 or end_overshoot < 0:
+            raise ValueError("end tolerances must be > 0 and end_overshoot >= 0")
+        self.end_lateral_tol, self.end_heading_tol = float(end_lateral_tol), float(end_heading_tol)
+        self.end_overshoot = float(end_overshoot)
+        self._goal_length = 0.0  # the current translation's own length (before any extension)
         self.waypoints = [tuple(float(c) for c in p) for p in waypoints]
         if not self.waypoints:
             raise ValueError("need at least one waypoint")
@@ -189,6 +201,11 @@ class Trajectory:
         self._anchor(0, x, t)
 
     def _anchor(self, i: int, x: Array, t: float) -> None:
+        self._set_frame(i, x, t)
+        assert self.frame is not None
+        self._goal_length = self.frame.length
+
+    def _set_frame(self, i: int, x: Array, t: float) -> None:
         seg = self.segments[i]
         tx, ty, th = seg.target
         if seg.kind == "translate" and self.line_hold > 0.0:
@@ -248,8 +265,36 @@ class Trajectory:
         x = np.asarray(x_measured, dtype=float)
         f = self.frame
         e = error_in_frame(x, f.ref_pose(f.t0))  # relative to the segment's start pose
+        missed = ""
         if f.kind == "translate":
-            finished = e[0] >= f.length - self.goal_tol
+            finished = e[0] >= self._goal_length - self.goal_tol
+            if finished:
+                lateral, heading = float(e[1]), wrap_angle(float(x[2]) - f.heading0)
+                off = abs(lateral) > self.end_lateral_tol or abs(heading) > self.end_heading_tol
+                if off and f.length < self._goal_length + self.end_overshoot:
+                    # along the line but beside it or turned: extend the line, keep correcting
+                    self.frame = SegmentFrame(
+                        f.index,
+                        f.kind,
+                        f.t0,
+                        f.origin,
+                        f.heading0,
+                        self._goal_length + self.end_overshoot,
+                        f.sign,
+                        f.speed,
+                    )
+                    return TrajectoryEvent(
+                        "tracking",
+                        f"segment {f.index} extended: lateral {lateral * 1e3:+.1f} "
+                        f"mm, heading {math.degrees(heading):+.1f}° beyond tolerance",
+                    )
+                if off and e[0] < f.length - self.goal_tol:
+                    return TrajectoryEvent("tracking", f"segment {f.index} (extended)")
+                if off:
+                    missed = (
+                        f"segment {f.index} ended {lateral * 1e3:+.1f} mm beside its line, "
+                        f"heading {math.degrees(heading):+.1f}° off"
+                    )
         else:
             target = f.heading0 + f.sign * f.length
             finished = abs(wrap_angle(x[2] - target)) <= self.rot_tol
@@ -259,6 +304,8 @@ class Trajectory:
         status = "segment_done" if finished else "segment_timeout"
         if f.index + 1 >= len(self.segments):
             self.done = True
+            if missed:
+                return TrajectoryEvent("goal_missed", f"beyond tolerance: {missed}")
             if finished:
                 return TrajectoryEvent("goal_reached", "last segment finished")
             return TrajectoryEvent("segment_timeout", f"last segment {f.index} timed out")

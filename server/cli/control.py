@@ -43,6 +43,7 @@ def register(groups: Groups) -> None:
         help="actuation delay of the plant in periods (default 3; set the "
         "controller's with --set d=D)",
     )
+    _add_plant_options(p)
     _add_set_option(p, "before the scenario's own settings; e.g. --set H=35 --set W_H=6,6000,6,0")
 
     t = groups.command(
@@ -65,6 +66,7 @@ def register(groups: Groups) -> None:
         help="output folder (default out/push_targets)",
     )
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    _add_plant_options(t, mismatch=False)
     _add_set_option(t, "e.g. --set riccati_terminal=false")
 
     b = groups.command(
@@ -100,6 +102,68 @@ def register(groups: Groups) -> None:
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
 
 
+def _add_plant_options(p: argparse.ArgumentParser, mismatch: bool = True) -> None:
+    p.add_argument(
+        "--plant",
+        choices=("model", "mujoco"),
+        default="model",
+        help="the world: 'model' integrates the quasi-static equations, 'mujoco' is the "
+        "physics plant (sim/mujoco_plant.py: brick on point supports, real contact; default model)",
+    )
+    p.add_argument(
+        "--support",
+        choices=("corners", "patch"),
+        default="corners",
+        help="mujoco: the brick rests on its bottom corners or a centred patch (default corners)",
+    )
+    p.add_argument(
+        "--split-friction",
+        default=None,
+        metavar="MU_LEFT,MU_RIGHT",
+        help="mujoco: table friction of the halves y >= 0 and y < 0 (default: uniform μ_g)",
+    )
+    if mismatch:
+        p.add_argument(
+            "--c-scale",
+            type=float,
+            default=1.0,
+            metavar="S",
+            help="model plant: its limit-surface c = S × the controller's (default 1)",
+        )
+        p.add_argument(
+            "--mu-p-scale",
+            type=float,
+            default=0.8,
+            metavar="S",
+            help="plant μ_sp = S × the controller's (default 0.8, the seed's −20 %%)",
+        )
+
+
+def _conditions_from_args(args: argparse.Namespace):
+    """Conditions() with the plant options; a bad one is a CLI error."""
+    from dataclasses import replace
+
+    from sim.push_experiments import Conditions
+
+    split = None
+    if args.split_friction is not None:
+        try:
+            mu_l, mu_r = (float(v) for v in args.split_friction.split(","))
+        except ValueError as exc:
+            raise CliError("--split-friction takes two numbers: MU_LEFT,MU_RIGHT") from exc
+        if min(mu_l, mu_r) < 0:
+            raise CliError("--split-friction values must be >= 0")
+        split = (mu_l, mu_r)
+    if split is not None and args.plant != "mujoco":
+        raise CliError("--split-friction needs --plant mujoco")
+    changes: dict[str, Any] = {"plant": args.plant, "support": args.support, "mu_g_split": split}
+    if hasattr(args, "c_scale"):
+        if not (0.1 <= args.c_scale <= 10 and 0.1 <= args.mu_p_scale <= 10):
+            raise CliError("--c-scale and --mu-p-scale must be in [0.1, 10]")
+        changes.update(c_scale=args.c_scale, mu_p_mismatch=args.mu_p_scale - 1.0)
+    return replace(Conditions(), **changes)
+
+
 def _add_set_option(p: argparse.ArgumentParser, example: str) -> None:
     p.add_argument(
         "--set",
@@ -125,10 +189,10 @@ def _params_from_set(args: argparse.Namespace) -> PushControlParams:
 def _sim_push(args: argparse.Namespace) -> int:
     from dataclasses import replace
 
-    from sim.push_experiments import Conditions, run_scenario, write_figures
+    from sim.push_experiments import run_scenario, write_figures
 
     base = _params_from_set(args)
-    cond = Conditions()
+    cond = _conditions_from_args(args)
     if args.plant_delay is not None:
         if not 0 <= args.plant_delay <= 100:
             raise CliError("--plant-delay must be in [0, 100] periods")
@@ -149,8 +213,10 @@ def _sim_push(args: argparse.Namespace) -> int:
         _save_log(run, folder / "log.npz")
         m = run.metrics
         info(
-            f"{name}: {m['status']} after {m['duration_s']:.1f} s;"
-            f" final y {m['final_y_m'] * 1e3:+.2f} mm, "
+            f"{name} ({cond.plant} plant): {m['status']} after {m['duration_s']:.1f} s, "
+            f"completed {m['completed']} (final error {m['final_position_error_m'] * 1e3:.1f} mm, "
+            f"{math.degrees(m['final_heading_error_rad']):+.1f}°); "
+            f"final y {m['final_y_m'] * 1e3:+.2f} mm, "
             f"RMS y (last 10 s) {m['rms_y_last10s_m'] * 1e3:.2f} mm, final θ "
             f"{math.degrees(m['final_theta_rad']):+.2f}°, mode switches after 2 s "
             f"{m['mode_switches_after_2s']}, input TV {m['u_total_variation']:.3f} m/s → {folder}"
@@ -172,6 +238,7 @@ def _sim_push_targets(args: argparse.Namespace) -> int:
         seed=args.seed,
         config=TargetsConfig(n=args.n),
         params=params,
+        conditions=_conditions_from_args(args),
         progress=lambda it, total: progress(it, desc="sim push-targets", total=total),
     )
     m = result["metrics"]
