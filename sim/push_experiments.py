@@ -144,6 +144,15 @@ def make_plant(
     )
 
 
+def true_parameters(p: PushControlParams, cond: Conditions) -> dict[str, Any]:
+    """The plant's own c and μ_p where it has them (the model plant), to judge the
+    identification; the MuJoCo plant has no c (its support has a limit surface of its own)."""
+    mu = p.mu_p * (1.0 + cond.mu_p_mismatch)
+    if cond.plant == "mujoco":
+        return {"plant_mu_p": mu}
+    return {"plant_c": p.model().c * cond.c_scale, "plant_mu_p": mu}
+
+
 def plant_record(cond: Conditions) -> dict[str, Any]:
     """What distinguishes the world beyond noise and delay, for metrics.json."""
     if cond.plant == "mujoco":
@@ -201,6 +210,7 @@ def run_scenario(
             "solve_ms",
             "segment",
             "in_contact",
+            "ident",
         )
     }
     status, reason = "running", ""
@@ -246,6 +256,8 @@ def run_scenario(
         rows["solve_ms"].append(solve_ms if mode is not None else np.nan)
         rows["segment"].append(seg)
         rows["in_contact"].append(plant.in_contact)
+        est = ctl.ident_estimate
+        rows["ident"].append([np.nan] * 3 if est is None else [est.c, est.mu_p, est.offset_y])
         if done:
             break
         if plant.failed:
@@ -258,6 +270,9 @@ def run_scenario(
         status, reason = "time_limit", f"not finished after {n_max * p.Ts:.0f} s"
     log = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
     metrics = compute_metrics(name, log, status, reason, cond, waypoints, traj.X, p)
+    est = ctl.ident_estimate
+    if est is not None:
+        metrics["identification"] = {**est.as_dict(), **true_parameters(p, cond)}
     wps = tuple((float(w[0]), float(w[1])) for w in waypoints)
     return ScenarioRun(
         name, seed, log, metrics, wps, {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon}

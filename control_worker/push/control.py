@@ -20,6 +20,7 @@ Nothing here raises on bad measurements: the step carries a safe-stop command an
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -28,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control_worker.push.delay import DelayCompensator
+from control_worker.push.identification import IdentEstimate, PushIdentifier
 from control_worker.push.mpc import FamilyMPC
 from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import PusherSlider, rot_WS
@@ -95,6 +97,13 @@ class PushController:
         self._jumped = False  # the last innovation was beyond filter_jump
         self._gains = np.array([p.pose_filter_gain] * 3 + [p.contact_filter_gain])  # x, y, θ, p_y
         self._executing = np.zeros(2)
+        # online identification: the model in use follows its estimate (c, μ_p); the centre-
+        # of-friction offset shifts the contact coordinate the model sees (p_y − o_y)
+        self._model0 = self.model
+        self.ident = PushIdentifier(p, self.model) if p.identify else None
+        self._offset = 0.0
+        self._slide_fifo: deque[bool] = deque([False] * p.d)
+        self._executing_slide = False
 
     def reset(self, x0, waypoints: Sequence[Sequence[float]], t0: float = 0.0) -> None:
         """Start a push from state x0 through `waypoints` (world (x, y) points, m)."""
@@ -120,6 +129,45 @@ class PushController:
         self._x_est = None
         self._jumped = False
         self._executing = np.zeros(2)  # world command running during the current period
+        self._slide_fifo = deque([False] * p.d)
+        self._executing_slide = False
+        self._offset = 0.0
+        if self.ident is not None:
+            self.ident.reset()
+            self._use_model(self._model0)
+
+    @property
+    def ident_estimate(self) -> IdentEstimate | None:
+        """The identifier's current estimate (None with ``identify`` off)."""
+        return None if self.ident is None else self.ident.estimate()
+
+    def _use_model(self, model: PusherSlider) -> None:
+        if model == self.model:
+            return
+        self.model = model
+        self.delay.model = model
+        self.mpc.set_model(model)  # the QPs are updated in place
+
+    def _identify(self, z: Array) -> None:
+        """Feed the identifier the measurement and the command executed up to it; adopt the
+        estimate when it moved by more than ``ident_min_change``."""
+        assert self.ident is not None
+        p = self.params
+        u_S = rot_WS(float(z[2])).T @ self._executing
+        if not self.ident.observe(z, u_S, self._executing_slide, in_contact=True):
+            return
+        self._offset = self.ident.offset_y
+        new = self.ident.model()
+        change = max(abs(new.c / self.model.c - 1.0), abs(new.mu_p / self.model.mu_p - 1.0))
+        if change > p.ident_min_change:
+            self._use_model(new)
+
+    def _shift(self, x: Array, sign: float) -> Array:
+        """x with its contact coordinate moved into (−1) or out of (+1) the centre-of-friction
+        frame of the identified offset."""
+        out = np.array(x, dtype=float)
+        out[3] += sign * self._offset
+        return out
 
     def _filter(self, z: Array) -> Array:
         """Blend the measurement with the model's prediction from the last estimate; a jump
@@ -128,8 +176,15 @@ class PushController:
         if self._x_est is None or p.pose_filter_gain >= 1.0:
             self._x_est = z.copy()
             return self._x_est
-        prior = self.model.integrate(
-            self._x_est, self._executing, p.Ts, p.predictor_substeps, world=True
+        prior = self._shift(
+            self.model.integrate(
+                self._shift(self._x_est, -1.0),
+                self._executing,
+                p.Ts,
+                p.predictor_substeps,
+                world=True,
+            ),
+            1.0,
         )
         r = z - prior
         r[2] = math.atan2(math.sin(r[2]), math.cos(r[2]))
@@ -153,17 +208,19 @@ class PushController:
         if abs(x[3]) > p.b / 2.0:
             self._finished = ("contact_lost", f"|p_y| = {abs(x[3]):.4f} m is beyond the face")
             return self._stop(x, t, *self._finished, True)
+        if self.ident is not None:
+            self._identify(x)
         x_f = self._filter(x)
         event = traj.update(x_f, t)
         if traj.done:
             self._finished = (event.status, event.reason)
             return self._stop(x, t, *self._finished, True)
-        x_hat = self.delay.predict(x_f)
+        x_hat = self._shift(self.delay.predict(self._shift(x_f, -1.0)), 1.0)
         t_pred = t + p.d * p.Ts
-        dx0 = error_in_frame(x_hat, traj.ref_pose(t_pred))
+        dx0 = error_in_frame(self._shift(x_hat, -1.0), traj.ref_pose(t_pred))
         sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts))
         if not sol.feasible:
-            self._executing = self.delay.push(np.zeros(2))
+            self._executing = self._push_command(np.zeros(2), False)
             return self._make(
                 x,
                 t,
@@ -179,7 +236,7 @@ class PushController:
                 sol.reason,
             )
         v_WP = rot_WS(float(x_hat[2])) @ sol.u  # executed d periods from now, at θ̂
-        self._executing = self.delay.push(v_WP)
+        self._executing = self._push_command(v_WP, sol.mode in ("SL", "SR"))
         status = "tracking"
         reason = event.reason if event.status == "tracking" else f"{event.status}: {event.reason}"
         return self._make(
@@ -226,8 +283,15 @@ class PushController:
             reason=reason,
         )
 
+    def _push_command(self, v_WP: Array, slide: bool) -> Array:
+        """Queue a command in the delay line; returns the one executed in the next period
+        (and notes whether that one was a commanded slide, for the identifier)."""
+        self._slide_fifo.append(slide)
+        self._executing_slide = self._slide_fifo.popleft()
+        return self.delay.push(v_WP)
+
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:
-        self._executing = self.delay.push(np.zeros(2))
+        self._executing = self._push_command(np.zeros(2), False)
         self.mpc.reset()
         xs = x if x.shape == (4,) else np.full(4, np.nan)
         return self._make(

@@ -71,89 +71,24 @@ class _FamilyQP:
 
     def __init__(self, model: PusherSlider, p: PushControlParams, schedule: tuple[Mode, ...]):
         self.model, self.p, self.schedule = model, p, schedule
-        H, h = p.H, p.Ts
+        H = p.H
         self.u_nom = np.asarray(p.u_nom, dtype=float)
-        x_nom = np.zeros(4)
-        nu, nx = 2 * H, 4 * H
-        self.n = nu + nx
-        iu = lambda n: 2 * n  # noqa: E731 - column of δu_n
-        ix = lambda n: nu + 4 * (n - 1)  # noqa: E731 - column of δx_n, n = 1..H
+        self.n = 2 * H + 4 * H
 
-        rows: list[int] = []
-        cols: list[int] = []
-        vals: list[float] = []
-
-        def add(r: int, c: int, v: float, keep: bool = False) -> None:
-            if keep or v != 0.0:
-                rows.append(r)
-                cols.append(c)
-                vals.append(v)
-
-        # per-mode constant data
-        lin = {m: model.linearize(x_nom, self.u_nom, m) for m in set(schedule)}
-        disc = {m: model.discretize(*lin[m], h) for m in lin}
-        self.f_nom = {m: model.xdot_mode(x_nom, self.u_nom, m) for m in lin}
-        cone = {m: model.cone_constraints(x_nom, self.u_nom, m, p.cone_margin) for m in lin}
-
-        r = 0
-        # dynamics equalities, 4 rows per step
-        self.first_G_pos: list[tuple[int, int]] = []
-        for n in range(H):
-            for i in range(4):
-                add(r + i, ix(n + 1) + i, 1.0)
-            if n == 0:
-                for i in range(4):
-                    for k in range(2):
-                        add(r + i, iu(0) + k, 1.0, keep=True)
-                        self.first_G_pos.append((r + i, iu(0) + k))
-            else:
-                Ad, Bd = disc[schedule[n]]
-                for i in range(4):
-                    for j in range(4):
-                        add(r + i, ix(n) + j, -Ad[i, j])
-                    for k in range(2):
-                        add(r + i, iu(n) + k, -Bd[i, k])
-            r += 4
-        self.n_dyn = r
-        # motion-cone rows
-        self.first_cone_pos: list[tuple[int, int]] = []
-        cone_u: list[float] = []
-        m0 = schedule[0]
-        n_first = 2 if m0 == "ST" else 1
-        for i in range(n_first):
-            for k in range(2):
-                add(r + i, iu(0) + k, 1.0, keep=True)
-                self.first_cone_pos.append((r + i, iu(0) + k))
-            cone_u.append(0.0)  # set per period
-        r += n_first
-        self.cone_first_rows = n_first
-        for n in range(1, H):
-            E, D, g = cone[schedule[n]]
-            for i in range(E.shape[0]):
-                for j in range(4):
-                    add(r, ix(n) + j, E[i, j])
-                for k in range(2):
-                    add(r, iu(n) + k, D[i, k])
-                cone_u.append(g[i] * _SCALE)
-                r += 1
-        self.n_cone = r - self.n_dyn
-        # input bounds
+        rows, cols, vals, keep, cone_u = self._assemble(model)
+        # the sparsity pattern holds every entry that is non-zero for this model or for a
+        # different one, so that set_model can update the values in place
+        other = PusherSlider(model.a, model.b, 0.7 * model.mu_p + 0.05, c=1.3 * model.c)
+        keep = keep | self._assemble(other)[3]
+        self._assemble(model)
+        self._keep = keep
+        self._rows, self._cols = rows[keep], cols[keep]
+        A = sp.csc_matrix((vals[keep], (self._rows, self._cols)), shape=(self.m, self.n))
+        A.sort_indices()
+        if A.nnz != int(keep.sum()):
+            raise RuntimeError("duplicate entries in the constraint pattern")
         lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
         hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
-        self.r_bounds = r
-        for n in range(H):
-            for k in range(2):
-                add(r, iu(n) + k, 1.0)
-                r += 1
-        # contact-position bounds
-        self.r_py = r
-        for n in range(1, H + 1):
-            add(r, ix(n) + 3, 1.0)
-            r += 1
-        self.m = r
-
-        A = sp.csc_matrix((vals, (rows, cols)), shape=(self.m, self.n))
-        A.sort_indices()
         self.A_data = A.data.copy()
         self.idx_G = np.array([_csc_pos(A, rr, cc) for rr, cc in self.first_G_pos])
         self.idx_cone = np.array([_csc_pos(A, rr, cc) for rr, cc in self.first_cone_pos])
@@ -168,15 +103,7 @@ class _FamilyQP:
         self.py_bound = p.lam * p.b / 2.0
         self.l[self.r_py :] = -self.py_bound * _SCALE
         self.u[self.r_py :] = self.py_bound * _SCALE
-        # constant affine part of the dynamics for n ≥ 1: T_s f_j(x*, ū)
-        self.f_aff = np.zeros((H, 4))
-        for n in range(1, H):
-            self.f_aff[n] = h * self.f_nom[schedule[n]]
-
-        wdiag = np.concatenate([np.tile(p.R, H), np.tile(p.W, H - 1), np.zeros(4)])
-        P = sp.diags(wdiag).tolil()
-        P[self.n - 4 :, self.n - 4 :] = terminal_weight(model, p)
-        self.P = sp.csc_matrix(2.0 * P * _COST_SCALE / _SCALE**2)
+        self.P = self._cost(model)
         self.solver = osqp.OSQP()
         self.solver.setup(
             self.P,
@@ -195,6 +122,120 @@ class _FamilyQP:
             check_termination=10,
         )
         self.H = H
+
+    def _cost(self, model: PusherSlider) -> sp.csc_matrix:
+        """P of the QP (scaled): W, R along the horizon and the terminal weight of `model`."""
+        p, H = self.p, self.p.H
+        wdiag = np.concatenate([np.tile(p.R, H), np.tile(p.W, H - 1), np.zeros(4)])
+        P = sp.diags(wdiag).tolil()
+        P[self.n - 4 :, self.n - 4 :] = terminal_weight(model, p)
+        return sp.csc_matrix(2.0 * P * _COST_SCALE / _SCALE**2)
+
+    def _assemble(self, model: PusherSlider) -> tuple[Array, Array, Array, Array, list[float]]:
+        """Every constraint entry for `model` (zeros included, with whether each is
+        structurally non-zero), the cone rows' upper bounds and the affine terms; sets the
+        row layout. Called at set-up and by ``set_model``."""
+        p, schedule = self.p, self.schedule
+        H, h = p.H, p.Ts
+        x_nom = np.zeros(4)
+        nu = 2 * H
+        iu = lambda n: 2 * n  # noqa: E731 - column of δu_n
+        ix = lambda n: nu + 4 * (n - 1)  # noqa: E731 - column of δx_n, n = 1..H
+        keeps: list[bool] = []
+
+        rows: list[int] = []
+        cols: list[int] = []
+        vals: list[float] = []
+
+        def add(r: int, c: int, v: float, keep: bool = False) -> None:
+            rows.append(r)
+            cols.append(c)
+            vals.append(v)
+            keeps.append(keep or v != 0.0)
+
+        # per-mode constant data
+        lin = {m: model.linearize(x_nom, self.u_nom, m) for m in set(schedule)}
+        # plain lists: the loops below index them ~800 times
+        disc = {m: tuple(a.tolist() for a in model.discretize(*lin[m], h)) for m in lin}
+        self.f_nom = {m: model.xdot_mode(x_nom, self.u_nom, m) for m in lin}
+        cone = {m: model.cone_constraints(x_nom, self.u_nom, m, p.cone_margin) for m in lin}
+
+        r = 0
+        # dynamics equalities, 4 rows per step
+        self.first_G_pos: list[tuple[int, int]] = []
+        for n in range(H):
+            for i in range(4):
+                add(r + i, ix(n + 1) + i, 1.0)
+            if n == 0:
+                for i in range(4):
+                    for k in range(2):
+                        add(r + i, iu(0) + k, 1.0, keep=True)
+                        self.first_G_pos.append((r + i, iu(0) + k))
+            else:
+                Ad, Bd = disc[schedule[n]]
+                for i in range(4):
+                    for j in range(4):
+                        add(r + i, ix(n) + j, -Ad[i][j])
+                    for k in range(2):
+                        add(r + i, iu(n) + k, -Bd[i][k])
+            r += 4
+        self.n_dyn = r
+        # motion-cone rows
+        self.first_cone_pos: list[tuple[int, int]] = []
+        cone_u: list[float] = []
+        m0 = schedule[0]
+        n_first = 2 if m0 == "ST" else 1
+        for i in range(n_first):
+            for k in range(2):
+                add(r + i, iu(0) + k, 1.0, keep=True)
+                self.first_cone_pos.append((r + i, iu(0) + k))
+            cone_u.append(0.0)  # set per period
+        r += n_first
+        self.cone_first_rows = n_first
+        for n in range(1, H):
+            E, D, g = (a.tolist() for a in cone[schedule[n]])
+            for i in range(len(E)):
+                for j in range(4):
+                    add(r, ix(n) + j, E[i][j])
+                for k in range(2):
+                    add(r, iu(n) + k, D[i][k])
+                cone_u.append(g[i] * _SCALE)
+                r += 1
+        self.n_cone = r - self.n_dyn
+        # input bounds
+        self.r_bounds = r
+        for n in range(H):
+            for k in range(2):
+                add(r, iu(n) + k, 1.0)
+                r += 1
+        # contact-position bounds
+        self.r_py = r
+        for n in range(1, H + 1):
+            add(r, ix(n) + 3, 1.0)
+            r += 1
+        self.m = r
+        # constant affine part of the dynamics for n ≥ 1: T_s f_j(x*, ū)
+        self.f_aff = np.zeros((H, 4))
+        for n in range(1, H):
+            self.f_aff[n] = h * self.f_nom[schedule[n]]
+        return np.array(rows), np.array(cols), np.array(vals), np.array(keeps), cone_u
+
+    def set_model(self, model: PusherSlider) -> None:
+        """Take a new model (identified c, μ_p): the constraint values, the cone rows' bounds
+        and the affine terms are updated in the existing OSQP problem (no new set-up; the
+        terminal cost stays the one computed at set-up)."""
+        _, _, vals, _, cone_u = self._assemble(model)
+        A = sp.csc_matrix((vals[self._keep], (self._rows, self._cols)), shape=(self.m, self.n))
+        A.sort_indices()
+        self.model = model
+        self.u[self.n_dyn + self.cone_first_rows : self.n_dyn + self.n_cone] = cone_u[
+            self.cone_first_rows :
+        ]
+        P = self._cost(model)
+        if P.nnz != self.P.nnz:
+            raise RuntimeError("the terminal cost changed its sparsity pattern")
+        self.P = P
+        self.solver.update(Ax=A.data, Px=sp.triu(P, format="csc").data)
 
     def solve(self, dx0: Array, x0_local: Array, xdot_ref: Array, py_bound: float):
         p, h = self.p, self.p.Ts
@@ -303,6 +344,13 @@ class FamilyMPC:
 
     def reset(self) -> None:
         self.prev_mode = None
+
+    def set_model(self, model: PusherSlider) -> None:
+        """Use a new model (identified parameters) from the next solve: the three QPs are
+        updated in place, not rebuilt."""
+        for qp in self.qps:
+            qp.set_model(model)
+        self.model = model
 
     def _keeps_bonus(self, p_y: float) -> bool:
         """Whether the previous mode still gets Algorithm 1's ε. With ``eps_toward_centre`` a

@@ -92,6 +92,20 @@ class PushControlParams:
     timeout_factor: float = 2.0  # a segment times out after factor × nominal duration + slack
     timeout_slack: float = 5.0  # s
 
+    # --- online identification (control_worker/push/identification.py; not in the seed)
+    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: on the
+    # MuJoCo plant it does not help yet, docs/control.md)
+    identify: bool = False
+    ident_window: int = 10  # periods per identification window
+    ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
+    ident_mu_grid: tuple[float, float, float] = (0.05, 0.8, 76)  # μ_p candidates (lo, hi, n)
+    ident_min_dtheta: float = math.radians(1.0)  # rad: a sticking window excites c beyond this
+    ident_min_slip_spread: float = 0.001  # m: a sliding window informs μ_p beyond this spread
+    ident_theta_sigma: float = math.radians(0.5)  # rad, the tracker's heading noise (1σ)
+    ident_py_sigma: float = 0.001  # m, the tracker's position noise (1σ)
+    ident_random_walk: float = 0.01  # per window, on c² relative to the prior c²
+    ident_min_change: float = 0.02  # relative change of c or μ_p that updates the MPC
+
     def __post_init__(self) -> None:
         problems = []
         if self.Ts <= 0:
@@ -126,6 +140,14 @@ class PushControlParams:
             problems.append("contact_filter_gain must be in (0, 1]")
         if min(self.end_lateral_tol, self.end_heading_tol) <= 0 or self.end_overshoot < 0:
             problems.append("need end_lateral_tol, end_heading_tol > 0 and end_overshoot >= 0")
+        if self.ident_window < 2:
+            problems.append("ident_window must be >= 2")
+        lo, hi = self.ident_c_bounds
+        if not 0 < lo < 1 < hi:
+            problems.append("ident_c_bounds must satisfy 0 < lo < 1 < hi")
+        mlo, mhi, mn = self.ident_mu_grid
+        if not (0 < mlo < mhi and mn >= 2):
+            problems.append("ident_mu_grid must be (lo, hi, n) with 0 < lo < hi, n >= 2")
         if self.filter_jump <= 0:
             problems.append("filter_jump must be > 0")
         if problems:
