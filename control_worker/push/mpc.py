@@ -79,7 +79,7 @@ class _FamilyQP:
         # the sparsity pattern holds every entry that is non-zero for this model or for a
         # different one, so that set_model can update the values in place
         other = PusherSlider(model.a, model.b, 0.7 * model.mu_p + 0.05, c=1.3 * model.c)
-        keep = keep | self._assemble(other)[3]
+        keep = np.logical_or(keep, self._assemble(other)[3])
         self._assemble(model)
         self._keep = keep
         self._rows, self._cols = rows[keep], cols[keep]
