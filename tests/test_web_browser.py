@@ -354,20 +354,28 @@ def test_estop_click_latches_the_cell_under_two_cpu_burners(
     cell = CellProcess(fake.zenoh_endpoint, out)
     burn = burners(2, seconds=300.0)
     latencies: list[float] = []
+    splits: list[tuple[float, float, float]] = []  # click -> viser callback -> bus put -> latch
     try:
-        # The page the first test loaded (reloading it on a loaded machine costs a minute).
+        url = f"http://127.0.0.1:{dash.port}/"
+        if browser.page.url != url:  # run alone; otherwise the page the first test loaded
+            browser.goto(url)
         wait_until(lambda: browser.button_enabled("E-STOP"), timeout=120)
         wait_until(lambda: "E-STOP ACTIVE" not in browser.text(), timeout=60)
         browser.dismiss_notifications()
         x, y = browser.button_center("E-STOP")
         n_bus = len(fake.bus_estops)
+        n_rec = sum(1 for a in fake.audit if a[0] == "estop")
         for k in range(CLICKS):
             wait_until(lambda: cell.state() is False, timeout=60)
             time.sleep(0.3)  # let the page settle between presses, like an operator would
+            n = len(dash.estop.presses)
             t0 = time.monotonic()
             browser.page.mouse.click(x, y)
             t_latch = wait_until(lambda t0=t0: cell.latch_after(t0), timeout=60)
             latencies.append(t_latch - t0)
+            wait_until(lambda n=n: len(dash.estop.presses) > n)
+            clicked, published = dash.estop.presses[n]
+            splits.append((clicked - t0, published - clicked, t_latch - published))
             assert browser.click_button("Release E-STOP"), f"click {k}: no Release button"
             wait_until(lambda t=t_latch: cell.latch_after(t, estopped=False), timeout=60)
     finally:
@@ -383,10 +391,16 @@ def test_estop_click_latches_the_cell_under_two_cpu_burners(
         "click_to_latch_p95_ms": round(float(np.percentile(ms, 95)), 1),
         "click_to_latch_max_ms": round(float(ms.max()), 1),
     }
+    # Where the time goes (medians): the browser and viser until the dashboard's callback, the
+    # dashboard until the broadcast is out, the bus and the cell until its state shows the latch.
+    parts = np.median(1e3 * np.asarray(splits), axis=0)
+    names = ("click_to_callback", "callback_to_publish", "publish_to_latch")
+    for name, v in zip(names, parts, strict=True):
+        figures[f"{name}_median_ms"] = round(float(v), 1)
     print(f"\ne-stop click -> cell latch (two CPU burners): {json.dumps(figures)}")
     (out / "estop_latency.json").write_text(json.dumps(figures | {"ms": ms.tolist()}))
     assert len(latencies) == CLICKS  # every click latched the cell
     got = fake.bus_estops[n_bus:]
     assert len(got) == CLICKS and all(e.source.startswith("dashboard-client-") for e in got)
-    records = [a for a in fake.audit if a[0] == "estop"]
-    assert len(records) >= CLICKS + 1  # and each press was recorded over REST
+    records = [a for a in fake.audit if a[0] == "estop"][n_rec:]
+    assert len(records) == CLICKS  # and each press was recorded over REST

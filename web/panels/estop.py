@@ -12,6 +12,8 @@ from __future__ import annotations
 import logging
 import queue
 import threading
+import time
+from collections import deque
 from typing import Any
 
 import viser
@@ -28,8 +30,11 @@ class EstopPanel:
     def __init__(self, sh: Shared) -> None:
         self.sh = sh
         gui = sh.server.gui
-        self._requests: queue.Queue[tuple[str, int | None]] = queue.Queue()
+        self._requests: queue.Queue[tuple[str, int | None, float]] = queue.Queue()
         self._pub: Any = None
+        # (clicked, published) monotonic times of the last presses: when viser delivered the
+        # click and when the broadcast went out (what a latency measurement splits on).
+        self.presses: deque[tuple[float, float]] = deque(maxlen=100)
         self.button = gui.add_button(
             "E-STOP",
             color="red",
@@ -37,11 +42,15 @@ class EstopPanel:
             hint="Stop all motion now (every cell)",
         )
         # Not through the shared action queue: a click must never wait behind a poll.
-        self.button.on_click(lambda ev: self._requests.put(("estop", ev.client_id)))
+        self.button.on_click(
+            lambda ev: self._requests.put(("estop", ev.client_id, time.monotonic()))
+        )
         self.release_btn = gui.add_button(
             "Release E-STOP", color="gray", hint="Release the e-stop latch (logged)"
         )
-        self.release_btn.on_click(lambda ev: self._requests.put(("release", ev.client_id)))
+        self.release_btn.on_click(
+            lambda ev: self._requests.put(("release", ev.client_id, time.monotonic()))
+        )
         self.status_md = gui.add_markdown("**Orchestrator:** connecting…")
         self._thread: threading.Thread | None = None
 
@@ -54,7 +63,7 @@ class EstopPanel:
         self._thread.start()
 
     def stop(self) -> None:
-        self._requests.put(("quit", None))
+        self._requests.put(("quit", None, 0.0))
         if self._thread is not None:
             self._thread.join(timeout=5.0)
 
@@ -68,17 +77,21 @@ class EstopPanel:
     # -- the button's thread ----------------------------------------------------------------------
     def _loop(self) -> None:
         while True:
-            kind, client_id = self._requests.get()
+            kind, client_id, clicked = self._requests.get()
             if kind == "quit":
                 return
             try:
-                (self._estop if kind == "estop" else self._release)(client_id)
+                if kind == "estop":
+                    self._estop(client_id, clicked)
+                else:
+                    self._release(client_id)
             except Exception:  # the button must keep working after any failure
                 log.exception("e-stop panel")
 
-    def _estop(self, client_id: int | None) -> None:
+    def _estop(self, client_id: int | None, clicked: float) -> None:
         who = operator(client_id)
         on_bus = self._broadcast(who)  # first: the cells latch on it without the orchestrator
+        self.presses.append((clicked, time.monotonic()))
         res = self.sh.api.estop(who)  # then the record, and cells the bus may not reach
         self.sh.audit("E-STOP", client_id, "(bus broadcast and REST)" if on_bus else "(REST)", res)
         if res.ok or on_bus:
