@@ -126,3 +126,63 @@ def test_schema_declares_the_error_statuses(server: ServerThread) -> None:
         assert "409" in ops[("post", f"/jobs/{{job_id}}/{action}")]["responses"]
     assert {"201", "200", "409", "422"} <= set(ops[("post", "/jobs")]["responses"])
     assert doc["components"]["securitySchemes"]["APIKeyHeader"]["name"] == "X-API-Key"
+
+
+def _number_paths(node: object, path: tuple = ()) -> list[tuple]:
+    """Paths to every number (not bool) in a JSON body."""
+    if isinstance(node, bool):
+        return []
+    if isinstance(node, int | float):
+        return [path]
+    if isinstance(node, dict):
+        return [p for k, v in node.items() for p in _number_paths(v, (*path, k))]
+    if isinstance(node, list):
+        return [p for i, v in enumerate(node) for p in _number_paths(v, (*path, i))]
+    return []
+
+
+def test_non_finite_numbers_in_generated_bodies_are_422(server: ServerThread) -> None:
+    """schemathesis' valid bodies of every operation with a body, one number made NaN or ±inf:
+    always 422 (it was a 500 and a stored job that broke the job list)."""
+    import json
+
+    from hypothesis import strategies as st
+
+    schema = schemathesis.openapi.from_url(f"{server.url}/openapi.json", headers={"X-API-Key": KEY})
+    tried = 0
+    for result in schema.get_all_operations():
+        op = result.ok()
+        if op.method.upper() != "POST" or op.path in ("/estop", "/estop/release"):
+            continue  # the e-stop bodies have no number field
+
+        @given(case=op.as_strategy(generation_mode=GenerationMode.POSITIVE), data=st.data())
+        @settings(
+            max_examples=15,
+            deadline=None,
+            suppress_health_check=list(HealthCheck),
+            database=None,
+            derandomize=True,
+        )
+        def check(case, data) -> None:
+            nonlocal tried
+            body = case.body
+            paths = _number_paths(body)
+            if not isinstance(body, dict) or not paths:
+                return
+            where = data.draw(st.sampled_from(paths))
+            bad = data.draw(st.sampled_from([float("nan"), float("inf"), float("-inf")]))
+            node = body
+            for k in where[:-1]:
+                node = node[k]
+            node[where[-1]] = bad
+            r = httpx.post(
+                server.url + case.path.replace("{job_id}", "0" * 16),
+                content=json.dumps(body),  # NaN / Infinity literals, as a careless client sends
+                headers={"X-API-Key": KEY, "Content-Type": "application/json"},
+                timeout=30,
+            )
+            assert r.status_code == 422, (where, bad, r.status_code, r.text[:200])
+            tried += 1
+
+        check()
+    assert tried >= 5
