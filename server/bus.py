@@ -22,7 +22,7 @@ import socket
 import threading
 import time
 from collections.abc import Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any, Literal
 
 from pydantic import BaseModel
@@ -42,9 +42,23 @@ class BusConfig:
     # Gossip lets peers that only know a router find each other; off for a fixed star on one host.
     gossip: bool = True
     config_file: str | None = None  # a JSON5 Zenoh config; the fields above override it
+    # Zenoh user/password authentication (server/bus_security.py); empty: none. A session
+    # with credentials joins as a client: the router that checks them must see all its traffic.
+    user: str = ""
+    password: str = field(default="", repr=False)
+    # TLS for tls/ endpoints: the CA that signed the router's certificate, and this process's
+    # own certificate and key (mutual TLS); empty: none.
+    tls_root_ca: str = ""
+    tls_cert: str = ""
+    tls_key: str = ""
 
     def with_listen(self, *endpoints: str) -> BusConfig:
-        return BusConfig(self.mode, tuple(endpoints), self.connect, self.gossip, self.config_file)
+        return replace(self, listen=tuple(endpoints))
+
+    @property
+    def subject(self) -> str:
+        """Who this process is on the bus: its user name, or ``unauthenticated``."""
+        return self.user or "unauthenticated"
 
 
 def free_endpoint(host: str = "127.0.0.1") -> str:
@@ -59,13 +73,32 @@ def zenoh_config(cfg: BusConfig) -> Any:
     import zenoh
 
     c = zenoh.Config.from_file(cfg.config_file) if cfg.config_file else zenoh.Config()
-    c.insert_json5("mode", json.dumps(cfg.mode))
+    # An authenticated session that also listened (a peer) would be a door around the router
+    # that checks credentials and access rules: it joins as a client, through the router only.
+    mode = "client" if cfg.user and cfg.mode == "peer" else cfg.mode
+    c.insert_json5("mode", json.dumps(mode))
     c.insert_json5("scouting/multicast/enabled", "false")
     c.insert_json5("scouting/gossip/enabled", json.dumps(cfg.gossip))
-    # Never the default all-interfaces listen: no endpoint given means loopback, ephemeral port.
-    listen = list(cfg.listen) or (["tcp/127.0.0.1:0"] if cfg.mode != "client" else [])
-    c.insert_json5("listen/endpoints", json.dumps(listen))
-    c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    # Never the default all-interfaces listen: no endpoint given means loopback, ephemeral port
+    # (unless a config file says where: the shipped router configs bind deliberately).
+    listen = list(cfg.listen) if mode != "client" else []
+    if not listen and mode != "client" and not cfg.config_file:
+        listen = ["tcp/127.0.0.1:0"]
+    if listen or mode == "client" or not cfg.config_file:
+        c.insert_json5("listen/endpoints", json.dumps(listen))
+    if cfg.connect or not cfg.config_file:
+        c.insert_json5("connect/endpoints", json.dumps(list(cfg.connect)))
+    if cfg.user:
+        c.insert_json5("transport/auth/usrpwd/user", json.dumps(cfg.user))
+        c.insert_json5("transport/auth/usrpwd/password", json.dumps(cfg.password))
+    if cfg.tls_root_ca:
+        c.insert_json5("transport/link/tls/root_ca_certificate", json.dumps(cfg.tls_root_ca))
+    if cfg.tls_cert and cfg.tls_key:
+        # A router presents its certificate both to those who connect and where it connects.
+        for side in ("listen", "connect") if mode == "router" else ("connect",):
+            c.insert_json5(f"transport/link/tls/{side}_certificate", json.dumps(cfg.tls_cert))
+            c.insert_json5(f"transport/link/tls/{side}_private_key", json.dumps(cfg.tls_key))
+        c.insert_json5("transport/link/tls/enable_mtls", "true")
     return c
 
 
@@ -91,6 +124,10 @@ class Item:
     attachment: bytes | None
     query: Any = None
     received_wall_s: float = field(default_factory=time.time)
+    # Where a reply goes: the queryable's own key when it has no wildcard (a wildcard query,
+    # e.g. the health poll's pushpick/*/*/health, is answered on the concrete key the
+    # access rules allow this role to answer), else the query's key.
+    reply_key: str = ""
 
 
 class Inbox:
@@ -154,13 +191,15 @@ class Bus:
     instead of importing this module, so the direction rules hold (workers import only
     ``server.protocol``); tests may hand them any object with the same methods."""
 
-    def __init__(self, session: Any) -> None:
+    def __init__(self, session: Any, subject: str = "unauthenticated") -> None:
         self.session = session
+        # The user name this session authenticated with (names an e-stop release's releaser).
+        self.subject = subject
         self._declared: list[Any] = []
 
     @classmethod
     def open(cls, cfg: BusConfig) -> Bus:
-        return cls(open_session(cfg))
+        return cls(open_session(cfg), cfg.subject)
 
     def zid(self) -> str:
         return str(self.session.info.zid())
@@ -190,10 +229,20 @@ class Bus:
 
         The query stays open while its ``Item`` is referenced and closes when that is dropped."""
 
+        concrete = "*" not in keyexpr and "$" not in keyexpr
+
         def cb(query: Any) -> None:
             payload = query.payload.to_bytes() if query.payload is not None else b""
+            asked = str(query.key_expr)
             inbox.put(
-                Item(tag, str(query.key_expr), payload, _bytes(query.attachment), query=query)
+                Item(
+                    tag,
+                    asked,
+                    payload,
+                    _bytes(query.attachment),
+                    query=query,
+                    reply_key=keyexpr if concrete else asked,
+                )
             )
 
         qa = self.session.declare_queryable(keyexpr, cb)
@@ -205,11 +254,12 @@ class Bus:
         """Answer a queued query with ``msg``, or with a raw ``payload`` and ``msg`` attached."""
         if item.query is None:
             return
+        where = item.reply_key or item.key
         try:
             if payload is not None:
-                item.query.reply(item.key, payload, attachment=encode(msg))
+                item.query.reply(where, payload, attachment=encode(msg))
             else:
-                item.query.reply(item.key, encode(msg))
+                item.query.reply(where, encode(msg))
         except Exception:  # the querier timed out and left: nothing to answer
             pass
 

@@ -38,13 +38,28 @@ _HEALTH_EVERY_S = 2.0
 
 
 def bus_config(cfg: Config) -> BusConfig:
-    """How every process of the service joins the bus, from ``pushpick.toml``."""
+    """How every process of the service joins the bus, from ``pushpick.toml``: endpoints and,
+    for headless processes, the credentials and TLS files of ``[bus]``."""
     return BusConfig(
         mode=cfg.bus.mode,  # type: ignore[arg-type]
         listen=tuple(cfg.bus.listen),
         connect=cfg.bus_endpoints(),
         config_file=cfg.bus.config_file or None,
+        user=cfg.bus.user,
+        password=bus_password(cfg),
+        tls_root_ca=cfg.bus.tls_root_ca,
+        tls_cert=cfg.bus.tls_cert,
+        tls_key=cfg.bus.tls_key,
     )
+
+
+def bus_password(cfg: Config) -> str:
+    """``bus.password``, else the first line of ``bus.password_file`` (else "")."""
+    if cfg.bus.password or not cfg.bus.password_file:
+        return cfg.bus.password
+    from pathlib import Path
+
+    return Path(cfg.bus.password_file).expanduser().read_text().strip()
 
 
 class ZenohBackend:
@@ -57,6 +72,8 @@ class ZenohBackend:
         )
         self.presence = bus.presence(ALIVE_ALL)
         self._ios: dict[str, ZenohPipelineIO] = {}
+        # The subject each cell logged for the last release (the orchestrator's job events).
+        self.released_by: dict[str, str] = {}
         self._lock = threading.Lock()
         self._health: dict[tuple[str, str, str], dict[str, Any]] = {}
         self._closing = threading.Event()
@@ -90,6 +107,8 @@ class ZenohBackend:
 
     def release(self, cell: str | None, source: str) -> dict[str, bool]:
         replies = release_estop(self.bus, cell, source=source, timeout_s=2.0)
+        with self._lock:
+            self.released_by = {r.cell: r.released_by for r in replies if not r.latched}
         return self._confirmations(cell, {r.cell: not r.latched for r in replies})
 
     def latches(self, cells: list[str] | None) -> dict[str, bool]:

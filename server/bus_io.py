@@ -28,7 +28,6 @@ from server.bus import Bus, BusError, Presence
 from server.pipeline import JobContext
 from server.protocol import (
     CELL_ESTOP,
-    CELL_ESTOP_RELEASE,
     CONTROL_EXECUTE,
     CONTROL_PLAN,
     CONTROL_RESULT,
@@ -59,6 +58,7 @@ from server.protocol import (
     alive_selector,
     decode,
     estop_key,
+    estop_release_key,
     key,
 )
 
@@ -270,10 +270,16 @@ def estop(
 def release_estop(
     bus: Bus, cell: str | None, source: str, reason: str = "", timeout_s: float = 2.0
 ) -> list[EstopReply]:
-    """Release the e-stop latch (logged by each cell with ``source``)."""
+    """Release the e-stop latch; each cell logs this bus's subject (its user) and ``source``.
+
+    The subject travels as the last chunk of the key (``…/cell/estop/release/<user>``) and in
+    the message; on an authenticated bus the router lets each user query only its own chunk,
+    and only the orchestrator and the dashboard at all (``server/bus_security.py``), so a cell
+    never sees a release from anyone else, nor one under someone else's name."""
+    subject = getattr(bus, "subject", "unauthenticated")
     return bus.request_all(
-        key(cell or "*", "cell", CELL_ESTOP_RELEASE),
-        EstopReleaseRequest(source=source, reason=reason),
+        estop_release_key(cell or "*", subject),
+        EstopReleaseRequest(source=source, reason=reason, subject=subject),
         EstopReply,
         timeout_s=timeout_s,
     )

@@ -78,6 +78,26 @@ class BusSection:
     config_file: str = _doc(
         "a Zenoh JSON5 config file (TLS, access control); the keys above override it", ""
     )
+    auth: bool = _doc(
+        "`pushpick up`: generate a bus user/password per role on first start (data_dir/"
+        "bus_credentials.json, mode 0600) and start the router accepting only those, with "
+        "access control per role (docs/bus.md, Security)",
+        True,
+    )
+    user: str = _doc(
+        "headless processes (`pushpick serve|worker|cell`): the bus user this process "
+        "authenticates as (its role's, e.g. control); empty: no authentication",
+        "",
+    )
+    password: str = _doc("its password (prefer password_file or the environment variable)", "")
+    password_file: str = _doc(
+        "a file holding the password (mode 0600), read when password is empty", ""
+    )
+    tls_root_ca: str = _doc(
+        "tls/ endpoints: the CA certificate that signed the routers' (`pushpick bus certs`)", ""
+    )
+    tls_cert: str = _doc("tls/ endpoints: this host's certificate (mutual TLS)", "")
+    tls_key: str = _doc("tls/ endpoints: this host's private key", "")
 
 
 @dataclass(frozen=True)
@@ -320,4 +340,6 @@ def as_dict(cfg: Config) -> dict[str, Any]:
     d = dataclasses.asdict(cfg)
     if d["orchestrator"]["api_key"]:
         d["orchestrator"]["api_key"] = "***"
+    if d["bus"]["password"]:
+        d["bus"]["password"] = "***"
     return d

@@ -299,6 +299,7 @@ class Orchestrator:
         self._scenes: dict[str, SceneEstimateMsg] = {}
         self._estopped: set[str] = set()
         self._estop_all = False
+        self._latched_jobs: dict[str, str] = {}  # job id -> cell, ended by a latch not released
         # job id -> set once its recorder has written the MCAP summary: a job reads as ended a
         # moment before its recorder is closed, and a download in between would be cut short.
         self._recorders: dict[str, threading.Event] = {}
@@ -456,6 +457,8 @@ class Orchestrator:
             for job in self.store.list_jobs(limit=1_000_000)
             if not job.terminal and (cell is None or job.cell == cell)
         ]
+        with self._lock:
+            self._latched_jobs.update({job.id: job.cell for job in unfinished})
         for job in unfinished:
             self._control(job.id).stop(reason)
         confirmed = self.backend.estop(cell, reason)
@@ -478,7 +481,31 @@ class Orchestrator:
             else:
                 self._estopped.discard(cell)
         log.warning("e-stop released (%s) by %s: %s", cell or "all cells", source, released)
+        self._record_release(cell, source)
         return {"cells": released, "all_confirmed": all(released.values()) if released else False}
+
+    def _record_release(self, cell: str | None, source: str) -> None:
+        """An event on each job the released latch had ended, naming the bus subject the cell
+        logged (authenticated by the router: docs/bus.md, Security) and the operator."""
+        subjects: dict[str, str] = dict(getattr(self.backend, "released_by", {}) or {})
+        with self._lock:
+            jobs = {j: c for j, c in self._latched_jobs.items() if cell is None or c == cell}
+            for j in jobs:
+                self._latched_jobs.pop(j, None)
+        for job_id, job_cell in jobs.items():
+            subject = subjects.get(job_cell, "in-process")
+            try:
+                state = self.store.get(job_id).state
+                ev = self.store.transition(
+                    job_id,
+                    state,
+                    f"e-stop released by {subject} (operator {source})",
+                    {"action": "estop_release", "released_by": subject, "operator": source},
+                )
+            except Exception:  # noqa: BLE001 - the record of a release never fails the release
+                log.exception("recording the e-stop release on job %s", job_id)
+                continue
+            self._broadcast(job_id, ev)
 
     def estopped_cells(self) -> dict[str, Any]:
         with self._lock:

@@ -47,6 +47,26 @@ def estop_key(cell: str) -> str:
     return f"{ROOT}/{cell}/estop"
 
 
+def estop_release_key(cell: str, subject: str) -> str:
+    """The release query of ``cell``'s latch by ``subject``: the releaser's bus user name is the
+    last chunk, and the router's access control lets each user query only its own."""
+    return f"{ROOT}/{cell}/cell/{CELL_ESTOP_RELEASE}/{subject}"
+
+
+def release_subject(k: str) -> str | None:
+    """The subject chunk of an e-stop release key; "" when the key has none (an unauthenticated
+    bus), None when it is not a single plain chunk (a wildcard names nobody)."""
+    head, sep, tail = k.partition(f"/cell/{CELL_ESTOP_RELEASE}")
+    if not sep:
+        return None
+    if tail == "":
+        return ""
+    subject = tail.removeprefix("/")
+    if not subject or "/" in subject or "*" in subject or "$" in subject:
+        return None
+    return subject
+
+
 def alive_selector(cell: str = "*", role: str = "*") -> str:
     """Liveliness selector for the tokens of ``role`` in ``cell`` (wildcards by default)."""
     return f"{ROOT}/alive/{cell}/{role}/*"
@@ -611,6 +631,12 @@ class EstopRequest(Msg):
 class EstopReleaseRequest(Msg):
     source: str = Field(min_length=1, description="who releases the latch (logged)")
     reason: str = ""
+    subject: str = Field(
+        default="",
+        max_length=64,
+        description="the releaser's bus user (the key's last chunk; the router's access "
+        "control is what makes it true)",
+    )
 
 
 class EstopReply(Msg):
@@ -618,6 +644,9 @@ class EstopReply(Msg):
     latched: bool
     t_s: float
     v_WP: Vec2 = Field(description="pusher velocity after the request, m/s")
+    released_by: str = Field(
+        default="", max_length=64, description="a release: the subject the cell logged"
+    )
 
 
 # ---------------------------------------------------------------------------------------------

@@ -55,6 +55,7 @@ from server.protocol import (
     decode,
     estop_key,
     key,
+    release_subject,
 )
 
 log = logging.getLogger("pushpick.cell")
@@ -329,10 +330,20 @@ class CellRuntime:
         self.estopped = True
         self.stop_motion(f"estop: {reason}" if reason else "estop")
 
-    def release_estop(self, req: EstopReleaseRequest) -> None:
-        log.warning("cell %s: e-stop released by %s (%s)", self.cfg.cell, req.source, req.reason)
+    def release_estop(self, req: EstopReleaseRequest, subject: str = "") -> None:
+        """Release the latch; ``subject`` is the releaser's bus user (from the release key,
+        which the router's access control binds to the authenticated user)."""
+        who = subject or "unauthenticated"
+        log.warning(
+            "cell %s: e-stop released by subject %s (source %s): %s",
+            self.cfg.cell,
+            who,
+            req.source,
+            req.reason,
+            extra={"event": "estop_released", "subject": who, "source": req.source},
+        )
         self.estopped = False
-        self.stopped_reason = f"estop released by {req.source}"
+        self.stopped_reason = f"estop released by {who} ({req.source})"
 
     # -- clock --------------------------------------------------------------------------------
     def tick(self, dt: float | None = None) -> None:
@@ -443,7 +454,7 @@ class CellRuntime:
                 (CELL_INFO, "info"),
                 (CELL_FRAME, "frame"),
                 (CELL_ESTOP, "estop"),
-                (CELL_ESTOP_RELEASE, "release"),
+                (f"{CELL_ESTOP_RELEASE}/**", "release"),  # .../release/<subject>
                 (HEALTH, "health"),
             ):
                 self.bus.serve(key(cell, "cell", topic), inbox, tag)
@@ -530,10 +541,25 @@ class CellRuntime:
             except ValueError as exc:
                 self.bus.reply_error(item, f"bad e-stop release request: {exc}")
                 return False
-            self.release_estop(req)
+            subject = release_subject(item.key)
+            if subject is None or (req.subject and req.subject != subject):
+                self.bus.reply_error(
+                    item,
+                    f"e-stop release refused: the key {item.key} names no single subject "
+                    f"matching {req.subject!r}",
+                )
+                return False
+            self.release_estop(req, subject)
             v = self.driver.read().v_WP
             self.bus.reply(
-                item, EstopReply(cell=self.cfg.cell, latched=False, t_s=self.t_s, v_WP=[v[0], v[1]])
+                item,
+                EstopReply(
+                    cell=self.cfg.cell,
+                    latched=False,
+                    t_s=self.t_s,
+                    v_WP=[v[0], v[1]],
+                    released_by=subject or "unauthenticated",
+                ),
             )
             return True
         if tag == "info":

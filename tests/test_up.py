@@ -232,6 +232,11 @@ def test_estop_latches_the_cell_and_ends_its_unfinished_job(svc: Service) -> Non
         rel = c.post("/estop/release", json={"cell": "cell3", "source": "test_up"})
         assert rel.status_code == 200 and rel.json()["all_confirmed"] is True
         assert c.get("/estop").json() == {"all": False, "cells": []}
+        # the release names its authenticated bus subject (the cell logged it) in the job's events
+        released = [e for e in events(c, job["id"]) if e["data"].get("action") == "estop_release"]
+        assert [(e["data"]["released_by"], e["data"]["operator"]) for e in released] == [
+            ("orchestrator", "test_up")
+        ]
 
 
 def test_schemathesis_against_the_running_service(svc: Service) -> None:

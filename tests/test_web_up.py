@@ -9,7 +9,6 @@ One service instance serves the module.
 
 from __future__ import annotations
 
-import json
 import os
 import shutil
 import time
@@ -200,10 +199,14 @@ def test_estop_in_the_dashboard_ends_a_running_push(
 
     tel: list[tuple[float, P.TelemetryMsg]] = []
     states: list[tuple[float, P.CellState]] = []
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{svc.router}"]))
+    from server.bus import BusConfig, zenoh_config
+    from server.bus_security import CREDENTIALS_FILE, load_credentials
+
+    # The bus is authenticated: watch it as the dashboard role (it may read state and telemetry).
+    dash = load_credentials(svc.tmp / "data" / CREDENTIALS_FILE)["dashboard"]
+    c = zenoh_config(
+        BusConfig(connect=(f"tcp/127.0.0.1:{svc.router}",), user=dash.user, password=dash.password)
+    )
     with zenoh.open(c) as z:
         z.declare_subscriber(
             P.key("cell0", "control", P.CONTROL_TELEMETRY),

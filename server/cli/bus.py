@@ -4,6 +4,8 @@ bus benchmark.
     pushpick cell sim --cell cell0 --connect tcp/10.0.0.5:7447
     pushpick worker control --cell cell0 --connect tcp/10.0.0.5:7447
     pushpick router --listen tcp/0.0.0.0:7447
+    pushpick bus certs --out certs/ --host router-ops=ops.example
+    pushpick bus credentials --out secrets/
     pushpick bench bus --json
 """
 
@@ -11,6 +13,7 @@ from __future__ import annotations
 
 import argparse
 import re
+from typing import Any
 
 from server.cli._common import CliError, Groups, add_log_format
 
@@ -62,6 +65,69 @@ def _bus_args(p: argparse.ArgumentParser) -> None:
         "--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config; the flags above override it"
     )
     add_log_format(p)
+    _auth_args(p)
+
+
+def _auth_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--config", metavar="PATH", help="pushpick.toml to read the [bus] credentials from"
+    )
+    p.add_argument(
+        "--user", help="bus user to authenticate as (bus.user; $PUSHPICK_BUS_USER), e.g. control"
+    )
+    p.add_argument(
+        "--password-file",
+        metavar="FILE",
+        help="file holding its password (bus.password_file; or $PUSHPICK_BUS_PASSWORD)",
+    )
+    p.add_argument("--tls-root-ca", metavar="PEM", help="CA of the routers' certificates")
+    p.add_argument("--tls-cert", metavar="PEM", help="this host's certificate (mutual TLS)")
+    p.add_argument("--tls-key", metavar="PEM", help="this host's private key")
+
+
+def _auth(args: argparse.Namespace) -> dict[str, Any]:
+    """The [bus] credentials and TLS files: pushpick.toml < PUSHPICK_BUS_* env < flags."""
+    from pathlib import Path
+
+    from server.bus_backend import bus_password
+    from server.config import ConfigError, load_config
+
+    try:
+        cfg = load_config(
+            args.config,
+            overrides={
+                "bus.user": args.user,
+                "bus.password_file": args.password_file,
+                "bus.tls_root_ca": args.tls_root_ca,
+                "bus.tls_cert": args.tls_cert,
+                "bus.tls_key": args.tls_key,
+            },
+        )
+    except ConfigError as exc:
+        raise CliError(str(exc)) from None
+    for what, f in (
+        ("bus.password_file", cfg.bus.password_file),
+        ("bus.tls_root_ca", cfg.bus.tls_root_ca),
+        ("bus.tls_cert", cfg.bus.tls_cert),
+        ("bus.tls_key", cfg.bus.tls_key),
+    ):
+        if f and not Path(f).expanduser().is_file():
+            raise CliError(f"{what}: {f} does not exist")
+    if bool(cfg.bus.tls_cert) != bool(cfg.bus.tls_key):
+        raise CliError("--tls-cert and --tls-key go together")
+    try:
+        password = bus_password(cfg)
+    except OSError as exc:
+        raise CliError(f"cannot read {cfg.bus.password_file}: {exc.strerror}") from None
+    if cfg.bus.user and not password:
+        raise CliError(f"bus user {cfg.bus.user} has no password (bus.password_file)")
+    return {
+        "user": cfg.bus.user,
+        "password": password,
+        "tls_root_ca": cfg.bus.tls_root_ca,
+        "tls_cert": cfg.bus.tls_cert,
+        "tls_key": cfg.bus.tls_key,
+    }
 
 
 def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of --help)
@@ -77,6 +143,7 @@ def _bus_config(args: argparse.Namespace):  # -> BusConfig (import kept out of -
         listen=_endpoints(args.listen, "listen"),
         connect=_endpoints(args.connect, "connect"),
         config_file=args.zenoh_config,
+        **_auth(args),
     )
 
 
@@ -133,11 +200,52 @@ def _cmd_worker(args: argparse.Namespace) -> int:
 def _cmd_router(args: argparse.Namespace) -> int:
     from server.cli.processes import RouterConfig, run_router
 
-    listen = _endpoints(args.listen, "listen") or ("tcp/127.0.0.1:7447",)
+    if args.zenoh_config:
+        from pathlib import Path
+
+        if not Path(args.zenoh_config).is_file():
+            raise CliError(f"Zenoh config {args.zenoh_config} does not exist")
+    # With a config file and no --listen, the file says where to listen (docker/zenoh/).
+    listen = _endpoints(args.listen, "listen") or (
+        () if args.zenoh_config else ("tcp/127.0.0.1:7447",)
+    )
     cfg = RouterConfig(
-        listen=listen, connect=_endpoints(args.connect, "connect"), config_file=args.zenoh_config
+        listen=listen,
+        connect=_endpoints(args.connect, "connect"),
+        config_file=args.zenoh_config,
+        **_auth(args),
     )
     return _run(run_router, cfg, "router", None, args)
+
+
+def _cmd_certs(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from server.bus_certs import make_certs, parse_host
+    from server.cli._common import emit_json
+
+    try:
+        hosts = [parse_host(h) for h in (args.host or [])]
+        out = make_certs(Path(args.out), hosts or None, days=args.days)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    except OSError as exc:
+        raise CliError(f"cannot write certificates to {args.out}: {exc.strerror}") from None
+    emit_json(out)
+    return 0
+
+
+def _cmd_credentials(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from server.bus_security import write_deployment_credentials
+    from server.cli._common import emit_json
+
+    try:
+        emit_json(write_deployment_credentials(Path(args.out)))
+    except OSError as exc:
+        raise CliError(f"cannot write credentials to {args.out}: {exc.strerror}") from None
+    return 0
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
@@ -200,9 +308,42 @@ def register(groups: Groups) -> None:
     )
     p.add_argument("--connect", action="append", metavar="ENDPOINT", help="other routers to join")
     p.add_argument(
-        "--zenoh-config", metavar="FILE", help="a JSON5 Zenoh config (TLS, access control)"
+        "--zenoh-config",
+        metavar="FILE",
+        help="a JSON5 Zenoh config (TLS, access control; its listen endpoints unless --listen)",
     )
     add_log_format(p)
+    _auth_args(p)
+
+    groups.group("bus", "bus security: certificates and credentials for a multi-host bus")
+    p = groups.command(
+        "bus",
+        "certs",
+        "make (or extend) a CA and one certificate per host (router) for TLS between hosts; "
+        "writes DIR/ca.pem, DIR/ca-key.pem and DIR/<name>.pem, DIR/<name>-key.pem (keys 0600); "
+        "an existing CA in DIR is reused, so adding a host keeps the others valid; prints the "
+        "files as one JSON object",
+        _cmd_certs,
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="where the files go")
+    p.add_argument(
+        "--host",
+        action="append",
+        metavar="NAME[=SAN,...]",
+        help="a host certificate: its common name (the ACL subject) and the DNS names / IPs "
+        "it is reached at (repeatable; default router-ops and router-cell)",
+    )
+    p.add_argument("--days", type=int, default=825, help="validity, days (default 825)")
+
+    p = groups.command(
+        "bus",
+        "credentials",
+        "make (or read) a user/password per role for a deployment: DIR/bus_credentials.json, "
+        "the routers' dictionary DIR/bus_users.txt and DIR/<role>.password for --password-file "
+        "(all 0600); prints the file names as one JSON object",
+        _cmd_credentials,
+    )
+    p.add_argument("--out", required=True, metavar="DIR", help="where the files go")
 
     p = groups.command(
         "bench",

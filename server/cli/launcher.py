@@ -27,7 +27,7 @@ import socket
 import threading
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from multiprocessing.process import BaseProcess
 from typing import Any
 
@@ -122,6 +122,7 @@ class Launcher:
         self.children: list[Child] = []
         self._stopping = threading.Event()
         self.state_file = cfg.data_path / "up.json"
+        self._creds: dict[str, Any] | None = None
 
     # -- plan ------------------------------------------------------------------------------
 
@@ -139,7 +140,20 @@ class Launcher:
         )
 
         cfg = self.cfg
-        bus = bus_config(cfg)
+        base = bus_config(cfg)
+        creds = self.bus_credentials()
+        router_file = None
+        if creds:
+            from server.bus_security import write_router_config
+
+            router_file = str(write_router_config(cfg.data_path, creds))
+        link = creds.get("router")
+
+        def bus_for(role: str) -> Any:
+            """The role's own credentials (the router's access control is per role)."""
+            c = creds.get(role)
+            return base if c is None else replace(base, user=c.user, password=c.password)
+
         out: list[Child] = []
         if cfg.bus.router:
             out.append(
@@ -148,7 +162,16 @@ class Launcher:
                     "router",
                     None,
                     run_router,
-                    RouterConfig(listen=(cfg.bus.router,), connect=tuple(cfg.bus.connect)),
+                    RouterConfig(
+                        listen=(cfg.bus.router,),
+                        connect=tuple(cfg.bus.connect),
+                        config_file=router_file or cfg.bus.config_file or None,
+                        user=link.user if link else "",
+                        password=link.password if link else "",
+                        tls_root_ca=cfg.bus.tls_root_ca,
+                        tls_cert=cfg.bus.tls_cert,
+                        tls_key=cfg.bus.tls_key,
+                    ),
                 )
             )
         for i, cell in enumerate(cfg.cell_names):
@@ -160,7 +183,7 @@ class Launcher:
                     run_cell,
                     CellProcessConfig(
                         cell=cell,
-                        bus=bus,
+                        bus=bus_for("cell"),
                         driver=cfg.cells.driver,
                         clock=cfg.cells.clock,  # type: ignore[arg-type]
                         seed=cfg.cells.seed + i,
@@ -175,7 +198,7 @@ class Launcher:
                     run_control_worker,
                     ControlWorkerConfig(
                         cell=cell,
-                        bus=bus,
+                        bus=bus_for("control"),
                         mc_runs=None if cfg.control.mc_runs < 0 else cfg.control.mc_runs,
                     ),
                 )
@@ -186,10 +209,16 @@ class Launcher:
                     "perception",
                     cell,
                     run_perception_worker,
-                    PerceptionWorkerConfig(cell=cell, bus=bus),
+                    PerceptionWorkerConfig(cell=cell, bus=bus_for("perception")),
                 )
             )
-        out.append(Child("orchestrator", "orchestrator", None, run_orchestrator, cfg))
+        orch = creds.get("orchestrator")
+        orch_cfg = (
+            cfg
+            if orch is None
+            else replace(cfg, bus=replace(cfg.bus, user=orch.user, password=orch.password))
+        )
+        out.append(Child("orchestrator", "orchestrator", None, run_orchestrator, orch_cfg))
         if cfg.dashboard.enabled:
             from web.dashboard import run_dashboard
 
@@ -200,7 +229,10 @@ class Launcher:
 
     def dashboard_config(self) -> dict[str, Any]:
         """What ``web.dashboard.run_dashboard`` needs, as a plain mapping (its ``from_any``)."""
-        return {
+        from server.bus_backend import bus_config
+
+        dash = self.bus_credentials().get("dashboard")
+        out: dict[str, Any] = {
             "orchestrator_url": self.cfg.api_url,
             "api_key": self.api_key,
             "host": self.cfg.dashboard.host,
@@ -208,6 +240,20 @@ class Launcher:
             "zenoh_connect": list(self.cfg.bus_endpoints()),
             "cells": self.cfg.cell_names,
         }
+        if dash is not None:  # the dashboard role's credentials (its own access rules)
+            out["bus"] = replace(bus_config(self.cfg), user=dash.user, password=dash.password)
+        return out
+
+    def bus_credentials(self) -> dict[str, Any]:
+        """``{role: Credentials}`` when the bus is authenticated (``bus.auth`` and a router of
+        our own to enforce it), generated on first start; else empty (an open bus)."""
+        if not (self.cfg.bus.auth and self.cfg.bus.router):
+            return {}
+        if self._creds is None:
+            from server.bus_security import ensure_credentials
+
+            self._creds = ensure_credentials(self.cfg.data_path)
+        return self._creds
 
     # -- run -------------------------------------------------------------------------------
 
@@ -340,6 +386,9 @@ class Launcher:
             else None,
             "bus": list(self.cfg.bus_endpoints()),
             "api_key_file": str(self.cfg.data_path / "api_key"),
+            "bus_credentials_file": str(self.cfg.data_path / "bus_credentials.json")
+            if self._creds
+            else None,
             "cells": self.cfg.cell_names,
             "launcher_pid": os.getpid(),
             "stopped": stopped,

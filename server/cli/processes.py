@@ -60,7 +60,14 @@ class RouterConfig:
 
     listen: tuple[str, ...] = ("tcp/127.0.0.1:7447",)
     connect: tuple[str, ...] = ()
+    # A JSON5 Zenoh config: `pushpick up` writes one with the usrpwd dictionary file and the
+    # access control (server/bus_security.py); docker/zenoh/ ships the multi-host ones.
     config_file: str | None = None
+    user: str = ""  # what this router presents to the routers it connects to
+    password: str = field(default="", repr=False)
+    tls_root_ca: str = ""
+    tls_cert: str = ""
+    tls_key: str = ""
 
 
 def _stop_on_signals(stop: threading.Event) -> None:
@@ -138,7 +145,15 @@ def run_router(cfg: RouterConfig, stop: threading.Event | None = None) -> None:
     _stop_on_signals(stop)
     session = open_session(
         BusConfig(
-            mode="router", listen=cfg.listen, connect=cfg.connect, config_file=cfg.config_file
+            mode="router",
+            listen=cfg.listen,
+            connect=cfg.connect,
+            config_file=cfg.config_file,
+            user=cfg.user,
+            password=cfg.password,
+            tls_root_ca=cfg.tls_root_ca,
+            tls_cert=cfg.tls_cert,
+            tls_key=cfg.tls_key,
         )
     )
     log.info("router listening on %s", ", ".join(cfg.listen))

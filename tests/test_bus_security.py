@@ -1,0 +1,241 @@
+"""The authenticated bus: a real Zenoh router started the way ``pushpick up`` starts it (the
+launcher's own plan: generated credentials, the usrpwd dictionary, the access-control rules),
+a cell behind it, and sessions of each role on loopback."""
+
+from __future__ import annotations
+
+import json
+import stat
+import time
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+
+from server.bus import Bus, BusConfig, free_endpoint, open_session
+from server.bus_io import estop, release_estop
+from server.bus_security import (
+    BUS_ROLES,
+    CREDENTIALS_FILE,
+    ROUTER_CONFIG_FILE,
+    USERS_FILE,
+    Credentials,
+    load_credentials,
+)
+from server.cli.launcher import Launcher, _wait_tcp
+from server.config import load_config
+from server.protocol import (
+    CELL_CMD,
+    CELL_STATE,
+    HEALTH,
+    CellCommand,
+    CellState,
+    EstopReleaseRequest,
+    HealthMsg,
+    alive_selector,
+    decode,
+    encode,
+    key,
+)
+from tests.bus_helpers import FAKE, Procs, procs
+
+CELL = "sec0"
+
+
+class Secured:
+    def __init__(self, data: Path, router: str, ps: Procs) -> None:
+        self.data, self.router, self.ps = data, router, ps
+        self.creds = load_credentials(data / CREDENTIALS_FILE)
+        self.opened: list[Bus] = []
+
+    def config(self, role: str | None, password: str | None = None) -> BusConfig:
+        if role is None:
+            return BusConfig(mode="client", connect=(self.router,))
+        c = self.creds[role]
+        return BusConfig(
+            connect=(self.router,),
+            user=c.user,
+            password=c.password if password is None else password,
+        )
+
+    def bus(self, role: str, subject: str | None = None) -> Bus:
+        b = Bus.open(self.config(role))
+        if subject is not None:
+            b.subject = subject  # a forger naming someone else in the key and the message
+        self.opened.append(b)
+        return b
+
+
+@pytest.fixture(scope="module")
+def secured(tmp_path_factory: pytest.TempPathFactory) -> Iterator[Secured]:
+    data = tmp_path_factory.mktemp("secbus") / "data"
+    router = free_endpoint()
+    cfg = load_config(
+        path=None,
+        env={},
+        overrides={
+            "orchestrator.data_dir": str(data),
+            "bus.router": router,
+            "cells.prefix": "sec",
+            "cells.driver": FAKE,
+            "dashboard.enabled": False,
+        },
+    )
+    plan = {c.name: c for c in Launcher(cfg, api_key="k").plan()}
+    with procs() as ps:
+        ps.start(plan["router"].target, plan["router"].arg)
+        _wait_tcp(router, timeout_s=30.0)  # as the launcher waits for its router
+        ps.start(plan[f"cell@{CELL}"].target, plan[f"cell@{CELL}"].arg)
+        s = Secured(data, router, ps)
+        orch = s.bus("orchestrator")
+        assert orch.presence(alive_selector(CELL, "cell")).wait_for(CELL, "cell", timeout_s=20.0)
+        try:
+            yield s
+        finally:
+            for b in s.opened:
+                b.close()
+
+
+def _states(bus: Bus) -> object:
+    inbox = bus.inbox()
+    bus.subscribe(key(CELL, "cell", CELL_STATE), inbox, "state")
+    return inbox
+
+
+def _applied(inbox: object, wait_s: float) -> set[str]:
+    """The command ids the cell reports as applied within ``wait_s``."""
+    seen: set[str] = set()
+    deadline = time.monotonic() + wait_s
+    while time.monotonic() < deadline:
+        item = inbox.get(timeout=0.1)  # type: ignore[attr-defined]
+        if item is not None:
+            st = decode(CellState, item.payload)
+            if st.applied is not None:
+                seen.add(st.applied.cmd_id)
+    return seen
+
+
+def _hold(cmd_id: str) -> CellCommand:
+    return CellCommand(cmd_id=cmd_id, valid_until_s=1e9, kind="hold", source="test")
+
+
+def _accepted(bus: Bus) -> int:
+    h = bus.request(key(CELL, "cell", HEALTH), None, HealthMsg, timeout_s=5.0)
+    return int(h.detail["accepted"])
+
+
+def test_credentials_and_router_files_are_private_and_complete(secured: Secured) -> None:
+    for name in (CREDENTIALS_FILE, USERS_FILE, ROUTER_CONFIG_FILE):
+        mode = stat.S_IMODE((secured.data / name).stat().st_mode)
+        assert mode == 0o600, (name, oct(mode))
+    assert set(BUS_ROLES) <= set(secured.creds)
+    assert len({c.password for c in secured.creds.values()}) == len(secured.creds)
+    lines = (secured.data / USERS_FILE).read_text().splitlines()
+    assert sorted(lines) == sorted(f"{c.user}:{c.password}" for c in secured.creds.values())
+    acl = json.loads((secured.data / ROUTER_CONFIG_FILE).read_text())["access_control"]
+    assert acl["enabled"] is True and acl["default_permission"] == "deny"
+    assert "secret-pw" not in repr(Credentials("u", "secret-pw"))
+    assert "secret-pw" not in repr(BusConfig(user="u", password="secret-pw"))
+
+
+def test_a_session_without_credentials_cannot_open(secured: Secured) -> None:
+    with pytest.raises(Exception, match="Unable to connect"):
+        open_session(secured.config(None))
+
+
+def test_a_session_with_a_wrong_password_cannot_open(secured: Secured) -> None:
+    with pytest.raises(Exception, match="Unable to connect"):
+        open_session(secured.config("control", password="not-the-password"))
+
+
+def test_an_unauthenticated_peer_reaches_nothing(secured: Secured) -> None:
+    """A peer (which opens without a router) never gets its command to the cell."""
+    watcher = secured.bus("orchestrator")
+    states = _states(watcher)
+    before = _accepted(watcher)
+    peer = Bus.open(BusConfig(connect=(secured.router,)))
+    try:
+        peer.put(key(CELL, "cell", CELL_CMD), _hold("from-anonymous"))
+        assert "from-anonymous" not in _applied(states, 1.5)
+    finally:
+        peer.close()
+    assert _accepted(watcher) == before
+
+
+def test_perception_may_not_command_the_cell_and_control_may(secured: Secured) -> None:
+    watcher = secured.bus("orchestrator")
+    states = _states(watcher)
+    before = _accepted(watcher)
+    perception = secured.bus("perception")
+    perception.put(key(CELL, "cell", CELL_CMD), _hold("from-perception"))
+    pub = perception.publisher(key(CELL, "cell", CELL_CMD), never_drop=True)
+    pub.put(_hold("from-perception-publisher"))
+    got = _applied(states, 1.5)
+    assert not {"from-perception", "from-perception-publisher"} & got, got
+    assert _accepted(watcher) == before
+    # the orchestrator and the dashboard may not command either (DESIGN.md's table)
+    for role in ("orchestrator", "dashboard"):
+        secured.bus(role).put(key(CELL, "cell", CELL_CMD), _hold(f"from-{role}"))
+    assert not {"from-orchestrator", "from-dashboard"} & _applied(states, 1.0)
+    control = secured.bus("control")
+    control.put(key(CELL, "cell", CELL_CMD), _hold("from-control"))
+    assert "from-control" in _applied(states, 5.0)
+    assert _accepted(watcher) == before + 1
+
+
+def test_perception_publishes_its_estimates(secured: Secured) -> None:
+    """Denial is per key, not per role: perception's own keys pass."""
+    watcher = secured.bus("orchestrator")
+    inbox = watcher.inbox()
+    watcher.subscribe(key(CELL, "perception", "track"), inbox, "track")
+    time.sleep(0.3)
+    secured.bus("perception").session.put(key(CELL, "perception", "track"), b"{}")
+    item = inbox.get(timeout=5.0)
+    assert item is not None and item.payload == b"{}"
+
+
+def _latched(bus: Bus) -> bool:
+    h = bus.request(key(CELL, "cell", HEALTH), None, HealthMsg, timeout_s=5.0)
+    return h.status == "estopped"
+
+
+def test_only_the_orchestrator_and_the_dashboard_release_an_estop(secured: Secured) -> None:
+    orch = secured.bus("orchestrator")
+    assert [r.latched for r in estop(orch, CELL, "security test")] == [True]
+    for role in ("control", "perception", "cell"):
+        assert release_estop(secured.bus(role), CELL, source=f"test-{role}") == []
+        assert _latched(orch), role
+    # a forger naming an allowed subject in the key and the message is refused by the router
+    forger = secured.bus("control", subject="orchestrator")
+    assert release_estop(forger, CELL, source="forged") == []
+    assert _latched(orch)
+    # an explicit raw query on the bare release key (no subject) is refused too
+    bare = EstopReleaseRequest(source="bare")
+    replies = list(
+        orch.session.get(key(CELL, "cell", "estop/release"), payload=encode(bare), timeout=1.0)
+    )
+    assert [r for r in replies if r.ok is not None] == []
+    assert _latched(orch)
+
+    released = release_estop(orch, CELL, source="operator-ann")
+    assert [(r.latched, r.released_by) for r in released] == [(False, "orchestrator")]
+    assert not _latched(orch)
+    h = orch.request(key(CELL, "cell", HEALTH), None, HealthMsg, timeout_s=5.0)
+    assert h.detail["stopped_reason"] == "estop released by orchestrator (operator-ann)"
+
+    dash = secured.bus("dashboard")
+    assert [r.latched for r in estop(dash, CELL, "dashboard e-stop")] == [True]
+    released = release_estop(dash, CELL, source="operator-bob")
+    assert [(r.latched, r.released_by) for r in released] == [(False, "dashboard")]
+
+
+def test_the_orchestrators_wildcard_health_poll_is_answered(secured: Secured) -> None:
+    """The poll is one query on pushpick/*/*/health (server/bus_backend.py); access rules match
+    the query's own key expression, so a rule for pushpick/*/cell/health alone would drop it."""
+    orch = secured.bus("orchestrator")
+    got = [
+        decode(HealthMsg, r.ok.payload.to_bytes())
+        for r in orch.session.get(key("*", "*", HEALTH), timeout=3.0)
+        if r.ok is not None
+    ]
+    assert [(h.cell, h.role) for h in got] == [(CELL, "cell")]
