@@ -38,6 +38,9 @@ VOLUME ["/home/pushpick/data"]
 CMD ["pushpick", "--help"]
 
 # Role-specific targets: `docker build --target cell …` etc. (same layers, different command).
+# The CMDs below are for an open bus; docker/compose.yaml runs each with its role's credentials
+# (--user/--password-file or PUSHPICK_BUS_USER/PUSHPICK_BUS_PASSWORD_FILE) against routers that
+# refuse anyone else (docs/bus.md, Security).
 FROM base AS orchestrator
 EXPOSE 8000
 # The orchestrator alone (REST API, job store, recorder), joining the host's router; the data

@@ -1,22 +1,36 @@
-# Headless deployment on two hosts, one Zenoh router per host (reference/platform_…md §5).
+# Headless deployment on two hosts, one Zenoh router per host (docs/bus.md, "Multi-host").
 #
-#   ops host :  docker compose -f docker/compose.yaml --profile ops  up -d
+# Once, on any machine (then copy both folders to every host; chown: the containers run as
+# uid 10001 and the files are mode 0600):
+#   pushpick bus certs --out docker/certs --host router-ops=ops.example --host router-cell=router-cell
+#   pushpick bus credentials --out docker/secrets
+#   chown -R 10001 docker/certs docker/secrets
+#
+#   ops host :  OPS_BIND=10.0.0.5 docker compose -f docker/compose.yaml --profile ops up -d
 #   cell host:  OPS_ROUTER=tls/ops.example:7447 docker compose -f docker/compose.yaml --profile cell up -d
 #
-# Both profiles on one machine (`--profile ops --profile cell`) also work: the cell-host router
-# then reaches the ops router over the compose network. Processes are peers of their own
-# host's router only; routers link the hosts. Nothing in the project changes between the
-# embedded `pushpick up` and this layout: only endpoints.
+# Security (nothing here is optional or commented out):
+# - every router accepts only the users of secrets/bus_users.txt and applies the access rules
+#   of server/bus_security.py (deny by default, each role its own keys);
+# - the only link between hosts is router to router over TLS with client certificates; the
+#   ops router matches the cell router by its certificate's name and its `router` user;
+# - published ports: the ops router's TLS port 7447 on OPS_BIND only (default 127.0.0.1: set it
+#   to the address the cell hosts reach), the REST API on the ops host's loopback. Nothing of
+#   the cell host is published: its processes reach their router on the compose network.
 #
-# Not tested here: the development machine has no Docker engine. The same topology is tested
-# with two Python routers on loopback (tests/test_multihost.py).
+# Not tested here: the development machine has no Docker engine. The same configs (TLS, users,
+# rules) are tested with Python routers on loopback (tests/test_bus_security.py).
 
 x-image: &image
   build: { context: .., dockerfile: docker/Dockerfile }
   image: pushpick:0.1.0
   restart: unless-stopped
-  environment:
+  environment: &env
     PYTHONUNBUFFERED: "1"
+
+x-secrets: &secrets
+  - "./secrets:/run/secrets/pushpick:ro"
+  - "./zenoh/client.json5:/etc/zenoh/client.json5:ro"
 
 services:
   # ---------------------------------------------------------------- ops host
@@ -24,20 +38,30 @@ services:
     <<: *image
     build: { context: .., dockerfile: docker/Dockerfile, target: router }
     profiles: [ops]
-    volumes: ["./zenoh/router-ops.json5:/etc/zenoh/router.json5:ro"]
-    ports: ["7447:7447"]           # the cell hosts' routers connect here
+    command: ["pushpick", "router", "--zenoh-config", "/etc/zenoh/router.json5"]
+    volumes:
+      - "./zenoh/router-ops.json5:/etc/zenoh/router.json5:ro"
+      - "./certs:/etc/zenoh/certs:ro"
+      - "./secrets:/run/secrets/pushpick:ro"
+    # TLS (mutual) for the cell hosts' routers; its plain-TCP port 7448 stays on the compose
+    # network for this host's orchestrator.
+    ports: ["${OPS_BIND:-127.0.0.1}:7447:7447"]
 
   orchestrator:
     <<: *image
     build: { context: .., dockerfile: docker/Dockerfile, target: orchestrator }
     profiles: [ops]
     depends_on: [router-ops]
-    # `pushpick serve`: the orchestrator alone, a peer of this host's router. Bound to 0.0.0.0
-    # inside the container only; the port is published on the host's loopback (put a TLS proxy
-    # in front for remote operators).
+    # `pushpick serve`: the orchestrator alone, a client of this host's router with the
+    # orchestrator role's credentials. Bound to 0.0.0.0 inside the container only; the port is
+    # published on the host's loopback (put a TLS proxy in front for remote operators).
     command: ["pushpick", "serve", "--host", "0.0.0.0", "--data-dir", "/home/pushpick/data",
-              "--connect", "tcp/router-ops:7447"]
-    volumes: ["pushpick-data:/home/pushpick/data"]
+              "--connect", "tcp/router-ops:7448"]
+    environment:
+      <<: *env
+      PUSHPICK_BUS_USER: orchestrator
+      PUSHPICK_BUS_PASSWORD_FILE: /run/secrets/pushpick/orchestrator.password
+    volumes: ["pushpick-data:/home/pushpick/data", "./secrets:/run/secrets/pushpick:ro"]
     ports: ["127.0.0.1:8000:8000"]
 
   # ---------------------------------------------------------------- cell host
@@ -45,9 +69,15 @@ services:
     <<: *image
     build: { context: .., dockerfile: docker/Dockerfile, target: router }
     profiles: [cell]
-    volumes: ["./zenoh/router-cell.json5:/etc/zenoh/router.json5:ro"]
+    volumes:
+      - "./zenoh/router-cell.json5:/etc/zenoh/router.json5:ro"
+      - "./certs:/etc/zenoh/certs:ro"
+      - "./secrets:/run/secrets/pushpick:ro"
+    # Listens on the compose network only (no ports: published); links to the ops router over
+    # TLS as the `router` user.
     command: ["pushpick", "router", "--zenoh-config", "/etc/zenoh/router.json5",
-              "--listen", "tcp/0.0.0.0:7447", "--connect", "${OPS_ROUTER:-tcp/router-ops:7447}"]
+              "--connect", "${OPS_ROUTER:-tls/router-ops:7447}",
+              "--user", "router", "--password-file", "/run/secrets/pushpick/router.password"]
 
   cell0:
     <<: *image
@@ -55,8 +85,9 @@ services:
     profiles: [cell]
     depends_on: [router-cell]
     command: ["pushpick", "cell", "sim", "--cell", "cell0", "--clock", "realtime",
-              "--connect", "tcp/router-cell:7447", "--zenoh-config", "/etc/zenoh/peer.json5"]
-    volumes: ["./zenoh/peer.json5:/etc/zenoh/peer.json5:ro"]
+              "--connect", "tcp/router-cell:7447", "--zenoh-config", "/etc/zenoh/client.json5",
+              "--user", "cell", "--password-file", "/run/secrets/pushpick/cell.password"]
+    volumes: *secrets
 
   control0:
     <<: *image
@@ -64,8 +95,9 @@ services:
     profiles: [cell]
     depends_on: [router-cell]
     command: ["pushpick", "worker", "control", "--cell", "cell0",
-              "--connect", "tcp/router-cell:7447", "--zenoh-config", "/etc/zenoh/peer.json5"]
-    volumes: ["./zenoh/peer.json5:/etc/zenoh/peer.json5:ro"]
+              "--connect", "tcp/router-cell:7447", "--zenoh-config", "/etc/zenoh/client.json5",
+              "--user", "control", "--password-file", "/run/secrets/pushpick/control.password"]
+    volumes: *secrets
 
   perception0:
     <<: *image
@@ -73,8 +105,9 @@ services:
     profiles: [cell]
     depends_on: [router-cell]
     command: ["pushpick", "worker", "perception", "--cell", "cell0",
-              "--connect", "tcp/router-cell:7447", "--zenoh-config", "/etc/zenoh/peer.json5"]
-    volumes: ["./zenoh/peer.json5:/etc/zenoh/peer.json5:ro"]
+              "--connect", "tcp/router-cell:7447", "--zenoh-config", "/etc/zenoh/client.json5",
+              "--user", "perception", "--password-file", "/run/secrets/pushpick/perception.password"]
+    volumes: *secrets
 
 volumes:
   pushpick-data: {}

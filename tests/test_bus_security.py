@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from server.bus import Bus, BusConfig, free_endpoint, open_session
+from server.bus import Bus, BusConfig, free_endpoint, open_session, zenoh_config
 from server.bus_io import estop, release_estop
 from server.bus_security import (
     BUS_ROLES,
@@ -239,3 +239,182 @@ def test_the_orchestrators_wildcard_health_poll_is_answered(secured: Secured) ->
         if r.ok is not None
     ]
     assert [(h.cell, h.role) for h in got] == [(CELL, "cell")]
+
+
+# -- the shipped multi-host configs (docker/zenoh/), with TLS, on loopback ---------------------
+
+DOCKER = Path(__file__).resolve().parents[1] / "docker"
+
+
+def _json5_body(text: str) -> dict:
+    return json.loads("\n".join(line for line in text.splitlines() if not line.startswith("//")))
+
+
+@pytest.mark.parametrize("site", ["ops", "cell"])
+def test_the_shipped_router_configs_are_the_generated_ones(site: str) -> None:
+    from server.bus_security import site_router_config
+
+    text = (DOCKER / "zenoh" / f"router-{site}.json5").read_text()
+    cfg = _json5_body(text)
+    assert cfg == site_router_config(site)
+    assert "//" not in text.split("{", 1)[1], "nothing commented out in the body"
+    assert cfg["access_control"]["default_permission"] == "deny"
+    assert cfg["transport"]["link"]["tls"]["enable_mtls"] is True
+
+
+def test_two_hosts_over_tls_with_the_shipped_configs(tmp_path: Path) -> None:
+    """The ops and cell routers of docker/ with real certificates from `pushpick bus certs`:
+    the e-stop crosses from the ops host to the cell, the state back; a cell-host router
+    whose certificate is not the expected one links to nothing."""
+    import zenoh
+
+    from server.bus_certs import make_certs, parse_host
+    from server.bus_security import (
+        DOCKER_CERTS,
+        DOCKER_SECRETS,
+        write_deployment_credentials,
+    )
+
+    certs, secrets = tmp_path / "certs", tmp_path / "secrets"
+    make_certs(
+        certs,
+        [
+            parse_host("router-ops=localhost,127.0.0.1"),
+            parse_host("router-cell=localhost"),
+            parse_host("impostor=localhost"),
+        ],
+    )
+    written = write_deployment_credentials(secrets)
+    creds = load_credentials(secrets / CREDENTIALS_FILE)
+    for f in [*secrets.iterdir(), *certs.glob("*-key.pem")]:
+        assert stat.S_IMODE(f.stat().st_mode) == 0o600, f
+    assert set(written["roles"]) == {*BUS_ROLES, "router"}
+
+    def local(site: str, cert: str = "") -> str:
+        text = (DOCKER / "zenoh" / f"router-{site}.json5").read_text()
+        text = text.replace(DOCKER_CERTS, str(certs)).replace(DOCKER_SECRETS, str(secrets))
+        if cert:
+            text = text.replace(f"router-{site}", cert)
+        p = tmp_path / f"router-{site}{cert}.json5"
+        p.write_text(text)
+        return str(p)
+
+    ops_tls, ops_tcp, cell_tcp = (
+        free_endpoint().replace("tcp/127.0.0.1", "tls/localhost"),
+        free_endpoint(),
+        free_endpoint(),
+    )
+    link = creds["router"]
+    opened = []
+
+    def session(cfg: BusConfig):  # noqa: ANN202
+        s = zenoh.open(zenoh_config(cfg))
+        opened.append(s)
+        return s
+
+    try:
+        session(BusConfig(mode="router", listen=(ops_tls, ops_tcp), config_file=local("ops")))
+        session(
+            BusConfig(
+                mode="router",
+                listen=(cell_tcp,),
+                connect=(ops_tls,),
+                config_file=local("cell"),
+                user=link.user,
+                password=link.password,
+            )
+        )
+        time.sleep(1.0)
+
+        def client(ep: str, role: str):  # noqa: ANN202
+            c = creds[role]
+            return session(BusConfig(connect=(ep,), user=c.user, password=c.password))
+
+        cell, orch = client(cell_tcp, "cell"), client(ops_tcp, "orchestrator")
+        got_estop: list[bytes] = []
+        got_state: list[bytes] = []
+        cell.declare_subscriber(
+            "pushpick/c/estop", lambda s: got_estop.append(s.payload.to_bytes())
+        )
+        orch.declare_subscriber(
+            "pushpick/c/cell/state", lambda s: got_state.append(s.payload.to_bytes())
+        )
+        time.sleep(1.0)
+        orch.put("pushpick/c/estop", b"E")
+        cell.put("pushpick/c/cell/state", b"S")
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline and not (got_estop and got_state):
+            time.sleep(0.05)
+        assert (got_estop, got_state) == ([b"E"], [b"S"])
+        # a cell-host router with a certificate of the same CA but another name passes no data
+        fake_tcp = free_endpoint()
+        session(
+            BusConfig(
+                mode="router",
+                listen=(fake_tcp,),
+                connect=(ops_tls,),
+                config_file=local("cell", cert="impostor"),
+                user=link.user,
+                password=link.password,
+            )
+        )
+        fake_cell = client(fake_tcp, "cell")
+        time.sleep(1.0)
+        fake_cell.put("pushpick/c/cell/state", b"forged")
+        time.sleep(1.0)
+        assert got_state == [b"S"]
+        # a process of the ops host cannot reach the TLS port without a certificate
+        with pytest.raises(Exception, match="Unable to connect"):
+            c = creds["control"]
+            session(BusConfig(connect=(ops_tls,), user=c.user, password=c.password))
+    finally:
+        for s in reversed(opened):
+            s.close()
+
+
+# -- headless processes take their credentials from flags / env ------------------------------
+
+
+def test_a_headless_worker_joins_with_its_password_file(secured: Secured, tmp_path: Path) -> None:
+    import os
+    import signal
+    import subprocess
+    import sys
+
+    pw = tmp_path / "perception.password"
+    pw.write_text(secured.creds["perception"].password + "\n")
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
+    env["PUSHPICK_BUS_USER"] = "perception"
+    worker = subprocess.Popen(
+        [sys.executable, "-m", "server.cli", "worker", "perception", "--cell", CELL,
+         "--connect", secured.router, "--password-file", str(pw)],
+        cwd=Path(__file__).resolve().parents[1], env=env,
+        stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+    )  # fmt: skip
+    try:
+        orch = secured.bus("orchestrator")
+        seen = orch.presence(alive_selector(CELL, "perception"))
+        assert seen.wait_for(CELL, "perception", timeout_s=90.0), "worker never appeared"
+    finally:
+        worker.send_signal(signal.SIGINT)
+        try:
+            worker.wait(30)
+        except subprocess.TimeoutExpired:
+            worker.kill()
+            worker.wait(5)
+
+
+def test_a_user_without_a_password_exits_2_with_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    r = subprocess.run(
+        [sys.executable, "-m", "server.cli", "worker", "control", "--user", "control",
+         "--connect", free_endpoint()],
+        cwd=tmp_path, capture_output=True, text=True, timeout=60,
+        env={"PATH": "/usr/bin:/bin", "PYTHONPATH": str(Path(__file__).resolve().parents[1])},
+    )  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr.strip().splitlines() == [
+        "pushpick: error: bus user control has no password (bus.password_file)"
+    ]

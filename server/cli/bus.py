@@ -235,6 +235,19 @@ def _cmd_certs(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_router_config(args: argparse.Namespace) -> int:
+    from server.bus_certs import parse_host
+    from server.bus_security import site_router_json5
+
+    try:
+        for n in [args.name or "x", *(args.peer or [])]:
+            parse_host(n)
+    except ValueError as exc:
+        raise CliError(str(exc)) from None
+    print(site_router_json5(args.site, args.name or "", args.peer or ()), end="")
+    return 0
+
+
 def _cmd_credentials(args: argparse.Namespace) -> int:
     from pathlib import Path
 
@@ -344,6 +357,25 @@ def register(groups: Groups) -> None:
         _cmd_credentials,
     )
     p.add_argument("--out", required=True, metavar="DIR", help="where the files go")
+
+    p = groups.command(
+        "bus",
+        "router-config",
+        "print the Zenoh router config of one host of the docker layout (TLS, usrpwd, access "
+        "control per role), as shipped in docker/zenoh/router-<site>.json5; writes nothing",
+        _cmd_router_config,
+    )
+    p.add_argument("--site", choices=("ops", "cell"), required=True, help="which host")
+    p.add_argument(
+        "--name", help="this router's certificate name (default router-ops / router-cell)"
+    )
+    p.add_argument(
+        "--peer",
+        action="append",
+        metavar="NAME",
+        help="certificate name of a router it links with (repeatable; the ops router lists "
+        "every cell host's; default router-cell / router-ops)",
+    )
 
     p = groups.command(
         "bench",
