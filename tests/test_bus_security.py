@@ -418,3 +418,28 @@ def test_a_user_without_a_password_exits_2_with_one_line(tmp_path: Path) -> None
     assert r.stderr.strip().splitlines() == [
         "pushpick: error: bus user control has no password (bus.password_file)"
     ]
+
+
+def test_every_key_of_the_protocol_is_served_or_published_by_some_role() -> None:
+    """A key added to server/protocol.py without an access rule would be silently dropped by
+    the router on the authenticated bus: this fails first."""
+    import zenoh
+
+    import server.protocol as p
+    from server.bus_security import PERMISSIONS
+
+    owners = {"CELL_": "cell", "PERCEPTION_": "perception", "CONTROL_": "control"}
+    topics = [
+        (owner, getattr(p, name))
+        for name in dir(p)
+        for prefix, owner in owners.items()
+        if name.startswith(prefix) and isinstance(getattr(p, name), str)
+    ]
+    topics += [(r, p.HEALTH) for r in ("cell", "perception", "control")]
+    assert len(topics) >= 14
+    for owner, topic in topics:
+        k = zenoh.KeyExpr(p.key("c0", owner, topic))
+        allowed = [
+            zenoh.KeyExpr(e) for perm in PERMISSIONS.values() for e in (*perm.publish, *perm.serve)
+        ]
+        assert any(a.includes(k) for a in allowed), (owner, topic)

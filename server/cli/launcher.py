@@ -267,8 +267,11 @@ class Launcher:
                 _wait_tcp(self.cfg.bus.router, timeout_s=20.0)
         self._write_state()
 
-    def wait_ready(self, timeout_s: float = 120.0) -> bool:
-        """Until /healthz answers and every cell's cell, control and perception are alive."""
+    def wait_ready(self, timeout_s: float = 600.0) -> bool:
+        """Until /healthz answers and every cell's cell, control and perception are alive.
+
+        Generous: a sim cell builds its scene and its renderer before it serves, which takes
+        minutes on a loaded 2-core machine; the URLs are printed only once everything is up."""
         import httpx
 
         deadline = time.monotonic() + timeout_s
