@@ -79,9 +79,10 @@ def wait_state(c: httpx.Client, job_id: str, states: set[str], timeout_s: float 
         time.sleep(0.1)
 
 
-def events(c: httpx.Client, job_id: str) -> list[dict]:
+def events(c: httpx.Client, job_id: str, after: int = 0) -> list[dict]:
     out, cur = [], {}
-    with c.stream("GET", f"/jobs/{job_id}/events", params={"follow": "false"}) as r:
+    params = {"follow": "false", "after": str(after)}
+    with c.stream("GET", f"/jobs/{job_id}/events", params=params) as r:
         assert r.status_code == 200
         for line in r.iter_lines():
             if not line:
@@ -233,7 +234,10 @@ def test_estop_latches_the_cell_and_ends_its_unfinished_job(svc: Service) -> Non
         assert rel.status_code == 200 and rel.json()["all_confirmed"] is True
         assert c.get("/estop").json() == {"all": False, "cells": []}
         # the release names its authenticated bus subject (the cell logged it) in the job's events
-        released = [e for e in events(c, job["id"]) if e["data"].get("action") == "estop_release"]
+        # (logged after the job's end: the stream stops at the terminal event, so read past it)
+        ended_seq = events(c, job["id"])[-1]["seq"]
+        late = events(c, job["id"], after=ended_seq)
+        released = [e for e in late if e["data"].get("action") == "estop_release"]
         assert [(e["data"]["released_by"], e["data"]["operator"]) for e in released] == [
             ("orchestrator", "test_up")
         ]
