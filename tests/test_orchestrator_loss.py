@@ -58,7 +58,7 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
     scene = r.json()
     brick = next(o for o in scene["objects"] if o["kind"] in ("brick", "crate"))
     x, y = brick["X_WO"]["p"][:2]
-    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.10, "y": y, "theta": 0}}
+    spec = {"kind": "push", "object_id": brick["id"], "target": {"x": x + 0.10, "y": y}}
     lock = threading.Lock()
     tel: list[P.TelemetryMsg] = []
     states: list[tuple[float, P.CellState]] = []
