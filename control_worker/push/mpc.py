@@ -87,6 +87,8 @@ class _FamilyQP:
         A.sort_indices()
         if A.nnz != int(keep.sum()):
             raise RuntimeError("duplicate entries in the constraint pattern")
+        # CSC order of the entries (by column, then row): set_model writes A's data directly
+        self._csc_order = np.lexsort((self._rows, self._cols))
         lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
         hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
         self.A_data = A.data.copy()
@@ -225,8 +227,7 @@ class _FamilyQP:
         and the affine terms are updated in the existing OSQP problem (no new set-up; the
         terminal cost stays the one computed at set-up)."""
         _, _, vals, _, cone_u = self._assemble(model)
-        A = sp.csc_matrix((vals[self._keep], (self._rows, self._cols)), shape=(self.m, self.n))
-        A.sort_indices()
+        A_data = vals[self._keep][self._csc_order]
         self.model = model
         self.u[self.n_dyn + self.cone_first_rows : self.n_dyn + self.n_cone] = cone_u[
             self.cone_first_rows :
@@ -235,7 +236,7 @@ class _FamilyQP:
         if P.nnz != self.P.nnz:
             raise RuntimeError("the terminal cost changed its sparsity pattern")
         self.P = P
-        self.solver.update(Ax=A.data, Px=sp.triu(P, format="csc").data)
+        self.solver.update(Ax=A_data, Px=sp.triu(P, format="csc").data)
 
     def solve(self, dx0: Array, x0_local: Array, xdot_ref: Array, py_bound: float):
         p, h = self.p, self.p.Ts

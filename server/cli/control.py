@@ -282,38 +282,56 @@ def _bench_mpc(args: argparse.Namespace) -> int:
         p = replace(PushControlParams(), H=args.horizon)
     except ValueError as exc:
         raise CliError(str(exc)) from exc
-    cond = Conditions()
-    plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
-    ctl = PushController(p)
-    # time the three QPs (updates included) inside the controller's real closed loop
-    mpc_ms: list[float] = []
-    mpc_cpu_ms: list[float] = []
-    inner = ctl.mpc.solve
 
-    def timed(*a, **k):
-        t0, c0 = time.perf_counter(), time.process_time()
-        out = inner(*a, **k)
-        mpc_ms.append((time.perf_counter() - t0) * 1e3)
-        mpc_cpu_ms.append((time.process_time() - c0) * 1e3)  # excludes time preempted by others
-        return out
+    def run(p: PushControlParams, cond: Conditions) -> dict[str, Any]:
+        plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
+        ctl = PushController(p)
+        # time the three QPs (updates included) inside the controller's real closed loop
+        mpc_ms: list[float] = []
+        mpc_cpu_ms: list[float] = []
+        inner = ctl.mpc.solve
 
-    ctl.mpc.solve = timed  # type: ignore[method-assign]
-    x = plant.measure()
-    length = args.steps * p.Ts * p.u_nom[0] * 1.5 + 0.05  # long enough never to finish early
-    ctl.reset(x, [(length, 0.0)], 0.0)
-    step_ms: list[float] = []
-    statuses: dict[str, int] = {}
-    for k in progress(range(args.steps), desc=f"bench mpc H={p.H}", total=args.steps):
-        t0 = time.perf_counter()
-        s = ctl.step(x, k * p.Ts)
-        step_ms.append((time.perf_counter() - t0) * 1e3)
-        for st in s.statuses:
-            statuses[st] = statuses.get(st, 0) + 1
-        if s.done:
-            break
-        plant.apply(s.v_WP)
-        plant.step()
+        def timed(*a, **k):
+            t0, c0 = time.perf_counter(), time.process_time()
+            out = inner(*a, **k)
+            mpc_ms.append((time.perf_counter() - t0) * 1e3)
+            mpc_cpu_ms.append((time.process_time() - c0) * 1e3)  # excludes preemption
+            return out
+
+        ctl.mpc.solve = timed  # type: ignore[method-assign]
         x = plant.measure()
+        length = args.steps * p.Ts * p.u_nom[0] * 1.5 + 0.05  # long enough never to finish
+        ctl.reset(x, [(length, 0.0)], 0.0)
+        step_ms: list[float] = []
+        step_cpu_ms: list[float] = []
+        statuses: dict[str, int] = {}
+        desc = f"bench mpc H={p.H}" + (" identify" if p.identify else "")
+        for k in progress(range(args.steps), desc=desc, total=args.steps):
+            t0, c0 = time.perf_counter(), time.process_time()
+            s = ctl.step(x, k * p.Ts)
+            step_ms.append((time.perf_counter() - t0) * 1e3)
+            step_cpu_ms.append((time.process_time() - c0) * 1e3)
+            for st in s.statuses:
+                statuses[st] = statuses.get(st, 0) + 1
+            if s.done:
+                break
+            plant.apply(s.v_WP)
+            plant.step()
+            x = plant.measure()
+        return {
+            "mpc_ms": np.asarray(mpc_ms),
+            "mpc_cpu_ms": np.asarray(mpc_cpu_ms),
+            "step_ms": np.asarray(step_ms),
+            "step_cpu_ms": np.asarray(step_cpu_ms),
+            "statuses": statuses,
+            "ident": ctl.ident_estimate,
+        }
+
+    base = run(replace(p, identify=False), Conditions())
+    # identification on, against a plant whose c is 30 % off so that the model is updated
+    ident = run(replace(p, identify=True), Conditions(c_scale=1.3))
+    mpc_ms, mpc_cpu_ms, step_ms = base["mpc_ms"], base["mpc_cpu_ms"], base["step_ms"]
+    statuses = base["statuses"]
     a, b = np.asarray(mpc_ms), np.asarray(step_ms)
     emit_json(
         {
@@ -329,6 +347,20 @@ def _bench_mpc(args: argparse.Namespace) -> int:
             "controller_step_ms_p50": float(np.percentile(b, 50)),
             "controller_step_ms_p99": float(np.percentile(b, 99)),
             "qp_statuses": statuses,
+            "ident": {
+                "controller_step_cpu_ms_p50": float(np.percentile(ident["step_cpu_ms"], 50)),
+                "controller_step_cpu_ms_p99": float(np.percentile(ident["step_cpu_ms"], 99)),
+                "controller_step_cpu_ms_mean": float(np.mean(ident["step_cpu_ms"])),
+                "without_controller_step_cpu_ms_p50": float(np.percentile(base["step_cpu_ms"], 50)),
+                "without_controller_step_cpu_ms_mean": float(np.mean(base["step_cpu_ms"])),
+                "ratio_p50": float(
+                    np.percentile(ident["step_cpu_ms"], 50) / np.percentile(base["step_cpu_ms"], 50)
+                ),
+                "ratio_mean": float(np.mean(ident["step_cpu_ms"]) / np.mean(base["step_cpu_ms"])),
+                "estimate": None if ident["ident"] is None else ident["ident"].as_dict(),
+                "note": "the same closed loop with identification on (plant c × 1.3, so the MPC "
+                "takes new models in place); CPU time of the whole controller step",
+            },
             "note": "step_ms = wall time of the three QPs with their updates; step_cpu_ms = the "
             "process's CPU time for the same (robust to a busy machine); controller_step_ms adds "
             "the pose filter, the delay predictor and the trajectory bookkeeping",
