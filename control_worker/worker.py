@@ -10,7 +10,11 @@ The sequences are not written here: planning is ``control_worker.pick_planning``
 per-period push and grasp steps are ``control_worker.push.execution.PushSession`` and
 ``control_worker.grasp.execution.GraspSession`` (the same code the in-process experiment runs).
 This module only moves their inputs and outputs over the bus: it reads ``cell/state`` (never
-trusting a state older than a few periods), sends ``cell/cmd`` with ids and deadlines, and
+trusting a state older than a few periods) — the pusher, contact, gripper and tactile readings,
+never an object's pose — and the slider's pose from the perception worker's ``perception/track``
+(started by a ``perception/track/start`` query naming the plan's object; the newest estimate,
+its capture stamp giving the measured delay; one older than ``track_max_age_periods`` or lost
+stops the push with ``slider track lost``), sends ``cell/cmd`` with ids and deadlines, and
 stops motion (a zero command, then nothing: the cell's watchdog does the rest) when it is
 asked to, on an e-stop, when it loses the cell, or when it loses its orchestrator.
 
@@ -49,6 +53,8 @@ from server.protocol import (
     CONTROL_TELEMETRY,
     ESTOP_ALL,
     HEALTH,
+    PERCEPTION_TRACK,
+    PERCEPTION_TRACK_START,
     AssembleJobSpec,
     CellCommand,
     CellInfo,
@@ -61,10 +67,11 @@ from server.protocol import (
     PickJobSpec,
     PlanReply,
     PlanRequest,
-    Pose2D,
     PushJobSpec,
     PushPlanMsg,
     StopRequest,
+    TrackMsg,
+    TrackRequest,
     alive_key,
     alive_selector,
     decode,
@@ -88,6 +95,9 @@ class ControlWorkerSettings:
     apply_timeout_s: float = 5.0  # wall time to wait for the cell to apply a one-shot command
     approach_step_m: float = 0.001  # guarded approach to the pushed face: step, and how far
     approach_max_m: float = 0.010  # beyond the plan's start it may go (> the planner's standoff)
+    track_max_age_periods: int = 4  # a slider track older than this (cell clock) stops the push
+    lockstep_track_wait_s: float = 5.0  # lockstep: wall time to wait for the tick's track
+    track_start_timeout_s: float = 10.0
 
 
 class ExecutionStopped(Exception):
@@ -185,6 +195,8 @@ class ControlWorker:
         self.cmd_pub = self.bus.publisher(key(cell, "cell", CELL_CMD), never_drop=True)
         self.state_inbox = self.bus.inbox()
         self.bus.subscribe(key(cell, "cell", CELL_STATE), self.state_inbox, "state")
+        self.track_inbox = self.bus.inbox()
+        self.bus.subscribe(key(cell, "perception", PERCEPTION_TRACK), self.track_inbox, "track")
         self.cells = cells
         workers = [
             threading.Thread(
@@ -206,6 +218,8 @@ class ControlWorker:
                     self.current is None
                 ):  # idle: keep only the newest states (the exec thread reads them)
                     self._drop_old_states()
+                    for _ in self.track_inbox.drain():
+                        pass
             if item is None:
                 continue
             try:
@@ -468,14 +482,19 @@ class ControlWorker:
         state, slider_id = self._approach(ex, state, plan, session.pusher_start_W)
         max_periods = int(3 * plan.expected_duration_s / self.info.period_s) + 400
         periods = 0
+        pushers: dict[float, tuple[float, float]] = {}  # p_WP by cell time (the robot's log)
         try:
+            self._start_track(ex, plan)
+            track: TrackMsg | None = None
             while not session.done and periods < max_periods:
-                pose = state.objects.get(slider_id)
-                if pose is None:
-                    raise ExecutionStopped(f"the cell stopped tracking {slider_id}")
+                pushers[round(state.t_s, 6)] = (state.p_WP[0], state.p_WP[1])
+                track = self._newest_track(ex, state, track)
+                assert track.pose is not None
+                p_cap = pushers.get(round(track.stamp_s, 6), (state.p_WP[0], state.p_WP[1]))
                 v_WP, telemetry = session.step(
-                    (pose.x, pose.y, pose.theta), (state.p_WP[0], state.p_WP[1]), state.t_s
-                )
+                    (track.pose.x, track.pose.y, track.pose.theta), p_cap, state.t_s,
+                    capture_s=track.stamp_s,
+                )  # fmt: skip
                 self.telemetry_pub.put(telemetry)
                 if session.done:
                     break
@@ -488,6 +507,8 @@ class ControlWorker:
                     v_WP=[float(v_WP[0]), float(v_WP[1])],
                 )
                 state = self._fresh_state(ex, state.seq)
+                for t_old in [t for t in pushers if t < state.t_s - 2.0]:
+                    del pushers[t_old]
                 periods += 1
         finally:
             self._hold(state, ex.job_id)
@@ -541,15 +562,62 @@ class ControlWorker:
             reason = state.applied.reason or reason
             if not state.applied.ok:
                 break  # e.g. inside an object: do not push on
-            slider_id = state.touching or (
-                None
-                if reason == "free"
-                else _match_object(state.objects, plan.object_id, plan.start)
-            )
-            if slider_id:
-                return state, slider_id
+            if state.contact:
+                return state, plan.object_id  # the cell feels contact; perception names it
         self._command(self.cmd_pub, state, ex.job_id, "retract")
         raise ExecutionStopped(f"the pusher start touches no face ({reason})")
+
+    def _start_track(self, ex: _Execution, plan: PushPlanMsg) -> None:
+        """Ask the perception worker to track the plan's object from the plan's start pose."""
+        for _ in self.track_inbox.drain():
+            pass  # tracks of an earlier push
+        req = TrackRequest(job_id=ex.job_id, object_id=plan.object_id, pose=plan.start)
+        try:
+            ack = self.bus.request(
+                key(self.cell, "perception", PERCEPTION_TRACK_START), req, TrackMsg,
+                timeout_s=self.s.track_start_timeout_s,
+            )  # fmt: skip
+        except Exception as exc:  # noqa: BLE001 - no perception worker: no push
+            raise ExecutionStopped(f"slider track lost: no tracker ({exc})") from exc
+        if not ack.success:
+            raise ExecutionStopped(f"slider track lost: {ack.reason}")
+
+    def _newest_track(self, ex: _Execution, state: CellState, last: TrackMsg | None) -> TrackMsg:
+        """The newest good track of this job not newer than ``state``; in lockstep it waits for
+        the track of this very tick. Raises ``ExecutionStopped("slider track lost …")`` when the
+        track is lost or older than ``track_max_age_periods`` on the cell clock."""
+        assert self.info is not None
+        lockstep = self.info.clock == "lockstep"
+        max_age = self.s.track_max_age_periods * self.info.period_s
+        # realtime: the newest there is (waiting only for a first one, up to the age limit)
+        deadline = time.monotonic() + (self.s.lockstep_track_wait_s if lockstep else max_age)
+        best = last
+        while True:
+            if ex.stop_reason:
+                raise ExecutionStopped(ex.stop_reason)
+            for item in self.track_inbox.drain():
+                try:
+                    m = decode(TrackMsg, item.payload)
+                except ValueError:
+                    continue
+                if m.job_id != ex.job_id:
+                    continue
+                if m.lost:
+                    raise ExecutionStopped(f"slider track lost: {m.reason}")
+                if m.success and m.pose is not None and (best is None or m.stamp_s >= best.stamp_s):
+                    best = m
+            fresh = best is not None and best.stamp_s >= state.t_s - 1e-9
+            if fresh or (not lockstep and best is not None) or time.monotonic() > deadline:
+                break
+            time.sleep(0.002)
+        if best is None:
+            raise ExecutionStopped("slider track lost: no estimate of the slider")
+        age = state.t_s - best.stamp_s
+        if age > max_age + 1e-9:
+            raise ExecutionStopped(
+                f"slider track lost: newest estimate {age:.3f} s old (> {max_age:.3f} s)"
+            )
+        return best
 
     def _wait_applied(self, ex: _Execution, state: CellState, cmd_id: str) -> CellState:
         deadline = time.monotonic() + self.s.apply_timeout_s
@@ -625,23 +693,6 @@ class ControlWorker:
         raise ExecutionStopped(
             "this cell has no meso-scale probes: assembly plans are not executable here"
         )
-
-
-def _match_object(
-    objects: dict[str, Pose2D], wanted: str, start: Pose2D, tol_m: float = 0.05
-) -> str | None:
-    """The cell's id of the object the plan pushes: the tracked object nearest the plan's start.
-
-    Perception names objects by detection order and the cell by its own ids, so the ids need not
-    agree; positions do."""
-    best, best_d = None, tol_m
-    for oid, p in objects.items():
-        d = ((p.x - start.x) ** 2 + (p.y - start.y) ** 2) ** 0.5
-        if d <= best_d:
-            best, best_d = oid, d
-    if best is None and wanted in objects:
-        return wanted
-    return best
 
 
 def _plan_assembly(spec: AssembleJobSpec) -> Any:

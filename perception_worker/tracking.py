@@ -297,3 +297,101 @@ class SliderTracker:
         cy, sy = np.cos(yaw), np.sin(yaw)
         xy = m[:2] - np.array([cy * off[0] - sy * off[1], sy * off[0] + cy * off[1]])
         return np.array([xy[0], xy[1], _unwrap(yaw, self.pose[2], 2 * np.pi)])
+
+
+# ---------------------------------------------------------------------------------------------
+# A track: one slider over a stream of stamped frames (loss, quality, re-acquisition)
+# ---------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class TrackEstimate:
+    """One frame's estimate of a tracked slider, stamped with the frame's capture time."""
+
+    object_id: str
+    success: bool
+    lost: bool
+    reason: str
+    pose: np.ndarray  # (x, y, θ) in W; the last good pose when ``success`` is False
+    capture_s: float  # the frame's capture stamp (cell clock)
+    quality: float  # fraction of the expected top-face pixels the fit used (0 … 1)
+    seconds: float  # tracker time on this frame
+    source: str
+
+
+class SliderTrack:
+    """Tracks one slider (``object_id``) frame by frame with ``SliderTracker``.
+
+    The track is *lost* after ``lost_after`` frames in a row without a fit (the pusher or a
+    neighbour hides the top face, the slider left the window); ``reacquire`` restarts it from
+    a scene estimate, taking the candidate of the same size nearest the last good pose."""
+
+    def __init__(
+        self,
+        object_id: str,
+        size: np.ndarray,
+        initial_pose: np.ndarray,
+        *,
+        lost_after: int = 3,
+        reacquire_gate_m: float = 0.06,
+        params: TrackerParams | None = None,
+    ) -> None:
+        self.object_id = object_id
+        self.size = np.asarray(size, float).reshape(3)
+        self.lost_after = int(lost_after)
+        self.reacquire_gate_m = float(reacquire_gate_m)
+        self.params = params
+        self.tracker = SliderTracker(self.size, initial_pose, params=params)
+        self.failures = 0
+
+    @property
+    def lost(self) -> bool:
+        return self.failures >= self.lost_after
+
+    def update(
+        self,
+        depth_m: np.ndarray | None,
+        rgb: np.ndarray | None,
+        K: np.ndarray,
+        X_WC: np.ndarray,
+        capture_s: float,
+    ) -> TrackEstimate:
+        r = self.tracker.update(depth_m, rgb, K, X_WC)
+        self.failures = 0 if r.success else self.failures + 1
+        q = 0.0
+        if r.success:
+            q = min(1.0, r.n_points / max(self._expected_points(K, X_WC), 1.0))
+        reason = r.reason
+        if self.lost:
+            reason = f"lost after {self.failures} frames without a fit: {r.reason}"
+        return TrackEstimate(
+            self.object_id, bool(r.success), self.lost, reason, r.pose, float(capture_s),
+            float(q), r.seconds, r.source,
+        )  # fmt: skip
+
+    def _expected_points(self, K: np.ndarray, X_WC: np.ndarray) -> float:
+        """Top-face pixels a fully visible slider gives at its distance (area / pixel area)."""
+        p = np.array([self.tracker.pose[0], self.tracker.pose[1], self.size[2]])
+        z = float(np.linalg.norm(p - np.asarray(X_WC, float)[:3, 3]))
+        f = float(np.sqrt(K[0, 0] * K[1, 1]))
+        return float(self.size[0] * self.size[1] * (f / max(z, 1e-3)) ** 2)
+
+    def reacquire(self, candidates: list[tuple[np.ndarray, np.ndarray]]) -> bool:
+        """Restart from the candidate (planar pose, size) of this slider's size nearest the last
+        good pose, within the gate; False (still lost) when none fits."""
+        last = self.tracker.pose
+        best, best_d = None, self.reacquire_gate_m
+        for pose, size in candidates:
+            size = np.asarray(size, float).reshape(3)
+            dims_ok = np.allclose(np.sort(size[:2]), np.sort(self.size[:2]), rtol=0.25)
+            d = float(np.hypot(pose[0] - last[0], pose[1] - last[1]))
+            if dims_ok and d <= best_d:
+                best, best_d = np.asarray(pose, float), d
+        if best is None:
+            return False
+        theta = _unwrap(float(best[2]), float(last[2]), np.pi)
+        self.tracker = SliderTracker(
+            self.size, np.array([best[0], best[1], theta]), params=self.params
+        )
+        self.failures = 0
+        return True

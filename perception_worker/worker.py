@@ -1,9 +1,14 @@
 """The perception worker process: scene estimates on request, slider tracking during pushes.
 
 Keys served: ``perception/estimate`` (``EstimateRequest`` → ``SceneEstimateMsg``, from one RGB-D
-frame the worker fetches from ``cell/frame``), ``perception/health``, the liveliness token, and
-``perception/track`` (``TrackMsg``): while a push runs (``control/telemetry`` arrives for a job)
-the slider is tracked at the camera rate of ``CellInfo`` with ``perception_worker.tracking``.
+frame the worker fetches from ``cell/frame``; object ids kept across estimates by
+``perception_worker.association``), ``perception/track/start`` (``TrackRequest``: the control
+worker names the slider it pushes and where the plan expects it), ``perception/health``, the
+liveliness token, and ``perception/track`` (``TrackMsg``): while a track runs, every frame the
+cell publishes on ``cell/camera`` (capture-stamped on the cell clock) is tracked with
+``perception_worker.tracking.SliderTrack`` and the estimate published with its capture stamp,
+its processing time, its quality and a lost flag; a lost track re-acquires from a scene
+estimate of the frame. The track ends with the push's ``control/result``.
 
 The worker gets only images over the bus, so it uses the weight-free detectors of
 ``perception_worker.scene_estimate`` (no ground truth). It is handed a bus object by its entry
@@ -25,22 +30,22 @@ from typing import Any
 import numpy as np
 
 from server.protocol import (
+    CELL_CAMERA,
     CELL_FRAME,
-    CELL_INFO,
     CONTROL_RESULT,
-    CONTROL_TELEMETRY,
     HEALTH,
     PERCEPTION_ESTIMATE,
     PERCEPTION_TRACK,
-    CellInfo,
+    PERCEPTION_TRACK_START,
     EstimateRequest,
+    ExecResultMsg,
     FrameHeader,
     HealthMsg,
     Pose2D,
     Pose3D,
     SceneEstimateMsg,
-    TelemetryMsg,
     TrackMsg,
+    TrackRequest,
     alive_key,
     decode,
     key,
@@ -58,7 +63,6 @@ class PerceptionWorkerSettings:
     detector: str = "auto"  # "auto": scene_estimate's weight-free default
     cell_wait_s: float = 10.0
     frame_timeout_s: float = 20.0
-    track_idle_s: float = 1.0  # stop tracking this long after the last telemetry of the push
     ident: str | None = None
 
 
@@ -99,15 +103,13 @@ class PerceptionWorker:
         self._started = time.monotonic()
         self.busy = ""
         self.last_scene: SceneEstimateMsg | None = None
-        self.info: CellInfo | None = None
         # tracking state (work thread only)
+        self._track: Any = None  # perception_worker.tracking.SliderTrack
         self._track_job = ""
         self._track_last_wall = 0.0
-        self._track_t = 0.0  # cell time of the latest telemetry of the tracked push
-        self._track_next_t = 0.0
-        self._tracker: Any = None
-        self._track_id = ""
         self._track_seq = 0
+        self.frames_tracked = 0
+        self._last_frame: Any = None
 
     def frame(self) -> dict[str, np.ndarray]:
         payload, att = self.bus.request_raw(
@@ -132,8 +134,12 @@ class PerceptionWorker:
                 success=False,
                 reason=f"no frame from the cell: {exc}",
             )
+        from perception_worker.association import associate
+
         est = estimate_scene(f["rgb8"], f["depth_m_f32"], f["K"], f["X_WC"])
-        msg = scene_to_msg(est, self.cell, float(f["stamp_s"]), f["X_WC"])
+        msg = associate(
+            self.last_scene, scene_to_msg(est, self.cell, float(f["stamp_s"]), f["X_WC"])
+        )
         self.last_scene = msg
         return msg
 
@@ -143,8 +149,9 @@ class PerceptionWorker:
         inbox = self.bus.inbox()
         self.bus.serve(key(cell, "perception", PERCEPTION_ESTIMATE), inbox, "estimate")
         self.bus.serve(key(cell, "perception", HEALTH), inbox, "health")
-        self.bus.subscribe(key(cell, "control", CONTROL_TELEMETRY), inbox, "telemetry")
+        self.bus.serve(key(cell, "perception", PERCEPTION_TRACK_START), inbox, "track_start")
         self.bus.subscribe(key(cell, "control", CONTROL_RESULT), inbox, "result")
+        self.bus.subscribe(key(cell, "cell", CELL_CAMERA), inbox, "camera")
         self.track_pub = self.bus.publisher(key(cell, "perception", PERCEPTION_TRACK))
         worker = threading.Thread(
             target=self._work_loop, args=(stop,), daemon=True, name="perception-work"
@@ -168,7 +175,7 @@ class PerceptionWorker:
                         status="busy" if self.busy else "idle",
                         uptime_s=time.monotonic() - self._started,
                         job_id=self.busy,
-                        detail={"tracking": self._track_job},
+                        detail={"tracking": self._track_job, "frames_tracked": self.frames_tracked},
                     ),
                 )
             else:
@@ -181,21 +188,25 @@ class PerceptionWorker:
                 items = [self._work.get(timeout=0.05)]
             except queue.Empty:
                 items = []
-            while True:  # take everything queued: telemetry is coalesced, estimates go first
+            while True:  # take everything queued
                 try:
                     items.append(self._work.get_nowait())
                 except queue.Empty:
                     break
-            try:
-                for item in items:
-                    if item.tag in ("telemetry", "result"):
-                        self._track_event(item)
-                for item in items:
-                    if item.tag == "estimate":
+            # Frames: only the newest matters (a late estimate is worth less than a fresh one).
+            frames = [i for i in items if i.tag == "camera"]
+            for item in [i for i in items if i.tag != "camera"] + frames[-1:]:
+                try:
+                    if item.tag == "track_start":
+                        self._track_start(item)
+                    elif item.tag == "result":
+                        self._track_end(item)
+                    elif item.tag == "camera":
+                        self._track_frame(item)
+                    elif item.tag == "estimate":
                         self._estimate_item(item)
-                self._maybe_track()
-            except Exception:  # noqa: BLE001 - never take the worker down
-                log.error("perception: %s", traceback.format_exc())
+                except Exception:  # noqa: BLE001 - never take the worker down
+                    log.error("perception: %s", traceback.format_exc())
 
     def _estimate_item(self, item: Any) -> None:
         try:
@@ -209,79 +220,91 @@ class PerceptionWorker:
         finally:
             self.busy = ""
 
-    def _track_event(self, item: Any) -> None:
-        if item.tag == "result":
-            self._track_job, self._tracker = "", None
-            return
+    # -- tracking ------------------------------------------------------------------------
+    def _track_start(self, item: Any) -> None:
+        """``perception/track/start``: track the slider a push names, from the plan's pose."""
+        from perception_worker.tracking import SliderTrack
+
         try:
-            t = decode(TelemetryMsg, item.payload)
+            req = decode(TrackRequest, item.payload)
+        except ValueError as exc:
+            self.bus.reply_error(item, f"bad track request: {exc}")
+            return
+        size = req.size_m
+        if size is None and self.last_scene is not None:
+            near = [o for o in self.last_scene.objects if o.success and o.kind != "apple"]
+            if near:
+                o = min(
+                    near,
+                    key=lambda o: (o.X_WO.p[0] - req.pose.x) ** 2 + (o.X_WO.p[1] - req.pose.y) ** 2,
+                )
+                size = o.size_m
+        if size is None:
+            self.bus.reply(item, self._track_msg(req.job_id, req.object_id, None, False,
+                                                 "no scene estimate of the pushed object's size"))  # fmt: skip
+            return
+        self._track = SliderTrack(
+            req.object_id,
+            np.asarray(size, float),
+            np.array([req.pose.x, req.pose.y, req.pose.theta]),
+        )
+        self._track_job, self._track_seq = req.job_id, 0
+        self._track_last_wall = time.monotonic()
+        self.bus.reply(item, self._track_msg(req.job_id, req.object_id, req.pose, True, "started"))
+        if self._last_frame is not None:  # the newest frame (lockstep: the current tick's)
+            self._track_frame(self._last_frame)
+
+    def _track_msg(self, job_id: str, object_id: str, pose: Pose2D | None, ok: bool, reason: str,
+                   **kw: Any) -> TrackMsg:  # fmt: skip
+        return TrackMsg(cell=self.cell, job_id=job_id, seq=self._track_seq, stamp_s=kw.pop("stamp_s", 0.0),
+                        estimate_wall_s=time.time(), object_id=object_id, pose=pose, success=ok,
+                        reason=reason, **kw)  # fmt: skip
+
+    def _track_end(self, item: Any) -> None:
+        try:
+            res = decode(ExecResultMsg, item.payload)
         except ValueError:
             return
-        if t.job_id != self._track_job:
-            self._start_tracking(t)
+        tr = self._track
+        if tr is None or res.job_id != self._track_job:
+            return
+        if self.last_scene is not None and not tr.lost:
+            from perception_worker.association import moved
+
+            x, y, th = (float(v) for v in tr.tracker.pose)
+            self.last_scene = moved(self.last_scene, tr.object_id, Pose2D(x=x, y=y, theta=th))
+        self._track, self._track_job, self._last_frame = None, "", None
+
+    def _track_frame(self, item: Any) -> None:
+        """One published camera frame: update the track, publish the estimate with its stamps."""
+        tr = self._track
+        self._last_frame = item
+        if tr is None:
+            return
+        header = decode(FrameHeader, item.attachment)
+        f = decode_frame(item.payload, header)
         self._track_last_wall = time.monotonic()
-        self._track_t = t.t_s
-
-    def _start_tracking(self, t: TelemetryMsg) -> None:
-        from perception_worker.tracking import SliderTracker
-
-        self._track_job, self._tracker, self._track_seq = t.job_id, None, 0
-        x, y, th = t.x[0], t.x[1], t.x[2]
-        scene = self.last_scene
-        best = None
-        if scene is not None:
-            near = [o for o in scene.objects if o.success and o.kind != "apple"]
-            if near:
-                best = min(near, key=lambda o: (o.X_WO.p[0] - x) ** 2 + (o.X_WO.p[1] - y) ** 2)
-        if best is None:
-            self.track_pub.put(
-                TrackMsg(
-                    cell=self.cell,
-                    job_id=t.job_id,
-                    seq=0,
-                    stamp_s=t.t_s,
-                    object_id="",
-                    success=False,
-                    reason="no scene estimate of the pushed object's size",
-                )
-            )
-            return
-        self._track_id = best.id
-        self._tracker = SliderTracker(np.asarray(best.size_m), np.array([x, y, th]))
-        if self.info is None:
-            try:
-                self.info = self.bus.request(
-                    key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=2.0
-                )
-            except Exception:  # noqa: BLE001 - tracking waits for the next telemetry
-                self._track_job = ""
-                return
-        self._track_next_t = t.t_s
-
-    def _maybe_track(self) -> None:
-        if not self._track_job or self._tracker is None or self.info is None:
-            return
-        if time.monotonic() - self._track_last_wall > self.s.track_idle_s:
-            self._track_job, self._tracker = "", None
-            return
-        # Paced on the cell's clock (the push's telemetry): one frame per camera period of cell
-        # time at most, so a lockstep cell is not asked for more frames than a camera would give.
-        if self._track_t < self._track_next_t:
-            return
-        rate = self.info.cameras[0].rate_hz if self.info.cameras else 10.0
-        self._track_next_t = self._track_t + 1.0 / rate
-        f = self.frame()
-        pose = self._tracker.update(f["depth_m_f32"], f["rgb8"], f["K"], f["X_WC"])
+        est = tr.update(f.get("depth_m_f32"), f.get("rgb8"), f["K"], f["X_WC"], header.stamp_s)
+        if est.lost:
+            self._reacquire(tr, f)
         self._track_seq += 1
+        x, y, th = (float(v) for v in est.pose)
+        self.frames_tracked += 1
         self.track_pub.put(
-            TrackMsg(
-                cell=self.cell,
-                job_id=self._track_job,
-                seq=self._track_seq,
-                stamp_s=float(f["stamp_s"]),
-                object_id=self._track_id,
-                pose=Pose2D(x=pose.x, y=pose.y, theta=pose.theta),
-                success=bool(pose.success),
-                reason=pose.reason,
-            )
-        )
+            self._track_msg(self._track_job, tr.object_id, Pose2D(x=x, y=y, theta=th), est.success,
+                            est.reason, stamp_s=header.stamp_s, processing_s=est.seconds,
+                            quality=est.quality, lost=est.lost)
+        )  # fmt: skip
+
+    def _reacquire(self, tr: Any, f: dict[str, np.ndarray]) -> None:
+        """A lost track restarts from a scene estimate of the frame (weight-free detectors)."""
+        from perception_worker.scene_estimate import estimate_scene
+
+        est = estimate_scene(f["rgb8"], f["depth_m_f32"], f["K"], f["X_WC"])
+        cands = []
+        for o in est.objects:
+            if o.success and o.kind == "brick":
+                X = np.asarray(o.X_WO, float)
+                cands.append((np.array([X[0, 3], X[1, 3], np.arctan2(X[1, 0], X[0, 0])]), o.size))
+        if tr.reacquire(cands):
+            log.info("perception: track of %s re-acquired from a scene estimate", tr.object_id)

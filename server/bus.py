@@ -177,6 +177,10 @@ class Publisher:
     def put(self, msg: BaseModel, attachment: bytes | None = None) -> None:
         self._pub.put(encode(msg), attachment=attachment)
 
+    def put_raw(self, payload: bytes, header: BaseModel) -> None:
+        """Bulk arrays as the payload, their JSON header (``header``) as the attachment."""
+        self._pub.put(payload, attachment=encode(header))
+
     def undeclare(self) -> None:
         try:
             self._pub.undeclare()

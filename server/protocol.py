@@ -25,12 +25,18 @@ SCHEMA_VERSION = 1
 # ---------------------------------------------------------------------------------------------
 
 ROOT = "pushpick"
-ROLES = ("cell", "perception", "control", "orchestrator", "dashboard")
+ROLES = ("cell", "perception", "control", "orchestrator", "dashboard", "sim")
 
 
 def key(cell: str, role: str, topic: str) -> str:
     """The key of ``topic`` served by ``role`` in ``cell`` (``*`` wildcards allowed)."""
     return f"{ROOT}/{cell}/{role}/{topic}"
+
+
+def sim_truth_key(cell: str) -> str:
+    """``pushpick/<cell>/sim/truth``: a simulator's ground truth (metrics, recordings, the
+    dashboard's truth overlay). No worker subscribes to it: a robot cell has no such key."""
+    return key(cell, "sim", SIM_TRUTH)
 
 
 def alive_key(cell: str, role: str, ident: str) -> str:
@@ -77,10 +83,13 @@ CELL_INFO = "info"  # query -> CellInfo
 CELL_STATE = "state"  # pub, latest wins -> CellState
 CELL_CMD = "cmd"  # pub, never dropped <- CellCommand
 CELL_FRAME = "frame"  # query -> one payload of raw arrays, FrameHeader in the attachment
+CELL_CAMERA = "camera"  # pub at the camera rate (cell clock) -> raw arrays, FrameHeader attached
 CELL_ESTOP = "estop"  # query <- EstopRequest, answered once motion is latched off -> EstopReply
 CELL_ESTOP_RELEASE = "estop/release"  # query <- EstopReleaseRequest -> EstopReply
 PERCEPTION_ESTIMATE = "estimate"  # query <- EstimateRequest -> SceneEstimateMsg
-PERCEPTION_TRACK = "track"  # pub at the camera rate during a push -> TrackMsg
+PERCEPTION_TRACK = "track"  # pub, one per camera frame while tracking -> TrackMsg
+PERCEPTION_TRACK_START = "track/start"  # query <- TrackRequest -> TrackMsg (the first estimate)
+SIM_TRUTH = "truth"  # role "sim": pub -> SimTruthMsg; simulators only, never read by a worker
 CONTROL_PLAN = "plan"  # query <- PlanRequest -> PlanReply
 CONTROL_EXECUTE = "execute"  # query <- ExecuteRequest -> ExecuteAck (at once)
 CONTROL_TELEMETRY = "telemetry"  # pub -> TelemetryMsg, every control period
@@ -484,9 +493,6 @@ class CellInfo(Msg):
     limits: CellLimits
     cameras: list[CameraInfo]
     capabilities: list[str] = Field(description="e.g. ['push', 'grasp', 'rgbd', 'tactile']")
-    objects: list[str] = Field(
-        default_factory=list, description="ids of the objects the cell tracks"
-    )
 
 
 # velocity: planar pusher velocity; place: pusher tip to a start point (from above, then down);
@@ -568,9 +574,8 @@ class CellState(Msg):
     applied: AppliedCommand | None = None
     p_WP: Vec3 = Field(description="pusher tip position in W, m")
     v_WP: Vec2 = Field(description="pusher tip velocity being executed, m/s")
-    contact: bool = False
-    objects: dict[str, Pose2D] = Field(
-        default_factory=dict, description="tracked planar poses in W"
+    contact: bool = Field(
+        default=False, description="the pusher touches something (its force or contact sensor)"
     )
     gripper_width_m: float = 0.0
     gripper_force_n: float = 0.0
@@ -579,8 +584,7 @@ class CellState(Msg):
         default_factory=list,
         description="per finger (left, right): f_n, f_t x, f_t y, τ_n (N, N·m)",
     )
-    touching: str = Field(default="", description="id of the object the pusher is pushing")
-    holding: str = Field(default="", description="id of the object in the gripper")
+    holding: str = Field(default="", description="what the gripper holds ('' when empty)")
     estopped: bool = False
     stopped_reason: str = Field(
         default="", description="why motion was last stopped (watchdog, e-stop…)"
@@ -671,16 +675,46 @@ class EstimateRequest(Msg):
 
 
 class TrackMsg(Msg):
-    """Slider pose from the perception worker's tracker (``perception/track``)."""
+    """Slider pose from the perception worker's tracker (``perception/track``), one per frame.
+
+    ``stamp_s`` is the frame's capture time on the cell clock: the consumer measures the
+    estimate's age against its own cell time (capture → command applied). ``lost`` is raised
+    after a few frames without a fit; the pose is then the last good one and must not be used."""
 
     cell: str
     job_id: str = ""
     seq: int
-    stamp_s: float = Field(description="cell clock of the frame")
+    stamp_s: float = Field(description="capture time of the frame, cell clock, s")
+    estimate_wall_s: float = Field(default=0.0, description="wall clock when it was computed")
+    processing_s: float = Field(default=0.0, ge=0.0, description="tracker time on this frame")
     object_id: str
     pose: Pose2D | None = None
+    quality: float = Field(default=0.0, ge=0.0, le=1.0, description="fraction of the top face seen")
+    sigma_xy_m: float | None = Field(default=None, description="1-σ position uncertainty, m")
+    sigma_theta_rad: float | None = Field(default=None, description="1-σ heading uncertainty")
     success: bool
+    lost: bool = False
     reason: str = ""
+
+
+class TrackRequest(Msg):
+    """Start tracking one slider (``perception/track/start``): the id and pose a plan names."""
+
+    job_id: str
+    object_id: str
+    pose: Pose2D = Field(description="where the plan expects it (the plan's start)")
+    size_m: Vec3 | None = Field(default=None, description="box extents; None: from the scene")
+
+
+class SimTruthMsg(Msg):
+    """``sim/truth``: a simulator's true object poses and pusher (never from a robot cell)."""
+
+    cell: str
+    t_s: float = Field(description="cell clock, s")
+    objects: dict[str, Pose2D]
+    sizes_m: dict[str, Vec3] = Field(default_factory=dict)
+    p_WP: Vec2 | None = None
+    touching: str = Field(default="", description="id of the object the pusher pushes")
 
 
 class PlanRequest(Msg):

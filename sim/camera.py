@@ -105,6 +105,22 @@ class Frame:
         )
 
 
+PUSHER_SIZE = (0.012, 0.012, 0.25)  # m: the pusher rod (x, y, height), dark steel
+PUSHER_TIP_Z = 0.005  # m: the rod's tip above the table while pushing
+
+
+def pusher_body(p_WP: tuple[float, float] | np.ndarray) -> SceneObject:
+    """The pusher rod standing at ``p_WP`` (its tip 5 mm above the table), to render with the
+    scene: a tracker sees it touching the pushed face and hiding part of the top."""
+    from perception_worker.models import box_mesh
+    from sim.scene import planar_pose
+
+    size = np.asarray(PUSHER_SIZE, float)
+    v, f = box_mesh(size)
+    X = planar_pose(float(p_WP[0]), float(p_WP[1]), 0.0, PUSHER_TIP_Z + size[2] / 2)
+    return SceneObject("pusher", "crate", X, size, v, f, (0.18, 0.18, 0.2))
+
+
 def _marker_bitmap(obj: SceneObject) -> np.ndarray | None:
     if obj.marker is None:
         return None
@@ -169,9 +185,15 @@ class RgbdCamera:
         K[:2] *= factor
         return RgbdCamera(K, round(WIDTH * factor), round(HEIGHT * factor), **kw)
 
-    def render(self, scene: Scene, rng: np.random.Generator | None = None) -> Frame:
-        """Render ``scene``; with ``rng`` None the frame is noise-free."""
-        bodies = scene.bodies()
+    def render(
+        self,
+        scene: Scene,
+        rng: np.random.Generator | None = None,
+        extra: tuple[SceneObject, ...] = (),
+    ) -> Frame:
+        """Render ``scene`` and the ``extra`` bodies (the pusher: no instance id); with ``rng``
+        None the frame is noise-free."""
+        bodies = scene.bodies() + tuple(extra)
         rc = o3d.t.geometry.RaycastingScene()
         tx, ty = scene.table_extent
         table_v = np.array(

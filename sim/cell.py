@@ -30,6 +30,7 @@ from typing import Any, Literal
 import numpy as np
 
 from server.protocol import (
+    CELL_CAMERA,
     CELL_CMD,
     CELL_ESTOP,
     CELL_ESTOP_RELEASE,
@@ -48,14 +49,15 @@ from server.protocol import (
     EstopRequest,
     FrameHeader,
     HealthMsg,
-    Pose2D,
     Pose3D,
+    SimTruthMsg,
     alive_key,
     alive_selector,
     decode,
     estop_key,
     key,
     release_subject,
+    sim_truth_key,
 )
 
 log = logging.getLogger("pushpick.cell")
@@ -92,17 +94,13 @@ class Reading:
 
     p_WP: tuple[float, float, float]
     v_WP: tuple[float, float]
-    contact: bool = False
-    objects: dict[str, tuple[float, float, float]] = field(
-        default_factory=dict
-    )  # tracked (x, y, θ)
+    contact: bool = False  # the pusher touches something (force / contact sensing)
     gripper_width_m: float = 0.0
     gripper_force_n: float = 0.0
     gripper_z_m: float = 0.0
     tactile: tuple[float, ...] = ()  # per finger (left, right): f_n, f_t x, f_t y, τ_n
     faults: tuple[str, ...] = ()
-    touching: str = ""  # the object being pushed
-    holding: str = ""  # the object in the gripper
+    holding: str = ""  # what the gripper holds
 
 
 @dataclass(frozen=True)
@@ -160,6 +158,15 @@ class CellDriver(ABC):
         """The latest RGB-D frame, or None when the cell has no camera."""
         return None
 
+    def stream_job(self) -> Callable[[], Frame | None]:
+        """Like ``frame_job`` for the published camera stream (``cell/camera``), which may use a
+        lower-resolution camera profile than the stills; the default is ``frame_job``."""
+        return self.frame_job()
+
+    def truth(self) -> SimTruthMsg | None:
+        """A simulator's ground truth for ``sim/truth`` (metrics, recordings); None for hardware."""
+        return None
+
     def frame_job(self) -> Callable[[], Frame | None]:
         """Called on the runtime's thread; returns what produces the current frame on the frame
         thread (so a slow camera or renderer never stalls the control clock). It may use only
@@ -206,6 +213,7 @@ class CellRuntimeConfig:
     lockstep_watchdog_s: float = 0.5  # lockstep: stop after this wall time without one
     idle_publish_s: float = 0.1  # republish the latest state this often when nothing ticks
     dedup_window: int = 4096  # how many recent command ids are remembered
+    camera_rate_hz: float | None = None  # frames published on cell/camera; None: the camera's
 
 
 def _pose3d(X: np.ndarray) -> Pose3D:
@@ -246,9 +254,16 @@ class CellRuntime:
         self._stopped_wall = 0.0  # commands received (wall clock) before the last stop are void
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
+        # (query item or None for a published frame, the frame job, its capture stamp)
         self._frames: queue.Queue[tuple[Any, Callable[[], Frame | None], float]] = queue.Queue(
             maxsize=4
         )
+        cams = self.info.cameras
+        rate = cfg.camera_rate_hz or (cams[0].rate_hz if cams else 0.0)
+        self.camera_period_s = 1.0 / rate if cams and rate > 0 else None
+        self._next_frame_t = 0.0
+        self._camera_pub: Any = None
+        self._truth_pub: Any = None
         self.counters = {
             "accepted": 0,
             "duplicate": 0,
@@ -257,6 +272,7 @@ class CellRuntime:
             "watchdog": 0,
             "estop": 0,
             "dropped": 0,
+            "frames_dropped": 0,
         }
         self._started = time.monotonic()
 
@@ -360,6 +376,30 @@ class CellRuntime:
         self.driver.advance(dt)
         self.t_s = round(self.t_s + dt, 9)
         self.seq += 1
+        self._maybe_capture()
+
+    def _maybe_capture(self) -> None:
+        """Publish a frame when the camera period has elapsed on the cell clock (the frame is
+        stamped with the tick it shows: its capture time)."""
+        if self._camera_pub is None or self.camera_period_s is None:
+            return
+        if self.t_s + 1e-9 < self._next_frame_t:
+            return
+        self._next_frame_t = self.t_s + self.camera_period_s
+        try:
+            self._frames.put_nowait((None, self.driver.stream_job(), self.t_s))
+        except queue.Full:
+            self.counters["frames_dropped"] += 1  # a camera drops frames; never the clock
+
+    def publish_state(self, state_pub: Any) -> None:
+        """``cell/state``, and the simulator's truth on ``sim/truth`` (a robot has none)."""
+        state_pub.put(self.state())
+        if self._truth_pub is not None:
+            truth = self.driver.truth()
+            if truth is not None:
+                self._truth_pub.put(
+                    truth.model_copy(update={"cell": self.cfg.cell, "t_s": self.t_s})
+                )
 
     def state(self) -> CellState:
         r = self.driver.read()
@@ -373,12 +413,10 @@ class CellRuntime:
             p_WP=[float(v) for v in r.p_WP],
             v_WP=[float(v) for v in r.v_WP],
             contact=r.contact,
-            objects={k: Pose2D(x=v[0], y=v[1], theta=v[2]) for k, v in r.objects.items()},
             gripper_width_m=r.gripper_width_m,
             gripper_force_n=r.gripper_force_n,
             gripper_z_m=r.gripper_z_m,
             tactile=[float(v) for v in r.tactile],
-            touching=r.touching,
             holding=r.holding,
             estopped=self.estopped,
             stopped_reason=self.stopped_reason,
@@ -459,6 +497,10 @@ class CellRuntime:
             ):
                 self.bus.serve(key(cell, "cell", topic), inbox, tag)
             state_pub = self.bus.publisher(key(cell, "cell", CELL_STATE))
+            if self.camera_period_s is not None:
+                self._camera_pub = self.bus.publisher(key(cell, "cell", CELL_CAMERA))
+            if self.driver.truth() is not None:
+                self._truth_pub = self.bus.publisher(sim_truth_key(cell))
             controllers = self.bus.presence(alive_selector(cell, "control"))
             self.bus.declare_alive(alive_key(cell, "cell", ident))
             log.info(
@@ -468,7 +510,8 @@ class CellRuntime:
                 self.cfg.clock,
                 self.period_s,
             )
-            state_pub.put(self.state())
+            self.publish_state(state_pub)
+            self._maybe_capture()
             frames = threading.Thread(
                 target=self._frame_loop, args=(stop,), daemon=True, name="cell-frames"
             )
@@ -512,7 +555,7 @@ class CellRuntime:
                 )
                 publish = True
             if publish or now - last_pub > self.cfg.idle_publish_s:
-                state_pub.put(self.state())
+                self.publish_state(state_pub)
                 last_pub = now
 
     def _handle(self, item: Any, state_pub: Any, ident: str) -> bool:
@@ -583,9 +626,18 @@ class CellRuntime:
             try:
                 got = self.frame_reply(job(), t_s)
             except Exception as exc:  # noqa: BLE001 - a failed frame is the querier's error, not ours
-                self.bus.reply_error(item, f"frame failed: {type(exc).__name__}: {exc}")
+                if item is None:
+                    log.warning("cell %s: frame at %.3f s failed: %s", self.cfg.cell, t_s, exc)
+                else:
+                    self.bus.reply_error(item, f"frame failed: {type(exc).__name__}: {exc}")
                 continue
-            if got is None:
+            if item is None:
+                if got is not None and not stop.is_set():
+                    try:
+                        self._camera_pub.put_raw(got[1], got[0])
+                    except Exception as exc:  # noqa: BLE001 - the session closes under a late frame
+                        log.debug("cell %s: frame not published: %s", self.cfg.cell, exc)
+            elif got is None:
                 self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
             else:
                 self.bus.reply(item, got[0], payload=got[1])

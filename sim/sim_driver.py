@@ -2,9 +2,14 @@
 
 The world (scene, pusher–slider plant with its delay and noise, camera, grasp plant) is the
 pick engineer's ``SimWorld``; this module only maps the cell commands onto it and its state
-onto a ``Reading``. Driver options (``pushpick.toml`` / ``CellProcessConfig.options``):
-``camera_scale`` (1.0 = 640 × 480), ``camera_rate_hz`` (5: the frame rate the renderer sustains
-beside the control loop). The scene is the seed's section-6 layout drawn from ``seed``.
+onto a ``Reading`` — what a robot cell measures: the pusher, contact, the gripper and tactile
+readings, never an object's pose. The true scene goes out only through ``truth()`` (the
+runtime publishes it on the sim-only ``sim/truth`` key). Driver options (``pushpick.toml`` /
+``CellProcessConfig.options``): ``camera_scale`` (1.0 = 640 × 480, the ``cell/frame`` stills
+the scene estimate reads), ``stream_scale`` (0.3 = 192 × 144, the ``cell/camera`` stream the
+slider tracker reads: a camera profile a renderer on two cores sustains every period),
+``camera_rate_hz`` (default one frame per control period). Frames show the pusher rod.
+The scene is the seed's section-6 layout drawn from ``seed``.
 
 Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
 period of the grasp force loop (``dt_s``, 2 ms by default in ``control_worker.grasp.execution``). In
@@ -21,7 +26,15 @@ from typing import Any
 
 import numpy as np
 
-from server.protocol import CameraInfo, CellCommand, CellInfo, CellLimits, Pose3D
+from server.protocol import (
+    CameraInfo,
+    CellCommand,
+    CellInfo,
+    CellLimits,
+    Pose2D,
+    Pose3D,
+    SimTruthMsg,
+)
 from sim.cell import Applied, CellDriver, DriverConfig, Frame, Reading
 
 TIP_Z = 0.02  # m, pusher tip height while pushing
@@ -57,9 +70,10 @@ class SimDriver(CellDriver):
             wcfg = replace(wcfg, period_s=float(config.period_s))
         self.world = SimWorld(scene, wcfg)
         self._pool: Any = None
-        # What the renderer sustains beside the control loop (640 × 480 ray casting costs tens of
-        # ms a frame here): the rate the perception worker tracks at, in cell time.
-        self._camera_rate_hz = float(opts.get("camera_rate_hz", 5.0))
+        # A fresh frame every control period by default (the push loop's feedback), at the
+        # stream's lower resolution (640 × 480 ray casting costs hundreds of ms on two cores).
+        self._camera_rate_hz = float(opts.get("camera_rate_hz", 1.0 / self.world.period_s))
+        self._stream_scale = float(opts.get("stream_scale", 0.3))
         self._ticks = 0
         self._reading: Reading | None = None
         self._gripper_cmd: CellCommand | None = None
@@ -96,7 +110,18 @@ class SimDriver(CellDriver):
                 )
             ],
             capabilities=["push", "grasp", "rgbd", "tactile"],
-            objects=[o.id for o in w.scene.objects],
+        )
+
+    def truth(self) -> SimTruthMsg:
+        w = self.world
+        st = w.state()
+        return SimTruthMsg(
+            cell=self.config.cell,
+            t_s=st.t,
+            objects={k: Pose2D(x=v[0], y=v[1], theta=v[2]) for k, v in st.poses.items()},
+            sizes_m={o.id: [float(v) for v in o.size] for o in w.scene.objects},
+            p_WP=None if st.p_WP is None else [st.p_WP[0], st.p_WP[1]],
+            touching=st.contact or "",
         )
 
     def connect(self) -> None:
@@ -120,10 +145,6 @@ class SimDriver(CellDriver):
     def _read(self) -> Reading:
         w = self.world
         st = w.state()
-        tracked = dict(st.tracked)
-        pushed = w.measured_slider()
-        if pushed is not None and st.contact is not None:
-            tracked[st.contact] = pushed  # the plant's own measurement (its noise and delay)
         p = st.p_WP
         tac: tuple[float, ...] = ()
         if st.tactile is not None:
@@ -133,12 +154,10 @@ class SimDriver(CellDriver):
             p_WP=(p[0], p[1], TIP_Z) if p is not None else (0.0, 0.0, PARKED_Z),
             v_WP=st.applied_v,
             contact=st.contact is not None,
-            objects=tracked,
             gripper_force_n=st.gripper_force_n,
             gripper_z_m=self._z,
             tactile=tac,
             faults=st.faults,
-            touching=st.contact or "",
             holding=st.holding or "",
         )
 
@@ -155,7 +174,9 @@ class SimDriver(CellDriver):
             return Applied(v, bool(reason), reason)
         if cmd.kind == "place" and cmd.p_WP is not None:
             touched = w.place_pusher(cmd.p_WP)  # an object id, "free" or "inside <id>"
-            return Applied((0.0, 0.0), False, touched, ok=not touched.startswith("inside"))
+            if touched.startswith("inside"):  # a robot feels a collision, not whose it was
+                return Applied((0.0, 0.0), False, "the tip collided on the way down", ok=False)
+            return Applied((0.0, 0.0), False, "free" if touched == "free" else "contact")
         if cmd.kind == "retract":
             w.release_pusher()
             return Applied(reason="retracted")
@@ -210,14 +231,27 @@ class SimDriver(CellDriver):
         return self.frame_job()()
 
     def frame_job(self) -> Callable[[], Frame]:
+        return self._job(1.0, 1)
+
+    def stream_job(self) -> Callable[[], Frame]:
+        from sim.camera import WIDTH
+
+        # stream_scale is of the 640 × 480 sensor, never finer than the stills
+        return self._job(min(1.0, self._stream_scale * WIDTH / self.world.camera.width), 2)
+
+    def _job(self, scale: float, stream: int) -> Callable[[], Frame]:
         # The scene is immutable and the camera pose copied, so the frame can be rendered
         # elsewhere; noise is seeded by the tick the frame shows (the same run, the same frames).
         c = self.world.camera
+        K = np.asarray(c.K, float).copy()
+        K[:2] *= scale
+        p = self.world.state().p_WP
         args = (
-            (np.asarray(c.K).tolist(), c.width, c.height, c.noise, c.z_max),
+            (K.tolist(), round(c.width * scale), round(c.height * scale), c.noise, c.z_max),
             self.world.scene,
             np.array(c.X_WC),
-            [self.config.seed, 1, self._ticks],
+            [self.config.seed, stream, self._ticks],
+            p,
         )
         pool = self._render_pool()
         if pool is None:
@@ -244,9 +278,12 @@ class SimDriver(CellDriver):
 _CAMERAS: dict[Any, Any] = {}  # per rendering process: cameras by their intrinsics
 
 
-def _render(cam_spec: tuple, scene: Any, X_WC: np.ndarray, seed: list[int]) -> Frame:
-    """Render one frame (in the rendering process, or in the frame thread)."""
-    from sim.camera import RgbdCamera
+def _render(
+    cam_spec: tuple, scene: Any, X_WC: np.ndarray, seed: list[int], p_WP: Any = None
+) -> Frame:
+    """Render one frame (in the rendering process, or in the frame thread), with the pusher
+    rod where it is placed."""
+    from sim.camera import RgbdCamera, pusher_body
 
     K, width, height, noise, z_max = cam_spec
     key = (tuple(map(tuple, K)), width, height, noise, z_max)
@@ -254,7 +291,8 @@ def _render(cam_spec: tuple, scene: Any, X_WC: np.ndarray, seed: list[int]) -> F
     if cam is None:
         cam = _CAMERAS[key] = RgbdCamera(np.array(K), width, height, noise=noise, z_max=z_max)
     cam.X_WC = X_WC
-    f = cam.render(scene, np.random.default_rng(seed))
+    extra = () if p_WP is None else (pusher_body(p_WP),)
+    f = cam.render(scene, np.random.default_rng(seed), extra)
     return Frame(
         rgb=f.rgb, depth_m=f.depth_m, K=np.asarray(f.K), X_WC=np.asarray(f.X_WC), camera="wrist"
     )

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from server.protocol import CameraInfo, CellCommand, CellInfo, CellLimits
+from server.protocol import CameraInfo, CellCommand, CellInfo, CellLimits, Pose2D, SimTruthMsg
 from sim.cell import Applied, CellDriver, DriverConfig, Frame, Reading
 
 MAX_SPEED = 0.2  # m/s
@@ -73,7 +73,6 @@ class FakeDriver(CellDriver):
                 )
             ],
             capabilities=["push", "grasp", "rgbd", "tactile"],
-            objects=["box_0", "fruit_0"],
         )
 
     def connect(self) -> None:
@@ -89,17 +88,21 @@ class FakeDriver(CellDriver):
             p_WP=(float(self.p[0]), float(self.p[1]), float(self.p[2])),
             v_WP=(float(self.v[0]), float(self.v[1])),
             contact=contact,
-            objects={
-                "box_0": (float(self.box[0]), float(self.box[1]), float(self.box[2])),
-                "fruit_0": (float(self.fruit[0]), float(self.fruit[1]), 0.0),
-            },
             gripper_width_m=self.width,
             gripper_force_n=f,
             gripper_z_m=self.z,
             tactile=(f, 0.0, 0.0, 0.0, f, 0.0, 0.0, 0.0),
-            touching="box_0" if contact else "",
             holding=self.holding,
         )
+
+    def truth(self) -> SimTruthMsg:
+        """The box's true pose (``sim/truth``): what the test's stand-in tracker reports."""
+        x, y, th = (float(v) for v in self.box)
+        return SimTruthMsg(
+            cell=self.config.cell, t_s=0.0, objects={"box_0": Pose2D(x=x, y=y, theta=th)},
+            sizes_m={"box_0": [2 * BOX_HALF, 2 * BOX_HALF, 0.05]},
+            p_WP=[float(self.p[0]), float(self.p[1])],
+        )  # fmt: skip
 
     def _contact(self) -> bool:
         d = np.abs(self.p[:2] - self.box[:2])

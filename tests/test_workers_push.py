@@ -33,7 +33,7 @@ from server.protocol import (
     decode,
     key,
 )
-from tests.bus_helpers import FAKE, procs
+from tests.bus_helpers import FAKE, TruthTracker, procs
 
 PERIOD = 0.05  # the MPC's T_s (Table 4)
 
@@ -106,6 +106,7 @@ def _system(clock: str, ps: Any, bus: Bus, hub: str, cell: str) -> _System:
     assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(
         cell, "cell", timeout_s=30
     )
+    TruthTracker(bus, cell)  # the fake cell has no images: the test stands in for perception
     return _System(cell_proc, ctl, peer, io)
 
 

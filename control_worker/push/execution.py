@@ -7,11 +7,19 @@ tracked slider pose and the pusher tip position, and send back the world velocit
 The plan's pusher start decides the pushed face, hence the slider frame S of the MPC (x_S along
 the push, a = extent along it, b = face width). Tracked yaws of a box are ambiguous modulo π,
 so θ_S is unwrapped against the previous period modulo π.
+
+Measured delay (seed 001 §3.3: the delay comes from the vision pipeline): a tracked pose is
+stamped with its frame's capture time. ``step`` takes that stamp; the state at capture (the
+tracked pose and the pusher where it was then) is carried to the present through the commands
+that ran since (``MeasurementAge``), and the controller's FIFO then covers the actuation delay
+``d``. A measurement of age 0 (lockstep, noisy truth) goes to the controller unchanged.
 """
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass, replace
+from typing import Any
 
 import numpy as np
 
@@ -29,6 +37,37 @@ class PushExecParams:
     )
     target_tol_m: float = 0.012  # the push succeeds if it ends this close to the target
     start_tol_m: float = 0.03  # the tracked object must start this close to the plan's start
+
+
+class MeasurementAge:
+    """The commands that ran in past periods, to carry a stamped measurement to the present.
+
+    ``record(v)`` is called once per period with the command just issued; with an actuation
+    delay of d periods the command that runs during that period is the one issued d periods
+    earlier (zero before the first). ``advance(x, age_s)`` integrates the model from the state
+    measured ``age_s`` ago through the ``round(age_s / Ts)`` commands that ran since."""
+
+    def __init__(self, model: Any, d: int, Ts: float, substeps: int = 5, keep: int = 40) -> None:
+        self.model, self.d, self.Ts, self.substeps = model, int(d), float(Ts), int(substeps)
+        self._issued: deque[np.ndarray] = deque(maxlen=keep + self.d + 1)
+        self._ran: deque[np.ndarray] = deque(maxlen=keep)
+        self.last_age_periods = 0
+
+    def periods(self, age_s: float) -> int:
+        return max(0, int(round(age_s / self.Ts)))
+
+    def advance(self, x: np.ndarray, age_s: float) -> np.ndarray:
+        n = min(self.periods(age_s), len(self._ran))
+        self.last_age_periods = n
+        x = np.asarray(x, float).copy()
+        for v in list(self._ran)[len(self._ran) - n :]:
+            x = self.model.integrate(x, v, self.Ts, self.substeps, world=True)
+        return x
+
+    def record(self, v_WP: np.ndarray) -> None:
+        self._issued.append(np.asarray(v_WP, float).copy())
+        k = len(self._issued) - 1 - self.d
+        self._ran.append(self._issued[k].copy() if k >= 0 else np.zeros(2))
 
 
 def face_of(plan: PushPlanMsg) -> int:
@@ -52,6 +91,9 @@ class PushSession:
         a, b = (size[0], size[1]) if self.face % 2 == 0 else (size[1], size[0])
         self.control = replace(c, a=a, b=b)
         self.ctl = PushController(self.control)
+        c2 = self.control
+        self.age = MeasurementAge(self.ctl.model, c2.d, c2.Ts, c2.predictor_substeps)
+        self.ages_s: list[float] = []
         self._theta: float | None = None
         self._seq = 0
         self._t0: float | None = None
@@ -84,11 +126,24 @@ class PushSession:
         return np.array([pose[0], pose[1], theta, r[1]])
 
     def step(
-        self, slider_pose_W: tuple[float, float, float], p_WP: tuple[float, float], t: float
+        self,
+        slider_pose_W: tuple[float, float, float],
+        p_WP: tuple[float, float],
+        t: float,
+        capture_s: float | None = None,
     ) -> tuple[np.ndarray, TelemetryMsg]:
-        """(world pusher velocity command (m/s), telemetry) for this control period."""
+        """(world pusher velocity command (m/s), telemetry) for this control period.
+
+        ``slider_pose_W`` and ``p_WP`` are both at ``capture_s`` (the frame's capture stamp on
+        the cell clock; None: now, ``t``); the measured delay ``t − capture_s`` is compensated
+        through the commands that ran since, on top of the controller's actuation delay."""
         pose = tuple(float(v) for v in slider_pose_W)
         x = self._state(pose, p_WP)  # type: ignore[arg-type]
+        age = 0.0 if capture_s is None else max(0.0, float(t) - float(capture_s))
+        self.ages_s.append(age)
+        if age > 0.0:
+            x = self.age.advance(x, age)
+            pose = (float(x[0]), float(x[1]), float(x[2]) - self.face * np.pi / 2)
         if self._t0 is None:
             self._t0 = t
             off = float(np.hypot(pose[0] - self.plan.start.x, pose[1] - self.plan.start.y))
@@ -104,9 +159,11 @@ class PushSession:
                 self.ctl.reset(x, wps, t)
         if self._failure:
             v = np.zeros(2)
+            self.age.record(v)
             tel = self._telemetry(t, x, x, np.zeros(2), "ST", {}, {"stop": self._failure}, 0.0)
             return v, tel
         st = self.ctl.step(x, t)
+        self.age.record(np.asarray(st.v_WP, float))
         self._last = st
         self._last_pose = np.array(pose)
         self.max_abs_py = max(self.max_abs_py, abs(float(x[3])))
@@ -117,6 +174,11 @@ class PushSession:
         statuses = dict(zip(("ST", "SL", "SR"), st.statuses, strict=True))
         tel = self._telemetry(t, x, st.x_ref, st.u, st.mode or "ST", costs, statuses, st.solve_ms)
         return np.asarray(st.v_WP, float), tel
+
+    def delay_record(self) -> dict[str, float]:
+        """The measured delays (capture → command), s: median and max over the push."""
+        a = np.asarray(self.ages_s or [0.0])
+        return {"measured_delay_s_p50": float(np.median(a)), "measured_delay_s_max": float(a.max())}
 
     def _progress(self, x: np.ndarray) -> float:
         L = max(self.plan.push_length_m, 1e-6)
@@ -177,5 +239,6 @@ class PushSession:
                 "status": last.status,
                 "max_abs_p_y_m": self.max_abs_py,
                 "face": self.face,
+                **self.delay_record(),
             },
         )
