@@ -128,6 +128,7 @@ class ControlWorker:
         self._execs: queue.Queue[tuple[_Execution, ExecuteRequest]] = queue.Queue()
         self._started = time.monotonic()
         self._cmd_n = 0
+        self.tracks_used = 0  # track estimates the push loop acted on
         self.estopped = False
         self.cell_alive = False
         self._sizes: dict[
@@ -283,7 +284,13 @@ class ControlWorker:
                     status=status if self.cell_alive else "degraded",
                     uptime_s=time.monotonic() - self._started,
                     job_id=job,
-                    detail={"cell_alive": self.cell_alive},
+                    detail={
+                        "cell_alive": self.cell_alive,
+                        # what this process listens to: a robot cell's keys and the tracker's,
+                        # never sim/truth (tests/test_up.py checks it on a running service)
+                        "subscriptions": list(getattr(self.bus, "subscriptions", [])),
+                        "tracks_used": self.tracks_used,
+                    },
                 ),
             )
 
@@ -490,6 +497,7 @@ class ControlWorker:
                 pushers[round(state.t_s, 6)] = (state.p_WP[0], state.p_WP[1])
                 track = self._newest_track(ex, state, track)
                 assert track.pose is not None
+                self.tracks_used += 1
                 p_cap = pushers.get(round(track.stamp_s, 6), (state.p_WP[0], state.p_WP[1]))
                 v_WP, telemetry = session.step(
                     (track.pose.x, track.pose.y, track.pose.theta), p_cap, state.t_s,

@@ -175,7 +175,11 @@ class PerceptionWorker:
                         status="busy" if self.busy else "idle",
                         uptime_s=time.monotonic() - self._started,
                         job_id=self.busy,
-                        detail={"tracking": self._track_job, "frames_tracked": self.frames_tracked},
+                        detail={
+                            "tracking": self._track_job,
+                            "frames_tracked": self.frames_tracked,
+                            "subscriptions": list(getattr(self.bus, "subscriptions", [])),
+                        },
                     ),
                 )
             else:
@@ -240,8 +244,8 @@ class PerceptionWorker:
                 )
                 size = o.size_m
         if size is None:
-            self.bus.reply(item, self._track_msg(req.job_id, req.object_id, None, False,
-                                                 "no scene estimate of the pushed object's size"))  # fmt: skip
+            why = "no scene estimate of the pushed object's size"
+            self.bus.reply(item, self._track_msg(req.job_id, req.object_id, None, False, why))
             return
         self._track = SliderTrack(
             req.object_id,
@@ -254,11 +258,21 @@ class PerceptionWorker:
         if self._last_frame is not None:  # the newest frame (lockstep: the current tick's)
             self._track_frame(self._last_frame)
 
-    def _track_msg(self, job_id: str, object_id: str, pose: Pose2D | None, ok: bool, reason: str,
-                   **kw: Any) -> TrackMsg:  # fmt: skip
-        return TrackMsg(cell=self.cell, job_id=job_id, seq=self._track_seq, stamp_s=kw.pop("stamp_s", 0.0),
-                        estimate_wall_s=time.time(), object_id=object_id, pose=pose, success=ok,
-                        reason=reason, **kw)  # fmt: skip
+    def _track_msg(
+        self, job_id: str, object_id: str, pose: Pose2D | None, ok: bool, reason: str, **kw: Any
+    ) -> TrackMsg:
+        return TrackMsg(
+            cell=self.cell,
+            job_id=job_id,
+            seq=self._track_seq,
+            stamp_s=kw.pop("stamp_s", 0.0),
+            estimate_wall_s=time.time(),
+            object_id=object_id,
+            pose=pose,
+            success=ok,
+            reason=reason,
+            **kw,
+        )
 
     def _track_end(self, item: Any) -> None:
         try:

@@ -200,6 +200,7 @@ class Bus:
         # The user name this session authenticated with (names an e-stop release's releaser).
         self.subject = subject
         self._declared: list[Any] = []
+        self.subscriptions: list[str] = []  # every key expression subscribed to (health shows it)
 
     @classmethod
     def open(cls, cfg: BusConfig) -> Bus:
@@ -226,6 +227,7 @@ class Bus:
 
         sub = self.session.declare_subscriber(keyexpr, cb)
         self._declared.append(sub)
+        self.subscriptions.append(keyexpr)
         return sub
 
     def serve(self, keyexpr: str, inbox: Inbox, tag: str) -> Any:

@@ -88,8 +88,11 @@ class TruthTracker:
             if item.tag == "start":
                 req = decode(TrackRequest, item.payload)
                 self.job, self.obj, self.seq = req.job_id, req.object_id, 0
-                self.bus.reply(item, TrackMsg(cell=self.cell, job_id=req.job_id, seq=0, stamp_s=0.0,
-                                              object_id=req.object_id, pose=req.pose, success=True))  # fmt: skip
+                ack = TrackMsg(
+                    cell=self.cell, job_id=req.job_id, seq=0, stamp_s=0.0,
+                    object_id=req.object_id, pose=req.pose, success=True,
+                )  # fmt: skip
+                self.bus.reply(item, ack)
                 continue
             if not self.job:
                 continue
@@ -98,8 +101,11 @@ class TruthTracker:
                 continue
             pose = next(iter(truth.objects.values()))
             self.seq += 1
-            self.pub.put(TrackMsg(cell=self.cell, job_id=self.job, seq=self.seq, stamp_s=truth.t_s,
-                                  object_id=self.obj, pose=pose, quality=1.0, success=True))  # fmt: skip
+            msg = TrackMsg(
+                cell=self.cell, job_id=self.job, seq=self.seq, stamp_s=truth.t_s,
+                object_id=self.obj, pose=pose, quality=1.0, success=True,
+            )  # fmt: skip
+            self.pub.put(msg)
 
     def close(self) -> None:
         self.stop.set()

@@ -166,6 +166,43 @@ def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
         assert c.post(f"/jobs/{job['id']}/approve").status_code == 409
 
 
+def _worker_detail(
+    c: httpx.Client, cell: str, role: str, want: str, timeout_s: float = 20.0
+) -> dict:
+    """The health detail of a cell's worker once it reports ``want`` as non-zero."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        ws = [w for w in c.get("/workers").json() if w["cell"] == cell and w["role"] == role]
+        detail = (ws[0]["health"] or {}).get("detail", {}) if ws else {}
+        if detail.get(want) or time.monotonic() > deadline:
+            return detail
+        time.sleep(0.5)
+
+
+def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Service) -> None:
+    """A push job and a pick job (above) on cell2: the control worker pushed on the perception
+    worker's tracks, and neither worker subscribed to anything but a robot cell's keys and each
+    other's (the cell's state has no object pose; sim/truth is never among them)."""
+    with svc.client() as c:
+        spec = push_spec(c.get("/scene", params={"cell": "cell2", "refresh": "true"}).json())
+        job = submit(c, "cell2", spec)
+        done = wait_state(c, job["id"], TERMINAL, timeout_s=400)
+        assert "executing" in [e["state"] for e in events(c, job["id"])], done
+        control = _worker_detail(c, "cell2", "control", "tracks_used")
+        perception = _worker_detail(c, "cell2", "perception", "frames_tracked")
+    assert set(control["subscriptions"]) == {
+        "pushpick/cell2/cell/state",
+        "pushpick/cell2/perception/track",
+        "pushpick/cell2/estop",
+        "pushpick/all/estop",
+    }
+    assert set(perception["subscriptions"]) == {
+        "pushpick/cell2/control/result",
+        "pushpick/cell2/cell/camera",
+    }
+    assert control["tracks_used"] > 0 and perception["frames_tracked"] > 0
+
+
 def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
     with svc.client() as c:
         targets = {
