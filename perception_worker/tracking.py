@@ -220,8 +220,13 @@ class SliderTracker:
         overlap = np.bincount(lab_b[in_prev_b], minlength=n_lab)
         overlap[0] = 0
         best = int(np.argmax(overlap))
+        # The pusher rod seen across the top face cuts it in pieces: keep every piece lying
+        # mostly inside the previous footprint (a neighbour only grazes its margin).
+        sizes = np.bincount(lab_b, minlength=n_lab)
+        keep = overlap >= 0.5 * np.maximum(sizes, 1)
+        keep[best], keep[0] = True, False
         # The chosen region, grown back by the pixels the cut removed along its border.
-        region = cv2.dilate((labels == best).astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
+        region = cv2.dilate(keep[labels].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
         near = region[band] & in_prev_b
         if near.sum() < self.params.min_points:
             return "depth: top face not found"

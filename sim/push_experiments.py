@@ -1,7 +1,17 @@
 """The seed's pushing experiments (seed 001 §5.1–5.3) reproduced against the simulated plant.
 
-Every scenario runs under the same realistic conditions: pose noise σ = 1 mm and 0.5°,
-an actuation delay of d = 3 periods, and a plant μ_sp 20 % below the controller's model.
+Every scenario runs under the same realistic conditions: a loop delay of 3 periods, a plant
+μ_sp 20 % below the controller's model, and one of two feedbacks (``--feedback``):
+
+* ``tracker`` (default): every period the plant's true brick and the pusher rod are rendered
+  with ``sim.camera`` (192 × 144, the cell's stream profile), and ``perception_worker.tracking``
+  — the perception worker's code — tracks the brick in the frame. The frame reaches the
+  controller ``frame_latency_periods`` (1) after its capture; the robot's actuation delay is
+  the rest of the 3 (2). The controller compensates the delay it measures from the capture
+  stamp (``control_worker.push.execution.MeasurementAge``) and its FIFO the actuation delay;
+  p_y is the pusher's logged position at capture seen from the tracked pose.
+* ``noisy-truth``: the seed's idealised measurement, true pose + σ = 1 mm / 0.5° white noise,
+  with the whole 3-period delay as actuation (the controller's constant d = 3).
 ``run_scenario`` returns the per-period log and ``metrics``; ``write_figures`` draws the
 seed's layout (x, y, θ, p_y against their references; u_n, u_t; the chosen mode).
 """
@@ -9,6 +19,7 @@ seed's layout (x, y, θ, p_y against their references; u_n, u_t; the chosen mode
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
@@ -18,6 +29,7 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control_worker.push.control import PushController
+from control_worker.push.execution import MeasurementAge
 from control_worker.push.params import PushControlParams
 from control_worker.push.trajectory import error_in_frame
 from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
@@ -28,6 +40,7 @@ Array = NDArray[np.float64]
 SCENARIOS = ("open-loop", "std-mpc", "dc-mpc", "proposed", "disturbance", "trajectory")
 PLANTS = ("model", "mujoco")
 Plant = PusherSliderPlant | MuJoCoPusherPlant
+FEEDBACKS = ("tracker", "noisy-truth")
 MODE_CODE = {"ST": 0, "SL": 1, "SR": -1}
 
 
@@ -47,6 +60,9 @@ class Conditions:
     trajectory_points: tuple[tuple[float, float], ...] = ((0.07, 0.0), (0.12, 0.10))
     shoves: tuple[tuple[float, float], ...] = ((6.0, 0.024), (36.0, 0.020))  # (t, Δy)
     t_max_factor: float = 1.6  # run at most this × the nominal duration (+10 s)
+    frame_latency_periods: int = 1  # tracker feedback: capture → estimate at the controller
+    camera_scale: float = 0.3  # tracker feedback: 192 × 144 (the sim cell's stream profile)
+    slider_height_m: float = 0.056  # the juice brick's height (perception_worker.models)
     # a run is `completed` when the controller reached its goal and the true final pose is
     # within these of the last waypoint and the planned final heading
     goal_position_tol: float = 0.005  # m
@@ -161,6 +177,128 @@ def plant_record(cond: Conditions) -> dict[str, Any]:
     return {"plant_c_scale": cond.c_scale}
 
 
+class NoisyTruth:
+    """The seed's measurement: the plant's true state plus white noise, age 0."""
+
+    name = "noisy-truth"
+
+    def __init__(self, plant: Plant) -> None:
+        self.plant = plant
+        self.errors: list[Array] = []
+
+    def measure(self, t: float) -> tuple[Array, float]:
+        """(measured [x, y, θ, p_y] at its capture time, capture time)."""
+        return self.plant.measure(), t
+
+    def record(self) -> dict[str, Any]:
+        """Nothing measured about perception (there is none)."""
+        return {"feedback": self.name}
+
+
+class TrackerFeedback:
+    """The perception worker's slider tracker in the loop: render the plant's true scene (the
+    brick and the pusher rod) every period, deliver the frame ``latency`` periods later, track
+    it (``perception_worker.tracking.SliderTrack``), return the estimate with its capture stamp.
+    Records the tracking error against the truth at capture, the tracker's and the renderer's
+    time per frame."""
+
+    name = "tracker"
+
+    def __init__(
+        self, plant: Plant, p: PushControlParams, cond: Conditions, seed: int,
+        look_at_xy: tuple[float, float],
+    ) -> None:  # fmt: skip
+        from perception_worker.tracking import SliderTrack
+        from sim.camera import RgbdCamera, look_at
+
+        self.plant, self.p, self.cond = plant, p, cond
+        self.size = np.array([p.a, p.b, cond.slider_height_m])
+        self.cam = RgbdCamera.scaled(cond.camera_scale)
+        tx, ty = look_at_xy
+        self.cam.X_WC = look_at(np.array([tx - 0.12, ty, 0.55]), np.array([tx, ty, 0.0]))
+        self.rng = np.random.default_rng(np.random.SeedSequence([seed, 7]))
+        x0 = plant.true_state
+        self.track = SliderTrack("slider", self.size, x0[:3].copy())
+        self.pending: list[tuple[float, Any, Array, Array]] = []  # (t, frame, truth, pusher)
+        self.last: tuple[Array, float] | None = None
+        self.errors: list[Array] = []
+        self.track_s: list[float] = []
+        self.render_s: list[float] = []
+        self.failures = 0
+        self.lost = False
+
+    def _capture(self, t: float) -> None:
+        from sim.camera import pusher_body
+        from sim.scene import Scene, make_brick
+
+        q = self.plant.true_state
+        scene = Scene((make_brick("slider", q[:2], float(q[2]), self.size),))
+        t0 = time.perf_counter()
+        frame = self.cam.render(scene, self.rng, (pusher_body(self.plant.pusher_W),))
+        self.render_s.append(time.perf_counter() - t0)
+        self.pending.append((t, frame, q.copy(), self.plant.pusher_W))
+
+    def measure(self, t: float) -> tuple[Array, float]:
+        """The newest estimate whose frame has arrived: ([x, y, θ, p_y] at capture, capture t)."""
+        from control_worker.push.pusher_slider import rot_WS
+
+        self._capture(t)
+        due = t - self.cond.frame_latency_periods * self.p.Ts + 1e-9
+        while self.pending and self.pending[0][0] <= due:
+            tc, f, truth, p_W = self.pending.pop(0)
+            est = self.track.update(f.depth_m, f.rgb, f.K, f.X_WC, tc)
+            self.track_s.append(est.seconds)
+            self.lost = self.lost or est.lost
+            if not est.success:
+                self.failures += 1
+            q = est.pose
+            r = rot_WS(float(q[2])).T @ (p_W - q[:2])
+            self.last = (np.array([q[0], q[1], q[2], r[1]]), tc)
+            d = np.asarray(q, float) - truth[:3]
+            d[2] = math.atan2(math.sin(d[2]), math.cos(d[2]))
+            self.errors.append(d)
+        if self.last is None:  # before the first frame arrives: the tracker's initial pose
+            q = self.track.tracker.pose
+            r = rot_WS(float(q[2])).T @ (self.plant.pusher_W - q[:2])
+            return np.array([q[0], q[1], q[2], r[1]]), t
+        return self.last
+
+    def record(self) -> dict[str, Any]:
+        """Tracking error against the truth at capture, failures, tracker and renderer times."""
+        e = np.asarray(self.errors) if self.errors else np.zeros((1, 3))
+        pos = np.hypot(e[:, 0], e[:, 1])
+        th = np.abs(e[:, 2])
+        return {
+            "feedback": self.name,
+            "frames": len(self.errors),
+            "failed_frames": self.failures,
+            "lost": self.lost,
+            "track_error_position_m_p50": float(np.median(pos)),
+            "track_error_position_m_p95": float(np.percentile(pos, 95)),
+            "track_error_theta_rad_p50": float(np.median(th)),
+            "track_error_theta_rad_p95": float(np.percentile(th, 95)),
+            "tracker_ms_p50": float(np.median(self.track_s) * 1e3) if self.track_s else None,
+            "render_ms_p50": float(np.median(self.render_s) * 1e3) if self.render_s else None,
+            "image": [self.cam.width, self.cam.height],
+            "frame_latency_periods": self.cond.frame_latency_periods,
+        }
+
+
+def feedback_setup(
+    feedback: str, p: PushControlParams, cond: Conditions
+) -> tuple[PushControlParams, Conditions]:
+    """Controller and conditions of a feedback: with the tracker, ``frame_latency_periods`` of
+    the loop delay is the camera's (measured from stamps), the rest the robot's actuation (the
+    controller's constant d); the noise is the tracker's own, not the seed's white noise."""
+    if feedback not in FEEDBACKS:
+        raise ValueError(f"unknown feedback {feedback!r}; choose from {', '.join(FEEDBACKS)}")
+    if feedback == "noisy-truth":
+        return p, cond
+    L = min(cond.frame_latency_periods, cond.plant_delay)
+    cond = replace(cond, plant_delay=cond.plant_delay - L, pose_noise_xy=0.0, pose_noise_theta=0.0)
+    return replace(p, d=max(p.d - L, 0)), cond
+
+
 def controller_record(p: PushControlParams) -> dict[str, Any]:
     """Every controller parameter, for metrics.json: a run is reproducible from its record."""
     return {k: list(v) if isinstance(v, tuple) else v for k, v in asdict(p).items()}
@@ -172,10 +310,14 @@ def run_scenario(
     conditions: Conditions | None = None,
     params: PushControlParams | None = None,
     progress: Callable[[Iterable[int], int], Iterable[int]] | None = None,
+    feedback: str = "tracker",
 ) -> ScenarioRun:
-    """Run one closed-loop pushing scenario of seed 001 §5 against the simulated plant."""
+    """Run one closed-loop pushing scenario of seed 001 §5 against the simulated plant, with
+    the slider measured by ``feedback`` (``FEEDBACKS``)."""
     cond = conditions if conditions is not None else Conditions()
     p = scenario_params(name, params)
+    compensate = p.d > 0  # std-mpc compensates no delay, measured or not
+    p, cond = feedback_setup(feedback, p, cond)
     waypoints = cond.trajectory_points if name == "trajectory" else ((cond.line_length, 0.0),)
     plant = make_plant(
         p,
@@ -186,7 +328,14 @@ def run_scenario(
         shoves=cond.shoves if name == "disturbance" else (),
     )
     ctl = PushController(p)
-    x_meas = plant.measure()
+    fb: NoisyTruth | TrackerFeedback = (
+        NoisyTruth(plant)
+        if feedback == "noisy-truth"
+        else TrackerFeedback(plant, p, cond, seed, _view_centre(cond.x0, waypoints))
+    )
+    age = MeasurementAge(ctl.model, p.d, p.Ts, p.predictor_substeps)
+    wall0 = time.perf_counter()
+    x_meas, t_cap = fb.measure(0.0)
     ctl.reset(x_meas, waypoints, t0=0.0)
     traj = ctl.trajectory
     assert traj is not None
@@ -232,12 +381,10 @@ def run_scenario(
             if done:
                 status, reason = "goal_reached", "pushed the full length open loop"
         else:
-            step = ctl.step(x_meas, t)
-            u = step.u
-            v_WP = step.v_WP
-            mode = step.mode
-            costs = step.costs
-            solve_ms = step.solve_ms
+            x_now = age.advance(x_meas, t - t_cap) if compensate else x_meas
+            step = ctl.step(x_now, t)
+            age.record(step.v_WP)
+            u, v_WP, mode, costs, solve_ms = step.u, step.v_WP, step.mode, step.costs, step.solve_ms
             ref = step.x_ref[:3]
             seg = step.segment
             done = step.done
@@ -265,18 +412,29 @@ def run_scenario(
             break
         plant.apply(v_WP)
         plant.step()
-        x_meas = plant.measure()
+        x_meas, t_cap = fb.measure(t + p.Ts)
     else:
         status, reason = "time_limit", f"not finished after {n_max * p.Ts:.0f} s"
+    wall = time.perf_counter() - wall0
     log = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
     metrics = compute_metrics(name, log, status, reason, cond, waypoints, traj.X, p)
     est = ctl.ident_estimate
     if est is not None:
         metrics["identification"] = {**est.as_dict(), **true_parameters(p, cond)}
+    metrics["perception"] = fb.record()
+    metrics["wall_s"] = wall
+    metrics["real_time_factor"] = float(log["t"][-1] + p.Ts) / wall if wall > 0 else None
     wps = tuple((float(w[0]), float(w[1])) for w in waypoints)
     return ScenarioRun(
         name, seed, log, metrics, wps, {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon}
     )
+
+
+def _view_centre(x0: Sequence[float], waypoints: Sequence[Sequence[float]]) -> tuple[float, float]:
+    """Where the camera looks: the middle of the push's extent."""
+    pts = np.array([list(x0[:2])] + [list(w) for w in waypoints], float)
+    c = (pts.min(axis=0) + pts.max(axis=0)) / 2
+    return float(c[0]), float(c[1])
 
 
 def _switches(modes: Array) -> int:
@@ -444,6 +602,7 @@ def run_push_targets(
     conditions: Conditions | None = None,
     params: PushControlParams | None = None,
     progress: Callable[[Iterable[int], int], Iterable[int]] | None = None,
+    feedback: str = "tracker",
 ) -> dict[str, Any]:
     """Pushes from rest to random targets (one waypoint each) in closed loop with the plant.
 
@@ -454,6 +613,8 @@ def run_push_targets(
     cfg = config if config is not None else TargetsConfig()
     cond = conditions if conditions is not None else Conditions()
     p = params if params is not None else PushControlParams()
+    compensate = p.d > 0
+    p, cond = feedback_setup(feedback, p, cond)
     rng = np.random.default_rng(seed)
     runs: list[dict[str, Any]] = []
     paths: list[Array] = []
@@ -466,14 +627,22 @@ def run_push_targets(
         scale = float(rng.uniform(*cfg.mu_p_scale))
         plant = make_plant(p, cond, p.mu_p * scale, (0.0, 0.0, 0.0, 0.0), int(rng.integers(2**31)))
         ctl = PushController(p)
-        z = plant.measure()
+        fb: NoisyTruth | TrackerFeedback = (
+            NoisyTruth(plant)
+            if feedback == "noisy-truth"
+            else TrackerFeedback(plant, p, cond, seed, (target[0] / 2, target[1] / 2))
+        )
+        age = MeasurementAge(ctl.model, p.d, p.Ts, p.predictor_substeps)
+        z, t_cap = fb.measure(0.0)
         ctl.reset(z, [target], t0=0.0)
         traj = ctl.trajectory
         assert traj is not None
         nominal = r / p.u_nom[0] + abs(float(traj.X[0, 2])) / p.alpha
         status, reason, path = "time_limit", "", [plant.true_state[:2].copy()]
         for k in range(int((cond.t_max_factor * nominal + 10.0) / p.Ts)):
-            step = ctl.step(z, k * p.Ts)
+            z_now = age.advance(z, k * p.Ts - t_cap) if compensate else z
+            step = ctl.step(z_now, k * p.Ts)
+            age.record(step.v_WP)
             if step.done:
                 status, reason = step.status, step.reason
                 break
@@ -482,7 +651,7 @@ def run_push_targets(
                 break
             plant.apply(step.v_WP)
             plant.step()
-            z = plant.measure()
+            z, t_cap = fb.measure((k + 1) * p.Ts)
             path.append(plant.true_state[:2].copy())
         xt = plant.true_state
         dist = float(math.hypot(xt[0] - target[0], xt[1] - target[1]))
@@ -497,6 +666,7 @@ def run_push_targets(
                 "within_tolerance": dist <= cfg.tolerance_m,
                 "duration_s": plant.t,
                 "final_theta_rad": float(xt[2]),
+                "perception": fb.record(),
             }
         )
         paths.append(np.asarray(path))
@@ -507,6 +677,7 @@ def run_push_targets(
     summary = {
         "n": cfg.n,
         "seed": seed,
+        "feedback": feedback,
         "final_distance_m_p50": float(np.median(d)),
         "final_distance_m_p90": float(np.percentile(d, 90)),
         "final_distance_m_max": float(d.max()),

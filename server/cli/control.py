@@ -45,6 +45,7 @@ def register(groups: Groups) -> None:
     )
     _add_plant_options(p)
     _add_set_option(p, "before the scenario's own settings; e.g. --set H=35 --set W_H=6,6000,6,0")
+    _add_feedback_option(p)
 
     t = groups.command(
         "sim",
@@ -68,6 +69,7 @@ def register(groups: Groups) -> None:
     t.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     _add_plant_options(t, mismatch=False)
     _add_set_option(t, "e.g. --set riccati_terminal=false")
+    _add_feedback_option(t)
 
     b = groups.command(
         "bench",
@@ -164,6 +166,17 @@ def _conditions_from_args(args: argparse.Namespace):
     return replace(Conditions(), **changes)
 
 
+def _add_feedback_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--feedback",
+        choices=("tracker", "noisy-truth"),
+        default="tracker",
+        help="slider measurement: 'tracker' renders every period and runs the perception "
+        "worker's tracker (192 × 144, 1 period camera latency measured from the stamps, 2 of "
+        "actuation); 'noisy-truth' is the seed's σ = 1 mm / 0.5° (default tracker)",
+    )
+
+
 def _add_set_option(p: argparse.ArgumentParser, example: str) -> None:
     p.add_argument(
         "--set",
@@ -207,7 +220,9 @@ def _sim_push(args: argparse.Namespace) -> int:
         def bar(it, total, _name=name):
             return progress(it, desc=f"sim push {_name}", total=total)
 
-        run = run_scenario(name, seed=args.seed, conditions=cond, params=base, progress=bar)
+        run = run_scenario(
+            name, seed=args.seed, conditions=cond, params=base, progress=bar, feedback=args.feedback
+        )
         write_json(folder / "metrics.json", run.metrics)
         write_figures(run, folder)
         _save_log(run, folder / "log.npz")
@@ -240,6 +255,7 @@ def _sim_push_targets(args: argparse.Namespace) -> int:
         params=params,
         conditions=_conditions_from_args(args),
         progress=lambda it, total: progress(it, desc="sim push-targets", total=total),
+        feedback=args.feedback,
     )
     m = result["metrics"]
     write_json(root / "metrics.json", m)
