@@ -528,10 +528,31 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
         ),
         "render_frame": (lambda: cam.render(scene, rng), few),
     }
+    # The push loop's tracker: one frame of the cell's stream profile (192 × 144), the pusher
+    # rod touching the brick's face; render_stream_frame is the sim cell's cost per period.
+    from perception_worker.tracking import SliderTrack
+    from sim.camera import pusher_body
+
+    stream = RgbdCamera.scaled(0.3)
+    stream.X_WC = cam.X_WC
+    a = b0.size[0] / 2 + 0.006  # the rod's axis, behind the −x face
+    p_rod = b0.X_WO[:2, 3] - a * b0.X_WO[:2, 0]
+    rod = (pusher_body(p_rod),)
+    sframe = stream.render(scene, rng, rod)
+    track = SliderTrack("brick_0", b0.size, np.array([b0.X_WO[0, 3], b0.X_WO[1, 3], th]))
+    timed["track_update_stream"] = (
+        lambda: track.update(sframe.depth_m, sframe.rgb, sframe.K, sframe.X_WC, 0.0),
+        repeat,
+    )
+    timed["render_stream_frame"] = (lambda: stream.render(scene, rng, rod), repeat)
     out: dict[str, Any] = {
         "bench": "perception",
         "repeat": repeat,
         "image": [cam.width, cam.height],
+        "stream_image": [stream.width, stream.height],
+        "track_stream_ok": bool(
+            track.update(sframe.depth_m, sframe.rgb, sframe.K, sframe.X_WC, 0.0).success
+        ),
         "apple_roi_rays": cf.n_pixels,
         "search_renders": se.renders,
         "closed_form_vs_search_mm": float(np.linalg.norm(cf.t_CO - se.t_CO) * 1000),

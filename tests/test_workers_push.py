@@ -95,7 +95,9 @@ class _System:
     io: ZenohPipelineIO
 
 
-def _system(clock: str, ps: Any, bus: Bus, hub: str, cell: str) -> _System:
+def _system(
+    clock: str, ps: Any, bus: Bus, hub: str, cell: str, stale_after_s: float | None = None
+) -> _System:
     """A cell and a control worker on the hub, and the orchestrator's IO once both are seen."""
     peer = BusConfig(connect=(hub,))
     cell_proc = ps.start(
@@ -106,7 +108,8 @@ def _system(clock: str, ps: Any, bus: Bus, hub: str, cell: str) -> _System:
     assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(
         cell, "cell", timeout_s=30
     )
-    TruthTracker(bus, cell)  # the fake cell has no images: the test stands in for perception
+    # the fake cell has no images: the test stands in for perception
+    TruthTracker(bus, cell, stale_after_s=stale_after_s)
     return _System(cell_proc, ctl, peer, io)
 
 
@@ -244,4 +247,14 @@ def test_losing_the_cell_mid_push_ends_the_execution_with_cell_lost(hub) -> None
         res = run.result()
         assert not res.success and res.reason.startswith("cell lost"), res.reason
         assert time.monotonic() - t_kill < 5.0
+        io.close()
+
+
+def test_a_stale_slider_track_stops_the_push_with_slider_track_lost(hub) -> None:
+    bus, ep = hub
+    cell = "pt0"
+    with procs() as ps:
+        io = _system("lockstep", ps, bus, ep, cell, stale_after_s=0.3).io
+        res = io.execute(_Job(io, "stale-1").ctx, _plan(0.05), lambda t: None)
+        assert not res.success and res.reason.startswith("slider track lost"), res.reason
         io.close()
