@@ -113,15 +113,16 @@ class SimDriver(CellDriver):
         )
 
     def truth(self) -> SimTruthMsg:
+        # no w.state(): it draws the tracker noise, and truth is published at every state
         w = self.world
-        st = w.state()
+        p = w._p_WP
         return SimTruthMsg(
             cell=self.config.cell,
-            t_s=st.t,
-            objects={k: Pose2D(x=v[0], y=v[1], theta=v[2]) for k, v in st.poses.items()},
+            t_s=w.t,
+            objects={k: Pose2D(x=v[0], y=v[1], theta=v[2]) for k, v in w.true_poses().items()},
             sizes_m={o.id: [float(v) for v in o.size] for o in w.scene.objects},
-            p_WP=None if st.p_WP is None else [st.p_WP[0], st.p_WP[1]],
-            touching=st.contact or "",
+            p_WP=None if p is None else [float(p[0]), float(p[1])],
+            touching="" if w._push is None else w._push.obj,
         )
 
     def connect(self) -> None:

@@ -115,6 +115,10 @@ class SimWorld:
     def _planar(self, o: SceneObject) -> tuple[float, float, float]:
         return float(o.X_WO[0, 3]), float(o.X_WO[1, 3]), yaw_of(o.X_WO)
 
+    def true_poses(self) -> dict[str, tuple[float, float, float]]:
+        """Every object's true planar pose (x, y, yaw), drawing no noise (the sim/truth key)."""
+        return {o.id: self._planar(o) for o in self.scene.objects}
+
     def state(self) -> WorldState:
         poses = {o.id: self._planar(o) for o in self.scene.objects}
         tracked = {}

@@ -95,7 +95,7 @@ class SimCell:
     def place_on_brick(self) -> None:
         cid = self.client.send("place", p_WP=list(_behind_face(self.world, self.brick)))
         s = self.client.wait_state(lambda s: s.applied is not None and s.applied.cmd_id == cid)
-        assert s.applied is not None and s.applied.reason == self.brick, s.applied
+        assert s.applied is not None and s.applied.reason == "contact", s.applied
 
     def push(self, periods: int, speed: float = 0.02) -> CellState:
         """Send a velocity every period (realtime) or per tick (lockstep), like the worker."""
@@ -106,7 +106,7 @@ class SimCell:
             s = self.client.wait_state(
                 lambda s, c=cid: s.applied is not None and s.applied.cmd_id == c
             )
-        assert s.touching == self.brick and math.hypot(*s.v_WP) > 0
+        assert s.contact and math.hypot(*s.v_WP) > 0
         return s
 
     def close(self) -> None:
