@@ -130,7 +130,10 @@ def test_401_without_the_key_everywhere_but_healthz(svc: Service) -> None:
                         assert r.status_code == 200
                     else:
                         assert r.status_code == 401, (method, path, r.status_code)
-        assert anon.get("/openapi.json").status_code == 401
+        # The schema and the Swagger page are served without the key to loopback clients only
+        # (server/app.py LOOPBACK_PATHS), so Swagger can load before Authorize sends the key.
+        assert anon.get("/openapi.json").status_code == 200
+        assert anon.get("/docs").status_code == 200
 
 
 def test_pick_auto_succeeds_in_the_sim(svc: Service) -> None:
