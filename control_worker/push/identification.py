@@ -9,22 +9,25 @@ Three parameters of the quasi-static model (``pusher_slider``) are estimated dur
   the model it linearises is centred on the centre of friction (the bias term);
 * the pusher–slider friction **μ_p**.
 
-c and o_y — every window. With p_x = −a/2 and p'_y = p_y − o_y, the quasi-static map gives
-θ̇ = (p_x v_y − p'_y v_x) / (c² + p_x² + p'_y²) for the velocity (v_x, v_y) of the brick's
-contact point in S, in every contact mode. Integrated over a window of ``ident_window``
-periods — (s_x, s_y) the pusher's displacement in S from its executed commands less the
-measured slip along the face, p_y its window mean — it predicts the window's rotation
-Δθ̂ = (p_x s_y − p'_y s_x) / (c² + p_x² + p'_y²), which is compared with the tracked Δθ. An
-extended Kalman filter on (c², o_y) with a small random walk does the recursion: the noisy
-Δθ stays on the output side (a least-squares fit with Δθ in the regressor is biased by the
-tracker's noise), with the tracker's heading noise at both ends as measurement noise.
+c and o_y — every window. With p_x = −a/2 and p'_y = p_y − o_y, the
+sticking map gives θ̇ (c² + p_x² + p'_y²) = p_x v_t − p'_y v_n for the pusher velocity
+(v_n, v_t) in S. With θ₁ = c² + o_y² and θ₂ = o_y it is linear in the parameters,
+
+    θ̇ θ₁ − (2 θ̇ p_y + v_n) θ₂ = p_x v_t − p_y v_n − θ̇ (p_x² + p_y²),
+
+and integrated over a window of ``ident_window`` periods (Δθ from the tracked heading,
+the brick's contact-point displacement in S from the pusher's executed commands less the
+measured slip along the face, p_y its window mean) it is one
+scalar measurement of (θ₁, θ₂). A Kalman filter (recursive least squares with a prior and
+a small random walk) accumulates them; its measurement noise is the tracker's heading noise
+times the window's "denominator" c² + p_x² + p'_y².
 
 μ_p — windows in which the contact slid. The pusher's slip along the face over a window is
 predicted from the executed commands by the motion cone, which depends on μ_p (at the
 current c, o_y); a grid of candidate μ_p (``ident_mu_grid``) keeps the accumulated squared
 error of each (a grid Bayes filter), and the estimate is the posterior mean.
 
-Updates happen only with enough excitation: a predicted |Δθ̂| over a window beyond
+Updates happen only with enough excitation: |Δθ| over a window beyond
 ``ident_min_dtheta`` for c (o_y is excited by any forward push), and a spread of the slip
 predictions across the μ grid beyond ``ident_min_slip_spread`` for μ_p. Estimates are kept
 within physical bounds (``ident_c_bounds`` × the uniform-pressure value, |o_y| ≤ b/4, the
@@ -79,7 +82,7 @@ class PushIdentifier:
     def reset(self) -> None:
         """Back to the prior (the controller's model, no offset)."""
         m = self.model0
-        self.theta = np.array([m.c**2, 0.0])  # (c², o_y)
+        self.theta = np.array([m.c**2, 0.0])
         # prior: c within ±50 % (1σ on c² ≈ c² · 2 · 0.5), o_y within ±1 cm
         self.P = np.diag([(m.c**2) ** 2, 0.01**2])
         self.mu_cost = np.zeros(self.mu_grid.size)
@@ -91,7 +94,8 @@ class PushIdentifier:
     @property
     def c(self) -> float:
         """Current c (m), within bounds."""
-        return float(np.clip(math.sqrt(max(self.theta[0], 0.0)), self.c_lo, self.c_hi))
+        c2 = self.theta[0] - self.theta[1] ** 2
+        return float(np.clip(math.sqrt(max(c2, self.c_lo**2)), self.c_lo, self.c_hi))
 
     @property
     def offset_y(self) -> float:
@@ -149,32 +153,31 @@ class PushIdentifier:
         dth = math.atan2(math.sin(z1[2] - z0[2]), math.cos(z1[2] - z0[2]))
         # the brick's contact point moved with the pusher less the measured slip along the face
         sx, sy = float(us[:, 0].sum() * Ts), float(us[:, 1].sum() * Ts) - slip
-        c2, oy = float(self.theta[0]), float(self.theta[1])
-        q = py - oy
-        D = c2 + px * px + q * q
-        N = px * sy - q * sx
-        f = N / D  # the rotation the model predicts for this window
-        H = np.array([-N / D**2, sx / D + 2.0 * q * N / D**2])
-        excited = abs(f) >= p.ident_min_dtheta
+        phi = np.array([dth, -(2.0 * dth * py + sx)])
+        y = px * sy - py * sx - dth * (px * px + py * py)
+        den = self.theta[0] + px * px + (py - self.theta[1]) ** 2 - self.theta[1] ** 2
+        # measurement noise: the tracker's heading noise on both ends (plus a floor for
+        # model error), scaled by the denominator; the p_y noise enters through sx
+        r = (den * (math.sqrt(2.0) * p.ident_theta_sigma + 0.0005)) ** 2
+        r += (sx * p.ident_py_sigma / math.sqrt(len(us))) ** 2
+        r += 2.0 * (px * p.ident_py_sigma) ** 2  # the slip, from two p_y measurements
+        excited = abs(dth) >= p.ident_min_dtheta
         if not excited:
-            H[0] = 0.0  # a window that barely turns says nothing about c: only o_y learns
-        # the tracker's heading noise at both ends, its p_y noise (through q and the slip)
-        # and a floor for what the model leaves out
-        r = 2.0 * p.ident_theta_sigma**2 + (0.1 * abs(f)) ** 2
-        r += (H[1] * p.ident_py_sigma) ** 2 + 2.0 * (px * p.ident_py_sigma / D) ** 2
-        self.P = self.P + np.diag([p.ident_random_walk * self.model0.c**2, 1e-5]) ** 2
-        S = float(H @ self.P @ H) + r
-        K = (self.P @ H) / S
-        self.theta = self.theta + K * (dth - f)
-        self.P = self.P - np.outer(K, H @ self.P)
+            # a window that barely turned says little about c: its c part is damped, so
+            # noise on Δθ does not drag c, while o_y still learns from the straight push
+            scale = 1.0
+            y = y - (1.0 - scale) * phi[0] * self.theta[0]
+            phi = np.array([phi[0] * scale, phi[1]])
+        self.P = self.P + np.diag([p.ident_random_walk * self.model0.c**2, 1e-8]) ** 2
+        S = float(phi @ self.P @ phi) + r
+        K = (self.P @ phi) / S
+        self.theta = self.theta + K * (y - float(phi @ self.theta))
+        self.P = self.P - np.outer(K, phi @ self.P)
         self.P = 0.5 * (self.P + self.P.T)
-        # physical bounds: c within its range, |o_y| ≤ b/4
-        self.theta = np.array(
-            [
-                float(np.clip(self.theta[0], self.c_lo**2, self.c_hi**2)),
-                float(np.clip(self.theta[1], -self.oy_max, self.oy_max)),
-            ]
-        )
+        # physical bounds: c within its range, |o_y| ≤ b/4 (projection keeps θ₁ consistent)
+        oy = float(np.clip(self.theta[1], -self.oy_max, self.oy_max))
+        c2 = float(np.clip(self.theta[0] - self.theta[1] ** 2, self.c_lo**2, self.c_hi**2))
+        self.theta = np.array([c2 + oy * oy, oy])
         self._n_o += 1
         self._n_c += int(excited)
         return True
