@@ -16,7 +16,7 @@ import math
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
-from pydantic import BaseModel, ConfigDict, Field, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
 
 SCHEMA_VERSION = 1
 
@@ -184,6 +184,7 @@ Coord = Annotated[float, Field(ge=-COORD_MAX_M, le=COORD_MAX_M)]
 Vec2 = Annotated[list[float], Field(min_length=2, max_length=2)]
 Point2 = Annotated[list[Coord], Field(min_length=2, max_length=2)]
 Vec3 = Annotated[list[float], Field(min_length=3, max_length=3)]
+Fraction = Annotated[float, Field(ge=0.0, le=1.0)]
 
 
 class Pose2D(BaseModel):
@@ -259,13 +260,25 @@ class GraspPlanMsg(Msg):
 
 
 class OutcomeBand(BaseModel):
-    """Monte-Carlo predictions of a push: slider trajectories and the fraction that succeeds."""
+    """Monte-Carlo predictions of a push: slider trajectories, the fraction that succeeds and
+    its confidence interval."""
 
     model_config = STRICT
     trajectories: list[list[Pose2D]]
     success_fraction: float = Field(ge=0.0, le=1.0)
+    success_interval: tuple[Fraction, Fraction] | None = Field(
+        default=None,
+        description="95 % Wilson score interval (low, high) of success_fraction; None without runs",
+    )
     runs: int
     collides_with: list[str] = Field(default_factory=list)
+
+    @model_validator(mode="after")
+    def _interval_ordered(self) -> OutcomeBand:
+        iv = self.success_interval
+        if iv is not None and iv[0] > iv[1]:
+            raise ValueError("success_interval must be (low, high) with low <= high")
+        return self
 
 
 class PushPlanMsg(Msg):

@@ -14,20 +14,24 @@ When no grasp of the fruit is feasible:
    larger grasp clearance). If none makes it feasible, a push that leaves fewer objects in the
    way of some grasp (or clearly more room) is returned as a partial step — another push
    follows after the next perception — or the reason why no push helps.
-3. **Outcome band.** The plan is run in closed loop ``band_runs`` times: the real
+3. **Outcome band.** The plan is run in closed loop ``band_runs`` (16) times: the real
    ``PushController`` against the pusher–slider model with parameters and noise drawn from
    the uncertainty bounds (pose noise, μ_p mismatch, limit-surface constant c mismatch — the
    quasi-static kinematics depend on μ_ss only through c — and actuation delay). Runs end
-   collision-free within ``target_tol_m`` of the target or not; a band that touches another
-   object, or succeeds less than ``min_band_success``, flags the plan. To keep a plan at a
-   few seconds, the band's controller runs ``band_subsample`` × slower (T_s, H and d scaled).
+   collision-free within ``target_tol_m`` of the target or not; the success fraction comes
+   with its 95 % Wilson interval. A band that touches another object, or whose interval's
+   lower bound is below ``min_band_success``, flags the plan. To keep a plan within 5 s, the
+   band's controller decides every ``band_subsample`` periods (H and d scaled; the simulated
+   world keeps the executing period and exact delays).
 
 All geometry comes from ``control_worker.grasp.selection`` (one obstacle model).
 """
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
+from statistics import NormalDist
 
 import numpy as np
 from numpy.typing import NDArray
@@ -63,18 +67,25 @@ class PushPlannerParams:
     min_gain_m: float = 0.004  # a partial push must improve the best grasp clearance by this
     grasp_margin_m: float = 0.004  # a push counts as freeing the grasp only with this much more
     # clearance than the grasp check needs (the push ends a few mm off its target)
-    # --- outcome band
-    band_runs: int = 6
-    band_subsample: int = 2
+    # --- outcome band (docs/pick.md "Outcome band")
+    # Monte-Carlo runs: 16 give a 95 % Wilson interval no wider than ±0.23 around the fraction
+    band_runs: int = 16
+    # the band's controller decides every band_subsample periods with H and d scaled to keep
+    # their duration (the world keeps the executing period and its exact delays); 1 = the
+    # executing controller, whose 16 runs cost 3-4x a 5 s budget. At 4 the runs' final poses
+    # move by ~1 mm against it on the same worlds (`pushpick bench band`, docs/pick.md)
+    band_subsample: int = 4
     band_seed: int = 0
+    band_confidence: float = 0.95  # of the success interval
     pose_noise_xy_m: float = 0.001  # σ of the tracked slider position
     pose_noise_theta_rad: float = 0.01
     mu_p_range: tuple[float, float] = (0.13, 0.25)  # around Table 4's 0.19
     c_scale_range: tuple[float, float] = (0.85, 1.15)  # limit-surface constant mismatch
     delay_periods: tuple[int, ...] = (2, 3, 4)  # true actuation delay (controller compensates 3)
-    target_tol_m: float = 0.012
+    target_tol_m: float = 0.012  # control_worker.push.execution.PushExecParams.target_tol_m
+    # a plan is flagged when the lower bound of its success interval is below this
     min_band_success: float = 0.6
-    max_band_steps: int = 1200
+    max_band_s: float = 120.0  # a run ends after this long (s) whatever its state
 
 
 @dataclass(frozen=True)
@@ -91,6 +102,16 @@ class PushCandidate:
 
 
 @dataclass(frozen=True)
+class BandWorld:
+    """One Monte-Carlo draw of the world a band run pushes in."""
+
+    mu_p: float  # pusher–slider friction
+    c_scale: float  # limit-surface constant / the model's
+    delay_periods: int  # actuation delay in periods of the executing controller
+    seed: int  # of the run's tracker noise
+
+
+@dataclass(frozen=True)
 class BandResult:
     trajectories: list[Array]  # per run (N, 3) object poses
     success: list[bool]
@@ -98,6 +119,12 @@ class BandResult:
     nominal: Array
     nominal_pusher: Array
     duration_s: float
+    success_interval: tuple[float, float] = (0.0, 1.0)  # Wilson score, band_confidence
+    subsample: int = 1  # the band's controller decided every `subsample` control periods
+
+    @property
+    def success_fraction(self) -> float:
+        return float(np.mean(self.success)) if self.success else 0.0
 
 
 @dataclass(frozen=True)
@@ -135,7 +162,8 @@ class PushPlan:
         if b is not None:
             band = OutcomeBand(
                 trajectories=[_poses(t) for t in b.trajectories],
-                success_fraction=float(np.mean(b.success)) if b.success else 0.0,
+                success_fraction=b.success_fraction,
+                success_interval=b.success_interval if b.success else None,
                 runs=len(b.success),
                 collides_with=b.collides_with,
             )
@@ -420,37 +448,58 @@ class PushPlanner:
     ) -> PushPlan:
         wps = waypoints or [cand.target[:2]]
         band = self.outcome_band(geom, cand, wps)
-        flagged, flag = False, ""
-        if band.collides_with:
-            flagged, flag = True, "outcome band touches " + ", ".join(band.collides_with)
-        elif band.success and float(np.mean(band.success)) < self.p.min_band_success:
-            flagged, flag = (
-                True,
-                f"only {np.mean(band.success):.0%} of the Monte-Carlo runs reach the target",
-            )
+        flagged, flag = band_flag(band, self.p.min_band_success)
         reason = "partial: frees room, another push will be needed" if partial else ""
         return PushPlan(
             True, reason, cand, band, partial, flagged, flag, [np.asarray(w, float) for w in wps]
         )
 
-    def outcome_band(
-        self, geom: SceneGeometry, cand: PushCandidate, waypoints: list[Array]
-    ) -> BandResult:
+    def band_worlds(self, runs: int | None = None, seed: int | None = None) -> list[BandWorld]:
+        """The worlds the band's runs push in, drawn from the uncertainty bounds (seeded)."""
         p = self.p
+        rng = np.random.default_rng(p.band_seed if seed is None else seed)
+        out = []
+        for _ in range(p.band_runs if runs is None else runs):
+            mu_p = float(rng.uniform(*p.mu_p_range))
+            c_scale = float(rng.uniform(*p.c_scale_range))
+            delay = int(rng.choice(p.delay_periods))
+            out.append(BandWorld(mu_p, c_scale, delay, int(rng.integers(2**31))))
+        return out
+
+    def band_control(self, a: float, b: float, subsample: int | None = None) -> PushControlParams:
+        """The controller the band runs: the executing one (``subsample`` 1) or one that decides
+        every ``subsample`` periods with the horizon and the compensated delay scaled to keep
+        their duration."""
+        c = self.control
+        k = max(1, int(self.p.band_subsample if subsample is None else subsample))
+        if k == 1:
+            return replace(c, a=a, b=b)
+        H = max(2, c.H // k)
+        return replace(
+            c, a=a, b=b, Ts=c.Ts * k, H=H, d=int(round(c.d / k)), H_m=max(1, min(c.H_m, H))
+        )
+
+    def outcome_band(
+        self,
+        geom: SceneGeometry,
+        cand: PushCandidate,
+        waypoints: list[Array],
+        worlds: list[BandWorld] | None = None,
+        subsample: int | None = None,
+    ) -> BandResult:
+        """The nominal prediction and one closed-loop run per world (default: ``band_worlds()``)
+        of the band's controller (``band_control``) against the pusher–slider model."""
+        p = self.p
+        worlds = self.band_worlds() if worlds is None else worlds
+        k = max(1, int(p.band_subsample if subsample is None else subsample))
         size = geom.size[cand.object_id]
         psi = float(cand.start[2])
         theta, a, b = face_frame(psi, size, cand.face)
-        k = max(1, int(p.band_subsample))
-        base = replace(
-            self.control,
-            a=a,
-            b=b,
-            Ts=self.control.Ts * k,
-            H=max(2, self.control.H // k),
-            d=int(round(self.control.d / k)),
-            H_m=max(1, min(self.control.H_m, self.control.H // k)),
-        )
-        rng = np.random.default_rng(p.band_seed)
+        ctl_p = self.band_control(a, b, k)
+        nominal_model = PusherSlider(a, b, ctl_p.mu_p, ctl_p.c)
+        # one controller for every run: reset() clears its state (the QPs are built once)
+        ctl = PushController(ctl_p, nominal_model)
+        max_steps = int(np.ceil(p.max_band_s / self.control.Ts))
         others = [o for o in geom.without(cand.object_id) if o.shape != "table"]
         runs: list[Array] = []
         ok: list[bool] = []
@@ -458,33 +507,33 @@ class PushPlanner:
         nominal = np.zeros((0, 3))
         nominal_pusher = np.zeros((0, 2))
         duration = 0.0
-        for r in range(p.band_runs + 1):  # run 0: the nominal prediction, no noise
-            if r == 0:
-                mu_p, c_scale, delay, noise = self.control.mu_p, 1.0, self.control.d, (0.0, 0.0)
+        for r, w in enumerate([None, *worlds]):  # None: the nominal prediction, no noise
+            if w is None:
+                truth, delay, noise = nominal_model, self.control.d, (0.0, 0.0)
+                rng = np.random.default_rng(0)
             else:
-                mu_p = float(rng.uniform(*p.mu_p_range))
-                c_scale = float(rng.uniform(*p.c_scale_range))
-                delay = int(rng.choice(p.delay_periods))
-                noise = (p.pose_noise_xy_m, p.pose_noise_theta_rad)
+                truth = PusherSlider(a, b, w.mu_p, nominal_model.c * w.c_scale)
+                delay, noise = w.delay_periods, (p.pose_noise_xy_m, p.pose_noise_theta_rad)
+                rng = np.random.default_rng(w.seed)
             traj, pusher, status, t_end = _closed_loop(
-                base,
-                a,
+                ctl,
+                truth,
                 b,
-                mu_p,
-                c_scale,
-                max(0, round(delay / k)),
+                delay,
                 noise,
                 cand,
                 theta,
                 waypoints,
                 rng,
-                p.max_band_steps,
+                max_steps,
+                k,
+                self.control.Ts,
             )
             poses = traj.copy()
             poses[:, 2] = poses[:, 2] - cand.face * np.pi / 2  # back to the object's yaw
             step = max(1, len(poses) // 25)
             hit_here: set[str] = set()
-            for q in poses[::step]:
+            for q in [*poses[::step], poses[-1]]:
                 d, per = clearance(footprint_points(q[:2], float(q[2]), size), others)
                 if d < 0.0:
                     hit_here |= {k2 for k2, v in per.items() if v < 0.0}
@@ -496,7 +545,44 @@ class PushPlanner:
                 runs.append(poses)
                 ok.append(good)
                 hits |= hit_here
-        return BandResult(runs, ok, sorted(hits), nominal, nominal_pusher, duration)
+        return BandResult(
+            trajectories=runs,
+            success=ok,
+            collides_with=sorted(hits),
+            nominal=nominal,
+            nominal_pusher=nominal_pusher,
+            duration_s=duration,
+            success_interval=wilson_interval(sum(ok), len(ok), p.band_confidence),
+            subsample=k,
+        )
+
+
+def wilson_interval(successes: int, runs: int, confidence: float = 0.95) -> tuple[float, float]:
+    """The Wilson score interval of a success fraction (no continuity correction; Newcombe
+    1998, method 3); (0, 1) — we know nothing — without runs. The formula, not
+    ``scipy.stats.binomtest``: importing scipy.stats costs a plan more than a second."""
+    if runs <= 0:
+        return 0.0, 1.0
+    n, p = float(runs), successes / runs
+    z = NormalDist().inv_cdf(0.5 + confidence / 2)
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z / (1 + z * z / n) * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n))
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+def band_flag(band: BandResult, min_success: float) -> tuple[bool, str]:
+    """(flagged, reason): a band that touches another object, or whose success interval's lower
+    bound lies below ``min_success`` (the runs do not show, at the band's confidence, that the
+    push succeeds that often). A band without runs flags nothing."""
+    if band.collides_with:
+        return True, "outcome band touches " + ", ".join(band.collides_with)
+    if band.success and band.success_interval[0] < min_success:
+        lo, hi = band.success_interval
+        return True, (
+            f"{sum(band.success)} of {len(band.success)} Monte-Carlo runs reach the target "
+            f"(interval {lo:.0%}–{hi:.0%}); its lower bound is below {min_success:.0%}"
+        )
+    return False, ""
 
 
 def _fewest_blockers(sel: GraspSelection) -> float:
@@ -509,11 +595,9 @@ def _fewest_blockers(sel: GraspSelection) -> float:
 
 
 def _closed_loop(
-    params: PushControlParams,
-    a: float,
+    ctl: PushController,
+    truth: PusherSlider,
     b: float,
-    mu_p: float,
-    c_scale: float,
     delay: int,
     noise: tuple[float, float],
     cand: PushCandidate,
@@ -521,30 +605,36 @@ def _closed_loop(
     waypoints: list[Array],
     rng: np.random.Generator,
     max_steps: int,
+    hold: int = 1,
+    Ts: float | None = None,
 ) -> tuple[Array, Array, str, float]:
-    """The real controller against the pusher–slider model with the drawn parameters."""
-    nominal = PusherSlider(a, b, params.mu_p, params.c)
-    truth = PusherSlider(a, b, mu_p, nominal.c * c_scale)
-    ctl = PushController(params, nominal)
+    """The controller against the pusher–slider model ``truth`` (the drawn parameters), with the
+    measurement noise ``noise`` (σ x/y, σ θ) and ``delay`` periods of actuation delay. The world
+    runs at the executing period ``Ts`` (its delay exact whatever the controller's period); the
+    controller decides every ``hold`` periods and its command is held in between."""
+    Ts = ctl.params.Ts / hold if Ts is None else Ts
     x = np.array([cand.start[0], cand.start[1], theta0, 0.0])
     ctl.reset(x, [[float(w[0]), float(w[1])] for w in waypoints], 0.0)
     fifo = [np.zeros(2)] * delay
     traj, pusher = [x[:3].copy()], [truth.contact_point_W(x)]
     status, t = "timeout", 0.0
+    cmd = np.zeros(2)
     for i in range(max_steps):
-        t = i * params.Ts
-        meas = x.copy()
-        meas[:2] += rng.normal(0.0, noise[0], 2) if noise[0] > 0 else 0.0
-        meas[2] += rng.normal(0.0, noise[1]) if noise[1] > 0 else 0.0
-        st = ctl.step(meas, t)
-        if st.done:
-            status = st.status
-            break
-        fifo.append(np.asarray(st.v_WP, float))
+        t = i * Ts
+        if i % hold == 0:
+            meas = x.copy()
+            meas[:2] += rng.normal(0.0, noise[0], 2) if noise[0] > 0 else 0.0
+            meas[2] += rng.normal(0.0, noise[1]) if noise[1] > 0 else 0.0
+            st = ctl.step(meas, t)
+            if st.done:
+                status = st.status
+                break
+            cmd = np.asarray(st.v_WP, float)
+        fifo.append(cmd)
         v = fifo.pop(0)
         u = rot_WS(float(x[2])).T @ v
         if u[0] > 0:
-            x = truth.integrate(x, v, params.Ts, substeps=5, world=True)
+            x = truth.integrate(x, v, Ts, substeps=2, world=True)
         if abs(x[3]) > b / 2:
             status = "contact_lost"
             break

@@ -155,11 +155,13 @@ class PusherSlider:
         predictor and the data replay (``input_matrix`` is the same maths, vectorised,
         and the tests check that both agree).
         """
-        v_n, v_t = float(u[0]), float(u[1])
+        return np.array(self._xdot(float(x[2]), float(x[3]), float(u[0]), float(u[1])))
+
+    def _xdot(self, theta: float, p_y: float, v_n: float, v_t: float) -> tuple[float, ...]:
+        """``xdot`` on floats (slider-frame input), as a tuple."""
         if v_n <= 0.0:
             # No normal force: the slider stays, the pusher slides along the face.
-            return np.array([0.0, 0.0, 0.0, v_t])
-        theta, p_y = float(x[2]), float(x[3])
+            return 0.0, 0.0, 0.0, v_t
         c2, px, mu = self.c * self.c, -self.a / 2.0, self.mu_p
         den = c2 + px * px + p_y * p_y
         g_l = (mu * c2 - px * p_y + mu * px * px) / (c2 + p_y * p_y - mu * px * p_y)
@@ -175,13 +177,15 @@ class PusherSlider:
         by = (px * p_y * vx + (c2 + p_y * p_y) * vy) / den
         w = (px * vy - p_y * vx) / den
         ct, st = math.cos(theta), math.sin(theta)
-        return np.array([ct * bx - st * by, st * bx + ct * by, w, dpy])
+        return ct * bx - st * by, st * bx + ct * by, w, dpy
+
+    def _xdot_world(self, theta: float, p_y: float, vx: float, vy: float) -> tuple[float, ...]:
+        ct, st = math.cos(theta), math.sin(theta)
+        return self._xdot(theta, p_y, ct * vx + st * vy, -st * vx + ct * vy)
 
     def xdot_world(self, x, v_WP) -> Array:
         """ẋ for a world-frame pusher velocity (what a robot is commanded): u = C(θ) v_WP."""
-        ct, st = math.cos(float(x[2])), math.sin(float(x[2]))
-        vx, vy = float(v_WP[0]), float(v_WP[1])
-        return self.xdot(x, (ct * vx + st * vy, -st * vx + ct * vy))
+        return np.array(self._xdot_world(float(x[2]), float(x[3]), float(v_WP[0]), float(v_WP[1])))
 
     # ---------------------------------------------------------------- integration
     def integrate(self, x, u, dt: float, substeps: int = 25, world: bool = False) -> Array:
@@ -190,18 +194,26 @@ class PusherSlider:
         ``world=False``: u is the slider-frame [v_n, v_t] held constant; ``world=True``: u
         is a world-frame pusher velocity held constant (as a robot executes it), re-expressed
         in S at every stage. The mode is re-evaluated at every stage (f is continuous across
-        the cone edges, so RK4 stays accurate).
+        the cone edges, so RK4 stays accurate). On floats, not arrays: this is the inner loop
+        of the plant, the predictor and the Monte-Carlo band (the same operations in the same
+        order as the vector form, so the same results, at a third of the time).
         """
-        f = self.xdot_world if world else self.xdot
-        x = np.array(x, dtype=float)
-        h = dt / max(int(substeps), 1)
-        for _ in range(max(int(substeps), 1)):
-            k1 = f(x, u)
-            k2 = f(x + 0.5 * h * k1, u)
-            k3 = f(x + 0.5 * h * k2, u)
-            k4 = f(x + h * k3, u)
-            x = x + (h / 6.0) * (k1 + 2 * k2 + 2 * k3 + k4)
-        return x
+        f = self._xdot_world if world else self._xdot
+        x0, x1, x2, x3 = (float(v) for v in np.asarray(x, dtype=float).reshape(4))
+        u0, u1 = float(u[0]), float(u[1])
+        n = max(int(substeps), 1)
+        h = dt / n
+        hh, s = 0.5 * h, h / 6.0
+        for _ in range(n):
+            k1 = f(x2, x3, u0, u1)
+            k2 = f(x2 + hh * k1[2], x3 + hh * k1[3], u0, u1)
+            k3 = f(x2 + hh * k2[2], x3 + hh * k2[3], u0, u1)
+            k4 = f(x2 + h * k3[2], x3 + h * k3[3], u0, u1)
+            x0 = x0 + s * (k1[0] + 2 * k2[0] + 2 * k3[0] + k4[0])
+            x1 = x1 + s * (k1[1] + 2 * k2[1] + 2 * k3[1] + k4[1])
+            x2 = x2 + s * (k1[2] + 2 * k2[2] + 2 * k3[2] + k4[2])
+            x3 = x3 + s * (k1[3] + 2 * k2[3] + 2 * k3[3] + k4[3])
+        return np.array([x0, x1, x2, x3])
 
     # ---------------------------------------------------------------- linearisation
     def linearize(self, x_nom, u_nom, mode: Mode) -> tuple[Array, Array]:
