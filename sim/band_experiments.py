@@ -246,11 +246,12 @@ def run_band_calibration(
     planner_params: PushPlannerParams | None = None,
     progress: Progress | None = None,
     workers: int = 1,
+    on_job: Callable[[dict[str, Any]], None] | None = None,
 ) -> dict[str, Any]:
     """Plan ``n`` random push jobs with their band and execute each in its own sim world.
 
     Job j draws from its own streams (seed, j), so the result does not depend on ``workers``
-    (processes, started with ``spawn``)."""
+    (processes, started with ``spawn``). ``on_job`` sees each job's record as it finishes."""
     cfg = replace(config or BandJobsConfig(), n=n)
     pp = planner_params or PushPlannerParams()
     out: list[tuple[dict[str, Any], dict[str, int]]] = []
@@ -258,17 +259,23 @@ def run_band_calibration(
         it: Iterable[int] = range(n)
         if progress is not None:
             it = progress(it, n)
-        out = [calibration_job(seed, j, cfg, pp) for j in it]
+        for j in it:
+            out.append(calibration_job(seed, j, cfg, pp))
+            if on_job is not None:
+                on_job(out[-1][0])
     else:
         import multiprocessing as mp
-        from concurrent.futures import ProcessPoolExecutor
+        from concurrent.futures import ProcessPoolExecutor, as_completed
 
         with ProcessPoolExecutor(workers, mp_context=mp.get_context("spawn")) as ex:
             futs = [ex.submit(calibration_job, seed, j, cfg, pp) for j in range(n)]
-            idx: Iterable[int] = range(n)
+            done: Iterable[Any] = as_completed(futs)
             if progress is not None:
-                idx = progress(idx, n)
-            out = [futs[j].result() for j in idx]
+                done = progress(done, n)
+            for f in done:
+                if on_job is not None:
+                    on_job(f.result()[0])
+            out = [f.result() for f in futs]
     runs = [r for r, _ in out]
     refused: dict[str, int] = {}
     for _, ref in out:

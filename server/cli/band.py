@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import json
 from dataclasses import replace
 from typing import TYPE_CHECKING
 
@@ -21,7 +22,7 @@ def register(groups: Groups) -> None:
         "3–15 cm away within ±45° of a face normal, 1–3 objects near the path) planned with "
         "their Monte-Carlo band and executed in a sim world with its own μ_sp, c and delay; "
         "writes DIR/metrics.json (reliability table, Brier score, every job) and "
-        "DIR/reliability.png",
+        "DIR/reliability.png (DIR/runs.jsonl: each job as it finishes)",
         _sim_band_calibration,
     )
     c.add_argument("--n", type=int, default=100, help="number of push jobs (default 100)")
@@ -104,11 +105,19 @@ def _sim_band_calibration(args: argparse.Namespace) -> int:
         raise CliError("--workers must be in [1, 32]")
     pp = _planner_params(args)
     root = out_dir(args.out)
+    partial = root / "runs.jsonl"  # each job as it finishes: a long run's results survive it
+    partial.write_text("")
+
+    def record(rec: dict) -> None:
+        with partial.open("a") as f:
+            f.write(json.dumps(rec) + "\n")
+
     res = run_band_calibration(
         args.n,
         seed=args.seed,
         planner_params=pp,
         workers=args.workers,
+        on_job=record,
         progress=lambda it, total: progress(it, desc="sim band-calibration", total=total),
     )
     m = res["metrics"]
