@@ -199,6 +199,8 @@ def test_band_calibration_cli_writes_metrics_and_figure(tmp_path, capsys) -> Non
             "2",
             "--subsample",
             "4",
+            "--distance",
+            "0.03,0.035",
             "--json",
         ]
     )
@@ -206,6 +208,7 @@ def test_band_calibration_cli_writes_metrics_and_figure(tmp_path, capsys) -> Non
     printed = json.loads(capsys.readouterr().out)
     m = json.loads((out / "metrics.json").read_text())
     assert (out / "reliability.png").stat().st_size > 10_000
+    assert len((out / "runs.jsonl").read_text().splitlines()) == 2
     for k in (
         "brier_score",
         "brier_score_base_rate",
@@ -247,10 +250,16 @@ def test_band_cli_refuses_bad_options(capsys) -> None:  # noqa: ANN001
     from server.cli import main
 
     assert main(["sim", "band-calibration", "--n", "0"]) == 2
+    assert main(["sim", "band-calibration", "--distance", "0.2,0.1"]) == 2
     assert main(["bench", "band", "--subsamples", "1,x"]) == 2
     assert main(["bench", "band", "--subsample", "0"]) == 2
     err = capsys.readouterr().err
-    assert "--n must be" in err and "--subsamples" in err and "--subsample must be" in err
+    assert (
+        "--n must be" in err
+        and "--distance must" in err
+        and "--subsamples" in err
+        and "--subsample must be" in err
+    )
 
 
 def test_flagging_threshold_default_and_wilson_at_16() -> None:

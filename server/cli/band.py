@@ -35,6 +35,12 @@ def register(groups: Groups) -> None:
     )
     c.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     c.add_argument(
+        "--distance",
+        default="0.03,0.15",
+        metavar="LO,HI",
+        help="push lengths are drawn uniformly in [LO, HI] m (default 0.03,0.15)",
+    )
+    c.add_argument(
         "--workers",
         type=int,
         default=1,
@@ -97,12 +103,23 @@ def _planner_params(args: argparse.Namespace) -> PushPlannerParams:
 
 
 def _sim_band_calibration(args: argparse.Namespace) -> int:
-    from sim.band_experiments import run_band_calibration, write_reliability_figure
+    from sim.band_experiments import (
+        BandJobsConfig,
+        run_band_calibration,
+        write_reliability_figure,
+    )
 
     if not 1 <= args.n <= 10000:
         raise CliError("--n must be in [1, 10000]")
     if not 1 <= args.workers <= 32:
         raise CliError("--workers must be in [1, 32]")
+    try:
+        lo, hi = (float(v) for v in args.distance.split(","))
+    except ValueError as exc:
+        raise CliError(f"--distance: expected LO,HI in m, got {args.distance!r}") from exc
+    if not 0.01 <= lo <= hi <= 0.3:
+        raise CliError("--distance must satisfy 0.01 <= LO <= HI <= 0.3")
+    cfg = BandJobsConfig(n=args.n, distance_m=(lo, hi))
     pp = _planner_params(args)
     root = out_dir(args.out)
     partial = root / "runs.jsonl"  # each job as it finishes: a long run's results survive it
@@ -116,6 +133,7 @@ def _sim_band_calibration(args: argparse.Namespace) -> int:
         args.n,
         seed=args.seed,
         planner_params=pp,
+        config=cfg,
         workers=args.workers,
         on_job=record,
         progress=lambda it, total: progress(it, desc="sim band-calibration", total=total),
