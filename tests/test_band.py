@@ -23,7 +23,7 @@ from control_worker.push.planner import (
     wilson_interval,
 )
 from control_worker.push.pusher_slider import PusherSlider
-from server.protocol import OutcomeBand, Pose2D, PushJobSpec
+from server.protocol import OutcomeBand, PushJobSpec, PushTarget
 
 
 def test_wilson_interval_pinned_against_newcombe() -> None:
@@ -90,7 +90,7 @@ def test_the_planner_flags_by_the_interval(monkeypatch: pytest.MonkeyPatch) -> N
 
 def test_the_default_band_has_16_runs_and_an_interval_on_the_wire() -> None:
     assert PushPlannerParams().band_runs >= 16
-    spec = PushJobSpec(object_id="brick_0", target=Pose2D(x=0.18, y=0.0, theta=0.0))
+    spec = PushJobSpec(object_id="brick_0", target=PushTarget(x=0.18, y=0.0))
     msg = plan_push_job(scene((0.15, 0.0)), spec)
     assert msg.success and msg.band is not None
     assert msg.band.runs == 16 and len(msg.band.trajectories) == 16
@@ -111,7 +111,7 @@ def test_outcome_band_interval_is_bounded_and_ordered() -> None:
 
 
 def test_band_at_subsample_1_runs_the_executing_controller() -> None:
-    spec = PushJobSpec(object_id="brick_0", target=Pose2D(x=0.18, y=0.0, theta=0.0))
+    spec = PushJobSpec(object_id="brick_0", target=PushTarget(x=0.18, y=0.0))
     msg = plan_push_job(scene((0.15, 0.0)), spec, mc_runs=0)
     executing = PushSession(msg).control
     planner = PushPlanner()

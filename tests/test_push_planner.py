@@ -66,8 +66,16 @@ def test_blocked_grasp_gets_a_push_of_the_closest_brick_that_frees_it() -> None:
 
 def test_band_flags_a_push_that_grazes_an_object() -> None:
     # a brick right beside the pushed one's path: the nominal sweep is clear by 8 mm, noise is not
+    # 4 runs cannot show a success fraction (Wilson, 95 %): the success bar is off, only the
+    # graze flags (tests/test_band.py checks the interval rule)
     planner = PushPlanner(
-        PushPlannerParams(band_runs=4, clearance_m=0.0005, pose_noise_xy_m=0.004, band_seed=1)
+        PushPlannerParams(
+            band_runs=4,
+            clearance_m=0.0005,
+            pose_noise_xy_m=0.004,
+            band_seed=1,
+            min_band_success=0.0,
+        )
     )
     geom = obstacles_from_scene(scene((0.10, 0.0), (0.18, 0.0634)))
     from control_worker.grasp.selection import GraspSelection
