@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import statistics
 from pathlib import Path
 
 from server.cli._common import CliError, Groups, info
@@ -38,62 +39,97 @@ def _shoves_ok(r: dict) -> bool:
     return bool(rec) and all(s["recovery_s"] is not None and s["recovery_s"] <= 5.0 for s in rec)
 
 
+def _median(path: str):
+    return lambda runs: statistics.median(at(r, path) for r in runs)
+
+
+def _fewest(path: str):
+    return lambda runs: min(at(r, path) for r in runs)
+
+
+def _ident_error(key: str, truth: str):
+    """The worst relative error of the identified parameter against the plant's."""
+
+    def value(runs: list[dict]) -> float:
+        errs = [at(r, f"identification.{key}") / at(r, f"identification.{truth}") - 1 for r in runs]
+        return max(errs, key=abs)
+
+    return value
+
+
 def _worst_recovery(runs: list[dict]) -> float:
     times = [s["recovery_s"] for r in runs for s in r["recovery"]]
     return math.inf if any(t is None for t in times) else max(times)
 
 
-def _proposed(
-    plant: str, feedback: str, seeds: tuple[int, ...], quick: tuple[int, ...]
+def _push(
+    key: str,
+    what: str,
+    args: str,
+    figures: tuple[Figure, ...],
+    seeds: tuple[int, ...] = (0, 1, 2, 3, 4),
+    quick: tuple[int, ...] = (0,),
+    area: str = "Pushing MPC",
 ) -> Experiment:
+    """One `sim push` scenario over seeds; `args` carries the scenario, plant and feedback."""
     return Experiment(
-        key=f"push-proposed-{plant}-{feedback}",
-        area="Pushing MPC",
-        what=f"`proposed`, {plant} plant, {feedback} feedback",
-        command=f"sim push --scenario proposed --plant {plant} --feedback {feedback} "
-        "--seed {seed} --out {out} --json",
+        key=key,
+        area=area,
+        what=what,
+        command=f"sim push {args} --seed {{seed}} --out {{out}} --json",
         seeds=seeds,
         quick_seeds=quick,
-        figures=(
-            Figure(
-                "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
-                share(_straight_ok),
-                "{}",
-                "≥ 90 % of runs",
-                ge(0.9),
-            ),
-            Figure(
-                "worst final |y|",
-                worst("final_y_m", absolute=True),
-                "{:.2f} mm",
-                "≤ 3 mm",
-                le(0.003),
-                MM,
-            ),
-            Figure(
-                "most mode switches after 2 s",
-                worst("mode_switches_after_2s"),
-                "{:d}",
-                "≤ 4",
-                le(4),
-            ),
-        ),
-    )
-
-
-def _scenario(name: str, plant: str, feedback: str, figures: tuple[Figure, ...]) -> Experiment:
-    return Experiment(
-        key=f"push-{name}-{plant}-{feedback}",
-        area="Pushing MPC",
-        what=f"`{name}`, {plant} plant, {feedback} feedback",
-        command=f"sim push --scenario {name} --plant {plant} --feedback {feedback} "
-        "--seed {seed} --out {out} --json",
-        seeds=(0, 1, 2, 3, 4),
-        quick_seeds=(0,),
         figures=figures,
     )
 
 
+STRAIGHT = (
+    Figure(
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        share(_straight_ok),
+        "{}",
+        "≥ 90 % of runs",
+        ge(0.9),
+    ),
+    Figure(
+        "worst final |y|", worst("final_y_m", absolute=True), "{:.2f} mm", "≤ 3 mm", le(0.003), MM
+    ),
+    Figure("most mode switches after 2 s", worst("mode_switches_after_2s"), "{:d}", "≤ 4", le(4)),
+)
+TRACKING = (
+    Figure(
+        "tracking error, position (median of the runs' medians)",
+        _median("perception.track_error_position_m_p50"),
+        "{:.2f} mm",
+        "",
+        None,
+        MM,
+    ),
+    Figure(
+        "tracking error, position (worst p95)",
+        worst("perception.track_error_position_m_p95"),
+        "{:.2f} mm",
+        "",
+        None,
+        MM,
+    ),
+    Figure(
+        "tracking error, heading (median of the runs' medians)",
+        _median("perception.track_error_theta_rad_p50"),
+        "{:.2f}°",
+        "",
+        None,
+        DEG,
+    ),
+    Figure(
+        "tracking error, heading (worst p95)",
+        worst("perception.track_error_theta_rad_p95"),
+        "{:.2f}°",
+        "",
+        None,
+        DEG,
+    ),
+)
 DISTURBANCE = (
     Figure(
         "runs with every shove back under 5 mm within 5 s",
@@ -114,101 +150,183 @@ TRAJECTORY = (
         MM,
     ),
     Figure(
-        "worst heading error",
+        "worst heading error at P2",
         worst("final_heading_error_rad", absolute=True),
         "{:.2f}°",
         "≤ 3°",
         le(math.radians(3.0)),
         DEG,
     ),
-    Figure("runs completed", share(lambda r: bool(r["completed"])), "{}", "all runs", ge(1.0)),
+    Figure(
+        "runs completed (within 5 mm and 3°)",
+        share(lambda r: bool(r["completed"])),
+        "{}",
+        "all runs",
+        ge(1.0),
+    ),
 )
 BASELINE = (
+    Figure("fewest mode switches after 2 s", _fewest("mode_switches_after_2s"), "{:d}"),
+    Figure("smallest input total variation", _fewest("u_total_variation"), "{:.3f} m/s"),
+    Figure("worst final |y|", worst("final_y_m", absolute=True), "{:.2f} mm", "", None, MM),
+)
+IDENTIFIED = (
     Figure(
-        "fewest mode switches after 2 s",
-        lambda runs: min(r["mode_switches_after_2s"] for r in runs),
-        "{:d}",
+        "identified c ÷ the plant's c (worst)",
+        _ident_error("c", "plant_c"),
+        "{:+.1%}",
+        "within ±10 %",
+        le(0.10),
     ),
     Figure(
-        "smallest input total variation",
-        lambda runs: min(r["u_total_variation"] for r in runs),
-        "{:.3f} m/s",
+        "identified μ_p ÷ the plant's μ_p (worst)",
+        _ident_error("mu_p", "plant_mu_p"),
+        "{:+.1%}",
+        "within ±10 %",
+        le(0.10),
     ),
 )
 
-# Each of our contributions switched off on its own (issue: "what each contribution does").
+# Each of our contributions switched off on its own, on noisy-truth feedback so that the row
+# shows the controller and not the tracker.
 ABLATIONS = (
+    ("none (proposed)", ""),
     ("pose filter off", "--set pose_filter_gain=1 --set contact_filter_gain=1"),
     ("Algorithm 1's ε off", "--set epsilon=0"),
     ("H_m = 1", "--set H_m=1"),
-    ("d = 0 (no delay compensation)", "--set d=0"),
-    ("Table 4's W_H (no Riccati terminal weight)", "--set riccati_terminal=false"),
+    ("d = 0", "--set d=0"),
+    ("Table 4's W_H", "--set riccati_terminal=false"),
 )
 
 
-def _ablation(label: str, sets: str, plant: str) -> Experiment:
-    slug = label.split(" (")[0].replace(" ", "-").replace("'", "").replace("=", "")
-    return Experiment(
-        key=f"ablation-{slug}-{plant}".lower(),
-        area="Pushing MPC: ablations (`proposed` with one contribution off)",
-        what=f"{label}, {plant} plant",
-        command=f"sim push --scenario proposed --plant {plant} --feedback tracker {sets} "
-        "--seed {seed} --out {out} --json",
-        seeds=(0, 1, 2),
-        quick_seeds=(0,),
-        figures=(
-            Figure("worst final |y|", worst("final_y_m", absolute=True), "{:.2f} mm", "", None, MM),
-            Figure("most mode switches after 2 s", worst("mode_switches_after_2s"), "{:d}"),
-            Figure("largest input total variation", worst("u_total_variation"), "{:.3f} m/s"),
-        ),
-    )
+def _ablations() -> list[Experiment]:
+    out = []
+    for plant, seeds in (("model", (0, 1, 2)), ("mujoco", (0, 1))):
+        for label, sets in ABLATIONS:
+            slug = "".join(ch if ch.isalnum() else "-" for ch in label.lower()).strip("-")
+            out.append(
+                _push(
+                    f"ablation-{plant}-{slug}",
+                    f"{label}, {plant} plant",
+                    f"--scenario proposed --plant {plant} --feedback noisy-truth {sets}".strip(),
+                    (
+                        Figure(
+                            "worst final |y|",
+                            worst("final_y_m", absolute=True),
+                            "{:.2f} mm",
+                            "",
+                            None,
+                            MM,
+                        ),
+                        Figure(
+                            "most mode switches after 2 s", worst("mode_switches_after_2s"), "{:d}"
+                        ),
+                        Figure(
+                            "largest input total variation",
+                            worst("u_total_variation"),
+                            "{:.3f} m/s",
+                        ),
+                    ),
+                    seeds=seeds,
+                    area="Pushing MPC: one contribution off at a time (`proposed`, noisy-truth)",
+                )
+            )
+    return out
 
 
 def experiments() -> list[Experiment]:
     """Every experiment and bench the README quotes, in the order results.md shows them."""
     seeds20 = tuple(range(20))
-    exps: list[Experiment] = []
-    for plant in ("model", "mujoco"):
-        for feedback in ("tracker", "noisy-truth"):
-            seeds = seeds20 if (plant, feedback) == ("model", "tracker") else (0, 1, 2, 3, 4)
-            exps.append(_proposed(plant, feedback, seeds, (0, 1)))
-        exps.append(_scenario("disturbance", plant, "tracker", DISTURBANCE))
-        exps.append(_scenario("trajectory", plant, "tracker", TRAJECTORY))
-    for name in ("std-mpc", "dc-mpc"):
-        exps.append(_scenario(name, "model", "tracker", BASELINE))
-    for plant in ("model", "mujoco"):
-        exps += [_ablation(label, sets, plant) for label, sets in ABLATIONS]
+    ident = "--set identify=true"
+    exps: list[Experiment] = [
+        _push(
+            "push-proposed-model-tracker",
+            "`proposed`, model plant, tracker",
+            "--scenario proposed --plant model --feedback tracker",
+            STRAIGHT + TRACKING,
+            seeds=seeds20,
+            quick=(0, 1),
+        ),
+        _push(
+            "push-proposed-model-noisy-truth",
+            "`proposed`, model plant, noisy-truth",
+            "--scenario proposed --plant model --feedback noisy-truth",
+            STRAIGHT,
+        ),
+        _push(
+            "push-disturbance-model-tracker",
+            "`disturbance`, model plant, tracker",
+            "--scenario disturbance --plant model --feedback tracker",
+            DISTURBANCE,
+        ),
+        _push(
+            "push-trajectory-model-tracker",
+            "`trajectory`, model plant, tracker",
+            "--scenario trajectory --plant model --feedback tracker",
+            TRAJECTORY,
+        ),
+        _push(
+            "push-std-mpc-model-tracker",
+            "`std-mpc` (the seed's baseline), model plant, tracker",
+            "--scenario std-mpc --plant model --feedback tracker",
+            BASELINE,
+            seeds=(0, 1, 2),
+        ),
+        _push(
+            "push-dc-mpc-model-tracker",
+            "`dc-mpc`, model plant, tracker",
+            "--scenario dc-mpc --plant model --feedback tracker",
+            BASELINE,
+            seeds=(0, 1, 2),
+        ),
+        _push(
+            "push-trajectory-model-mismatch-ident",
+            "`trajectory`, model plant with c +30 % and μ_p −20 %, identification on",
+            f"--scenario trajectory --plant model --c-scale 1.3 --feedback tracker {ident}",
+            TRAJECTORY + IDENTIFIED,
+            seeds=(0, 1, 2),
+        ),
+    ]
+    for on, flag in (("off", ""), ("on", f" {ident}")):
+        mj = "--plant mujoco --feedback tracker" + flag
+        exps += [
+            _push(
+                f"push-proposed-mujoco-ident-{on}",
+                f"`proposed`, MuJoCo plant, ident {on}",
+                f"--scenario proposed {mj}",
+                STRAIGHT,
+            ),
+            _push(
+                f"push-disturbance-mujoco-ident-{on}",
+                f"`disturbance`, MuJoCo plant, ident {on}",
+                f"--scenario disturbance {mj}",
+                DISTURBANCE,
+            ),
+            _push(
+                f"push-trajectory-mujoco-ident-{on}",
+                f"`trajectory`, MuJoCo plant, ident {on}",
+                f"--scenario trajectory {mj}",
+                TRAJECTORY,
+            ),
+            _push(
+                f"push-proposed-split-ident-{on}",
+                f"`proposed`, MuJoCo plant, table μ 0.40 / 0.25 left / right, ident {on}",
+                f"--scenario proposed {mj} --split-friction 0.4,0.25",
+                STRAIGHT,
+                seeds=(0, 1, 2),
+            ),
+            _push(
+                f"push-disturbance-split-ident-{on}",
+                f"`disturbance`, MuJoCo plant, split table, ident {on}",
+                f"--scenario disturbance {mj} --split-friction 0.4,0.25",
+                DISTURBANCE,
+                seeds=(0, 1, 2),
+            ),
+        ]
+    exps += _ablations()
     exps += [
-        Experiment(
-            key=f"push-targets-{feedback}",
-            area="Pushing MPC",
-            what=f"push jobs to random targets, {feedback} feedback",
-            command=f"sim push-targets --n 100 --feedback {feedback} --seed 1 --out {{out}} --json",
-            quick_command=(
-                f"sim push-targets --n 10 --feedback {feedback} --seed 1 --out {{out}} --json"
-            ),
-            figures=(
-                Figure(
-                    "median final distance to the target",
-                    one("final_distance_m_p50"),
-                    "{:.2f} mm",
-                    "",
-                    None,
-                    MM,
-                ),
-                Figure(
-                    "p90 final distance", one("final_distance_m_p90"), "{:.2f} mm", "", None, MM
-                ),
-                Figure(
-                    "within the 12 mm tolerance",
-                    one("within_tolerance"),
-                    "{:.0%}",
-                    "100 %",
-                    ge(1.0),
-                ),
-            ),
-        )
-        for feedback in ("tracker", "noisy-truth")
+        _push_targets(plant, fb)
+        for plant, fb in (("model", "tracker"), ("model", "noisy-truth"), ("mujoco", "tracker"))
     ]
     exps += [
         Experiment(
@@ -228,20 +346,37 @@ def experiments() -> list[Experiment]:
                 ),
             ),
         ),
-        Experiment(
-            key="bench-mpc",
-            area="Speed",
-            what="one control period (three OSQP QPs with their updates), H = 20",
-            command="bench mpc --json",
-            figures=(
-                Figure("median", one("step_ms_p50"), "{:.2f} ms", "≤ 1 ms", le(1.0)),
-                Figure("p99", one("step_ms_p99"), "{:.2f} ms", "≤ 3 ms", le(3.0)),
-            ),
-        ),
     ]
     exps += _perception_and_pick()
     exps += _meso()
+    exps += _speed()
     return exps
+
+
+def _push_targets(plant: str, feedback: str) -> Experiment:
+    n = 100 if plant == "model" else 30
+    args = f"--plant {plant} --feedback {feedback} --seed 1 --out {{out}} --json"
+    return Experiment(
+        key=f"push-targets-{plant}-{feedback}",
+        area="Pushing MPC",
+        what=f"push jobs to random targets, {plant} plant, {feedback}",
+        command=f"sim push-targets --n {n} {args}",
+        quick_command=f"sim push-targets --n 8 {args}",
+        figures=(
+            Figure(
+                "median final distance to the target",
+                one("final_distance_m_p50"),
+                "{:.2f} mm",
+                "",
+                None,
+                MM,
+            ),
+            Figure("p90 final distance", one("final_distance_m_p90"), "{:.2f} mm", "", None, MM),
+            Figure(
+                "within the 12 mm tolerance", one("within_tolerance"), "{:.0%}", "100 %", ge(1.0)
+            ),
+        ),
+    )
 
 
 def _perception_and_pick() -> list[Experiment]:
@@ -333,33 +468,25 @@ def _perception_and_pick() -> list[Experiment]:
                 ),
             ),
         ),
-        *[
-            Experiment(
-                key=f"pick-scenes-{plant}-{feedback}",
-                area="Pick pipeline",
-                what=f"cluttered-scene picks, {plant} plant, {feedback} feedback",
-                command=f"sim pick-scenes --n 200 --seed 1 --plant {plant} --feedback {feedback} "
-                "--camera-scale 0.5 --out {out} --json",
-                quick_command=f"sim pick-scenes --n 10 --seed 1 --plant {plant} "
-                f"--feedback {feedback} --camera-scale 0.5 --out {{out}} --json",
-                figures=(
-                    Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
-                    Figure(
-                        "success with pushing",
-                        one("success_with_push"),
-                        "{:.1%}",
-                        "≥ 95 %",
-                        ge(0.95),
-                    ),
-                    Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
+        Experiment(
+            key="pick-scenes",
+            area="Pick pipeline",
+            what="cluttered-scene picks (seed §6), camera perception",
+            command="sim pick-scenes --n 200 --seed 1 --band-runs 2 --camera-scale 0.5 "
+            "--out {out} --json",
+            quick_command="sim pick-scenes --n 10 --seed 1 --band-runs 2 --camera-scale 0.5 "
+            "--out {out} --json",
+            figures=(
+                Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
+                Figure(
+                    "success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)
                 ),
-            )
-            for plant, feedback in (
-                ("model", "tracker"),
-                ("model", "noisy-truth"),
-                ("mujoco", "tracker"),
-            )
-        ],
+                Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
+                Figure(
+                    "scenes with a missed detection", one("scenes_with_a_missed_detection"), "{:d}"
+                ),
+            ),
+        ),
         Experiment(
             key="bench-perception",
             area="Speed",
@@ -389,6 +516,68 @@ def _meso() -> list[Experiment]:
                     "robust plan success", one("robust.success_rate"), "{:.1%}", "100 %", ge(1.0)
                 ),
                 Figure("nominal plan success", one("nominal.success_rate"), "{:.1%}"),
+            ),
+        ),
+    ]
+
+
+def _speed() -> list[Experiment]:
+    return [
+        Experiment(
+            key="bench-mpc",
+            area="Speed",
+            what="one control period (three OSQP QPs with their updates), H = 20",
+            command="bench mpc --json",
+            quick_command="bench mpc --steps 300 --json",
+            figures=(
+                Figure("median", one("step_ms_p50"), "{:.2f} ms", "≤ 1 ms", le(1.0)),
+                Figure("p99", one("step_ms_p99"), "{:.2f} ms", "≤ 3 ms", le(3.0)),
+                Figure(
+                    "controller step with identification ÷ without (CPU, median)",
+                    one("ident.ratio_p50"),
+                    "{:.2f}×",
+                    "≤ 1.2×",
+                    le(1.2),
+                ),
+            ),
+        ),
+        Experiment(
+            key="bench-service-stops",
+            area="Service and safety",
+            what="a real `pushpick up`: jobs over REST, then three pushes stopped mid-way",
+            command="bench service --stops --json",
+            figures=(
+                Figure(
+                    "pusher travel after a confirmed e-stop (cell truth)",
+                    one("stops.estop.travel_m"),
+                    "{:.2f} mm",
+                    "≤ 0.1 mm",
+                    le(0.0001),
+                    MM,
+                ),
+                Figure(
+                    "pusher travel after the control worker is SIGKILLed",
+                    one("stops.control_worker_lost.travel_m"),
+                    "{:.2f} mm",
+                    "",
+                    None,
+                    MM,
+                ),
+                Figure(
+                    "periods the pusher moves after the orchestrator is SIGKILLed",
+                    one("stops.orchestrator_lost.moving_periods"),
+                    "{:d}",
+                    "≤ 2",
+                    le(2),
+                ),
+                Figure(
+                    "pusher travel after the orchestrator is SIGKILLed",
+                    one("stops.orchestrator_lost.travel_m"),
+                    "{:.2f} mm",
+                    "",
+                    None,
+                    MM,
+                ),
             ),
         ),
     ]
