@@ -67,7 +67,7 @@ def _push(
     what: str,
     args: str,
     figures: tuple[Figure, ...],
-    seeds: tuple[int, ...] = (0, 1, 2, 3, 4),
+    seeds: tuple[int, ...] = (0, 1, 2),
     quick: tuple[int, ...] = (0,),
     area: str = "Pushing MPC",
 ) -> Experiment:
@@ -252,6 +252,7 @@ def experiments() -> list[Experiment]:
             "`proposed`, model plant, noisy-truth",
             "--scenario proposed --plant model --feedback noisy-truth",
             STRAIGHT,
+            seeds=(0, 1, 2, 3, 4),
         ),
         _push(
             "push-disturbance-model-tracker",
@@ -270,21 +271,21 @@ def experiments() -> list[Experiment]:
             "`std-mpc` (the seed's baseline), model plant, tracker",
             "--scenario std-mpc --plant model --feedback tracker",
             BASELINE,
-            seeds=(0, 1, 2),
+            seeds=(0, 1),
         ),
         _push(
             "push-dc-mpc-model-tracker",
             "`dc-mpc`, model plant, tracker",
             "--scenario dc-mpc --plant model --feedback tracker",
             BASELINE,
-            seeds=(0, 1, 2),
+            seeds=(0, 1),
         ),
         _push(
             "push-trajectory-model-mismatch-ident",
             "`trajectory`, model plant with c +30 % and μ_p −20 %, identification on",
             f"--scenario trajectory --plant model --c-scale 1.3 --feedback tracker {ident}",
             TRAJECTORY + IDENTIFIED,
-            seeds=(0, 1, 2),
+            seeds=(0, 1),
         ),
     ]
     for on, flag in (("off", ""), ("on", f" {ident}")):
@@ -301,26 +302,28 @@ def experiments() -> list[Experiment]:
                 f"`disturbance`, MuJoCo plant, ident {on}",
                 f"--scenario disturbance {mj}",
                 DISTURBANCE,
+                seeds=(0, 1),
             ),
             _push(
                 f"push-trajectory-mujoco-ident-{on}",
                 f"`trajectory`, MuJoCo plant, ident {on}",
                 f"--scenario trajectory {mj}",
                 TRAJECTORY,
+                seeds=(0, 1),
             ),
             _push(
                 f"push-proposed-split-ident-{on}",
                 f"`proposed`, MuJoCo plant, table μ 0.40 / 0.25 left / right, ident {on}",
                 f"--scenario proposed {mj} --split-friction 0.4,0.25",
                 STRAIGHT,
-                seeds=(0, 1, 2),
+                seeds=(0, 1),
             ),
             _push(
                 f"push-disturbance-split-ident-{on}",
                 f"`disturbance`, MuJoCo plant, split table, ident {on}",
                 f"--scenario disturbance {mj} --split-friction 0.4,0.25",
                 DISTURBANCE,
-                seeds=(0, 1, 2),
+                seeds=(0, 1),
             ),
         ]
     exps += _ablations()
@@ -354,7 +357,7 @@ def experiments() -> list[Experiment]:
 
 
 def _push_targets(plant: str, feedback: str) -> Experiment:
-    n = 100 if plant == "model" else 30
+    n = {"tracker": 30, "noisy-truth": 100}[feedback] if plant == "model" else 20
     args = f"--plant {plant} --feedback {feedback} --seed 1 --out {{out}} --json"
     return Experiment(
         key=f"push-targets-{plant}-{feedback}",
