@@ -72,7 +72,7 @@ class BandJobsConfig:
     mu_p_range: tuple[float, float] | None = None
     c_scale_range: tuple[float, float] | None = None
     delay_periods: tuple[int, ...] | None = None
-    max_draws_factor: int = 20  # give up after n × this draws
+    max_draws_factor: int = 200  # a job gives up after this many refused plans
 
 
 @dataclass(frozen=True)
