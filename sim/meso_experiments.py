@@ -28,7 +28,7 @@ from control_worker.meso.primitives import (
     first_two_point_step,
     run_step,
 )
-from sim.meso_plant import draw_world, run_trials
+from sim.meso_plant import INTEGRATORS, draw_world, run_trials, scale_bounds
 
 # --- the seed's own columns, transcribed (x µm, y µm, θ°; None = not given) --------------------
 SEED_TABLES: dict[str, dict] = {
@@ -275,9 +275,13 @@ GAPS = {
 # --- verify ---------------------------------------------------------------------------------------
 
 
-def _trial_chunk(args) -> list[tuple[bool, str]]:
-    plan, n, seed, step_um, mu_interval = args
-    return [(o.success, o.reason) for o in run_trials(plan, n, seed, step_um, mu_interval)]
+Result = tuple[bool, str, tuple[float, float, float]]  # success, reason, true final pose (µm, rad)
+
+
+def _trial_chunk(args) -> list[Result]:
+    plan, n, seed, step_um, mu_interval, bounds, integrator = args
+    outs = run_trials(plan, n, seed, step_um, mu_interval, bounds, integrator)
+    return [(o.success, o.reason, o.final) for o in outs]
 
 
 def run_many(
@@ -288,14 +292,15 @@ def run_many(
     workers: int,
     mu_interval: tuple[float, float] | None = None,
     pool: ProcessPoolExecutor | None = None,
-) -> list[tuple[bool, str]]:
+    bounds: MesoUncertainty | None = None,
+    integrator: str = "rigid",
+) -> list[Result]:
     """Trials in ``workers`` chunks with their own seeds (reproducible whatever runs them), in
-    ``pool`` or in freshly spawned processes."""
-    return [
-        r
-        for chunk in _chunk_futures(plan, trials, seed, step_um, workers, mu_interval, pool)
-        for r in chunk
-    ]
+    ``pool`` or in freshly spawned processes; worlds drawn in ``bounds`` (default the plan's)."""
+    chunks = _chunk_futures(
+        plan, trials, seed, step_um, workers, mu_interval, pool, bounds, integrator
+    )
+    return [r for chunk in chunks for r in chunk]
 
 
 def _chunk_futures(
@@ -306,10 +311,16 @@ def _chunk_futures(
     workers: int,
     mu_interval: tuple[float, float] | None,
     pool: ProcessPoolExecutor | None,
+    bounds: MesoUncertainty | None = None,
+    integrator: str = "rigid",
 ):
     workers = max(1, min(workers, trials))
     sizes = [trials // workers + (1 if i < trials % workers else 0) for i in range(workers)]
-    jobs = [(plan, n, seed * 1000 + i, step_um, mu_interval) for i, n in enumerate(sizes) if n > 0]
+    jobs = [
+        (plan, n, seed * 1000 + i, step_um, mu_interval, bounds, integrator)
+        for i, n in enumerate(sizes)
+        if n > 0
+    ]
     if workers == 1:
         return [_trial_chunk(jobs[0])]
     if pool is not None:
@@ -328,10 +339,10 @@ class _Results:
         return (f.result() for f in self.futures)
 
 
-def _summary(results: list[tuple[bool, str]]) -> dict:
+def _summary(results: list[Result]) -> dict:
     n = len(results)
-    ok = sum(1 for s, _ in results if s)
-    reasons = Counter(_reason_kind(r) for s, r in results if not s)
+    ok = sum(1 for r in results if r[0])
+    reasons = Counter(_reason_kind(r[1]) for r in results if not r[0])
     return {
         "trials": n,
         "successes": ok,
@@ -350,10 +361,77 @@ def _reason_kind(reason: str) -> str:
     return reason
 
 
-def _verify_entry(plan: MesoPlan, results: list[tuple[bool, str]] | None) -> dict:
+def _verify_entry(plan: MesoPlan, results: list[Result] | None) -> dict:
     if results is None:
         return {"plan_reason": plan.reason, "trials": 0, "success_rate": None}
     return {"plan_reason": plan.reason, **_summary(results)}
+
+
+BOX_SCALES = (1.25, 1.5, 2.0)
+
+
+def _extra_jobs(
+    plan: MesoPlan,
+    seed: int,
+    step_um: float,
+    workers: int,
+    pool: ProcessPoolExecutor | None,
+    box_scales: tuple[float, ...],
+    trials_scaled: int,
+    trials_independent: int,
+) -> dict:
+    """Queue the robust plan's checks beyond its own model: worlds in scaled boxes, and the first
+    worlds of the certified box integrated by the planner's stepper, 4× finer, and compliantly."""
+    jobs: dict = {}
+    for sc in box_scales:
+        box = scale_bounds(plan.bounds, sc, plan.params.mu)
+        jobs[("scaled", sc)] = _chunk_futures(
+            plan, trials_scaled, seed, step_um, workers, None, pool, box
+        )
+    if trials_independent > 0:
+        for integ in INTEGRATORS:
+            jobs[("independent", integ)] = _chunk_futures(
+                plan, trials_independent, seed, step_um, workers, None, pool, None, integ
+            )
+    return jobs
+
+
+def _pose_diff(a: Result, b: Result) -> tuple[float, float]:
+    """Largest position (µm) and orientation (rad, modulo π) difference of two final poses."""
+    dp = max(abs(a[2][0] - b[2][0]), abs(a[2][1] - b[2][1]))
+    return dp, abs(math.remainder(a[2][2] - b[2][2], math.pi))
+
+
+def _extra_entries(plan: MesoPlan, jobs: dict) -> tuple[dict, dict]:
+    """``scaled`` and ``independent`` sections of the verify metrics from the queued jobs."""
+    scaled: dict = {}
+    got = {k: [r for c in v for r in c] for k, v in jobs.items()}
+    for (kind, key), res in got.items():
+        if kind == "scaled":
+            box = scale_bounds(plan.bounds, key, plan.params.mu)
+            scaled[f"{key:g}"] = {
+                **_summary(res),
+                "mu_interval": [box.mu_lo, box.mu_hi],
+                "sense_pos_um": box.sense_pos,
+                "actuation_um": box.actuation,
+            }
+    independent: dict = {}
+    base = got.get(("independent", "rigid"))
+    if base is not None:
+        independent["rigid"] = _summary(base)
+        for integ in INTEGRATORS[1:]:
+            res = got[("independent", integ)]
+            diffs = [_pose_diff(r, b) for r, b in zip(res, base, strict=True)]
+            independent[integ] = {
+                **_summary(res),
+                "same_outcome_as_rigid": sum(
+                    1 for r, b in zip(res, base, strict=True) if r[0] == b[0]
+                )
+                / len(res),
+                "max_final_position_diff_um": max(d[0] for d in diffs),
+                "max_final_theta_diff_rad": max(d[1] for d in diffs),
+            }
+    return scaled, independent
 
 
 def verify(
@@ -363,13 +441,24 @@ def verify(
     workers: int | None = None,
     task: MesoTask | None = None,
     bounds: MesoUncertainty | None = None,
+    box_scales: tuple[float, ...] = BOX_SCALES,
+    trials_scaled: int = 200,
+    trials_independent: int = 50,
 ) -> tuple[dict, MesoPlan, MesoPlan]:
-    """Plan robustly and nominally, run both in ``trials`` sampled worlds; metrics and plans."""
+    """Plan robustly and nominally, run both in ``trials`` sampled worlds; metrics and plans.
+
+    Beyond the certified box, the robust plan also runs in ``trials_scaled`` worlds of each box
+    ``box_scales`` × as wide (``scaled``), and in the first ``trials_independent`` worlds of the
+    certified box integrated three ways (``independent``: the planner's stepper, the same at a
+    4× finer step, penalty contacts instead of the LCP); 0 worlds skips a section.
+    """
     t0 = time.perf_counter()
     task = task or MesoTask()
     bounds = bounds or MesoUncertainty()
     workers = workers or min(2, os.cpu_count() or 1)
     out: dict = {"trials": trials, "seed": seed, "step_um": step_um, "workers": workers}
+    extra_args = (box_scales if trials_scaled > 0 else (), trials_scaled, trials_independent)
+    extra: dict = {}
     if workers == 1:
         robust = plan_assembly(task, bounds, robust=True, step_um=step_um)
         nominal = plan_assembly(task, bounds, robust=False, step_um=step_um)
@@ -378,6 +467,9 @@ def verify(
             out[name] = _verify_entry(
                 plan, run_many(plan, trials, seed, step_um, 1) if plan.success else None
             )
+        if robust.success:
+            extra = _extra_jobs(robust, seed, step_um, 1, None, *extra_args)
+            scaled, independent = _extra_entries(robust, extra)
     else:
         # one pool for everything: the two plans are made side by side, then all trial chunks of
         # both plans are queued at once (each chunk keeps its own seed, so the worlds are the
@@ -401,11 +493,18 @@ def verify(
                 )
             t_plan = time.perf_counter() - t0
             robust, nominal = plans["robust"], plans["nominal"]
+            if robust.success:  # queued after both plans' own trials, collected last
+                extra = _extra_jobs(robust, seed, step_um, workers, pool, *extra_args)
             for name, plan in (("robust", robust), ("nominal", nominal)):
                 chunks = pending[name]
                 out[name] = _verify_entry(
                     plan, None if chunks is None else [r for c in chunks for r in c]
                 )
+            scaled, independent = _extra_entries(robust, extra) if extra else ({}, {})
+    if not robust.success:
+        scaled, independent = {}, {}
+    out["scaled"] = scaled
+    out["independent"] = independent
     out["plan_time_s"] = t_plan
     out["run_time_s"] = time.perf_counter() - t0
     return out, robust, nominal

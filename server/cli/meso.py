@@ -142,14 +142,30 @@ def cmd_verify(args: argparse.Namespace) -> int:
 
     task, bounds = _task(args), _bounds(args)
     trials = _positive(args.trials, "--trials")
+    if args.trials_scaled < 0 or args.trials_independent < 0:
+        raise CliError("--trials-scaled and --trials-independent must be >= 0 (0 skips)")
     d = out_dir(args.out)
-    res, robust, nominal = verify(trials, args.seed, args.step_um, args.workers, task, bounds)
+    res, robust, nominal = verify(
+        trials,
+        args.seed,
+        args.step_um,
+        args.workers,
+        task,
+        bounds,
+        tuple(args.box_scales),
+        args.trials_scaled,
+        args.trials_independent,
+    )
     write_json(d / "metrics.json", res)
     for name, plan in (("robust", robust), ("nominal", nominal)):
         if plan.steps:
             plan_figure(plan, d / f"plan_{name}.png")
     r, n = res["robust"].get("success_rate"), res["nominal"].get("success_rate")
     info(f"robust plan success {r}, nominal plan success {n}, {res['run_time_s']:.1f} s -> {d}")
+    for sc, e in res["scaled"].items():
+        info(f"robust plan in a {sc}x box: success {e['success_rate']} over {e['trials']} worlds")
+    for integ, e in res["independent"].items():
+        info(f"robust plan integrated {integ}: success {e['success_rate']} over {e['trials']}")
     if args.json:
         emit_json(res)
     return 0
@@ -169,6 +185,17 @@ def cmd_tables(args: argparse.Namespace) -> int:
     if args.json:
         emit_json(res)
     return 0
+
+
+def _box_scales(text: str) -> list[float]:
+    """``--box-scales``: comma-separated factors >= 1 and <= 10 (argparse reports a bad one)."""
+    try:
+        scales = [float(w) for w in text.split(",") if w.strip()]
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+    if not scales or any(not (1.0 <= w <= 10.0) for w in scales):
+        raise argparse.ArgumentTypeError(f"each must lie in [1, 10], got {text!r}")
+    return scales
 
 
 def _half_widths(text: str) -> list[float]:
@@ -253,6 +280,26 @@ def register(groups: Groups) -> None:
         "--step-um", type=float, default=4.0, help="probe travel per time step, µm (default 4)"
     )
     p.add_argument("--workers", type=int, default=2, help="processes for the trials (default 2)")
+    p.add_argument(
+        "--box-scales",
+        type=_box_scales,
+        default=_box_scales("1.25,1.5,2"),
+        help="also run the robust plan in worlds of boxes this many times as wide as the "
+        "certified one, comma-separated, each in [1, 10] (default 1.25,1.5,2)",
+    )
+    p.add_argument(
+        "--trials-scaled",
+        type=int,
+        default=200,
+        help="worlds per scaled box (default 200, 0 skips)",
+    )
+    p.add_argument(
+        "--trials-independent",
+        type=int,
+        default=50,
+        help="worlds of the certified box integrated three ways: the planner's stepper, 4x "
+        "finer, penalty contacts (default 50, 0 skips)",
+    )
     p.add_argument(
         "--out", default="out/meso_verify", help="output folder (default out/meso_verify)"
     )
