@@ -131,7 +131,7 @@ def _alive(role: str) -> str:
 # DESIGN.md "Safety and the bus", key by key (server/protocol.py lists every key).
 PERMISSIONS: dict[str, RolePermissions] = {
     "cell": RolePermissions(
-        publish=(f"{_ANY}/cell/state", f"{_ANY}/sim/**"),
+        publish=(f"{_ANY}/cell/state", f"{_ANY}/cell/camera", f"{_ANY}/sim/**"),
         subscribe=(f"{_ANY}/cell/cmd", f"{_ANY}/estop"),
         serve=(
             f"{_ANY}/cell/info",
@@ -144,14 +144,20 @@ PERMISSIONS: dict[str, RolePermissions] = {
     ),
     "control": RolePermissions(
         publish=(f"{_ANY}/cell/cmd", f"{_ANY}/control/**"),
-        subscribe=(f"{_ANY}/cell/state", f"{_ANY}/estop"),
-        query=(f"{_ANY}/cell/info",),
+        # the push loop runs on the perception worker's slider track (never on the cell)
+        subscribe=(f"{_ANY}/cell/state", f"{_ANY}/perception/track", f"{_ANY}/estop"),
+        query=(f"{_ANY}/cell/info", f"{_ANY}/perception/track/start"),
         serve=(f"{_ANY}/control/**",),
         tokens=(_alive("control"),),
     ),
     "perception": RolePermissions(
         publish=(f"{_ANY}/perception/**",),
-        subscribe=(f"{_ANY}/control/telemetry", f"{_ANY}/control/result", f"{_ANY}/estop"),
+        subscribe=(
+            f"{_ANY}/cell/camera",
+            f"{_ANY}/control/telemetry",
+            f"{_ANY}/control/result",
+            f"{_ANY}/estop",
+        ),
         query=(f"{_ANY}/cell/info", f"{_ANY}/cell/frame"),
         serve=(f"{_ANY}/perception/**",),
         tokens=(_alive("perception"),),

@@ -16,7 +16,9 @@ from pathlib import Path
 
 import httpx
 import pytest
+import zenoh
 
+from server.bus_security import PERMISSIONS
 from server.service_bench import push_spec
 from tests.up_service import UpService
 
@@ -197,6 +199,15 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
         assert "executing" in [e["state"] for e in events(c, job["id"])], done
         control = _worker_detail(c, "cell2", "control", "tracks_used")
         perception = _worker_detail(c, "cell2", "perception", "frames_tracked")
+    # The push ran on the perception worker's track over the authenticated bus (the ACL once
+    # kept the track from the control worker: the push then stopped "slider track lost").
+    assert done["state"] == "succeeded", done
+    assert control["tracks_used"] > 0, control
+    assert perception["frames_tracked"] > 0, perception
+    for role, detail in (("control", control), ("perception", perception)):
+        allowed = PERMISSIONS[role].subscribe
+        for sub in detail["subscriptions"]:
+            assert any(zenoh.KeyExpr(a).intersects(zenoh.KeyExpr(sub)) for a in allowed), sub
     assert set(control["subscriptions"]) == {
         "pushpick/cell2/cell/state",
         "pushpick/cell2/perception/track",
