@@ -527,6 +527,31 @@ def _meso() -> list[Experiment]:
 def _speed() -> list[Experiment]:
     return [
         Experiment(
+            key="band-calibration",
+            area="Service and safety",
+            what="the outcome band's predicted success against executed push jobs",
+            command="sim band-calibration --n 100 --seed 0 --workers 2 --out {out} --json",
+            quick_command="sim band-calibration --n 10 --seed 0 --workers 2 --out {out} --json",
+            figures=(
+                Figure("Brier score", one("brier_score"), "{:.3f}"),
+                Figure("Brier score of the base rate", one("brier_score_base_rate"), "{:.3f}"),
+                Figure("mean predicted success", one("mean_predicted"), "{:.0%}"),
+                Figure("observed success", one("observed_success"), "{:.0%}"),
+                Figure(
+                    "outcomes inside the band's 95 % interval",
+                    one("outcome_within_interval_share"),
+                    "{:.0%}",
+                ),
+                Figure(
+                    "band planning CPU time (median)",
+                    one("plan_cpu_s_p50"),
+                    "{:.2f} s",
+                    "≤ 5 s",
+                    le(5.0),
+                ),
+            ),
+        ),
+        Experiment(
             key="bench-mpc",
             area="Speed",
             what="one control period (three OSQP QPs with their updates), H = 20",
