@@ -275,6 +275,11 @@ def verdict(fig: Figure, value: Any) -> str:
     return "met" if fig.met(value) else "missed"
 
 
+def _cell(text: str) -> str:
+    """A table cell: a '|' inside it (|y| in a label) must not end the cell."""
+    return text.replace("|", "\\|")
+
+
 def render(outcomes: Sequence[Outcome], quick: bool) -> str:
     """The whole results.md."""
     lines = ["# pushpick results", "", header(outcomes, quick), ""]
@@ -287,10 +292,12 @@ def render(outcomes: Sequence[Outcome], quick: bool) -> str:
         lines += ["", f"## {area}", "", "| what | command | figure | value | target | |"]
         lines.append("|---|---|---|---|---|---|")
         for o in group:
-            cmd = "`pushpick " + o.command.format(seed="S", out="DIR") + "`"
+            cmd = "`pushpick " + _cell(o.command.format(seed="S", out="DIR")) + "`"
             cmd += _seed_text(o.seeds)
             if o.error:
-                lines.append(f"| {o.experiment.what} | {cmd} | — | failed: {o.error} | | |")
+                lines.append(
+                    f"| {o.experiment.what} | {cmd} | — | {_cell('failed: ' + o.error)} | | |"
+                )
                 continue
             for i, fig in enumerate(o.experiment.figures):
                 v = o.values.get(fig.label)
@@ -304,5 +311,5 @@ def render(outcomes: Sequence[Outcome], quick: bool) -> str:
                     fig.target,
                     verdict(fig, v),
                 ]
-                lines.append("| " + " | ".join(row) + " |")
+                lines.append("| " + " | ".join(_cell(c) for c in row) + " |")
     return "\n".join(lines) + "\n"

@@ -11,6 +11,7 @@ from server.cli.report import experiments
 from server.report import Experiment, Figure, Share, le, render, run_all, share, worst
 
 ROOT = Path(__file__).resolve().parents[1]
+CELL = re.compile(r"(?<!\\)\|")  # a cell boundary, not an escaped \| inside a cell
 
 
 def test_share_counts_and_is_judged_as_a_fraction() -> None:
@@ -59,3 +60,23 @@ def test_a_run_writes_its_json_and_a_row_per_figure(tmp_path: Path) -> None:
         md,
     )
     assert "failed: " in md and sys.executable not in md
+
+
+def _readme_figures() -> list[str]:
+    text = (ROOT / "README.md").read_text()
+    section = text.split("## Figures", 1)[1].split("\n## ", 1)[0]
+    rows = [line for line in section.splitlines() if line.startswith("|") and "---" not in line]
+    figures: list[str] = []
+    for row in rows[1:]:  # the header row names columns
+        cells = [c.strip() for c in CELL.split(row.strip("|"))]
+        figures.append(cells[1])  # what | measured | target | met
+    return figures
+
+
+def test_every_figure_the_readme_quotes_is_in_the_generated_results() -> None:
+    results = (ROOT / "docs" / "results" / "results.md").read_text()
+    figures = _readme_figures()
+    assert len(figures) >= 10
+    cells = {c.strip() for line in results.splitlines() for c in CELL.split(line)}
+    missing = [f for f in figures if f not in cells]
+    assert not missing, f"README figures not in docs/results/results.md: {missing}"

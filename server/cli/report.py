@@ -57,6 +57,14 @@ def _ident_error(key: str, truth: str):
     return value
 
 
+def _meso_scaled(scale: str):
+    return lambda runs: runs[0]["scaled"][scale]["success_rate"]
+
+
+def _meso_same(integrator: str):
+    return lambda runs: runs[0]["independent"][integrator]["same_outcome_as_rigid"]
+
+
 def _worst_recovery(runs: list[dict]) -> float:
     times = [s["recovery_s"] for r in runs for s in r["recovery"]]
     return math.inf if any(t is None for t in times) else max(times)
@@ -511,14 +519,26 @@ def _meso() -> list[Experiment]:
         Experiment(
             key="meso-verify",
             area="Meso-scale assembly",
-            what="the robust plan in 1000 uncertain worlds",
+            what="the robust plan in uncertain worlds: the certified box, wider boxes, and the "
+            "same worlds integrated independently",
             command="meso verify --trials 1000 --out {out} --json",
-            quick_command="meso verify --trials 100 --out {out} --json",
+            quick_command="meso verify --trials 100 --trials-scaled 20 --trials-independent 5 "
+            "--out {out} --json",
             figures=(
                 Figure(
-                    "robust plan success", one("robust.success_rate"), "{:.1%}", "100 %", ge(1.0)
+                    "robust plan success, certified box",
+                    one("robust.success_rate"),
+                    "{:.1%}",
+                    "100 %",
+                    ge(1.0),
                 ),
-                Figure("nominal plan success", one("nominal.success_rate"), "{:.1%}"),
+                Figure(
+                    "nominal plan success, certified box", one("nominal.success_rate"), "{:.1%}"
+                ),
+                Figure("robust plan success, box × 1.5", _meso_scaled("1.5"), "{:.1%}"),
+                Figure("robust plan success, box × 2", _meso_scaled("2"), "{:.1%}"),
+                Figure("same outcome with a 4× finer step", _meso_same("fine_step"), "{:.0%}"),
+                Figure("same outcome with compliant contact", _meso_same("compliant"), "{:.0%}"),
             ),
         ),
     ]
