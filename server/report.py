@@ -263,7 +263,7 @@ def format_value(fig: Figure, value: Any) -> str:
         return f"{value.k} of {value.n}"
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
-    return fig.fmt.format(value * fig.scale)
+    return fig.fmt.format(value * fig.scale if fig.scale != 1.0 else value)
 
 
 def verdict(fig: Figure, value: Any) -> str:

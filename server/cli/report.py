@@ -648,6 +648,11 @@ def register(groups: Groups) -> None:
     p.add_argument("--out", default="docs/results", help="output folder (default docs/results)")
     p.add_argument("--jobs", type=int, default=2, help="experiments run at once (default 2)")
     p.add_argument(
+        "--render-only",
+        action="store_true",
+        help="run nothing: rewrite DIR/results.md from the experiments' JSON already in DIR",
+    )
+    p.add_argument(
         "--only",
         metavar="KEY",
         action="append",
@@ -665,6 +670,8 @@ def _report(args: argparse.Namespace) -> int:
         if not exps:
             raise CliError(f"--only {args.only}: no experiment key starts with that")
     out = Path(args.out)
+    if args.render_only:
+        exps = []
     ran = {o.experiment.key: o for o in run_all(exps, out, args.quick, args.jobs, info)}
     # results.md shows every experiment: the ones just run, and (with --only) what earlier runs
     # wrote for the others, each row under the commit it was run at.
