@@ -184,14 +184,14 @@ IDENTIFIED = (
         _ident_error("c", "plant_c"),
         "{:+.1%}",
         "within ±10 %",
-        le(0.10),
+        lambda v: abs(v) <= 0.10,
     ),
     Figure(
         "identified μ_p ÷ the plant's μ_p (worst)",
         _ident_error("mu_p", "plant_mu_p"),
         "{:+.1%}",
         "within ±10 %",
-        le(0.10),
+        lambda v: abs(v) <= 0.10,
     ),
 )
 
@@ -349,7 +349,23 @@ def experiments() -> list[Experiment]:
             figures=(
                 Figure(
                     "median final position error, fitted",
-                    one("fit.median_final_position_error_m"),
+                    one("fitted.aggregate.final_position_error_m.median"),
+                    "{:.1f} mm",
+                    "",
+                    None,
+                    MM,
+                ),
+                Figure(
+                    "median final position error, cross-validated",
+                    one("cross_validated.aggregate.final_position_error_m.median"),
+                    "{:.1f} mm",
+                    "",
+                    None,
+                    MM,
+                ),
+                Figure(
+                    "the same for the object staying still",
+                    one("fitted.aggregate.baseline_position_error_m.median"),
                     "{:.1f} mm",
                     "",
                     None,
@@ -505,9 +521,29 @@ def _perception_and_pick() -> list[Experiment]:
             command="bench perception --json",
             quick_command="bench perception --repeat 10 --json",
             figures=(
-                Figure("depth refinement (median)", one("refine_ms_p50"), "{:.1f} ms"),
                 Figure(
-                    "tracker update (median)", one("track_ms_p50"), "{:.2f} ms", "≤ 5 ms", le(5.0)
+                    "depth refinement, closed form (median)",
+                    one("refine_closed_form_ms"),
+                    "{:.1f} ms",
+                ),
+                Figure(
+                    "slider tracker update on a streamed frame (median, wall)",
+                    one("track_update_stream_ms"),
+                    "{:.2f} ms",
+                    "≤ 5 ms",
+                    le(5.0),
+                ),
+                Figure(
+                    "slider tracker update on a streamed frame (median, CPU)",
+                    one("track_update_stream_cpu_ms"),
+                    "{:.2f} ms",
+                    "≤ 5 ms",
+                    le(5.0),
+                ),
+                Figure(
+                    "rendering one streamed frame (median, wall)",
+                    one("render_stream_frame_ms"),
+                    "{:.1f} ms",
                 ),
             ),
         ),
@@ -578,7 +614,8 @@ def _speed() -> list[Experiment]:
             command="bench mpc --json",
             quick_command="bench mpc --steps 300 --json",
             figures=(
-                Figure("median", one("step_ms_p50"), "{:.2f} ms", "≤ 1 ms", le(1.0)),
+                Figure("median (wall)", one("step_ms_p50"), "{:.2f} ms", "≤ 1 ms", le(1.0)),
+                Figure("median (CPU time)", one("step_cpu_ms_p50"), "{:.2f} ms", "≤ 1 ms", le(1.0)),
                 Figure("p99", one("step_ms_p99"), "{:.2f} ms", "≤ 3 ms", le(3.0)),
                 Figure(
                     "controller step with identification ÷ without (CPU, median)",
