@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from server.cli.inprocess import InProcessIO, _ctx, failure_cause, summarize
-from server.pipeline import AutoApprover, JobContext, run_job
+from server.pipeline import ApproveAll, AutoApprover, JobContext, run_job
 from server.protocol import JobState, PickJobSpec, PushJobSpec, PushTarget
 from sim.scene import Scene, make_apple, make_brick
 from sim.world import SimWorld, SimWorldConfig
@@ -23,7 +23,9 @@ def test_blocked_pick_pushes_then_grasps() -> None:
     io = InProcessIO(w, perception="truth", band_runs=2, telemetry_every=10)
     events: list[tuple[JobState, str, dict]] = []
     ctx = JobContext("j", "sim", "auto", lambda s, m, d: events.append((s, m, d)), lambda: None)
-    out = run_job(ctx, PickJobSpec(max_pushes=2), io, AutoApprover())
+    # a 2-run band is always flagged (it cannot state 60 %): approve as the in-process
+    # experiments do; the approval policy has its own tests
+    out = run_job(ctx, PickJobSpec(max_pushes=2), io, ApproveAll())
     assert out.state == JobState.succeeded, out.reason
     assert out.result["pushes"] == 1
     assert "apple_0" in w.removed

@@ -64,7 +64,11 @@ def test_proposed_short_run_metrics_and_figures(tmp_path):
     run = run_scenario("proposed", seed=0, conditions=SHORT, params=FAST)
     assert KEYS <= set(run.metrics)
     assert run.metrics["completed"], run.metrics["reason"]
-    assert run.metrics["conditions"]["plant_delay_periods"] == 3
+    # the loop delay is 3 periods: with the default tracker feedback one of them is the
+    # camera's (measured from the frame stamps), the rest the actuation's
+    assert run.metrics["perception"]["feedback"] == "tracker"
+    latency = run.metrics["perception"]["frame_latency_periods"]
+    assert run.metrics["conditions"]["plant_delay_periods"] + latency == 3
     assert run.metrics["conditions"]["plant_mu_p"] == pytest.approx(0.19 * 0.8)
     paths = write_figures(run, tmp_path)
     assert all(p.stat().st_size > 10_000 for p in paths)
