@@ -221,9 +221,12 @@ class SliderTracker:
         overlap[0] = 0
         best = int(np.argmax(overlap))
         # The pusher rod seen across the top face cuts it in pieces: keep every piece lying
-        # mostly inside the previous footprint (a neighbour only grazes its margin).
+        # mostly inside the previous footprint itself, not its search margin (a neighbour or an
+        # occluder beside the face lies in the margin).
         sizes = np.bincount(lab_b, minlength=n_lab)
-        keep = overlap >= 0.5 * np.maximum(sizes, 1)
+        in_box_b = in_prev_b & (np.abs(lu) < a / 2) & (np.abs(lv) < b / 2)
+        inside = np.bincount(lab_b[in_box_b], minlength=n_lab)
+        keep = inside >= 0.5 * np.maximum(sizes, 1)
         keep[best], keep[0] = True, False
         # The chosen region, grown back by the pixels the cut removed along its border.
         region = cv2.dilate(keep[labels].astype(np.uint8), np.ones((5, 5), np.uint8)) > 0
