@@ -104,14 +104,15 @@ def test_a_killed_writer_leaves_a_repairable_file(tmp_path: Path) -> None:
     assert "repair" in info["meta"] and info["meta"]["job"] == {"job_id": "k"}
 
 
-def _record_slowly(path: str, ready) -> None:
-    """A quiet job: a small message every 50 ms (a chunk would take minutes to fill)."""
+def _record_slowly(path: str, ready, t0: float) -> None:
+    """A quiet job: a small message every 50 ms (a chunk would take minutes to fill); x is the
+    time since t0 (a pose's coordinates are bounded on the wire)."""
     import time
 
     rec = JobRecorder(path, {"job_id": "s"})
     i = 0
     while True:
-        rec.log("/pose", Pose2D(x=time.time(), y=float(i), theta=0.0))
+        rec.log("/pose", Pose2D(x=time.time() - t0, y=float(i), theta=0.0))
         i += 1
         if i == 40:
             ready.set()
@@ -124,7 +125,8 @@ def test_a_crash_loses_at_most_the_last_second(tmp_path: Path) -> None:
     p = tmp_path / "s.mcap"
     ctx = mp.get_context("spawn")
     ready = ctx.Event()
-    proc = ctx.Process(target=_record_slowly, args=(str(p), ready))
+    t0 = time.time()
+    proc = ctx.Process(target=_record_slowly, args=(str(p), ready, t0))
     proc.start()
     assert ready.wait(60)
     t_kill = time.time()
@@ -133,6 +135,6 @@ def test_a_crash_loses_at_most_the_last_second(tmp_path: Path) -> None:
     kept = repair(p)
     assert kept >= 20
     _, msgs = _read(p)
-    stamps = [m["x"] for m in msgs["/pose"]]
+    stamps = [t0 + m["x"] for m in msgs["/pose"]]
     assert [m["y"] for m in msgs["/pose"]] == [float(i) for i in range(kept)]
     assert max(stamps) >= t_kill - 1.0, f"lost the last {t_kill - max(stamps):.2f} s"
