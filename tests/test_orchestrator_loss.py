@@ -10,7 +10,6 @@ up to about a second before the kill.
 from __future__ import annotations
 
 import io
-import json
 import os
 import signal
 import threading
@@ -42,11 +41,16 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UpService]:
 def _zenoh(svc: UpService):  # noqa: ANN202 - zenoh.Session
     import zenoh
 
-    c = zenoh.Config()
-    c.insert_json5("mode", '"peer"')
-    c.insert_json5("scouting/multicast/enabled", "false")
-    c.insert_json5("connect/endpoints", json.dumps([f"tcp/127.0.0.1:{svc.router}"]))
-    return zenoh.open(c)
+    from server.bus import BusConfig, zenoh_config
+    from server.bus_security import CREDENTIALS_FILE, load_credentials
+
+    # The bus is authenticated: watch it as the dashboard role (it may read state and telemetry;
+    # an unauthenticated session reaches nobody).
+    dash = load_credentials(svc.tmp / "data" / CREDENTIALS_FILE)["dashboard"]
+    bus = BusConfig(
+        connect=(f"tcp/127.0.0.1:{svc.router}",), user=dash.user, password=dash.password
+    )
+    return zenoh.open(zenoh_config(bus))
 
 
 def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService) -> None:
