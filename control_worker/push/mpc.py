@@ -87,8 +87,11 @@ class _FamilyQP:
         A.sort_indices()
         if A.nnz != int(keep.sum()):
             raise RuntimeError("duplicate entries in the constraint pattern")
-        # CSC order of the entries (by column, then row): set_model writes A's data directly
+        # CSC order of the entries (by column, then row): set_model writes A's data directly,
+        # gathered from the per-mode model data (``model_data``) through these indices
         self._csc_order = np.lexsort((self._rows, self._cols))
+        self._A_src = np.asarray(self._src)[keep][self._csc_order]
+        self._cone_src = np.asarray(self._cone_src_list[self.cone_first_rows :])
         lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
         hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
         self.A_data = A.data.copy()
@@ -125,114 +128,127 @@ class _FamilyQP:
         )
         self.H = H
 
-    def _cost(self, model: PusherSlider) -> sp.csc_matrix:
-        """P of the QP (scaled): W, R along the horizon and the terminal weight of `model`."""
+    def _cost(self, model: PusherSlider, W_H: Array | None = None) -> sp.csc_matrix:
+        """P of the QP (scaled): W, R along the horizon and the terminal weight of `model`
+        (``W_H`` if given, computed once for the three QPs)."""
         p, H = self.p, self.p.H
-        wdiag = np.concatenate([np.tile(p.R, H), np.tile(p.W, H - 1), np.zeros(4)])
-        P = sp.diags(wdiag).tolil()
-        P[self.n - 4 :, self.n - 4 :] = terminal_weight(model, p)
-        return sp.csc_matrix(2.0 * P * _COST_SCALE / _SCALE**2)
+        W_H = terminal_weight(model, p) if W_H is None else W_H
+        d = np.concatenate([np.tile(p.R, H), np.tile(p.W, H - 1)])
+        k = self.n - 4
+        ii, jj = np.nonzero(W_H)
+        rows = np.concatenate([np.arange(k), k + ii])
+        cols = np.concatenate([np.arange(k), k + jj])
+        vals = np.concatenate([d, W_H[ii, jj]]) * (2.0 * _COST_SCALE / _SCALE**2)
+        return sp.csc_matrix((vals, (rows, cols)), shape=(self.n, self.n))
 
     def _assemble(self, model: PusherSlider) -> tuple[Array, Array, Array, Array, list[float]]:
         """Every constraint entry for `model` (zeros included, with whether each is
         structurally non-zero), the cone rows' upper bounds and the affine terms; sets the
-        row layout. Called at set-up and by ``set_model``."""
+        row layout and, per entry, its index in ``model_data`` (``_src``), so that
+        ``set_model`` gathers new values without this loop. Called at set-up."""
         p, schedule = self.p, self.schedule
-        H, h = p.H, p.Ts
-        x_nom = np.zeros(4)
+        H = p.H
         nu = 2 * H
         iu = lambda n: 2 * n  # noqa: E731 - column of δu_n
         ix = lambda n: nu + 4 * (n - 1)  # noqa: E731 - column of δx_n, n = 1..H
+        data, f_nom = model_data(model, p)
         keeps: list[bool] = []
-
         rows: list[int] = []
         cols: list[int] = []
-        vals: list[float] = []
+        src: list[int] = []
 
-        def add(r: int, c: int, v: float, keep: bool = False) -> None:
+        def add(r: int, c: int, k: int, keep: bool = False) -> None:
             rows.append(r)
             cols.append(c)
-            vals.append(v)
-            keeps.append(keep or v != 0.0)
-
-        # per-mode constant data
-        lin = {m: model.linearize(x_nom, self.u_nom, m) for m in set(schedule)}
-        # plain lists: the loops below index them ~800 times
-        disc = {m: tuple(a.tolist() for a in model.discretize(*lin[m], h)) for m in lin}
-        self.f_nom = {m: model.xdot_mode(x_nom, self.u_nom, m) for m in lin}
-        cone = {m: model.cone_constraints(x_nom, self.u_nom, m, p.cone_margin) for m in lin}
+            src.append(k)
+            keeps.append(keep or data[k] != 0.0)
 
         r = 0
         # dynamics equalities, 4 rows per step
         self.first_G_pos: list[tuple[int, int]] = []
         for n in range(H):
             for i in range(4):
-                add(r + i, ix(n + 1) + i, 1.0)
+                add(r + i, ix(n + 1) + i, _ONE)
             if n == 0:
                 for i in range(4):
                     for k in range(2):
-                        add(r + i, iu(0) + k, 1.0, keep=True)
+                        add(r + i, iu(0) + k, _ONE, keep=True)  # set per period
                         self.first_G_pos.append((r + i, iu(0) + k))
             else:
-                Ad, Bd = disc[schedule[n]]
+                base = _mode_base(schedule[n])
                 for i in range(4):
                     for j in range(4):
-                        add(r + i, ix(n) + j, -Ad[i][j])
+                        add(r + i, ix(n) + j, base + _AD + 4 * i + j)
                     for k in range(2):
-                        add(r + i, iu(n) + k, -Bd[i][k])
+                        add(r + i, iu(n) + k, base + _BD + 2 * i + k)
             r += 4
         self.n_dyn = r
         # motion-cone rows
         self.first_cone_pos: list[tuple[int, int]] = []
-        cone_u: list[float] = []
+        cone_src: list[int] = []
         m0 = schedule[0]
         n_first = 2 if m0 == "ST" else 1
         for i in range(n_first):
             for k in range(2):
-                add(r + i, iu(0) + k, 1.0, keep=True)
+                add(r + i, iu(0) + k, _ONE, keep=True)  # set per period
                 self.first_cone_pos.append((r + i, iu(0) + k))
-            cone_u.append(0.0)  # set per period
+            cone_src.append(_ZERO)
         r += n_first
         self.cone_first_rows = n_first
         for n in range(1, H):
-            E, D, g = (a.tolist() for a in cone[schedule[n]])
-            for i in range(len(E)):
+            base = _mode_base(schedule[n])
+            for i in range(2 if schedule[n] == "ST" else 1):
                 for j in range(4):
-                    add(r, ix(n) + j, E[i][j])
+                    add(r, ix(n) + j, base + _E + 4 * i + j)
                 for k in range(2):
-                    add(r, iu(n) + k, D[i][k])
-                cone_u.append(g[i] * _SCALE)
+                    add(r, iu(n) + k, base + _D + 2 * i + k)
+                cone_src.append(base + _G + i)
                 r += 1
         self.n_cone = r - self.n_dyn
         # input bounds
         self.r_bounds = r
         for n in range(H):
             for k in range(2):
-                add(r, iu(n) + k, 1.0)
+                add(r, iu(n) + k, _ONE)
                 r += 1
         # contact-position bounds
         self.r_py = r
         for n in range(1, H + 1):
-            add(r, ix(n) + 3, 1.0)
+            add(r, ix(n) + 3, _ONE)
             r += 1
         self.m = r
-        # constant affine part of the dynamics for n ≥ 1: T_s f_j(x*, ū)
-        self.f_aff = np.zeros((H, 4))
-        for n in range(1, H):
-            self.f_aff[n] = h * self.f_nom[schedule[n]]
-        return np.array(rows), np.array(cols), np.array(vals), np.array(keeps), cone_u
+        self._src = src
+        self._cone_src_list = cone_src
+        self._set_affine(f_nom)
+        vals = data[np.asarray(src)]
+        cone_u = (data[np.asarray(cone_src)] * _SCALE).tolist()
+        return np.array(rows), np.array(cols), vals, np.array(keeps), cone_u
 
-    def set_model(self, model: PusherSlider) -> None:
-        """Take a new model (identified c, μ_p): the constraint values, the cone rows' bounds
-        and the affine terms are updated in the existing OSQP problem (no new set-up; the
-        terminal cost stays the one computed at set-up)."""
-        _, _, vals, _, cone_u = self._assemble(model)
-        A_data = vals[self._keep][self._csc_order]
+    def _set_affine(self, f_nom: dict[Mode, Array]) -> None:
+        """The constant affine part of the dynamics for n ≥ 1: T_s f_j(x*, ū)."""
+        self.f_nom = f_nom
+        self.f_aff = np.zeros((self.p.H, 4))
+        for n in range(1, self.p.H):
+            self.f_aff[n] = self.p.Ts * f_nom[self.schedule[n]]
+
+    def set_model(
+        self,
+        model: PusherSlider,
+        data: tuple[Array, dict[Mode, Array]] | None = None,
+        W_H: Array | None = None,
+    ) -> None:
+        """Take a new model (identified c, μ_p): the constraint values, the cone rows' bounds,
+        the affine terms and the terminal cost are updated in the existing OSQP problem (no
+        new set-up). ``data`` (``model_data``) and ``W_H`` may be passed in, computed once
+        for the three QPs."""
+        vec, f_nom = model_data(model, self.p) if data is None else data
+        A_data = vec[self._A_src]
         self.model = model
-        self.u[self.n_dyn + self.cone_first_rows : self.n_dyn + self.n_cone] = cone_u[
-            self.cone_first_rows :
-        ]
-        P = self._cost(model)
+        self.u[self.n_dyn + self.cone_first_rows : self.n_dyn + self.n_cone] = (
+            vec[self._cone_src] * _SCALE
+        )
+        self._set_affine(f_nom)
+        P = self._cost(model, W_H)
         if P.nnz != self.P.nnz:
             raise RuntimeError("the terminal cost changed its sparsity pattern")
         self.P = P
@@ -293,6 +309,39 @@ def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
     return WH
 
 
+# layout of ``model_data``: two constants, then per mode (MODES order) −Ā (4×4), −B̄ (4×2),
+# the cone rows E (2×4), D (2×2) and g (2) of (7), a sliding mode's second row zero
+_ZERO, _ONE = 0, 1
+_AD, _BD, _E, _D, _G = 0, 16, 24, 32, 36
+_PER_MODE = 38
+
+
+def _mode_base(mode: Mode) -> int:
+    return 2 + _PER_MODE * MODES.index(mode)
+
+
+def model_data(model: PusherSlider, p: PushControlParams) -> tuple[Array, dict[Mode, Array]]:
+    """Every model-dependent number of the QPs, at the nominal (x* = 0, ū): the forward-Euler
+    matrices (6) and the linearised cone rows (7) of each mode as one flat vector (layout
+    above), and the nominal velocities f_j(x*, ū)."""
+    x_nom = np.zeros(4)
+    u_nom = np.asarray(p.u_nom, dtype=float)
+    vec = np.zeros(2 + _PER_MODE * len(MODES))
+    vec[_ONE] = 1.0
+    f_nom: dict[Mode, Array] = {}
+    for mode in MODES:
+        base = _mode_base(mode)
+        Ad, Bd = model.discretize(*model.linearize(x_nom, u_nom, mode), p.Ts)
+        E, D, g = model.cone_constraints(x_nom, u_nom, mode, p.cone_margin)
+        vec[base + _AD : base + _BD] = -Ad.ravel()
+        vec[base + _BD : base + _E] = -Bd.ravel()
+        vec[base + _E : base + _E + E.size] = E.ravel()
+        vec[base + _D : base + _D + D.size] = D.ravel()
+        vec[base + _G : base + _G + g.size] = g
+        f_nom[mode] = model.xdot_mode(x_nom, u_nom, mode)
+    return vec, f_nom
+
+
 def _input_matrix_scalar(
     model: PusherSlider, theta: float, p_y: float, mode: Mode, g_l: float, g_r: float
 ) -> list[float]:
@@ -349,8 +398,9 @@ class FamilyMPC:
     def set_model(self, model: PusherSlider) -> None:
         """Use a new model (identified parameters) from the next solve: the three QPs are
         updated in place, not rebuilt."""
+        data, W_H = model_data(model, self.p), terminal_weight(model, self.p)
         for qp in self.qps:
-            qp.set_model(model)
+            qp.set_model(model, data, W_H)
         self.model = model
 
     def _keeps_bonus(self, p_y: float) -> bool:
