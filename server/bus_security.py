@@ -128,6 +128,26 @@ def _alive(role: str) -> str:
     return f"{ROOT}/alive/*/{role}/*"
 
 
+_OPERATOR_WATCH = (
+    f"{_ANY}/cell/state",
+    f"{_ANY}/control/**",
+    f"{_ANY}/perception/**",
+    f"{_ANY}/sim/**",
+    f"{_ANY}/estop",
+)
+
+
+def _operator_query(role: str, *workers: str) -> tuple[str, ...]:
+    return (
+        f"{_ANY}/cell/info",
+        f"{_ANY}/cell/frame",
+        f"{_ANY}/cell/estop",
+        release_key_for(role),
+        *workers,
+        f"{_ANY}/*/health",
+    )
+
+
 # DESIGN.md "Safety and the bus", key by key (server/protocol.py lists every key).
 PERMISSIONS: dict[str, RolePermissions] = {
     "cell": RolePermissions(
@@ -162,43 +182,18 @@ PERMISSIONS: dict[str, RolePermissions] = {
         serve=(f"{_ANY}/perception/**",),
         tokens=(_alive("perception"),),
     ),
+    # The operator roles watch and query the same keys; the orchestrator also records the
+    # commands and queries the workers, the dashboard only reads what they publish.
     "orchestrator": RolePermissions(
         publish=(f"{_ANY}/estop",),
-        subscribe=(
-            f"{_ANY}/cell/cmd",  # recorded into the job's MCAP, never sent
-            f"{_ANY}/cell/state",
-            f"{_ANY}/control/**",
-            f"{_ANY}/perception/**",
-            f"{_ANY}/sim/**",
-            f"{_ANY}/estop",
-        ),
-        query=(
-            f"{_ANY}/cell/info",
-            f"{_ANY}/cell/frame",
-            f"{_ANY}/cell/estop",
-            release_key_for("orchestrator"),
-            f"{_ANY}/control/**",
-            f"{_ANY}/perception/**",
-            f"{_ANY}/*/health",
-        ),
+        subscribe=(f"{_ANY}/cell/cmd", *_OPERATOR_WATCH),  # cmd: recorded into the MCAP, never sent
+        query=_operator_query("orchestrator", f"{_ANY}/control/**", f"{_ANY}/perception/**"),
         tokens=(_alive("orchestrator"),),
     ),
     "dashboard": RolePermissions(
         publish=(f"{_ANY}/estop",),
-        subscribe=(
-            f"{_ANY}/cell/state",
-            f"{_ANY}/control/**",
-            f"{_ANY}/perception/**",
-            f"{_ANY}/sim/**",
-            f"{_ANY}/estop",
-        ),
-        query=(
-            f"{_ANY}/cell/info",
-            f"{_ANY}/cell/frame",
-            f"{_ANY}/cell/estop",
-            release_key_for("dashboard"),
-            f"{_ANY}/*/health",
-        ),
+        subscribe=_OPERATOR_WATCH,
+        query=_operator_query("dashboard"),
         tokens=(_alive("dashboard"),),
     ),
 }
