@@ -3,9 +3,15 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Iterator
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import pytest
+
+if TYPE_CHECKING:
+    from fastapi.testclient import TestClient
+    from test_api_fakes import FakeBackend
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -23,3 +29,20 @@ def mit_push_dir() -> Path:
     if d is None or not d.is_dir():
         pytest.skip("../shared/data/mit_push is not present on this machine")
     return d
+
+
+@pytest.fixture
+def world() -> FakeBackend:
+    """The REST tests' in-memory fake world: two cells, pushes of 5 periods of 5 ms."""
+    from test_api_fakes import FakeBackend
+
+    return FakeBackend(cells=("cell0", "cell1"), periods=5, period_s=0.005)
+
+
+@pytest.fixture
+def client(tmp_path: Path, world: FakeBackend) -> Iterator[TestClient]:
+    """A TestClient of the orchestrator app over ``world`` (API key sent)."""
+    from test_api_fakes import make_client
+
+    with make_client(tmp_path, world) as c:
+        yield c

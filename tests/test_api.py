@@ -9,32 +9,13 @@ from pathlib import Path
 
 import pytest
 from fastapi.testclient import TestClient
-from test_api_fakes import FakeBackend
+from test_api_fakes import KEY, FakeBackend, make_client
 
 from server.app import create_app
 from server.config import load_config
 from server.protocol import JobState
 
-KEY = "test-key-0123456789"
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
-
-
-def make_client(tmp: Path, backend: FakeBackend, key: str | None = KEY) -> TestClient:
-    cfg = load_config(env={}, overrides={"orchestrator.data_dir": str(tmp)})
-    return TestClient(
-        create_app(cfg, backend, api_key=key), headers={"X-API-Key": key} if key else {}
-    )
-
-
-@pytest.fixture
-def world() -> FakeBackend:
-    return FakeBackend(cells=("cell0", "cell1"), periods=5, period_s=0.005)
-
-
-@pytest.fixture
-def client(tmp_path: Path, world: FakeBackend) -> Iterator[TestClient]:
-    with make_client(tmp_path, world) as c:
-        yield c
 
 
 def wait_state(c: TestClient, job_id: str, states: set[str], timeout_s: float = 10.0) -> dict:

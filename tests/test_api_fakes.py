@@ -11,10 +11,14 @@ from __future__ import annotations
 import threading
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
+from fastapi.testclient import TestClient
 
+from server.app import create_app
+from server.config import load_config
 from server.pipeline import JobContext
 from server.protocol import (
     AssemblyPlanMsg,
@@ -209,3 +213,14 @@ class FakeBackend:
 
     def close(self) -> None:
         self.closed = True
+
+
+KEY = "test-key-0123456789"
+
+
+def make_client(tmp: Path, backend: FakeBackend, key: str | None = KEY) -> TestClient:
+    """A TestClient of the orchestrator app over ``backend``, its store in ``tmp``."""
+    cfg = load_config(env={}, overrides={"orchestrator.data_dir": str(tmp)})
+    return TestClient(
+        create_app(cfg, backend, api_key=key), headers={"X-API-Key": key} if key else {}
+    )

@@ -13,8 +13,8 @@ from pathlib import Path
 import pytest
 from fastapi.testclient import TestClient
 from pydantic import ValidationError
-from test_api import KEY, PUSH, TERMINAL, make_client, submit, wait_state
-from test_api_fakes import FakeBackend
+from test_api import PUSH, TERMINAL, submit, wait_state
+from test_api_fakes import KEY, FakeBackend, make_client
 
 from server import protocol as P
 from server.app import MAX_BODY_BYTES
@@ -24,17 +24,6 @@ NAN_PUSH = (
     '{"approval":"operator","spec":{"kind":"push","object_id":"brick_0",'
     '"target":{"x":NaN,"y":0,"theta":0}}}'
 )
-
-
-@pytest.fixture
-def world() -> FakeBackend:
-    return FakeBackend(cells=("cell0", "cell1"), periods=5, period_s=0.005)
-
-
-@pytest.fixture
-def client(tmp_path: Path, world: FakeBackend) -> Iterator[TestClient]:
-    with make_client(tmp_path, world) as c:
-        yield c
 
 
 def _post_raw(c: TestClient, body: str | bytes, **headers: str):

@@ -11,8 +11,8 @@ from pathlib import Path
 import jsonschema
 from fastapi.testclient import TestClient
 from mcap.reader import make_reader
-from test_api import PUSH, TERMINAL, make_client, submit, wait_state
-from test_api_fakes import FakeBackend
+from test_api import PUSH, TERMINAL, submit, wait_state
+from test_api_fakes import FakeBackend, make_client
 
 
 def _recording(c: TestClient, job_id: str) -> tuple[dict[str, dict], list[tuple[str, dict]]]:
