@@ -697,13 +697,7 @@ def create_app(
         summary="e-stop one or every cell",
     )
     async def estop(request: Request, body: EstopBody = _OPTIONAL_ESTOP) -> EstopResult:
-        b = body
-        orch_of(request).require_known(b.cell)
-        try:
-            res = await asyncio.to_thread(orch_of(request).estop, b.cell, b.source)
-        except Exception as exc:  # noqa: BLE001
-            raise HTTPException(503, f"e-stop not confirmed: {exc}") from None
-        return EstopResult(**res)
+        return await _latch_call(orch_of(request), body, release=False)
 
     @api.post(
         "/estop/release",
@@ -713,13 +707,7 @@ def create_app(
         summary="release the e-stop latch",
     )
     async def release_estop(request: Request, body: EstopBody = _OPTIONAL_ESTOP) -> EstopResult:
-        b = body
-        orch_of(request).require_known(b.cell)
-        try:
-            res = await asyncio.to_thread(orch_of(request).release, b.cell, b.source)
-        except Exception as exc:  # noqa: BLE001
-            raise HTTPException(503, f"release not confirmed: {exc}") from None
-        return EstopResult(**res)
+        return await _latch_call(orch_of(request), body, release=True)
 
     @api.get(
         "/estop",
@@ -788,6 +776,18 @@ def create_app(
 
     app.openapi = openapi_with_required_tags  # type: ignore[method-assign]
     return app
+
+
+async def _latch_call(orch: Orchestrator, body: EstopBody, release: bool) -> EstopResult:
+    """Set or release the e-stop latch off the event loop: an unknown cell is a 404, a latch
+    the cells did not confirm a 503."""
+    orch.require_known(body.cell)
+    call, what = (orch.release, "release") if release else (orch.estop, "e-stop")
+    try:
+        res = await asyncio.to_thread(call, body.cell, body.source)
+    except Exception as exc:  # noqa: BLE001 - a bus that does not confirm is a 503, not a 500
+        raise HTTPException(503, f"{what} not confirmed: {exc}") from None
+    return EstopResult(**res)
 
 
 def _require_discriminators(doc: dict[str, Any]) -> dict[str, Any]:
