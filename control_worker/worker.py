@@ -77,6 +77,7 @@ from server.protocol import (
     decode,
     estop_key,
     key,
+    process_ident,
 )
 
 log = logging.getLogger("pushpick.control")
@@ -118,9 +119,7 @@ class ControlWorker:
         self.bus = bus
         self.s = settings
         self.cell = settings.cell
-        self.ident = settings.ident or f"control-{os.uname().nodename}-{os.getpid()}".replace(
-            "/", "_"
-        )
+        self.ident = settings.ident or process_ident("control")
         self.info: CellInfo | None = None
         self.current: _Execution | None = None
         self._lock = threading.Lock()

@@ -49,6 +49,7 @@ from server.protocol import (
     alive_key,
     decode,
     key,
+    process_ident,
     split_arrays,
 )
 
@@ -96,9 +97,7 @@ class PerceptionWorker:
         self.bus = bus
         self.s = settings
         self.cell = settings.cell
-        self.ident = settings.ident or f"perception-{os.uname().nodename}-{os.getpid()}".replace(
-            "/", "_"
-        )
+        self.ident = settings.ident or process_ident("perception")
         self._work: queue.Queue[Any] = queue.Queue()
         self._started = time.monotonic()
         self.busy = ""

@@ -16,7 +16,6 @@ to them.
 from __future__ import annotations
 
 import json
-import os
 import queue
 import socket
 import threading
@@ -405,12 +404,6 @@ class Bus:
 # ---------------------------------------------------------------------------------------------
 # Liveliness: presence of processes
 # ---------------------------------------------------------------------------------------------
-
-
-def process_ident(role: str) -> str:
-    """A liveliness id unique to this process: role, host and pid."""
-    host = socket.gethostname().replace("/", "_").replace("*", "_") or "host"
-    return f"{role}-{host}-{os.getpid()}"
 
 
 def declare_alive(session: Any, alive_keyexpr: str) -> Any:

@@ -13,7 +13,7 @@ import time
 from collections.abc import Callable
 from typing import Any
 
-from server.bus import Bus, BusConfig, Inbox, process_ident
+from server.bus import Bus, BusConfig, Inbox
 from server.bus_io import ZenohPipelineIO, estop, release_estop
 from server.config import Config
 from server.protocol import (
@@ -29,6 +29,7 @@ from server.protocol import (
     alive_key,
     decode,
     key,
+    process_ident,
 )
 
 log = logging.getLogger("pushpick.bus_backend")

@@ -13,6 +13,8 @@ bytes with a small JSON header in the attachment (``ArrayHeader``).
 from __future__ import annotations
 
 import math
+import os
+import socket
 from enum import StrEnum
 from typing import Annotated, Any, Literal, TypeVar
 
@@ -42,6 +44,12 @@ def sim_truth_key(cell: str) -> str:
 def alive_key(cell: str, role: str, ident: str) -> str:
     """Liveliness token of one process (no ``@`` chunk, so ``**`` matches it)."""
     return f"{ROOT}/alive/{cell}/{role}/{ident}"
+
+
+def process_ident(role: str) -> str:
+    """A liveliness id unique to this process: role, host and pid (no ``/`` or ``*`` in it)."""
+    host = socket.gethostname().replace("/", "_").replace("*", "_") or "host"
+    return f"{role}-{host}-{os.getpid()}"
 
 
 ALIVE_ALL = f"{ROOT}/alive/**"
