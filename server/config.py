@@ -111,6 +111,11 @@ class CellsConfig:
         "cell driver: 'sim' or 'package.module:Class' of a CellDriver (sim.cell)", "sim"
     )
     seed: int = _doc("seed of the first cell's scene (cell i uses seed + i)", 0)
+    physics: str = _doc(
+        "sim driver's push plant: model (the quasi-static equations) or mujoco (the pushed "
+        "brick on its corners in MuJoCo, sim/mujoco_plant.py)",
+        "model",
+    )
 
 
 @dataclass(frozen=True)
@@ -184,6 +189,7 @@ _SECTIONS = tuple(f.name for f in dataclasses.fields(Config))
 _CHOICES = {
     "bus.mode": ("peer", "client", "router"),
     "cells.clock": ("lockstep", "realtime"),
+    "cells.physics": ("model", "mujoco"),
     "orchestrator.flagged_auto": ("wait", "fail"),
     "logging.level": ("DEBUG", "INFO", "WARNING", "ERROR"),
     "logging.format": ("auto", "text", "json"),

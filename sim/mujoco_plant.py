@@ -10,8 +10,8 @@ against the model's 27.7 mm; docs/control.md).
 
 It has the interface of ``sim.pusher_plant.PusherSliderPlant`` (``apply``, ``step``,
 ``measure``, ``true_state``, ``pusher_W``, ``in_contact``, ``failed``, ``reason``, ``t``,
-``executed``, ``contact_force_N``) so either plant can sit behind the controller, and it adds
-the same imperfections (actuation delay in periods, pose noise, process noise, shoves).
+``executed``, ``contact_force_N``, ``halt``) so either plant can sit behind the controller, and
+it adds the same imperfections (actuation delay in periods, pose noise, process noise, shoves).
 
 The pusher is a heavy cylinder on two slide joints (world x, y) driven by velocity actuators,
 collision enabled — not a mocap body: MuJoCo's contact solver treats a mocap body as having
@@ -227,6 +227,7 @@ class MuJoCoPusherPlant:
         self.reason = ""
         self.t = 0.0
         self._fifo: deque[Array] = deque(np.zeros(2) for _ in range(p.d))
+        self._halted = False  # after halt(): stand still (no process noise) until the next apply
         self._pending_shoves = sorted(p.shoves)
         self.executed = np.zeros(2)
         self.contact_force_N = 0.0
@@ -260,12 +261,20 @@ class MuJoCoPusherPlant:
         if not np.all(np.isfinite(v)):
             v = np.zeros(2)
         self._fifo.append(v.copy())
+        self._halted = self._halted and not np.any(v)  # a zero command keeps a halted pusher still
+
+    def halt(self) -> None:
+        """Stop now: drop every command still in the delay line, so the pusher is commanded to
+        stand still from the next period on (the line keeps its length: a later command still
+        runs d periods on). The velocity actuators stop the pusher within a fraction of a step."""
+        self._fifo = deque(np.zeros(2) for _ in range(self.params.d))
+        self._halted = True
 
     def step(self) -> None:
         """Advance one control period with the oldest queued command (zero if none)."""
         cmd = self._fifo.popleft() if self._fifo else np.zeros(2)
         p = self.params
-        if p.process_noise_v > 0:
+        if p.process_noise_v > 0 and not self._halted:
             cmd = cmd + self._rng_proc.normal(0.0, p.process_noise_v, 2)
         self.executed = cmd
         self._shove_if_due()

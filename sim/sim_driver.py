@@ -8,7 +8,9 @@ runtime publishes it on the sim-only ``sim/truth`` key). Driver options (``pushp
 ``CellProcessConfig.options``): ``camera_scale`` (1.0 = 640 × 480, the ``cell/frame`` stills
 the scene estimate reads), ``stream_scale`` (0.3 = 192 × 144, the ``cell/camera`` stream the
 slider tracker reads: a camera profile a renderer on two cores sustains every period),
-``camera_rate_hz`` (default one frame per control period). Frames show the pusher rod.
+``camera_rate_hz`` (default one frame per control period), ``physics`` (``"model"``, the
+default, or ``"mujoco"``: the push plant of ``sim.world``) and ``support`` (MuJoCo: ``"corners"``
+or ``"patch"``). Frames show the pusher rod.
 The scene is the seed's section-6 layout drawn from ``seed``.
 
 Grasping: ``grasp`` runs the world's approach-and-close check; each ``gripper`` command is one
@@ -35,7 +37,7 @@ from server.protocol import (
     Pose3D,
     SimTruthMsg,
 )
-from sim.cell import Applied, CellDriver, DriverConfig, Frame, Reading
+from sim.cell import Applied, CellDriver, DriverConfig, DriverError, Frame, Reading
 
 TIP_Z = 0.02  # m, pusher tip height while pushing
 PARKED_Z = 0.30  # m, where an unplaced pusher waits
@@ -63,7 +65,15 @@ class SimDriver(CellDriver):
         opts = config.options
         rng = np.random.default_rng(config.seed)
         scene = random_pick_scene(rng)
-        wcfg = SimWorldConfig(seed=config.seed, camera_scale=float(opts.get("camera_scale", 1.0)))
+        try:
+            wcfg = SimWorldConfig(
+                seed=config.seed,
+                camera_scale=float(opts.get("camera_scale", 1.0)),
+                physics=str(opts.get("physics", "model")),
+                support=str(opts.get("support", "corners")),
+            )
+        except ValueError as exc:
+            raise DriverError(f"sim driver: {exc}") from exc
         if config.period_s:
             from dataclasses import replace
 

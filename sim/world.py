@@ -1,10 +1,17 @@
 """The simulated pick cell: what a sim cell serves and what the in-process experiment drives.
 
 ``SimWorld`` owns the true scene and the clock. It renders camera frames (``sim.camera``),
-moves the pusher tip, pushes the contacted brick through ``sim.pusher_plant`` (with its own
-truth for μ_p and c, the tracker's pose noise and the actuation delay), keeps every other
-object static, detects collisions against the *true* geometry, and holds a grasped fruit in
+moves the pusher tip, pushes the contacted brick through a per-push plant (with its own truth
+for μ_p, the tracker's pose noise and the actuation delay), keeps every other object static,
+detects collisions against the *true* geometry, and holds a grasped fruit in
 ``sim.grasp_plant``. Ground truth never leaves except through ``state()`` (for scoring).
+
+The push plant is ``SimWorldConfig.physics``: ``"model"`` integrates the quasi-static
+equations (``sim.pusher_plant``, its c = ``c_scale`` × the uniform-pressure value), ``"mujoco"``
+the physics plant (``sim.mujoco_plant``: the pushed brick on its ``support`` — bottom corners
+by default — with MuJoCo contact, mass and inertia; ``MuJoCoPlantParams``' table and mass).
+Only the pushed brick is in MuJoCo; the other bricks and the fruit stay static, and touching
+them is a collision fault on either physics (the planner's pushes must avoid them).
 
 Collision truth: bricks are boxes; apples are their meshes (vertices tested against the other
 body's box). The gripper's collision model is ``control_worker.grasp.gripper`` (the same hardware
@@ -24,8 +31,11 @@ from control_worker.grasp.selection import Obstacle, signed_distance, yaw_of
 from control_worker.push.pusher_slider import rot_WS
 from sim.camera import Frame, RgbdCamera
 from sim.grasp_plant import Fruit, GraspPlant, GraspPlantParams
+from sim.mujoco_plant import SUPPORTS, MuJoCoPlantParams, MuJoCoPusherPlant
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 from sim.scene import Scene, SceneObject
+
+PHYSICS = ("model", "mujoco")
 
 
 @dataclass(frozen=True)
@@ -44,6 +54,16 @@ class SimWorldConfig:
     fruit_mu: tuple[float, float] = (0.6, 0.75)
     com_offset_m: tuple[float, float] = (0.0, 0.01)  # centre of mass from the fruit's centre
     pad_half_width_m: float = 0.012  # the fruit centre must pass between the pads within this
+    physics: str = "model"  # the push plant: "model" (quasi-static equations) or "mujoco"
+    support: str = "corners"  # mujoco: how the pushed brick rests on the table
+
+    def __post_init__(self) -> None:
+        if self.physics not in PHYSICS:
+            raise ValueError(f"physics must be one of {', '.join(PHYSICS)}, got {self.physics!r}")
+        if self.support not in SUPPORTS:
+            raise ValueError(f"support must be one of {', '.join(SUPPORTS)}, got {self.support!r}")
+        if self.physics == "mujoco" and self.c_scale != 1.0:
+            raise ValueError("c_scale is a model-plant setting (MuJoCo's c follows the support)")
 
 
 @dataclass(frozen=True)
@@ -65,7 +85,7 @@ class WorldState:
 class _Push:
     obj: str
     face: int
-    plant: PusherSliderPlant
+    plant: PusherSliderPlant | MuJoCoPusherPlant
 
 
 @dataclass
@@ -178,22 +198,41 @@ class SimWorld:
         theta = psi + face * np.pi / 2
         a, b = (o.size[0], o.size[1]) if face % 2 == 0 else (o.size[1], o.size[0])
         r = rot_WS(theta).T @ (p - np.array([x, y]))
-        params = PlantParams(
-            a=float(a),
-            b=float(b),
-            mu_p=self.cfg.mu_p,
-            Ts=self.period_s,
-            d=self.cfg.delay_periods,
-            pose_noise_xy=self.cfg.pose_noise_xy_m,
-            pose_noise_theta=self.cfg.pose_noise_theta_rad,
-            c=None if self.cfg.c_scale == 1.0 else _c_uniform(a, b) * self.cfg.c_scale,
-        )
-        plant = PusherSliderPlant(
-            params, x0=(x, y, theta, float(r[1])), seed=int(self.rng.integers(1 << 31))
-        )
+        plant = self._push_plant(o, float(a), float(b), (x, y, theta, float(r[1])))
         self._push = _Push(oid, face, plant)
         self._p_WP = plant.pusher_W
         return oid
+
+    def _push_plant(
+        self, o: SceneObject, a: float, b: float, x0: tuple[float, float, float, float]
+    ) -> PusherSliderPlant | MuJoCoPusherPlant:
+        """The plant of one push of ``o``, its face a × b (a along the push), from state x0."""
+        cfg = self.cfg
+        seed = int(self.rng.integers(1 << 31))
+        if cfg.physics == "mujoco":
+            mj = MuJoCoPlantParams(
+                a=a,
+                b=b,
+                height=float(o.size[2]),
+                mu_p=cfg.mu_p,
+                Ts=self.period_s,
+                d=cfg.delay_periods,
+                pose_noise_xy=cfg.pose_noise_xy_m,
+                pose_noise_theta=cfg.pose_noise_theta_rad,
+                support=cfg.support,
+            )
+            return MuJoCoPusherPlant(mj, x0=x0, seed=seed)
+        params = PlantParams(
+            a=a,
+            b=b,
+            mu_p=cfg.mu_p,
+            Ts=self.period_s,
+            d=cfg.delay_periods,
+            pose_noise_xy=cfg.pose_noise_xy_m,
+            pose_noise_theta=cfg.pose_noise_theta_rad,
+            c=None if cfg.c_scale == 1.0 else _c_uniform(a, b) * cfg.c_scale,
+        )
+        return PusherSliderPlant(params, x0=x0, seed=seed)
 
     def command_pusher(self, v_WP) -> tuple[tuple[float, float], str]:  # noqa: ANN001
         v = np.asarray(v_WP, float).reshape(2)

@@ -124,3 +124,19 @@ def test_service_commands_reject_bad_input_with_one_line(tmp_path: Path) -> None
         [exe, "config", "--example"], capture_output=True, text=True, cwd=tmp_path, timeout=60
     )
     assert r.returncode == 0 and r.stdout == example_toml()
+
+
+def test_cells_physics_reaches_the_sim_cells(tmp_path: Path) -> None:
+    from server.cli.launcher import Launcher
+
+    f = tmp_path / "p.toml"
+    f.write_text(
+        f'[cells]\ncount = 2\nphysics = "mujoco"\n[orchestrator]\ndata_dir = "{tmp_path}"\n'
+    )
+    cfg = load_config(f, env={"PUSHPICK_BUS_AUTH": "false"})
+    assert cfg.cells.physics == "mujoco"
+    cells = [c.arg for c in Launcher(cfg, "k").plan() if c.role == "cell"]
+    assert [dict(c.options) for c in cells] == [{"physics": "mujoco"}] * 2
+    assert Config().cells.physics == "model"
+    with pytest.raises(ConfigError, match="cells.physics must be one of model, mujoco"):
+        load_config(f, env={"PUSHPICK_CELLS_PHYSICS": "bullet"})

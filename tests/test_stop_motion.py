@@ -46,8 +46,12 @@ def _push_direction(world: SimWorld, oid: str) -> tuple[float, float]:
     return math.cos(psi), math.sin(psi)
 
 
-def test_stop_motion_flushes_the_actuation_delay_line() -> None:
-    w = SimWorld(Scene((make_brick("brick_0", (0.15, 0.0)),)), SimWorldConfig(delay_periods=3))
+@pytest.mark.parametrize("physics", ["model", "mujoco"])
+def test_stop_motion_flushes_the_actuation_delay_line(physics: str) -> None:
+    w = SimWorld(
+        Scene((make_brick("brick_0", (0.15, 0.0)),)),
+        SimWorldConfig(delay_periods=3, physics=physics),
+    )
     assert w.place_pusher((0.119, 0.0)) == "brick_0"
     for _ in range(10):
         w.command_pusher((0.02, 0.0))
@@ -70,12 +74,14 @@ def test_stop_motion_flushes_the_actuation_delay_line() -> None:
 class SimCell:
     """A sim cell runtime on loopback with a test client; the pusher set against a brick."""
 
-    def __init__(self, clock: str) -> None:
-        self.cell = f"stop{clock}"
+    def __init__(self, clock: str, physics: str = "model") -> None:
+        self.cell = f"stop{clock}{physics}"
         self.endpoint = endpoint = free_endpoint()
         self.server_bus = Bus.open(BusConfig(listen=(endpoint,)))
         self.client_bus = Bus.open(BusConfig(connect=(endpoint,)))
-        self.driver = make_driver("sim", cell=self.cell, seed=2, options={"camera_rate_hz": 1.0})
+        self.driver = make_driver(
+            "sim", cell=self.cell, seed=2, options={"camera_rate_hz": 1.0, "physics": physics}
+        )
         self.world: SimWorld = self.driver.world  # type: ignore[attr-defined]
         self.runtime = CellRuntime(
             self.driver,
@@ -116,9 +122,17 @@ class SimCell:
         self.server_bus.close()
 
 
-@pytest.fixture(params=["lockstep", "realtime"])
+@pytest.fixture(
+    params=[
+        ("lockstep", "model"),
+        ("realtime", "model"),
+        ("lockstep", "mujoco"),
+        ("realtime", "mujoco"),
+    ],
+    ids=lambda p: "-".join(p),
+)
 def sim_cell(request: pytest.FixtureRequest) -> Iterator[SimCell]:
-    c = SimCell(str(request.param))
+    c = SimCell(*request.param)
     yield c
     c.close()
 

@@ -97,3 +97,53 @@ def test_end_grasp_removes_a_held_fruit() -> None:
     held, why, details = w.end_grasp()
     assert held, why
     assert "apple_0" not in w.scene.ids and details["peak_force_n"] < 25.0
+
+
+def test_mujoco_physics_pushes_the_brick_through_mujoco() -> None:
+    from sim.mujoco_plant import MuJoCoPusherPlant
+
+    w = world((0.15, 0.0), (0.15, 0.2), delay_periods=0, physics="mujoco")  # type: ignore[arg-type]
+    assert w.place_pusher((0.119, 0.0)) == "brick_0"
+    assert w._push is not None and isinstance(w._push.plant, MuJoCoPusherPlant)
+    for _ in range(40):
+        w.command_pusher((0.01, 0.0))
+        w.tick()
+    st = w.state()
+    # a centred straight push: the brick goes with the pusher (MuJoCo contact, not the model)
+    assert st.poses["brick_0"][0] == pytest.approx(0.15 + 40 * 0.05 * 0.01, abs=2e-3)
+    assert abs(st.poses["brick_0"][1]) < 1e-3 and abs(st.poses["brick_0"][2]) < 0.01
+    assert st.poses["brick_1"] == pytest.approx((0.15, 0.2, 0.0))
+    assert st.contact == "brick_0" and not st.faults
+    # the pusher's reported point stays on the brick's back face
+    assert st.p_WP is not None and st.p_WP[0] == pytest.approx(
+        st.poses["brick_0"][0] - 0.031, abs=5e-4
+    )
+
+
+def test_mujoco_physics_turns_an_offset_push_less_than_the_model() -> None:
+    """Corner support resists rotation more than the model's uniform pressure
+    (/work/shared/reference/physics_mujoco.md): the same off-centre push turns the brick less."""
+    turned = {}
+    for physics in ("model", "mujoco"):
+        w = world((0.15, 0.0), delay_periods=0, physics=physics)  # type: ignore[arg-type]
+        assert w.place_pusher((0.119, 0.02)) == "brick_0"
+        for _ in range(20):
+            w.command_pusher((0.01, 0.0))
+            w.tick()
+        turned[physics] = w.state().poses["brick_0"][2]
+    # pushed left of centre, the brick turns clockwise on both
+    assert turned["model"] < -0.05
+    ratio = turned["mujoco"] / turned["model"]
+    assert 0.3 < ratio < 0.95, turned
+
+
+def test_bad_physics_is_refused() -> None:
+    from sim.cell import DriverError, make_driver
+
+    with pytest.raises(ValueError, match="physics must be one of model, mujoco"):
+        SimWorldConfig(physics="bullet")
+    with pytest.raises(ValueError, match="c_scale"):
+        SimWorldConfig(physics="mujoco", c_scale=1.3)
+    with pytest.raises(DriverError, match="physics"):
+        make_driver("sim", options={"physics": "bullet"})
+    assert make_driver("sim", options={"physics": "mujoco"}).world.cfg.physics == "mujoco"  # type: ignore[attr-defined]

@@ -171,8 +171,13 @@ def _cmd_cell(args: argparse.Namespace) -> int:
         raise CliError("--watchdog-periods must be >= 1")
     from sim.cell import DriverError, make_driver
 
+    options = (("physics", args.physics),) if args.driver == "sim" else ()
+    if args.physics != "model" and args.driver != "sim":
+        raise CliError("--physics is a sim driver option")
     try:  # fail on an unknown driver before opening any session
-        make_driver(args.driver, cell=args.cell, seed=args.seed, period_s=args.period)
+        make_driver(
+            args.driver, cell=args.cell, seed=args.seed, period_s=args.period, options=dict(options)
+        )
     except DriverError as exc:
         raise CliError(str(exc)) from exc
     cfg = CellProcessConfig(
@@ -183,6 +188,7 @@ def _cmd_cell(args: argparse.Namespace) -> int:
         period_s=args.period,
         watchdog_periods=args.watchdog_periods,
         seed=args.seed,
+        options=options,
     )
     return _run(run_cell, cfg, "cell", cfg.cell, args)
 
@@ -296,6 +302,12 @@ def register(groups: Groups) -> None:
         help="stop motion after N periods without a command",
     )
     p.add_argument("--seed", type=int, default=0, help="scene and noise seed of the sim driver")
+    p.add_argument(
+        "--physics",
+        choices=("model", "mujoco"),
+        default="model",
+        help="sim driver: the push plant (default model; mujoco: sim/mujoco_plant.py)",
+    )
     _bus_args(p)
 
     p = groups.command(

@@ -187,6 +187,10 @@ class Launcher:
                         driver=cfg.cells.driver,
                         clock=cfg.cells.clock,  # type: ignore[arg-type]
                         seed=cfg.cells.seed + i,
+                        # the push plant is the simulator's; another driver has its own physics
+                        options=(("physics", cfg.cells.physics),)
+                        if cfg.cells.driver == "sim"
+                        else (),
                     ),
                 )  # type: ignore[arg-type]
             )

@@ -93,6 +93,7 @@ def _up(args: argparse.Namespace) -> int:
             "cells.count": args.cells,
             "cells.clock": args.clock,
             "cells.driver": args.driver,
+            "cells.physics": args.physics,
             "bus.router": args.router,
             "dashboard.enabled": False if args.no_dashboard else None,
             "dashboard.port": args.dashboard_port,
@@ -220,6 +221,11 @@ def register(groups: Groups) -> None:
     p.add_argument("--cells", type=int, help="number of independent sim cells (cells.count)")
     p.add_argument("--clock", choices=("lockstep", "realtime"), help="sim clock mode (cells.clock)")
     p.add_argument("--driver", help="cell driver: sim or package.module:Class (cells.driver)")
+    p.add_argument(
+        "--physics",
+        choices=("model", "mujoco"),
+        help="the sim cells' push plant (cells.physics)",
+    )
     p.add_argument(
         "--router", metavar="ENDPOINT", help="endpoint of the embedded Zenoh router (bus.router)"
     )

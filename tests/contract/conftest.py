@@ -1,7 +1,8 @@
 """Harness of the cell contract suite: a cell runtime with a driver, served on loopback Zenoh.
 
-The suite runs against every driver in ``DRIVERS_UNDER_TEST`` (the sim driver and the fake one
-in ``tests/fake_driver.py``). To certify a real driver, point the suite at it:
+The suite runs against every driver in ``_drivers()``: the fake one in ``tests/fake_driver.py``
+and the sim driver on both push plants (``physics`` = model and mujoco). To certify a real
+driver, point the suite at it:
 
     PUSHPICK_CONTRACT_DRIVER=mypkg.mydriver:MyDriver pytest tests/contract
 """
@@ -30,10 +31,15 @@ from sim.cell import CellRuntime, CellRuntimeConfig, make_driver
 
 
 def _drivers() -> list[Any]:
+    """(driver name, driver options) pairs, each a pytest param named after it."""
     env = os.environ.get("PUSHPICK_CONTRACT_DRIVER")
     if env:
-        return [env]
-    return ["tests.fake_driver:FakeDriver", "sim"]
+        return [pytest.param((env, {}), id=env)]
+    return [
+        pytest.param(("tests.fake_driver:FakeDriver", {}), id="fake"),
+        pytest.param(("sim", {"physics": "model"}), id="sim-model"),
+        pytest.param(("sim", {"physics": "mujoco"}), id="sim-mujoco"),
+    ]
 
 
 class CellClient:
@@ -88,7 +94,7 @@ class CellClient:
 class RunningCell:
     def __init__(
         self,
-        driver_name: str,
+        driver: tuple[str, dict[str, Any]],
         clock: str,
         watchdog_periods: int = 3,
         lockstep_watchdog_s: float = 0.3,
@@ -97,7 +103,8 @@ class RunningCell:
         endpoint = free_endpoint()
         self.server_bus = Bus.open(BusConfig(listen=(endpoint,)))
         self.client_bus = Bus.open(BusConfig(connect=(endpoint,)))
-        self.driver = make_driver(driver_name, cell=self.cell, seed=1)
+        name, options = driver
+        self.driver = make_driver(name, cell=self.cell, seed=1, options=options)
         self.runtime = CellRuntime(
             self.driver,
             CellRuntimeConfig(
@@ -126,20 +133,20 @@ class RunningCell:
 
 
 @pytest.fixture(params=_drivers())
-def driver_name(request: pytest.FixtureRequest) -> str:
-    return str(request.param)
+def driver(request: pytest.FixtureRequest) -> tuple[str, dict[str, Any]]:
+    return request.param  # type: ignore[no-any-return]
 
 
 @pytest.fixture
-def lockstep_cell(driver_name: str) -> Iterator[RunningCell]:
-    c = RunningCell(driver_name, "lockstep")
+def lockstep_cell(driver: tuple[str, dict[str, Any]]) -> Iterator[RunningCell]:
+    c = RunningCell(driver, "lockstep")
     yield c
     c.close()
 
 
 @pytest.fixture
-def realtime_cell(driver_name: str) -> Iterator[RunningCell]:
-    c = RunningCell(driver_name, "realtime")
+def realtime_cell(driver: tuple[str, dict[str, Any]]) -> Iterator[RunningCell]:
+    c = RunningCell(driver, "realtime")
     yield c
     c.close()
 
