@@ -4,14 +4,30 @@ from __future__ import annotations
 
 import json
 import re
+import subprocess
 import sys
 from pathlib import Path
 
-from server.cli.report import experiments
-from server.report import Experiment, Figure, Share, le, render, run_all, share, worst
+import pytest
+
+from server.cli.report import HEADLINE, experiments
+from server.report import (
+    README_BEGIN,
+    README_END,
+    Experiment,
+    Figure,
+    Share,
+    headline_table,
+    le,
+    load,
+    render,
+    run_all,
+    share,
+    splice_readme,
+    worst,
+)
 
 ROOT = Path(__file__).resolve().parents[1]
-CELL = re.compile(r"(?<!\\)\|")  # a cell boundary, not an escaped \| inside a cell
 
 
 def test_share_counts_and_is_judged_as_a_fraction() -> None:
@@ -62,21 +78,48 @@ def test_a_run_writes_its_json_and_a_row_per_figure(tmp_path: Path) -> None:
     assert "failed: " in md and sys.executable not in md
 
 
-def _readme_figures() -> list[str]:
-    text = (ROOT / "README.md").read_text()
-    section = text.split("## Figures", 1)[1].split("\n## ", 1)[0]
-    rows = [line for line in section.splitlines() if line.startswith("|") and "---" not in line]
-    figures: list[str] = []
-    for row in rows[1:]:  # the header row names columns
-        cells = [c.strip() for c in CELL.split(row.strip("|"))]
-        figures.append(cells[1])  # what | measured | target | met
-    return figures
+def test_every_headline_names_a_figure_of_an_experiment() -> None:
+    figures = {(e.key, f.label) for e in experiments() for f in e.figures}
+    missing = [h for h in HEADLINE if (h.key, h.label) not in figures]
+    assert not missing, missing
 
 
-def test_every_figure_the_readme_quotes_is_in_the_generated_results() -> None:
-    results = (ROOT / "docs" / "results" / "results.md").read_text()
-    figures = _readme_figures()
-    assert len(figures) >= 10
-    cells = {c.strip() for line in results.splitlines() for c in CELL.split(line)}
-    missing = [f for f in figures if f not in cells]
-    assert not missing, f"README figures not in docs/results/results.md: {missing}"
+def test_the_readme_table_is_the_one_generated_from_the_results() -> None:
+    readme = (ROOT / "README.md").read_text()
+    exps = experiments()
+    out = ROOT / "docs" / "results"
+    outcomes = {e.key: o for e in exps if (o := load(e, out)) is not None}
+    table, _ = headline_table(HEADLINE, outcomes, exps)
+    assert splice_readme(readme, table) == readme, (
+        "run `pushpick report --render-only --readme README.md`"
+    )
+    assert len(table.splitlines()) >= 12  # the header, its rule and ten figures at the least
+
+
+def test_splice_replaces_only_between_the_markers_and_refuses_a_readme_without_them(
+    tmp_path: Path,
+) -> None:
+    text = f"intro\n{README_BEGIN}\nold\n{README_END}\nrest\n"
+    assert splice_readme(text, "| new |") == f"intro\n{README_BEGIN}\n| new |\n{README_END}\nrest\n"
+    with pytest.raises(ValueError, match="markers"):
+        splice_readme("no markers here", "| new |")
+    bare = tmp_path / "README.md"
+    bare.write_text("no markers\n")
+    r = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "server.cli",
+            "report",
+            "--render-only",
+            "--out",
+            str(tmp_path),
+            "--readme",
+            str(bare),
+        ],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert r.returncode == 2 and r.stderr.count("\n") == 1, (r.returncode, r.stderr)
+    assert bare.read_text() == "no markers\n"

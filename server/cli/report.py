@@ -15,14 +15,17 @@ from server.cli._common import CliError, Groups, info
 from server.report import (
     Experiment,
     Figure,
+    Headline,
     at,
     ge,
+    headline_table,
     le,
     load,
     one,
     render,
     run_all,
     share,
+    splice_readme,
     worst,
 )
 
@@ -668,6 +671,131 @@ def _speed() -> list[Experiment]:
     ]
 
 
+# The README's figures table, in its order: experiment key, figure label, the README's words.
+HEADLINE = (
+    Headline(
+        "push-proposed-model-tracker",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "straight push `proposed`, tracker in the loop, model plant: within 3 mm, ≤ 4 switches",
+    ),
+    Headline(
+        "push-proposed-model-tracker",
+        "tracking error, position (median of the runs' medians)",
+        "slider tracking error during the push (position, median)",
+    ),
+    Headline(
+        "push-proposed-model-tracker",
+        "tracking error, heading (median of the runs' medians)",
+        "slider tracking error during the push (heading, median)",
+    ),
+    Headline(
+        "push-proposed-model-noisy-truth",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "the same with the seed's noisy truth instead of the tracker",
+    ),
+    Headline(
+        "push-disturbance-model-tracker",
+        "slowest recovery",
+        "shove recovery (model plant, tracker), slowest",
+    ),
+    Headline(
+        "push-trajectory-model-tracker",
+        "worst distance from P2",
+        "frame-switching trajectory, distance from P2 (model plant)",
+    ),
+    Headline(
+        "push-proposed-mujoco-ident-off",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "straight push on the MuJoCo plant (corner support)",
+    ),
+    Headline(
+        "push-disturbance-mujoco-ident-off",
+        "slowest recovery",
+        "shove recovery on the MuJoCo plant, slowest",
+    ),
+    Headline(
+        "push-trajectory-mujoco-ident-off",
+        "worst distance from P2",
+        "trajectory on the MuJoCo plant, distance from P2",
+    ),
+    Headline(
+        "push-proposed-split-ident-on",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "straight push, MuJoCo split-friction table, identification on",
+    ),
+    Headline(
+        "push-trajectory-model-mismatch-ident",
+        "identified c ÷ the plant's c (worst)",
+        "identified c against the plant's (model plant, c +30 %)",
+    ),
+    Headline(
+        "ablation-model-pose-filter-off",
+        "most mode switches after 2 s",
+        "`proposed` without the pose filter: mode switches",
+    ),
+    Headline(
+        "push-targets-model-noisy-truth",
+        "median final distance to the target",
+        "push jobs to random targets (noisy-truth feedback): median final distance",
+    ),
+    Headline(
+        "perception-accuracy",
+        "apple position, refined (median)",
+        "apple position after depth refinement (median)",
+    ),
+    Headline(
+        "perception-table",
+        "grasp success with depth refinement",
+        "grasp success with depth refinement (seed Tables 2–3)",
+    ),
+    Headline(
+        "grasp",
+        "drops",
+        "tactile grasps: fruit dropped",
+    ),
+    Headline(
+        "pick-scenes",
+        "success with pushing",
+        "cluttered-scene picks: success with pushing",
+    ),
+    Headline(
+        "pick-scenes",
+        "success grasp-only",
+        "cluttered-scene picks: success grasp-only",
+    ),
+    Headline(
+        "meso-verify",
+        "robust plan success, certified box",
+        "meso peg-in-slot: robust plan in uncertain worlds",
+    ),
+    Headline(
+        "band-calibration",
+        "Brier score",
+        "outcome band calibration: Brier score",
+    ),
+    Headline(
+        "bench-service-stops",
+        "pusher travel after a confirmed e-stop (cell truth)",
+        "pusher travel after a confirmed e-stop",
+    ),
+    Headline(
+        "bench-service-stops",
+        "periods the pusher moves after the orchestrator is SIGKILLed",
+        "periods the pusher moves after the orchestrator dies",
+    ),
+    Headline(
+        "bench-mpc",
+        "median (CPU time)",
+        "one MPC period (three QPs), median CPU time",
+    ),
+    Headline(
+        "bench-perception",
+        "slider tracker update on a streamed frame (median, CPU)",
+        "slider tracker update per frame, median CPU time",
+    ),
+)
+
+
 def register(groups: Groups) -> None:
     """Add `pushpick report`."""
     p = groups.command(
@@ -695,11 +823,21 @@ def register(groups: Groups) -> None:
         action="append",
         help="run only experiments whose key starts with KEY (repeatable)",
     )
+    p.add_argument(
+        "--readme",
+        metavar="PATH",
+        help="also rewrite the figures table between PATH's markers (make figures: README.md)",
+    )
 
 
 def _report(args: argparse.Namespace) -> int:
     if not 1 <= args.jobs <= 64:
         raise CliError("--jobs must be in [1, 64]")
+    if args.readme:  # refused before hours of experiments, not after
+        try:
+            splice_readme(Path(args.readme).read_text(), "")
+        except (OSError, ValueError) as exc:
+            raise CliError(f"--readme {args.readme}: {exc}") from exc
     every = experiments()
     exps = every
     if args.only:
@@ -715,4 +853,12 @@ def _report(args: argparse.Namespace) -> int:
     outcomes = [ran.get(e.key) or load(e, out) for e in every]
     (out / "results.md").write_text(render([o for o in outcomes if o], args.quick))
     info(f"wrote {out / 'results.md'}")
+    if args.readme:
+        readme = Path(args.readme)
+        done = {o.experiment.key: o for o in outcomes if o}
+        table, missing = headline_table(HEADLINE, done, every)
+        readme.write_text(splice_readme(readme.read_text(), table))
+        for m in missing:
+            info(f"{readme}: no figure from {m}")
+        info(f"wrote the figures table of {readme}")
     return 0
