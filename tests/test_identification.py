@@ -95,3 +95,57 @@ def test_controller_identification_is_switchable():
     assert PushControlParams.from_strings(["identify=true"]).identify is True
     with pytest.raises(ValueError, match="ident_window"):
         replace(P, ident_window=1)
+
+
+def _closed_loop(params: PushControlParams, truth: PusherSlider, steps: int) -> PushController:
+    """The controller pushing a noise-free `truth` (no delay in the world) for `steps` periods."""
+    ctl = PushController(params)
+    x = np.array([0.0, 0.0, math.radians(2.0), 0.015])
+    ctl.reset(x, [(0.5, 0.0)], 0.0)
+    for k in range(steps):
+        s = ctl.step(x, k * params.Ts)
+        assert not s.done, s.reason
+        x = truth.integrate(x, s.v_WP, params.Ts, 5, world=True)
+    return ctl
+
+
+def test_identified_model_feeds_the_estimator_and_the_qps_only_when_asked():
+    truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
+    nominal = P.model()
+    ctl = _closed_loop(replace(QUIET, identify=True), truth, 120)
+    # the pose filter and the delay predictor use the identified model …
+    assert ctl.model != nominal
+    assert ctl.delay.model == ctl.model
+    # … while the QPs keep the nominal one (ident_mpc off by default)
+    assert all(qp.model == nominal for qp in ctl.mpc.qps)
+    both = _closed_loop(replace(QUIET, identify=True, ident_mpc=True), truth, 120)
+    assert both.model != nominal
+    assert all(qp.model == both.model for qp in both.mpc.qps)
+
+
+def test_a_shove_is_not_read_as_a_centre_of_friction_offset():
+    # a push through the centre of friction, then the slider shoved 24 mm sideways (p_y jumps
+    # with it): the window across the shove must not turn the jump into an offset
+    ident = PushIdentifier(QUIET)
+    x = _drive(ident, P.model(), [(0.005, 0.0)] * 15, (0.0, 0.0, 0.0, 0.0))
+    shoved = x + np.array([0.0, 0.024, 0.0, -0.024])
+    for _ in range(2):  # the pusher keeps pushing while the shove happens
+        ident.observe(shoved, np.array([0.005, 0.0]), False, in_contact=True)
+    x = shoved
+    for _ in range(30):
+        x = P.model().integrate(x, rot_WS(float(x[2])) @ np.array([0.005, 0.0]), P.Ts, 5, True)
+        ident.observe(x, np.array([0.005, 0.0]), False, in_contact=True)
+    assert abs(ident.offset_y) < 0.001
+
+
+def test_the_contact_bound_stays_on_the_face_with_an_offset():
+    # a large lateral error makes the MPC slide the contact as far as it may; with a
+    # centre-of-friction offset o_y the QPs see p_y − o_y, but the face ends at |p_y| = b/2
+    mpc = FamilyMPC(P)
+    oy = 0.015
+    sol = mpc.solve(np.array([0.0, 0.03, 0.0, 0.02 - oy]), py_shift=oy)
+    assert sol.feasible and sol.predicted_dx is not None
+    py_face = sol.predicted_dx[:, 3] + oy
+    bound = P.lam * P.b / 2.0
+    assert py_face.max() <= bound + 1e-5
+    assert py_face.max() > bound - 0.005  # it does go there: the bound is what holds it

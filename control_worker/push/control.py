@@ -146,7 +146,8 @@ class PushController:
             return
         self.model = model
         self.delay.model = model
-        self.mpc.set_model(model)  # the QPs are updated in place
+        if self.params.ident_mpc:
+            self.mpc.set_model(model)  # the QPs are updated in place
 
     def _identify(self, z: Array) -> None:
         """Feed the identifier the measurement and the command executed up to it; adopt the
@@ -218,7 +219,7 @@ class PushController:
         x_hat = self._shift(self.delay.predict(self._shift(x_f, -1.0)), 1.0)
         t_pred = t + p.d * p.Ts
         dx0 = error_in_frame(self._shift(x_hat, -1.0), traj.ref_pose(t_pred))
-        sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts))
+        sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts), self._offset)
         if not sol.feasible:
             self._executing = self._push_command(np.zeros(2), False)
             return self._make(

@@ -27,11 +27,14 @@ predicted from the executed commands by the motion cone, which depends on μ_p (
 current c, o_y); a grid of candidate μ_p (``ident_mu_grid``) keeps the accumulated squared
 error of each (a grid Bayes filter), and the estimate is the posterior mean.
 
-Updates happen only with enough excitation: |Δθ| over a window beyond
-``ident_min_dtheta`` for c (o_y is excited by any forward push), and a spread of the slip
-predictions across the μ grid beyond ``ident_min_slip_spread`` for μ_p. Estimates are kept
-within physical bounds (``ident_c_bounds`` × the uniform-pressure value, |o_y| ≤ b/4, the
-μ grid's range). Nothing here knows the plant: only what a tracker and the robot report.
+A window is one unbroken push: it restarts when the contact opens, the pusher stops or the
+slider jumps between two periods by more than ``filter_jump`` (a shove: a window across it
+read a 24 mm "slip" as centre-of-friction offset). Updates happen only with enough
+excitation: |Δθ| over a window beyond ``ident_min_dtheta`` for c (o_y is excited by any
+forward push), and a spread of the slip predictions across the μ grid beyond
+``ident_min_slip_spread`` for μ_p. Estimates are kept within physical bounds
+(``ident_c_bounds`` × the uniform-pressure value, |o_y| ≤ b/4, the μ grid's range).
+Nothing here knows the plant: only what a tracker and the robot report.
 """
 
 from __future__ import annotations
@@ -134,6 +137,8 @@ class PushIdentifier:
         if not np.all(np.isfinite(z)) or not in_contact or float(u_S[0]) <= 0.0:
             self._win = []  # a window must be one unbroken push
             return False
+        if self._win and self._jumped(self._win[-1][0], z):
+            self._win = []  # a shove: the window's start no longer belongs to this push
         self._win.append((z.copy(), np.asarray(u_S, dtype=float).copy(), bool(commanded_slide)))
         if len(self._win) <= self.p.ident_window:
             return False
@@ -146,6 +151,12 @@ class PushIdentifier:
         if slid:
             changed = self._update_mu(z0, us, dpy_meas) or changed
         return changed
+
+    def _jumped(self, z_prev: Array, z: Array) -> bool:
+        """Whether the slider moved between two periods by more than any command can move it
+        (``filter_jump`` in x, y or p_y: a shove, or a tracker's jump)."""
+        d = np.abs(z - z_prev)
+        return bool(max(d[0], d[1], d[3]) > self.p.filter_jump)
 
     def _update_c(self, z0: Array, z1: Array, us: Array, slip: float, py: float) -> bool:
         p, Ts = self.p, self.p.Ts

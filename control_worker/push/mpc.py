@@ -254,7 +254,9 @@ class _FamilyQP:
         self.P = P
         self.solver.update(Ax=A_data, Px=sp.triu(P, format="csc").data)
 
-    def solve(self, dx0: Array, x0_local: Array, xdot_ref: Array, py_bound: float):
+    def solve(
+        self, dx0: Array, x0_local: Array, xdot_ref: Array, py_lo: float, py_hi: float
+    ) -> tuple[tuple[float, Array] | None, str]:
         p, h = self.p, self.p.Ts
         m0 = self.schedule[0]
         g_l, g_r = self.model.gamma(float(x0_local[3]))
@@ -280,8 +282,8 @@ class _FamilyQP:
         self.u[: self.n_dyn] = rhs_s
         nc = self.cone_first_rows
         self.u[self.n_dyn : self.n_dyn + nc] = np.asarray(g0) * _SCALE
-        self.l[self.r_py :] = -py_bound * _SCALE
-        self.u[self.r_py :] = py_bound * _SCALE
+        self.l[self.r_py :] = py_lo * _SCALE
+        self.u[self.r_py :] = py_hi * _SCALE
         self.solver.update(Ax=Ax, Ax_idx=self.idx_changing, l=self.l, u=self.u)
         res = self.solver.solve(raise_error=False)  # infeasible families are expected
         status = str(res.info.status)
@@ -412,11 +414,13 @@ class FamilyMPC:
             return True
         return p_y > 0.0 if self.prev_mode == "SR" else p_y < 0.0
 
-    def solve(self, dx0, xdot_ref=None) -> MPCSolution:
+    def solve(self, dx0, xdot_ref=None, py_shift: float = 0.0) -> MPCSolution:
         """Decide δu from the deviation δx_0 = [δx, δy, δθ, p_y] in the reference frame.
 
         ``xdot_ref`` (H × 4): the reference's velocity in its own frame at each step
-        (default: the straight line at ū, [ū_n, 0, 0, 0]).
+        (default: the straight line at ū, [ū_n, 0, 0, 0]). ``py_shift``: the contact
+        coordinate of δx_0 is p_y − py_shift (the identified centre-of-friction offset);
+        the bound |p_y| ≤ λ b/2 stays on the face's own coordinate.
         """
         t0 = time.perf_counter()
         p = self.p
@@ -427,12 +431,14 @@ class FamilyMPC:
         if not np.all(np.isfinite(dx0)) or xdot_ref.shape != (p.H, 4):
             return self._stop(t0, ("skipped",) * 3, "bad input: non-finite state or bad reference")
         # the p_y bound cannot be met by a state already beyond it: relax it to the state
-        py_bound = max(p.lam * p.b / 2.0, abs(float(dx0[3])))
+        py_face = float(dx0[3]) + py_shift
+        py_bound = max(p.lam * p.b / 2.0, abs(py_face))
+        py_lo, py_hi = -py_bound - py_shift, py_bound - py_shift
         costs: list[float | None] = []
         statuses: list[str] = []
         sols = []
         for qp in self.qps:
-            out, status = qp.solve(dx0, dx0, xdot_ref, py_bound)
+            out, status = qp.solve(dx0, dx0, xdot_ref, py_lo, py_hi)
             statuses.append(status)
             costs.append(None if out is None else out[0])
             sols.append(None if out is None else out[1])

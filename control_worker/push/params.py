@@ -105,6 +105,11 @@ class PushControlParams:
     ident_py_sigma: float = 0.001  # m, the tracker's position noise (1σ)
     ident_random_walk: float = 0.01  # per window, on c² relative to the prior c²
     ident_min_change: float = 0.02  # relative change of c or μ_p that updates the MPC
+    # the identified c and μ_p go to the pose filter and the delay predictor (the state the
+    # MPC starts from); True also writes them into the QPs. Measured on MuJoCo corners: a
+    # larger c in the QPs makes the MPC's recoveries slower (shoves 3.8 s and 11.7 s with the
+    # QPs updated, 3.35 s and 4.5 s without; docs/control.md). The offset o_y enters both.
+    ident_mpc: bool = False
 
     def __post_init__(self) -> None:
         problems = []
