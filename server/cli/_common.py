@@ -103,6 +103,17 @@ def out_dir(path: str | Path) -> Path:
     return p
 
 
+def add_out_and_json(p: argparse.ArgumentParser, default_out: str, prints: str) -> None:
+    """``--out DIR`` (default ``default_out``) and ``--json`` (print ``prints`` as one JSON
+    object on stdout), the pair every experiment command takes."""
+    p.add_argument(
+        "--out", default=default_out, metavar="DIR", help=f"output folder (default {default_out})"
+    )
+    p.add_argument(
+        "--json", action="store_true", help=f"print {prints} as one JSON object on stdout"
+    )
+
+
 def add_log_format(p: argparse.ArgumentParser, top: bool = False) -> None:
     """``--log-format`` on ``p``: on the top-level parser, and again on a command.
 

@@ -10,7 +10,15 @@ import argparse
 import math
 import time
 
-from server.cli._common import CliError, Groups, emit_json, info, out_dir, write_json
+from server.cli._common import (
+    CliError,
+    Groups,
+    add_out_and_json,
+    emit_json,
+    info,
+    out_dir,
+    write_json,
+)
 
 
 def _add_bounds(p: argparse.ArgumentParser) -> None:
@@ -258,10 +266,7 @@ def register(groups: Groups) -> None:
         action="store_true",
         help="build the nominal plan (inputs checked at nominal values only)",
     )
-    p.add_argument("--out", default="out/meso_plan", help="output folder (default out/meso_plan)")
-    p.add_argument(
-        "--json", action="store_true", help="print the plan as one JSON object on stdout"
-    )
+    add_out_and_json(p, "out/meso_plan", "the plan")
 
     p = groups.command(
         "meso",
@@ -300,12 +305,7 @@ def register(groups: Groups) -> None:
         help="worlds of the certified box integrated three ways: the planner's stepper, 4x "
         "finer, penalty contacts (default 50, 0 skips)",
     )
-    p.add_argument(
-        "--out", default="out/meso_verify", help="output folder (default out/meso_verify)"
-    )
-    p.add_argument(
-        "--json", action="store_true", help="print the metrics as one JSON object on stdout"
-    )
+    add_out_and_json(p, "out/meso_verify", "the metrics")
 
     p = groups.command(
         "meso",
@@ -321,12 +321,7 @@ def register(groups: Groups) -> None:
     p.add_argument(
         "--step-um", type=float, default=1.0, help="probe travel per time step, µm (default 1)"
     )
-    p.add_argument(
-        "--out", default="out/meso_tables", help="output folder (default out/meso_tables)"
-    )
-    p.add_argument(
-        "--json", action="store_true", help="print the tables as one JSON object on stdout"
-    )
+    add_out_and_json(p, "out/meso_tables", "the tables")
 
     p = groups.command(
         "meso",
@@ -347,9 +342,4 @@ def register(groups: Groups) -> None:
         "--step-um", type=float, default=4.0, help="probe travel per time step, µm (default 4)"
     )
     p.add_argument("--workers", type=int, default=2, help="processes for the trials (default 2)")
-    p.add_argument(
-        "--out", default="out/meso_robustness", help="output folder (default out/meso_robustness)"
-    )
-    p.add_argument(
-        "--json", action="store_true", help="print the metrics as one JSON object on stdout"
-    )
+    add_out_and_json(p, "out/meso_robustness", "the metrics")
