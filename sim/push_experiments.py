@@ -120,44 +120,26 @@ def make_plant(
 ) -> Plant:
     """The plant the controller ``p`` is told about (slider, period), with the realistic
     ``cond`` (noise, delay, which world: ``cond.plant``) and its own friction ``mu_p``."""
+    # what both plants take alike: the slider and period the controller is told, the world's
+    # friction, delay, noise and shoves
+    shared: dict[str, Any] = {
+        "a": p.a,
+        "b": p.b,
+        "mu_g": p.mu_g,
+        "mass": p.mass,
+        "Ts": p.Ts,
+        "mu_p": mu_p,
+        "d": cond.plant_delay,
+        "pose_noise_xy": cond.pose_noise_xy,
+        "pose_noise_theta": cond.pose_noise_theta,
+        "process_noise_v": cond.process_noise_v,
+        "shoves": shoves,
+    }
     if cond.plant == "mujoco":
-        return MuJoCoPusherPlant(
-            MuJoCoPlantParams(
-                a=p.a,
-                b=p.b,
-                mu_g=p.mu_g,
-                mu_g_split=cond.mu_g_split,
-                mass=p.mass,
-                Ts=p.Ts,
-                mu_p=mu_p,
-                d=cond.plant_delay,
-                support=cond.support,
-                pose_noise_xy=cond.pose_noise_xy,
-                pose_noise_theta=cond.pose_noise_theta,
-                process_noise_v=cond.process_noise_v,
-                shoves=shoves,
-            ),
-            x0=tuple(x0),
-            seed=seed,
-        )
-    return PusherSliderPlant(
-        PlantParams(
-            a=p.a,
-            b=p.b,
-            c=p.model().c * cond.c_scale,
-            mu_g=p.mu_g,
-            mass=p.mass,
-            Ts=p.Ts,
-            mu_p=mu_p,
-            d=cond.plant_delay,
-            pose_noise_xy=cond.pose_noise_xy,
-            pose_noise_theta=cond.pose_noise_theta,
-            process_noise_v=cond.process_noise_v,
-            shoves=shoves,
-        ),
-        x0=tuple(x0),
-        seed=seed,
-    )
+        mj = MuJoCoPlantParams(**shared, mu_g_split=cond.mu_g_split, support=cond.support)
+        return MuJoCoPusherPlant(mj, x0=tuple(x0), seed=seed)
+    model = PlantParams(**shared, c=p.model().c * cond.c_scale)
+    return PusherSliderPlant(model, x0=tuple(x0), seed=seed)
 
 
 def true_parameters(p: PushControlParams, cond: Conditions) -> dict[str, Any]:
