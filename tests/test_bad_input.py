@@ -1,5 +1,5 @@
-"""Bad input and limits (issue 14): what the REST API and the bus models refuse, and a store that
-no bad row can break. Each test fails on the code before the fix it names."""
+"""Bad input and limits: what the REST API and the bus models refuse, and a store that no bad
+row can break. Each test names the failure it guards against."""
 
 from __future__ import annotations
 
@@ -89,7 +89,7 @@ def test_request_bounds_show_in_the_openapi(client: TestClient) -> None:
     assert pose["theta"]["maximum"] == P.ANGLE_MAX_RAD
     asm = comps["AssembleJobSpec"]["properties"]
     assert asm["tol_position_m"]["maximum"] == 0.01
-    # A 20 MB string in a target was accepted and stored; now the id length is bounded.
+    # An unbounded id would let a 20 MB string into the store: its length is bounded.
     r = client.post("/jobs", json={"spec": {"kind": "push", "object_id": "b" * 1000}})
     assert r.status_code == 422
 
@@ -144,8 +144,8 @@ def test_a_corrupt_stored_job_is_listed_and_failed_at_start(
 def test_every_exception_on_a_job_path_ends_the_job(
     client: TestClient, monkeypatch: pytest.MonkeyPatch
 ) -> None:
-    # The recorder used to be opened outside the job thread's try: the thread raised and the
-    # job stayed queued for ever (and was re-queued at every restart).
+    # A recorder opened outside the job thread's try would raise in the thread and leave the
+    # job queued for ever (re-queued at every restart).
     import server.orchestrator as orch
 
     def broken(*a: object, **k: object) -> None:
