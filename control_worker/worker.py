@@ -520,30 +520,14 @@ class ControlWorker:
         finally:
             self._hold(state, ex.job_id)
             self._command(self.cmd_pub, state, ex.job_id, "retract")
-        result = session.result()
         new_faults = [f for f in state.faults if f not in faults_before]
-        details = dict(result.details)
-        details.update(
-            {
-                "wall_s": time.monotonic() - t_wall,
-                "periods": periods,
-                "slider_id": slider_id,
-                "faults": new_faults,
-            }
-        )
-        if new_faults:
-            return result.model_copy(
-                update={"success": False, "reason": "; ".join(new_faults), "details": details}
-            )
-        if not session.done:
-            return result.model_copy(
-                update={
-                    "success": False,
-                    "reason": f"push not finished after {periods} periods",
-                    "details": details,
-                }
-            )
-        return result.model_copy(update={"details": details})
+        details = {
+            "wall_s": time.monotonic() - t_wall,
+            "periods": periods,
+            "slider_id": slider_id,
+            "faults": new_faults,
+        }
+        return session.ended(periods, new_faults, details)
 
     def _approach(
         self, ex: _Execution, state: CellState, plan: PushPlanMsg, start: tuple[float, float]

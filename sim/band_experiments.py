@@ -189,16 +189,12 @@ def execute_push(world: SimWorld, plan: PushPlanMsg, job_id: str = "") -> dict[s
         world.tick()
     world.stop_motion()
     world.release_pusher()
-    res = session.result()
     faults = world.faults.items[faults_before:]
-    ok = bool(res.success and session.done and not faults)
-    reason = "; ".join(faults) if faults else res.reason
-    if not session.done:
-        reason = f"push not finished after {steps} periods"
+    res = session.ended(steps, faults, {})
     err = res.details.get("final_error_m") if res.details else None
     return {
-        "success": ok,
-        "reason": reason,
+        "success": res.success,
+        "reason": res.reason,
         "steps": steps,
         "final_error_m": err,
         "collided": bool(faults),

@@ -201,6 +201,21 @@ class PushSession:
             progress=self._progress(x),
         )
 
+    def ended(self, periods: int, faults: list[str], details: dict[str, Any]) -> ExecResultMsg:
+        """The result an executor reports when its loop ends: ``result()`` with the executor's
+        ``details`` added, failed with the faults the cell raised during the push, or failed as
+        unfinished when the loop stopped (``periods`` run) before the session was done."""
+        res = self.result()
+        merged = {**res.details, **details}
+        if faults:
+            update = {"success": False, "reason": "; ".join(faults), "details": merged}
+        elif not self.done:
+            reason = f"push not finished after {periods} periods"
+            update = {"success": False, "reason": reason, "details": merged}
+        else:
+            update = {"details": merged}
+        return res.model_copy(update=update)
+
     def result(self) -> ExecResultMsg:
         last, pose = self._last, self._last_pose
         final = (

@@ -156,7 +156,6 @@ class InProcessIO:
         w.release_pusher()
         res = session.result()
         new_faults = w.faults.items[faults_before:]
-        details = {**res.details, "steps": k + 1, "faults": new_faults, "touched": touched}
         self.log.append(
             {
                 "event": "push",
@@ -166,19 +165,8 @@ class InProcessIO:
                 "faults": new_faults,
             }
         )
-        if new_faults:
-            return res.model_copy(
-                update={"success": False, "reason": "; ".join(new_faults), "details": details}
-            )
-        if not session.done:
-            return res.model_copy(
-                update={
-                    "success": False,
-                    "reason": f"push not finished after {k + 1} periods",
-                    "details": details,
-                }
-            )
-        return res.model_copy(update={"details": details})
+        details = {"steps": k + 1, "faults": new_faults, "touched": touched}
+        return session.ended(k + 1, new_faults, details)
 
     def _grasp(self, ctx: JobContext, plan: GraspPlanMsg) -> ExecResultMsg:
         w = self.world
