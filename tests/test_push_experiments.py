@@ -28,6 +28,10 @@ SHORT = Conditions(
     line_length=0.04, trajectory_points=((0.02, 0.0), (0.03, 0.02)), shoves=((3.0, 0.01),)
 )
 FAST = replace(PushControlParams(), H=10)
+# The CLI tests check the command's plumbing (options, files, JSON), not the loop: the seed's
+# noisy-truth feedback spares them rendering every period of a whole run; the tracker loop (the
+# default) runs in the scenario tests above them.
+PLUMBING = ("--feedback", "noisy-truth")
 KEYS = {
     "completed",
     "rms_y_m",
@@ -110,6 +114,7 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
             "push",
             "--scenario",
             "open-loop",
+            *PLUMBING,
             "--out",
             str(tmp_path),
             "--json",
@@ -209,6 +214,7 @@ def test_cli_sim_push_plant_option(tmp_path):
             "mujoco",
             "--split-friction",
             "0.4,0.25",
+            *PLUMBING,
             "--out",
             str(tmp_path),
             "--json",
