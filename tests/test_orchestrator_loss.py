@@ -10,13 +10,10 @@ up to about a second before the kill.
 from __future__ import annotations
 
 import io
-import os
-import signal
 import threading
 import time
 from collections.abc import Iterator
 
-import httpx
 import pytest
 from mcap.reader import make_reader
 
@@ -95,9 +92,8 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
         while sum(1 for m in list(tel) if m.job_id == job_id) < 10:
             assert time.monotonic() < deadline, "the push never ran"
             time.sleep(0.01)
-        pid = svc.state["children"]["orchestrator"]["pid"]
         t_kill, t_kill_wall = time.monotonic(), time.time()
-        os.kill(pid, signal.SIGKILL)
+        pid = svc.kill_orchestrator()
         time.sleep(2.0)
         with lock:
             got = list(states)
@@ -111,17 +107,7 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
     assert motion["moving_periods"] <= 2, f"the pusher kept moving: {motion}"
 
     # the restarted orchestrator ends the job with the reason, the recording kept
-    deadline = time.monotonic() + 120
-    while True:
-        st = svc.state["children"]["orchestrator"]
-        if st["pid"] != pid:
-            try:
-                if httpx.get(f"{svc.ready['api_url']}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-        assert time.monotonic() < deadline, "the orchestrator did not come back"
-        time.sleep(0.2)
+    svc.wait_orchestrator_back(pid)
     http = svc.client()
     job = http.get(f"/jobs/{job_id}").json()
     assert job["state"] == "failed" and job["reason"] == "orchestrator lost", job

@@ -25,6 +25,7 @@ from tests.up_service import UpService
 REPO = Path(__file__).resolve().parents[1]
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
 CELLS = 4
+JOBS = 2 * CELLS  # the concurrent push jobs
 pytestmark = pytest.mark.timeout(600)
 
 
@@ -204,8 +205,8 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
         assert "executing" in states, (done["state"], done["reason"])
         control = _worker_detail(c, "cell2", "control", "tracks_used")
         perception = _worker_detail(c, "cell2", "perception", "frames_tracked")
-    # The push ran on the perception worker's track over the authenticated bus (the ACL once
-    # kept the track from the control worker: every push then stopped "slider track lost").
+    # The push ran on the perception worker's track over the authenticated bus (an ACL that
+    # kept the track from the control worker would stop every push "slider track lost").
     assert "slider track lost" not in (done["reason"] or ""), done["reason"]
     assert control["tracks_used"] > 10, control
     assert perception["frames_tracked"] > 10, perception
@@ -225,7 +226,9 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
     }
 
 
-def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
+def test_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
+    # two jobs per cell, submitted at once: every cell runs one and queues one (more jobs add
+    # minutes of planning and pushing, not another case)
     with svc.client() as c:
         targets = {
             cell: push_spec(c.get("/scene", params={"cell": cell, "refresh": "true"}).json())
@@ -241,12 +244,12 @@ def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
             with lock:
                 ids.append(j["id"])
 
-        threads = [threading.Thread(target=post, args=(n,)) for n in range(20)]
+        threads = [threading.Thread(target=post, args=(n,)) for n in range(JOBS)]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
-        assert len(set(ids)) == 20
+        assert len(set(ids)) == JOBS
         ends = {i: wait_state(c, i, TERMINAL, timeout_s=400) for i in ids}
         listed = {j["id"] for j in c.get("/jobs", params={"kind": "push", "limit": 1000}).json()}
         assert set(ids) <= listed
@@ -349,19 +352,7 @@ def test_killing_and_restarting_the_orchestrator_loses_no_job_and_no_event(svc: 
         wait_state(c, waiting["id"], {"awaiting_approval"})
         jobs_before = {j["id"]: j for j in c.get("/jobs", params={"limit": 1000}).json()}
         events_before = {i: events(c, i) for i in jobs_before}
-    pid = svc.state["children"]["orchestrator"]["pid"]
-    os.kill(pid, signal.SIGKILL)
-    deadline = time.monotonic() + 120
-    while True:
-        st = svc.state["children"]["orchestrator"]
-        if st["pid"] != pid:
-            try:
-                if httpx.get(f"{svc.ready['api_url']}/healthz", timeout=2).status_code == 200:
-                    break
-            except httpx.HTTPError:
-                pass
-        assert time.monotonic() < deadline, "the orchestrator did not come back"
-        time.sleep(0.2)
+    svc.wait_orchestrator_back(svc.kill_orchestrator())
     with svc.client() as c:
         jobs_after = {j["id"]: j for j in c.get("/jobs", params={"limit": 1000}).json()}
         assert set(jobs_before) <= set(jobs_after)

@@ -9,6 +9,7 @@ import socket
 import subprocess
 import sys
 import threading
+import time
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +75,26 @@ class UpService:
         return httpx.Client(
             base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0
         )
+
+    def kill_orchestrator(self) -> int:
+        """SIGKILL the orchestrator child; returns its pid (the launcher restarts it)."""
+        pid = int(self.state["children"]["orchestrator"]["pid"])
+        os.kill(pid, signal.SIGKILL)
+        return pid
+
+    def wait_orchestrator_back(self, killed_pid: int, timeout_s: float = 120.0) -> None:
+        """Block until a new orchestrator (not ``killed_pid``) answers ``/healthz``."""
+        deadline = time.monotonic() + timeout_s
+        while True:
+            if self.state["children"]["orchestrator"]["pid"] != killed_pid:
+                try:
+                    r = httpx.get(f"{self.ready['api_url']}/healthz", timeout=2)
+                    if r.status_code == 200:
+                        return
+                except httpx.HTTPError:
+                    pass  # not listening yet
+            assert time.monotonic() < deadline, "the orchestrator did not come back"
+            time.sleep(0.2)
 
     def stop(self) -> None:
         if self.proc.poll() is None:
