@@ -13,6 +13,8 @@ if TYPE_CHECKING:
     from fastapi.testclient import TestClient
     from test_api_fakes import FakeBackend
 
+    from control_worker.meso import MesoPlan
+
 REPO = Path(__file__).resolve().parents[1]
 
 
@@ -46,3 +48,13 @@ def client(tmp_path: Path, world: FakeBackend) -> Iterator[TestClient]:
 
     with make_client(tmp_path, world) as c:
         yield c
+
+
+@pytest.fixture(scope="session")
+def robust_plan() -> MesoPlan:
+    """The seed task's robust meso plan (default bounds), planned once for every meso test."""
+    from control_worker.meso import MesoTask, MesoUncertainty, plan_assembly
+
+    plan = plan_assembly(MesoTask(), MesoUncertainty())
+    assert plan.success, plan.reason
+    return plan

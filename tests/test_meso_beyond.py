@@ -7,7 +7,6 @@ import json
 import numpy as np
 import pytest
 
-from control_worker.meso import MesoPlan, MesoTask, MesoUncertainty, plan_assembly
 from control_worker.meso.mechanics import Probe, Wall, simulate
 from control_worker.meso.params import MesoParams
 from server.cli import main
@@ -20,13 +19,6 @@ from sim.meso_plant import (
     scale_bounds,
     simulate_compliant,
 )
-
-
-@pytest.fixture(scope="module")
-def robust_plan() -> MesoPlan:
-    plan = plan_assembly(MesoTask(), MesoUncertainty())
-    assert plan.success, plan.reason
-    return plan
 
 
 def test_scale_one_is_the_certified_box_and_the_same_worlds(robust_plan):

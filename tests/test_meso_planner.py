@@ -8,7 +8,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from control_worker.meso import MesoPlan, MesoTask, MesoUncertainty, plan_assembly
+from control_worker.meso import MesoTask, MesoUncertainty, plan_assembly
 from control_worker.meso.params import MesoParams
 from control_worker.meso.primitives import (
     chi_one_point_sticking,
@@ -24,13 +24,6 @@ from sim.meso_experiments import X_GAP_UM, X_PUSH_UM, _run_table, _table_steps, 
 from sim.meso_plant import draw_world, execute, run_trials
 
 P = MesoParams()
-
-
-@pytest.fixture(scope="module")
-def robust_plan() -> MesoPlan:
-    plan = plan_assembly(MesoTask(), MesoUncertainty())
-    assert plan.success, plan.reason
-    return plan
 
 
 def test_seed_task_has_a_robust_plan(robust_plan):
