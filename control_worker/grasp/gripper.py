@@ -85,8 +85,15 @@ class GripperModel:
 
 
 def box_surface_points(half: Array, spacing: float) -> Array:
-    """Points on the six faces of a box centred at the origin (grid with the given spacing)."""
-    half = np.asarray(half, dtype=float)
+    """Points on the six faces of a box centred at the origin (grid with the given spacing).
+
+    Read-only and shared between calls with the same box: the sim's collision check asks for
+    every brick's points at every tick."""
+    return _box_surface_points(tuple(float(h) for h in np.asarray(half, dtype=float)), spacing)
+
+
+@lru_cache(maxsize=256)
+def _box_surface_points(half: tuple[float, ...], spacing: float) -> Array:
     pts = []
     for axis in range(3):
         u, v = [a for a in range(3) if a != axis]
@@ -98,7 +105,9 @@ def box_surface_points(half: Array, spacing: float) -> Array:
             p[:, axis] = sign * half[axis]
             p[:, u], p[:, v] = gu.ravel(), gv.ravel()
             pts.append(p)
-    return np.unique(np.round(np.concatenate(pts), 9), axis=0)
+    out: Array = np.unique(np.round(np.concatenate(pts), 9), axis=0)
+    out.setflags(write=False)
+    return out
 
 
 @lru_cache(maxsize=64)
