@@ -32,6 +32,14 @@ FAST = replace(PushControlParams(), H=10)
 # noisy-truth feedback spares them rendering every period of a whole run; the tracker loop (the
 # default) runs in the scenario tests above them.
 PLUMBING = ("--feedback", "noisy-truth")
+
+
+def sim_cli(*argv: str) -> subprocess.CompletedProcess[str]:
+    """``pushpick sim ARGV`` in a child process (its exit code and streams are under test)."""
+    cmd = [sys.executable, "-m", "server.cli", "sim", *argv]
+    return subprocess.run(cmd, capture_output=True, text=True, timeout=240)
+
+
 KEYS = {
     "completed",
     "rms_y_m",
@@ -105,24 +113,7 @@ def test_recovery_times():
 
 
 def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "server.cli",
-            "sim",
-            "push",
-            "--scenario",
-            "open-loop",
-            *PLUMBING,
-            "--out",
-            str(tmp_path),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    proc = sim_cli("push", "--scenario", "open-loop", *PLUMBING, "--out", str(tmp_path), "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["scenario"] == "open-loop"
@@ -139,9 +130,7 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
     ],
 )
 def test_cli_rejects_bad_input_with_one_line(argv):
-    proc = subprocess.run(
-        [sys.executable, "-m", "server.cli", "sim", *argv], capture_output=True, text=True
-    )
+    proc = sim_cli(*argv)
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1
 
@@ -201,48 +190,14 @@ def test_scenario_on_the_mujoco_plant(tmp_path):
 
 
 def test_cli_sim_push_plant_option(tmp_path):
-    proc = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "server.cli",
-            "sim",
-            "push",
-            "--scenario",
-            "open-loop",
-            "--plant",
-            "mujoco",
-            "--split-friction",
-            "0.4,0.25",
-            *PLUMBING,
-            "--out",
-            str(tmp_path),
-            "--json",
-        ],
-        capture_output=True,
-        text=True,
-        timeout=240,
-    )
+    argv = ["--scenario", "open-loop", "--plant", "mujoco", "--split-friction", "0.4,0.25"]
+    proc = sim_cli("push", *argv, *PLUMBING, "--out", str(tmp_path), "--json")
     assert proc.returncode == 0, proc.stderr
     out = json.loads(proc.stdout)
     assert out["conditions"]["plant"] == "mujoco"
     assert out["conditions"]["table_mu_g_split"] == [0.4, 0.25]
     assert {"final_position_error_m", "final_heading_error_rad"} <= set(out)
-    bad = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "server.cli",
-            "sim",
-            "push",
-            "--scenario",
-            "proposed",
-            "--split-friction",
-            "0.4",
-            "--out",
-            str(tmp_path),
-        ],
-        capture_output=True,
-        text=True,
+    bad = sim_cli(
+        "push", "--scenario", "proposed", "--split-friction", "0.4", "--out", str(tmp_path)
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
