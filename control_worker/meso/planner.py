@@ -460,14 +460,12 @@ def _plan_ytranslation(ctx: _Ctx, q: np.ndarray, box: tuple[float, float, float]
     def robust(u):
         steps = cache[u]
         y_nom = steps[-1].predicted[1]
-        finals = []
-        for w in worlds:
-            ok, qf = _ytrans_ok(ctx, q, steps, sign, y_nom, w, ctx.tol_p)
-            if not ok or qf is None:
-                return False
-            finals.append(qf)
-        cache[("finals", u)] = finals
-        return True
+        return _in_every_world(
+            cache,
+            u,
+            worlds,
+            lambda w: _ok_final(_ytrans_ok(ctx, q, steps, sign, y_nom, w, ctx.tol_p)),
+        )
 
     res = first_admissible(
         (sA_lo, sB_lo, math.radians(0.5)),
@@ -517,14 +515,13 @@ def _plan_flush_only(ctx: _Ctx, q: np.ndarray, box, why: str):
 
     def robust(u):
         st = cache[u]
-        finals = []
-        for w in worlds:
-            ok, qf = _ytrans_ok(ctx, q, (st,), sign, st.predicted[1], w, 1e9, flush_only=True)
-            if not ok or qf is None:
-                return False
-            finals.append(qf)
-        cache[("finals", u)] = finals
-        return True
+        y_nom = st.predicted[1]
+        return _in_every_world(
+            cache,
+            u,
+            worlds,
+            lambda w: _ok_final(_ytrans_ok(ctx, q, (st,), sign, y_nom, w, 1e9, flush_only=True)),
+        )
 
     res = first_admissible(
         (lo,), (hi,), unc.actuation, nominal, robust if ctx.robust else None, lambda u: abs(u[0])
@@ -653,14 +650,7 @@ def _plan_rotation(ctx: _Ctx, q: np.ndarray, box):
 
     def robust(u):
         st = cache[u]
-        finals = []
-        for w in worlds:
-            qf = judge(st, w, 0.6 * ctx.tol_p)
-            if qf is None:
-                return False
-            finals.append(qf)
-        cache[("finals", u)] = finals
-        return True
+        return _in_every_world(cache, u, worlds, lambda w: judge(st, w, 0.6 * ctx.tol_p))
 
     # cheapest first = the smallest spread: it turns the part furthest (least tilt left for the
     # insertion's stand-up), but the closer it gets to the wedge limit the likelier a jam
@@ -771,14 +761,7 @@ def _plan_insertion(ctx: _Ctx, q: np.ndarray, box, nominal_only_probe: bool = Fa
         return True
 
     def robust(u):
-        finals = []
-        for w in worlds:
-            qf = judge(cache[u], w)
-            if qf is None:
-                return False
-            finals.append(qf)
-        cache[("finals", u)] = finals
-        return True
+        return _in_every_world(cache, u, worlds, lambda w: judge(cache[u], w))
 
     lo, hi = ell - hx + 10.0, hx - 10.0  # both tips on the short edge
     if lo > hi:
@@ -814,6 +797,26 @@ def _insert_dy(ctx: _Ctx, q_rot_end: np.ndarray) -> float:
 
 
 # --- the planner -------------------------------------------------------------------------------
+
+
+def _in_every_world(cache: dict, u: Any, worlds: Any, final_in: Any) -> bool:
+    """Whether input ``u`` is admissible in every extreme world: ``final_in(w)`` is the final
+    configuration in world ``w`` (None: the step fails there). The finals are kept in
+    ``cache[("finals", u)]``, where the post-step box is read from."""
+    finals = []
+    for w in worlds:
+        qf = final_in(w)
+        if qf is None:
+            return False  # one world is enough to refuse u
+        finals.append(qf)
+    cache[("finals", u)] = finals
+    return True
+
+
+def _ok_final(res: tuple[bool, Any]) -> Any:
+    """The final configuration of an ``(ok, final)`` check, None when it failed."""
+    ok, qf = res
+    return qf if ok else None
 
 
 def plan_assembly(
