@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from server.cli.inprocess import InProcessIO, _ctx, failure_cause, summarize
 from server.pipeline import ApproveAll, AutoApprover, JobContext, run_job
@@ -11,15 +12,25 @@ from sim.scene import Scene, make_apple, make_brick
 from sim.world import SimWorld, SimWorldConfig
 
 
-def blocked_world() -> SimWorld:
+def blocked_world(physics: str = "model") -> SimWorld:
     # bricks on both sides close to the apple: no grasp until one moves
     objs = [make_apple("apple_0", (0.0, 0.0), 0.85)]
     objs += [make_brick(f"brick_{i}", xy) for i, xy in enumerate([(0.08, 0.0), (-0.08, 0.0)])]
-    return SimWorld(Scene(tuple(objs)), SimWorldConfig(seed=5))
+    return SimWorld(Scene(tuple(objs)), SimWorldConfig(seed=5, physics=physics))
 
 
-def test_blocked_pick_pushes_then_grasps() -> None:
-    w = blocked_world()
+@pytest.mark.parametrize("physics", ["model", "mujoco"])
+def test_blocked_pick_pushes_then_grasps(physics: str) -> None:
+    w = blocked_world(physics)
+    plants: list[str] = []  # the class of every push's plant
+    make_plant = w._push_plant
+
+    def recording_plant(*args):  # noqa: ANN002, ANN202
+        plant = make_plant(*args)
+        plants.append(type(plant).__name__)
+        return plant
+
+    w._push_plant = recording_plant  # type: ignore[method-assign]
     io = InProcessIO(w, perception="truth", band_runs=2, telemetry_every=10)
     events: list[tuple[JobState, str, dict]] = []
     ctx = JobContext("j", "sim", "auto", lambda s, m, d: events.append((s, m, d)), lambda: None)
@@ -31,6 +42,11 @@ def test_blocked_pick_pushes_then_grasps() -> None:
     assert "apple_0" in w.removed
     pushes = [e for e in io.log if e["event"] == "push"]
     assert pushes and all(p["success"] for p in pushes) and not w.faults.items
+    # the push moved a brick away from the apple, integrated by the chosen physics
+    expected = {"model": "PusherSliderPlant", "mujoco": "MuJoCoPusherPlant"}[physics]
+    assert plants and set(plants) == {expected}
+    moved = [b for b in ("brick_0", "brick_1") if np.hypot(*w.scene[b].X_WO[:2, 3]) > 0.09]
+    assert moved, {b: w.scene[b].X_WO[:2, 3].tolist() for b in ("brick_0", "brick_1")}
     assert any(m == "telemetry" for _, m, _ in events)
     # the same scene without pushing fails for the stated reason
     go = run_job(

@@ -10,10 +10,10 @@ from __future__ import annotations
 import sys
 from collections.abc import Sequence
 
-from server.cli import band, bus, control, meso, perception, pick, report, service
+from server.cli import band, bus, control, meso, perception, pick, plant_bench, report, service
 from server.cli._common import CliError, Groups, OneLineParser, add_log_format
 
-AREAS = (control, band, meso, perception, pick, bus, service, report)
+AREAS = (control, plant_bench, band, meso, perception, pick, bus, service, report)
 
 
 def build_parser() -> OneLineParser:

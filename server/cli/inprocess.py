@@ -292,8 +292,10 @@ def run_pick_scenes(
     out: Path | None = None,
     camera_scale: float = 1.0,
     sigma_xy: tuple[float, float] | None = None,
+    plant: str = "model",
 ) -> dict[str, Any]:
-    """Run every scene twice through the pipeline: with pushing and grasp-only."""
+    """Run every scene twice through the pipeline: with pushing and grasp-only; ``plant`` is
+    the world's push physics (``SimWorldConfig.physics``: model or mujoco)."""
     from server.cli._common import progress, write_json
     from sim.scene import random_pick_scene
 
@@ -313,7 +315,10 @@ def run_pick_scenes(
             continue
         rec: dict[str, Any] = {"scene": i, "seed": scene_seed}
         for arm, pushes in (("grasp_only", 0), ("with_push", max_pushes)):
-            world = SimWorld(scene, SimWorldConfig(seed=scene_seed, camera_scale=camera_scale))
+            world = SimWorld(
+                scene,
+                SimWorldConfig(seed=scene_seed, camera_scale=camera_scale, physics=plant),
+            )
             if arm == "grasp_only":
                 rec["layout"] = _layout(world)
             io = InProcessIO(world, perception=perception, band_runs=band_runs, telemetry_every=20)
@@ -349,6 +354,7 @@ def run_pick_scenes(
         records.append(rec)
     res = summarize(records, n, seed, max_pushes, band_runs, perception)
     res["brick_sigma_m"] = list(sigma_xy) if sigma_xy is not None else "sim.scene default"
+    res["plant"] = plant
     if out is not None:
         write_json(out / "metrics.json", res)
         (out / "scenes.json").write_text(json.dumps(records, indent=1, default=str))

@@ -79,6 +79,13 @@ def register(groups: Groups) -> None:
         "(the seed gives none; default: sim.scene's)",
     )
     q.add_argument(
+        "--plant",
+        choices=("model", "mujoco"),
+        default="model",
+        help="the pushed brick's physics: 'model' integrates the quasi-static equations, "
+        "'mujoco' the physics plant (sim/mujoco_plant.py: on its corners; default model)",
+    )
+    q.add_argument(
         "--camera-scale",
         type=float,
         default=1.0,
@@ -186,6 +193,7 @@ def _pick_scenes(args: argparse.Namespace) -> int:
         out=out,
         camera_scale=args.camera_scale,
         sigma_xy=None if args.sigma is None else (args.sigma[0], args.sigma[1]),
+        plant=args.plant,
     )
     if args.json:
         emit_json(res)
