@@ -518,6 +518,25 @@ def _perception_and_pick() -> list[Experiment]:
             ),
         ),
         Experiment(
+            key="pick-scenes-mujoco",
+            area="Pick pipeline",
+            what="cluttered-scene picks (seed §6), camera perception, the pushed brick in MuJoCo",
+            command="sim pick-scenes --n 200 --seed 1 --band-runs 2 --camera-scale 0.5 "
+            "--plant mujoco --out {out} --json",
+            quick_command="sim pick-scenes --n 10 --seed 1 --band-runs 2 --camera-scale 0.5 "
+            "--plant mujoco --out {out} --json",
+            figures=(
+                Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
+                Figure(
+                    "success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)
+                ),
+                Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
+                Figure(
+                    "scenes with a missed detection", one("scenes_with_a_missed_detection"), "{:d}"
+                ),
+            ),
+        ),
+        Experiment(
             key="bench-perception",
             area="Speed",
             what="perception steps on one frame",
@@ -626,6 +645,39 @@ def _speed() -> list[Experiment]:
                     "{:.2f}×",
                     "≤ 1.2×",
                     le(1.2),
+                ),
+            ),
+        ),
+        Experiment(
+            key="bench-plant",
+            area="Speed",
+            what="the pusher-slider plants inside a closed-loop `proposed` push, against real time",
+            command="bench plant --json",
+            quick_command="bench plant --seconds 5 --repeat 2 --json",
+            figures=(
+                Figure(
+                    "MuJoCo plant, real-time factor (wall, median)",
+                    one("mujoco.realtime_factor_p50"),
+                    "{:.1f}×",
+                    "≥ 5×",
+                    ge(5.0),
+                ),
+                Figure(
+                    "MuJoCo plant, real-time factor (CPU, median)",
+                    one("mujoco.realtime_factor_cpu_p50"),
+                    "{:.1f}×",
+                    "≥ 5×",
+                    ge(5.0),
+                ),
+                Figure(
+                    "MuJoCo push loop (plant + controller), real-time factor (wall, median)",
+                    one("mujoco.loop_realtime_factor_p50"),
+                    "{:.1f}×",
+                ),
+                Figure(
+                    "model plant, real-time factor (CPU, median)",
+                    one("model.realtime_factor_cpu_p50"),
+                    "{:.1f}×",
                 ),
             ),
         ),
