@@ -20,7 +20,6 @@ the planner reasons about, placed at the *commanded* pose, checked against the *
 
 from __future__ import annotations
 
-import functools
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -327,7 +326,7 @@ class SimWorld:
     @staticmethod
     def _surface_W(o: SceneObject) -> np.ndarray:
         """Points on a brick's faces (corners alone miss face-to-face contact)."""
-        pts = _surface_O(tuple(float(v) for v in o.size))
+        pts = box_surface_points(np.asarray(o.size) / 2, 0.008)
         return pts @ o.X_WO[:3, :3].T + o.X_WO[:3, 3]
 
     def _check_collisions(self, moved: str) -> None:
@@ -478,14 +477,6 @@ class SimWorld:
             self.scene.crate,
         )
         return True, f"picked and placed {g.obj}", details
-
-
-@functools.lru_cache(maxsize=64)
-def _surface_O(size: tuple[float, ...]) -> np.ndarray:
-    """A box's face points in its own frame, built once per size (every tick checks them)."""
-    pts = box_surface_points(np.asarray(size) / 2, 0.008)
-    pts.flags.writeable = False
-    return pts
 
 
 def _c_uniform(a: float, b: float) -> float:
