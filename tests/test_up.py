@@ -169,6 +169,18 @@ def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
         assert c.post(f"/jobs/{job['id']}/approve").status_code == 409
 
 
+def _scene(c: httpx.Client, cell: str, timeout_s: float = 180.0) -> dict:
+    """A fresh scene estimate; a perception worker slowed by a loaded machine answers 503 (its
+    query timed out) and is asked again."""
+    deadline = time.monotonic() + timeout_s
+    while True:
+        r = c.get("/scene", params={"cell": cell, "refresh": "true"})
+        if r.status_code == 200:
+            return r.json()
+        assert r.status_code == 503 and time.monotonic() < deadline, (r.status_code, r.text)
+        time.sleep(1.0)
+
+
 def _worker_detail(
     c: httpx.Client, cell: str, role: str, want: str, timeout_s: float = 20.0
 ) -> dict:
@@ -187,14 +199,9 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
     robot cell's keys and each other's (the cell's state has no object pose; sim/truth is
     never among them)."""
     with svc.client() as c:
-        for _ in range(6):  # the first estimate after start-up can outlast the query timeout
-            r = c.get("/scene", params={"cell": "cell2", "refresh": "true"})
-            if r.status_code == 200:
-                break
-        assert r.status_code == 200, r.text
         # operator approval with an override: the band may flag this push (its plan is not
         # under test here), its execution is
-        job = submit(c, "cell2", push_spec(r.json()), approval="operator")
+        job = submit(c, "cell2", push_spec(_scene(c, "cell2")), approval="operator")
         wait_state(c, job["id"], {"awaiting_approval"}, timeout_s=300)
         r = c.post(
             f"/jobs/{job['id']}/approve", json={"override": True}, headers={"X-Operator": "t"}
@@ -230,10 +237,7 @@ def test_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
     # two jobs per cell, submitted at once: every cell runs one and queues one (more jobs add
     # minutes of planning and pushing, not another case)
     with svc.client() as c:
-        targets = {
-            cell: push_spec(c.get("/scene", params={"cell": cell, "refresh": "true"}).json())
-            for cell in (f"cell{i}" for i in range(CELLS))
-        }
+        targets = {cell: push_spec(_scene(c, cell)) for cell in (f"cell{i}" for i in range(CELLS))}
         ids: list[str] = []
         lock = threading.Lock()
 
@@ -264,11 +268,22 @@ def test_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
             counts,
             {i: ends[i]["reason"][:80] for i in ids if ends[i]["state"] != "succeeded"},
         )
+        # Each cell runs its five jobs one after the other, all to the same target (planned from
+        # the scene before any ran): the first moves the brick there and must succeed; the
+        # later ones find the brick at (or within a few mm of) the target and end with the
+        # planner's or the controller's reason.
+        for n in range(CELLS):
+            mine = sorted(
+                (j for j in ends.values() if j["cell"] == f"cell{n}"), key=lambda j: j["started_at"]
+            )
+            assert len(mine) == 20 // CELLS
+            assert mine[0]["state"] == "succeeded", mine[0]
+        assert counts["succeeded"] >= CELLS
+        assert counts["succeeded"] + counts["failed"] == 20, counts
         metrics = c.get("/metrics").text
         assert 'pushpick_jobs{kind="push"' in metrics
-        executed = [i for i in ids if any(e["state"] == "executing" for e in events(c, i))]
-        if executed:  # every executed push streamed MPC telemetry into the solve-time histogram
-            assert "pushpick_mpc_solve_seconds_count" in metrics
+        # the successful pushes executed and streamed MPC telemetry into the solve-time histogram
+        assert "pushpick_mpc_solve_seconds_count" in metrics
 
 
 def test_estop_latches_the_cell_and_ends_its_unfinished_job(svc: Service) -> None:
