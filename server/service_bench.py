@@ -40,14 +40,19 @@ def _free_port() -> int:
 
 
 def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
-    """A short push of the first brick.
+    """A short push of the first brick along one of its face normals.
 
-    In the direction that keeps the pusher's start point and the target farthest from the other
-    objects (so the planner does not refuse it for a collision).
+    The face normal that keeps the pusher's start point and the target farthest from the other
+    objects (so the planner does not refuse it for a collision). Along a normal, because a single
+    point pusher cannot translate a brick obliquely (the contact force must stay in the friction
+    cone through the centre): an oblique target is reached only by turning, and the outcome band
+    flags it (too few runs reach the target).
     """
     objs = scene["objects"]
     brick = next((o for o in objs if o["kind"] in ("brick", "crate")), objs[0])
     bx, by = brick["X_WO"]["p"][:2]
+    w, x, y, z = brick["X_WO"]["q_wxyz"]
+    yaw = math.atan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z))
     others = [o["X_WO"]["p"][:2] for o in objs if o["id"] != brick["id"]]
 
     def clearance(a: float) -> float:
@@ -55,7 +60,7 @@ def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
         pts = [(bx - 0.09 * dx, by - 0.09 * dy), (bx + length_m * dx, by + length_m * dy)]
         return min((math.dist(p, q) for p in pts for q in others), default=1.0)
 
-    a = max((k * math.pi / 8 for k in range(16)), key=clearance)
+    a = max((yaw + k * math.pi / 2 for k in range(4)), key=clearance)
     target = {"x": bx + length_m * math.cos(a), "y": by + length_m * math.sin(a)}
     return {"kind": "push", "object_id": brick["id"], "target": target}
 
