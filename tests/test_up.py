@@ -25,7 +25,7 @@ from tests.up_service import UpService
 REPO = Path(__file__).resolve().parents[1]
 TERMINAL = {"succeeded", "failed", "cancelled", "rejected", "estopped"}
 CELLS = 4
-JOBS = 2 * CELLS  # the concurrent push jobs
+JOBS = 20  # the concurrent push jobs, five per cell
 pytestmark = pytest.mark.timeout(600)
 
 
@@ -233,9 +233,7 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
     }
 
 
-def test_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
-    # two jobs per cell, submitted at once: every cell runs one and queues one (more jobs add
-    # minutes of planning and pushing, not another case)
+def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
     with svc.client() as c:
         targets = {cell: push_spec(_scene(c, cell)) for cell in (f"cell{i}" for i in range(CELLS))}
         ids: list[str] = []
@@ -276,10 +274,10 @@ def test_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
             mine = sorted(
                 (j for j in ends.values() if j["cell"] == f"cell{n}"), key=lambda j: j["started_at"]
             )
-            assert len(mine) == 20 // CELLS
+            assert len(mine) == JOBS // CELLS
             assert mine[0]["state"] == "succeeded", mine[0]
         assert counts["succeeded"] >= CELLS
-        assert counts["succeeded"] + counts["failed"] == 20, counts
+        assert counts["succeeded"] + counts["failed"] == JOBS, counts
         metrics = c.get("/metrics").text
         assert 'pushpick_jobs{kind="push"' in metrics
         # the successful pushes executed and streamed MPC telemetry into the solve-time histogram
