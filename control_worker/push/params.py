@@ -93,8 +93,9 @@ class PushControlParams:
     timeout_slack: float = 5.0  # s
 
     # --- online identification (control_worker/push/identification.py; not in the seed)
-    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: on the
-    # MuJoCo plant it does not help yet, docs/control.md)
+    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: it
+    # speeds shove recovery on the MuJoCo plant but costs switches and a slower shove on the
+    # model plant, whose estimate wanders on noise; docs/control.md)
     identify: bool = False
     ident_window: int = 10  # periods per identification window
     ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
@@ -107,8 +108,8 @@ class PushControlParams:
     ident_min_change: float = 0.02  # relative change of c or μ_p that updates the MPC
     # the identified c and μ_p go to the pose filter and the delay predictor (the state the
     # MPC starts from); True also writes them into the QPs. Measured on MuJoCo corners: a
-    # larger c in the QPs makes the MPC's recoveries slower (shoves 3.8 s and 11.7 s with the
-    # QPs updated, 3.35 s and 4.5 s without; docs/control.md). The offset o_y enters both.
+    # larger c in the QPs makes the MPC's recoveries slower (seed 0's shoves 10.0 s and 6.1 s
+    # with the QPs updated, 4.85 s and 4.35 s without; docs/control.md). o_y enters both.
     ident_mpc: bool = False
 
     def __post_init__(self) -> None:
