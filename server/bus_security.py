@@ -33,6 +33,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from server.bus import BusConfig
 from server.protocol import ROOT
 
 # The roles that hold credentials (DESIGN.md "Safety and the bus"). ``router`` is for links
@@ -69,6 +70,15 @@ def load_credentials(path: Path) -> dict[str, Credentials]:
     """The ``{role: Credentials}`` stored in ``path`` (``bus_credentials.json``)."""
     doc = json.loads(path.read_text())
     return {role: Credentials(v["user"], v["password"]) for role, v in doc.items()}
+
+
+def role_bus_config(data_dir: Path, role: str, connect: Iterable[str]) -> BusConfig:
+    """How an outside observer (a test, a bench) joins a running service's authenticated bus as
+    ``role``: that role's stored credentials from ``data_dir``, connecting to ``connect``.
+
+    An unauthenticated session is refused by the router and reaches nobody."""
+    cred = load_credentials(data_dir / CREDENTIALS_FILE)[role]
+    return BusConfig(connect=tuple(connect), user=cred.user, password=cred.password)
 
 
 def ensure_credentials(

@@ -132,6 +132,11 @@ class DashboardConfig:
     enabled: bool = _doc("start the viser dashboard with `pushpick up`", True)
     host: str = _doc("address the dashboard binds to", "127.0.0.1")
     port: int = _doc("dashboard port", 8080)
+    shadows: bool = _doc(
+        "shadow maps in the 3D scene (a browser without a GPU draws them in software, on the "
+        "thread that also handles the E-STOP's click)",
+        False,
+    )
 
 
 @dataclass(frozen=True)

@@ -25,6 +25,8 @@ import tempfile
 import threading
 import time
 from collections import Counter
+from collections.abc import Iterator
+from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
 
@@ -65,35 +67,28 @@ def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
     return {"kind": "push", "object_id": brick["id"], "target": target}
 
 
-def run(
-    cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0, stops: bool = False
-) -> dict[str, Any]:
-    """Start ``pushpick up``, run a pick and a push through the REST API (and, with ``stops``,
-    the three stops), stop it; the figures."""
-    import httpx
-    from mcap.reader import make_reader
-
+@contextmanager
+def running_up(
+    cells: int = 1,
+    timeout_s: float = 600.0,
+    dashboard: bool = False,
+    env: dict[str, str] | None = None,
+) -> Iterator[tuple[dict[str, Any], str, Path]]:
+    """``pushpick up`` on free loopback ports with a temporary data dir, until the block ends:
+    (its ready JSON, the router's endpoint, the temporary dir). Its environment is this one's
+    without ``PUSHPICK_*`` variables, plus ``env``. Stopped with SIGTERM after;
+    ``ready["stop_s"]`` and ``ready["stop_rc"]`` are set then."""
     tmp = Path(tempfile.mkdtemp(prefix="pushpick-bench-"))
     exe = str(Path(sys.executable).parent / "pushpick")
-    env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")}
+    env = {k: v for k, v in os.environ.items() if not k.startswith("PUSHPICK_")} | (env or {})
     router = f"tcp/127.0.0.1:{_free_port()}"
-    argv = [
-        exe,
-        "up",
-        "--json",
-        "--no-dashboard",
-        "--cells",
-        str(cells),
-        "--port",
-        str(_free_port()),
-        "--router",
-        router,
-        "--data-dir",
-        str(tmp / "data"),
-    ]
+    argv = [exe, "up", "--json", "--cells", str(cells), "--port", str(_free_port())]  # fmt: skip
+    argv += ["--router", router, "--data-dir", str(tmp / "data")]
+    argv += ["--dashboard-port", str(_free_port())] if dashboard else ["--no-dashboard"]
     t0 = time.monotonic()
     with open(tmp / "up.log", "wb") as log:
         proc = subprocess.Popen(argv, cwd=tmp, stdout=subprocess.PIPE, stderr=log, env=env)
+        ready: dict[str, Any] = {}
         try:
             box: list[bytes] = []
             stdout = proc.stdout
@@ -104,24 +99,8 @@ def run(
             if not box or not box[0].strip():
                 raise RuntimeError(f"pushpick up did not become ready (log: {tmp / 'up.log'})")
             ready = json.loads(box[0])
-            out: dict[str, Any] = {"cells": cells, "ready_s": round(time.monotonic() - t0, 2)}
-            c = httpx.Client(
-                base_url=ready["api_url"], headers={"X-API-Key": ready["api_key"]}, timeout=120.0
-            )
-            scene = _scene(c, timeout_s)
-            jobs = {
-                "pick": {"kind": "pick", "target": "auto"},
-                "push": push_spec(scene, push_length_m),
-            }
-            for name, spec in jobs.items():
-                out[name] = _job(c, spec, Path(ready["data_dir"]), make_reader, timeout_s)
-            if stops:
-                out["stops"] = _stops(c, ready, router, tmp / "data" / "up.json", timeout_s)
-            metrics = c.get("/metrics").text
-            out["metrics_lines"] = sum(
-                1 for line in metrics.splitlines() if line.startswith("pushpick_")
-            )
-            c.close()
+            ready["ready_s"] = round(time.monotonic() - t0, 2)
+            yield ready, router, tmp
         finally:
             t1 = time.monotonic()
             if proc.poll() is None:
@@ -130,9 +109,36 @@ def run(
                     proc.wait(60)
                 except subprocess.TimeoutExpired:
                     proc.kill()
-            stop_s = time.monotonic() - t1
-    out["stop_s"] = round(stop_s, 2)
-    out["stop_rc"] = proc.returncode
+            ready["stop_s"] = round(time.monotonic() - t1, 2)
+            ready["stop_rc"] = proc.returncode
+
+
+def run(
+    cells: int = 1, push_length_m: float = 0.03, timeout_s: float = 600.0, stops: bool = False
+) -> dict[str, Any]:
+    """Start ``pushpick up``, run a pick and a push through the REST API (and, with ``stops``,
+    the three stops), stop it; the figures."""
+    import httpx
+    from mcap.reader import make_reader
+
+    with running_up(cells, timeout_s) as (ready, router, tmp):
+        out: dict[str, Any] = {"cells": cells, "ready_s": ready["ready_s"]}
+        c = httpx.Client(
+            base_url=ready["api_url"], headers={"X-API-Key": ready["api_key"]}, timeout=120.0
+        )
+        scene = _scene(c, timeout_s)
+        jobs = {"pick": {"kind": "pick", "target": "auto"}, "push": push_spec(scene, push_length_m)}
+        for name, spec in jobs.items():
+            out[name] = _job(c, spec, Path(ready["data_dir"]), make_reader, timeout_s)
+        if stops:
+            out["stops"] = _stops(c, ready, router, tmp / "data" / "up.json", timeout_s)
+        metrics = c.get("/metrics").text
+        out["metrics_lines"] = sum(
+            1 for line in metrics.splitlines() if line.startswith("pushpick_")
+        )
+        c.close()
+    out["stop_s"] = ready["stop_s"]
+    out["stop_rc"] = ready["stop_rc"]
     out["log"] = str(tmp / "up.log")
     return out
 
@@ -222,13 +228,25 @@ def pusher_motion_after(
     return {"travel_m": travel, "moving_periods": moving, "last_moved_s": round(last, 3)}
 
 
+def watch_bus(data_dir: Path, router: str) -> Any:
+    """A Zenoh session on the bus of the `pushpick up` whose data dir is ``data_dir``, joined
+    through ``router`` as the dashboard role (it may read the cells' state and the telemetry).
+
+    That bus is authenticated: a session without credentials is refused and sees nothing."""
+    import zenoh
+
+    from server.bus import zenoh_config
+    from server.bus_security import role_bus_config
+
+    return zenoh.open(zenoh_config(role_bus_config(data_dir, "dashboard", [router])))
+
+
 def _stops(
     c: Any, ready: dict[str, Any], router: str, up_json: Path, timeout_s: float
 ) -> dict[str, Any]:
     """Stop three pushes on cell0 (e-stop, control worker killed, orchestrator killed); each
     stop's motion on the cell's truth (``pusher_motion_after``)."""
     import httpx
-    import zenoh
 
     from server import protocol as P
 
@@ -263,12 +281,8 @@ def _stops(
         except httpx.HTTPError:
             return False
 
-    zc = zenoh.Config()
-    zc.insert_json5("mode", '"peer"')
-    zc.insert_json5("scouting/multicast/enabled", "false")
-    zc.insert_json5("connect/endpoints", json.dumps([router]))
     out: dict[str, Any] = {}
-    with zenoh.open(zc) as z:
+    with watch_bus(Path(ready["data_dir"]), router) as z:
         z.declare_subscriber(P.key("cell0", "cell", P.CELL_STATE), on_state)
         z.declare_subscriber(P.key("cell0", "control", P.CONTROL_TELEMETRY), on_tel)
         for stop in ("estop", "control_worker_lost", "orchestrator_lost"):

@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 
 from server import protocol as P
-from server.service_bench import pusher_motion_after
+from server.service_bench import pusher_motion_after, watch_bus
 from tests.up_service import UpService
 
 pytestmark = pytest.mark.timeout(600)
@@ -36,18 +36,23 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UpService]:
 
 
 def _zenoh(svc: UpService):  # noqa: ANN202 - zenoh.Session
-    import zenoh
+    return watch_bus(svc.tmp / "data", f"tcp/127.0.0.1:{svc.router}")
 
-    from server.bus import BusConfig, zenoh_config
-    from server.bus_security import CREDENTIALS_FILE, load_credentials
 
-    # The bus is authenticated: watch it as the dashboard role (it may read state and telemetry;
-    # an unauthenticated session reaches nobody).
-    dash = load_credentials(svc.tmp / "data" / CREDENTIALS_FILE)["dashboard"]
-    bus = BusConfig(
-        connect=(f"tcp/127.0.0.1:{svc.router}",), user=dash.user, password=dash.password
-    )
-    return zenoh.open(zenoh_config(bus))
+def test_the_stop_bench_watches_the_authenticated_bus(svc: UpService) -> None:
+    """``bench service --stops`` reads the cell's truth through ``watch_bus``: on the
+    authenticated bus of ``pushpick up`` it must receive the cell's state."""
+    got: list[P.CellState] = []
+    with _zenoh(svc) as z:
+        z.declare_subscriber(
+            P.key("cell0", "cell", P.CELL_STATE),
+            lambda s: got.append(P.decode(P.CellState, s.payload.to_bytes())),
+        )
+        deadline = time.monotonic() + 30
+        while len(got) < 5:
+            assert time.monotonic() < deadline, "no cell state on the authenticated bus"
+            time.sleep(0.05)
+    assert got[-1].cell == "cell0"
 
 
 def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService) -> None:

@@ -1,22 +1,19 @@
-"""The dashboard in a real browser: Debian's headless Chromium, driven by Playwright.
+"""The dashboard in a real browser: Debian's headless Chromium, driven by Playwright
+(``server/headless_browser.py``).
 
-Playwright's Python package drives the Chromium that ``scripts/install-system-deps.sh``
-installs (``chromium-headless-shell``; its binary is found with ``dpkg -L``) through
-``executable_path``: no browser download. The page must render the scene and the controls (not
-a blank or an error page) at the start, while a plan waits, and during a push; the E-STOP
-button pressed in the page ends the push as ``estopped``. Then, under two CPU burners, the
-E-STOP is clicked again and again while a real cell process (``pushpick cell``) listens: every
-click must latch the cell, and the click-to-latch times are printed as median / p95 (figures,
-never asserted). Screenshots of the run are kept under the test's temporary folder. (The
-README's ``docs/dashboard.png`` comes from the real service: ``PUSHPICK_UPDATE_SCREENSHOT=1``
-on ``test_web_up.py``.)
+The page must render the scene and the controls (not a blank or an error page) at the start,
+while a plan waits, and during a push; the E-STOP button pressed in the page ends the push as
+``estopped``. Then, under two CPU burners, the E-STOP is clicked a few times while a real cell
+process (``pushpick cell``) listens: every click must latch the cell (the times are printed,
+never asserted; the many-sample median / p95 is ``pushpick bench estop-browser``).
+Screenshots of the run are kept under the test's temporary folder. (The README's
+``docs/dashboard.png`` comes from the real service: ``PUSHPICK_UPDATE_SCREENSHOT=1`` on
+``test_web_up.py``.)
 """
 
 from __future__ import annotations
 
 import json
-import os
-import shutil
 import subprocess
 import sys
 import threading
@@ -25,34 +22,16 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import cv2
 import numpy as np
 import pytest
 from test_web_fakes import API_KEY, FakeOrchestrator, ViserClient, wait_until
 
 from server import protocol as P
 from server.bus import Bus, BusConfig
+from server.headless_browser import CHROMIUM, SIZE, Chromium, burners
 from web.dashboard import Dashboard, DashboardConfig
 
 REPO = Path(__file__).resolve().parents[1]
-SIZE = (1280, 800)
-
-
-def chromium_binary() -> str | None:
-    """The real binary of Debian's ``chromium-headless-shell`` (``/usr/bin``'s is a wrapper)."""
-    try:
-        files = subprocess.run(
-            ["dpkg", "-L", "chromium-headless-shell"], capture_output=True, text=True, timeout=30
-        ).stdout.split()
-    except (OSError, subprocess.SubprocessError):
-        files = []
-    for f in files:
-        if f.endswith("/chromium-headless-shell") and "/lib/" in f and os.access(f, os.X_OK):
-            return f
-    return shutil.which("chromium-headless-shell")
-
-
-CHROMIUM = chromium_binary() or "/usr/lib/chromium/chromium-headless-shell"
 
 pytestmark = [
     pytest.mark.skipif(
@@ -61,90 +40,6 @@ pytestmark = [
     ),
     pytest.mark.timeout(900),
 ]
-
-
-class Chromium:
-    """One headless Chromium page (empty profile, loopback only) driven by Playwright."""
-
-    def __init__(self, profile: Path, log: Path) -> None:
-        from playwright.sync_api import sync_playwright
-
-        profile.mkdir(parents=True, exist_ok=True)
-        self._log = log
-        self._pw = sync_playwright().start()
-        try:
-            self.context = self._pw.chromium.launch_persistent_context(
-                str(profile),
-                executable_path=CHROMIUM,
-                headless=True,
-                viewport={"width": SIZE[0], "height": SIZE[1]},
-                args=[
-                    "--no-sandbox",
-                    "--disable-gpu",
-                    "--disable-quic",
-                    "--disable-background-networking",
-                    "--disable-component-update",
-                    "--use-angle=swiftshader",
-                    "--enable-unsafe-swiftshader",
-                ],
-                timeout=120_000,  # a cold start on a loaded 2-core machine
-            )
-            self.context.set_default_timeout(120_000)  # software WebGL on a loaded machine
-            self.page = self.context.pages[0] if self.context.pages else self.context.new_page()
-            self.console: list[str] = []
-            self.page.on("console", lambda m: self.console.append(m.text))
-        except BaseException:
-            self._pw.stop()
-            raise
-
-    def close(self) -> None:
-        try:
-            self._log.write_text("\n".join(self.console))
-            self.context.close()
-        finally:
-            self._pw.stop()
-
-    def goto(self, url: str) -> None:
-        self.page.goto(url, wait_until="domcontentloaded")
-
-    def text(self) -> str:
-        return str(self.page.evaluate("document.body ? document.body.innerText : ''") or "")
-
-    def _button(self, label: str) -> Any:
-        return self.page.get_by_role("button", name=label, exact=True)
-
-    def click_button(self, label: str) -> bool:
-        """Click the enabled page button whose text is ``label`` (False if none)."""
-        b = self._button(label)
-        if b.count() == 0 or not b.first.is_enabled():
-            return False
-        b.first.click()
-        return True
-
-    def button_enabled(self, label: str) -> bool:
-        b = self._button(label)
-        return b.count() > 0 and b.first.is_enabled()
-
-    def button_center(self, label: str) -> tuple[float, float]:
-        box = self._button(label).first.bounding_box()
-        assert box is not None, f"button {label!r} is not on screen"
-        return box["x"] + box["width"] / 2.0, box["y"] + box["height"] / 2.0
-
-    def dismiss_notifications(self) -> int:
-        """Close every notification (the software-WebGL toast would hide part of the scene)."""
-        return int(
-            self.page.evaluate(
-                "(() => { const b = [...document.querySelectorAll('[role=alert] button')];"
-                " b.forEach(x => x.click()); return b.length; })()"
-            )
-            or 0
-        )
-
-    def screenshot(self, path: Path) -> np.ndarray:
-        png = self.page.screenshot(path=str(path))
-        img = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_COLOR)
-        assert img is not None
-        return img[:, :, ::-1]  # RGB
 
 
 # -- what "renders" means, in pixels ---------------------------------------------------------------
@@ -238,14 +133,6 @@ class CellProcess:
             self.proc.kill()
             self.proc.wait(10)
         self._err.close()
-
-
-BURN = "import time\nend = time.monotonic() + {s}\nwhile time.monotonic() < end:\n    pass\n"
-
-
-def burners(n: int, seconds: float) -> list[subprocess.Popen[bytes]]:
-    """``n`` busy-loop processes that end by themselves after ``seconds``."""
-    return [subprocess.Popen([sys.executable, "-c", BURN.format(s=seconds)]) for _ in range(n)]
 
 
 # -- the tests -------------------------------------------------------------------------------------
@@ -342,14 +229,15 @@ def test_page_renders_start_plan_and_push_and_estop_works(
         assert (out / name).stat().st_size > 10_000
 
 
-CLICKS = 12
+CLICKS = 3  # enough to show every click latches; the latency figure is the bench's
 
 
 def test_estop_click_latches_the_cell_under_two_cpu_burners(
     stack: tuple[FakeOrchestrator, Dashboard, Chromium, Path],
 ) -> None:
     """Each click of E-STOP in the page latches a real cell process, with two busy loops
-    competing for the two cores; the click-to-latch times are printed, not asserted."""
+    competing for the two cores; the click-to-latch times are printed, not asserted
+    (``pushpick bench estop-browser --json`` measures their median / p95 on many clicks)."""
     fake, dash, browser, out = stack
     cell = CellProcess(fake.zenoh_endpoint, out)
     burn = burners(2, seconds=300.0)

@@ -665,6 +665,7 @@ class ViserClient:
         self.scene: dict[str, dict[str, Any]] = {}
         self.notifications: list[dict[str, Any]] = []
         self.downloads: list[dict[str, Any]] = []
+        self.lights: list[dict[str, Any]] = []  # EnableLightsMessage: enabled, cast_shadow
         self.lock = threading.RLock()  # _read holds it over a frame, _apply per message
         self.replayed = threading.Event()
         self.closed = False
@@ -731,6 +732,8 @@ class ViserClient:
                 self.notifications.append(dict(m["props"]))
             elif t == "FileTransferStartDownload":
                 self.downloads.append(m)
+            elif t == "EnableLightsMessage":
+                self.lights.append(m)
             elif "name" in m and "props" in m and t.endswith("Message") and not t.startswith("Gui"):
                 self.scene[m["name"]] = {"type": t, "props": dict(m["props"]), "visible": True}
             elif t == "SceneNodeUpdateMessage" and m["name"] in self.scene:

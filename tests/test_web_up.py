@@ -17,10 +17,12 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from test_web_browser import CHROMIUM, Chromium, assert_rendered, columns, frac, redish, shot_until
+from test_web_browser import assert_rendered, columns, frac, redish, shot_until
 from test_web_fakes import ViserClient, wait_until
 
 from server import protocol as P
+from server.headless_browser import CHROMIUM, Chromium
+from server.service_bench import watch_bus
 from tests.up_service import UpService
 
 REPO = Path(__file__).resolve().parents[1]
@@ -186,8 +188,6 @@ def test_operator_picks_a_fruit_in_the_dashboard(
 def test_estop_in_the_dashboard_ends_a_running_push(
     svc: Service, ui: ViserClient, browser: Chromium | None
 ) -> None:
-    import zenoh
-
     scene = svc.http.get("/scene", params={"cell": "cell0", "refresh": "true"}).json()
     brick = next(o for o in scene["objects"] if o["kind"] in ("brick", "crate"))
     x, y = brick["X_WO"]["p"][:2]
@@ -199,15 +199,7 @@ def test_estop_in_the_dashboard_ends_a_running_push(
 
     tel: list[tuple[float, P.TelemetryMsg]] = []
     states: list[tuple[float, P.CellState]] = []
-    from server.bus import BusConfig, zenoh_config
-    from server.bus_security import CREDENTIALS_FILE, load_credentials
-
-    # The bus is authenticated: watch it as the dashboard role (it may read state and telemetry).
-    dash = load_credentials(svc.tmp / "data" / CREDENTIALS_FILE)["dashboard"]
-    c = zenoh_config(
-        BusConfig(connect=(f"tcp/127.0.0.1:{svc.router}",), user=dash.user, password=dash.password)
-    )
-    with zenoh.open(c) as z:
+    with watch_bus(svc.tmp / "data", f"tcp/127.0.0.1:{svc.router}") as z:
         z.declare_subscriber(
             P.key("cell0", "control", P.CONTROL_TELEMETRY),
             lambda s: tel.append(

@@ -75,6 +75,14 @@ def test_binds_loopback_on_a_runtime_port(dash: Dashboard) -> None:
     assert httpx.get(f"http://127.0.0.1:{dash.port}/").status_code == 200  # the pinned client build
 
 
+def test_the_scene_draws_no_shadow_maps(client: ViserClient) -> None:
+    """The default lights cast no shadows: a browser without a GPU draws every shadow map in
+    software on the page's main thread, which then handles the E-STOP's click seconds late."""
+    wait_until(lambda: client.lights, timeout=10)
+    assert client.lights[-1]["enabled"] is True
+    assert client.lights[-1]["cast_shadow"] is False
+
+
 def test_scene_matches_the_rest_estimate(client: ViserClient, fake: FakeOrchestrator) -> None:
     est = rest(fake, "/scene?cell=cell0")  # the dashboard asked for the first estimate itself
     assert isinstance(est, dict) and "cell0" in fake.refreshed

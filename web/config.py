@@ -80,6 +80,8 @@ class DashboardConfig:
                 values[k] = tuple(values[k])
         if "bus" in values and not isinstance(values["bus"], BusConfig):
             values.pop("bus")  # only a real BusConfig carries credentials; endpoints suffice
+        if (shadows := get("shadows")) is not None:  # the service's [dashboard] shadows
+            values["style"] = replace(values.get("style", SceneStyle()), shadows=bool(shadows))
         return replace(cls(), **values)
 
     @classmethod
@@ -103,4 +105,5 @@ class DashboardConfig:
             port=int(cfg.dashboard.port),
             zenoh_connect=tuple(eps),
             cells=cells,
+            style=SceneStyle(shadows=bool(getattr(cfg.dashboard, "shadows", False))),
         )

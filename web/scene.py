@@ -46,6 +46,10 @@ class SceneStyle:
     table_margin_m: float = 0.15
     table_min_m: float = 0.6
     meso_scale: float = 100.0  # meso parts are ~2 mm: drawn 100x larger beside the table
+    # Shadow maps of the default lights: off, because a browser without a GPU renders WebGL in
+    # software on the page's main thread, and a shadowed frame there delays the E-STOP's click
+    # by seconds on a loaded machine (`pushpick bench estop-browser --shadows`).
+    shadows: bool = False
 
 
 def wxyz_from_theta(theta: float) -> tuple[float, float, float, float]:
@@ -185,6 +189,7 @@ class SceneView:
         self._live: tuple[Any, ...] = ()
         self._live_size: tuple[float, float, float] | None = None
         scene.set_up_direction("+z")
+        scene.configure_default_lights(True, cast_shadow=self.style.shadows)
         scene.add_grid(
             "/grid",
             width=2.0,

@@ -243,6 +243,7 @@ class Launcher:
             "port": self.cfg.dashboard.port,
             "zenoh_connect": list(self.cfg.bus_endpoints()),
             "cells": self.cfg.cell_names,
+            "shadows": self.cfg.dashboard.shadows,
         }
         if dash is not None:  # the dashboard role's credentials (its own access rules)
             out["bus"] = replace(bus_config(self.cfg), user=dash.user, password=dash.password)

@@ -720,6 +720,30 @@ def _speed() -> list[Experiment]:
                 ),
             ),
         ),
+        Experiment(
+            key="bench-estop-browser",
+            area="Service and safety",
+            what="the dashboard's E-STOP in headless Chromium (software WebGL), two CPU burners",
+            command="bench estop-browser --clicks 20 --burners 2 --json",
+            quick_command="bench estop-browser --clicks 5 --burners 2 --json",
+            figures=(
+                Figure(
+                    "click to cell latch (median)", one("click_to_latch_median_ms"), "{:.0f} ms"
+                ),
+                Figure(
+                    "click to cell latch (p95)",
+                    one("click_to_latch_p95_ms"),
+                    "{:.0f} ms",
+                    "≤ 100 ms",
+                    le(100.0),
+                ),
+                Figure(
+                    "click to the page's click event (median)",
+                    one("click_to_page_event_ms.median"),
+                    "{:.0f} ms",
+                ),
+            ),
+        ),
     ]
 
 

@@ -4,6 +4,7 @@ orchestrator alone, joining an existing bus) and ``pushpick config`` (the effect
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 from typing import Any
 
 from server.cli._common import CliError, Groups, add_log_format, emit_json, info
@@ -181,6 +182,30 @@ def _bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _bench_estop_browser(args: argparse.Namespace) -> int:
+    from server.headless_browser import CHROMIUM
+
+    if not 1 <= args.clicks <= 1000:
+        raise CliError("--clicks must be in [1, 1000]")
+    if not 0 <= args.burners <= 16:
+        raise CliError("--burners must be in [0, 16]")
+    if args.fixed_dpr is not None and not 0.1 <= args.fixed_dpr <= 4.0:
+        raise CliError("--fixed-dpr must be in [0.1, 4]")
+    if not Path(CHROMIUM).exists():
+        raise CliError("chromium-headless-shell is not installed (scripts/install-system-deps.sh)")
+    try:
+        import playwright  # noqa: F401
+    except ImportError:
+        raise CliError("playwright is not installed (pip install -e '.[dev]')") from None
+    from server.estop_bench import run
+
+    try:
+        emit_json(run(args.clicks, args.burners, args.shadows, args.fixed_dpr))
+    except RuntimeError as exc:
+        raise CliError(str(exc)) from None
+    return 0
+
+
 def register(groups: Groups) -> None:
     """Add ``up``, ``serve``, ``config`` and ``bench service`` to the parser."""
     p = groups.command(
@@ -203,6 +228,33 @@ def register(groups: Groups) -> None:
         action="store_true",
         help="also stop three pushes (e-stop, control worker SIGKILL, orchestrator SIGKILL) and "
         "report each stop as the pusher's travel (m) and moving periods on the cell's truth",
+    )
+    p.add_argument("--json", action="store_true", help="(the output is always one JSON object)")
+
+    p = groups.command(
+        "bench",
+        "estop-browser",
+        "start `pushpick up --cells 1` with its dashboard on free loopback ports, open the "
+        "dashboard in headless Chromium (WebGL in software), start CPU burners and click E-STOP "
+        "again and again: click to cell latch (the cell's state, read on the bus) as median / p95 "
+        "/ max ms, and click to the page's own click event; releases each latch over REST. "
+        "Needs playwright and chromium-headless-shell (scripts/install-system-deps.sh); "
+        "writes only a temporary dir",
+        _bench_estop_browser,
+    )
+    p.add_argument("--clicks", type=int, default=20, help="E-STOP presses (default 20)")
+    p.add_argument("--burners", type=int, default=2, help="busy-loop processes (default 2)")
+    p.add_argument(
+        "--shadows",
+        action="store_true",
+        help="with the scene's shadow maps (dashboard.shadows; the default is off)",
+    )
+    p.add_argument(
+        "--fixed-dpr",
+        type=float,
+        default=None,
+        metavar="R",
+        help="open the page with viser's ?fixedDpr=R (a lower canvas resolution, e.g. 0.5)",
     )
     p.add_argument("--json", action="store_true", help="(the output is always one JSON object)")
 
