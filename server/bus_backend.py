@@ -10,7 +10,7 @@ import json
 import logging
 import threading
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from typing import Any
 
 from server.bus import Bus, BusConfig, Inbox
@@ -116,15 +116,21 @@ class ZenohBackend:
         """Each cell's latch as the cell itself reports it (its health status ``estopped``)."""
         out: dict[str, bool] = {}
         for c in cells or ["*"]:
-            for r in self.bus.session.get(key(c, "cell", HEALTH), timeout=1.0):
-                if r.ok is None:
-                    continue
-                try:
-                    h = decode(HealthMsg, r.ok.payload.to_bytes())
-                except ValueError:
-                    continue
+            for h in self._health_replies(key(c, "cell", HEALTH)):
                 out[h.cell] = h.status == "estopped"
         return out
+
+    def _health_replies(self, selector: str) -> Iterator[HealthMsg]:
+        """The health replies to one query as they arrive (an error reply, or one that does not
+        decode, is skipped)."""
+        for r in self.bus.session.get(selector, timeout=1.0):
+            if r.ok is None:
+                continue
+            try:
+                h = decode(HealthMsg, r.ok.payload.to_bytes())
+            except ValueError:
+                continue
+            yield h
 
     def workers(self) -> list[dict[str, Any]]:
         with self._lock:
@@ -237,13 +243,7 @@ class ZenohBackend:
             t0 = time.monotonic()
             seen: dict[tuple[str, str, str], dict[str, Any]] = {}
             try:
-                for r in self.bus.session.get(key("*", "*", HEALTH), timeout=1.0):
-                    if r.ok is None:
-                        continue
-                    try:
-                        h = decode(HealthMsg, r.ok.payload.to_bytes())
-                    except ValueError:
-                        continue
+                for h in self._health_replies(key("*", "*", HEALTH)):
                     self._observe(h.cell, h.role, "health", time.monotonic() - t0)
                     seen[(h.cell, h.role, h.ident)] = h.model_dump(mode="json", by_alias=True)
             except Exception as exc:  # noqa: BLE001 - the session is closing, or a transient error
