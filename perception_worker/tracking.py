@@ -403,3 +403,19 @@ class SliderTrack:
         )
         self.failures = 0
         return True
+
+
+def reacquire_from_frame(
+    track: SliderTrack, rgb: np.ndarray, depth_m: np.ndarray, K: np.ndarray, X_WC: np.ndarray
+) -> bool:
+    """Restart a lost ``track`` from a scene estimate of this frame (weight-free detectors):
+    the brick of its size nearest its last good pose (``SliderTrack.reacquire``)."""
+    from perception_worker.scene_estimate import estimate_scene
+
+    est = estimate_scene(rgb, depth_m, K, X_WC)
+    cands = []
+    for o in est.objects:
+        if o.success and o.kind == "brick":
+            X = np.asarray(o.X_WO, float)
+            cands.append((np.array([X[0, 3], X[1, 3], np.arctan2(X[1, 0], X[0, 0])]), o.size))
+    return track.reacquire(cands)

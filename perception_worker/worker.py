@@ -311,13 +311,7 @@ class PerceptionWorker:
 
     def _reacquire(self, tr: Any, f: dict[str, np.ndarray]) -> None:
         """A lost track restarts from a scene estimate of the frame (weight-free detectors)."""
-        from perception_worker.scene_estimate import estimate_scene
+        from perception_worker.tracking import reacquire_from_frame
 
-        est = estimate_scene(f["rgb8"], f["depth_m_f32"], f["K"], f["X_WC"])
-        cands = []
-        for o in est.objects:
-            if o.success and o.kind == "brick":
-                X = np.asarray(o.X_WO, float)
-                cands.append((np.array([X[0, 3], X[1, 3], np.arctan2(X[1, 0], X[0, 0])]), o.size))
-        if tr.reacquire(cands):
+        if reacquire_from_frame(tr, f["rgb8"], f["depth_m_f32"], f["K"], f["X_WC"]):
             log.info("perception: track of %s re-acquired from a scene estimate", tr.object_id)

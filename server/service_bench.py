@@ -100,6 +100,7 @@ def running_up(
                 raise RuntimeError(f"pushpick up did not become ready (log: {tmp / 'up.log'})")
             ready = json.loads(box[0])
             ready["ready_s"] = round(time.monotonic() - t0, 2)
+            ready["pid"] = proc.pid  # the launcher: its descendants are the whole service
             yield ready, router, tmp
         finally:
             t1 = time.monotonic()
@@ -129,7 +130,7 @@ def run(
         scene = _scene(c, timeout_s)
         jobs = {"pick": {"kind": "pick", "target": "auto"}, "push": push_spec(scene, push_length_m)}
         for name, spec in jobs.items():
-            out[name] = _job(c, spec, Path(ready["data_dir"]), make_reader, timeout_s)
+            out[name] = _job(c, spec, Path(ready["data_dir"]), make_reader, timeout_s, ready["pid"])
         if stops:
             out["stops"] = _stops(c, ready, router, tmp / "data" / "up.json", timeout_s)
         metrics = c.get("/metrics").text
@@ -143,15 +144,45 @@ def run(
     return out
 
 
+def service_cpu_s(pid: int) -> float:
+    """CPU seconds (user + system) used so far by the process ``pid`` and every live
+    descendant (workers, the cell and its renderer)."""
+    import psutil
+
+    total = 0.0
+    try:
+        root = psutil.Process(pid)
+        procs = [root, *root.children(recursive=True)]
+    except psutil.Error:
+        return total
+    for p in procs:
+        try:
+            t = p.cpu_times()
+        except psutil.Error:
+            continue  # ended meanwhile
+        total += t.user + t.system
+    return total
+
+
 def _job(
-    c: Any, spec: dict[str, Any], data_dir: Path, make_reader: Any, timeout_s: float
+    c: Any,
+    spec: dict[str, Any],
+    data_dir: Path,
+    make_reader: Any,
+    timeout_s: float,
+    service_pid: int | None = None,
 ) -> dict[str, Any]:
     job = c.post("/jobs", json={"cell": "cell0", "approval": "auto", "spec": spec}).json()
     deadline = time.monotonic() + timeout_s
     overridden: list[str] = []
+    cpu: dict[str, float] = {}  # the service's CPU seconds when execution began and ended
     while job["state"] not in TERMINAL and time.monotonic() < deadline:
         time.sleep(0.2)
         job = c.get(f"/jobs/{job['id']}").json()
+        if service_pid is not None and job["state"] == "executing" and "start" not in cpu:
+            cpu["start"] = service_cpu_s(service_pid)
+    if service_pid is not None and "start" in cpu:
+        cpu["end"] = service_cpu_s(service_pid)
         if job["state"] == "awaiting_approval":  # an auto job waits only for a flagged plan
             r = _approve(c, job["id"])
             if r.status_code == 200:
@@ -172,11 +203,15 @@ def _job(
         with open(rec, "rb") as f:
             topics = Counter(ch.topic for _, ch, _ in make_reader(f).iter_messages())
         with open(rec, "rb") as f:
-            solve = [
-                json.loads(m.data)["solve_ms"]
+            tel = [
+                json.loads(m.data)
                 for _, _, m in make_reader(f).iter_messages(topics=["/control/telemetry"])
             ]
+        solve = [t["solve_ms"] for t in tel]
         res["recording"] = {"bytes": rec.stat().st_size, "messages": dict(topics)}
+        speed = execution_speed(tel, events, cpu)
+        if speed:
+            res["execution"] = speed
         if solve:
             res["mpc_solve_ms"] = {
                 "periods": len(solve),
@@ -184,6 +219,35 @@ def _job(
                 "p95": float(np.percentile(solve, 95)),
             }
     return res
+
+
+def execution_speed(
+    telemetry: list[dict[str, Any]], events: list[dict[str, Any]], cpu: dict[str, float]
+) -> dict[str, Any]:
+    """How fast a push job executed: simulated seconds (the cell clock of its telemetry, one
+    period added for the last) per wall second of its ``executing`` state (the job's events), and
+    per CPU second the whole service used meanwhile (``cpu``: start/end snapshots); {} when the
+    job has no telemetry or never executed."""
+    ts = sorted(float(t["t_s"]) for t in telemetry)
+    states = [(e["state"], float(e["ts"])) for e in events]
+    began = next((ts_ for st, ts_ in states if st == "executing"), None)
+    ended = next(
+        (ts_ for st, ts_ in states if began is not None and ts_ >= began and st in TERMINAL), None
+    )
+    if len(ts) < 2 or began is None or ended is None or ended <= began:
+        return {}
+    period = float(np.median(np.diff(ts)))
+    sim_s = ts[-1] - ts[0] + period
+    out: dict[str, Any] = {
+        "periods": len(ts),
+        "sim_s": sim_s,
+        "wall_s": ended - began,
+        "real_time_factor": sim_s / (ended - began),
+    }
+    if "start" in cpu and "end" in cpu and cpu["end"] > cpu["start"]:
+        out["service_cpu_s"] = cpu["end"] - cpu["start"]
+        out["real_time_factor_cpu"] = sim_s / out["service_cpu_s"]
+    return out
 
 
 def _scene(c: Any, timeout_s: float) -> dict[str, Any]:

@@ -130,6 +130,23 @@ def _marker_bitmap(obj: SceneObject) -> np.ndarray | None:
     return cv2.aruco.generateImageMarker(d, obj.marker.marker_id, 240, borderBits=1)
 
 
+_TABLE_FACES = np.array([[0, 1, 2], [0, 2, 3]], np.uint32)
+_LIGHT = (np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])).astype(np.float32)
+
+
+@dataclass(frozen=True, eq=False)
+class _Background:
+    """The bare table seen by one camera pose: ray hits, shading and noise-free colour."""
+
+    key: tuple[bytes, tuple[float, ...]]
+    table_v: np.ndarray
+    t: np.ndarray
+    gid: np.ndarray
+    cos_in: np.ndarray
+    shade: np.ndarray
+    img: np.ndarray
+
+
 class RgbdCamera:
     """A pinhole RGB-D camera; ``X_WC`` is settable (it rides on the wrist)."""
 
@@ -154,6 +171,7 @@ class RgbdCamera:
         self._inv_norm = (1.0 / np.linalg.norm(self._dirs_C, axis=-1)).astype(np.float32)
         self._rays_key = b""
         self._rays = np.zeros((0, 6), np.float32)
+        self._bg: _Background | None = None
 
     def _rays_W(self) -> np.ndarray:
         """World rays (H × W × 6, float32) of the current pose, cached while X_WC is unchanged."""
@@ -192,29 +210,30 @@ class RgbdCamera:
         extra: tuple[SceneObject, ...] = (),
     ) -> Frame:
         """Render ``scene`` and the ``extra`` bodies (the pusher: no instance id); with ``rng``
-        None the frame is noise-free."""
+        None the frame is noise-free.
+
+        Only the rays that can hit a body are cast (the pixels inside the image boxes of the
+        bodies' projected vertices); every other pixel sees the bare table, which is cast once
+        per camera pose and table (``_background``). The frame equals a full cast."""
         bodies = scene.bodies() + tuple(extra)
+        bg = self._background(scene.table_extent)
         rc = o3d.t.geometry.RaycastingScene()
-        tx, ty = scene.table_extent
-        table_v = np.array(
-            [
-                [-tx / 2, -ty / 2, 0],
-                [tx / 2, -ty / 2, 0],
-                [tx / 2, ty / 2, 0],
-                [-tx / 2, ty / 2, 0],
-            ],
-            np.float32,
-        )
-        rc.add_triangles(table_v, np.array([[0, 1, 2], [0, 2, 3]], np.uint32))  # type: ignore[call-overload]
+        rc.add_triangles(bg.table_v, _TABLE_FACES)  # type: ignore[call-overload]
         for b in bodies:
             rc.add_triangles(b.vertices_W().astype(np.float32), b.faces.astype(np.uint32))  # type: ignore[call-overload]
         p = self.X_WC[:3, 3]
         rays = self._rays_W()
         dirs_W = rays[..., 3:]
-        ans = rc.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]
-        t = ans["t_hit"].numpy()
-        gid = ans["geometry_ids"].numpy().astype(np.int32)
-        n_W = ans["primitive_normals"].numpy()
+        idx = self._body_pixels(bodies)
+        sub = rays.reshape(-1, 6)[idx]
+        ans = rc.cast_rays(o3d.core.Tensor(np.ascontiguousarray(sub)))  # type: ignore[call-overload]
+        t_s = ans["t_hit"].numpy()
+        gid_s = ans["geometry_ids"].numpy().astype(np.int32)
+        n_s = ans["primitive_normals"].numpy()
+        t = bg.t.copy()
+        gid = bg.gid.copy()
+        t.reshape(-1)[idx] = t_s
+        gid.reshape(-1)[idx] = gid_s
         hit = np.isfinite(t) & (t < self.z_max)
         z_true = np.where(hit, t, 0.0).astype(np.float32)
         # Geometry 0 is the table, 1.. are bodies; only scene.objects get instance ids.
@@ -222,15 +241,23 @@ class RgbdCamera:
             np.int16
         )
 
-        # Colour: albedo × (ambient + Lambert) with the light above and behind the camera.
+        # Colour: albedo × (ambient + Lambert) with the light above and behind the camera,
+        # computed for the cast pixels; the others keep the bare table's.
         palette = np.array(
             [(0.0, 0.0, 0.0), ALBEDO["table"], *(b.albedo for b in bodies)], np.float32
         )
-        albedo = palette[np.where(hit, gid + 1, 0)]
-        cos_in = np.abs(np.einsum("ijk,ijk->ij", n_W, dirs_W)) * self._inv_norm
-        light = (np.array([-0.3, 0.2, 1.0]) / np.linalg.norm([-0.3, 0.2, 1.0])).astype(np.float32)
-        shade = 0.35 + 0.65 * np.clip(np.abs(n_W @ light), 0.0, 1.0)
-        img = albedo * shade[..., None]
+        hit_s = hit.reshape(-1)[idx]
+        d_s = dirs_W.reshape(-1, 3)[idx]
+        cos_s = np.abs(np.einsum("ij,ij->i", n_s, d_s)) * self._inv_norm.reshape(-1)[idx]
+        shade_s = 0.35 + 0.65 * np.clip(np.abs(n_s @ _LIGHT), 0.0, 1.0)
+        cos_in = bg.cos_in.copy()
+        shade = bg.shade.copy()
+        img = bg.img.copy()
+        cos_in.reshape(-1)[idx] = np.where(hit_s, cos_s, 0.0)
+        shade.reshape(-1)[idx] = np.where(hit_s, shade_s, 0.35)
+        img.reshape(-1, 3)[idx] = (
+            palette[np.where(hit_s, gid_s + 1, 0)] * shade.reshape(-1)[idx, None]
+        )
         for k, b in enumerate(bodies):
             bmp = _marker_bitmap(b)
             if bmp is None:
@@ -258,6 +285,55 @@ class RgbdCamera:
             z_true,
         )
 
+    def _background(self, table_extent: tuple[float, float]) -> _Background:
+        """The bare table as this camera sees it (cached for one pose and table)."""
+        key = (self._X_WC.tobytes(), tuple(float(v) for v in table_extent))
+        if self._bg is not None and self._bg.key == key:
+            return self._bg
+        tx, ty = key[1]
+        corners = [[-tx / 2, -ty / 2], [tx / 2, -ty / 2], [tx / 2, ty / 2], [-tx / 2, ty / 2]]
+        table_v = np.array([[x, y, 0.0] for x, y in corners], np.float32)
+        rc = o3d.t.geometry.RaycastingScene()
+        rc.add_triangles(table_v, _TABLE_FACES)  # type: ignore[call-overload]
+        rays = self._rays_W()
+        ans = rc.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]
+        t = ans["t_hit"].numpy()
+        gid = ans["geometry_ids"].numpy().astype(np.int32)
+        n_W = ans["primitive_normals"].numpy()
+        hit = np.isfinite(t) & (t < self.z_max)
+        cos_in = np.abs(np.einsum("ijk,ijk->ij", n_W, rays[..., 3:])) * self._inv_norm
+        shade = 0.35 + 0.65 * np.clip(np.abs(n_W @ _LIGHT), 0.0, 1.0)
+        albedo = np.where(hit[..., None], np.asarray(ALBEDO["table"], np.float32), 0.0)
+        self._bg = _Background(
+            key,
+            table_v,
+            t,
+            gid,
+            np.where(hit, cos_in, 0.0).astype(np.float32),
+            np.where(hit, shade, 0.35).astype(np.float32),
+            (albedo * np.where(hit, shade, 0.35)[..., None]).astype(np.float32),
+        )
+        return self._bg
+
+    def _body_pixels(self, bodies: tuple[SceneObject, ...]) -> np.ndarray:
+        """Flat indices of the pixels whose rays can hit a body: the union of each body's image
+        box (its vertices projected, a pixel of margin); every pixel if a body reaches behind
+        the camera (its projection is then not bounded by its vertices')."""
+        H, W = self.height, self.width
+        mask = np.zeros((H, W), bool)
+        X_CW = np.linalg.inv(self._X_WC)
+        for b in bodies:
+            v_C = b.vertices_W() @ X_CW[:3, :3].T + X_CW[:3, 3]
+            if v_C.shape[0] == 0:
+                continue
+            if np.min(v_C[:, 2]) <= 1e-3:
+                return np.arange(H * W)
+            uv = v_C[:, :2] / v_C[:, 2:3] @ self.K[:2, :2].T + self.K[:2, 2]
+            u0, v0 = np.floor(uv.min(axis=0)).astype(int) - 1
+            u1, v1 = np.ceil(uv.max(axis=0)).astype(int) + 2
+            mask[max(v0, 0) : min(v1, H), max(u0, 0) : min(u1, W)] = True
+        return np.flatnonzero(mask)
+
     @staticmethod
     def _paint_marker(img, b: SceneObject, bmp, sel, p, dirs_W, t, shade) -> None:
         assert b.marker is not None
@@ -284,18 +360,29 @@ class RgbdCamera:
         out = z.astype(np.float32)
         H, W = out.shape
         # Flying pixels: at a depth step, a pixel takes a value between the two surfaces
-        # (its own and the 4-neighbour that differs most).
-        pad = np.pad(out, 1, mode="edge")
-        other = out.copy()
-        jump = np.zeros_like(out)
-        for nb in (pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]):
-            j = np.abs(nb - out)
+        # (its own and the 4-neighbour that differs most). Only pixels beside a step can be
+        # one, so the neighbours are compared there alone.
+        u = rng.random((3, H, W), dtype=np.float32)
+        step_v = np.abs(np.diff(out, axis=0)) > nz.edge_jump_m
+        step_u = np.abs(np.diff(out, axis=1)) > nz.edge_jump_m
+        near = np.zeros((H, W), bool)
+        near[1:] |= step_v
+        near[:-1] |= step_v
+        near[:, 1:] |= step_u
+        near[:, :-1] |= step_u
+        rr, cc = np.nonzero(near & hit & (u[0] < nz.flying_prob))
+        own = out[rr, cc]
+        jump = np.zeros_like(own)
+        other = own.copy()
+        for dr, dc in ((-1, 0), (1, 0), (0, -1), (0, 1)):  # the image border repeats itself
+            nb = out[np.clip(rr + dr, 0, H - 1), np.clip(cc + dc, 0, W - 1)]
+            j = np.abs(nb - own)
             bigger = j > jump
             jump = np.where(bigger, j, jump)
             other = np.where(bigger, nb, other)
-        u = rng.random((3, H, W), dtype=np.float32)
-        edge = hit & (jump > nz.edge_jump_m) & (u[0] < nz.flying_prob) & (other > 0)
-        out = np.where(edge, (1 - u[1]) * out + u[1] * other, out)
+        edge = (jump > nz.edge_jump_m) & (other > 0)
+        w = u[1, rr[edge], cc[edge]]
+        out[rr[edge], cc[edge]] = (1 - w) * own[edge] + w * other[edge]
         out += rng.standard_normal((H, W), dtype=np.float32) * np.float32(nz.sigma_z2) * out * out
         holes = (u[2] < nz.hole_prob) | (cos_in < nz.grazing_cos)
         out[~hit | holes] = 0.0

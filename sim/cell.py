@@ -18,7 +18,6 @@ from __future__ import annotations
 import importlib
 import logging
 import os
-import queue
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -61,6 +60,7 @@ from server.protocol import (
 )
 
 log = logging.getLogger("pushpick.cell")
+MAX_FRAME_QUERIES = 4  # frame queries waiting at once; more are refused with a reason
 
 # ---------------------------------------------------------------------------------------------
 # The driver interface
@@ -254,10 +254,14 @@ class CellRuntime:
         self._stopped_wall = 0.0  # commands received (wall clock) before the last stop are void
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
-        # (query item or None for a published frame, the frame job, its capture stamp)
-        self._frames: queue.Queue[tuple[Any, Callable[[], Frame | None], float]] = queue.Queue(
-            maxsize=4
-        )
+        # Frames to produce on the frame thread: queries (item, frame job, capture stamp) are
+        # served before the stream, and the stream holds at most one frame (job, stamp) queued or
+        # being produced: a capture while one is pending is dropped before its job is made, so a
+        # renderer slower than the camera rate never piles up work in front of a query.
+        self._frame_cv = threading.Condition()
+        self._frame_queries: deque[tuple[Any, Callable[[], Frame | None], float]] = deque()
+        self._stream_next: tuple[Callable[[], Frame | None], float] | None = None
+        self._stream_busy = False
         cams = self.info.cameras
         rate = cfg.camera_rate_hz or (cams[0].rate_hz if cams else 0.0)
         self.camera_period_s = 1.0 / rate if cams and rate > 0 else None
@@ -386,10 +390,13 @@ class CellRuntime:
         if self.t_s + 1e-9 < self._next_frame_t:
             return
         self._next_frame_t = self.t_s + self.camera_period_s
-        try:
-            self._frames.put_nowait((None, self.driver.stream_job(), self.t_s))
-        except queue.Full:
-            self.counters["frames_dropped"] += 1  # a camera drops frames; never the clock
+        with self._frame_cv:
+            if self._stream_busy:
+                self.counters["frames_dropped"] += 1  # a camera drops frames; never the clock
+                return
+            self._stream_busy = True
+            self._stream_next = (self.driver.stream_job(), self.t_s)
+            self._frame_cv.notify()
 
     def publish_state(self, state_pub: Any) -> None:
         """``cell/state``, and the simulator's truth on ``sim/truth`` (a robot has none)."""
@@ -610,24 +617,47 @@ class CellRuntime:
         elif tag == "health":
             self.bus.reply(item, self.health(ident))
         elif tag == "frame":
-            try:
-                self._frames.put_nowait((item, self.driver.frame_job(), self.t_s))
-            except queue.Full:
-                self.bus.reply_error(item, f"cell {self.cfg.cell}: too many frame requests")
+            with self._frame_cv:
+                if len(self._frame_queries) >= MAX_FRAME_QUERIES:
+                    self.bus.reply_error(item, f"cell {self.cfg.cell}: too many frame requests")
+                else:
+                    self._frame_queries.append((item, self.driver.frame_job(), self.t_s))
+                    self._frame_cv.notify()
         return False
+
+    def _next_frame_job(
+        self, timeout_s: float
+    ) -> tuple[Any, Callable[[], Frame | None], float] | None:
+        """The next frame to produce, queries first: (query item or None for the stream, job,
+        capture stamp); None when nothing came within ``timeout_s``."""
+        with self._frame_cv:
+            if not self._frame_cv.wait_for(
+                lambda: bool(self._frame_queries) or self._stream_next is not None, timeout_s
+            ):
+                return None
+            if self._frame_queries:
+                return self._frame_queries.popleft()
+            assert self._stream_next is not None
+            (job, t_s), self._stream_next = self._stream_next, None
+            return None, job, t_s
+
+    def _stream_done(self) -> None:
+        with self._frame_cv:
+            self._stream_busy = False
 
     def _frame_loop(self, stop: Any) -> None:
         """Produce and send frames off the control thread (rendering takes many periods)."""
         while not stop.is_set():
-            try:
-                item, job, t_s = self._frames.get(timeout=0.1)
-            except queue.Empty:
+            got_item = self._next_frame_job(0.1)
+            if got_item is None:
                 continue
+            item, job, t_s = got_item
             try:
                 got = self.frame_reply(job(), t_s)
             except Exception as exc:  # noqa: BLE001 - a failed frame is the querier's error, not ours
                 if item is None:
                     log.warning("cell %s: frame at %.3f s failed: %s", self.cfg.cell, t_s, exc)
+                    self._stream_done()
                 else:
                     self.bus.reply_error(item, f"frame failed: {type(exc).__name__}: {exc}")
                 continue
@@ -637,6 +667,7 @@ class CellRuntime:
                         self._camera_pub.put_raw(got[1], got[0])
                     except Exception as exc:  # noqa: BLE001 - the session closes under a late frame
                         log.debug("cell %s: frame not published: %s", self.cfg.cell, exc)
+                self._stream_done()
             elif got is None:
                 self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
             else:

@@ -206,6 +206,8 @@ class TrackerFeedback:
         self.errors: list[Array] = []
         self.track_s: list[float] = []
         self.render_s: list[float] = []
+        self.track_cpu_s: list[float] = []
+        self.render_cpu_s: list[float] = []
         self.failures = 0
         self.lost = False
 
@@ -215,9 +217,10 @@ class TrackerFeedback:
 
         q = self.plant.true_state
         scene = Scene((make_brick("slider", q[:2], float(q[2]), self.size),))
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         frame = self.cam.render(scene, self.rng, (pusher_body(self.plant.pusher_W),))
         self.render_s.append(time.perf_counter() - t0)
+        self.render_cpu_s.append(time.process_time() - c0)
         self.pending.append((t, frame, q.copy(), self.plant.pusher_W))
 
     def measure(self, t: float) -> tuple[Array, float]:
@@ -228,7 +231,9 @@ class TrackerFeedback:
         due = t - self.cond.frame_latency_periods * self.p.Ts + 1e-9
         while self.pending and self.pending[0][0] <= due:
             tc, f, truth, p_W = self.pending.pop(0)
+            c0 = time.process_time()
             est = self.track.update(f.depth_m, f.rgb, f.K, f.X_WC, tc)
+            self.track_cpu_s.append(time.process_time() - c0)
             self.track_s.append(est.seconds)
             self.lost = self.lost or est.lost
             if not est.success:
@@ -261,9 +266,15 @@ class TrackerFeedback:
             "track_error_theta_rad_p95": float(np.percentile(th, 95)),
             "tracker_ms_p50": float(np.median(self.track_s) * 1e3) if self.track_s else None,
             "render_ms_p50": float(np.median(self.render_s) * 1e3) if self.render_s else None,
+            "tracker_cpu_ms_p50": _ms_p50(self.track_cpu_s),
+            "render_cpu_ms_p50": _ms_p50(self.render_cpu_s),
             "image": [self.cam.width, self.cam.height],
             "frame_latency_periods": self.cond.frame_latency_periods,
         }
+
+
+def _ms_p50(seconds: list[float]) -> float | None:
+    return float(np.median(seconds) * 1e3) if seconds else None
 
 
 def feedback_setup(
@@ -316,7 +327,7 @@ def run_scenario(
         else TrackerFeedback(plant, p, cond, seed, _view_centre(cond.x0, waypoints))
     )
     age = MeasurementAge(ctl.model, p.d, p.Ts, p.predictor_substeps)
-    wall0 = time.perf_counter()
+    wall0, cpu0 = time.perf_counter(), time.process_time()
     x_meas, t_cap = fb.measure(0.0)
     ctl.reset(x_meas, waypoints, t0=0.0)
     traj = ctl.trajectory
@@ -397,7 +408,7 @@ def run_scenario(
         x_meas, t_cap = fb.measure(t + p.Ts)
     else:
         status, reason = "time_limit", f"not finished after {n_max * p.Ts:.0f} s"
-    wall = time.perf_counter() - wall0
+    wall, cpu = time.perf_counter() - wall0, time.process_time() - cpu0
     log = {k: np.asarray(v, dtype=float) for k, v in rows.items()}
     metrics = compute_metrics(name, log, status, reason, cond, waypoints, traj.X, p)
     est = ctl.ident_estimate
@@ -406,6 +417,10 @@ def run_scenario(
     metrics["perception"] = fb.record()
     metrics["wall_s"] = wall
     metrics["real_time_factor"] = float(log["t"][-1] + p.Ts) / wall if wall > 0 else None
+    # the process's CPU seconds (every thread): what the run costs, whatever else the machine
+    # runs meanwhile (wall time on a shared machine moves with its load)
+    metrics["cpu_s"] = cpu
+    metrics["real_time_factor_cpu"] = float(log["t"][-1] + p.Ts) / cpu if cpu > 0 else None
     wps = tuple((float(w[0]), float(w[1])) for w in waypoints)
     return ScenarioRun(
         name, seed, log, metrics, wps, {"d": p.d, "H": p.H, "H_m": p.H_m, "epsilon": p.epsilon}

@@ -95,3 +95,67 @@ def test_camera_pose_is_validated():
         cam.X_WC = np.ones((4, 4))
     cam.X_WC = _down(0.7)
     assert cam.render(Scene(())).depth_m[10, 10] == pytest.approx(0.7, abs=1e-5)
+
+
+def test_casting_only_the_bodies_pixels_equals_a_full_cast(monkeypatch):
+    """The renderer casts only the rays inside the bodies' image boxes and takes the rest from
+    the cached bare table: frames (noise included) equal a cast of every pixel, also after the
+    camera moved (the cache follows the pose) and with the pusher rod reaching out of view."""
+    from sim.camera import pusher_body
+
+    scene = random_pick_scene(np.random.default_rng(3))
+    rod = (pusher_body((0.05, 0.12)),)
+    poses = [_down(0.6), look_at([-0.2, 0.05, 0.45], [0.05, 0.0, 0.0])]
+    cam = RgbdCamera.scaled(0.3)
+    fast = []
+    for X in poses:
+        cam.X_WC = X
+        fast.append(cam.render(scene, np.random.default_rng(5), rod))
+    every = RgbdCamera.scaled(0.3)
+    monkeypatch.setattr(
+        RgbdCamera, "_body_pixels", lambda self, bodies: np.arange(self.width * self.height)
+    )
+    for X, f in zip(poses, fast, strict=True):
+        every.X_WC = X
+        ref = every.render(scene, np.random.default_rng(5), rod)
+        assert np.count_nonzero(f.instance >= 0) > 100  # the objects are in view
+        np.testing.assert_array_equal(f.depth_true_m, ref.depth_true_m)
+        np.testing.assert_array_equal(f.depth_m, ref.depth_m)
+        np.testing.assert_array_equal(f.instance, ref.instance)
+        np.testing.assert_array_equal(f.rgb, ref.rgb)
+
+
+def _flying_pixels_full_scan(cam, z, cos_in, hit, rng):
+    """The depth noise with flying pixels found by comparing every pixel to its 4 neighbours."""
+    nz = cam.noise
+    out = z.astype(np.float32)
+    H, W = out.shape
+    pad = np.pad(out, 1, mode="edge")
+    other = out.copy()
+    jump = np.zeros_like(out)
+    for nb in (pad[:-2, 1:-1], pad[2:, 1:-1], pad[1:-1, :-2], pad[1:-1, 2:]):
+        j = np.abs(nb - out)
+        bigger = j > jump
+        jump = np.where(bigger, j, jump)
+        other = np.where(bigger, nb, other)
+    u = rng.random((3, H, W), dtype=np.float32)
+    edge = hit & (jump > nz.edge_jump_m) & (u[0] < nz.flying_prob) & (other > 0)
+    out = np.where(edge, (1 - u[1]) * out + u[1] * other, out)
+    out += rng.standard_normal((H, W), dtype=np.float32) * np.float32(nz.sigma_z2) * out * out
+    holes = (u[2] < nz.hole_prob) | (cos_in < nz.grazing_cos)
+    out[~hit | holes] = 0.0
+    out = np.rint(out / nz.quantum_m) * np.float32(nz.quantum_m)
+    return out.astype(np.float32)
+
+
+def test_flying_pixels_searched_beside_steps_equal_a_full_neighbour_scan():
+    cam = RgbdCamera.scaled(0.3)
+    f = cam.render(random_pick_scene(np.random.default_rng(4)))
+    z = f.depth_true_m
+    hit = z > 0
+    cos_in = np.random.default_rng(1).uniform(0.0, 1.0, z.shape).astype(np.float32)
+    got = cam._noisy_depth(z, cos_in, hit, np.random.default_rng(9))
+    ref = _flying_pixels_full_scan(cam, z, cos_in, hit, np.random.default_rng(9))
+    moved = (np.abs(got - np.rint(z / 0.001) * 0.001) > 0.004) & (got > 0)
+    assert moved.sum() > 20  # there are flying pixels to find
+    np.testing.assert_array_equal(got, ref)

@@ -31,7 +31,9 @@ def test_blocked_pick_pushes_then_grasps(physics: str) -> None:
         return plant
 
     w._push_plant = recording_plant  # type: ignore[method-assign]
-    io = InProcessIO(w, perception="truth", band_runs=2, telemetry_every=10)
+    # the pipeline's logic under test: the idealised feedback keeps it short (the tracker in
+    # the loop has its own test below)
+    io = InProcessIO(w, perception="truth", band_runs=2, telemetry_every=10, feedback="noisy-truth")
     events: list[tuple[JobState, str, dict]] = []
     ctx = JobContext("j", "sim", "auto", lambda s, m, d: events.append((s, m, d)), lambda: None)
     # a 2-run band is always flagged (it cannot state 60 %): approve as the in-process
@@ -78,6 +80,26 @@ def test_push_job_and_bad_input_end_with_reasons() -> None:
     )
     assert ok.state == JobState.succeeded, ok.reason
     assert np.hypot(*(np.array(w.state().poses["brick_0"][:2]) - [0.08, 0.06])) < 0.012
+
+
+def test_a_push_on_tracker_feedback_runs_on_the_camera_stream() -> None:
+    """The default feedback: every period a 192 × 144 frame with the pusher rod is tracked by
+    the perception worker's code; the push ends on target by the world's truth."""
+    w = blocked_world()
+    io = InProcessIO(w, perception="truth", band_runs=0)
+    assert io.feedback == "tracker"
+    ok = run_job(
+        _ctx("p"),
+        PushJobSpec(object_id="brick_0", target=PushTarget(x=0.08, y=0.06)),
+        io,
+        AutoApprover(),
+    )
+    assert ok.state == JobState.succeeded, ok.reason
+    assert np.hypot(*(np.array(w.state().poses["brick_0"][:2]) - [0.08, 0.06])) < 0.012
+    err = np.asarray(io.track_errors)
+    assert len(err) > 20  # a tracked frame per period of the push
+    assert np.median(err[:, 0]) < 0.002 and np.median(err[:, 1]) < np.radians(1.5)
+    assert io.track_lost == 0
 
 
 def test_summary_counts() -> None:

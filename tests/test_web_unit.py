@@ -422,3 +422,79 @@ def test_band_figures_state_the_spread_and_the_interval() -> None:
     band = push.band.model_copy(update={"success_interval": (0.7, 0.99)})  # a stated interval
     with_iv = dict(band_figures(push.model_copy(update={"band": band})))
     assert with_iv["predicted success"] == "92% of 12 runs (interval 70%–99%)"
+
+
+# -- the simulator's truth overlay -----------------------------------------------------------------
+
+
+class _TruthBus:
+    """What the scene panel uses of the bus for the overlay: an inbox and one subscription."""
+
+    def __init__(self) -> None:
+        from server.bus import Inbox
+
+        self.box = Inbox()
+        self.keys: list[str] = []
+
+    def inbox(self) -> object:
+        return self.box
+
+    def subscribe(self, keyexpr: str, inbox: object, tag: str) -> None:
+        self.keys.append(keyexpr)
+
+
+def test_the_truth_overlay_is_off_by_default_and_outlines_the_true_footprints() -> None:
+    import viser
+
+    from server.bus import Item
+    from web.panels.scene import ScenePanel
+    from web.scene import footprint_segments
+    from web.state import Shared
+
+    server = viser.ViserServer(host="127.0.0.1", port=0, verbose=False)
+    try:
+        sh = Shared(cfg=DashboardConfig(), api=None, server=server)  # type: ignore[arg-type]
+        panel = ScenePanel(sh)
+        bus = _TruthBus()
+        panel.subscribe_truth(bus)
+        assert bus.keys == ["pushpick/*/sim/truth"]
+        truth = P.SimTruthMsg(
+            cell=sh.cell,
+            t_s=1.0,
+            objects={
+                "brick_0": P.Pose2D(x=0.10, y=-0.05, theta=0.3),
+                "apple_0": P.Pose2D(x=0.0, y=0.0, theta=0.0),
+            },
+            sizes_m={"brick_0": [0.062, 0.082, 0.056], "apple_0": [0.098, 0.096, 0.085]},
+            p_WP=[0.05, -0.05],
+        )
+        other = truth.model_copy(update={"cell": "elsewhere", "objects": {}})
+        for msg in (truth, other):
+            bus.box.put(Item("truth", P.sim_truth_key(msg.cell), P.encode(msg), None))
+        panel.drain_truth()
+        assert panel.truth_cb.value is False  # off by default: nothing drawn
+        assert server.scene.get_handle_by_name("/truth/footprints") is None
+        sh.handlers["truth"](True, None)  # the operator ticks the box
+        h = server.scene.get_handle_by_name("/truth/footprints")
+        assert h is not None
+        want = np.concatenate(
+            [
+                footprint_segments([(0.0, 0.0, 0.0)], (0.098, 0.096), 0.003),
+                footprint_segments([(0.10, -0.05, 0.3)], (0.062, 0.082), 0.003),
+            ]
+        )
+        np.testing.assert_allclose(np.asarray(h.points), want, atol=1e-6)  # type: ignore[attr-defined]
+        assert server.scene.get_handle_by_name("/truth/pusher") is not None
+        # a newer truth moves the outline
+        moved = truth.model_copy(
+            update={"t_s": 1.05, "objects": {"brick_0": P.Pose2D(x=0.2, y=0.0, theta=0.0)}}
+        )
+        bus.box.put(Item("truth", P.sim_truth_key(sh.cell), P.encode(moved), None))
+        panel.drain_truth()
+        h = server.scene.get_handle_by_name("/truth/footprints")
+        assert h is not None and np.asarray(h.points).shape == (4, 2, 3)  # type: ignore[attr-defined]
+        sh.handlers["truth"](False, None)
+        assert server.scene.get_handle_by_name("/truth/footprints") is None
+        assert server.scene.get_handle_by_name("/truth/pusher") is None
+    finally:
+        server.stop()

@@ -161,6 +161,7 @@ class Dashboard:
             return
         self.estop.attach_bus(sh.bus)
         self.execution.subscribe(sh.bus)
+        self.scene.subscribe_truth(sh.bus)
         # Serves every cell, like the orchestrator.
         sh.bus.declare_alive(P.alive_key("all", "dashboard", f"dashboard-{os.getpid()}"))
 
@@ -187,6 +188,7 @@ class Dashboard:
                 if now >= next_chart:
                     next_chart = now + 1.0 / self.cfg.chart_hz
                     self.execution.drain()
+                    self.scene.drain_truth()
                 if self.meso.playing and now >= next_meso:
                     next_meso = now + PLAY_PERIOD_S
                     self.meso.tick()

@@ -33,6 +33,7 @@ GHOST = (30, 200, 255)
 ESTIMATE = (255, 60, 200)
 REFERENCE = (60, 220, 120)
 TABLE = (235, 232, 225)
+TRUTH = (0, 200, 200)  # the simulator's true footprints (optional overlay, sim cells only)
 
 PUSHER_Z_M = 0.02  # height at which the pusher path is drawn above the table
 
@@ -434,6 +435,33 @@ class SceneView:
             # A push with a free heading has no θ reference: the box takes the estimate's.
             heading = pth if pth is not None else th
             h.wxyz = wxyz_from_theta(heading if heading is not None else 0.0)
+
+    # -- the simulator's truth (optional overlay) ----------------------------------------------
+    def show_truth(self, truth: P.SimTruthMsg | None) -> int:
+        """Outline every object's true footprint (``sim/truth``) on the table, beside the
+        estimated ones, and the pusher tip; None removes the overlay. Returns the outlines drawn."""
+        if truth is None:
+            self.scene.remove_by_name("/truth")
+            return 0
+        segs = []
+        for oid, pose in sorted(truth.objects.items()):
+            size = truth.sizes_m.get(oid)
+            if size is None:
+                continue
+            segs.append(footprint_segments([(pose.x, pose.y, pose.theta)], size[:2], 0.003))
+        if segs:
+            self.scene.add_line_segments(
+                "/truth/footprints", points=np.concatenate(segs), colors=TRUTH, thickness=0.002
+            )
+        else:
+            self.scene.remove_by_name("/truth/footprints")
+        if truth.p_WP is not None:
+            self.scene.add_icosphere(
+                "/truth/pusher", radius=0.006, color=TRUTH, position=(*truth.p_WP, 0.005)
+            )
+        else:
+            self.scene.remove_by_name("/truth/pusher")
+        return len(segs)
 
     def clear_live(self) -> None:
         self.scene.remove_by_name("/live")

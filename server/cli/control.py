@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -82,6 +83,19 @@ def register(groups: Groups) -> None:
     b.add_argument("--steps", type=int, default=600, help="control periods to time (default 600)")
     b.add_argument("--seed", type=int, default=0)
     b.add_argument("--json", action="store_true", help="print one JSON object (default: also)")
+
+    r = groups.command(
+        "bench",
+        "push",
+        "the speed of a lockstep `sim push` with perception in the loop: every period the "
+        "brick and the pusher rod are rendered (192 x 144) and tracked, the MPC steps and the "
+        "plant moves; prints the real-time factor (simulated s per wall s, and per CPU s of the "
+        "process) and the renderer's, tracker's and controller's medians; writes nothing",
+        _bench_push,
+    )
+    r.add_argument("--scenario", choices=SCENARIOS, default="proposed", help="(default proposed)")
+    r.add_argument("--seed", type=int, default=0)
+    r.add_argument("--json", action="store_true", help="print one JSON object (default: also)")
 
     v = groups.command(
         "validate",
@@ -280,6 +294,36 @@ def _save_log(run, path: Path) -> None:
 
 
 # ---------------------------------------------------------------------- bench mpc
+def _bench_push(args: argparse.Namespace) -> int:
+    from sim.push_experiments import run_scenario
+
+    run = run_scenario(args.scenario, seed=args.seed, feedback="tracker")
+    m, perc = run.metrics, run.metrics["perception"]
+    sim_s = float(run.log["t"][-1]) + float(run.log["t"][1] - run.log["t"][0])
+    out = {
+        "scenario": args.scenario,
+        "seed": args.seed,
+        "feedback": "tracker",
+        "clock": "lockstep",
+        "completed": m["completed"],
+        "sim_s": sim_s,
+        "wall_s": m["wall_s"],
+        "cpu_s": m["cpu_s"],
+        "real_time_factor": m["real_time_factor"],
+        "real_time_factor_cpu": m["real_time_factor_cpu"],
+        "periods": len(run.log["t"]),
+        "image": perc["image"],
+        "render_ms_p50": perc["render_ms_p50"],
+        "render_cpu_ms_p50": perc["render_cpu_ms_p50"],
+        "tracker_ms_p50": perc["tracker_ms_p50"],
+        "tracker_cpu_ms_p50": perc["tracker_cpu_ms_p50"],
+        "mpc_solve_ms_p50": m["solve_ms_p50"],
+        "load_average_1min": os.getloadavg()[0],
+    }
+    emit_json(out)
+    return 0
+
+
 def _bench_mpc(args: argparse.Namespace) -> int:
     import time
     from dataclasses import replace

@@ -6,6 +6,15 @@ only the IO differs: perceive = render an RGB-D frame and run the weight-free de
 depth refinement (what the perception worker runs on images from the bus); plan =
 ``control_worker.pick_planning``; execute = ``PushSession`` / ``GraspSession`` stepped against
 the world's clock.
+
+The push's slider feedback (``feedback``): ``tracker`` (default) renders the cell's camera
+stream every period (192 × 144, the brick and the pusher rod in view, like the sim cell's
+``cell/camera``) and tracks the pushed brick with the perception worker's code
+(``perception_worker.tracking.SliderTrack``, re-acquired from a scene estimate when lost); the
+estimate reaches the push one period after its capture and the push compensates the delay it
+measures from the capture stamp, on top of the world's actuation delay (what ``pushpick up``
+does). ``noisy-truth`` gives the push the brick's true pose with the world's tracker noise at
+age 0 (the idealised condition, for comparison).
 """
 
 from __future__ import annotations
@@ -37,6 +46,9 @@ from server.protocol import (
 )
 from sim.world import SimWorld, SimWorldConfig
 
+FEEDBACKS = ("tracker", "noisy-truth")
+STREAM_SCALE = 0.3  # of the 640 × 480 sensor: the sim cell's cell/camera profile (192 × 144)
+
 
 class InProcessIO:
     """PipelineIO against a simulated world (one job at a time)."""
@@ -49,9 +61,16 @@ class InProcessIO:
         telemetry_every: int = 1,
         grasp: GraspParams | None = None,
         gripper: GripperModel | None = None,
+        feedback: str = "tracker",
     ) -> None:
+        if feedback not in FEEDBACKS:
+            raise ValueError(f"unknown feedback {feedback!r}; choose from {', '.join(FEEDBACKS)}")
         self.world = world
         self.perception = perception
+        self.feedback = feedback
+        self.last_scene: SceneEstimateMsg | None = None
+        self.track_errors: list[tuple[float, float]] = []  # (position m, heading rad) per frame
+        self.track_lost = 0  # pushes stopped because the track was lost
         self.band_runs = band_runs
         self.telemetry_every = max(1, telemetry_every)
         self.grasp_params = grasp or GraspParams()
@@ -62,7 +81,8 @@ class InProcessIO:
 
     def perceive(self, ctx: JobContext) -> SceneEstimateMsg:
         if self.perception == "truth":
-            return self._truth_estimate(ctx.cell)
+            self.last_scene = self._truth_estimate(ctx.cell)
+            return self.last_scene
         from perception_worker.scene_estimate import estimate_scene
         from perception_worker.wire import scene_to_msg
 
@@ -78,6 +98,7 @@ class InProcessIO:
                 "truth_objects": len(self.world.scene.objects),
             }
         )
+        self.last_scene = msg
         return msg
 
     def plan(
@@ -134,6 +155,8 @@ class InProcessIO:
                 duration_s=0.0,
             )
         max_steps = int(3 * plan.expected_duration_s / w.period_s) + 400
+        cam = _StreamTracker(self, plan) if self.feedback == "tracker" else None
+        lost = ""
         k = 0
         for k in range(max_steps):
             stop = ctx.stop_reason()
@@ -141,11 +164,22 @@ class InProcessIO:
                 w.stop_motion()
                 break
             st = w.state()
-            # the tracker follows the planned object (nearest to the plan's start) until contact
-            pose = w.measured_slider() or _nearest(st.tracked, plan.start.x, plan.start.y)
-            if pose is None or st.p_WP is None:
+            capture_s: float | None = None
+            if cam is not None:
+                got = cam.measure(st.p_WP)
+                if isinstance(got, str):
+                    lost = got
+                    w.stop_motion()
+                    break
+                pose, p_WP, capture_s = got
+            else:
+                # the tracker noise on the planned object (nearest to the plan's start) until
+                # contact, then on the pushed brick
+                pose = w.measured_slider() or _nearest(st.tracked, plan.start.x, plan.start.y)
+                p_WP = st.p_WP
+            if pose is None or p_WP is None:
                 break
-            v, tel = session.step(pose, st.p_WP, w.t)
+            v, tel = session.step(pose, p_WP, w.t, capture_s)
             if k % self.telemetry_every == 0:
                 on_telemetry(tel)
             if session.done:
@@ -160,12 +194,18 @@ class InProcessIO:
             {
                 "event": "push",
                 "object": plan.object_id,
-                "success": res.success,
-                "reason": res.reason,
+                "success": res.success and not lost,
+                "reason": lost or res.reason,
                 "faults": new_faults,
             }
         )
         details = {"steps": k + 1, "faults": new_faults, "touched": touched}
+        if cam is not None:
+            details["tracking"] = cam.record()
+        if lost and not new_faults:
+            self.track_lost += 1
+            merged = {**res.details, **details}
+            return res.model_copy(update={"success": False, "reason": lost, "details": merged})
         return session.ended(k + 1, new_faults, details)
 
     def _grasp(self, ctx: JobContext, plan: GraspPlanMsg) -> ExecResultMsg:
@@ -212,6 +252,107 @@ class InProcessIO:
                 )
             )
         return SceneEstimateMsg(cell=cell, stamp_s=self.world.t, objects=objs, success=True)
+
+
+class _StreamTracker:
+    """The camera stream and the perception worker's slider track for one push: every period a
+    frame of the world (the pusher rod in it) is captured; the newest estimate whose frame
+    arrived (one period after capture) is the push's measurement, stamped with its capture."""
+
+    latency_periods = 1
+
+    def __init__(self, io: InProcessIO, plan: PushPlanMsg) -> None:
+        from perception_worker.tracking import SliderTrack
+        from sim.camera import WIDTH, RgbdCamera
+
+        self.io, self.world = io, io.world
+        self.cam = RgbdCamera.scaled(STREAM_SCALE * WIDTH / RgbdCamera().width)
+        self.cam.X_WC = self.world.camera.X_WC
+        self.rng = np.random.default_rng(np.random.SeedSequence([self.world.cfg.seed, 11]))
+        start = np.array([plan.start.x, plan.start.y, plan.start.theta])
+        self.track = SliderTrack(plan.object_id, self._size(plan), start)
+        self.pending: list[tuple[float, Any, tuple[float, float]]] = []
+        self.last: tuple[tuple[float, float, float], tuple[float, float], float] | None = None
+        self.errors: list[tuple[float, float]] = []
+        self.frames = 0
+        self.failed = 0
+        # the world's own id of the pushed brick (estimate ids need not be the world's), for
+        # scoring only: the brick nearest the plan's start
+        truth = self.world.true_poses()
+        self.truth_id = min(
+            truth, key=lambda i: (truth[i][0] - start[0]) ** 2 + (truth[i][1] - start[1]) ** 2
+        )
+
+    def _size(self, plan: PushPlanMsg) -> np.ndarray:
+        """The pushed object's box from the scene estimate the plan came from (as the
+        perception worker takes it), else the plan's footprint and the juice brick's height."""
+        scene = self.io.last_scene
+        near = [o for o in (scene.objects if scene else []) if o.success and o.kind != "apple"]
+        if near:
+            o = min(
+                near,
+                key=lambda o: (o.X_WO.p[0] - plan.start.x) ** 2 + (o.X_WO.p[1] - plan.start.y) ** 2,
+            )
+            return np.asarray(o.size_m, float)
+        from perception_worker.models import BRICK_SIZE
+
+        xy = plan.size_m or BRICK_SIZE[:2]
+        return np.array([xy[0], xy[1], BRICK_SIZE[2]])
+
+    def measure(
+        self, p: tuple[float, float] | None
+    ) -> tuple[tuple[float, float, float], tuple[float, float], float] | str:
+        """Capture a frame with the pusher tip at ``p``; (slider pose, pusher tip, both at the
+        capture stamp) of the newest estimate, or why the track is lost."""
+        from perception_worker.tracking import reacquire_from_frame
+        from sim.camera import pusher_body
+
+        w = self.world
+        if p is None:
+            return "no pusher"
+        extra = (pusher_body(p),)
+        self.pending.append((w.t, self.cam.render(w.scene, self.rng, extra), p))
+        due = w.t - self.latency_periods * w.period_s + 1e-9
+        while self.pending and self.pending[0][0] <= due:
+            tc, f, p_c = self.pending.pop(0)
+            est = self.track.update(f.depth_m, f.rgb, f.K, f.X_WC, tc)
+            self.frames += 1
+            if est.lost:
+                if not reacquire_from_frame(self.track, f.rgb, f.depth_m, f.K, f.X_WC):
+                    return f"slider track lost: {est.reason}"
+                est = self.track.update(f.depth_m, f.rgb, f.K, f.X_WC, tc)
+            if not est.success:
+                self.failed += 1
+                continue
+            q = est.pose
+            self.last = ((float(q[0]), float(q[1]), float(q[2])), p_c, tc)
+            self._score(f, q)
+        if self.last is None:  # before the first frame arrived: the plan's start pose, now
+            q = self.track.tracker.pose
+            return (float(q[0]), float(q[1]), float(q[2])), p, w.t
+        return self.last
+
+    def _score(self, f: Any, q: np.ndarray) -> None:
+        """The estimate against the truth at capture (the frame's ground truth; metrics only)."""
+        oid = self.truth_id
+        if oid not in f.object_ids:
+            return
+        X = f.X_WO[f.index(oid)]
+        e = np.hypot(q[0] - X[0, 3], q[1] - X[1, 3])
+        d = float(q[2]) - float(np.arctan2(X[1, 0], X[0, 0]))
+        d = (d + np.pi / 2) % np.pi - np.pi / 2  # a box's yaw is defined modulo π
+        self.errors.append((float(e), abs(d)))
+        self.io.track_errors.append((float(e), abs(d)))
+
+    def record(self) -> dict[str, Any]:
+        """Frames, failed frames and the tracking error of this push."""
+        e = np.asarray(self.errors) if self.errors else np.full((1, 2), np.nan)
+        return {
+            "frames": self.frames,
+            "failed_frames": self.failed,
+            "error_position_m_p50": float(np.median(e[:, 0])),
+            "error_theta_rad_p50": float(np.median(e[:, 1])),
+        }
 
 
 # ---------------------------------------------------------------------------------------------
@@ -293,13 +434,18 @@ def run_pick_scenes(
     camera_scale: float = 1.0,
     sigma_xy: tuple[float, float] | None = None,
     plant: str = "model",
+    feedback: str = "tracker",
 ) -> dict[str, Any]:
     """Run every scene twice through the pipeline: with pushing and grasp-only; ``plant`` is
-    the world's push physics (``SimWorldConfig.physics``: model or mujoco)."""
+    the world's push physics (``SimWorldConfig.physics``: model or mujoco), the pushes measure
+    the slider by ``feedback`` (``FEEDBACKS``)."""
     from server.cli._common import progress, write_json
     from sim.scene import random_pick_scene
 
+    if feedback not in FEEDBACKS:
+        raise ValueError(f"unknown feedback {feedback!r}; choose from {', '.join(FEEDBACKS)}")
     records = []
+    track_errors: list[tuple[float, float]] = []
     ss = np.random.SeedSequence(seed)
     for i, child in progress(enumerate(ss.spawn(n)), "pick-scenes", total=n):
         scene_seed = int(child.generate_state(1)[0])
@@ -321,7 +467,13 @@ def run_pick_scenes(
             )
             if arm == "grasp_only":
                 rec["layout"] = _layout(world)
-            io = InProcessIO(world, perception=perception, band_runs=band_runs, telemetry_every=20)
+            io = InProcessIO(
+                world,
+                perception=perception,
+                band_runs=band_runs,
+                telemetry_every=20,
+                feedback=feedback,
+            )
             outcome = run_job(
                 _ctx(f"scene{i}-{arm}"),
                 PickJobSpec(target="auto", max_pushes=pushes),
@@ -344,6 +496,7 @@ def run_pick_scenes(
                 "pushes": outcome.result.get("pushes", 0),
                 "log": io.log,
             }
+            track_errors += io.track_errors
             if arm == "with_push":
                 rec["final_layout"] = _layout(world)
                 rec["pushed"] = [e for e in io.log if e["event"] == "push"]
@@ -355,6 +508,24 @@ def run_pick_scenes(
     res = summarize(records, n, seed, max_pushes, band_runs, perception)
     res["brick_sigma_m"] = list(sigma_xy) if sigma_xy is not None else "sim.scene default"
     res["plant"] = plant
+    res["feedback"] = feedback
+    if feedback == "tracker":
+        e = np.asarray(track_errors) if track_errors else np.full((1, 2), np.nan)
+        res["tracking"] = {
+            "frames": len(track_errors),
+            "error_position_m_p50": float(np.median(e[:, 0])),
+            "error_position_m_p95": float(np.percentile(e[:, 0], 95)),
+            "error_theta_rad_p50": float(np.median(e[:, 1])),
+            "error_theta_rad_p95": float(np.percentile(e[:, 1], 95)),
+            "pushes_stopped_track_lost": sum(
+                1
+                for r in records
+                if "skipped" not in r
+                for arm in ("grasp_only", "with_push")
+                for ev in r[arm]["log"]
+                if ev["event"] == "push" and str(ev["reason"]).startswith("slider track lost")
+            ),
+        }
     if out is not None:
         write_json(out / "metrics.json", res)
         (out / "scenes.json").write_text(json.dumps(records, indent=1, default=str))
@@ -428,7 +599,7 @@ def sample_figure(records: list[dict[str, Any]], path: Path, k: int = 6) -> None
     fig, axes = plt.subplots(rows, cols, figsize=(4 * cols, 3.6 * rows), squeeze=False)
     for ax in axes.ravel():
         ax.axis("off")
-    for ax, r in zip(axes.ravel(), chosen, strict=True):
+    for ax, r in zip(axes.ravel()[: len(chosen)], chosen, strict=True):
         ax.axis("on")
         lay, fin = r["layout"], r.get("final_layout", {})
         apple = next(v for v in lay.values() if v["kind"] == "apple")

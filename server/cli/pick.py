@@ -70,6 +70,15 @@ def register(groups: Groups) -> None:
         "truth: noisy ground truth",
     )
     q.add_argument(
+        "--feedback",
+        choices=("tracker", "noisy-truth"),
+        default="tracker",
+        help="what a push measures the brick by: tracker = the camera stream (192x144, the "
+        "pusher rod in view) tracked by the perception worker's code, its delay measured from "
+        "the capture stamps (default); noisy-truth = the true pose with the tracker's noise, "
+        "at once (for comparison)",
+    )
+    q.add_argument(
         "--sigma",
         type=float,
         nargs=2,
@@ -194,6 +203,7 @@ def _pick_scenes(args: argparse.Namespace) -> int:
         camera_scale=args.camera_scale,
         sigma_xy=None if args.sigma is None else (args.sigma[0], args.sigma[1]),
         plant=args.plant,
+        feedback=args.feedback,
     )
     if args.json:
         emit_json(res)

@@ -409,6 +409,44 @@ def _push_targets(plant: str, feedback: str) -> Experiment:
     )
 
 
+def _pick_scenes(feedback: str) -> Experiment:
+    """The cluttered-scene picks with the pushes measuring the brick by ``feedback``."""
+    key = "pick-scenes" if feedback == "tracker" else f"pick-scenes-{feedback}"
+    args = f"--seed 1 --band-runs 2 --camera-scale 0.5 --feedback {feedback} --out {{out}} --json"
+    return Experiment(
+        key=key,
+        area="Pick pipeline",
+        what=f"cluttered-scene picks (seed §6), camera perception, pushes on {feedback} feedback",
+        command=f"sim pick-scenes --n 200 {args}",
+        quick_command=f"sim pick-scenes --n 10 {args}",
+        figures=(
+            Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
+            Figure("success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)),
+            Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
+            Figure("scenes with a missed detection", one("scenes_with_a_missed_detection"), "{:d}"),
+            *(
+                (
+                    Figure(
+                        "tracking error during the pushes (median)",
+                        one("tracking.error_position_m_p50"),
+                        "{:.2f} mm",
+                        "",
+                        None,
+                        MM,
+                    ),
+                    Figure(
+                        "pushes stopped: slider track lost",
+                        one("tracking.pushes_stopped_track_lost"),
+                        "{:d}",
+                    ),
+                )
+                if feedback == "tracker"
+                else ()
+            ),
+        ),
+    )
+
+
 def _perception_and_pick() -> list[Experiment]:
     return [
         Experiment(
@@ -498,25 +536,7 @@ def _perception_and_pick() -> list[Experiment]:
                 ),
             ),
         ),
-        Experiment(
-            key="pick-scenes",
-            area="Pick pipeline",
-            what="cluttered-scene picks (seed §6), camera perception",
-            command="sim pick-scenes --n 200 --seed 1 --band-runs 2 --camera-scale 0.5 "
-            "--out {out} --json",
-            quick_command="sim pick-scenes --n 10 --seed 1 --band-runs 2 --camera-scale 0.5 "
-            "--out {out} --json",
-            figures=(
-                Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
-                Figure(
-                    "success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)
-                ),
-                Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
-                Figure(
-                    "scenes with a missed detection", one("scenes_with_a_missed_detection"), "{:d}"
-                ),
-            ),
-        ),
+        *(_pick_scenes(fb) for fb in ("tracker", "noisy-truth")),
         Experiment(
             key="pick-scenes-mujoco",
             area="Pick pipeline",
@@ -682,11 +702,49 @@ def _speed() -> list[Experiment]:
             ),
         ),
         Experiment(
+            key="bench-push",
+            area="Speed",
+            what="a lockstep `sim push` (proposed, 60 s) with perception in the loop: each period "
+            "a 192 × 144 frame rendered and tracked, the MPC step, the plant",
+            command="bench push --json",
+            figures=(
+                Figure(
+                    "real-time factor (simulated s per CPU s of the process)",
+                    one("real_time_factor_cpu"),
+                    "{:.2f}×",
+                    "≥ 2×",
+                    ge(2.0),
+                ),
+                Figure("real-time factor (per wall s)", one("real_time_factor"), "{:.2f}×"),
+                Figure("render one frame (CPU, median)", one("render_cpu_ms_p50"), "{:.1f} ms"),
+                Figure(
+                    "tracker update (CPU, median)",
+                    one("tracker_cpu_ms_p50"),
+                    "{:.1f} ms",
+                    "≤ 5 ms",
+                    le(5.0),
+                ),
+            ),
+        ),
+        Experiment(
             key="bench-service-stops",
             area="Service and safety",
             what="a real `pushpick up`: jobs over REST, then three pushes stopped mid-way",
             command="bench service --stops --json",
             figures=(
+                Figure(
+                    "a lockstep push job through `pushpick up`: real-time factor (simulated s "
+                    "per CPU s of the whole service)",
+                    one("push.execution.real_time_factor_cpu"),
+                    "{:.2f}×",
+                    "≥ 2×",
+                    ge(2.0),
+                ),
+                Figure(
+                    "… per wall s of its executing state",
+                    one("push.execution.real_time_factor"),
+                    "{:.2f}×",
+                ),
                 Figure(
                     "pusher travel after a confirmed e-stop (cell truth)",
                     one("stops.estop.travel_m"),

@@ -214,7 +214,10 @@ def register(groups: Groups) -> None:
         "start `pushpick up` on free loopback ports (temporary data dir), run a pick and a push "
         "with auto approval through the REST API, stop it; prints one JSON object: time to ready, "
         "each job's state, reason, wall time and event times, its recording's size and messages, "
-        "the MPC solve times of its telemetry, the shutdown time. Writes only the temporary dir.",
+        "the MPC solve times of its telemetry, the push's execution speed (simulated s of its "
+        "telemetry per wall s of its executing state, and per CPU s of the whole service: the "
+        "real-time factor of a lockstep push job), the shutdown time. Writes only the "
+        "temporary dir.",
         _bench,
     )
     p.add_argument(

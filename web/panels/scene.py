@@ -3,7 +3,10 @@
 It draws the orchestrator's latest scene estimate (``GET /scene``), asks perception for one
 when there is none yet and again whenever a job of the cell ends (a picked fruit must not stay
 on the table), lets the operator choose a fruit (click or dropdown), submit a pick, refresh the
-estimate, and show one depth frame of the cell as a point cloud (over the bus).
+estimate, and show one depth frame of the cell as a point cloud (over the bus). With a sim
+cell, an optional overlay (off by default) outlines the simulator's true footprints from
+``pushpick/<cell>/sim/truth`` beside the estimated ones: the dashboard may read the truth, a
+worker never does.
 """
 
 from __future__ import annotations
@@ -69,11 +72,54 @@ class ScenePanel:
                 hint="one RGB-D frame from the cell over the bus, back-projected",
             )
             self.depth_cb.on_update(lambda ev: sh.enqueue("depth", ev.target.value, client_of(ev)))
+            self.truth_cb = gui.add_checkbox(
+                "Simulator truth",
+                initial_value=False,
+                hint="sim cells only: the true footprints (sim/truth) beside the estimated ones",
+            )
+            self.truth_cb.on_update(lambda ev: sh.enqueue("truth", ev.target.value, client_of(ev)))
+        self.truth_inbox: Any = None  # sim/truth of every cell, when the dashboard is on the bus
+        self.truth: dict[str, P.SimTruthMsg] = {}  # the newest truth per cell
+        self._truth_drawn: tuple[str, float] | None = None
+        self.truth_on = False  # the overlay as the checkbox last set it
         sh.cell = str(self.cell_dd.value)
         sh.on("select", self._select)
         sh.on("submit", self._submit)
         sh.on("refresh", lambda _a, c: self.refresh(c))
         sh.on("depth", lambda on, c: self._depth(bool(on), c))
+        sh.on("truth", lambda on, c: self._truth(bool(on), c))
+
+    # -- the simulator's truth -------------------------------------------------------------------
+    def subscribe_truth(self, bus: Any) -> None:
+        """Every sim cell's truth into an inbox (the callback only enqueues)."""
+        self.truth_inbox = bus.inbox()
+        bus.subscribe(P.sim_truth_key("*"), self.truth_inbox, "truth")
+
+    def drain_truth(self) -> None:
+        """Keep the newest truth per cell; redraw the overlay when it is on and changed."""
+        if self.truth_inbox is not None:
+            for item in self.truth_inbox.drain():
+                try:
+                    msg = P.decode(P.SimTruthMsg, item.payload)
+                except (ValueError, P.SchemaMismatch):
+                    continue
+                self.truth[msg.cell] = msg
+        if not self.truth_on:
+            return
+        got = self.truth.get(self.sh.cell)
+        drawn = (self.sh.cell, got.t_s if got is not None else -1.0)
+        if got is not None and drawn != self._truth_drawn:
+            self._truth_drawn = drawn
+            self.view.show_truth(got)
+
+    def _truth(self, on: bool, client_id: int | None) -> None:
+        self.truth_on, self._truth_drawn = on, None
+        if not on:
+            self.view.show_truth(None)
+            return
+        if self.truth_inbox is None:
+            self.sh.notify("No truth", "the dashboard is not on the bus", client_id)
+        self.drain_truth()
 
     # -- polling ---------------------------------------------------------------------------------
     def set_cells(self, cells: list[str]) -> None:
