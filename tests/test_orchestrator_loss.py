@@ -18,7 +18,7 @@ import pytest
 from mcap.reader import make_reader
 
 from server import protocol as P
-from server.service_bench import pusher_motion_after, watch_bus
+from server.service_bench import pusher_motion_after
 from tests.up_service import UpService
 
 pytestmark = pytest.mark.timeout(600)
@@ -35,15 +35,11 @@ def svc(tmp_path_factory: pytest.TempPathFactory) -> Iterator[UpService]:
         s.stop()
 
 
-def _zenoh(svc: UpService):  # noqa: ANN202 - zenoh.Session
-    return watch_bus(svc.tmp / "data", f"tcp/127.0.0.1:{svc.router}")
-
-
 def test_the_stop_bench_watches_the_authenticated_bus(svc: UpService) -> None:
     """``bench service --stops`` reads the cell's truth through ``watch_bus``: on the
     authenticated bus of ``pushpick up`` it must receive the cell's state."""
     got: list[P.CellState] = []
-    with _zenoh(svc) as z:
+    with svc.watch_bus() as z:
         z.declare_subscriber(
             P.key("cell0", "cell", P.CELL_STATE),
             lambda s: got.append(P.decode(P.CellState, s.payload.to_bytes())),
@@ -78,7 +74,7 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
         with lock:
             tel.append(P.decode(P.TelemetryMsg, s.payload.to_bytes()))
 
-    with _zenoh(svc) as z:
+    with svc.watch_bus() as z:
         z.declare_subscriber(P.key("cell0", "cell", P.CELL_STATE), on_state)
         z.declare_subscriber(P.key("cell0", "control", P.CONTROL_TELEMETRY), on_tel)
         r = http.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})

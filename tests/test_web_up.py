@@ -22,7 +22,6 @@ from test_web_fakes import ViserClient, wait_until
 
 from server import protocol as P
 from server.headless_browser import CHROMIUM, Chromium
-from server.service_bench import watch_bus
 from tests.up_service import UpService
 
 REPO = Path(__file__).resolve().parents[1]
@@ -199,7 +198,7 @@ def test_estop_in_the_dashboard_ends_a_running_push(
 
     tel: list[tuple[float, P.TelemetryMsg]] = []
     states: list[tuple[float, P.CellState]] = []
-    with watch_bus(svc.tmp / "data", f"tcp/127.0.0.1:{svc.router}") as z:
+    with svc.watch_bus() as z:
         z.declare_subscriber(
             P.key("cell0", "control", P.CONTROL_TELEMETRY),
             lambda s: tel.append(

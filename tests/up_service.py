@@ -76,6 +76,12 @@ class UpService:
             base_url=self.ready["api_url"], headers={"X-API-Key": k} if k else {}, timeout=30.0
         )
 
+    def watch_bus(self) -> Any:
+        """A Zenoh session on this service's authenticated bus, as the dashboard role."""
+        from server.service_bench import watch_bus
+
+        return watch_bus(self.tmp / "data", f"tcp/127.0.0.1:{self.router}")
+
     def kill_orchestrator(self) -> int:
         """SIGKILL the orchestrator child; returns its pid (the launcher restarts it)."""
         pid = int(self.state["children"]["orchestrator"]["pid"])
