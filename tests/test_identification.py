@@ -149,3 +149,20 @@ def test_the_contact_bound_stays_on_the_face_with_an_offset():
     bound = P.lam * P.b / 2.0
     assert py_face.max() <= bound + 1e-5
     assert py_face.max() > bound - 0.005  # it does go there: the bound is what holds it
+
+
+def test_tracker_noise_on_a_straight_push_does_not_move_c():
+    # the exact model pushed straight through its centre, seen with the tracker's noise
+    # (1 mm, 0.5°): Δθ over a window is noise, so c must stay where it is while o_y learns
+    rng = np.random.default_rng(1)
+    ident = PushIdentifier(P)
+    x = np.zeros(4)
+    u = np.array([0.005, 0.0])
+    ident.observe(x, np.zeros(2), False, in_contact=False)
+    for _ in range(300):
+        x = P.model().integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
+        noise = rng.normal(0.0, 1.0, 4) * np.array([0.001, 0.001, math.radians(0.5), 0.001])
+        ident.observe(x + noise, u, False, in_contact=True)
+    assert ident.estimate().updates_offset > 20
+    assert ident.c == pytest.approx(P.model().c, rel=0.02)
+    assert abs(ident.offset_y) < 0.002

@@ -30,11 +30,12 @@ error of each (a grid Bayes filter), and the estimate is the posterior mean.
 A window is one unbroken push: it restarts when the contact opens, the pusher stops or the
 slider jumps between two periods by more than ``filter_jump`` (a shove: a window across it
 read a 24 mm "slip" as centre-of-friction offset). Updates happen only with enough
-excitation: |Δθ| over a window beyond ``ident_min_dtheta`` for c (o_y is excited by any
-forward push), and a spread of the slip predictions across the μ grid beyond
-``ident_min_slip_spread`` for μ_p. Estimates are kept within physical bounds
-(``ident_c_bounds`` × the uniform-pressure value, |o_y| ≤ b/4, the μ grid's range).
-Nothing here knows the plant: only what a tracker and the robot report.
+excitation: for c, |Δθ| over a window beyond ``ident_min_dtheta`` and beyond 3σ of its own
+noise (two headings of ``ident_theta_sigma``), else c is held and only o_y (excited by any
+forward push) learns; for μ_p, a spread of the slip predictions across the μ grid beyond
+``ident_min_slip_spread``. Estimates are kept within physical bounds (``ident_c_bounds`` ×
+the uniform-pressure value, |o_y| ≤ b/4, the μ grid's range). Nothing here knows the plant:
+only what a tracker and the robot report.
 """
 
 from __future__ import annotations
@@ -172,22 +173,27 @@ class PushIdentifier:
         r = (den * (math.sqrt(2.0) * p.ident_theta_sigma + 0.0005)) ** 2
         r += (sx * p.ident_py_sigma / math.sqrt(len(us))) ** 2
         r += 2.0 * (px * p.ident_py_sigma) ** 2  # the slip, from two p_y measurements
-        excited = abs(dth) >= p.ident_min_dtheta
-        if not excited:
-            # a window that barely turned says little about c: its c part is damped, so
-            # noise on Δθ does not drag c, while o_y still learns from the straight push
-            scale = 1.0
-            y = y - (1.0 - scale) * phi[0] * self.theta[0]
-            phi = np.array([phi[0] * scale, phi[1]])
+        # excited: the turn is beyond ident_min_dtheta and 3σ of its own noise (two headings)
+        excited = abs(dth) >= max(p.ident_min_dtheta, 3.0 * math.sqrt(2.0) * p.ident_theta_sigma)
+        c2_held = float(self.theta[0] - self.theta[1] ** 2)
         self.P = self.P + np.diag([p.ident_random_walk * self.model0.c**2, 1e-8]) ** 2
-        S = float(phi @ self.P @ phi) + r
-        K = (self.P @ phi) / S
-        self.theta = self.theta + K * (y - float(phi @ self.theta))
-        self.P = self.P - np.outer(K, phi @ self.P)
+        if excited:
+            S = float(phi @ self.P @ phi) + r
+            K = (self.P @ phi) / S
+            self.theta = self.theta + K * (y - float(phi @ self.theta))
+            self.P = self.P - np.outer(K, phi @ self.P)
+        else:
+            # a window that barely turned says nothing about c: c is held and only o_y
+            # learns from the straight push (a scalar update of θ₂ alone)
+            S = phi[1] ** 2 * self.P[1, 1] + r
+            k = self.P[1, 1] * phi[1] / S
+            self.theta[1] += k * (y - float(phi @ self.theta))
+            self.P[1, 1] -= k * phi[1] * self.P[1, 1]
         self.P = 0.5 * (self.P + self.P.T)
         # physical bounds: c within its range, |o_y| ≤ b/4 (projection keeps θ₁ consistent)
         oy = float(np.clip(self.theta[1], -self.oy_max, self.oy_max))
-        c2 = float(np.clip(self.theta[0] - self.theta[1] ** 2, self.c_lo**2, self.c_hi**2))
+        c2 = self.theta[0] - self.theta[1] ** 2 if excited else c2_held
+        c2 = float(np.clip(c2, self.c_lo**2, self.c_hi**2))
         self.theta = np.array([c2 + oy * oy, oy])
         self._n_o += 1
         self._n_c += int(excited)
