@@ -108,8 +108,8 @@ class PushControlParams:
     ident_min_change: float = 0.02  # relative change of c or μ_p that updates the MPC
     # the identified c and μ_p go to the pose filter and the delay predictor (the state the
     # MPC starts from); True also writes them into the QPs. Measured on MuJoCo corners: a
-    # larger c in the QPs makes the MPC's recoveries slower (seed 0's shoves 10.0 s and 6.1 s
-    # with the QPs updated, 4.85 s and 4.35 s without; docs/control.md). o_y enters both.
+    # larger c in the QPs makes the MPC's recoveries slower (seed 0's shoves 14.65 s, 12.2 s
+    # with the QPs updated, 4.9 s and 4.6 s without; docs/control.md). o_y enters both.
     ident_mpc: bool = False
 
     def __post_init__(self) -> None:
