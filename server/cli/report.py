@@ -248,6 +248,7 @@ def _ablations() -> list[Experiment]:
 def experiments() -> list[Experiment]:
     """Every experiment and bench the README quotes, in the order results.md shows them."""
     seeds20 = tuple(range(20))
+    seeds5 = tuple(range(5))  # the MuJoCo corner-support targets are stated over seeds 0–4
     ident = "--set identify=true"
     exps: list[Experiment] = [
         _push(
@@ -307,34 +308,33 @@ def experiments() -> list[Experiment]:
                 f"`proposed`, MuJoCo plant, ident {on}",
                 f"--scenario proposed {mj}",
                 STRAIGHT,
+                seeds=seeds5,
             ),
             _push(
                 f"push-disturbance-mujoco-ident-{on}",
                 f"`disturbance`, MuJoCo plant, ident {on}",
                 f"--scenario disturbance {mj}",
                 DISTURBANCE,
-                seeds=(0, 1),
+                seeds=seeds5,
             ),
             _push(
                 f"push-trajectory-mujoco-ident-{on}",
                 f"`trajectory`, MuJoCo plant, ident {on}",
                 f"--scenario trajectory {mj}",
                 TRAJECTORY,
-                seeds=(0, 1),
+                seeds=seeds5,
             ),
             _push(
                 f"push-proposed-split-ident-{on}",
                 f"`proposed`, MuJoCo plant, table μ 0.40 / 0.25 left / right, ident {on}",
                 f"--scenario proposed {mj} --split-friction 0.4,0.25",
                 STRAIGHT,
-                seeds=(0, 1),
             ),
             _push(
                 f"push-disturbance-split-ident-{on}",
                 f"`disturbance`, MuJoCo plant, split table, ident {on}",
                 f"--scenario disturbance {mj} --split-friction 0.4,0.25",
                 DISTURBANCE,
-                seeds=(0, 1),
             ),
         ]
     exps += _ablations()
