@@ -457,7 +457,10 @@ class SceneView:
             self.scene.remove_by_name("/truth/footprints")
         if truth.p_WP is not None:
             self.scene.add_icosphere(
-                "/truth/pusher", radius=0.006, color=TRUTH, position=(*truth.p_WP, 0.005)
+                "/truth/pusher",
+                radius=0.006,
+                color=TRUTH,
+                position=(truth.p_WP[0], truth.p_WP[1], 0.005),
             )
         else:
             self.scene.remove_by_name("/truth/pusher")

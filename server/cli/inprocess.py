@@ -165,6 +165,8 @@ class InProcessIO:
                 break
             st = w.state()
             capture_s: float | None = None
+            pose: tuple[float, float, float] | None
+            p_WP: tuple[float, float] | None
             if cam is not None:
                 got = cam.measure(st.p_WP)
                 if isinstance(got, str):
@@ -517,20 +519,26 @@ def run_pick_scenes(
             "error_position_m_p95": float(np.percentile(e[:, 0], 95)),
             "error_theta_rad_p50": float(np.median(e[:, 1])),
             "error_theta_rad_p95": float(np.percentile(e[:, 1], 95)),
-            "pushes_stopped_track_lost": sum(
-                1
-                for r in records
-                if "skipped" not in r
-                for arm in ("grasp_only", "with_push")
-                for ev in r[arm]["log"]
-                if ev["event"] == "push" and str(ev["reason"]).startswith("slider track lost")
-            ),
+            "pushes_stopped_track_lost": _pushes_lost(records),
         }
     if out is not None:
         write_json(out / "metrics.json", res)
         (out / "scenes.json").write_text(json.dumps(records, indent=1, default=str))
         sample_figure(records, out / "sample_scenes.png")
     return res
+
+
+def _pushes_lost(records: list[dict[str, Any]]) -> int:
+    """Pushes of either arm stopped because the slider track was lost."""
+    n = 0
+    for r in records:
+        if "skipped" in r:
+            continue
+        for arm in ("grasp_only", "with_push"):
+            for ev in r[arm]["log"]:
+                if ev["event"] == "push" and str(ev["reason"]).startswith("slider track lost"):
+                    n += 1
+    return n
 
 
 def summarize(
