@@ -409,6 +409,12 @@ def _push_targets(plant: str, feedback: str) -> Experiment:
     )
 
 
+# Scenes per pick-scenes row: a scene costs ~18 s of CPU here (perception, the band, the pushes
+# on the camera stream), so the seed's n = 200 would take an hour per row; 40 keep the three
+# rows inside the report's budget.
+PICK_SCENES = 40
+
+
 def _pick_scenes(feedback: str) -> Experiment:
     """The cluttered-scene picks with the pushes measuring the brick by ``feedback``."""
     key = "pick-scenes" if feedback == "tracker" else f"pick-scenes-{feedback}"
@@ -417,7 +423,7 @@ def _pick_scenes(feedback: str) -> Experiment:
         key=key,
         area="Pick pipeline",
         what=f"cluttered-scene picks (seed §6), camera perception, pushes on {feedback} feedback",
-        command=f"sim pick-scenes --n 200 {args}",
+        command=f"sim pick-scenes --n {PICK_SCENES} {args}",
         quick_command=f"sim pick-scenes --n 10 {args}",
         figures=(
             Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
@@ -541,7 +547,7 @@ def _perception_and_pick() -> list[Experiment]:
             key="pick-scenes-mujoco",
             area="Pick pipeline",
             what="cluttered-scene picks (seed §6), camera perception, the pushed brick in MuJoCo",
-            command="sim pick-scenes --n 200 --seed 1 --band-runs 2 --camera-scale 0.5 "
+            command=f"sim pick-scenes --n {PICK_SCENES} --seed 1 --band-runs 2 --camera-scale 0.5 "
             "--plant mujoco --out {out} --json",
             quick_command="sim pick-scenes --n 10 --seed 1 --band-runs 2 --camera-scale 0.5 "
             "--plant mujoco --out {out} --json",
