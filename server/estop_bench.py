@@ -39,6 +39,12 @@ def _wait(pred: Any, what: str, timeout_s: float) -> Any:
     return got
 
 
+def _held(api: Any) -> bool:
+    """The orchestrator holds an e-stop latch (``GET /estop``: every cell, or some)."""
+    r = api.get("/estop")
+    return r.status_code == 200 and (bool(r.json().get("all")) or bool(r.json().get("cells")))
+
+
 def _stats(ms: list[float]) -> dict[str, float]:
     a = np.asarray(ms)
     return {
@@ -117,6 +123,9 @@ def run(
                     page = browser.page.evaluate("window.__clicks.slice(0, 1)")
                     if page:
                         to_page.append(float(page[0]) - 1e3 * w0)
+                    # The dashboard's POST /estop (the record) follows its broadcast: a
+                    # release before it arrives would be latched again by it.
+                    _wait(lambda: _held(api), "the orchestrator never recorded the e-stop", 60.0)
                     r = api.post("/estop/release", json={"cell": "cell0", "source": "bench"})
                     if r.status_code != 200:
                         raise RuntimeError(f"bench estop-browser: release failed: {r.text}")
