@@ -721,7 +721,13 @@ def _speed() -> list[Experiment]:
                     "≥ 2×",
                     ge(2.0),
                 ),
-                Figure("real-time factor (per wall s)", one("real_time_factor"), "{:.2f}×"),
+                Figure(
+                    "real-time factor (per wall s)",
+                    one("real_time_factor"),
+                    "{:.2f}×",
+                    "≥ 2×",
+                    ge(2.0),
+                ),
                 Figure("render one frame (CPU, median)", one("render_cpu_ms_p50"), "{:.1f} ms"),
                 Figure(
                     "tracker update (CPU, median)",
@@ -854,14 +860,29 @@ HEADLINE = (
         "shove recovery on the MuJoCo plant, slowest",
     ),
     Headline(
+        "push-disturbance-mujoco-ident-on",
+        "slowest recovery",
+        "the same with online identification",
+    ),
+    Headline(
         "push-trajectory-mujoco-ident-off",
         "worst distance from P2",
         "trajectory on the MuJoCo plant, distance from P2",
     ),
     Headline(
-        "push-proposed-split-ident-on",
-        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
-        "straight push, MuJoCo split-friction table, identification on",
+        "push-trajectory-mujoco-ident-off",
+        "worst heading error at P2",
+        "trajectory on the MuJoCo plant, heading error at P2",
+    ),
+    Headline(
+        "push-disturbance-split-ident-off",
+        "slowest recovery",
+        "shove recovery, MuJoCo split-friction table",
+    ),
+    Headline(
+        "push-disturbance-split-ident-on",
+        "slowest recovery",
+        "the same with online identification",
     ),
     Headline(
         "push-trajectory-model-mismatch-ident",
@@ -874,9 +895,9 @@ HEADLINE = (
         "`proposed` without the pose filter: mode switches",
     ),
     Headline(
-        "push-targets-model-noisy-truth",
+        "push-targets-model-tracker",
         "median final distance to the target",
-        "push jobs to random targets (noisy-truth feedback): median final distance",
+        "push jobs to random targets (tracker): median final distance",
     ),
     Headline(
         "perception-accuracy",
@@ -896,7 +917,7 @@ HEADLINE = (
     Headline(
         "pick-scenes",
         "success with pushing",
-        "cluttered-scene picks: success with pushing",
+        "cluttered-scene picks, tracker: success with pushing",
     ),
     Headline(
         "pick-scenes",
@@ -904,14 +925,19 @@ HEADLINE = (
         "cluttered-scene picks: success grasp-only",
     ),
     Headline(
+        "pick-scenes-mujoco",
+        "success with pushing",
+        "cluttered-scene picks, MuJoCo plant: success with pushing",
+    ),
+    Headline(
         "meso-verify",
         "robust plan success, certified box",
         "meso peg-in-slot: robust plan in uncertain worlds",
     ),
     Headline(
-        "band-calibration",
-        "Brier score",
-        "outcome band calibration: Brier score",
+        "meso-verify",
+        "robust plan success, box × 2",
+        "the same in a box twice the certified one",
     ),
     Headline(
         "bench-service-stops",
@@ -924,6 +950,11 @@ HEADLINE = (
         "periods the pusher moves after the orchestrator dies",
     ),
     Headline(
+        "bench-estop-browser",
+        "click to cell latch (p95)",
+        "dashboard E-STOP, click to cell latch (p95, two CPU burners)",
+    ),
+    Headline(
         "bench-mpc",
         "median (CPU time)",
         "one MPC period (three QPs), median CPU time",
@@ -932,6 +963,16 @@ HEADLINE = (
         "bench-perception",
         "slider tracker update on a streamed frame (median, CPU)",
         "slider tracker update per frame, median CPU time",
+    ),
+    Headline(
+        "bench-push",
+        "real-time factor (per wall s)",
+        "lockstep `sim push` with perception in the loop: real-time factor",
+    ),
+    Headline(
+        "bench-plant",
+        "MuJoCo plant, real-time factor (wall, median)",
+        "MuJoCo plant: real-time factor",
     ),
 )
 
