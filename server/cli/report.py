@@ -415,14 +415,20 @@ def _push_targets(plant: str, feedback: str) -> Experiment:
 PICK_SCENES = 40
 
 
-def _pick_scenes(feedback: str) -> Experiment:
-    """The cluttered-scene picks with the pushes measuring the brick by ``feedback``."""
-    key = "pick-scenes" if feedback == "tracker" else f"pick-scenes-{feedback}"
-    args = f"--seed 1 --band-runs 2 --camera-scale 0.5 --feedback {feedback} --out {{out}} --json"
+def _pick_scenes(feedback: str, plant: str = "model") -> Experiment:
+    """The cluttered-scene picks, the pushes measuring the brick by ``feedback`` on ``plant``."""
+    key = "pick-scenes" + ("" if feedback == "tracker" else f"-{feedback}")
+    key += "" if plant == "model" else f"-{plant}"
+    where = "" if plant == "model" else ", the pushed brick in MuJoCo"
+    args = (
+        f"--seed 1 --band-runs 2 --camera-scale 0.5 --feedback {feedback} --plant {plant} "
+        "--out {out} --json"
+    )
     return Experiment(
         key=key,
         area="Pick pipeline",
-        what=f"cluttered-scene picks (seed §6), camera perception, pushes on {feedback} feedback",
+        what=f"cluttered-scene picks (seed §6), camera perception, pushes on {feedback} "
+        f"feedback{where}",
         command=f"sim pick-scenes --n {PICK_SCENES} {args}",
         quick_command=f"sim pick-scenes --n 10 {args}",
         figures=(
@@ -542,26 +548,9 @@ def _perception_and_pick() -> list[Experiment]:
                 ),
             ),
         ),
-        *(_pick_scenes(fb) for fb in ("tracker", "noisy-truth")),
-        Experiment(
-            key="pick-scenes-mujoco",
-            area="Pick pipeline",
-            what="cluttered-scene picks (seed §6), camera perception, the pushed brick in MuJoCo",
-            command=f"sim pick-scenes --n {PICK_SCENES} --seed 1 --band-runs 2 --camera-scale 0.5 "
-            "--plant mujoco --out {out} --json",
-            quick_command="sim pick-scenes --n 10 --seed 1 --band-runs 2 --camera-scale 0.5 "
-            "--plant mujoco --out {out} --json",
-            figures=(
-                Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
-                Figure(
-                    "success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)
-                ),
-                Figure("success grasp-only", one("success_grasp_only"), "{:.1%}"),
-                Figure(
-                    "scenes with a missed detection", one("scenes_with_a_missed_detection"), "{:d}"
-                ),
-            ),
-        ),
+        _pick_scenes("tracker"),
+        _pick_scenes("noisy-truth"),
+        _pick_scenes("tracker", "mujoco"),
         Experiment(
             key="bench-perception",
             area="Speed",
