@@ -561,7 +561,10 @@ class CellCommand(Msg):
         gt=0.0,
         description="lockstep: advance this much instead of one period (the 500 Hz grasp loop)",
     )
-    sent_wall_s: float = Field(default=0.0, description="sender's wall clock, for latency only")
+    sent_wall_s: float = Field(
+        default=0.0,
+        description="sender's wall clock: for latency, and a command sent before a stop is void",
+    )
 
 
 class AppliedCommand(BaseModel):

@@ -251,7 +251,9 @@ class CellRuntime:
         self.moving = False
         self.periods_since_cmd = 0
         self.last_cmd_wall = time.monotonic()
-        self._stopped_wall = 0.0  # commands received (wall clock) before the last stop are void
+        self._stopped_wall = (
+            0.0  # commands received or sent (wall clock) before the last stop are void
+        )
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
         # Frames to produce on the frame thread: queries (item, frame job, capture stamp) are
@@ -299,8 +301,9 @@ class CellRuntime:
         except ValueError:
             self.counters["invalid"] += 1
             return None
-        if received_wall_s <= self._stopped_wall:
-            # Queued before a stop (e.g. sent by a worker that is gone): a stop drops them all.
+        if received_wall_s <= self._stopped_wall or 0.0 < cmd.sent_wall_s <= self._stopped_wall:
+            # Queued, or sent, before a stop (e.g. by a worker that is gone, delivered late): a
+            # stop drops them all.
             self.counters["dropped"] += 1
             return None
         if not self._remember(cmd.cmd_id):

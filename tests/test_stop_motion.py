@@ -16,11 +16,13 @@ from control_worker.push.pusher_slider import rot_WS
 from server.bus import Bus, BusConfig, free_endpoint
 from server.protocol import (
     CELL_ESTOP,
+    CellCommand,
     CellState,
     EstopReply,
     EstopRequest,
     alive_key,
     alive_selector,
+    encode,
     key,
 )
 from sim.cell import CellRuntime, CellRuntimeConfig, make_driver
@@ -180,6 +182,23 @@ def test_losing_the_control_worker_stops_the_pusher_on_the_truth() -> None:
         assert travel <= STILL_M, f"the pusher moved {travel * 1e3:.3f} mm after the stop"
     finally:
         c.close()
+
+
+def test_a_command_sent_before_a_stop_and_delivered_after_it_is_dropped() -> None:
+    """A lost worker's last velocity commands can reach the cell after its stop (the bus
+    delivers them late): they were sent before the stop, so they are void."""
+    driver = make_driver("sim", cell="late", seed=2, options={"camera_rate_hz": 1.0})
+    rt = CellRuntime(driver, CellRuntimeConfig(cell="late", clock="lockstep"), None)
+    sent = time.time()
+    late = CellCommand(
+        cmd_id="late-1", valid_until_s=10.0, kind="velocity", v_WP=[0.02, 0.0], sent_wall_s=sent
+    )
+    rt.stop_motion("control worker lost")
+    assert rt.handle_command(encode(late), received_wall_s=time.time() + 0.01) is None
+    assert rt.counters["dropped"] == 1 and rt.counters["accepted"] == 0
+    fresh = late.model_copy(update={"cmd_id": "fresh-1", "sent_wall_s": time.time() + 0.02})
+    assert rt.handle_command(encode(fresh), received_wall_s=time.time() + 0.03) is not None
+    assert rt.counters["accepted"] == 1
 
 
 def test_the_orchestrator_backend_reads_the_latch_from_the_cell() -> None:
