@@ -268,17 +268,26 @@ def _approve(c: Any, job_id: str) -> Any:
 
 
 def pusher_motion_after(
-    states: list[tuple[float, Any]], t_stop: float, moved_m: float = 1e-6
+    states: list[tuple[float, Any]],
+    t_stop: float,
+    moved_m: float = 1e-6,
+    latched: bool = False,
 ) -> dict[str, Any]:
     """How the pusher moved after ``t_stop`` (monotonic): ``states`` are (arrival time,
-    ``CellState``) of one cell. The reference is the last state that arrived before ``t_stop``;
-    a period counts as moving when the tip went more than ``moved_m`` along the table (a retract
-    lifts it off the table: not counted). Returns travel_m (farthest from the reference),
-    moving_periods and last_moved_s (arrival of the last moving state after ``t_stop``)."""
+    ``CellState``) of one cell. The reference is the last state that arrived before ``t_stop``,
+    or with ``latched`` the cell's first state that reports the e-stop latch (what a confirmed
+    latch promises: nothing moves after it; the watcher may receive that state after the REST
+    confirmation). A period counts as moving when the tip went more than ``moved_m`` along the
+    table (a retract lifts it off the table: not counted). Returns travel_m (farthest from the
+    reference), moving_periods and last_moved_s (arrival of the last moving state after
+    ``t_stop``)."""
     by_seq = sorted({st.seq: (t, st) for t, st in states}.values(), key=lambda v: v[1].seq)
-    before = [st for t, st in by_seq if t < t_stop]
+    if latched:
+        before = [st for _, st in by_seq if st.estopped][:1]
+    else:
+        before = [st for t, st in by_seq if t < t_stop]
     if not before:
-        raise ValueError("no cell state before the stop")
+        raise ValueError("no latched cell state" if latched else "no cell state before the stop")
     ref = before[-1]
     after = [(t, st) for t, st in by_seq if st.seq > ref.seq and st.p_WP[2] == ref.p_WP[2]]
     moving, travel, last = 0, 0.0, 0.0
@@ -374,7 +383,7 @@ def _stops(
                 t_stop = t0
             time.sleep(1.5)
             with lock:
-                res.update(pusher_motion_after(list(states), t_stop))
+                res.update(pusher_motion_after(list(states), t_stop, latched=stop == "estop"))
                 mine = [m for m in tel if m.job_id == job_id]
             res["period_s"] = round(mine[-1].t_s - mine[-2].t_s, 4) if len(mine) > 1 else None
             if stop == "estop":

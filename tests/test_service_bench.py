@@ -3,10 +3,11 @@
 from __future__ import annotations
 
 import os
+from types import SimpleNamespace
 
 import pytest
 
-from server.service_bench import execution_speed, service_cpu_s
+from server.service_bench import execution_speed, pusher_motion_after, service_cpu_s
 
 
 def test_execution_speed_is_simulated_seconds_per_executing_second() -> None:
@@ -34,3 +35,24 @@ def test_service_cpu_counts_this_process() -> None:
     assert busy > 0
     assert service_cpu_s(os.getpid()) > 0.0
     assert service_cpu_s(2**22 + 12345) == 0.0  # no such process
+
+
+def test_motion_after_a_latch_is_measured_from_the_first_latched_state() -> None:
+    """The watcher may receive the latched state after the REST confirmation: the motion the
+    cell made before it latched is not motion after the latch; motion after it is."""
+
+    def st(seq: int, x_mm: float, estopped: bool) -> SimpleNamespace:
+        return SimpleNamespace(seq=seq, p_WP=(x_mm * 1e-3, 0.0, 0.0), estopped=estopped)
+
+    t_confirmed = 0.1
+    states = [
+        (0.00, st(1, 0.0, False)),
+        (0.15, st(2, 0.25, False)),  # moved before the latch, arrived after the confirmation
+        (0.20, st(3, 0.25, True)),
+        (0.25, st(4, 0.25, True)),
+    ]
+    assert pusher_motion_after(states, t_confirmed)["travel_m"] == pytest.approx(0.25e-3)
+    assert pusher_motion_after(states, t_confirmed, latched=True)["travel_m"] == 0.0
+    moved = [*states, (0.30, st(5, 0.40, True))]
+    got = pusher_motion_after(moved, t_confirmed, latched=True)
+    assert got["travel_m"] == pytest.approx(0.15e-3) and got["moving_periods"] == 1
