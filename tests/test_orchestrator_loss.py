@@ -91,8 +91,14 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
         assert r.status_code == 200, r.text
         deadline = time.monotonic() + 60
         while sum(1 for m in list(tel) if m.job_id == job_id) < 10:
-            assert time.monotonic() < deadline, "the push never ran"
+            assert time.monotonic() < deadline, (
+                "the push never ran",
+                http.get(f"/jobs/{job_id}").json(),
+            )
             time.sleep(0.01)
+        # the recorder flushes every 0.5 s: kill after the push has run longer than the second
+        # the recording may lose, or a fast machine kills before anything could be written
+        time.sleep(1.5)
         t_kill, t_kill_wall = time.monotonic(), time.time()
         pid = svc.kill_orchestrator()
         time.sleep(2.0)
