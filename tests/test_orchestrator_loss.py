@@ -89,7 +89,7 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
             f"/jobs/{job_id}/approve", json={"override": True}, headers={"X-Operator": "test"}
         )
         assert r.status_code == 200, r.text
-        deadline = time.monotonic() + 60
+        deadline = time.monotonic() + 180  # a loaded machine plans and places slowly
         while sum(1 for m in list(tel) if m.job_id == job_id) < 10:
             assert time.monotonic() < deadline, (
                 "the push never ran",

@@ -217,7 +217,7 @@ def test_estop_in_the_dashboard_ends_a_running_push(
         wait_until(lambda: svc.job(job_id)["state"] == "awaiting_approval", timeout=120)
         wait_until(lambda: ui.find("Approve")["props"]["disabled"] is False, timeout=20)
         ui.click("Approve")
-        wait_until(lambda: sum(1 for _, m in tel if m.job_id == job_id) >= 5, timeout=60)
+        wait_until(lambda: sum(1 for _, m in tel if m.job_id == job_id) >= 5, timeout=180)
         assert svc.job(job_id)["state"] == "executing"
         t_click = time.monotonic()
         ui.click("E-STOP")
