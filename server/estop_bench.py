@@ -20,7 +20,7 @@ from typing import Any
 import numpy as np
 
 from server.headless_browser import Chromium, burners
-from server.service_bench import running_up, watch_bus
+from server.service_bench import poll, running_up, watch_bus
 
 # Wall-clock time of the page's click events (the browser's and this process's clocks are the
 # same machine's: the split is good to a millisecond).
@@ -31,12 +31,7 @@ _LISTEN = (
 
 
 def _wait(pred: Any, what: str, timeout_s: float) -> Any:
-    deadline = time.monotonic() + timeout_s
-    while not (got := pred()):
-        if time.monotonic() > deadline:
-            raise RuntimeError(f"bench estop-browser: {what}")
-        time.sleep(0.005)
-    return got
+    return poll(pred, f"bench estop-browser: {what}", timeout_s, every_s=0.005)
 
 
 def _held(api: Any) -> bool:

@@ -25,7 +25,7 @@ import tempfile
 import threading
 import time
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -39,6 +39,17 @@ def _free_port() -> int:
     with socket.socket() as s:
         s.bind(("127.0.0.1", 0))
         return int(s.getsockname()[1])
+
+
+def poll(pred: Callable[[], Any], failure: str, timeout_s: float, every_s: float = 0.05) -> Any:
+    """``pred()``'s first truthy value, asked every ``every_s``; RuntimeError(``failure``) after
+    ``timeout_s``."""
+    deadline = time.monotonic() + timeout_s
+    while not (got := pred()):
+        if time.monotonic() > deadline:
+            raise RuntimeError(failure)
+        time.sleep(every_s)
+    return got
 
 
 def push_spec(scene: dict[str, Any], length_m: float = 0.02) -> dict[str, Any]:
@@ -341,12 +352,7 @@ def _stops(
         return int(json.loads(up_json.read_text())["children"][child]["pid"])
 
     def wait(pred: Any, what: str, limit_s: float = timeout_s) -> Any:
-        deadline = time.monotonic() + limit_s
-        while not (got := pred()):
-            if time.monotonic() > deadline:
-                raise RuntimeError(f"bench service --stops: {what} (log: {up_json.parent})")
-            time.sleep(0.05)
-        return got
+        return poll(pred, f"bench service --stops: {what} (log: {up_json.parent})", limit_s)
 
     def healthy() -> bool:
         try:
