@@ -169,7 +169,7 @@ def test_pick_with_operator_approval_waits_until_approved(svc: Service) -> None:
         assert c.post(f"/jobs/{job['id']}/approve").status_code == 409
 
 
-def _scene(c: httpx.Client, cell: str, timeout_s: float = 180.0) -> dict:
+def scene(c: httpx.Client, cell: str, timeout_s: float = 180.0) -> dict:
     """A fresh scene estimate; a perception worker slowed by a loaded machine answers 503 (its
     query timed out) and is asked again."""
     deadline = time.monotonic() + timeout_s
@@ -194,21 +194,24 @@ def _worker_detail(
         time.sleep(0.5)
 
 
+def push_with_override(c: httpx.Client, cell: str) -> tuple[dict, list[str]]:
+    """A short push of the cell's first brick, approved by an operator with an override (the
+    band may flag the plan; its execution is what the callers test): the ended job and the
+    states it went through."""
+    job = submit(c, cell, push_spec(scene(c, cell)), approval="operator")
+    wait_state(c, job["id"], {"awaiting_approval"}, timeout_s=300)
+    r = c.post(f"/jobs/{job['id']}/approve", json={"override": True}, headers={"X-Operator": "t"})
+    assert r.status_code == 200, r.text
+    done = wait_state(c, job["id"], TERMINAL, timeout_s=400)
+    return done, [e["state"] for e in events(c, job["id"])]
+
+
 def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Service) -> None:
     """After a push job executed on cell2, neither worker has subscribed to anything but a
     robot cell's keys and each other's (the cell's state has no object pose; sim/truth is
     never among them)."""
     with svc.client() as c:
-        # operator approval with an override: the band may flag this push (its plan is not
-        # under test here), its execution is
-        job = submit(c, "cell2", push_spec(_scene(c, "cell2")), approval="operator")
-        wait_state(c, job["id"], {"awaiting_approval"}, timeout_s=300)
-        r = c.post(
-            f"/jobs/{job['id']}/approve", json={"override": True}, headers={"X-Operator": "t"}
-        )
-        assert r.status_code == 200, r.text
-        done = wait_state(c, job["id"], TERMINAL, timeout_s=400)
-        states = [e["state"] for e in events(c, job["id"])]
+        done, states = push_with_override(c, "cell2")
         assert "executing" in states, (done["state"], done["reason"])
         control = _worker_detail(c, "cell2", "control", "tracks_used")
         perception = _worker_detail(c, "cell2", "perception", "frames_tracked")
@@ -235,7 +238,7 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
 
 def test_20_concurrent_push_jobs_over_4_cells_all_end(svc: Service) -> None:
     with svc.client() as c:
-        targets = {cell: push_spec(_scene(c, cell)) for cell in (f"cell{i}" for i in range(CELLS))}
+        targets = {cell: push_spec(scene(c, cell)) for cell in (f"cell{i}" for i in range(CELLS))}
         ids: list[str] = []
         lock = threading.Lock()
 
