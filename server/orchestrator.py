@@ -536,6 +536,8 @@ class Orchestrator:
         alive = any(w["cell"] == cell and w["role"] == "perception" for w in self.backend.workers())
         if (refresh or cell not in self._scenes) and not busy and alive:
             scene = self.backend.estimate(cell)
+            if not scene.success:  # e.g. no camera frame yet: a failure to report, not a scene
+                raise RuntimeError(scene.reason or "perception returned no estimate")
             self._scenes[cell] = scene
         return self._scenes.get(cell)
 

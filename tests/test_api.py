@@ -375,6 +375,17 @@ def test_list_filters_and_scene_and_workers(client: TestClient, world: FakeBacke
     assert ("cell1", "control") in roles and len(roles) == 6
 
 
+def test_a_failed_scene_estimate_is_a_503_with_its_reason_and_not_kept(
+    client: TestClient, world: FakeBackend
+) -> None:
+    world.no_frame = True
+    r = client.get("/scene?cell=cell0")
+    assert r.status_code == 503 and "no frame from the cell" in r.json()["detail"], r.text
+    world.no_frame = False  # the camera's first frame arrived: the next request asks again
+    scene = client.get("/scene?cell=cell0").json()
+    assert {o["id"] for o in scene["objects"]} == {"apple_0", "brick_0"}
+
+
 def test_sse_streams_telemetry_and_resumes(client: TestClient, world: FakeBackend) -> None:
     job = submit(client, PUSH, approval="operator")
     wait_state(client, job["id"], {"awaiting_approval"})

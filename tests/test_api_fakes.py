@@ -153,6 +153,7 @@ class FakeBackend:
         self.pushes_needed = 0
         self.fail_perceive = False
         self.fail_execute = False
+        self.no_frame = False  # the perception worker answers estimates without a camera frame
         self.flag = ""  # non-empty: push plans come back flagged with this reason
         self.commands: list[tuple[str, str, int]] = []
         self.stops: list[tuple[str, str, str]] = []
@@ -197,6 +198,10 @@ class FakeBackend:
     def estimate(self, cell: str) -> SceneEstimateMsg:
         if not any(c == cell and r == "perception" for c, r, _ in self.alive):
             raise RuntimeError(f"no perception worker for {cell}")
+        if self.no_frame:  # what the perception worker answers before the camera's first frame
+            return SceneEstimateMsg(
+                cell=cell, stamp_s=0.0, objects=[], success=False, reason="no frame from the cell"
+            )
         return FakeIO(self, cell).perceive(None)  # type: ignore[arg-type]
 
     def camera_rgb(self, cell: str) -> Any:

@@ -89,13 +89,9 @@ def test_a_killed_orchestrator_stops_the_push_within_two_periods(svc: UpService)
             f"/jobs/{job_id}/approve", json={"override": True}, headers={"X-Operator": "test"}
         )
         assert r.status_code == 200, r.text
-        deadline = time.monotonic() + 180  # a loaded machine plans and places slowly
-        while sum(1 for m in list(tel) if m.job_id == job_id) < 10:
-            assert time.monotonic() < deadline, (
-                "the push never ran",
-                http.get(f"/jobs/{job_id}").json(),
-            )
-            time.sleep(0.01)
+        svc.wait_streaming(
+            http, job_id, lambda: sum(1 for m in list(tel) if m.job_id == job_id), 10
+        )
         # the recorder flushes every 0.5 s: kill after the push has run longer than the second
         # the recording may lose, or a fast machine kills before anything could be written
         time.sleep(1.5)

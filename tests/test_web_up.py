@@ -211,13 +211,24 @@ def test_estop_in_the_dashboard_ends_a_running_push(
                 (time.monotonic(), P.decode(P.CellState, s.payload.to_bytes()))
             ),
         )
+        wait_until(lambda: len(states) >= 5, timeout=60)  # this session hears the cell
         r = svc.http.post("/jobs", json={"cell": "cell0", "approval": "operator", "spec": spec})
         assert r.status_code == 201, r.text
         job_id = r.json()["id"]
         wait_until(lambda: svc.job(job_id)["state"] == "awaiting_approval", timeout=120)
+        md = wait_until(  # the job on screen is this one, waiting: Approve approves it
+            lambda: (
+                "waits for approval" in (m := ui.markdown_containing(f"Job `{job_id}`") or "") and m
+            ),
+            timeout=20,
+        )
         wait_until(lambda: ui.find("Approve")["props"]["disabled"] is False, timeout=20)
         ui.click("Approve")
-        wait_until(lambda: sum(1 for _, m in tel if m.job_id == job_id) >= 5, timeout=180)
+        wait_until(lambda: svc.job(job_id)["state"] != "awaiting_approval", timeout=60)
+        svc.wait_streaming(
+            svc.http, job_id, lambda: sum(1 for _, m in list(tel) if m.job_id == job_id), 5
+        )
+        assert svc.job(job_id)["state"] == "executing", md
         assert svc.job(job_id)["state"] == "executing"
         t_click = time.monotonic()
         ui.click("E-STOP")

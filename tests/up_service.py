@@ -82,6 +82,28 @@ class UpService:
 
         return watch_bus(self.tmp / "data", f"tcp/127.0.0.1:{self.router}")
 
+    def wait_streaming(
+        self,
+        http: httpx.Client,
+        job_id: str,
+        count: Any,
+        n: int,
+        timeout_s: float = 180.0,
+    ) -> None:
+        """Block until ``count()`` (the job's telemetry messages seen) reaches ``n``; fail at once
+        when the job ends first, and on timeout with the job and the service log's tail."""
+        deadline = time.monotonic() + timeout_s
+        while count() < n:
+            job = http.get(f"/jobs/{job_id}").json()
+            tail = (self.tmp / "up.log").read_text(errors="replace")[-4000:]
+            assert job["state"] not in ("succeeded", "failed", "cancelled", "rejected"), (
+                f"the push ended before {n} telemetry messages ({count()} seen): {job}\n{tail}"
+            )
+            assert time.monotonic() < deadline, (
+                f"{count()} telemetry messages of the push within {timeout_s} s: {job}\n{tail}"
+            )
+            time.sleep(0.05)
+
     def kill_orchestrator(self) -> int:
         """SIGKILL the orchestrator child; returns its pid (the launcher restarts it)."""
         pid = int(self.state["children"]["orchestrator"]["pid"])
