@@ -15,6 +15,8 @@ import os
 import shlex
 import subprocess
 import sys
+import tempfile
+import threading
 import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -75,6 +77,7 @@ class Outcome:
     wall_s: float = 0.0
     values: dict[str, Any] = field(default_factory=dict)
     stamp: dict[str, Any] = field(default_factory=dict)  # commit, date, cpus, load at the start
+    cpu_s: float = 0.0  # user + system of the runs and the processes they waited for
 
 
 # ---------------------------------------------------------------------- reducers
@@ -127,6 +130,41 @@ def _argv(command: str, seed: int, out: Path) -> list[str]:
     return [sys.executable, "-m", "server.cli", *shlex.split(text)]
 
 
+class _Proc(NamedTuple):
+    returncode: int | None  # None: killed at the timeout
+    stdout: str
+    stderr: str
+    cpu_s: float
+
+
+def _run(argv: list[str], timeout_s: float) -> _Proc:
+    """Run `argv` to its end, or kill it after `timeout_s`; with its CPU time.
+
+    The output goes to files and the child is reaped by ``os.wait4``, whose resource usage is
+    the child's own (and its waited-for children's): on a shared machine wall time moves with
+    the load, CPU time much less, and experiments run in threads side by side.
+    """
+    with tempfile.TemporaryFile("w+") as out, tempfile.TemporaryFile("w+") as err:
+        proc = subprocess.Popen(argv, stdout=out, stderr=err, text=True)
+        killed = threading.Event()
+
+        def kill() -> None:
+            killed.set()
+            proc.kill()
+
+        timer = threading.Timer(timeout_s, kill)
+        timer.start()
+        try:
+            _, status, usage = os.wait4(proc.pid, 0)
+        finally:
+            timer.cancel()
+        proc.returncode = os.waitstatus_to_exitcode(status)  # reaped here, not by Popen
+        out.seek(0)
+        err.seek(0)
+        code = None if killed.is_set() else proc.returncode
+        return _Proc(code, out.read(), err.read(), usage.ru_utime + usage.ru_stime)
+
+
 def run_experiment(exp: Experiment, out: Path, quick: bool) -> Outcome:
     """Run every seed of `exp` (sequentially) and reduce the runs to its figures."""
     command = (exp.quick_command or exp.command) if quick else exp.command
@@ -134,20 +172,23 @@ def run_experiment(exp: Experiment, out: Path, quick: bool) -> Outcome:
     runs: Runs = []
     stamp = machine_stamp()
     t0 = time.perf_counter()
+    cpu = 0.0
     for seed in seeds:
         argv = _argv(command, seed, out / "runs" / exp.key / str(seed))
-        try:
-            proc = subprocess.run(argv, capture_output=True, text=True, timeout=exp.timeout_s)
-        except subprocess.TimeoutExpired:
-            error = f"seed {seed}: timed out"
-            return Outcome(exp, command, seeds, runs, error, time.perf_counter() - t0, {}, stamp)
-        if proc.returncode not in (0, 1) or not proc.stdout.strip():
+        proc = _run(argv, exp.timeout_s)
+        cpu += proc.cpu_s
+        error = ""
+        if proc.returncode is None:
+            error = f"seed {seed}: timed out after {exp.timeout_s:.0f} s"
+        elif proc.returncode not in (0, 1) or not proc.stdout.strip():
             last = (proc.stderr.strip().splitlines() or ["no output"])[-1]
             error = f"seed {seed}: exit {proc.returncode}: {last}"
-            return Outcome(exp, command, seeds, runs, error, time.perf_counter() - t0, {}, stamp)
+        if error:
+            wall = time.perf_counter() - t0
+            return Outcome(exp, command, seeds, runs, error, wall, {}, stamp, cpu)
         runs.append(json.loads(proc.stdout.strip().splitlines()[-1]))
     wall = time.perf_counter() - t0
-    return Outcome(exp, command, seeds, runs, "", wall, reduce(exp, runs), stamp)
+    return Outcome(exp, command, seeds, runs, "", wall, reduce(exp, runs), stamp, cpu)
 
 
 def reduce(exp: Experiment, runs: Runs) -> dict[str, Any]:
@@ -172,7 +213,10 @@ def load(exp: Experiment, out: Path) -> Outcome | None:
     values = reduce(exp, runs) if not rec["error"] else {}
     command = rec["command"].removeprefix("pushpick ")
     seeds = tuple(rec["seeds"])
-    return Outcome(exp, command, seeds, runs, rec["error"], rec["wall_s"], values, rec["stamp"])
+    cpu = rec.get("cpu_s", 0.0)  # a record without it reads as 0
+    return Outcome(
+        exp, command, seeds, runs, rec["error"], rec["wall_s"], values, rec["stamp"], cpu
+    )
 
 
 def run_all(
@@ -185,7 +229,7 @@ def run_all(
     def task(exp: Experiment) -> Outcome:
         res = run_experiment(exp, out, quick)
         state = f"failed ({res.error})" if res.error else "done"
-        log(f"{exp.key}: {state} in {res.wall_s:.0f} s")
+        log(f"{exp.key}: {state} in {res.wall_s:.0f} s ({res.cpu_s:.0f} CPU s)")
         record = {
             "key": exp.key,
             "area": exp.area,
@@ -194,6 +238,7 @@ def run_all(
             "seeds": list(res.seeds),
             "error": res.error,
             "wall_s": res.wall_s,
+            "cpu_s": res.cpu_s,
             "stamp": res.stamp,
             "figures": res.values,
             "runs": res.runs,

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -15,12 +14,12 @@ if TYPE_CHECKING:
 
     from control_worker.meso import MesoPlan
 
-REPO = Path(__file__).resolve().parents[1]
-
 
 def shared_dir() -> Path | None:
-    """`../shared` beside the checkout (or $PUSHPICK_SHARED), when present."""
-    cand = Path(os.environ.get("PUSHPICK_SHARED", REPO.parent / "shared"))
+    """The shared folder the CLI reads (``server.cli._common.shared_dir``), when present."""
+    from server.cli._common import shared_dir as configured
+
+    cand = configured()
     return cand if cand.is_dir() else None
 
 

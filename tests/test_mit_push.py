@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import os
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -22,8 +24,8 @@ def test_loader_rejects_non_recordings(tmp_path):
         mit_push.load_recording(tmp_path / "broken.json")
 
 
-def test_synthetic_straight_push_is_reproduced(tmp_path):
-    """A probe pushing the −x face centre at 0.1 m/s: the object translates with it."""
+def _straight_push_recording(path: Path) -> Path:
+    """A probe pushing the −x face centre at 0.1 m/s, the object translating with it."""
     t = np.linspace(0, 1.0, 251)
     tip_x = -0.045 - mit_push.PROBE_RADIUS - 0.005 + 0.1 * t  # starts 5 mm away
     obj_x = np.maximum(0.0, tip_x + 0.045 + mit_push.PROBE_RADIUS)
@@ -31,9 +33,12 @@ def test_synthetic_straight_push_is_reproduced(tmp_path):
         "tip_pose": [[ti, xi, 0.0, 0.0] for ti, xi in zip(t, tip_x, strict=True)],
         "object_pose": [[ti, xi, 0.0, 0.0] for ti, xi in zip(t, obj_x, strict=True)],
     }
-    f = tmp_path / "synthetic.json"
-    f.write_text(json.dumps(data))
-    rec = mit_push.load_recording(f)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_synthetic_straight_push_is_reproduced(tmp_path):
+    rec = mit_push.load_recording(_straight_push_recording(tmp_path / "synthetic.json"))
     res = mit_push.replay(rec, mu_p=0.3)
     assert res.final_position_error_m < 2e-4
     assert res.final_orientation_error_rad < 1e-6
@@ -70,3 +75,23 @@ def test_cli_bad_file_is_one_line_exit_2(tmp_path):
     )
     assert proc.returncode == 2 and proc.stdout == ""
     assert len(proc.stderr.strip().splitlines()) == 1
+
+
+def _validate(*args: str, shared: Path) -> subprocess.CompletedProcess[str]:
+    env = {**os.environ, "PUSHPICK_SHARED": str(shared)}
+    argv = [sys.executable, "-m", "server.cli", "validate", "mit-push", *args]
+    return subprocess.run(argv, capture_output=True, text=True, env=env)
+
+
+def test_cli_reads_the_shared_folder_by_default_and_says_where_it_looked(tmp_path):
+    missing = _validate("--no-fit", "--json", shared=tmp_path)
+    assert missing.returncode == 2 and missing.stdout == ""
+    assert len(missing.stderr.strip().splitlines()) == 1
+    assert str(tmp_path / "data" / "mit_push") in missing.stderr
+    assert "PUSHPICK_SHARED" in missing.stderr
+    folder = tmp_path / "data" / "mit_push"
+    folder.mkdir(parents=True)
+    _straight_push_recording(folder / "synthetic.json")
+    found = _validate("--no-fit", "--json", shared=tmp_path)
+    assert found.returncode == 0, found.stderr
+    assert json.loads(found.stdout)["initial"]["aggregate"]["files"] == 1

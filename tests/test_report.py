@@ -68,6 +68,8 @@ def test_a_run_writes_its_json_and_a_row_per_figure(tmp_path: Path) -> None:
     outcomes = run_all([exp, failing], tmp_path, quick=False, jobs=2, log=lambda _: None)
     record = json.loads((tmp_path / "bench-mpc-tiny.json").read_text())
     assert record["error"] == "" and record["runs"][0]["steps"] == 20
+    # the child's own CPU time (importing numpy alone costs more than 10 ms)
+    assert record["cpu_s"] > 0.01
     assert "exit 2" in outcomes[1].error
     md = render(outcomes, quick=False)
     assert re.search(
@@ -76,6 +78,19 @@ def test_a_run_writes_its_json_and_a_row_per_figure(tmp_path: Path) -> None:
         md,
     )
     assert "failed: " in md and sys.executable not in md
+
+
+def test_a_run_past_its_timeout_is_killed_and_reported(tmp_path: Path) -> None:
+    slow = Experiment(
+        key="slow",
+        area="Speed",
+        what="an MPC bench far longer than its timeout",
+        command="bench mpc --steps 10000000 --json",
+        figures=(Figure("x", lambda runs: 0, "{}"),),
+        timeout_s=1.0,
+    )
+    (res,) = run_all([slow], tmp_path, quick=False, jobs=1, log=lambda _: None)
+    assert res.error == "seed 0: timed out after 1 s" and res.runs == []
 
 
 def test_every_headline_names_a_figure_of_an_experiment() -> None:

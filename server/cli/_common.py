@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Callable, Iterable, Iterator
 from pathlib import Path
@@ -15,6 +16,16 @@ T = TypeVar("T")
 
 class CliError(Exception):
     """Bad input detected by a command: printed as one line, exit code 2."""
+
+
+SHARED_ENV = "PUSHPICK_SHARED"
+
+
+def shared_dir() -> Path:
+    """The project's shared folder (seeds, reference, data): ``$PUSHPICK_SHARED`` when set, else
+    ``../shared`` beside the checkout, as ``DESIGN.md`` lays it out. It may not exist."""
+    checkout = Path(__file__).resolve().parents[2]
+    return Path(os.environ.get(SHARED_ENV) or checkout.parent / "shared")
 
 
 class OneLineParser(argparse.ArgumentParser):

@@ -9,7 +9,17 @@ import os
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
-from server.cli._common import CliError, Groups, emit_json, info, out_dir, progress, write_json
+from server.cli._common import (
+    SHARED_ENV,
+    CliError,
+    Groups,
+    emit_json,
+    info,
+    out_dir,
+    progress,
+    shared_dir,
+    write_json,
+)
 
 if TYPE_CHECKING:
     from control_worker.push.params import PushControlParams
@@ -106,7 +116,12 @@ def register(groups: Groups) -> None:
         "unless --out is given (DIR/mit_push.json)",
         _validate_mit_push,
     )
-    v.add_argument("files", nargs="+", help="MIT Push JSON files or folders holding them")
+    v.add_argument(
+        "files",
+        nargs="*",
+        help="MIT Push JSON files or folders holding them (default: the shared folder's "
+        f"data/mit_push: ../shared beside the checkout, or ${SHARED_ENV})",
+    )
     v.add_argument("--mu-p", type=float, default=0.3, help="μ_p before fitting (default 0.3)")
     v.add_argument("--no-fit", action="store_true", help="only replay with --mu-p and exact c")
     v.add_argument(
@@ -434,7 +449,16 @@ def _validate_mit_push(args: argparse.Namespace) -> int:
     from control_worker.push import mit_push
 
     paths: list[Path] = []
-    for f in args.files:
+    files = args.files
+    if not files:
+        default = shared_dir() / "data" / "mit_push"
+        if not default.is_dir():
+            raise CliError(
+                f"{default}: no MIT Push folder there; pass the folder, or set {SHARED_ENV} to "
+                "the shared folder that holds data/mit_push"
+            )
+        files = [str(default)]
+    for f in files:
         p = Path(f)
         if p.is_dir():
             found = sorted(p.glob("*.json"))

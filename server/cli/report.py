@@ -8,7 +8,9 @@ from __future__ import annotations
 
 import argparse
 import math
+import os
 import statistics
+import time
 from pathlib import Path
 
 from server.cli._common import CliError, Groups, info
@@ -347,8 +349,8 @@ def experiments() -> list[Experiment]:
             key="validate-mit-push",
             area="Pushing MPC",
             what="the model against 20 real MIT Push recordings",
-            command="validate mit-push ../shared/data/mit_push --cv --json",
-            quick_command="validate mit-push ../shared/data/mit_push --json",
+            command="validate mit-push --cv --json",
+            quick_command="validate mit-push --json",
             figures=(
                 Figure(
                     "median final position error, fitted",
@@ -1017,7 +1019,14 @@ def _report(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.render_only:
         exps = []
+    t0 = time.perf_counter()
     ran = {o.experiment.key: o for o in run_all(exps, out, args.quick, args.jobs, info)}
+    if ran:
+        cpu = sum(o.cpu_s for o in ran.values())
+        info(
+            f"{len(ran)} experiments in {time.perf_counter() - t0:.0f} s, {cpu:.0f} CPU s "
+            f"({cpu / (os.cpu_count() or 1):.0f} s spread over {os.cpu_count()} CPUs)"
+        )
     # results.md shows every experiment: the ones just run, and (with --only) what earlier runs
     # wrote for the others, each row under the commit it was run at.
     outcomes = [ran.get(e.key) or load(e, out) for e in every]
