@@ -63,15 +63,21 @@ def columns(img: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return img[:, : int(0.28 * w)], img[:, int(0.32 * w) : int(0.68 * w)], img[:, int(0.72 * w) :]
 
 
-def assert_rendered(img: np.ndarray) -> None:
+def assert_page_drawn(img: np.ndarray) -> None:
+    """The page drew: not blank, the E-STOP button, a shaded 3D view."""
     assert img.shape[:2] == (SIZE[1], SIZE[0])
     assert img.std() > 20, "blank page"
     _, scene, controls = columns(img)
-    assert redish(scene) > 0.002, "no fruit drawn in the 3D view"
     assert redish(controls) > 0.003, "no E-STOP button"
     assert len(np.unique(scene.reshape(-1, 3)[::7], axis=0)) > 200, (
         "3D view is flat (WebGL did not render)"
     )
+
+
+def assert_rendered(img: np.ndarray) -> None:
+    """The page drew, with fruit on the table in the 3D view."""
+    assert_page_drawn(img)
+    assert redish(columns(img)[1]) > 0.002, "no fruit drawn in the 3D view"
 
 
 def shot_until(browser: Chromium, path: Path, cond: Any, timeout: float = 60.0) -> np.ndarray:

@@ -17,7 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import pytest
-from test_web_browser import assert_rendered, columns, frac, redish, shot_until
+from test_web_browser import assert_page_drawn, assert_rendered, columns, frac, redish, shot_until
 from test_web_fakes import ViserClient, wait_until
 
 from server import protocol as P
@@ -252,10 +252,10 @@ def test_estop_in_the_dashboard_ends_a_running_push(
     )
     assert len(late) <= 1, [m.seq for m in late]
     assert latched.v_WP == [0.0, 0.0] and all(st.estopped and st.v_WP == [0.0, 0.0] for st in after)
-    if (
-        browser is not None
-    ):  # the lockstep push is faster than a screenshot: the page after it, charts drawn
-        assert_rendered(
+    if browser is not None:
+        # The lockstep push is faster than a screenshot: the page after it, charts drawn. The
+        # first test picked the scene's fruit, and the scene refreshes when a job ends.
+        assert_page_drawn(
             shot_until(
                 browser,
                 svc.tmp / "3-pushed.png",
