@@ -170,7 +170,9 @@ class CellDriver(ABC):
     def frame_job(self) -> Callable[[], Frame | None]:
         """Called on the runtime's thread; returns what produces the current frame on the frame
         thread (so a slow camera or renderer never stalls the control clock). It may use only
-        what it captures now. The default grabs the frame right away."""
+        what it captures now, and must not start costly work itself: a stream capture's job is
+        replaced, never called, when a newer capture comes before the frame thread is free. The
+        default grabs the frame right away."""
         f = self.frame()
         return lambda: f
 
@@ -257,13 +259,13 @@ class CellRuntime:
         self._seen: set[str] = set()
         self._seen_order: deque[str] = deque()
         # Frames to produce on the frame thread: queries (item, frame job, capture stamp) are
-        # served before the stream, and the stream holds at most one frame (job, stamp) queued or
-        # being produced: a capture while one is pending is dropped before its job is made, so a
-        # renderer slower than the camera rate never piles up work in front of a query.
+        # served before the stream. The stream holds one slot, newest capture wins: a capture
+        # replaces one still waiting (that one is dropped) and waits behind one being produced,
+        # so a renderer slower than the camera rate never piles up work in front of a query, and
+        # the newest tick's frame always comes (a lockstep controller waits for exactly that one).
         self._frame_cv = threading.Condition()
         self._frame_queries: deque[tuple[Any, Callable[[], Frame | None], float]] = deque()
         self._stream_next: tuple[Callable[[], Frame | None], float] | None = None
-        self._stream_busy = False
         cams = self.info.cameras
         rate = cfg.camera_rate_hz or (cams[0].rate_hz if cams else 0.0)
         self.camera_period_s = 1.0 / rate if cams and rate > 0 else None
@@ -394,10 +396,8 @@ class CellRuntime:
             return
         self._next_frame_t = self.t_s + self.camera_period_s
         with self._frame_cv:
-            if self._stream_busy:
+            if self._stream_next is not None:
                 self.counters["frames_dropped"] += 1  # a camera drops frames; never the clock
-                return
-            self._stream_busy = True
             self._stream_next = (self.driver.stream_job(), self.t_s)
             self._frame_cv.notify()
 
@@ -644,10 +644,6 @@ class CellRuntime:
             (job, t_s), self._stream_next = self._stream_next, None
             return None, job, t_s
 
-    def _stream_done(self) -> None:
-        with self._frame_cv:
-            self._stream_busy = False
-
     def _frame_loop(self, stop: Any) -> None:
         """Produce and send frames off the control thread (rendering takes many periods)."""
         while not stop.is_set():
@@ -660,7 +656,6 @@ class CellRuntime:
             except Exception as exc:  # noqa: BLE001 - a failed frame is the querier's error, not ours
                 if item is None:
                     log.warning("cell %s: frame at %.3f s failed: %s", self.cfg.cell, t_s, exc)
-                    self._stream_done()
                 else:
                     self.bus.reply_error(item, f"frame failed: {type(exc).__name__}: {exc}")
                 continue
@@ -670,7 +665,6 @@ class CellRuntime:
                         self._camera_pub.put_raw(got[1], got[0])
                     except Exception as exc:  # noqa: BLE001 - the session closes under a late frame
                         log.debug("cell %s: frame not published: %s", self.cfg.cell, exc)
-                self._stream_done()
             elif got is None:
                 self.bus.reply_error(item, f"cell {self.cfg.cell} has no camera")
             else:

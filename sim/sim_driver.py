@@ -267,8 +267,8 @@ class SimDriver(CellDriver):
         pool = self._render_pool()
         if pool is None:
             return lambda: _render(*args)
-        fut = pool.submit(_render, *args)
-        return lambda: fut.result(timeout=120.0)
+        # submitted when called: a stream job replaced by a newer capture costs nothing
+        return lambda: pool.submit(_render, *args).result(timeout=120.0)
 
     def _render_pool(self) -> Any:
         """A one-process pool for rendering: ray casting holds the GIL for 100+ ms stretches,
