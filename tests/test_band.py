@@ -119,7 +119,11 @@ def test_band_at_subsample_1_runs_the_executing_controller() -> None:
     assert full == executing  # period, horizon, delay, filter gains: everything
     short = planner.band_control(executing.a, executing.b, subsample=4)
     assert short.Ts == pytest.approx(4 * executing.Ts) and short.H == executing.H // 4
-    assert short.d == 1 and short.pose_filter_gain == executing.pose_filter_gain
+    assert short.d == 1 and short.H_m == 1  # the sliding families' 3 periods: 1 of 4
+    # the filter keeps its time constant: 4 periods at gain K are one at 1 − (1 − K)^4
+    k4 = 1 - (1 - executing.pose_filter_gain) ** 4
+    assert short.pose_filter_gain == pytest.approx(k4)
+    assert short.contact_filter_gain == pytest.approx(1 - (1 - executing.contact_filter_gain) ** 4)
 
 
 def test_bands_on_the_same_worlds_differ_only_by_the_controller() -> None:
@@ -268,3 +272,24 @@ def test_flagging_threshold_default_and_wilson_at_16() -> None:
     passing = [k for k in range(17) if wilson_interval(k, 16)[0] >= p.min_band_success]
     assert passing[0] == 14 and math.isclose(p.band_confidence, 0.95)
     assert replace(p, band_runs=16).band_runs == 16
+
+
+def test_a_band_run_is_an_execution_from_the_pusher_start() -> None:
+    """A run starts where the executor places the pusher, standoff_m behind the face, and the
+    slider stays put until the pusher has crossed the gap; it is judged by the session's
+    verdict (its reason is the executor's)."""
+    geom = obstacles_from_scene(scene((0.15, 0.0)))
+    planner = PushPlanner(PushPlannerParams(band_runs=0))
+    plan = planner.plan_to(geom, "brick_0", np.array([0.18, 0.0]), None)
+    assert plan.candidate is not None
+    cand = plan.candidate
+    band = planner.outcome_band(
+        geom, cand, plan.waypoints_W, planner.band_worlds(runs=2, seed=3), subsample=4
+    )
+    np.testing.assert_allclose(band.nominal_pusher[0], cand.pusher_start_W)
+    # the first periods move the pusher, not the slider (5 mm at ≤ 20 mm/s: ≥ 5 periods)
+    np.testing.assert_allclose(band.nominal[:5], np.repeat(band.nominal[:1], 5, axis=0))
+    assert np.linalg.norm(band.nominal_pusher[5] - band.nominal_pusher[0]) > 0.0
+    assert np.linalg.norm(band.nominal[-1, :2] - cand.target[:2]) < 0.005
+    assert band.success == [True, True]
+    assert len(band.reasons) == 2 and all(r.startswith("reached the target") for r in band.reasons)

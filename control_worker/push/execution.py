@@ -81,8 +81,15 @@ def face_of(plan: PushPlanMsg) -> int:
 
 class PushSession:
     def __init__(
-        self, plan: PushPlanMsg, job_id: str = "", params: PushExecParams | None = None
+        self,
+        plan: PushPlanMsg,
+        job_id: str = "",
+        params: PushExecParams | None = None,
+        controller: PushController | None = None,
     ) -> None:
+        """``controller``: a built controller to reuse (the outcome band's Monte-Carlo runs, where
+        building the QPs would cost more than a short run); its parameters must be
+        ``params.control`` with this plan's face (a, b). Its state is reset at the first step."""
         self.plan, self.job_id = plan, job_id
         self.p = params or PushExecParams()
         c = self.p.control
@@ -90,7 +97,9 @@ class PushSession:
         self.face = face_of(plan)
         a, b = (size[0], size[1]) if self.face % 2 == 0 else (size[1], size[0])
         self.control = replace(c, a=a, b=b)
-        self.ctl = PushController(self.control)
+        if controller is not None and controller.params != self.control:
+            raise ValueError("the controller was built for other parameters than this push's")
+        self.ctl = controller or PushController(self.control)
         c2 = self.control
         self.age = MeasurementAge(self.ctl.model, c2.d, c2.Ts, c2.predictor_substeps)
         self.ages_s: list[float] = []

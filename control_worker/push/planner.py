@@ -17,9 +17,12 @@ When no grasp of the fruit is feasible:
 3. **Outcome band.** The plan is run in closed loop ``band_runs`` (16) times: the real
    ``PushController`` against the pusher–slider model with parameters and noise drawn from
    the uncertainty bounds (pose noise, μ_p mismatch, limit-surface constant c mismatch — the
-   quasi-static kinematics depend on μ_ss only through c — and actuation delay). Runs end
-   collision-free within ``target_tol_m`` of the target or not; the success fraction comes
-   with its 95 % Wilson interval. A band that touches another object, or whose interval's
+   quasi-static kinematics depend on μ_ss only through c — and actuation delay). A run is
+   executed as the executor does it: ``PushSession`` from the pusher start behind the face,
+   through the approach, judged by the session's own verdict (the trajectory's end test on
+   line, heading and distance, ``PushExecParams.target_tol_m``) and collision-free or not;
+   the success fraction comes with its 95 % Wilson interval. A band that touches another
+   object, or whose interval's
    lower bound is below ``min_band_success``, flags the plan. To keep a plan within 5 s, the
    band's controller decides every ``band_subsample`` periods (H and d scaled; the simulated
    world keeps the executing period and exact delays).
@@ -47,6 +50,7 @@ from control_worker.grasp.selection import (
     yaw_of,
 )
 from control_worker.push.control import PushController
+from control_worker.push.execution import PushExecParams, PushSession
 from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import PusherSlider, rot_WS
 from server.protocol import OutcomeBand, Pose2D, PushPlanMsg
@@ -82,7 +86,6 @@ class PushPlannerParams:
     mu_p_range: tuple[float, float] = (0.13, 0.25)  # around Table 4's 0.19
     c_scale_range: tuple[float, float] = (0.85, 1.15)  # limit-surface constant mismatch
     delay_periods: tuple[int, ...] = (2, 3, 4)  # true actuation delay (controller compensates 3)
-    target_tol_m: float = 0.012  # control_worker.push.execution.PushExecParams.target_tol_m
     # a plan is flagged when the lower bound of its success interval is below this
     min_band_success: float = 0.6
     max_band_s: float = 120.0  # a run ends after this long (s) whatever its state
@@ -121,6 +124,7 @@ class BandResult:
     duration_s: float
     success_interval: tuple[float, float] = (0.0, 1.0)  # Wilson score, band_confidence
     subsample: int = 1  # the band's controller decided every `subsample` control periods
+    reasons: list[str] = field(default_factory=list)  # per run: the executor's verdict
 
     @property
     def success_fraction(self) -> float:
@@ -476,7 +480,16 @@ class PushPlanner:
             return replace(c, a=a, b=b)
         H = max(2, c.H // k)
         return replace(
-            c, a=a, b=b, Ts=c.Ts * k, H=H, d=int(round(c.d / k)), H_m=max(1, min(c.H_m, H))
+            c,
+            a=a,
+            b=b,
+            Ts=c.Ts * k,
+            H=H,
+            d=int(round(c.d / k)),
+            H_m=max(1, min(int(round(c.H_m / k)), H)),  # its duration too
+            # the filter's time constant kept: a gain K per period is 1 − (1 − K)^k per k
+            pose_filter_gain=1.0 - (1.0 - c.pose_filter_gain) ** k,
+            contact_filter_gain=1.0 - (1.0 - c.contact_filter_gain) ** k,
         )
 
     def outcome_band(
@@ -488,7 +501,13 @@ class PushPlanner:
         subsample: int | None = None,
     ) -> BandResult:
         """The nominal prediction and one closed-loop run per world (default: ``band_worlds()``)
-        of the band's controller (``band_control``) against the pusher–slider model."""
+        of the band's controller (``band_control``) against the pusher–slider model.
+
+        A run is an execution: ``PushSession`` (the executor's loop, its state from the tracked
+        pose and the pusher, and its verdict) drives the controller from the plan's pusher start
+        ``standoff_m`` behind the face, as the executor places it, through the approach to the
+        touch; the run succeeds as the executed push would (the session's result) and touches
+        no other object."""
         p = self.p
         worlds = self.band_worlds() if worlds is None else worlds
         k = max(1, int(p.band_subsample if subsample is None else subsample))
@@ -497,12 +516,15 @@ class PushPlanner:
         theta, a, b = face_frame(psi, size, cand.face)
         ctl_p = self.band_control(a, b, k)
         nominal_model = PusherSlider(a, b, ctl_p.mu_p, ctl_p.c)
-        # one controller for every run: reset() clears its state (the QPs are built once)
+        # one controller for every run: the session resets its state (the QPs are built once)
         ctl = PushController(ctl_p, nominal_model)
+        exec_p = PushExecParams(control=ctl_p)
+        plan = _band_plan_msg(cand, waypoints)
         max_steps = int(np.ceil(p.max_band_s / self.control.Ts))
         others = [o for o in geom.without(cand.object_id) if o.shape != "table"]
         runs: list[Array] = []
         ok: list[bool] = []
+        reasons: list[str] = []
         hits: set[str] = set()
         nominal = np.zeros((0, 3))
         nominal_pusher = np.zeros((0, 2))
@@ -515,15 +537,14 @@ class PushPlanner:
                 truth = PusherSlider(a, b, w.mu_p, nominal_model.c * w.c_scale)
                 delay, noise = w.delay_periods, (p.pose_noise_xy_m, p.pose_noise_theta_rad)
                 rng = np.random.default_rng(w.seed)
-            traj, pusher, status, t_end = _closed_loop(
-                ctl,
+            session = PushSession(plan, params=exec_p, controller=ctl)
+            traj, pusher, success, reason, t_end = _closed_loop(
+                session,
                 truth,
-                b,
                 delay,
                 noise,
                 cand,
                 theta,
-                waypoints,
                 rng,
                 max_steps,
                 k,
@@ -537,13 +558,14 @@ class PushPlanner:
                 d, per = clearance(footprint_points(q[:2], float(q[2]), size), others)
                 if d < 0.0:
                     hit_here |= {k2 for k2, v in per.items() if v < 0.0}
-            end_err = float(np.linalg.norm(poses[-1, :2] - cand.target[:2]))
-            good = status == "goal_reached" and not hit_here and end_err <= p.target_tol_m
             if r == 0:
                 nominal, nominal_pusher, duration = poses, pusher, t_end
             else:
                 runs.append(poses)
-                ok.append(good)
+                ok.append(success and not hit_here)
+                reasons.append(
+                    f"touches {', '.join(sorted(hit_here))}" if success and hit_here else reason
+                )
                 hits |= hit_here
         return BandResult(
             trajectories=runs,
@@ -554,6 +576,7 @@ class PushPlanner:
             duration_s=duration,
             success_interval=wilson_interval(sum(ok), len(ok), p.band_confidence),
             subsample=k,
+            reasons=reasons,
         )
 
 
@@ -594,50 +617,93 @@ def _fewest_blockers(sel: GraspSelection) -> float:
     )
 
 
+def _band_plan_msg(cand: PushCandidate, waypoints: list[Array]) -> PushPlanMsg:
+    """The plan a band run executes: what the executor receives, without its band."""
+    return PushPlanMsg(
+        object_id=cand.object_id,
+        start=_pose(cand.start),
+        target=_pose(cand.target),
+        pusher_start_W=[float(v) for v in cand.pusher_start_W],
+        waypoints_W=[[float(w[0]), float(w[1])] for w in waypoints],
+        pusher_path_W=[],
+        predicted=[],
+        push_length_m=float(cand.distance_m),
+        expected_duration_s=float(cand.distance_m / PushControlParams().u_nom[0]),
+        success=True,
+        size_m=[float(cand.size[0]), float(cand.size[1])],
+    )
+
+
 def _closed_loop(
-    ctl: PushController,
+    session: PushSession,
     truth: PusherSlider,
-    b: float,
     delay: int,
     noise: tuple[float, float],
     cand: PushCandidate,
     theta0: float,
-    waypoints: list[Array],
     rng: np.random.Generator,
     max_steps: int,
-    hold: int = 1,
-    Ts: float | None = None,
-) -> tuple[Array, Array, str, float]:
-    """The controller against the pusher–slider model ``truth`` (the drawn parameters), with the
-    measurement noise ``noise`` (σ x/y, σ θ) and ``delay`` periods of actuation delay. The world
-    runs at the executing period ``Ts`` (its delay exact whatever the controller's period); the
-    controller decides every ``hold`` periods and its command is held in between."""
-    Ts = ctl.params.Ts / hold if Ts is None else Ts
-    x = np.array([cand.start[0], cand.start[1], theta0, 0.0])
-    ctl.reset(x, [[float(w[0]), float(w[1])] for w in waypoints], 0.0)
+    hold: int,
+    Ts: float,
+) -> tuple[Array, Array, bool, str, float]:
+    """One execution of ``session`` against the pusher–slider model ``truth`` (the drawn
+    parameters): (slider poses in S, pusher positions, success, the executor's reason, end time).
+
+    As the executor runs it (``sim.band_experiments.execute_push``): the pusher starts at the
+    plan's pusher start (behind the face) and moves freely until it crosses the face, where it
+    touches; a pusher moving away from the face separates and touches again when it comes back.
+    The session sees the slider pose with tracker noise ``noise`` (σ x/y, σ θ) and the true
+    pusher position (its p_y from both, as a tracker and the robot's kinematics give it), and
+    its commands run ``delay`` periods later. The world runs at the executing period ``Ts``; the
+    session decides every ``hold`` periods and its command is held in between."""
+    q = np.array([cand.start[0], cand.start[1], theta0])
+    p_W = np.asarray(cand.pusher_start_W, float).copy()
+    p_x, half_b = truth.p_x, truth.b / 2
+    in_contact, p_y = False, 0.0
     fifo = [np.zeros(2)] * delay
-    traj, pusher = [x[:3].copy()], [truth.contact_point_W(x)]
-    status, t = "timeout", 0.0
+    traj, pusher = [q.copy()], [p_W.copy()]
+    faults: list[str] = []
     cmd = np.zeros(2)
+    t, steps = 0.0, 0
     for i in range(max_steps):
         t = i * Ts
         if i % hold == 0:
-            meas = x.copy()
-            meas[:2] += rng.normal(0.0, noise[0], 2) if noise[0] > 0 else 0.0
-            meas[2] += rng.normal(0.0, noise[1]) if noise[1] > 0 else 0.0
-            st = ctl.step(meas, t)
-            if st.done:
-                status = st.status
+            steps += 1
+            meas = q.copy()
+            if noise[0] > 0:
+                meas[:2] += rng.normal(0.0, noise[0], 2)
+            if noise[1] > 0:
+                meas[2] += rng.normal(0.0, noise[1])
+            pose = (float(meas[0]), float(meas[1]), float(meas[2]) - session.face * np.pi / 2)
+            v_cmd, _ = session.step(pose, (float(p_W[0]), float(p_W[1])), t)
+            if session.done:
                 break
-            cmd = np.asarray(st.v_WP, float)
+            cmd = np.asarray(v_cmd, float)
         fifo.append(cmd)
         v = fifo.pop(0)
-        u = rot_WS(float(x[2])).T @ v
-        if u[0] > 0:
-            x = truth.integrate(x, v, Ts, substeps=2, world=True)
-        if abs(x[3]) > b / 2:
-            status = "contact_lost"
-            break
-        traj.append(x[:3].copy())
-        pusher.append(truth.contact_point_W(x))
-    return np.array(traj), np.array(pusher), status, t
+        R = rot_WS(float(q[2]))
+        if in_contact and (R.T @ v)[0] >= 0.0:
+            x = truth.integrate(np.array([*q, p_y]), v, Ts, substeps=2, world=True)
+            q, p_y = x[:3], float(x[3])
+            p_W = truth.contact_point_W(x)
+            if abs(p_y) > half_b:
+                faults.append(f"contact left the face at t={t:.2f} s (p_y={p_y:+.4f} m)")
+                break
+        else:
+            in_contact = False  # pulling away separates (quasi-static: the slider stays)
+            p0, p1 = p_W, p_W + Ts * v
+            r0, r1 = R.T @ (p0 - q[:2]), R.T @ (p1 - q[:2])
+            if r1[0] > p_x and abs(r1[0]) < -p_x and abs(r1[1]) < half_b:  # into the slider
+                if r0[0] > p_x + 1e-9:
+                    faults.append(f"pusher ran into {cand.object_id} off its faces")
+                    break
+                s = (p_x - r0[0]) / max(r1[0] - r0[0], 1e-12)
+                p_y = float(r0[1] + s * (r1[1] - r0[1]))  # touches where it crosses the face
+                in_contact = True
+                p_W = truth.contact_point_W(np.array([*q, p_y]))
+            else:
+                p_W = p1
+        traj.append(q.copy())
+        pusher.append(p_W.copy())
+    res = session.ended(steps, faults, {})
+    return np.array(traj), np.array(pusher), bool(res.success), res.reason, t
