@@ -201,3 +201,16 @@ def test_cli_sim_push_plant_option(tmp_path):
         "push", "--scenario", "proposed", "--split-friction", "0.4", "--out", str(tmp_path)
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
+def test_trajectory_ends_at_p2_on_its_heading_on_a_plant_the_model_gets_wrong():
+    """c +30 % (a harder turn than the model's): the seed's rotation in place at P1 carried
+    the slider ~40 mm beside the last line, which was re-aimed at P2 and ended 30° off Θ;
+    the turn as an arc reaches P2 within the scenario's 5 mm and 3°."""
+    m = run_scenario(
+        "trajectory", seed=0, conditions=Conditions(c_scale=1.3), feedback="noisy-truth"
+    ).metrics
+    assert m["status"] == "goal_reached", m["reason"]
+    assert m["final_position_error_m"] <= 0.005
+    assert abs(m["final_heading_error_rad"]) <= math.radians(3.0)
+    assert m["completed"]

@@ -121,6 +121,7 @@ class PushController:
             end_lateral_tol=p.end_lateral_tol,
             end_heading_tol=p.end_heading_tol,
             end_overshoot=p.end_overshoot,
+            turn_radius=p.turn_radius,
         )
         self.trajectory.start(np.asarray(x0, dtype=float), t0)
         self.delay.reset()

@@ -80,6 +80,13 @@ class PushControlParams:
     # place: a 40° turn moves it 2–3 cm, which ruins pushes to close targets; with the Riccati
     # terminal cost the controller steers through such errors itself (docs/control.md).
     min_turn: float = math.radians(50.0)
+    # m: a pure rotation between two lines becomes an arc of this radius tangent to both,
+    # tracked by path following (0 = the seed's rotation in place). A point pusher cannot turn
+    # a slider in place: the seed's 63° rotation carried the brick 60–70 mm along an arc of
+    # radius ≈ c²/|p_y| and left it ~40 mm beside the last line, which was then re-aimed at
+    # P2 33–39° off Θ. 60 mm is above the tightest sticking turn of the MuJoCo brick
+    # (c ≈ 40 mm, |p_y| ≤ λ b/2: c²/|p_y| ≈ 52 mm) (docs/control.md).
+    turn_radius: float = 0.06
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
     # a translation ends only on its line and heading too: within end_lateral_tol (m) of the
@@ -136,6 +143,8 @@ class PushControlParams:
             problems.append("alpha must be > 0")
         if not 0 <= self.min_turn < math.pi:
             problems.append("min_turn must be in [0, π)")
+        if self.turn_radius < 0:
+            problems.append("turn_radius must be >= 0")
         if self.line_hold < 0:
             problems.append("line_hold must be >= 0")
         if self.riccati_py_weight < 0:

@@ -32,14 +32,14 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Literal
 
 import numpy as np
 from numpy.typing import NDArray
 
 Array = NDArray[np.float64]
-Kind = Literal["translate", "rotate"]
+Kind = Literal["translate", "rotate", "arc"]
 
 
 def wrap_angle(a: float) -> float:
@@ -84,17 +84,60 @@ def pose_matrix(
 @dataclass(frozen=True)
 class Segment:
     kind: Kind
-    target: tuple[float, float, float]  # the row of X: (x, y, Θ) in the world
+    target: tuple[float, float, float]  # the row of X: (x, y, Θ) in the world (an arc: its end)
+    # an arc only: its planned start pose (the tangent point on the previous line) and radius
+    start: tuple[float, float, float] | None = None
+    radius: float = 0.0
 
 
-def segments_from_pose_matrix(X: Array, start_xy: Sequence[float]) -> list[Segment]:
-    """Classify each row of X as a translation (position changes) or a rotation."""
+def fillet(
+    corner: Sequence[float], heading_in: float, heading_out: float, radius: float
+) -> tuple[tuple[float, float, float], tuple[float, float, float], float]:
+    """The arc of ``radius`` tangent to the line arriving at ``corner`` along ``heading_in``
+    and the line leaving it along ``heading_out``: its start and end poses (x, y, θ) and its
+    turn φ (signed, CCW > 0). The tangent points lie R·tan(|φ|/2) before and after the corner."""
+    phi = wrap_angle(heading_out - heading_in)
+    t = radius * math.tan(abs(phi) / 2.0)
+    cx, cy = float(corner[0]), float(corner[1])
+    start = (cx - t * math.cos(heading_in), cy - t * math.sin(heading_in), float(heading_in))
+    end = (cx + t * math.cos(heading_out), cy + t * math.sin(heading_out), float(heading_out))
+    return start, end, phi
+
+
+def segments_from_pose_matrix(
+    X: Array, start_xy: Sequence[float], turn_radius: float = 0.0
+) -> list[Segment]:
+    """Classify each row of X as a translation (position changes) or a rotation.
+
+    ``turn_radius`` > 0: a rotation between two translations becomes an arc of that radius
+    tangent to both lines (the first line ends at the arc's start, the second continues from
+    its end), shrunk to fit when the lines are short: a point pusher cannot turn a slider in
+    place, while sticking at an offset contact it moves it along an arc of radius c²/|p_y|
+    (docs/control.md)."""
     out: list[Segment] = []
     prev = np.asarray(start_xy, dtype=float)
     for row in np.asarray(X, dtype=float):
         moved = float(np.hypot(row[0] - prev[0], row[1] - prev[1])) > 1e-9
         out.append(Segment("translate" if moved else "rotate", (row[0], row[1], row[2])))
         prev = row[:2]
+    if turn_radius <= 0.0:
+        return out
+    # where each segment starts (an arc's end moves the next line's start)
+    starts = [tuple(float(c) for c in start_xy)] + [s.target[:2] for s in out[:-1]]
+    for i in range(1, len(out) - 1):
+        before, turn, after = out[i - 1], out[i], out[i + 1]
+        if not (before.kind == "translate" and turn.kind == "rotate" and after.kind == "translate"):
+            continue
+        phi = abs(wrap_angle(turn.target[2] - before.target[2]))
+        # the line before keeps a fifth of what is left of it, the line after half of its
+        # length (for a turn at its other end)
+        room_in = 0.8 * float(np.hypot(*np.subtract(turn.target[:2], starts[i - 1])))
+        room_out = 0.5 * float(np.hypot(*np.subtract(after.target[:2], turn.target[:2])))
+        radius = min(turn_radius, min(room_in, room_out) / max(math.tan(phi / 2.0), 1e-9))
+        a, b, _ = fillet(turn.target[:2], before.target[2], turn.target[2], radius)
+        out[i - 1] = Segment("translate", a)
+        out[i] = Segment("arc", b, start=a, radius=radius)
+        starts[i + 1] = b[:2]
     return out
 
 
@@ -108,8 +151,9 @@ class SegmentFrame:
     origin: tuple[float, float]
     heading0: float  # translation: direction of travel; rotation: measured start heading
     length: float  # m (translation) or |Δθ| rad (rotation)
-    sign: float  # rotation direction (+1 CCW); 1 for translations
-    speed: float  # v (m/s) or α (rad/s)
+    sign: float  # rotation or arc direction (+1 CCW); 1 for translations
+    speed: float  # v (m/s, translation and arc) or α (rad/s)
+    radius: float = 0.0  # an arc's radius (m); its length is the arc length R·|φ|
 
     @property
     def duration(self) -> float:
@@ -124,6 +168,17 @@ class SegmentFrame:
         if self.kind == "translate":
             c, sn = math.cos(self.heading0), math.sin(self.heading0)
             return np.array([self.origin[0] + c * s, self.origin[1] + sn * s, self.heading0])
+        if self.kind == "arc":
+            # centre R to the turn's side of the start; the pose turns about it by s / R
+            h0, psi = self.heading0, self.heading0 + self.sign * s / self.radius
+            r = self.sign * self.radius
+            return np.array(
+                [
+                    self.origin[0] + r * (math.sin(psi) - math.sin(h0)),
+                    self.origin[1] - r * (math.cos(psi) - math.cos(h0)),
+                    psi,
+                ]
+            )
         return np.array([self.origin[0], self.origin[1], self.heading0 + self.sign * s])
 
     def ref_velocity(self, t: float) -> Array:
@@ -133,6 +188,8 @@ class SegmentFrame:
             return np.zeros(4)
         if self.kind == "translate":
             return np.array([self.speed, 0.0, 0.0, 0.0])
+        if self.kind == "arc":
+            return np.array([self.speed, 0.0, self.sign * self.speed / self.radius, 0.0])
         return np.array([0.0, 0.0, self.sign * self.speed, 0.0])
 
 
@@ -168,6 +225,7 @@ class Trajectory:
         end_lateral_tol: float = math.inf,
         end_heading_tol: float = math.inf,
         end_overshoot: float = 0.02,
+        turn_radius: float = 0.0,
     ):
         if v <= 0 or alpha <= 0:
             raise ValueError("reference speeds must be positive")
@@ -175,7 +233,11 @@ class Trajectory:
             raise ValueError("end tolerances must be > 0 and end_overshoot >= 0")
         self.end_lateral_tol, self.end_heading_tol = float(end_lateral_tol), float(end_heading_tol)
         self.end_overshoot = float(end_overshoot)
+        if turn_radius < 0:
+            raise ValueError("turn_radius must be >= 0")
+        self.turn_radius = float(turn_radius)
         self._goal_length = 0.0  # the current translation's own length (before any extension)
+        self._t_start = 0.0
         self.waypoints = [tuple(float(c) for c in p) for p in waypoints]
         if not self.waypoints:
             raise ValueError("need at least one waypoint")
@@ -196,7 +258,7 @@ class Trajectory:
         self.X = pose_matrix(
             self.waypoints, start, start_heading=float(x[2]), min_turn=self.min_turn
         )
-        self.segments = segments_from_pose_matrix(self.X, start)
+        self.segments = segments_from_pose_matrix(self.X, start, self.turn_radius)
         self.done = False
         self._anchor(0, x, t)
 
@@ -204,10 +266,42 @@ class Trajectory:
         self._set_frame(i, x, t)
         assert self.frame is not None
         self._goal_length = self.frame.length
+        self._t_start = t  # the segment's start (an arc re-times its frame; timeouts do not)
+
+    def _arc_progress(self, f: SegmentFrame, x: Array) -> float:
+        """Arc length of the slider's projection onto the arc of ``f`` (its angle about the
+        arc's centre from the start, times R), within [0, length]."""
+        r = f.sign * f.radius
+        cx = f.origin[0] - r * math.sin(f.heading0)
+        cy = f.origin[1] + r * math.cos(f.heading0)
+        # the polar angle of the slider about the centre, measured from the start point's
+        turned = wrap_angle(
+            math.atan2(float(x[1]) - cy, float(x[0]) - cx)
+            - math.atan2(f.origin[1] - cy, f.origin[0] - cx)
+        )
+        return min(max(f.sign * turned * f.radius, 0.0), f.length)
 
     def _set_frame(self, i: int, x: Array, t: float) -> None:
         seg = self.segments[i]
         tx, ty, th = seg.target
+        if seg.kind == "arc":
+            # anchored where it was planned (the previous line ended there within its end
+            # tolerances): re-anchored at the measured pose, the arc would carry that line's
+            # residual error to the goal line; the MPC corrects it from the planned start
+            assert seg.start is not None
+            phi = wrap_angle(th - seg.start[2])
+            self.frame = SegmentFrame(
+                i,
+                "arc",
+                t,
+                (seg.start[0], seg.start[1]),
+                seg.start[2],
+                seg.radius * abs(phi),
+                1.0 if phi >= 0 else -1.0,
+                self.v,
+                seg.radius,
+            )
+            return
         if seg.kind == "translate" and self.line_hold > 0.0:
             # the planned line through the target along Θ: follow it from the slider's
             # projection when the slider is within line_hold of it (it ends heading Θ)
@@ -269,7 +363,11 @@ class Trajectory:
         if f.kind == "translate":
             finished = e[0] >= self._goal_length - self.goal_tol
             if finished:
-                lateral, heading = float(e[1]), wrap_angle(float(x[2]) - f.heading0)
+                # the last line ends on the goal's heading Θ, whichever way its frame was
+                # aimed (re-aimed from a displaced slider, heading0 is not Θ)
+                last = f.index + 1 >= len(self.segments)
+                goal_heading = self.segments[f.index].target[2] if last else f.heading0
+                lateral, heading = float(e[1]), wrap_angle(float(x[2]) - goal_heading)
                 off = abs(lateral) > self.end_lateral_tol or abs(heading) > self.end_heading_tol
                 if off and f.length < self._goal_length + self.end_overshoot:
                     # along the line but beside it or turned: extend the line, keep correcting
@@ -295,10 +393,19 @@ class Trajectory:
                         f"segment {f.index} ended {lateral * 1e3:+.1f} mm beside its line, "
                         f"heading {math.degrees(heading):+.1f}° off"
                     )
+        elif f.kind == "arc":
+            # path following: the reference is re-timed to the slider's projection onto the
+            # arc, so a slider ahead of the clock is not taken as off the arc. On an arc an
+            # along-track lead is a radial error in the turning frame, which the straight-line
+            # model does not see: held to the clock, the MPC pushed at 2–3 ū, ran 30 mm ahead
+            # and left the arc outwards (docs/control.md).
+            s_proj = self._arc_progress(f, x)
+            finished = s_proj >= f.length - self.goal_tol
+            self.frame = replace(f, t0=t - s_proj / f.speed)
         else:
             target = f.heading0 + f.sign * f.length
             finished = abs(wrap_angle(x[2] - target)) <= self.rot_tol
-        timed_out = (t - f.t0) > self.timeout_factor * f.duration + self.timeout_slack
+        timed_out = (t - self._t_start) > self.timeout_factor * f.duration + self.timeout_slack
         if not (finished or timed_out):
             return TrajectoryEvent("tracking", f"segment {f.index} ({f.kind})")
         status = "segment_done" if finished else "segment_timeout"
