@@ -136,10 +136,15 @@ def test_cli_rejects_bad_input_with_one_line(argv):
 
 
 def test_push_targets_off_axis_riccati_lands_closer_than_table_4(tmp_path):
+    # noisy-truth feedback: a property of the terminal weight, not of perception (the tracker's
+    # figure is the report's push-targets row)
     cfg = TargetsConfig(n=3, distance_m=(0.08, 0.10), bearing_rad=(0.4, 0.6))
-    ours = run_push_targets(seed=0, config=cfg)
+    ours = run_push_targets(seed=0, config=cfg, feedback="noisy-truth")
     table4 = run_push_targets(
-        seed=0, config=cfg, params=replace(PushControlParams(), riccati_terminal=False)
+        seed=0,
+        config=cfg,
+        params=replace(PushControlParams(), riccati_terminal=False),
+        feedback="noisy-truth",
     )
     m = ours["metrics"]
     assert m["statuses"] == {"goal_reached": 3} and len(m["runs"]) == 3
