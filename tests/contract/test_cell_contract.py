@@ -7,6 +7,7 @@ import time
 from typing import Any
 
 import numpy as np
+import pytest
 
 from server.protocol import (
     CELL_ESTOP,
@@ -182,7 +183,7 @@ def test_release_without_a_source_is_refused(lockstep_cell: RunningCell) -> None
 def test_frame_is_raw_arrays_with_a_json_header(lockstep_cell: RunningCell) -> None:
     info = _info(lockstep_cell)
     if "rgbd" not in info.capabilities:
-        return
+        pytest.skip(f"{info.driver} has no camera (no 'rgbd' capability)")
     payload, att = lockstep_cell.client_bus.request_raw(
         key(lockstep_cell.cell, "cell", CELL_FRAME), None, timeout_s=20.0
     )
