@@ -22,10 +22,10 @@ When no grasp of the fruit is feasible:
    through the approach, judged by the session's own verdict (the trajectory's end test on
    line, heading and distance, ``PushExecParams.target_tol_m``) and collision-free or not;
    the success fraction comes with its 95 % Wilson interval. A band that touches another
-   object, or whose interval's
-   lower bound is below ``min_band_success``, flags the plan. To keep a plan within 5 s, the
-   band's controller decides every ``band_subsample`` periods (H and d scaled; the simulated
-   world keeps the executing period and exact delays).
+   object, or whose interval's lower bound is below ``min_band_success``, flags the plan.
+   To keep a plan within 5 s, the band's controller decides every ``band_subsample`` periods
+   (H, d, H_m and the filter gains scaled to keep their durations; the simulated world keeps
+   the executing period and exact delays).
 
 All geometry comes from ``control_worker.grasp.selection`` (one obstacle model).
 """
@@ -74,10 +74,10 @@ class PushPlannerParams:
     # --- outcome band (docs/pick.md "Outcome band")
     # Monte-Carlo runs: 16 give a 95 % Wilson interval no wider than ±0.23 around the fraction
     band_runs: int = 16
-    # the band's controller decides every band_subsample periods with H and d scaled to keep
-    # their duration (the world keeps the executing period and its exact delays); 1 = the
-    # executing controller, whose 16 runs cost 3-4x a 5 s budget. At 4 the runs' final poses
-    # move by ~1 mm against it on the same worlds (`pushpick bench band`, docs/pick.md)
+    # the band's controller decides every band_subsample periods with H, d, H_m and the filter
+    # gains scaled to keep their durations (the world keeps the executing period and its exact
+    # delays); 1 = the executing controller, whose 16 runs cost ~5x a 5 s budget. What 4 costs
+    # in calibration: docs/pick.md (`pushpick sim band-calibration --subsample 1`)
     band_subsample: int = 4
     band_seed: int = 0
     band_confidence: float = 0.95  # of the success interval

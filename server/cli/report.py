@@ -630,6 +630,13 @@ def _speed() -> list[Experiment]:
             figures=(
                 Figure("Brier score", one("brier_score"), "{:.3f}"),
                 Figure("Brier score of the base rate", one("brier_score_base_rate"), "{:.3f}"),
+                Figure(
+                    "Brier score less the base rate's",
+                    lambda runs: at(runs[0], "brier_score") - at(runs[0], "brier_score_base_rate"),
+                    "{:+.3f}",
+                    "< 0",
+                    lambda v: v < 0.0,
+                ),
                 Figure("mean predicted success", one("mean_predicted"), "{:.0%}"),
                 Figure("observed success", one("observed_success"), "{:.0%}"),
                 Figure(
@@ -944,6 +951,16 @@ HEADLINE = (
         "bench-estop-browser",
         "click to cell latch (p95)",
         "dashboard E-STOP, click to cell latch (p95, two CPU burners)",
+    ),
+    Headline(
+        "band-calibration",
+        "Brier score less the base rate's",
+        "outcome band over 100 push jobs: Brier score less the base rate's (< 0: informative)",
+    ),
+    Headline(
+        "band-calibration",
+        "band planning CPU time (median)",
+        "a push plan with its 16-run outcome band, median CPU time",
     ),
     Headline(
         "bench-mpc",
