@@ -3,8 +3,12 @@ in-process experiments and the band calibration all end a push through ``PushSes
 
 from __future__ import annotations
 
+from dataclasses import replace
+
+import pytest
 from test_api_fakes import push_plan
 
+from control_worker.push.control import PushController
 from control_worker.push.execution import PushSession
 
 
@@ -41,3 +45,14 @@ def test_a_done_session_keeps_its_own_verdict() -> None:
     res = s.ended(1, [], {"steps": 1})
     assert res == s.result().model_copy(update={"details": {**s.result().details, "steps": 1}})
     assert not res.success and "from the plan's start pose" in res.reason
+
+
+def test_a_session_reuses_a_controller_built_for_its_push_only() -> None:
+    """The band's runs share one controller (its QPs are built once); a controller built for
+    other parameters than the session's push is refused."""
+    first = PushSession(push_plan(), "job-1")
+    again = PushSession(push_plan(), "job-2", controller=first.ctl)
+    assert again.ctl is first.ctl
+    other = PushController(replace(first.control, H=10))
+    with pytest.raises(ValueError, match="other parameters"):
+        PushSession(push_plan(), "job-3", controller=other)
