@@ -493,6 +493,7 @@ class CellRuntime:
         cell = self.cfg.cell
         ident = ident or f"cell-{os.getpid()}"
         inbox = self.bus.inbox()
+        frames: threading.Thread | None = None
         self.driver.connect()
         try:
             self.bus.subscribe(key(cell, "cell", CELL_CMD), inbox, "cmd")
@@ -526,15 +527,16 @@ class CellRuntime:
                 target=self._frame_loop, args=(stop,), daemon=True, name="cell-frames"
             )
             frames.start()
-            try:
-                self._loop(stop, inbox, state_pub, controllers, ident)
-            finally:
-                frames.join(timeout=10.0)
+            self._loop(stop, inbox, state_pub, controllers, ident)
         finally:
             try:
                 self.driver.stop()
             finally:
+                # Disconnected first: a driver may abandon a frame still being made (the sim's
+                # renderer process), which the frame thread would otherwise wait out.
                 self.driver.disconnect()
+                if frames is not None:
+                    frames.join(timeout=10.0)
 
     def _loop(self, stop: Any, inbox: Any, state_pub: Any, controllers: Any, ident: str) -> None:
         realtime = self.cfg.clock == "realtime"
@@ -655,7 +657,8 @@ class CellRuntime:
                 got = self.frame_reply(job(), t_s)
             except Exception as exc:  # noqa: BLE001 - a failed frame is the querier's error, not ours
                 if item is None:
-                    log.warning("cell %s: frame at %.3f s failed: %s", self.cfg.cell, t_s, exc)
+                    if not stop.is_set():  # a frame abandoned at the stop is no failure
+                        log.warning("cell %s: frame at %.3f s failed: %s", self.cfg.cell, t_s, exc)
                 else:
                     self.bus.reply_error(item, f"frame failed: {type(exc).__name__}: {exc}")
                 continue

@@ -143,6 +143,11 @@ class SimDriver(CellDriver):
     def disconnect(self) -> None:
         self.world.stop_motion()
         if self._pool is not None:
+            # A frame still rendering is abandoned, not waited for (the renderer's first frame
+            # includes its process start and Open3D's import: seconds). Its future then fails
+            # with BrokenProcessPool. ProcessPoolExecutor has no public terminate before 3.14.
+            for proc in list(getattr(self._pool, "_processes", {}).values()):
+                proc.terminate()
             self._pool.shutdown(wait=True, cancel_futures=True)
             self._pool = None
 
