@@ -93,6 +93,39 @@ def test_a_run_past_its_timeout_is_killed_and_reported(tmp_path: Path) -> None:
     assert res.error == "seed 0: timed out after 1 s" and res.runs == []
 
 
+def test_the_push_rows_draw_no_figures(tmp_path: Path) -> None:
+    pushes = [e for e in experiments() if e.command.startswith(("sim push ", "sim push-targets "))]
+    assert len(pushes) > 20
+    for e in pushes:
+        assert "--no-figures" in e.command and "--no-figures" in (e.quick_command or e.command), (
+            e.key
+        )
+    r = subprocess.run(
+        [sys.executable, "-m", "server.cli", "sim", "push-targets", "--n", "1"]
+        + ["--feedback", "noisy-truth", "--no-figures", "--out", str(tmp_path), "--json"],
+        capture_output=True,
+        text=True,
+    )
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["n"] == 1
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["metrics.json"]
+
+
+def test_the_quick_run_leaves_out_the_full_only_rows_and_says_so(tmp_path: Path) -> None:
+    left_out = [e.key for e in experiments() if not e.in_quick]
+    assert "ablation-mujoco-d---0" in left_out and "push-proposed-mujoco-ident-off" not in left_out
+    r = subprocess.run(
+        [sys.executable, "-m", "server.cli", "report", "--quick", "--only", "ablation-mujoco-d"]
+        + ["--out", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert r.returncode == 0, r.stderr
+    assert not (tmp_path / "ablation-mujoco-d---0.json").exists()  # not run
+    assert "Only the full run has `ablation-mujoco-d---0`." in (tmp_path / "results.md").read_text()
+
+
 def test_every_headline_names_a_figure_of_an_experiment() -> None:
     figures = {(e.key, f.label) for e in experiments() for f in e.figures}
     missing = [h for h in HEADLINE if (h.key, h.label) not in figures]

@@ -57,6 +57,7 @@ def register(groups: Groups) -> None:
     _add_plant_options(p)
     _add_set_option(p, "before the scenario's own settings; e.g. --set H=35 --set W_H=6,6000,6,0")
     _add_feedback_option(p)
+    _add_no_figures_option(p)
 
     t = groups.command(
         "sim",
@@ -81,6 +82,7 @@ def register(groups: Groups) -> None:
     _add_plant_options(t, mismatch=False)
     _add_set_option(t, "e.g. --set riccati_terminal=false")
     _add_feedback_option(t)
+    _add_no_figures_option(t)
 
     b = groups.command(
         "bench",
@@ -131,6 +133,15 @@ def register(groups: Groups) -> None:
     )
     v.add_argument("--out", metavar="DIR", help="also write the report to DIR/mit_push.json")
     v.add_argument("--json", action="store_true", help="print the report as one JSON object")
+
+
+def _add_no_figures_option(p: argparse.ArgumentParser) -> None:
+    p.add_argument(
+        "--no-figures",
+        action="store_true",
+        help="write no PNG figure (drawing them costs seconds of CPU a run; the metrics are "
+        "the same)",
+    )
 
 
 def _add_plant_options(p: argparse.ArgumentParser, mismatch: bool = True) -> None:
@@ -253,7 +264,8 @@ def _sim_push(args: argparse.Namespace) -> int:
             name, seed=args.seed, conditions=cond, params=base, progress=bar, feedback=args.feedback
         )
         write_json(folder / "metrics.json", run.metrics)
-        write_figures(run, folder)
+        if not args.no_figures:
+            write_figures(run, folder)
         _save_log(run, folder / "log.npz")
         m = run.metrics
         info(
@@ -288,7 +300,8 @@ def _sim_push_targets(args: argparse.Namespace) -> int:
     )
     m = result["metrics"]
     write_json(root / "metrics.json", m)
-    write_targets_figure(result, root)
+    if not args.no_figures:
+        write_targets_figure(result, root)
     info(
         f"{m['n']} pushes: final distance to the target"
         f" median {m['final_distance_m_p50'] * 1e3:.1f} mm,"

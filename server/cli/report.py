@@ -83,16 +83,18 @@ def _push(
     seeds: tuple[int, ...] = (0, 1, 2),
     quick: tuple[int, ...] = (0,),
     area: str = "Pushing MPC",
+    in_quick: bool = True,
 ) -> Experiment:
     """One `sim push` scenario over seeds; `args` carries the scenario, plant and feedback."""
     return Experiment(
         key=key,
         area=area,
         what=what,
-        command=f"sim push {args} --seed {{seed}} --out {{out}} --json",
+        command=f"sim push {args} --seed {{seed}} --no-figures --out {{out}} --json",
         seeds=seeds,
         quick_seeds=quick,
         figures=figures,
+        in_quick=in_quick,
     )
 
 
@@ -242,6 +244,7 @@ def _ablations() -> list[Experiment]:
                     ),
                     seeds=seeds,
                     area="Pushing MPC: one contribution off at a time (`proposed`, noisy-truth)",
+                    in_quick=plant == "model",
                 )
             )
     return out
@@ -259,7 +262,6 @@ def experiments() -> list[Experiment]:
             "--scenario proposed --plant model --feedback tracker",
             STRAIGHT + TRACKING,
             seeds=seeds20,
-            quick=(0, 1),
         ),
         _push(
             "push-proposed-model-noisy-truth",
@@ -302,8 +304,11 @@ def experiments() -> list[Experiment]:
             seeds=(0, 1),
         ),
     ]
+    # The quick run has the MuJoCo rows at the default (identification off); identification
+    # itself stays in it through the model-mismatch row above.
     for on, flag in (("off", ""), ("on", f" {ident}")):
         mj = "--plant mujoco --feedback tracker" + flag
+        quick_too = on == "off"
         exps += [
             _push(
                 f"push-proposed-mujoco-ident-{on}",
@@ -311,6 +316,7 @@ def experiments() -> list[Experiment]:
                 f"--scenario proposed {mj}",
                 STRAIGHT,
                 seeds=seeds5,
+                in_quick=quick_too,
             ),
             _push(
                 f"push-disturbance-mujoco-ident-{on}",
@@ -318,6 +324,7 @@ def experiments() -> list[Experiment]:
                 f"--scenario disturbance {mj}",
                 DISTURBANCE,
                 seeds=seeds5,
+                in_quick=quick_too,
             ),
             _push(
                 f"push-trajectory-mujoco-ident-{on}",
@@ -325,18 +332,21 @@ def experiments() -> list[Experiment]:
                 f"--scenario trajectory {mj}",
                 TRAJECTORY,
                 seeds=seeds5,
+                in_quick=quick_too,
             ),
             _push(
                 f"push-proposed-split-ident-{on}",
                 f"`proposed`, MuJoCo plant, table μ 0.40 / 0.25 left / right, ident {on}",
                 f"--scenario proposed {mj} --split-friction 0.4,0.25",
                 STRAIGHT,
+                in_quick=quick_too,
             ),
             _push(
                 f"push-disturbance-split-ident-{on}",
                 f"`disturbance`, MuJoCo plant, split table, ident {on}",
                 f"--scenario disturbance {mj} --split-friction 0.4,0.25",
                 DISTURBANCE,
+                in_quick=quick_too,
             ),
         ]
     exps += _ablations()
@@ -387,13 +397,13 @@ def experiments() -> list[Experiment]:
 
 def _push_targets(plant: str, feedback: str) -> Experiment:
     n = {"tracker": 30, "noisy-truth": 100}[feedback] if plant == "model" else 20
-    args = f"--plant {plant} --feedback {feedback} --seed 1 --out {{out}} --json"
+    args = f"--plant {plant} --feedback {feedback} --seed 1 --no-figures --out {{out}} --json"
     return Experiment(
         key=f"push-targets-{plant}-{feedback}",
         area="Pushing MPC",
         what=f"push jobs to random targets, {plant} plant, {feedback}",
         command=f"sim push-targets --n {n} {args}",
-        quick_command=f"sim push-targets --n 8 {args}",
+        quick_command=f"sim push-targets --n 4 {args}",
         figures=(
             Figure(
                 "median final distance to the target",
@@ -413,8 +423,10 @@ def _push_targets(plant: str, feedback: str) -> Experiment:
 
 # Scenes per pick-scenes row: a scene costs ~18 s of CPU here (perception, the band, the pushes
 # on the camera stream), so the seed's n = 200 would take an hour per row; 40 keep the three
-# rows inside the report's budget.
+# rows inside the report's budget. The quick run's 4 scenes of seed 1 are two that need a push
+# and two that do not.
 PICK_SCENES = 40
+PICK_SCENES_QUICK = 4
 
 
 def _pick_scenes(feedback: str, plant: str = "model") -> Experiment:
@@ -432,7 +444,7 @@ def _pick_scenes(feedback: str, plant: str = "model") -> Experiment:
         what=f"cluttered-scene picks (seed §6), camera perception, pushes on {feedback} "
         f"feedback{where}",
         command=f"sim pick-scenes --n {PICK_SCENES} {args}",
-        quick_command=f"sim pick-scenes --n 10 {args}",
+        quick_command=f"sim pick-scenes --n {PICK_SCENES_QUICK} {args}",
         figures=(
             Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
             Figure("success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)),
@@ -626,7 +638,7 @@ def _speed() -> list[Experiment]:
             area="Service and safety",
             what="the outcome band's predicted success against executed push jobs",
             command="sim band-calibration --n 100 --seed 0 --workers 2 --out {out} --json",
-            quick_command="sim band-calibration --n 10 --seed 0 --workers 2 --out {out} --json",
+            quick_command="sim band-calibration --n 4 --seed 0 --workers 2 --out {out} --json",
             figures=(
                 Figure("Brier score", one("brier_score"), "{:.3f}"),
                 Figure("Brier score of the base rate", one("brier_score_base_rate"), "{:.3f}"),
@@ -793,7 +805,7 @@ def _speed() -> list[Experiment]:
             area="Service and safety",
             what="the dashboard's E-STOP in headless Chromium (software WebGL), two CPU burners",
             command="bench estop-browser --clicks 20 --burners 2 --json",
-            quick_command="bench estop-browser --clicks 5 --burners 2 --json",
+            quick_command="bench estop-browser --clicks 3 --burners 2 --json",
             figures=(
                 Figure(
                     "click to cell latch (median)", one("click_to_latch_median_ms"), "{:.0f} ms"
@@ -997,7 +1009,8 @@ def register(groups: Groups) -> None:
     p.add_argument(
         "--quick",
         action="store_true",
-        help="fewer seeds and scenes (≤ 10 minutes): what a contributor runs before a change",
+        help="one seed, fewer scenes and trials, and no MuJoCo rows with identification on or "
+        "ablations (≤ 10 minutes): what a contributor runs before a change",
     )
     p.add_argument("--out", default="docs/results", help="output folder (default docs/results)")
     p.add_argument("--jobs", type=int, default=2, help="experiments run at once (default 2)")
@@ -1036,6 +1049,8 @@ def _report(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if args.render_only:
         exps = []
+    left_out = [e.key for e in exps if not e.in_quick] if args.quick else []
+    exps = [e for e in exps if e.key not in left_out]
     t0 = time.perf_counter()
     ran = {o.experiment.key: o for o in run_all(exps, out, args.quick, args.jobs, info)}
     if ran:
@@ -1047,7 +1062,7 @@ def _report(args: argparse.Namespace) -> int:
     # results.md shows every experiment: the ones just run, and (with --only) what earlier runs
     # wrote for the others, each row under the commit it was run at.
     outcomes = [ran.get(e.key) or load(e, out) for e in every]
-    (out / "results.md").write_text(render([o for o in outcomes if o], args.quick))
+    (out / "results.md").write_text(render([o for o in outcomes if o], args.quick, left_out))
     info(f"wrote {out / 'results.md'}")
     if args.readme:
         readme = Path(args.readme)
