@@ -166,3 +166,54 @@ def test_tracker_noise_on_a_straight_push_does_not_move_c():
     assert ident.estimate().updates_offset > 20
     assert ident.c == pytest.approx(P.model().c, rel=0.02)
     assert abs(ident.offset_y) < 0.002
+
+
+def test_a_slide_informs_mu_p_but_holds_c_and_the_offset():
+    """In a slide the brick's contact point moves with the pusher less the slip, measured from
+    two noisy p_y readings: 1 mm of tracker noise on a 10 mm slip read as a turn moved c (to its
+    lower bound on MuJoCo). A window with a commanded slide updates μ_p only."""
+    truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p)  # the model's own c: nothing to learn
+    ident = PushIdentifier(P)
+    rng = np.random.default_rng(3)
+    for py in (0.015, -0.015, 0.01, -0.01) * 3:
+        x = np.array([0.0, 0.0, 0.0, py])
+        u = np.array([0.01, -math.copysign(0.02, py)])
+        ident.observe(x, np.zeros(2), False, in_contact=False)
+        for _ in range(11):
+            x = truth.integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
+            noisy = x + np.array([0, 0, rng.normal(0, P.ident_theta_sigma), rng.normal(0, 1e-3)])
+            ident.observe(noisy, u, True, in_contact=True)
+    est = ident.estimate()
+    assert est.updates_mu >= 6
+    assert (est.c, est.offset_y, est.updates_c) == (P.model().c, 0.0, 0)
+
+
+def test_the_tracker_s_heading_noise_on_a_straight_push_does_not_collapse_c():
+    """The tracker's heading error is larger than ident_theta_sigma (p95 ≈ 1.8°) and enters
+    its p_y too (the contact is seen from the tracked pose: δp_y = −p_x δθ). Windows picked by
+    their measured turn were the noisy ones, a turn without a cause, which reads as c → 0 (on
+    MuJoCo `proposed` c fell to its lower bound); excitation is the commanded turn."""
+    rng = np.random.default_rng(2)
+    ident = PushIdentifier(P)
+    x = np.zeros(4)
+    u = np.array([0.005, 0.0])
+    ident.observe(x, np.zeros(2), False, in_contact=False)
+    for _ in range(600):
+        x = P.model().integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
+        dth = rng.normal(0.0, math.radians(1.0))
+        seen = x + np.array([0.0, 0.0, dth, -P.model().p_x * dth])
+        ident.observe(seen, u, False, in_contact=True)
+    assert ident.estimate().updates_c == 0
+    assert ident.c == P.model().c
+
+
+def test_a_commanded_turn_measures_c_and_leaves_the_offset_alone():
+    """Sticking turns at p_y = ∓25 mm of a slider whose c is 1.4 × the model's, with its centre
+    of friction on the geometric centre: c is found and o_y stays 0. Updated jointly, most of
+    each turn's innovation went into o_y (−1.6 mm on MuJoCo's symmetric brick)."""
+    truth = PusherSlider(P.a, P.b, P.mu_p, c=1.4 * P.model().c)
+    ident = PushIdentifier(QUIET)
+    _drive(ident, truth, [(0.005, 0.0)] * 60, (0.0, 0.0, 0.0, -0.025))
+    assert ident.estimate().updates_c > 3
+    assert ident.c == pytest.approx(truth.c, rel=0.05)
+    assert abs(ident.offset_y) < 2e-4

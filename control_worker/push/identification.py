@@ -9,7 +9,7 @@ Three parameters of the quasi-static model (``pusher_slider``) are estimated dur
   the model it linearises is centred on the centre of friction (the bias term);
 * the pusher–slider friction **μ_p**.
 
-c and o_y — every window. With p_x = −a/2 and p'_y = p_y − o_y, the
+c and o_y — every window without a commanded slide. With p_x = −a/2 and p'_y = p_y − o_y, the
 sticking map gives θ̇ (c² + p_x² + p'_y²) = p_x v_t − p'_y v_n for the pusher velocity
 (v_n, v_t) in S. With θ₁ = c² + o_y² and θ₂ = o_y it is linear in the parameters,
 
@@ -61,7 +61,7 @@ class IdentEstimate:
     offset_y: float  # m, centre of friction along the face, in S
     c_sigma: float  # m, 1σ of c from the filter's covariance
     updates_c: int  # sticking windows that moved the c estimate (excited)
-    updates_offset: int  # sticking windows used for o_y
+    updates_offset: int  # sticking windows without a commanded turn, used for o_y
     updates_mu: int  # sliding windows used for μ_p
 
     def as_dict(self) -> dict[str, float | int]:
@@ -148,10 +148,13 @@ class PushIdentifier:
         us = np.array([w[1] for w in win[1:]])  # executed between z0 and z1
         slid = any(w[2] for w in win[1:])
         dpy_meas = float(z1[3] - z0[3])
-        changed = self._update_c(z0, z1, us, dpy_meas, float(np.mean([w[0][3] for w in win])))
         if slid:
-            changed = self._update_mu(z0, us, dpy_meas) or changed
-        return changed
+            # c and o_y hold: the brick's contact-point motion in a slide is the pusher's
+            # less a slip of 5–20 mm measured from two noisy, delayed p_y readings, whose
+            # error reads as a turn the model does not explain (on MuJoCo the initial slides
+            # of a straight push took c to its lower bound on 4 of 5 seeds)
+            return self._update_mu(z0, us, dpy_meas)
+        return self._update_c(z0, z1, us, dpy_meas, float(np.mean([w[0][3] for w in win])))
 
     def _jumped(self, z_prev: Array, z: Array) -> bool:
         """Whether the slider moved between two periods by more than any command can move it
@@ -173,29 +176,37 @@ class PushIdentifier:
         r = (den * (math.sqrt(2.0) * p.ident_theta_sigma + 0.0005)) ** 2
         r += (sx * p.ident_py_sigma / math.sqrt(len(us))) ** 2
         r += 2.0 * (px * p.ident_py_sigma) ** 2  # the slip, from two p_y measurements
-        # excited: the turn is beyond ident_min_dtheta and 3σ of its own noise (two headings)
-        excited = abs(dth) >= max(p.ident_min_dtheta, 3.0 * math.sqrt(2.0) * p.ident_theta_sigma)
+        # excited: the turn the commands ask for (the sticking map at the current estimate)
+        # is beyond ident_min_dtheta and 3σ of the tracked turn's noise (two headings). Judged
+        # on the measured turn, the windows whose heading noise happened to be large were
+        # the ones kept: a turn without a cause reads as c → 0, and a straight MuJoCo push
+        # took c to its lower bound through them (the noise test)
+        c2_now, oy_now = float(self.theta[0] - self.theta[1] ** 2), float(self.theta[1])
+        pyc = py - oy_now
+        dth_cmd = float((px * us[:, 1] - pyc * us[:, 0]).sum() * Ts) / (
+            c2_now + px * px + pyc * pyc
+        )
+        excited = abs(dth_cmd) >= max(
+            p.ident_min_dtheta, 3.0 * math.sqrt(2.0) * p.ident_theta_sigma
+        )
         c2_held = float(self.theta[0] - self.theta[1] ** 2)
         self.P = self.P + np.diag([p.ident_random_walk * self.model0.c**2, 1e-8]) ** 2
-        if excited:
-            S = float(phi @ self.P @ phi) + r
-            K = (self.P @ phi) / S
-            self.theta = self.theta + K * (y - float(phi @ self.theta))
-            self.P = self.P - np.outer(K, phi @ self.P)
-        else:
-            # a window that barely turned says nothing about c: c is held and only o_y
-            # learns from the straight push (a scalar update of θ₂ alone)
-            S = phi[1] ** 2 * self.P[1, 1] + r
-            k = self.P[1, 1] * phi[1] / S
-            self.theta[1] += k * (y - float(phi @ self.theta))
-            self.P[1, 1] -= k * phi[1] * self.P[1, 1]
+        # one parameter per window: a commanded turn measures c (θ₁ with o_y held), a
+        # straight push o_y (θ₂ with c held). Updated jointly from one scalar, a turn at
+        # |p_y| ≈ 25 mm put most of its innovation into o_y (its regressor 2 Δθ p_y + s_x
+        # against a ±1 cm prior): −1.6 mm on a symmetric brick, a steady 3° heading error
+        j = 0 if excited else 1
+        S = phi[j] ** 2 * self.P[j, j] + r
+        k = self.P[j, j] * phi[j] / S
+        self.theta[j] += k * (y - float(phi @ self.theta))
+        self.P[j, j] -= k * phi[j] * self.P[j, j]
         self.P = 0.5 * (self.P + self.P.T)
         # physical bounds: c within its range, |o_y| ≤ b/4 (projection keeps θ₁ consistent)
         oy = float(np.clip(self.theta[1], -self.oy_max, self.oy_max))
         c2 = self.theta[0] - self.theta[1] ** 2 if excited else c2_held
         c2 = float(np.clip(c2, self.c_lo**2, self.c_hi**2))
         self.theta = np.array([c2 + oy * oy, oy])
-        self._n_o += 1
+        self._n_o += int(not excited)
         self._n_c += int(excited)
         return True
 
