@@ -76,7 +76,7 @@ class PushPlannerParams:
     band_runs: int = 16
     # the band's controller decides every band_subsample periods with H, d, H_m and the filter
     # gains scaled to keep their durations (the world keeps the executing period and its exact
-    # delays); 1 = the executing controller, whose 16 runs cost ~5x a 5 s budget. What 4 costs
+    # delays); 1 = the executing controller, 4.6x the CPU (18 s a plan, median). What 4 costs
     # in calibration: docs/pick.md (`pushpick sim band-calibration --subsample 1`)
     band_subsample: int = 4
     band_seed: int = 0

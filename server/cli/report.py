@@ -631,39 +631,60 @@ def _meso() -> list[Experiment]:
     ]
 
 
+def _band_calibration(
+    key: str, what: str, options: str = "", timeout_s: float = 3600.0, in_quick: bool = True
+) -> Experiment:
+    """The band's calibration over 100 push jobs (``options``: the band's, e.g. its subsample)."""
+    cmd = "sim band-calibration --n {n} --seed 0 --workers 2 " + options + "--out {out} --json"
+    return Experiment(
+        key=key,
+        area="Service and safety",
+        what=what,
+        command=cmd.format(n=100, out="{out}"),
+        quick_command=cmd.format(n=4, out="{out}"),
+        timeout_s=timeout_s,
+        in_quick=in_quick,
+        figures=(
+            Figure("Brier score", one("brier_score"), "{:.3f}"),
+            Figure("Brier score of the base rate", one("brier_score_base_rate"), "{:.3f}"),
+            Figure(
+                "Brier score less the base rate's",
+                lambda runs: at(runs[0], "brier_score") - at(runs[0], "brier_score_base_rate"),
+                "{:+.3f}",
+                "< 0",
+                lambda v: v < 0.0,
+            ),
+            Figure("mean predicted success", one("mean_predicted"), "{:.0%}"),
+            Figure("observed success", one("observed_success"), "{:.0%}"),
+            Figure("flagged plans that succeeded", one("flagged.observed_success"), "{:.0%}"),
+            Figure("unflagged plans that succeeded", one("not_flagged.observed_success"), "{:.0%}"),
+            Figure(
+                "outcomes inside the band's 95 % interval",
+                one("outcome_within_interval_share"),
+                "{:.0%}",
+            ),
+            Figure(
+                "band planning CPU time (median)",
+                one("plan_cpu_s_p50"),
+                "{:.2f} s",
+                "≤ 5 s",
+                le(5.0),
+            ),
+        ),
+    )
+
+
 def _speed() -> list[Experiment]:
     return [
-        Experiment(
-            key="band-calibration",
-            area="Service and safety",
-            what="the outcome band's predicted success against executed push jobs",
-            command="sim band-calibration --n 100 --seed 0 --workers 2 --out {out} --json",
-            quick_command="sim band-calibration --n 4 --seed 0 --workers 2 --out {out} --json",
-            figures=(
-                Figure("Brier score", one("brier_score"), "{:.3f}"),
-                Figure("Brier score of the base rate", one("brier_score_base_rate"), "{:.3f}"),
-                Figure(
-                    "Brier score less the base rate's",
-                    lambda runs: at(runs[0], "brier_score") - at(runs[0], "brier_score_base_rate"),
-                    "{:+.3f}",
-                    "< 0",
-                    lambda v: v < 0.0,
-                ),
-                Figure("mean predicted success", one("mean_predicted"), "{:.0%}"),
-                Figure("observed success", one("observed_success"), "{:.0%}"),
-                Figure(
-                    "outcomes inside the band's 95 % interval",
-                    one("outcome_within_interval_share"),
-                    "{:.0%}",
-                ),
-                Figure(
-                    "band planning CPU time (median)",
-                    one("plan_cpu_s_p50"),
-                    "{:.2f} s",
-                    "≤ 5 s",
-                    le(5.0),
-                ),
-            ),
+        _band_calibration(
+            "band-calibration", "the outcome band's predicted success against executed push jobs"
+        ),
+        _band_calibration(
+            "band-calibration-subsample-1",
+            "the same with the band's runs on the executing controller (the shortcut's cost)",
+            "--subsample 1 ",
+            timeout_s=7200.0,  # ~55 min of wall time here beside other work; 4.6x the band's CPU
+            in_quick=False,
         ),
         Experiment(
             key="bench-mpc",
@@ -973,6 +994,16 @@ HEADLINE = (
         "band-calibration",
         "band planning CPU time (median)",
         "a push plan with its 16-run outcome band, median CPU time",
+    ),
+    Headline(
+        "band-calibration-subsample-1",
+        "Brier score less the base rate's",
+        "the same band on the executing controller: Brier score less the base rate's",
+    ),
+    Headline(
+        "band-calibration-subsample-1",
+        "band planning CPU time (median)",
+        "… and its plan's median CPU time",
     ),
     Headline(
         "bench-mpc",
