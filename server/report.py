@@ -214,7 +214,7 @@ def load(exp: Experiment, out: Path) -> Outcome | None:
     values = reduce(exp, runs) if not rec["error"] else {}
     command = rec["command"].removeprefix("pushpick ")
     seeds = tuple(rec["seeds"])
-    cpu = rec.get("cpu_s", 0.0)  # a record without it reads as 0
+    cpu = rec.get("cpu_s") or 0.0  # a record without it (or null: not measured) reads as 0
     return Outcome(
         exp, command, seeds, runs, rec["error"], rec["wall_s"], values, rec["stamp"], cpu
     )
@@ -285,11 +285,16 @@ def header(outcomes: Sequence[Outcome], quick: bool) -> str:
             return next(iter(seen))
         return ", ".join(f"{k} ({n} experiments)" for k, n in seen.items())
 
-    loads = [float(st["load"]) for st in stamps]
+    # a record written from a command's own --json output, not by this runner, has no load
+    loads = [float(st["load"]) for st in stamps if st.get("load") is not None]
+    unknown = len(stamps) - len(loads)
+    span = f"{min(loads):.1f}–{max(loads):.1f}" if loads else "not recorded"
+    if loads and unknown:
+        span += f" ({unknown} experiments without a recorded load)"
     kind = "quick" if quick else "full"
     return (
         f"commit {counted('commit')} · {counted('date')} · {counted('cpus')} CPUs · "
-        f"1-min load at the start {min(loads):.1f}–{max(loads):.1f} · {kind} run"
+        f"1-min load at the start {span} · {kind} run"
     )
 
 

@@ -16,7 +16,9 @@ from server.report import (
     README_END,
     Experiment,
     Figure,
+    Outcome,
     Share,
+    header,
     headline_table,
     le,
     load,
@@ -171,3 +173,14 @@ def test_splice_replaces_only_between_the_markers_and_refuses_a_readme_without_t
     )
     assert r.returncode == 2 and r.stderr.count("\n") == 1, (r.returncode, r.stderr)
     assert bare.read_text() == "no markers\n"
+
+
+def test_the_header_gives_the_load_only_of_records_that_have_one() -> None:
+    exp = Experiment(key="k", area="Speed", what="w", command="bench mpc --json", figures=())
+    stamps = [
+        {"commit": "abc1234", "date": "2026-12-17", "cpus": 2, "load": 1.25},
+        {"commit": "abc1234", "date": "2026-12-17", "cpus": 2, "load": 3.5},
+        {"commit": "def5678", "date": "2026-12-17", "cpus": 2, "load": None},
+    ]
+    line = header([Outcome(exp, exp.command, (0,), [], stamp=st) for st in stamps], quick=False)
+    assert "1-min load at the start 1.2–3.5 (1 experiments without a recorded load)" in line
