@@ -15,6 +15,8 @@ from typing import Any
 
 import httpx
 
+from server.protocol import TERMINAL_STATES
+
 
 def free_port() -> int:
     with socket.socket() as s:
@@ -96,7 +98,7 @@ class UpService:
         while count() < n:
             job = http.get(f"/jobs/{job_id}").json()
             tail = (self.tmp / "up.log").read_text(errors="replace")[-4000:]
-            assert job["state"] not in ("succeeded", "failed", "cancelled", "rejected"), (
+            assert job["state"] not in TERMINAL_STATES, (
                 f"the push ended before {n} telemetry messages ({count()} seen): {job}\n{tail}"
             )
             assert time.monotonic() < deadline, (

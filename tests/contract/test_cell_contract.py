@@ -9,6 +9,7 @@ from typing import Any
 import numpy as np
 import pytest
 
+from server.bus import BusError
 from server.protocol import (
     CELL_ESTOP,
     CELL_ESTOP_RELEASE,
@@ -182,11 +183,12 @@ def test_release_without_a_source_is_refused(lockstep_cell: RunningCell) -> None
 
 def test_frame_is_raw_arrays_with_a_json_header(lockstep_cell: RunningCell) -> None:
     info = _info(lockstep_cell)
-    if "rgbd" not in info.capabilities:
-        pytest.skip(f"{info.driver} has no camera (no 'rgbd' capability)")
-    payload, att = lockstep_cell.client_bus.request_raw(
-        key(lockstep_cell.cell, "cell", CELL_FRAME), None, timeout_s=20.0
-    )
+    frame_key = key(lockstep_cell.cell, "cell", CELL_FRAME)
+    if "rgbd" not in info.capabilities:  # the contract: an error reply when there is no camera
+        with pytest.raises(BusError, match="has no camera"):
+            lockstep_cell.client_bus.request_raw(frame_key, None, timeout_s=20.0)
+        return
+    payload, att = lockstep_cell.client_bus.request_raw(frame_key, None, timeout_s=20.0)
     assert att is not None
     h = decode(FrameHeader, att)
     cam = next(c for c in info.cameras if c.name == h.camera)
