@@ -1,12 +1,12 @@
 """The MPC's decisions pinned against the OSQP formulation it replaced.
 
 ``tests/data/mpc_osqp_pins.json`` holds, for each case below, what the uncondensed OSQP
-problems of ``control_worker/push/mpc.py`` at a5bf079 decided when solved to 1e-10 (polished):
-the command u, the winning mode, the three family costs J and which families were feasible,
-and the winner's predicted δx. It was written by ``tests/record_mpc_pins.py`` at that code
-(``git show <commit>:tests/record_mpc_pins.py``, commit named in the file). The condensed QPs
-must make the same decisions: u within 1e-5 m/s, costs within 1e-5, same mode, same
-feasibility.
+problems of ``control_worker/push/mpc.py`` decided when solved to 1e-10 (polished, so the
+problems' solutions rather than a tolerance's approximation): the command u, the winning
+mode, the three family costs J, which families were feasible, and the winner's predicted δx.
+The recorder and the OSQP code are in the commit the file names
+(``git show 149e1c1:tests/record_mpc_pins.py``). The condensed QPs must make the same
+decisions: u within 1e-5 m/s, costs within 1e-5, same mode, same feasibility.
 """
 
 from __future__ import annotations

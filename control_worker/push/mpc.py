@@ -6,7 +6,7 @@ Three QPs per control period, one per mode schedule of family (9):
 * ``SL``: sliding left for the first H_m steps, then sticking;
 * ``SR``: sliding right for the first H_m steps, then sticking.
 
-Each QP, over ``z = [δu_0 … δu_{H-1}, δx_1 … δx_H]``::
+Each QP is problem (8) over δu_0 … δu_{H-1} and δx_1 … δx_H::
 
     min  δx_Hᵀ W_H δx_H + Σ_{n=1}^{H-1} δx_nᵀ W δx_n + Σ_{n=0}^{H-1} δu_nᵀ R δu_n
     s.t. δx_1     = δx_0 + T_s (G_j(x_0)(ū + δu_0) − ẋ*_0)     first step: nonlinear model at x_0
@@ -20,10 +20,17 @@ ends or during a rotation). The affine term ``f_j(x*, ū) − ẋ*_n`` is zero f
 straight line; for the sliding schedules it is the nominal sliding motion, kept so that the
 sliding predictions are first-order exact.
 
-Speed: the three OSQP problems are built once. Per period only the first-step entries of A
-(G_j(x_0) and the exact cone row), and the vectors l, u change; they are updated in place
-and the solve is warm-started. Internally lengths are in mm (variables scaled by 1000) so
-that OSQP's absolute tolerances mean something for millimetre-sized deviations.
+Condensed: the dynamics are eliminated, so each QP is in δu alone (2H variables). For n ≥ 1
+the step matrices are constant per model, so δx_n = Φ_n δx_1 + Σ_k Γ_{n,k} δu_k + Ψ_n a with
+δx_1 = c_1 + T_s G_j(x_0) δu_0 and a the affine terms. Φ, Γ, Ψ and every product of them
+with the cost and the constraint rows are computed when the model is set (``__init__``,
+``set_model``); per period only the δu_0 blocks of the Hessian and of the constraint rows
+(through G_j(x_0) and the exact cone row) and the vectors change. The cost J reported per
+family is the full (8), constant included, evaluated on the solution's δx and δu.
+Solver: DAQP (dual active-set, dense, warm-started from the previous period's active set):
+exact active-set solutions and, at 40 variables, faster than proxsuite's dense solver
+(docs/control.md). Internally lengths are in mm (variables scaled by 1000), so that the
+solver's absolute feasibility tolerance is 1e-6 mm (mm/s) against millimetre-sized deviations.
 """
 
 from __future__ import annotations
@@ -32,9 +39,8 @@ import math
 import time
 from dataclasses import dataclass
 
+import daqp
 import numpy as np
-import osqp
-import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from control_worker.push.params import PushControlParams
@@ -42,9 +48,22 @@ from control_worker.push.pusher_slider import MODES, Mode, PusherSlider
 
 Array = NDArray[np.float64]
 
-_SCALE = 1000.0  # variables in mm and mm/s inside OSQP
-_COST_SCALE = 1.0e4  # OSQP objective = _COST_SCALE · J  (keeps P entries O(0.1–10))
-_OK = {"solved", "solved inaccurate"}
+_SCALE = 1000.0  # variables in mm/s inside the solver
+_COST_SCALE = 1.0e4  # solver objective = _COST_SCALE · J (+ a constant); Hessian entries O(0.1–10)
+_H_SCALE = 2.0 * _COST_SCALE / _SCALE**2  # J = Uᵀ H U + 2 qᵀ U + κ, U = v / _SCALE
+_F_SCALE = 2.0 * _COST_SCALE / _SCALE
+_INF = 1e30  # DAQP's infinity
+# DAQP's exit flags (daqp/include/constants.h)
+_EXIT = {
+    2: "solved (soft)",
+    1: "solved",
+    -1: "primal infeasible",
+    -2: "cycling",
+    -3: "unbounded",
+    -4: "iteration limit",
+    -5: "nonconvex",
+    -6: "overdetermined initial active set",
+}
 
 
 @dataclass(frozen=True)
@@ -66,232 +85,219 @@ class MPCSolution:
         return self.mode is not None
 
 
-class _FamilyQP:
-    """One schedule's QP, built once; `solve` updates only what changes."""
+@dataclass(frozen=True)
+class ModeData:
+    """A mode's model-dependent numbers at the nominal (x* = 0, ū): the forward-Euler matrices
+    (6), the linearised cone rows E δx + D δu ≤ g of (7) and the nominal velocity f_j(x*, ū)."""
 
-    def __init__(self, model: PusherSlider, p: PushControlParams, schedule: tuple[Mode, ...]):
-        self.model, self.p, self.schedule = model, p, schedule
+    Ad: Array
+    Bd: Array
+    E: Array
+    D: Array
+    g: Array
+    f: Array
+
+
+def model_data(model: PusherSlider, p: PushControlParams) -> dict[Mode, ModeData]:
+    """Every model-dependent number of the QPs, per mode (computed once for the three QPs)."""
+    x_nom = np.zeros(4)
+    u_nom = np.asarray(p.u_nom, dtype=float)
+    out: dict[Mode, ModeData] = {}
+    for mode in MODES:
+        Ad, Bd = model.discretize(*model.linearize(x_nom, u_nom, mode), p.Ts)
+        E, D, g = model.cone_constraints(x_nom, u_nom, mode, p.cone_margin)
+        out[mode] = ModeData(Ad, Bd, E, D, g, model.xdot_mode(x_nom, u_nom, mode))
+    return out
+
+
+class _FamilyQP:
+    """One schedule's condensed QP over v = [δu_0 … δu_{H-1}, δx_1] (mm/s, mm).
+
+    The Hessian and every row but the first step's are constant per model; per period the
+    δu_0 columns of the first-step rows (δx_1 − T_s G_j(x_0) δu_0 = c_1 and the exact cone
+    rows) and the vectors change. One DAQP workspace, warm-started from the previous
+    period's active set."""
+
+    def __init__(
+        self,
+        model: PusherSlider,
+        p: PushControlParams,
+        schedule: tuple[Mode, ...],
+        data: dict[Mode, ModeData] | None = None,
+        W_H: Array | None = None,
+    ):
+        self.p, self.schedule, self.H = p, schedule, p.H
         H = p.H
         self.u_nom = np.asarray(p.u_nom, dtype=float)
-        self.n = 2 * H + 4 * H
-
-        rows, cols, vals, keep, cone_u = self._assemble(model)
-        # the sparsity pattern holds every entry that is non-zero for this model or for a
-        # different one, so that set_model can update the values in place
-        other = PusherSlider(model.a, model.b, 0.7 * model.mu_p + 0.05, c=1.3 * model.c)
-        keep = np.logical_or(keep, self._assemble(other)[3])
-        self._assemble(model)
-        self._keep = keep
-        self._rows, self._cols = rows[keep], cols[keep]
-        A = sp.csc_matrix((vals[keep], (self._rows, self._cols)), shape=(self.m, self.n))
-        A.sort_indices()
-        if A.nnz != int(keep.sum()):
-            raise RuntimeError("duplicate entries in the constraint pattern")
-        # CSC order of the entries (by column, then row): set_model writes A's data directly,
-        # gathered from the per-mode model data (``model_data``) through these indices
-        self._csc_order = np.lexsort((self._rows, self._cols))
-        self._A_src = np.asarray(self._src)[keep][self._csc_order]
-        self._cone_src = np.asarray(self._cone_src_list[self.cone_first_rows :])
+        nu = self.nu = 2 * H  # δu_0 … δu_{H-1}, then δx_1 (4)
+        n_first = 2 if schedule[0] == "ST" else 1
+        n_cone_r = sum(2 if m == "ST" else 1 for m in schedule[1:])
+        # |p_y,n| ≤ bound rows: while sticking p_y does not move (δp_y,n+1 = δp_y,n + a_n,3
+        # exactly), so the rows of a sticking run have one coefficient row; they are kept as
+        # one row whose bounds are the tightest of the run's (the same feasible set)
+        # (row n−1 is δp_y,n; row n repeats it when σ_n is sticking)
+        self.py_starts = np.array(
+            [0] + [n for n in range(1, H) if schedule[n] != "ST"], dtype=np.intp
+        )
+        # rows of A (after DAQP's simple bounds on δu, the first nu entries of b): 4
+        # first-step equalities, the first step's cone rows, the cone rows of n ≥ 1, p_y rows
+        self.i_c0 = nu + 4
+        self.i_cr = self.i_c0 + n_first
+        self.i_py = self.i_cr + n_cone_r
+        m_A = self.i_py - nu + len(self.py_starts)
+        self.A = np.zeros((m_A, nu + 4))
+        self.A[:4, nu:] = np.eye(4)
+        self.Hd = np.zeros((nu + 4, nu + 4))
+        self.f = np.zeros(nu + 4)
         lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
         hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
-        self.A_data = A.data.copy()
-        self.idx_G = np.array([_csc_pos(A, rr, cc) for rr, cc in self.first_G_pos])
-        self.idx_cone = np.array([_csc_pos(A, rr, cc) for rr, cc in self.first_cone_pos])
-        self.idx_changing = np.concatenate([self.idx_G, self.idx_cone])
-
-        self.l = np.zeros(self.m)
-        self.u = np.zeros(self.m)
-        self.l[self.n_dyn : self.n_dyn + self.n_cone] = -np.inf
-        self.u[self.n_dyn : self.n_dyn + self.n_cone] = cone_u
-        self.l[self.r_bounds : self.r_py] = np.tile(lo, H) * _SCALE
-        self.u[self.r_bounds : self.r_py] = np.tile(hi, H) * _SCALE
-        self.py_bound = p.lam * p.b / 2.0
-        self.l[self.r_py :] = -self.py_bound * _SCALE
-        self.u[self.r_py :] = self.py_bound * _SCALE
-        self.P = self._cost(model)
-        self.solver = osqp.OSQP()
-        self.solver.setup(
-            self.P,
-            np.zeros(self.n),
-            A,
-            np.where(np.isfinite(self.l), self.l, -1e30),
-            self.u,
-            verbose=False,
-            # in mm units: 1e-4 mm residuals; without polishing the decision differs from
-            # a 1e-9 solve by < 1e-5 m/s and the costs by < 1e-5 (≪ ε), at ~30 % less time
-            eps_abs=1e-4,
-            eps_rel=1e-4,
-            polishing=False,
-            warm_starting=True,
-            max_iter=4000,
-            check_termination=10,
+        self.bupper = np.empty(nu + m_A)
+        self.blower = np.empty(nu + m_A)
+        self.bupper[:nu] = np.tile(hi, H) * _SCALE
+        self.blower[:nu] = np.tile(lo, H) * _SCALE
+        self.blower[self.i_c0 : self.i_py] = -_INF
+        self._cold = np.zeros(nu + m_A, dtype=np.int32)
+        self._cold[nu : nu + 4] = 5  # DAQP's sense: equality
+        self.set_model(model, data, W_H)
+        self.solver = daqp.Model()
+        self._fill(np.zeros(4), np.zeros(4), np.zeros((H, 4)), -1.0, 1.0)
+        flag, _ = self.solver.setup(
+            self.Hd, self.f, self.A, self.bupper, self.blower, self._cold.copy()
         )
-        self.H = H
-
-    def _cost(self, model: PusherSlider, W_H: Array | None = None) -> sp.csc_matrix:
-        """P of the QP (scaled): W, R along the horizon and the terminal weight of `model`
-        (``W_H`` if given, computed once for the three QPs)."""
-        p, H = self.p, self.p.H
-        W_H = terminal_weight(model, p) if W_H is None else W_H
-        d = np.concatenate([np.tile(p.R, H), np.tile(p.W, H - 1)])
-        k = self.n - 4
-        ii, jj = np.nonzero(W_H)
-        rows = np.concatenate([np.arange(k), k + ii])
-        cols = np.concatenate([np.arange(k), k + jj])
-        vals = np.concatenate([d, W_H[ii, jj]]) * (2.0 * _COST_SCALE / _SCALE**2)
-        return sp.csc_matrix((vals, (rows, cols)), shape=(self.n, self.n))
-
-    def _assemble(self, model: PusherSlider) -> tuple[Array, Array, Array, Array, list[float]]:
-        """Every constraint entry for `model` (zeros included, with whether each is
-        structurally non-zero), the cone rows' upper bounds and the affine terms; sets the
-        row layout and, per entry, its index in ``model_data`` (``_src``), so that
-        ``set_model`` gathers new values without this loop. Called at set-up."""
-        p, schedule = self.p, self.schedule
-        H = p.H
-        nu = 2 * H
-        iu = lambda n: 2 * n  # noqa: E731 - column of δu_n
-        ix = lambda n: nu + 4 * (n - 1)  # noqa: E731 - column of δx_n, n = 1..H
-        data, f_nom = model_data(model, p)
-        keeps: list[bool] = []
-        rows: list[int] = []
-        cols: list[int] = []
-        src: list[int] = []
-
-        def add(r: int, c: int, k: int, keep: bool = False) -> None:
-            rows.append(r)
-            cols.append(c)
-            src.append(k)
-            keeps.append(keep or data[k] != 0.0)
-
-        r = 0
-        # dynamics equalities, 4 rows per step
-        self.first_G_pos: list[tuple[int, int]] = []
-        for n in range(H):
-            for i in range(4):
-                add(r + i, ix(n + 1) + i, _ONE)
-            if n == 0:
-                for i in range(4):
-                    for k in range(2):
-                        add(r + i, iu(0) + k, _ONE, keep=True)  # set per period
-                        self.first_G_pos.append((r + i, iu(0) + k))
-            else:
-                base = _mode_base(schedule[n])
-                for i in range(4):
-                    for j in range(4):
-                        add(r + i, ix(n) + j, base + _AD + 4 * i + j)
-                    for k in range(2):
-                        add(r + i, iu(n) + k, base + _BD + 2 * i + k)
-            r += 4
-        self.n_dyn = r
-        # motion-cone rows
-        self.first_cone_pos: list[tuple[int, int]] = []
-        cone_src: list[int] = []
-        m0 = schedule[0]
-        n_first = 2 if m0 == "ST" else 1
-        for i in range(n_first):
-            for k in range(2):
-                add(r + i, iu(0) + k, _ONE, keep=True)  # set per period
-                self.first_cone_pos.append((r + i, iu(0) + k))
-            cone_src.append(_ZERO)
-        r += n_first
-        self.cone_first_rows = n_first
-        for n in range(1, H):
-            base = _mode_base(schedule[n])
-            for i in range(2 if schedule[n] == "ST" else 1):
-                for j in range(4):
-                    add(r, ix(n) + j, base + _E + 4 * i + j)
-                for k in range(2):
-                    add(r, iu(n) + k, base + _D + 2 * i + k)
-                cone_src.append(base + _G + i)
-                r += 1
-        self.n_cone = r - self.n_dyn
-        # input bounds
-        self.r_bounds = r
-        for n in range(H):
-            for k in range(2):
-                add(r, iu(n) + k, _ONE)
-                r += 1
-        # contact-position bounds
-        self.r_py = r
-        for n in range(1, H + 1):
-            add(r, ix(n) + 3, _ONE)
-            r += 1
-        self.m = r
-        self._src = src
-        self._cone_src_list = cone_src
-        self._set_affine(f_nom)
-        vals = data[np.asarray(src)]
-        cone_u = (data[np.asarray(cone_src)] * _SCALE).tolist()
-        return np.array(rows), np.array(cols), vals, np.array(keeps), cone_u
-
-    def _set_affine(self, f_nom: dict[Mode, Array]) -> None:
-        """The constant affine part of the dynamics for n ≥ 1: T_s f_j(x*, ū)."""
-        self.f_nom = f_nom
-        self.f_aff = np.zeros((self.p.H, 4))
-        for n in range(1, self.p.H):
-            self.f_aff[n] = self.p.Ts * f_nom[self.schedule[n]]
+        if flag < 0:
+            raise RuntimeError(f"DAQP set-up failed ({flag})")
+        self._new_H = False
 
     def set_model(
         self,
         model: PusherSlider,
-        data: tuple[Array, dict[Mode, Array]] | None = None,
+        data: dict[Mode, ModeData] | None = None,
         W_H: Array | None = None,
     ) -> None:
-        """Take a new model (identified c, μ_p): the constraint values, the cone rows' bounds,
-        the affine terms and the terminal cost are updated in the existing OSQP problem (no
-        new set-up). ``data`` (``model_data``) and ``W_H`` may be passed in, computed once
-        for the three QPs."""
-        vec, f_nom = model_data(model, self.p) if data is None else data
-        A_data = vec[self._A_src]
+        """Take a new model (identified c, μ_p): recompute the condensed matrices, the Hessian,
+        the constant rows and the affine terms in this QP's arrays (the solver workspace is
+        kept; the next solve hands them over). ``data`` (``model_data``) and ``W_H`` may be
+        passed in, computed once for the three QPs."""
+        p, H, h, sched, nu = self.p, self.H, self.p.Ts, self.schedule, self.nu
+        data = model_data(model, p) if data is None else data
+        W_H = terminal_weight(model, p) if W_H is None else W_H
         self.model = model
-        self.u[self.n_dyn + self.cone_first_rows : self.n_dyn + self.n_cone] = (
-            vec[self._cone_src] * _SCALE
-        )
-        self._set_affine(f_nom)
-        P = self._cost(model, W_H)
-        if P.nnz != self.P.nnz:
-            raise RuntimeError("the terminal cost changed its sparsity pattern")
-        self.P = P
-        self.solver.update(Ax=A_data, Px=sp.triu(P, format="csc").data)
+        # δx_n, n = 1..H, as T [δx_1, δu_1 … δu_{H-1}, a_1 … a_{H-1}] with
+        # δx_{n+1} = Ā δx_n + B̄ δu_n + a_n
+        nr, na = 2 * (H - 1), 4 * (H - 1)
+        T = np.zeros((H, 4, 4 + nr + na))
+        T[0, :, :4] = np.eye(4)
+        for n in range(1, H):
+            md = data[sched[n]]
+            T[n] = md.Ad @ T[n - 1]
+            T[n, :, 4 + 2 * (n - 1) : 4 + 2 * n] += md.Bd
+            T[n, :, 4 + nr + 4 * (n - 1) : 4 + nr + 4 * n] += np.eye(4)
+        T = T.reshape(4 * H, -1)
+        Z = np.hstack([T[:, 4 : 4 + nr], T[:, :4]])  # X = Z [δu_1 …, δx_1] + Ψ a
+        Psi = T[:, 4 + nr :]
+        Q = np.zeros((4 * H, 4 * H))
+        for n in range(H - 1):
+            Q[4 * n : 4 * n + 4, 4 * n : 4 * n + 4] = np.diag(p.W)
+        Q[-4:, -4:] = W_H
+        self.Q, self.Z = Q, Z
+        self.R_diag = np.tile(np.asarray(p.R, dtype=float), H)
+        Hs = np.zeros_like(self.Hd)
+        Hs[2:, 2:] = Z.T @ Q @ Z
+        Hs[:nu, :nu] += np.diag(self.R_diag)
+        self.Hd[:] = _H_SCALE * Hs
+        self._new_H = True  # the next solve hands the Hessian to the solver
+        self.f_aff = np.array([h * data[sched[n]].f for n in range(1, H)])  # a_n's constant part
+        # cone rows n ≥ 1: E_n δx_n + D_n δu_n ≤ g_n
+        E_rows, D_rows, g = [], [], []
+        for n in range(1, H):
+            md = data[sched[n]]
+            for i in range(md.E.shape[0]):
+                e = np.zeros(4 * H)
+                e[4 * (n - 1) : 4 * n] = md.E[i]
+                d = np.zeros(nu)
+                d[2 * n : 2 * n + 2] = md.D[i]
+                E_rows.append(e)
+                D_rows.append(d)
+                g.append(md.g[i])
+        Ecat = np.array(E_rows).reshape(-1, 4 * H)
+        rc, rp = self.i_cr - nu, self.i_py - nu
+        self.A[rc:rp, 2:] = Ecat @ Z
+        self.A[rc:rp, 2:nu] += np.array(D_rows).reshape(-1, nu)[:, 2:]
+        Zpy = Z[3::4]
+        ends = list(self.py_starts[1:]) + [H]
+        for s, e in zip(self.py_starts, ends, strict=True):
+            if not np.array_equal(Zpy[s:e], np.broadcast_to(Zpy[s], (e - s, Zpy.shape[1]))):
+                raise RuntimeError("p_y rows of a sticking run differ")  # the model's ṗ_y ≠ 0
+        self.A[rp:, 2:] = Zpy[self.py_starts]
+        self.g_cone_s = np.array(g) * _SCALE
+        # what the affine terms a give, in one product per period (scaled for the solver):
+        # the linear cost term, the cone rows' offsets, and the free response X_a = Ψ a
+        self.n_f, self.n_ce = Z.shape[1], Ecat.shape[0]
+        self.K = np.vstack([_F_SCALE * (Z.T @ Q @ Psi), -_SCALE * (Ecat @ Psi), Psi])
+
+    def _fill(
+        self, dx0: Array, x0_local: Array, xdot_ref: Array, py_lo: float, py_hi: float
+    ) -> Array:
+        """The period's data (first-step rows, vectors); returns the free response X_a."""
+        p, h, nu = self.p, self.p.Ts, self.nu
+        m0 = self.schedule[0]
+        py0 = float(x0_local[3])
+        g_l, g_r = self.model.gamma(py0)
+        G0 = _input_matrix_scalar(self.model, float(x0_local[2]), py0, m0, g_l, g_r)
+        un, ut = self.u_nom
+        A, b_up, b_lo = self.A, self.bupper, self.blower
+        # first-step exact cone row(s) at the measured p_y, on δu_0
+        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t
+            A[4:6, :2] = ((-g_l, 1.0), (g_r, -1.0))
+            b_up[nu + 4 : nu + 6] = (_SCALE * (-ut + g_l * un), _SCALE * (ut - g_r * un))
+        elif m0 == "SL":
+            A[4, :2] = (g_l, -1.0)
+            b_up[nu + 4] = _SCALE * (ut - g_l * un - p.cone_margin)
+        else:
+            A[4, :2] = (-g_r, 1.0)
+            b_up[nu + 4] = _SCALE * (-ut + g_r * un - p.cone_margin)
+        # δx_1 − T_s G_j(x_0) δu_0 = c_1 = δx_0 + T_s (G_j(x_0) ū − ẋ*_0)
+        A[:4, :2] = np.reshape(G0, (4, 2)) * -h
+        x0r = xdot_ref[0]
+        c1 = [
+            _SCALE * (float(dx0[i]) + h * (G0[2 * i] * un + G0[2 * i + 1] * ut - float(x0r[i])))
+            for i in range(4)
+        ]
+        b_up[nu : nu + 4] = c1
+        b_lo[nu : nu + 4] = c1
+        k = self.K @ (self.f_aff - h * xdot_ref[1:]).ravel()
+        nf, ne = self.n_f, self.n_ce
+        self.f[2:] = k[:nf]
+        b_up[self.i_cr : self.i_py] = self.g_cone_s + k[nf : nf + ne]
+        X_a = k[nf + ne :]
+        py = X_a[3::4]
+        b_up[self.i_py :] = _SCALE * (py_hi - np.maximum.reduceat(py, self.py_starts))
+        b_lo[self.i_py :] = _SCALE * (py_lo - np.minimum.reduceat(py, self.py_starts))
+        return X_a
 
     def solve(
         self, dx0: Array, x0_local: Array, xdot_ref: Array, py_lo: float, py_hi: float
     ) -> tuple[tuple[float, Array] | None, str]:
-        p, h = self.p, self.p.Ts
-        m0 = self.schedule[0]
-        g_l, g_r = self.model.gamma(float(x0_local[3]))
-        G0 = _input_matrix_scalar(self.model, float(x0_local[2]), float(x0_local[3]), m0, g_l, g_r)
-        un, ut = self.u_nom
-        # first-step entries of A: −T_s G_j(x_0), then the exact cone row(s) at the measured p_y
-        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t
-            D0 = [-g_l, 1.0, g_r, -1.0]
-            g0 = [-ut + g_l * un, ut - g_r * un]
-        elif m0 == "SL":
-            D0 = [g_l, -1.0]
-            g0 = [ut - g_l * un - p.cone_margin]
-        else:
-            D0 = [-g_r, 1.0]
-            g0 = [-ut + g_r * un - p.cone_margin]
-        Ax = np.array([-h * v for v in G0] + D0)
-        # right-hand sides
-        rhs = self.f_aff - h * xdot_ref
-        Gu = np.array([G0[2 * i] * un + G0[2 * i + 1] * ut for i in range(4)])
-        rhs[0] = dx0 + h * (Gu - xdot_ref[0])
-        rhs_s = rhs.ravel() * _SCALE
-        self.l[: self.n_dyn] = rhs_s
-        self.u[: self.n_dyn] = rhs_s
-        nc = self.cone_first_rows
-        self.u[self.n_dyn : self.n_dyn + nc] = np.asarray(g0) * _SCALE
-        self.l[self.r_py :] = py_lo * _SCALE
-        self.u[self.r_py :] = py_hi * _SCALE
-        self.solver.update(Ax=Ax, Ax_idx=self.idx_changing, l=self.l, u=self.u)
-        res = self.solver.solve(raise_error=False)  # infeasible families are expected
-        status = str(res.info.status)
-        if status not in _OK or res.x is None or not np.all(np.isfinite(res.x)):
+        """Solve this period's QP. Returns ((J, z), status), z = [δu_0 … δu_{H-1}, δx_1 … δx_H]
+        in SI units, or (None, status) when the family is infeasible."""
+        X_a = self._fill(dx0, x0_local, xdot_ref, py_lo, py_hi)
+        if self._new_H:
+            self.solver.update(H=self.Hd)
+            self._new_H = False
+        self.solver.update(f=self.f, A=self.A, bupper=self.bupper, blower=self.blower)
+        x, _, flag, _ = self.solver.solve()
+        if flag < 0:  # a stale warm start can fail where a cold start does not
+            self.solver.update(sense=self._cold)
+            x, _, flag, _ = self.solver.solve()
+        status = _EXIT.get(int(flag), f"daqp exit {flag}")
+        if flag < 0 or not np.all(np.isfinite(x)):
+            self.solver.update(sense=self._cold)  # start the next period from scratch
             return None, status
-        z = res.x / _SCALE
-        cost = float(z @ (self.P @ z)) * _SCALE**2 / (2.0 * _COST_SCALE)
-        return (cost, z), status
+        v = x / _SCALE
+        U = v[: self.nu]
+        X = self.Z @ v[2:] + X_a
+        cost = float(X @ (self.Q @ X) + U @ (self.R_diag * U))  # the full (8), constant included
+        return (cost, np.concatenate([U, X])), status
 
 
 def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
@@ -309,39 +315,6 @@ def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
     WH[:3, :3] = 0.5 * (P3 + P3.T)
     WH[3, 3] = p.riccati_py_weight
     return WH
-
-
-# layout of ``model_data``: two constants, then per mode (MODES order) −Ā (4×4), −B̄ (4×2),
-# the cone rows E (2×4), D (2×2) and g (2) of (7), a sliding mode's second row zero
-_ZERO, _ONE = 0, 1
-_AD, _BD, _E, _D, _G = 0, 16, 24, 32, 36
-_PER_MODE = 38
-
-
-def _mode_base(mode: Mode) -> int:
-    return 2 + _PER_MODE * MODES.index(mode)
-
-
-def model_data(model: PusherSlider, p: PushControlParams) -> tuple[Array, dict[Mode, Array]]:
-    """Every model-dependent number of the QPs, at the nominal (x* = 0, ū): the forward-Euler
-    matrices (6) and the linearised cone rows (7) of each mode as one flat vector (layout
-    above), and the nominal velocities f_j(x*, ū)."""
-    x_nom = np.zeros(4)
-    u_nom = np.asarray(p.u_nom, dtype=float)
-    vec = np.zeros(2 + _PER_MODE * len(MODES))
-    vec[_ONE] = 1.0
-    f_nom: dict[Mode, Array] = {}
-    for mode in MODES:
-        base = _mode_base(mode)
-        Ad, Bd = model.discretize(*model.linearize(x_nom, u_nom, mode), p.Ts)
-        E, D, g = model.cone_constraints(x_nom, u_nom, mode, p.cone_margin)
-        vec[base + _AD : base + _BD] = -Ad.ravel()
-        vec[base + _BD : base + _E] = -Bd.ravel()
-        vec[base + _E : base + _E + E.size] = E.ravel()
-        vec[base + _D : base + _D + D.size] = D.ravel()
-        vec[base + _G : base + _G + g.size] = g
-        f_nom[mode] = model.xdot_mode(x_nom, u_nom, mode)
-    return vec, f_nom
 
 
 def _input_matrix_scalar(
@@ -366,14 +339,6 @@ def _input_matrix_scalar(
     return [r11 + r12 * g, 0.0, r21 + r22 * g, 0.0, (-p_y + g * px) / den, 0.0, -g, 1.0]
 
 
-def _csc_pos(A: sp.csc_matrix, r: int, c: int) -> int:
-    start, end = A.indptr[c], A.indptr[c + 1]
-    hit = np.nonzero(A.indices[start:end] == r)[0]
-    if hit.size != 1:
-        raise RuntimeError(f"entry ({r}, {c}) missing from the sparsity pattern")
-    return int(start + hit[0])
-
-
 def family_schedules(H: int, H_m: int) -> tuple[tuple[Mode, ...], ...]:
     """Family (9): all-sticking; H_m sliding-left then sticking; H_m sliding-right then sticking."""
 
@@ -389,8 +354,10 @@ class FamilyMPC:
     def __init__(self, params: PushControlParams, model: PusherSlider | None = None):
         self.p = params
         self.model = model if model is not None else params.model()
+        data, W_H = model_data(self.model, params), terminal_weight(self.model, params)
         self.qps = [
-            _FamilyQP(self.model, params, s) for s in family_schedules(params.H, params.H_m)
+            _FamilyQP(self.model, params, s, data, W_H)
+            for s in family_schedules(params.H, params.H_m)
         ]
         self.prev_mode: Mode | None = None
 

@@ -87,7 +87,7 @@ def register(groups: Groups) -> None:
     b = groups.command(
         "bench",
         "mpc",
-        "time one control period of the family-of-modes MPC (three OSQP QPs, updates "
+        "time one control period of the family-of-modes MPC (three condensed QPs, updates "
         "included) over a closed-loop run of the 'proposed' scenario; writes nothing",
         _bench_mpc,
     )

@@ -689,7 +689,7 @@ def _speed() -> list[Experiment]:
         Experiment(
             key="bench-mpc",
             area="Speed",
-            what="one control period (three OSQP QPs with their updates), H = 20",
+            what="one control period (three condensed QPs with their updates), H = 20",
             command="bench mpc --json",
             quick_command="bench mpc --steps 300 --json",
             figures=(
