@@ -20,17 +20,18 @@ ends or during a rotation). The affine term ``f_j(x*, ū) − ẋ*_n`` is zero f
 straight line; for the sliding schedules it is the nominal sliding motion, kept so that the
 sliding predictions are first-order exact.
 
-Condensed: the dynamics are eliminated, so each QP is in δu alone (2H variables). For n ≥ 1
-the step matrices are constant per model, so δx_n = Φ_n δx_1 + Σ_k Γ_{n,k} δu_k + Ψ_n a with
-δx_1 = c_1 + T_s G_j(x_0) δu_0 and a the affine terms. Φ, Γ, Ψ and every product of them
-with the cost and the constraint rows are computed when the model is set (``__init__``,
-``set_model``); per period only the δu_0 blocks of the Hessian and of the constraint rows
-(through G_j(x_0) and the exact cone row) and the vectors change. The cost J reported per
-family is the full (8), constant included, evaluated on the solution's δx and δu.
-Solver: DAQP (dual active-set, dense, warm-started from the previous period's active set):
-exact active-set solutions and, at 40 variables, faster than proxsuite's dense solver
-(docs/control.md). Internally lengths are in mm (variables scaled by 1000), so that the
-solver's absolute feasibility tolerance is 1e-6 mm (mm/s) against millimetre-sized deviations.
+Condensed: the dynamics are eliminated. For n ≥ 1 the step matrices are constant per model,
+so δx_n = Φ_n δx_1 + Σ_k Γ_{n,k} δu_k + Ψ_n a (a: the affine terms). The variables are
+δu_0 … δu_{H-1} and δx_1 (2H + 4), tied by the four first-step equalities
+δx_1 − T_s G_j(x_0) δu_0 = c_1: the Hessian and every constraint row but the first step's
+are then constant per model, computed in ``__init__`` and ``set_model``; per period only the
+δu_0 columns of the first-step rows (G_j(x_0), the exact cone rows) and the vectors change.
+The cost J reported per family is the full (8), constant included, evaluated on the
+solution's δx and δu.
+Solver: DAQP, a dense dual active-set solver for small MPC QPs: exact active-set solutions,
+warm-started from the previous period's active set, no iteration tolerance to tune.
+Internally lengths are in mm (variables scaled by 1000), so that the solver's absolute
+feasibility tolerance is 1e-6 mm (mm/s) against millimetre-sized deviations.
 """
 
 from __future__ import annotations
