@@ -204,3 +204,17 @@ def test_cases_are_distinct():
     names = [c["name"] for c in cases()]
     assert len(names) == len(set(names))
     assert all(math.isfinite(v) for c in cases() for v in c["dx0"])
+
+
+def test_one_controller_through_every_case_agrees_with_osqp():
+    """One controller solving the default-parameter cases back to back, twice: each solve
+    starts from the previous one's active sets and cached reference terms (other states,
+    other references, families infeasible in between), and must still decide as pinned."""
+    pins = _pins()["cases"]
+    same = [c for c in cases() if not c["params"] and c["model"] is None]
+    assert any(not all(pins[c["name"]]["feasible"]) for c in same)
+    assert len({c["ref"] for c in same}) >= 4
+    mpc = FamilyMPC(P0)
+    for case in same + same[::-1]:
+        mpc.prev_mode = case["prev_mode"]
+        _check(solve_case(mpc, P0, case), pins[case["name"]], case["name"])

@@ -147,9 +147,12 @@ class _FamilyQP:
         self.i_py = self.i_cr + n_cone_r
         m_A = self.i_py - nu + len(self.py_starts)
         self.A = np.zeros((m_A, nu + 4))
+        # A's entries that change per period, row-major: the δu_0 columns of the first rows
+        self._idx_first = np.array(
+            [r * (nu + 4) + c for r in range(self.i_cr - nu) for c in range(2)], dtype=np.intp
+        )
         self.A[:4, nu:] = np.eye(4)
         self.Hd = np.zeros((nu + 4, nu + 4))
-        self.f = np.zeros(nu + 4)
         lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
         hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
         self.bupper = np.empty(nu + m_A)
@@ -161,9 +164,16 @@ class _FamilyQP:
         self._cold[nu : nu + 4] = 5  # DAQP's sense: equality
         self.set_model(model, data, W_H)
         self.solver = daqp.Model()
-        self._fill(np.zeros(4), np.zeros(4), np.zeros((H, 4)), -1.0, 1.0)
+        # a first data set (the nominal state); every solve hands over its own
+        self.u_nom_f = (float(self.u_nom[0]), float(self.u_nom[1]))
+        k = self.k_const
+        self.bupper[self.i_cr : self.i_py] = k[self.s_cone]
+        self.bupper[nu : self.i_cr] = 0.0
+        self.blower[nu : nu + 4] = 0.0
+        self.bupper[self.i_py :] = _INF
+        self.blower[self.i_py :] = -_INF
         flag, _ = self.solver.setup(
-            self.Hd, self.f, self.A, self.bupper, self.blower, self._cold.copy()
+            self.Hd, k[: nu + 4], self.A, self.bupper, self.blower, self._cold.copy()
         )
         if flag < 0:
             raise RuntimeError(f"DAQP set-up failed ({flag})")
@@ -230,75 +240,97 @@ class _FamilyQP:
             if not np.array_equal(Zpy[s:e], np.broadcast_to(Zpy[s], (e - s, Zpy.shape[1]))):
                 raise RuntimeError("p_y rows of a sticking run differ")  # the model's ṗ_y ≠ 0
         self.A[rp:, 2:] = Zpy[self.py_starts]
-        self.g_cone_s = np.array(g) * _SCALE
-        # what the affine terms a give, in one product per period (scaled for the solver):
-        # the linear cost term, the cone rows' offsets, and the free response X_a = Ψ a
-        self.n_f, self.n_ce = Z.shape[1], Ecat.shape[0]
-        self.K = np.vstack([_F_SCALE * (Z.T @ Q @ Psi), -_SCALE * (Ecat @ Psi), Psi])
-
-    def _fill(
-        self, dx0: Array, x0_local: Array, xdot_ref: Array, py_lo: float, py_hi: float
-    ) -> Array:
-        """The period's data (first-step rows, vectors); returns the free response X_a."""
-        p, h, nu = self.p, self.p.Ts, self.nu
-        m0 = self.schedule[0]
-        py0 = float(x0_local[3])
-        g_l, g_r = self.model.gamma(py0)
-        G0 = _input_matrix_scalar(self.model, float(x0_local[2]), py0, m0, g_l, g_r)
-        un, ut = self.u_nom
-        A, b_up, b_lo = self.A, self.bupper, self.blower
-        # first-step exact cone row(s) at the measured p_y, on δu_0
-        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t
-            A[4:6, :2] = ((-g_l, 1.0), (g_r, -1.0))
-            b_up[nu + 4 : nu + 6] = (_SCALE * (-ut + g_l * un), _SCALE * (ut - g_r * un))
-        elif m0 == "SL":
-            A[4, :2] = (g_l, -1.0)
-            b_up[nu + 4] = _SCALE * (ut - g_l * un - p.cone_margin)
-        else:
-            A[4, :2] = (-g_r, 1.0)
-            b_up[nu + 4] = _SCALE * (-ut + g_r * un - p.cone_margin)
-        # δx_1 − T_s G_j(x_0) δu_0 = c_1 = δx_0 + T_s (G_j(x_0) ū − ẋ*_0)
-        A[:4, :2] = np.reshape(G0, (4, 2)) * -h
-        x0r = xdot_ref[0]
-        c1 = [
-            _SCALE * (float(dx0[i]) + h * (G0[2 * i] * un + G0[2 * i + 1] * ut - float(x0r[i])))
-            for i in range(4)
-        ]
-        b_up[nu : nu + 4] = c1
-        b_lo[nu : nu + 4] = c1
-        k = self.K @ (self.f_aff - h * xdot_ref[1:]).ravel()
-        nf, ne = self.n_f, self.n_ce
-        self.f[2:] = k[:nf]
-        b_up[self.i_cr : self.i_py] = self.g_cone_s + k[nf : nf + ne]
-        X_a = k[nf + ne :]
-        py = X_a[3::4]
-        b_up[self.i_py :] = _SCALE * (py_hi - np.maximum.reduceat(py, self.py_starts))
-        b_lo[self.i_py :] = _SCALE * (py_lo - np.minimum.reduceat(py, self.py_starts))
-        return X_a
+        # everything the affine terms a = T_s (f_j(x*, ū) − ẋ*_n), n ≥ 1, give, as one affine
+        # map of the reference's velocities ẋ*_1 … ẋ*_{H-1} (scaled for the solver):
+        # the linear cost term f, the cone rows' bounds, Q X_a and S·X_a (X_a = Ψ a)
+        n_v, n_ce = nu + 4, Ecat.shape[0]
+        K = np.vstack(
+            [
+                np.zeros((2, Psi.shape[1])),
+                _F_SCALE * (Z.T @ Q @ Psi),
+                -_SCALE * (Ecat @ Psi),
+                Q @ Psi,
+                _SCALE * Psi,
+            ]
+        )
+        self.K_ref = -h * K
+        self.k_const = K @ self.f_aff.ravel()
+        self.k_const[n_v : n_v + n_ce] += np.array(g) * _SCALE
+        self.s_cone = slice(n_v, n_v + n_ce)
+        self.s_QXa = slice(n_v + n_ce, n_v + n_ce + 4 * H)
+        self.s_Xa = slice(n_v + n_ce + 4 * H, n_v + n_ce + 8 * H)
+        self._ref_key = b""  # the reference the cached k, bounds were computed for: none
 
     def solve(
-        self, dx0: Array, x0_local: Array, xdot_ref: Array, py_lo: float, py_hi: float
-    ) -> tuple[tuple[float, Array] | None, str]:
-        """Solve this period's QP. Returns ((J, z), status), z = [δu_0 … δu_{H-1}, δx_1 … δx_H]
-        in SI units, or (None, status) when the family is infeasible."""
-        X_a = self._fill(dx0, x0_local, xdot_ref, py_lo, py_hi)
+        self,
+        dx0: list[float],
+        g_lr: tuple[float, float],
+        xdot_ref: Array,
+        py_lo: float,
+        py_hi: float,
+    ) -> tuple[float | None, str]:
+        """Solve this period's QP from δx_0 (floats), the cone edges γ(p_y0) and the reference's
+        velocities (H × 4). Returns (J, status), J None when the family is infeasible; the
+        solution stays here for ``prediction``."""
+        p, h, nu = self.p, self.p.Ts, self.nu
+        m0 = self.schedule[0]
+        g_l, g_r = g_lr
+        G0 = _input_matrix_scalar(self.model, dx0[2], dx0[3], m0, g_l, g_r)
+        un, ut = self.u_nom_f
+        xr0 = xdot_ref[0]
+        # δx_1 − T_s G_j(x_0) δu_0 = c_1 = δx_0 + T_s (G_j(x_0) ū − ẋ*_0) …
+        c1 = [
+            _SCALE * (dx0[i] + h * (G0[2 * i] * un + G0[2 * i + 1] * ut - float(xr0[i])))
+            for i in range(4)
+        ]
+        rows = [-h * v for v in G0]
+        # … and the first step's exact cone row(s) at the measured p_y, on δu_0
+        if m0 == "ST":  # v_t ≤ γ_l v_n,  γ_r v_n ≤ v_t
+            rows += [-g_l, 1.0, g_r, -1.0]
+            g0 = [_SCALE * (-ut + g_l * un), _SCALE * (ut - g_r * un)]
+        elif m0 == "SL":
+            rows += [g_l, -1.0]
+            g0 = [_SCALE * (ut - g_l * un - p.cone_margin)]
+        else:
+            rows += [-g_r, 1.0]
+            g0 = [_SCALE * (-ut + g_r * un - p.cone_margin)]
+        b_up, b_lo = self.bupper, self.blower
+        self.A.flat[self._idx_first] = rows
+        b_up[nu : self.i_cr] = c1 + g0
+        b_lo[nu : nu + 4] = c1
+        key = xdot_ref.tobytes()
+        if key != self._ref_key:  # what the reference gives changes only with it
+            self._ref_key = key
+            k = self._k = self.k_const + self.K_ref @ xdot_ref[1:].ravel()
+            b_up[self.i_cr : self.i_py] = k[self.s_cone]
+            py = k[self.s_Xa][3::4]  # S·δp_y,n of the free response
+            self._py_max = np.maximum.reduceat(py, self.py_starts)
+            self._py_min = np.minimum.reduceat(py, self.py_starts)
+        k = self._k
+        b_up[self.i_py :] = _SCALE * py_hi - self._py_max
+        b_lo[self.i_py :] = _SCALE * py_lo - self._py_min
         if self._new_H:
             self.solver.update(H=self.Hd)
             self._new_H = False
-        self.solver.update(f=self.f, A=self.A, bupper=self.bupper, blower=self.blower)
-        x, _, flag, _ = self.solver.solve()
+        self.solver.update(f=k[: nu + 4], A=self.A, bupper=b_up, blower=b_lo)
+        x, fval, flag, _ = self.solver.solve()
         if flag < 0:  # a stale warm start can fail where a cold start does not
             self.solver.update(sense=self._cold)
-            x, _, flag, _ = self.solver.solve()
+            x, fval, flag, _ = self.solver.solve()
         status = _EXIT.get(int(flag), f"daqp exit {flag}")
-        if flag < 0 or not np.all(np.isfinite(x)):
+        if flag < 0 or not math.isfinite(fval):
             self.solver.update(sense=self._cold)  # start the next period from scratch
             return None, status
-        v = x / _SCALE
-        U = v[: self.nu]
-        X = self.Z @ v[2:] + X_a
-        cost = float(X @ (self.Q @ X) + U @ (self.R_diag * U))  # the full (8), constant included
-        return (cost, np.concatenate([U, X])), status
+        self._x, self._k = x, k
+        # the full (8): the solver's objective is _COST_SCALE · (J − X_aᵀ Q X_a)
+        kappa = float(k[self.s_Xa] @ k[self.s_QXa]) / _SCALE
+        return fval / _COST_SCALE + kappa, status
+
+    def prediction(self) -> tuple[Array, Array]:
+        """The last solution: δu (H × 2) and δx_1 … δx_H (H × 4), SI units."""
+        v = self._x / _SCALE
+        X = self.Z @ v[2:] + self._k[self.s_Xa] / _SCALE
+        return v[: self.nu].reshape(-1, 2), X.reshape(-1, 4)
 
 
 def terminal_weight(model: PusherSlider, p: PushControlParams) -> Array:
@@ -404,12 +436,12 @@ class FamilyMPC:
         py_lo, py_hi = -py_bound - py_shift, py_bound - py_shift
         costs: list[float | None] = []
         statuses: list[str] = []
-        sols = []
+        x0 = dx0.tolist()
+        g_lr = self.model.gamma(x0[3])  # γ(p_y0) of the first step's exact cone rows
         for qp in self.qps:
-            out, status = qp.solve(dx0, dx0, xdot_ref, py_lo, py_hi)
+            cost, status = qp.solve(x0, g_lr, xdot_ref, py_lo, py_hi)
             statuses.append(status)
-            costs.append(None if out is None else out[0])
-            sols.append(None if out is None else out[1])
+            costs.append(cost)
         # Algorithm 1: the previous mode's cost lowered by ε
         bonus = p.epsilon if self._keeps_bonus(float(dx0[3])) else 0.0
         ranked = [
@@ -420,10 +452,8 @@ class FamilyMPC:
         if not ranked:
             return self._stop(t0, tuple(statuses), "all families infeasible: safe stop")
         _, best = min(ranked)
-        z = sols[best]
-        assert z is not None
-        du = z[:2].copy()
-        u = self.p_u_nom + du
+        dU, dX = self.qps[best].prediction()
+        u = self.p_u_nom + dU[0]
         # never command outside the hard bounds because of solver tolerance
         u = np.clip(u, [p.u_n_min, p.u_t_min], [p.u_n_max, p.u_t_max])
         self.prev_mode = MODES[best]
@@ -434,7 +464,7 @@ class FamilyMPC:
             costs=(costs[0], costs[1], costs[2]),
             statuses=(statuses[0], statuses[1], statuses[2]),
             solve_ms=(time.perf_counter() - t0) * 1e3,
-            predicted_dx=z[2 * p.H :].reshape(p.H, 4),
+            predicted_dx=dX,
             status="ok",
             reason=f"{MODES[best]} family has the lowest cost",
         )
