@@ -29,7 +29,9 @@ are then constant per model, computed in ``__init__`` and ``set_model``; per per
 The cost J reported per family is the full (8), constant included, evaluated on the
 solution's δx and δu.
 Solver: DAQP, a dense dual active-set solver for small MPC QPs: exact active-set solutions,
-warm-started from the previous period's active set, no iteration tolerance to tune.
+warm-started from the previous period's active set, no iteration tolerance to tune; on these
+QPs its update + solve took half of proxsuite 0.8.0's dense solver's (184–198 against
+389–420 µs, median of 200 closed-loop periods, same machine and run).
 Internally lengths are in mm (variables scaled by 1000), so that the solver's absolute
 feasibility tolerance is 1e-6 mm (mm/s) against millimetre-sized deviations.
 """
