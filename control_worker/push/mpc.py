@@ -168,7 +168,7 @@ class _FamilyQP:
         self.solver = daqp.Model()
         # a first data set (the nominal state); every solve hands over its own
         self.u_nom_f = (float(self.u_nom[0]), float(self.u_nom[1]))
-        k = self.k_const
+        k: Array = self.k_const
         self.bupper[self.i_cr : self.i_py] = k[self.s_cone]
         self.bupper[nu : self.i_cr] = 0.0
         self.blower[nu : nu + 4] = 0.0
@@ -198,14 +198,14 @@ class _FamilyQP:
         # δx_n, n = 1..H, as T [δx_1, δu_1 … δu_{H-1}, a_1 … a_{H-1}] with
         # δx_{n+1} = Ā δx_n + B̄ δu_n + a_n
         nr, na = 2 * (H - 1), 4 * (H - 1)
-        T = np.zeros((H, 4, 4 + nr + na))
-        T[0, :, :4] = np.eye(4)
+        T3 = np.zeros((H, 4, 4 + nr + na))
+        T3[0, :, :4] = np.eye(4)
         for n in range(1, H):
             md = data[sched[n]]
-            T[n] = md.Ad @ T[n - 1]
-            T[n, :, 4 + 2 * (n - 1) : 4 + 2 * n] += md.Bd
-            T[n, :, 4 + nr + 4 * (n - 1) : 4 + nr + 4 * n] += np.eye(4)
-        T = T.reshape(4 * H, -1)
+            T3[n] = md.Ad @ T3[n - 1]
+            T3[n, :, 4 + 2 * (n - 1) : 4 + 2 * n] += md.Bd
+            T3[n, :, 4 + nr + 4 * (n - 1) : 4 + nr + 4 * n] += np.eye(4)
+        T = T3.reshape(4 * H, -1)
         Z = np.hstack([T[:, 4 : 4 + nr], T[:, :4]])  # X = Z [δu_1 …, δx_1] + Ψ a
         Psi = T[:, 4 + nr :]
         Q = np.zeros((4 * H, 4 * H))
@@ -256,9 +256,9 @@ class _FamilyQP:
             ]
         )
         self.K_ref = -h * K
-        self.k_const = K @ self.f_aff.ravel()
+        self.k_const: Array = K @ self.f_aff.ravel()
         self.k_const[n_v : n_v + n_ce] += np.array(g) * _SCALE
-        self.s_cone = slice(n_v, n_v + n_ce)
+        self.s_cone: slice = slice(n_v, n_v + n_ce)
         self.s_QXa = slice(n_v + n_ce, n_v + n_ce + 4 * H)
         self.s_Xa = slice(n_v + n_ce + 4 * H, n_v + n_ce + 8 * H)
         self._ref_key = b""  # the reference the cached k, bounds were computed for: none
@@ -279,11 +279,10 @@ class _FamilyQP:
         g_l, g_r = g_lr
         G0 = _input_matrix_scalar(self.model, dx0[2], dx0[3], m0, g_l, g_r)
         un, ut = self.u_nom_f
-        xr0 = xdot_ref[0]
+        xr0 = xdot_ref[0].tolist()
         # δx_1 − T_s G_j(x_0) δu_0 = c_1 = δx_0 + T_s (G_j(x_0) ū − ẋ*_0) …
         c1 = [
-            _SCALE * (dx0[i] + h * (G0[2 * i] * un + G0[2 * i + 1] * ut - float(xr0[i])))
-            for i in range(4)
+            _SCALE * (dx0[i] + h * (G0[2 * i] * un + G0[2 * i + 1] * ut - xr0[i])) for i in range(4)
         ]
         rows = [-h * v for v in G0]
         # … and the first step's exact cone row(s) at the measured p_y, on δu_0
@@ -395,6 +394,10 @@ class FamilyMPC:
             for s in family_schedules(params.H, params.H_m)
         ]
         self.prev_mode: Mode | None = None
+        self._u_nom = np.asarray(params.u_nom, dtype=float)
+        self._u_min = np.array([params.u_n_min, params.u_t_min])
+        self._u_max = np.array([params.u_n_max, params.u_t_max])
+        self._line_ref = np.tile([params.u_nom[0], 0.0, 0.0, 0.0], (params.H, 1))  # default
 
     def reset(self) -> None:
         self.prev_mode = None
@@ -426,26 +429,23 @@ class FamilyMPC:
         """
         t0 = time.perf_counter()
         p = self.p
-        dx0 = np.asarray(dx0, dtype=float)
-        if xdot_ref is None:
-            xdot_ref = np.tile([p.u_nom[0], 0.0, 0.0, 0.0], (p.H, 1))
-        xdot_ref = np.asarray(xdot_ref, dtype=float)
-        if not np.all(np.isfinite(dx0)) or xdot_ref.shape != (p.H, 4):
+        x0 = np.asarray(dx0, dtype=float).reshape(-1).tolist()
+        xdot_ref = self._line_ref if xdot_ref is None else np.asarray(xdot_ref, dtype=float)
+        if len(x0) != 4 or not all(math.isfinite(v) for v in x0) or xdot_ref.shape != (p.H, 4):
             return self._stop(t0, ("skipped",) * 3, "bad input: non-finite state or bad reference")
         # the p_y bound cannot be met by a state already beyond it: relax it to the state
-        py_face = float(dx0[3]) + py_shift
+        py_face = x0[3] + py_shift
         py_bound = max(p.lam * p.b / 2.0, abs(py_face))
         py_lo, py_hi = -py_bound - py_shift, py_bound - py_shift
         costs: list[float | None] = []
         statuses: list[str] = []
-        x0 = dx0.tolist()
         g_lr = self.model.gamma(x0[3])  # γ(p_y0) of the first step's exact cone rows
         for qp in self.qps:
             cost, status = qp.solve(x0, g_lr, xdot_ref, py_lo, py_hi)
             statuses.append(status)
             costs.append(cost)
         # Algorithm 1: the previous mode's cost lowered by ε
-        bonus = p.epsilon if self._keeps_bonus(float(dx0[3])) else 0.0
+        bonus = p.epsilon if self._keeps_bonus(x0[3]) else 0.0
         ranked = [
             (c - (bonus if MODES[j] == self.prev_mode else 0.0), j)
             for j, c in enumerate(costs)
@@ -455,13 +455,12 @@ class FamilyMPC:
             return self._stop(t0, tuple(statuses), "all families infeasible: safe stop")
         _, best = min(ranked)
         dU, dX = self.qps[best].prediction()
-        u = self.p_u_nom + dU[0]
         # never command outside the hard bounds because of solver tolerance
-        u = np.clip(u, [p.u_n_min, p.u_t_min], [p.u_n_max, p.u_t_max])
+        u = np.clip(self._u_nom + dU[0], self._u_min, self._u_max)
         self.prev_mode = MODES[best]
         return MPCSolution(
             u=u,
-            du=u - self.p_u_nom,
+            du=u - self._u_nom,
             mode=MODES[best],
             costs=(costs[0], costs[1], costs[2]),
             statuses=(statuses[0], statuses[1], statuses[2]),
