@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from control_worker.push.control import PushController
 from control_worker.push.execution import MeasurementAge
-from control_worker.push.params import PushControlParams
+from control_worker.push.params import TABLE4_W, PushControlParams
 from control_worker.push.trajectory import error_in_frame
 from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
 from sim.pusher_plant import PlantParams, PusherSliderPlant
@@ -92,19 +92,27 @@ class ScenarioRun:
     controller_params: dict[str, Any] = field(default_factory=dict)
 
 
+# the baselines without our additions: raw measurements, Table 4's diagonal W_H and its W
+_NONE_OF_OURS: dict[str, Any] = {
+    "pose_filter_gain": 1.0,
+    "riccati_terminal": False,
+    "W": TABLE4_W,
+}
+
+
 def scenario_params(name: str, base: PushControlParams | None = None) -> PushControlParams:
     """Controller configuration of a scenario (seed §5.1: STD-MPC d=0, H_m=1, ε=0 …).
 
     The two baselines are the seed's: STD-MPC is the controller of its ref. [9] and DC-MPC
     adds only the delay compensation, so neither has our additions (they are not in the
-    seed): raw measurements (``pose_filter_gain = 1``) and Table 4's diagonal W_H
-    (``riccati_terminal = False``). ``proposed`` and the scenarios built on it run with every
-    contribution on, ours included."""
+    seed): raw measurements (``pose_filter_gain = 1``), Table 4's diagonal W_H
+    (``riccati_terminal = False``) and Table 4's W. ``proposed`` and the scenarios built on it
+    run with every contribution on, ours included."""
     p = base if base is not None else PushControlParams()
     if name == "std-mpc":
-        return replace(p, d=0, H_m=1, epsilon=0.0, pose_filter_gain=1.0, riccati_terminal=False)
+        return replace(p, d=0, H_m=1, epsilon=0.0, **_NONE_OF_OURS)
     if name == "dc-mpc":
-        return replace(p, H_m=1, epsilon=0.0, pose_filter_gain=1.0, riccati_terminal=False)
+        return replace(p, H_m=1, epsilon=0.0, **_NONE_OF_OURS)
     if name in ("proposed", "disturbance", "trajectory", "open-loop"):
         return p
     raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")

@@ -211,6 +211,7 @@ ABLATIONS = (
     ("H_m = 1", "--set H_m=1"),
     ("d = 0", "--set d=0"),
     ("Table 4's W_H", "--set riccati_terminal=false"),
+    ("Table 4's W", "--set W=10,10,0.05,0.1"),
 )
 
 
