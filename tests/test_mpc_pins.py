@@ -5,8 +5,9 @@ problems of ``control_worker/push/mpc.py`` decided when solved to 1e-10 (polishe
 problems' solutions rather than a tolerance's approximation): the command u, the winning
 mode, the three family costs J, which families were feasible, and the winner's predicted δx.
 The recorder and the OSQP code are in the commit the file names
-(``git show 149e1c1:tests/record_mpc_pins.py``). The condensed QPs must make the same
-decisions: u within 1e-5 m/s, costs within 1e-5, same mode, same feasibility.
+(``git show 149e1c1:tests/record_mpc_pins.py``); ``params`` are the MPC's parameters then.
+The condensed QPs must make the same decisions: u within 1e-5 m/s, costs within 1e-5, same
+mode, same feasibility.
 """
 
 from __future__ import annotations
@@ -25,7 +26,15 @@ from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import PusherSlider
 
 PINS = Path(__file__).parent / "data" / "mpc_osqp_pins.json"
-P0 = PushControlParams()
+# the controller parameters the pins were recorded with (the defaults at the recording
+# commit; a later change of a default does not move the pins)
+P0 = replace(
+    PushControlParams(),
+    **{
+        k: tuple(v) if isinstance(v, list) else v
+        for k, v in json.loads(PINS.read_text())["params"].items()
+    },
+)
 
 
 def _ref(kind: str, H: int, p: PushControlParams) -> np.ndarray | None:
