@@ -26,8 +26,8 @@ so δx_n = Φ_n δx_1 + Σ_k Γ_{n,k} δu_k + Ψ_n a (a: the affine terms). The 
 δx_1 − T_s G_j(x_0) δu_0 = c_1: the Hessian and every constraint row but the first step's
 are then constant per model, computed in ``__init__`` and ``set_model``; per period only the
 δu_0 columns of the first-step rows (G_j(x_0), the exact cone rows) and the vectors change.
-The cost J reported per family is the full (8), constant included, evaluated on the
-solution's δx and δu.
+The cost J reported per family is the full (8), constant included: the solver's objective
+plus the free response's cost X_aᵀ Q X_a (X_a: δx with every δu and δx_1 zero).
 Solver: DAQP, a dense dual active-set solver for small MPC QPs: exact active-set solutions,
 warm-started from the previous period's active set, no iteration tolerance to tune; on these
 QPs its update + solve took half of proxsuite 0.8.0's dense solver's (184–198 against
