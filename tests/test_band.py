@@ -277,9 +277,12 @@ def test_flagging_threshold_default_and_wilson_at_16() -> None:
 def test_a_band_run_is_an_execution_from_the_pusher_start() -> None:
     """A run starts where the executor places the pusher, standoff_m behind the face, and the
     slider stays put until the pusher has crossed the gap; it is judged by the session's
-    verdict (its reason is the executor's)."""
+    verdict (its reason is the executor's). The slider starts where planned (no start-estimate
+    error: the next test draws it)."""
     geom = obstacles_from_scene(scene((0.15, 0.0)))
-    planner = PushPlanner(PushPlannerParams(band_runs=0))
+    planner = PushPlanner(
+        PushPlannerParams(band_runs=0, start_noise_xy_m=0.0, start_noise_theta_rad=0.0)
+    )
     plan = planner.plan_to(geom, "brick_0", np.array([0.18, 0.0]), None)
     assert plan.candidate is not None
     cand = plan.candidate
@@ -293,3 +296,38 @@ def test_a_band_run_is_an_execution_from_the_pusher_start() -> None:
     assert np.linalg.norm(band.nominal[-1, :2] - cand.target[:2]) < 0.005
     assert band.success == [True, True]
     assert len(band.reasons) == 2 and all(r.startswith("reached the target") for r in band.reasons)
+
+
+def test_a_band_run_starts_off_the_planned_pose_by_its_start_estimate_error() -> None:
+    """The plan is made on an estimated pose; each run's slider starts where its world's draw of
+    the estimate's error puts it (the nominal where planned), so the band spreads by it."""
+    geom = obstacles_from_scene(scene((0.15, 0.0)))
+    exact = PushPlannerParams(
+        band_runs=0,
+        pose_noise_xy_m=0.0,
+        pose_noise_theta_rad=0.0,
+        mu_p_range=(0.19, 0.19),
+        c_scale_range=(1.0, 1.0),
+        delay_periods=(3,),
+        start_noise_xy_m=0.0,
+        start_noise_theta_rad=0.0,
+    )
+    plan = PushPlanner(exact).plan_to(geom, "brick_0", np.array([0.18, 0.0]), None)
+    assert plan.candidate is not None
+    cand = plan.candidate
+
+    def band(params: PushPlannerParams) -> BandResult:
+        planner = PushPlanner(params)
+        worlds = planner.band_worlds(runs=3, seed=4)
+        out = planner.outcome_band(geom, cand, plan.waypoints_W, worlds, subsample=4)
+        for w, run in zip(worlds, out.trajectories, strict=True):
+            np.testing.assert_allclose(run[0], cand.start + np.asarray(w.start_offset), atol=1e-12)
+        return out
+
+    same = band(exact)
+    assert all(np.array_equal(t, same.trajectories[0]) for t in same.trajectories)
+    spread = band(replace(exact, start_noise_xy_m=0.003, start_noise_theta_rad=0.02))
+    np.testing.assert_allclose(spread.nominal[0], cand.start)
+    finals = np.array([t[-1, :2] for t in spread.trajectories])
+    assert np.ptp(finals, axis=0).max() > 1e-4  # the runs end apart
+    assert len({tuple(t[0]) for t in spread.trajectories}) == 3

@@ -17,7 +17,8 @@ When no grasp of the fruit is feasible:
 3. **Outcome band.** The plan is run in closed loop ``band_runs`` (16) times: the real
    ``PushController`` against the pusher–slider model with parameters and noise drawn from
    the uncertainty bounds (pose noise, μ_p mismatch, limit-surface constant c mismatch — the
-   quasi-static kinematics depend on μ_ss only through c — and actuation delay). A run is
+   quasi-static kinematics depend on μ_ss only through c — actuation delay, and the error of
+   the estimated start pose the plan was made on). A run is
    executed as the executor does it: ``PushSession`` from the pusher start behind the face,
    through the approach, judged by the session's own verdict (the trajectory's end test on
    line, heading and distance, ``PushExecParams.target_tol_m``) and collision-free or not;
@@ -83,6 +84,11 @@ class PushPlannerParams:
     band_confidence: float = 0.95  # of the success interval
     pose_noise_xy_m: float = 0.001  # σ of the tracked slider position
     pose_noise_theta_rad: float = 0.01
+    # σ of the error of the estimated start pose the plan is made on (the scene estimate): a
+    # run's slider starts off the planned pose by a draw of it, so the pusher meets the face
+    # off the planned contact point and the line starts displaced, as an execution does
+    start_noise_xy_m: float = 0.002
+    start_noise_theta_rad: float = 0.01
     mu_p_range: tuple[float, float] = (0.13, 0.25)  # around Table 4's 0.19
     c_scale_range: tuple[float, float] = (0.85, 1.15)  # limit-surface constant mismatch
     delay_periods: tuple[int, ...] = (2, 3, 4)  # true actuation delay (controller compensates 3)
@@ -112,6 +118,7 @@ class BandWorld:
     c_scale: float  # limit-surface constant / the model's
     delay_periods: int  # actuation delay in periods of the executing controller
     seed: int  # of the run's tracker noise
+    start_offset: tuple[float, float, float] = (0.0, 0.0, 0.0)  # true − planned start (x, y, ψ)
 
 
 @dataclass(frozen=True)
@@ -467,7 +474,11 @@ class PushPlanner:
             mu_p = float(rng.uniform(*p.mu_p_range))
             c_scale = float(rng.uniform(*p.c_scale_range))
             delay = int(rng.choice(p.delay_periods))
-            out.append(BandWorld(mu_p, c_scale, delay, int(rng.integers(2**31))))
+            seed_w = int(rng.integers(2**31))
+            dx, dy = rng.normal(0.0, p.start_noise_xy_m, 2)
+            dpsi = rng.normal(0.0, p.start_noise_theta_rad)
+            offset = (float(dx), float(dy), float(dpsi))
+            out.append(BandWorld(mu_p, c_scale, delay, seed_w, offset))
         return out
 
     def band_control(self, a: float, b: float, subsample: int | None = None) -> PushControlParams:
@@ -530,6 +541,7 @@ class PushPlanner:
         nominal_pusher = np.zeros((0, 2))
         duration = 0.0
         for r, w in enumerate([None, *worlds]):  # None: the nominal prediction, no noise
+            offset = np.zeros(3)
             if w is None:
                 truth, delay, noise = nominal_model, self.control.d, (0.0, 0.0)
                 rng = np.random.default_rng(0)
@@ -537,6 +549,7 @@ class PushPlanner:
                 truth = PusherSlider(a, b, w.mu_p, nominal_model.c * w.c_scale)
                 delay, noise = w.delay_periods, (p.pose_noise_xy_m, p.pose_noise_theta_rad)
                 rng = np.random.default_rng(w.seed)
+                offset = np.asarray(w.start_offset, dtype=float)
             session = PushSession(plan, params=exec_p, controller=ctl)
             traj, pusher, success, reason, t_end = _closed_loop(
                 session,
@@ -545,6 +558,7 @@ class PushPlanner:
                 noise,
                 cand,
                 theta,
+                offset,
                 rng,
                 max_steps,
                 k,
@@ -641,6 +655,7 @@ def _closed_loop(
     noise: tuple[float, float],
     cand: PushCandidate,
     theta0: float,
+    start_offset: Array,
     rng: np.random.Generator,
     max_steps: int,
     hold: int,
@@ -648,6 +663,8 @@ def _closed_loop(
 ) -> tuple[Array, Array, bool, str, float]:
     """One execution of ``session`` against the pusher–slider model ``truth`` (the drawn
     parameters): (slider poses in S, pusher positions, success, the executor's reason, end time).
+    The slider starts at the planned pose moved by ``start_offset`` (x, y, yaw: the start
+    estimate's error); the plan and the pusher start stay as planned.
 
     As the executor runs it (``sim.band_experiments.execute_push``): the pusher starts at the
     plan's pusher start (behind the face) and moves freely until it crosses the face, where it
@@ -656,7 +673,7 @@ def _closed_loop(
     pusher position (its p_y from both, as a tracker and the robot's kinematics give it), and
     its commands run ``delay`` periods later. The world runs at the executing period ``Ts``; the
     session decides every ``hold`` periods and its command is held in between."""
-    q = np.array([cand.start[0], cand.start[1], theta0])
+    q = np.array([cand.start[0], cand.start[1], theta0]) + np.asarray(start_offset, float)
     p_W = np.asarray(cand.pusher_start_W, float).copy()
     p_x, half_b = truth.p_x, truth.b / 2
     in_contact, p_y = False, 0.0
