@@ -28,8 +28,11 @@ lint: venv
 	$(BIN)/ruff check $(SRC)
 	$(BIN)/mypy
 
+# Two workers; tests/conftest.py groups the tests and orders the groups.
+PYTEST_XDIST ?= -n 2 --dist loadgroup
+
 unit: venv
-	$(BIN)/python -m pytest -q tests
+	$(BIN)/python -m pytest -q $(PYTEST_XDIST) tests
 
 test: lint unit
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from collections.abc import Iterator
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, Any
 
 import pytest
 
@@ -13,6 +13,68 @@ if TYPE_CHECKING:
     from test_api_fakes import FakeBackend
 
     from control_worker.meso import MesoPlan
+
+
+# `make test` runs the suite on two pytest-xdist workers (`-n 2 --dist loadgroup`). A group runs
+# on one worker, its tests in file order. A group is one file (its module fixtures start once,
+# and test_up.py's orchestrator restart stays last) unless GROUPS names another: the files that
+# assert how fast the system reacts, and the one that loads both cores with CPU burners, share
+# "timing", so none of them runs beside another; the meso files share the session's robust plan.
+# (xdist's own xdist_group marks do not group under pytest 9: it renames node ids, which pytest 9
+# no longer lets it do, so the scheduler below reads the group from the file name.)
+TIMING = (
+    "test_orchestrator_loss.py",
+    "test_recorder.py",
+    "test_web_browser.py",
+    "test_web_up.py",
+    "test_workers_push.py",
+)
+GROUPS = {name: "timing" for name in TIMING} | {
+    "test_meso_beyond.py": "meso",
+    "test_meso_planner.py": "meso",
+}
+# The longest groups go first, so that neither worker is left alone with one at the end.
+FIRST = (
+    "timing",
+    "test_up.py",
+    "test_push_experiments.py",
+    "test_pick_inprocess.py",
+    "test_up_mujoco.py",
+    "test_multihost.py",
+    "meso",
+)
+
+
+def group_of(nodeid: str) -> str:
+    """The xdist group of a test: GROUPS' name for its file, else the file's name."""
+    name = nodeid.split("::", 1)[0].rsplit("/", 1)[-1]
+    return GROUPS.get(name, name)
+
+
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """The longest groups first (a stable sort: file order within a group)."""
+
+    def rank(item: pytest.Item) -> int:
+        group = group_of(item.nodeid)
+        return FIRST.index(group) if group in FIRST else len(FIRST)
+
+    items.sort(key=rank)
+
+
+@pytest.hookimpl(optionalhook=True)  # a pytest-xdist hook; unknown without it
+def pytest_xdist_make_scheduler(config: pytest.Config, log: Any) -> Any:
+    """``--dist loadgroup``: xdist's group scheduler with the groups of ``group_of``, in
+    collection order (the longest first)."""
+    if config.getvalue("dist") != "loadgroup":
+        return None
+    from xdist.scheduler import LoadGroupScheduling
+
+    class Groups(LoadGroupScheduling):
+        def _split_scope(self, nodeid: str) -> str:
+            return group_of(nodeid)
+
+    config.option.loadscopereorder = False
+    return Groups(config, log)
 
 
 def shared_dir() -> Path | None:

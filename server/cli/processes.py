@@ -44,6 +44,7 @@ class ControlWorkerConfig:
     state_timeout_periods: int = 10  # cell state older than this is a fault ("cell lost")
     cell_wait_s: float = 10.0  # how long to wait for the cell's info at start
     mc_runs: int | None = None  # outcome-band Monte-Carlo runs (None: the planner's default)
+    lockstep_track_wait_s: float = 5.0  # lockstep: wall time to wait for the tick's track
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,7 @@ def run_control_worker(cfg: ControlWorkerConfig, stop: threading.Event | None = 
             state_timeout_periods=cfg.state_timeout_periods,
             cell_wait_s=cfg.cell_wait_s,
             mc_runs=cfg.mc_runs,
+            lockstep_track_wait_s=cfg.lockstep_track_wait_s,
         )
         ControlWorker(bus, settings).run(stop)
     finally:
