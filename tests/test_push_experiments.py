@@ -29,9 +29,11 @@ SHORT = Conditions(
 )
 FAST = replace(PushControlParams(), H=10)
 # The CLI tests check the command's plumbing (options, files, JSON), not the loop: the seed's
-# noisy-truth feedback spares them rendering every period of a whole run; the tracker loop (the
-# default) runs in the scenario tests above them.
+# noisy-truth feedback spares them rendering every period of a whole run; so do the scenario
+# tests of a control property or of the metrics' plumbing. The tracker loop (the default) runs in
+# test_proposed_short_run_metrics_and_figures.
 PLUMBING = ("--feedback", "noisy-truth")
+TRUTH = "noisy-truth"
 
 
 def sim_cli(*argv: str) -> subprocess.CompletedProcess[str]:
@@ -90,17 +92,17 @@ def test_proposed_short_run_metrics_and_figures(tmp_path):
 
 def test_open_loop_diverges_more_than_closed_loop():
     cond = replace(SHORT, line_length=0.08)
-    ol = run_scenario("open-loop", seed=0, conditions=cond, params=FAST).metrics
-    cl = run_scenario("proposed", seed=0, conditions=cond, params=FAST).metrics
+    ol = run_scenario("open-loop", seed=0, conditions=cond, params=FAST, feedback=TRUTH).metrics
+    cl = run_scenario("proposed", seed=0, conditions=cond, params=FAST, feedback=TRUTH).metrics
     assert abs(ol["final_theta_rad"]) > 5 * abs(cl["final_theta_rad"])
     assert ol["mode_switches"] == 0 and ol["solve_ms_p50"] is None
 
 
 def test_trajectory_and_disturbance_extras():
-    tr = run_scenario("trajectory", seed=0, conditions=SHORT, params=FAST).metrics
+    tr = run_scenario("trajectory", seed=0, conditions=SHORT, params=FAST, feedback=TRUTH).metrics
     assert {"final_position_error_m", "final_heading_error_rad", "pose_matrix_X"} <= set(tr)
     assert len(tr["pose_matrix_X"]) == 3
-    ds = run_scenario("disturbance", seed=0, conditions=SHORT, params=FAST).metrics
+    ds = run_scenario("disturbance", seed=0, conditions=SHORT, params=FAST, feedback=TRUTH).metrics
     assert len(ds["recovery"]) == 1 and ds["recovery"][0]["peak_m"] > 0.005
 
 

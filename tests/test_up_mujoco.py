@@ -17,7 +17,13 @@ def test_a_push_job_runs_on_the_mujoco_cell(tmp_path: Path) -> None:
     svc = UpService(
         tmp_path,
         1,
-        env={"PUSHPICK_CELLS_PHYSICS": "mujoco", "PUSHPICK_DASHBOARD_ENABLED": "false"},
+        # two Monte-Carlo runs besides the nominal one keep the plan short: the push is approved
+        # with an override, the band is not under test
+        env={
+            "PUSHPICK_CELLS_PHYSICS": "mujoco",
+            "PUSHPICK_DASHBOARD_ENABLED": "false",
+            "PUSHPICK_CONTROL_MC_RUNS": "2",
+        },
     )
     try:
         svc.wait_ready()
