@@ -38,12 +38,12 @@ class PushControlParams:
     u_t_max: float = 0.05  # m/s, u_yM
     lam: float = 0.75  # |p_y| ≤ λ b/2
     u_nom: tuple[float, float] = (0.005, 0.0)  # ū (m/s)
-    # W: Table 4's 10 diag(1, 1, 0.005, 0.01) (``TABLE4_W``) with the along-track weight 3 instead
+    # W: Table 4's 10 diag(1, 1, 0.005, 0.01) (``TABLE4_W``) with the along-track weight 5 instead
     # of 10 (our choice). Along-track error is timing, not path: charged like the lateral error,
-    # it held the push back to the clock after a shove instead of closing the lateral error
-    # (recovery 4.1–4.8 s → 3.6–3.7 s on the model plant, 5.1–5.9 s → 4.2–4.4 s on MuJoCo
-    # corners; docs/control.md)
-    W: tuple[float, float, float, float] = (3.0, 10.0, 0.05, 0.1)
+    # it held the push back to the clock after a shove instead of closing the lateral error.
+    # 3 recovers faster still but corrects the straight push's drift more often on MuJoCo with
+    # the tracker (up to 7 switches after 2 s against 1 at 5; docs/control.md)
+    W: tuple[float, float, float, float] = (5.0, 10.0, 0.05, 0.1)
     W_H: tuple[float, float, float, float] = (600.0, 600.0, 6.0, 0.0)  # 200 diag(3,3,0.03,0)
     R: tuple[float, float] = (10.0, 10.0)  # 10 diag(1,1)
     # --- not in Table 4 (our choices; see docs/control.md)
