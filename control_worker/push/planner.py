@@ -77,8 +77,8 @@ class PushPlannerParams:
     band_runs: int = 16
     # the band's controller decides every band_subsample periods with H, d, H_m and the filter
     # gains scaled to keep their durations (the world keeps the executing period and its exact
-    # delays); 1 = the executing controller, 4.6x the CPU (18 s a plan, median). What 4 costs
-    # in calibration: docs/pick.md (`pushpick sim band-calibration --subsample 1`)
+    # delays); 1 = the executing controller: 5.8 s CPU a band (bench band), a plan at 4: 2.2 s.
+    # What 4 costs in calibration: docs/pick.md (`pushpick sim band-calibration --subsample 1`)
     band_subsample: int = 4
     band_seed: int = 0
     band_confidence: float = 0.95  # of the success interval

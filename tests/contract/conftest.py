@@ -61,7 +61,9 @@ class CellClient:
                 self.latest = s
         return self.latest
 
-    def wait_state(self, pred: Any = lambda s: True, timeout_s: float = 5.0) -> CellState:
+    # the default is a liveness bound (a command that never applies still fails), sized for two
+    # test workers and the cells' processes on a busy 2-core machine: 5 s ran out there once
+    def wait_state(self, pred: Any = lambda s: True, timeout_s: float = 20.0) -> CellState:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             item = self.inbox.get(timeout=0.05)
