@@ -32,8 +32,8 @@ FAST = replace(PushControlParams(), H=10)
 # noisy-truth feedback spares them rendering every period of a whole run; so do the scenario
 # tests of a control property or of the metrics' plumbing. The tracker loop (the default) runs in
 # test_proposed_short_run_metrics_and_figures.
-PLUMBING = ("--feedback", "noisy-truth")
 TRUTH = "noisy-truth"
+PLUMBING = ("--feedback", TRUTH)
 
 
 def sim_cli(*argv: str) -> subprocess.CompletedProcess[str]:

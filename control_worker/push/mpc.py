@@ -131,7 +131,6 @@ class _FamilyQP:
     ):
         self.p, self.schedule, self.H = p, schedule, p.H
         H = p.H
-        self.u_nom = np.asarray(p.u_nom, dtype=float)
         nu = self.nu = 2 * H  # δu_0 … δu_{H-1}, then δx_1 (4)
         n_first = 2 if schedule[0] == "ST" else 1
         n_cone_r = sum(2 if m == "ST" else 1 for m in schedule[1:])
@@ -155,8 +154,9 @@ class _FamilyQP:
         )
         self.A[:4, nu:] = np.eye(4)
         self.Hd = np.zeros((nu + 4, nu + 4))
-        lo = np.array([p.u_n_min, p.u_t_min]) - self.u_nom
-        hi = np.array([p.u_n_max, p.u_t_max]) - self.u_nom
+        u_nom = np.asarray(p.u_nom, dtype=float)
+        lo = np.array([p.u_n_min, p.u_t_min]) - u_nom
+        hi = np.array([p.u_n_max, p.u_t_max]) - u_nom
         self.bupper = np.empty(nu + m_A)
         self.blower = np.empty(nu + m_A)
         self.bupper[:nu] = np.tile(hi, H) * _SCALE
@@ -167,7 +167,7 @@ class _FamilyQP:
         self.set_model(model, data, W_H)
         self.solver = daqp.Model()
         # a first data set (the nominal state); every solve hands over its own
-        self.u_nom_f = (float(self.u_nom[0]), float(self.u_nom[1]))
+        self.u_nom_f = (float(u_nom[0]), float(u_nom[1]))
         k: Array = self.k_const
         self.bupper[self.i_cr : self.i_py] = k[self.s_cone]
         self.bupper[nu : self.i_cr] = 0.0
@@ -470,15 +470,11 @@ class FamilyMPC:
             reason=f"{MODES[best]} family has the lowest cost",
         )
 
-    @property
-    def p_u_nom(self) -> Array:
-        return np.asarray(self.p.u_nom, dtype=float)
-
     def _stop(self, t0: float, statuses, reason: str) -> MPCSolution:
         self.prev_mode = None
         return MPCSolution(
             u=np.zeros(2),
-            du=-self.p_u_nom,
+            du=-self._u_nom,
             mode=None,
             costs=(None, None, None),
             statuses=tuple(statuses),  # type: ignore[arg-type]

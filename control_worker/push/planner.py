@@ -541,10 +541,10 @@ class PushPlanner:
         nominal_pusher = np.zeros((0, 2))
         duration = 0.0
         for r, w in enumerate([None, *worlds]):  # None: the nominal prediction, no noise
-            offset = np.zeros(3)
             if w is None:
                 truth, delay, noise = nominal_model, self.control.d, (0.0, 0.0)
                 rng = np.random.default_rng(0)
+                offset = np.zeros(3)
             else:
                 truth = PusherSlider(a, b, w.mu_p, nominal_model.c * w.c_scale)
                 delay, noise = w.delay_periods, (p.pose_noise_xy_m, p.pose_noise_theta_rad)
@@ -673,7 +673,7 @@ def _closed_loop(
     pusher position (its p_y from both, as a tracker and the robot's kinematics give it), and
     its commands run ``delay`` periods later. The world runs at the executing period ``Ts``; the
     session decides every ``hold`` periods and its command is held in between."""
-    q = np.array([cand.start[0], cand.start[1], theta0]) + np.asarray(start_offset, float)
+    q = np.array([cand.start[0], cand.start[1], theta0]) + start_offset
     p_W = np.asarray(cand.pusher_start_W, float).copy()
     p_x, half_b = truth.p_x, truth.b / 2
     in_contact, p_y = False, 0.0

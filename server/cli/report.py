@@ -13,6 +13,7 @@ import statistics
 import time
 from pathlib import Path
 
+from control_worker.push.params import TABLE4_W
 from server.cli._common import CliError, Groups, info
 from server.report import (
     Experiment,
@@ -211,7 +212,7 @@ ABLATIONS = (
     ("H_m = 1", "--set H_m=1"),
     ("d = 0", "--set d=0"),
     ("Table 4's W_H", "--set riccati_terminal=false"),
-    ("Table 4's W", "--set W=10,10,0.05,0.1"),
+    ("Table 4's W", "--set W=" + ",".join(f"{v:g}" for v in TABLE4_W)),
 )
 
 
