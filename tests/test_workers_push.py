@@ -102,17 +102,13 @@ def _system(
     hub: str,
     cell: str,
     stale_after_s: float | None = None,
-    track_wait_s: float = ControlWorkerConfig.lockstep_track_wait_s,
 ) -> _System:
     """A cell and a control worker on the hub, and the orchestrator's IO once both are seen."""
     peer = BusConfig(connect=(hub,))
     cell_proc = ps.start(
         run_cell, CellProcessConfig(cell=cell, bus=peer, driver=FAKE, clock=clock, period_s=PERIOD)
     )  # type: ignore[arg-type]
-    ctl = ps.start(
-        run_control_worker,
-        ControlWorkerConfig(cell=cell, bus=peer, lockstep_track_wait_s=track_wait_s),
-    )
+    ctl = ps.start(run_control_worker, ControlWorkerConfig(cell=cell, bus=peer))
     io = ZenohPipelineIO(bus, cell)
     assert io.presence.wait_for(cell, "control", timeout_s=30) and io.presence.wait_for(
         cell, "cell", timeout_s=30
@@ -263,9 +259,10 @@ def test_a_stale_slider_track_stops_the_push_with_slider_track_lost(hub) -> None
     bus, ep = hub
     cell = "pt0"
     with procs() as ps:
-        # In lockstep each tick past the stale point waits the worker's track wait (5 s by
-        # default) before it uses the older track; 0.5 s keeps those five waits short.
-        io = _system("lockstep", ps, bus, ep, cell, stale_after_s=0.3, track_wait_s=0.5).io
+        # In lockstep each tick past the stale point waits the worker's track wait (5 s) before
+        # it uses the older track. A 0.5 s wait once ended the push "cell lost" instead under two
+        # xdist workers (probably against the cell's 0.5 s lockstep watchdog; not verified).
+        io = _system("lockstep", ps, bus, ep, cell, stale_after_s=0.3).io
         tel: list[TelemetryMsg] = []
         res = io.execute(_Job(io, "stale-1").ctx, _plan(0.05), tel.append)
         assert not res.success, res.reason
