@@ -312,6 +312,8 @@ def format_value(fig: Figure, value: Any) -> str:
         return "n/a"
     if isinstance(value, Share):
         return f"{value.k} of {value.n}"
+    if isinstance(value, float) and math.isinf(value) and value > 0:
+        return "never"  # e.g. a recovery time when some run did not recover
     if isinstance(value, float) and not math.isfinite(value):
         return str(value)
     return fig.fmt.format(value * fig.scale if fig.scale != 1.0 else value)

@@ -18,6 +18,7 @@ from server.report import (
     Figure,
     Outcome,
     Share,
+    format_value,
     header,
     headline_table,
     le,
@@ -38,6 +39,14 @@ def test_share_counts_and_is_judged_as_a_fraction() -> None:
     assert s == Share(2, 3)
     assert le(0.5)(Share(1, 3)) and not le(0.5)(Share(2, 3))
     assert worst("y", absolute=True)(runs) == 0.004
+
+
+def test_a_recovery_that_never_came_reads_never_and_misses_its_target() -> None:
+    fig = Figure("slowest recovery", lambda runs: 0.0, "{:.2f} s", "≤ 5 s", le(5.0))
+    assert format_value(fig, float("inf")) == "never"
+    assert format_value(fig, 4.5) == "4.50 s"
+    assert fig.met is not None
+    assert not fig.met(float("inf"))
 
 
 def test_every_experiment_key_is_unique_and_every_command_asks_for_json() -> None:
