@@ -423,16 +423,17 @@ def _push_targets(plant: str, feedback: str) -> Experiment:
     )
 
 
-# Scenes per pick-scenes row: a scene costs ~18 s of CPU here (perception, the band, the pushes
-# on the camera stream), so the seed's n = 200 would take an hour per row; 40 keep the three
-# rows inside the report's budget. The quick run's 4 scenes of seed 1 are two that need a push
-# and two that do not.
+# Scenes per pick-scenes row: a scene costs ~13 s of CPU here (perception, the band, the pushes
+# on the camera stream). The MuJoCo row runs the n = 200 its target is stated over (about 45 min
+# of one core); the other two keep 40. The quick run's 4 scenes of seed 1 are two that need a
+# push and two that do not.
 PICK_SCENES = 40
+PICK_SCENES_MUJOCO = 200
 PICK_SCENES_QUICK = 4
 
 
-def _pick_scenes(feedback: str, plant: str = "model") -> Experiment:
-    """The cluttered-scene picks, the pushes measuring the brick by ``feedback`` on ``plant``."""
+def _pick_scenes(feedback: str, plant: str = "model", n: int = PICK_SCENES) -> Experiment:
+    """``n`` cluttered-scene picks, the pushes measuring the brick by ``feedback`` on ``plant``."""
     key = "pick-scenes" + ("" if feedback == "tracker" else f"-{feedback}")
     key += "" if plant == "model" else f"-{plant}"
     where = "" if plant == "model" else ", the pushed brick in MuJoCo"
@@ -445,8 +446,9 @@ def _pick_scenes(feedback: str, plant: str = "model") -> Experiment:
         area="Pick pipeline",
         what=f"cluttered-scene picks (seed §6), camera perception, pushes on {feedback} "
         f"feedback{where}",
-        command=f"sim pick-scenes --n {PICK_SCENES} {args}",
+        command=f"sim pick-scenes --n {n} {args}",
         quick_command=f"sim pick-scenes --n {PICK_SCENES_QUICK} {args}",
+        timeout_s=max(3600.0, 36.0 * n),  # 200 scenes took 54 min of wall time beside other work
         figures=(
             Figure("scenes that needed a push", one("needed_push_fraction"), "{:.1%}"),
             Figure("success with pushing", one("success_with_push"), "{:.1%}", "≥ 95 %", ge(0.95)),
@@ -566,7 +568,7 @@ def _perception_and_pick() -> list[Experiment]:
         ),
         _pick_scenes("tracker"),
         _pick_scenes("noisy-truth"),
-        _pick_scenes("tracker", "mujoco"),
+        _pick_scenes("tracker", "mujoco", PICK_SCENES_MUJOCO),
         Experiment(
             key="bench-perception",
             area="Speed",
