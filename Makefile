@@ -38,7 +38,7 @@ test: lint unit
 
 # The figures the README quotes (docs/results/results.md); --quick is the pre-change check.
 figures: venv
-	$(BIN)/pushpick report --readme README.md
+	$(BIN)/pushpick report --readme README.md --docs docs
 
 figures-quick: venv
 	$(BIN)/pushpick report --quick --out out/results-quick

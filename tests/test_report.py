@@ -10,7 +10,7 @@ from pathlib import Path
 
 import pytest
 
-from server.cli.report import HEADLINE, experiments
+from server.cli.report import HEADLINE, experiments, splice_doc_tables
 from server.report import (
     README_BEGIN,
     README_END,
@@ -155,6 +155,16 @@ def test_the_readme_table_is_the_one_generated_from_the_results() -> None:
     assert len(table.splitlines()) >= 12  # the header, its rule and ten figures at the least
 
 
+def test_the_docs_tables_are_the_ones_generated_from_the_results() -> None:
+    out = ROOT / "docs" / "results"
+    outcomes = {e.key: o for e in experiments() if (o := load(e, out)) is not None}
+    texts = splice_doc_tables(ROOT / "docs", outcomes)
+    assert {p.name for p in texts} == {"control.md", "pick.md"}
+    stale = [p.name for p, text in texts.items() if text != p.read_text()]
+    assert not stale, f"{stale}: run `pushpick report --render-only --docs docs`"
+    assert "| MuJoCo | `proposed` | 5 of 5;" in texts[ROOT / "docs" / "control.md"]
+
+
 def test_splice_replaces_only_between_the_markers_and_refuses_a_readme_without_them(
     tmp_path: Path,
 ) -> None:
@@ -182,6 +192,22 @@ def test_splice_replaces_only_between_the_markers_and_refuses_a_readme_without_t
     )
     assert r.returncode == 2 and r.stderr.count("\n") == 1, (r.returncode, r.stderr)
     assert bare.read_text() == "no markers\n"
+
+
+def test_docs_without_a_table_s_markers_are_refused_before_anything_runs(tmp_path: Path) -> None:
+    for name in ("control.md", "pick.md"):
+        (tmp_path / name).write_text("no markers\n")
+    r = subprocess.run(
+        [sys.executable, "-m", "server.cli", "report", "--render-only", "--out", str(tmp_path)]
+        + ["--docs", str(tmp_path)],
+        capture_output=True,
+        text=True,
+        cwd=ROOT,
+    )
+    assert r.returncode == 2, (r.returncode, r.stderr)
+    assert r.stderr.count("\n") == 1 and "--docs" in r.stderr, r.stderr
+    assert not (tmp_path / "results.md").exists()  # refused before rendering anything
+    assert (tmp_path / "control.md").read_text() == "no markers\n"
 
 
 def test_the_header_gives_the_load_only_of_records_that_have_one() -> None:

@@ -11,6 +11,7 @@ import math
 import os
 import statistics
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 from control_worker.push.params import TABLE4_W
@@ -19,7 +20,9 @@ from server.report import (
     Experiment,
     Figure,
     Headline,
+    Outcome,
     at,
+    doc_markers,
     ge,
     headline_table,
     le,
@@ -28,7 +31,9 @@ from server.report import (
     render,
     run_all,
     share,
+    splice,
     splice_readme,
+    table_row,
     worst,
 )
 
@@ -1032,6 +1037,121 @@ HEADLINE = (
 )
 
 
+# ---------------------------------------------------------------------- the docs' tables
+def _span(values: list[float], fmt: str) -> str:
+    """'lo–hi' of the values (one value when they agree), '—' without any."""
+    if not values:
+        return "—"
+    lo, hi = min(values), max(values)
+    return fmt.format(lo) if hi - lo < 1e-12 else f"{fmt.format(lo)}–{fmt.format(hi)}"
+
+
+def _push_summary(o: Outcome | None, scenario: str) -> str:
+    """One cell of the identification table: the runs of a push row, side by side."""
+    if o is None or o.error:
+        return "not run" if o is None else f"failed: {o.error}"
+    runs = o.runs
+    if scenario == "trajectory":
+        text = f"{sum(bool(r['completed']) for r in runs)} of {len(runs)}"
+        worst_mm = max(abs(r["final_position_error_m"]) for r in runs) * 1e3
+        heading = [abs(r["final_heading_error_rad"]) * DEG for r in runs]
+        text += f"; ≤ {worst_mm:.1f} mm, {_span(heading, '{:.2f}°')}"
+    elif scenario == "proposed":
+        text = f"{sum(_straight_ok(r) for r in runs)} of {len(runs)}"
+        worst_y = max(abs(r["final_y_m"]) for r in runs) * 1e3
+        switches = [r["mode_switches_after_2s"] for r in runs]
+        text += f"; |y| ≤ {worst_y:.2f} mm, switches {_span(switches, '{:d}')}"
+    else:
+        text = f"{sum(_shoves_ok(r) for r in runs)} of {len(runs)}"
+        for i, name in enumerate(("first", "second")):
+            times = [r["recovery"][i]["recovery_s"] for r in runs]
+            done = [t for t in times if t is not None]
+            never = len(times) - len(done)
+            text += f"; {name} shove {_span(done, '{:.2f} s')}"
+            text += f", {never} of {len(times)} never" if never else ""
+    ident = [r["identification"] for r in runs if r.get("identification")]
+    if ident:
+        text += f"; c {_span([i['c'] * 1e3 for i in ident], '{:.1f}')} mm"
+        text += f", o_y {_span([i['offset_y'] * 1e3 for i in ident], '{:+.1f}')} mm"
+        if "plant_mu_p" in ident[0]:
+            mu = [(i["mu_p"] / i["plant_mu_p"] - 1) * 100 for i in ident]
+            text += f", μ_p {_span(mu, '{:+.0f}')} % against the plant's"
+    return text + f" ({o.stamp.get('commit', '?')})"
+
+
+def identification_table(done: dict[str, Outcome]) -> str:
+    """docs/control.md: every push scenario with identification off and on, side by side."""
+    lines = ["| plant | scenario | identify off | identify on |", "|---|---|---|---|"]
+    for plant, slug in (("MuJoCo", "mujoco"), ("MuJoCo, split table", "split")):
+        for scenario in ("proposed", "disturbance", "trajectory"):
+            off = done.get(f"push-{scenario}-{slug}-ident-off")
+            on = done.get(f"push-{scenario}-{slug}-ident-on")
+            if off is None and on is None:
+                continue
+            cells = [plant, f"`{scenario}`", _push_summary(off, scenario)]
+            lines.append(table_row([*cells, _push_summary(on, scenario)]))
+    mismatch = done.get("push-trajectory-model-mismatch-ident")
+    lines.append(
+        table_row(
+            [
+                "model, c × 1.3, μ_p × 0.8",
+                "`trajectory`",
+                "—",
+                _push_summary(mismatch, "trajectory"),
+            ]
+        )
+    )
+    return "\n".join(lines)
+
+
+def reliability_table(o: Outcome | None, predicted: str) -> str:
+    """docs/pick.md: a band-calibration row's reliability bins (``predicted`` heads the first
+    column)."""
+    lines = [
+        f"| {predicted} | jobs | mean predicted | executed success | 95 % interval |",
+        "|---|---|---|---|---|",
+    ]
+    if o is None or o.error:
+        return "\n".join([*lines, f"| {'not run' if o is None else o.error} | | | | |"])
+    for b in o.runs[0]["reliability"]:
+        if b["count"]:
+            (lo, hi), (ilo, ihi) = b["bin"], b["observed_interval"]
+            lines.append(
+                f"| {lo:.1f}–{hi:.1f} | {b['count']} | {b['mean_predicted']:.2f} "
+                f"| {b['observed_frequency']:.2f} | {ilo:.2f}–{ihi:.2f} |"
+            )
+    return "\n".join(lines)
+
+
+# (document in docs/, table name, its rendering from the experiments' outcomes)
+DOC_TABLES: tuple[tuple[str, str, Callable[[dict[str, Outcome]], str]], ...] = (
+    ("control.md", "identification", identification_table),
+    (
+        "pick.md",
+        "band-reliability",
+        lambda done: reliability_table(done.get("band-calibration"), "predicted (band)"),
+    ),
+    (
+        "pick.md",
+        "band-reliability-subsample-1",
+        lambda done: reliability_table(
+            done.get("band-calibration-subsample-1"), "predicted (executing controller)"
+        ),
+    ),
+)
+
+
+def splice_doc_tables(docs: Path, done: dict[str, Outcome]) -> dict[Path, str]:
+    """Each document of ``DOC_TABLES`` in ``docs`` with its generated tables replaced (the
+    documents' texts, not written; ValueError if a document lacks a table's markers)."""
+    texts: dict[Path, str] = {}
+    for name, table, rendering in DOC_TABLES:
+        path = docs / name
+        text = texts.get(path) or path.read_text()
+        texts[path] = splice(text, *doc_markers(table), rendering(done))
+    return texts
+
+
 def register(groups: Groups) -> None:
     """Add `pushpick report`."""
     p = groups.command(
@@ -1065,6 +1185,12 @@ def register(groups: Groups) -> None:
         metavar="PATH",
         help="also rewrite the figures table between PATH's markers (make figures: README.md)",
     )
+    p.add_argument(
+        "--docs",
+        metavar="DIR",
+        help="also rewrite the tables generated from the results in DIR's documents "
+        "(make figures: docs)",
+    )
 
 
 def _report(args: argparse.Namespace) -> int:
@@ -1075,6 +1201,11 @@ def _report(args: argparse.Namespace) -> int:
             splice_readme(Path(args.readme).read_text(), "")
         except (OSError, ValueError) as exc:
             raise CliError(f"--readme {args.readme}: {exc}") from exc
+    if args.docs:
+        try:
+            splice_doc_tables(Path(args.docs), {})
+        except (OSError, ValueError) as exc:
+            raise CliError(f"--docs {args.docs}: {exc}") from exc
     every = experiments()
     exps = every
     if args.only:
@@ -1107,4 +1238,9 @@ def _report(args: argparse.Namespace) -> int:
         for m in missing:
             info(f"{readme}: no figure from {m}")
         info(f"wrote the figures table of {readme}")
+    if args.docs:
+        done = {o.experiment.key: o for o in outcomes if o}
+        for path, text in splice_doc_tables(Path(args.docs), done).items():
+            path.write_text(text)
+            info(f"wrote the generated tables of {path}")
     return 0
