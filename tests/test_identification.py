@@ -15,8 +15,10 @@ from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import PusherSlider, rot_WS
 
 P = PushControlParams()
-# the drives below are noise-free: tell the filters so, or they average like for a tracker
-QUIET = replace(P, ident_theta_sigma=math.radians(0.02), ident_py_sigma=1e-5)
+# the drives below are noise-free: tell μ_p's filter so, or it averages like for a tracker
+# (c and o_y keep the tracker's heading-noise model: their grid needs a posterior that is not a
+# spike between two grid points)
+QUIET = replace(P, ident_py_sigma=1e-5)
 
 
 def _drive(ident: PushIdentifier, truth: PusherSlider, commands, x0, offset=0.0, slide=False):
@@ -37,10 +39,10 @@ def _drive(ident: PushIdentifier, truth: PusherSlider, commands, x0, offset=0.0,
 def test_identifies_c_and_mu_p_of_a_mismatched_model():
     truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
     ident = PushIdentifier(QUIET)
-    # sticking pushes at an offset turn the slider (they excite c) …
-    cmds = [(0.005, 0.0)] * 60 + [(0.005, 0.0)] * 60
-    x = _drive(ident, truth, cmds, (0.0, 0.0, 0.0, 0.02))
-    _drive(ident, truth, [(0.005, 0.0)] * 60, (x[0], x[1], x[2], -0.02))
+    # sticking pushes at an offset turn the slider (they excite c; at ±10 mm they stick on
+    # the truth's μ_p, which is not known yet) …
+    x = _drive(ident, truth, [(0.005, 0.0)] * 120, (0.0, 0.0, 0.0, 0.01))
+    _drive(ident, truth, [(0.005, 0.0)] * 60, (x[0], x[1], x[2], -0.01))
     assert ident.estimate().updates_c > 5
     assert ident.c == pytest.approx(truth.c, rel=0.03)
     # … slides along the face inform μ_p
@@ -112,13 +114,18 @@ def _closed_loop(params: PushControlParams, truth: PusherSlider, steps: int) -> 
 def test_identified_model_feeds_the_estimator_and_the_qps_only_when_asked():
     truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
     nominal = P.model()
-    ctl = _closed_loop(replace(QUIET, identify=True), truth, 120)
+    # by default the identified c and μ_p stay with the identifier (the offset is adopted)
+    kept = _closed_loop(replace(QUIET, identify=True), truth, 120)
+    assert kept.model == nominal and kept.ident_estimate != PushIdentifier(P).estimate()
+    ctl = _closed_loop(replace(QUIET, identify=True, ident_adopt_model=True), truth, 120)
     # the pose filter and the delay predictor use the identified model …
     assert ctl.model != nominal
     assert ctl.delay.model == ctl.model
     # … while the QPs keep the nominal one (ident_mpc off by default)
     assert all(qp.model == nominal for qp in ctl.mpc.qps)
-    both = _closed_loop(replace(QUIET, identify=True, ident_mpc=True), truth, 120)
+    both = _closed_loop(
+        replace(QUIET, identify=True, ident_adopt_model=True, ident_mpc=True), truth, 120
+    )
     assert both.model != nominal
     assert all(qp.model == both.model for qp in both.mpc.qps)
 
@@ -181,7 +188,7 @@ def test_a_slide_informs_mu_p_but_holds_c_and_the_offset():
         ident.observe(x, np.zeros(2), False, in_contact=False)
         for _ in range(11):
             x = truth.integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
-            noisy = x + np.array([0, 0, rng.normal(0, P.ident_theta_sigma), rng.normal(0, 1e-3)])
+            noisy = x + np.array([0, 0, rng.normal(0, math.radians(0.5)), rng.normal(0, 1e-3)])
             ident.observe(noisy, u, True, in_contact=True)
     est = ident.estimate()
     assert est.updates_mu >= 6
@@ -203,17 +210,69 @@ def test_the_tracker_s_heading_noise_on_a_straight_push_does_not_collapse_c():
         dth = rng.normal(0.0, math.radians(1.0))
         seen = x + np.array([0.0, 0.0, dth, -P.model().p_x * dth])
         ident.observe(seen, u, False, in_contact=True)
-    assert ident.estimate().updates_c == 0
-    assert ident.c == P.model().c
+    est = ident.estimate()
+    assert est.updates_c == 0
+    # without a commanded turn c may wander within its own spread, but not beyond it (the
+    # controller adopts neither) and not toward its lower bound
+    assert abs(est.c - P.model().c) < P.ident_adopt_sigmas * est.c_sigma
+    assert est.c > 0.8 * P.model().c
 
 
 def test_a_commanded_turn_measures_c_and_leaves_the_offset_alone():
-    """Sticking turns at p_y = ∓25 mm of a slider whose c is 1.4 × the model's, with its centre
-    of friction on the geometric centre: c is found and o_y stays 0. Updated jointly, most of
-    each turn's innovation went into o_y (−1.6 mm on MuJoCo's symmetric brick)."""
+    """A straight push, then sticking turns at p_y = −25 mm of a slider whose c is 1.4 × the
+    model's, with its centre of friction on the geometric centre: c is found and o_y stays
+    near 0, within its own spread. One turn rate cannot tell c from o_y; updated jointly from
+    one scalar per window, most of each turn's innovation went into o_y (−1.6 mm on MuJoCo's
+    symmetric brick, a steady 3° heading error)."""
     truth = PusherSlider(P.a, P.b, P.mu_p, c=1.4 * P.model().c)
     ident = PushIdentifier(QUIET)
-    _drive(ident, truth, [(0.005, 0.0)] * 60, (0.0, 0.0, 0.0, -0.025))
-    assert ident.estimate().updates_c > 3
-    assert ident.c == pytest.approx(truth.c, rel=0.05)
-    assert abs(ident.offset_y) < 2e-4
+    x = _drive(ident, truth, [(0.005, 0.0)] * 60, (0.0, 0.0, 0.0, 0.0))
+    _drive(ident, truth, [(0.005, 0.0)] * 60, (x[0], x[1], x[2], -0.025))
+    est = ident.estimate()
+    assert est.updates_c > 3
+    assert est.c == pytest.approx(truth.c, rel=0.05)
+    assert abs(est.offset_y) < min(0.0015, P.ident_adopt_sigmas * est.offset_sigma)
+
+
+def _coloured_heading_noise(rng: np.random.Generator, n: int) -> np.ndarray:
+    """A tracker-like heading error: white 0.7° on a slow first-order 0.35° (τ = 10 s)."""
+    phi = math.exp(-P.Ts / 10.0)
+    slow = np.zeros(n)
+    slow[0] = rng.normal(0.0, math.radians(0.35))
+    for k in range(1, n):
+        slow[k] = phi * slow[k - 1] + rng.normal(0.0, math.radians(0.35) * math.sqrt(1 - phi**2))
+    return slow + rng.normal(0.0, math.radians(0.7), n)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_a_large_offset_is_adopted_within_six_seconds_and_a_slow_heading_error_is_not(seed):
+    """A straight push through the geometric centre, seen with a coloured heading error:
+    a slider whose centre of friction is 8 mm off is known to be offset within 6 s (a 30 mm
+    push: the estimate clear of 0 by twice its spread, so the controller adopts it), while a
+    symmetric one is never claimed offset over a 75 mm push, although its heading error
+    drifts by tenths of a degree over seconds (a fit that took that error for white noise
+    followed the drift). The spread includes c's: a straight push does not tell c, and the
+    turn an offset gives scales with 1 / (c² + p_x²)."""
+    truth = P.model()
+    u = np.array([0.005, 0.0])
+    for offset in (0.008, 0.0):
+        rng = np.random.default_rng(seed)
+        noise = _coloured_heading_noise(rng, 300)
+        ident = PushIdentifier(P)
+        x = np.zeros(4)
+        ident.observe(x, np.zeros(2), False, in_contact=False)
+        claimed = []
+        for k in range(300):
+            xs = x.copy()
+            xs[3] -= offset
+            xs = truth.integrate(xs, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
+            xs[3] += offset
+            x = xs
+            ident.observe(x + np.array([0.0, 0.0, noise[k], 0.0]), u, False, in_contact=True)
+            est = ident.estimate()
+            claimed.append(abs(est.offset_y) > max(0.002, P.ident_adopt_sigmas * est.offset_sigma))
+        if offset:
+            assert any(claimed[:120])
+            assert ident.offset_y == pytest.approx(offset, abs=0.0015)
+        else:
+            assert not any(claimed)

@@ -151,18 +151,28 @@ class PushController:
             self.mpc.set_model(model)  # the QPs are updated in place
 
     def _identify(self, z: Array) -> None:
-        """Feed the identifier the measurement and the command executed up to it; adopt the
-        estimate when it moved by more than ``ident_min_change``."""
+        """Feed the identifier the measurement and the command executed up to it; adopt an
+        estimate when it is clear of the value in use: beyond ``ident_adopt_sigmas`` of its
+        own spread, and beyond ``ident_offset_step`` for o_y or ``ident_min_change``
+        (relative) for c and μ_p (those with ``ident_adopt_model`` only)."""
         assert self.ident is not None
         p = self.params
         u_S = rot_WS(float(z[2])).T @ self._executing
         if not self.ident.observe(z, u_S, self._executing_slide, in_contact=True):
             return
-        self._offset = self.ident.offset_y
-        new = self.ident.model()
-        change = max(abs(new.c / self.model.c - 1.0), abs(new.mu_p / self.model.mu_p - 1.0))
-        if change > p.ident_min_change:
-            self._use_model(new)
+        est, k = self.ident.estimate(), p.ident_adopt_sigmas
+        # the offset moves the contact coordinate the MPC steers by: each wander of an
+        # estimate still unsure of itself would be a slide
+        if abs(est.offset_y - self._offset) > max(p.ident_offset_step, k * est.offset_sigma):
+            self._offset = est.offset_y
+        if not p.ident_adopt_model:
+            return
+        c, mu = self.model.c, self.model.mu_p
+        if abs(est.c - c) > max(p.ident_min_change * c, k * est.c_sigma):
+            c = est.c
+        if abs(est.mu_p / mu - 1.0) > p.ident_min_change:
+            mu = est.mu_p
+        self._use_model(PusherSlider(self.model.a, self.model.b, mu, c=c))
 
     def _shift(self, x: Array, sign: float) -> Array:
         """x with its contact coordinate moved into (−1) or out of (+1) the centre-of-friction

@@ -9,33 +9,41 @@ Three parameters of the quasi-static model (``pusher_slider``) are estimated dur
   the model it linearises is centred on the centre of friction (the bias term);
 * the pusher–slider friction **μ_p**.
 
-c and o_y — every window without a commanded slide. With p_x = −a/2 and p'_y = p_y − o_y, the
-sticking map gives θ̇ (c² + p_x² + p'_y²) = p_x v_t − p'_y v_n for the pusher velocity
-(v_n, v_t) in S. With θ₁ = c² + o_y² and θ₂ = o_y it is linear in the parameters,
+c and o_y — every tracked heading of each unbroken sticking push (a *heading track*). While
+the contact sticks, the turn rate is θ̇ = (p_x v_t − p'_y v_n) / (c² + p_x² + p'_y²) with
+p_x = −a/2, p'_y = p_y − o_y and (v_n, v_t) the pusher's velocity in S. For every candidate
+(c, o_y) on a grid (log-spaced c within ``ident_c_bounds`` × the uniform-pressure value,
+|o_y| ≤ b/4) the heading that map predicts from the track's first one is accumulated from the
+executed commands and the measured p_y, and each candidate's residual against the tracked
+heading is run through one Kalman filter whose state is the track's unknown start heading
+and the tracker's slow heading error (its covariance does not depend on the data, so it is
+the same for all candidates); the candidate's cost is the sum of its normalised innovations,
+its −2 log likelihood. The posterior (a log-normal prior on c around the model's, ±50 %, and
+±1 cm on o_y) gives the estimates (each parameter's marginal maximum) and their spread.
 
-    θ̇ θ₁ − (2 θ̇ p_y + v_n) θ₂ = p_x v_t − p_y v_n − θ̇ (p_x² + p_y²),
-
-and integrated over a window of ``ident_window`` periods (Δθ from the tracked heading,
-the brick's contact-point displacement in S from the pusher's executed commands less the
-measured slip along the face, p_y its window mean) it is one
-scalar measurement of (θ₁, θ₂). A Kalman filter (recursive least squares with a prior and
-a small random walk) accumulates them; its measurement noise is the tracker's heading noise
-times the window's "denominator" c² + p_x² + p'_y².
+Why every frame and not a difference of two headings: the offset shows only as a slow turn
+(1 mm of it turns the brick about 0.1° over a 2.5 mm push, a fifth of the tracker's heading
+noise), and the tracker's heading error is coloured — 0.8° frame to frame, but a slow part of
+about 0.35° that does not average out over seconds — so a fit that assumed white noise (or
+differenced windows) followed the slow error. Why c and o_y jointly: a turn's rate depends on
+both, and with c held at a wrong value the turns that steer against an offset read as more
+offset (on the MuJoCo brick, whose c is 1.5 × the model's, the offset read 1.5 × too large
+early on). Older tracks fade with the time constant ``ident_offset_memory``.
 
 μ_p — windows in which the contact slid. The pusher's slip along the face over a window is
 predicted from the executed commands by the motion cone, which depends on μ_p (at the
 current c, o_y); a grid of candidate μ_p (``ident_mu_grid``) keeps the accumulated squared
 error of each (a grid Bayes filter), and the estimate is the posterior mean.
 
-A window is one unbroken push: it restarts when the contact opens, the pusher stops or the
-slider jumps between two periods by more than ``filter_jump`` (a shove: a window across it
-read a 24 mm "slip" as centre-of-friction offset). Updates happen only with enough
-excitation: for c, |Δθ| over a window beyond ``ident_min_dtheta`` and beyond 3σ of its own
-noise (two headings of ``ident_theta_sigma``), else c is held and only o_y (excited by any
-forward push) learns; for μ_p, a spread of the slip predictions across the μ grid beyond
-``ident_min_slip_spread``. Estimates are kept within physical bounds (``ident_c_bounds`` ×
-the uniform-pressure value, |o_y| ≤ b/4, the μ grid's range). Nothing here knows the plant:
-only what a tracker and the robot report.
+A window, and a heading track, is one unbroken push: it restarts when the contact opens, the
+pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a shove: a
+window across it read a 24 mm "slip" as centre-of-friction offset); a track also restarts at
+a commanded slide (the contact moves in a way the sticking map does not predict: c and o_y
+hold through slides). Updates need excitation by construction — a candidate's cost only
+separates from another's where their predicted headings differ — and μ_p's only where the
+slip predictions across the μ grid spread beyond ``ident_min_slip_spread``. Estimates stay
+within their grids' physical bounds. Nothing here knows the plant: only what a tracker and
+the robot report.
 """
 
 from __future__ import annotations
@@ -51,6 +59,12 @@ from control_worker.push.pusher_slider import PusherSlider
 
 Array = NDArray[np.float64]
 
+_C_STEP = math.log(1.1)  # the c grid's spacing in log c (10 %; the marginal's peak is refined)
+_OY_STEP = 0.001  # m, the o_y grid's spacing (refined likewise)
+_C_PRIOR = 0.5  # 1σ of log c around the model's
+_OY_PRIOR = 0.01  # m, 1σ of o_y
+_START_SIGMA = math.radians(5.0)  # a track's start heading, before its first frames
+
 
 @dataclass(frozen=True)
 class IdentEstimate:
@@ -59,14 +73,27 @@ class IdentEstimate:
     c: float  # m
     mu_p: float
     offset_y: float  # m, centre of friction along the face, in S
-    c_sigma: float  # m, 1σ of c from the filter's covariance
-    updates_c: int  # sticking windows that moved the c estimate (excited)
-    updates_offset: int  # sticking windows without a commanded turn, used for o_y
+    c_sigma: float  # m, 1σ of c (its posterior spread)
+    offset_sigma: float  # m, 1σ of o_y (its posterior spread)
+    updates_c: int  # track periods with a commanded turn (the turns that excite c)
+    updates_offset: int  # track periods (sticking, unbroken), used for c and o_y
     updates_mu: int  # sliding windows used for μ_p
 
     def as_dict(self) -> dict[str, float | int]:
         """The fields as plain numbers."""
         return {k: (float(v) if isinstance(v, float) else int(v)) for k, v in vars(self).items()}
+
+
+def _peak(grid: Array, logp: Array) -> float:
+    """The maximum of a log density on a uniform grid, refined by a parabola through the
+    best point and its neighbours (a noise-free push must not snap to a grid point)."""
+    i = int(np.argmax(logp))
+    if i == 0 or i == grid.size - 1:
+        return float(grid[i])
+    a, b, c = float(logp[i - 1]), float(logp[i]), float(logp[i + 1])
+    den = a - 2.0 * b + c
+    step = 0.0 if den >= 0.0 else 0.5 * (a - c) / den
+    return float(grid[i] + step * (grid[1] - grid[0]))
 
 
 class PushIdentifier:
@@ -76,19 +103,42 @@ class PushIdentifier:
         self.p = params
         self.model0 = model if model is not None else params.model()
         m = self.model0
-        self.c_lo = params.ident_c_bounds[0] * m.c
-        self.c_hi = params.ident_c_bounds[1] * m.c
+        lo, hi = params.ident_c_bounds
+        # log c on a grid through the model's c (the prior's peak is the model itself)
+        k = np.arange(math.ceil(math.log(lo) / _C_STEP), math.floor(math.log(hi) / _C_STEP) + 1)
+        self.logc_grid: Array = math.log(m.c) + _C_STEP * k.astype(float)
         self.oy_max = params.b / 4.0
-        lo, hi, n = params.ident_mu_grid
-        self.mu_grid = np.linspace(lo, hi, int(n))
+        n_o = int(round(self.oy_max / _OY_STEP))
+        self.oy_grid: Array = _OY_STEP * np.arange(-n_o, n_o + 1, dtype=float)
+        self.oy_max = float(self.oy_grid[-1])
+        # candidates as flat arrays (c outer, o_y inner)
+        self._cand_c2 = np.repeat(np.exp(2.0 * self.logc_grid), self.oy_grid.size)
+        self._cand_d0 = self._cand_c2 + m.p_x**2  # the sticking map's c² + p_x²
+        self._cand_oy = np.tile(self.oy_grid, self.logc_grid.size)
+        self._log_prior = (
+            -0.5 * ((self.logc_grid[:, None] - math.log(m.c)) / _C_PRIOR) ** 2
+            - 0.5 * (self.oy_grid[None, :] / _OY_PRIOR) ** 2
+        ).ravel()
+        self._forget = math.exp(-params.Ts / params.ident_offset_memory)
+        self._slow_phi = math.exp(-params.Ts / params.ident_heading_slow_tau)
+        self._slow_q = params.ident_heading_slow**2 * (1.0 - self._slow_phi**2)
+        lo_mu, hi_mu, n_mu = params.ident_mu_grid
+        self.mu_grid = np.linspace(lo_mu, hi_mu, int(n_mu))
         self.reset()
 
     def reset(self) -> None:
         """Back to the prior (the controller's model, no offset)."""
         m = self.model0
-        self.theta = np.array([m.c**2, 0.0])
-        # prior: c within ±50 % (1σ on c² ≈ c² · 2 · 0.5), o_y within ±1 cm
-        self.P = np.diag([(m.c**2) ** 2, 0.01**2])
+        n = self._cand_oy.size
+        self._cost = np.zeros(n)  # each candidate's −2 log likelihood over the tracks seen
+        self._turn = np.zeros(n)  # the open track's predicted turn since its start
+        self._x = np.zeros((2, n))  # its filter's state (start heading, slow error)
+        self._P = (0.0, 0.0, 0.0)  # the filter's covariance (p00, p01, p11)
+        self._track_z: Array | None = None  # the last point of the open track
+        self._track_theta0 = 0.0
+        self._track_n = 0
+        self._c, self._oy = m.c, 0.0
+        self._c_sigma, self._oy_sigma = _C_PRIOR * m.c, _OY_PRIOR
         self.mu_cost = np.zeros(self.mu_grid.size)
         self._mu = m.mu_p
         self._n_c = self._n_o = self._n_mu = 0
@@ -98,13 +148,17 @@ class PushIdentifier:
     @property
     def c(self) -> float:
         """Current c (m), within bounds."""
-        c2 = self.theta[0] - self.theta[1] ** 2
-        return float(np.clip(math.sqrt(max(c2, self.c_lo**2)), self.c_lo, self.c_hi))
+        return self._c
 
     @property
     def offset_y(self) -> float:
         """Current centre-of-friction offset along the face (m), within bounds."""
-        return float(np.clip(self.theta[1], -self.oy_max, self.oy_max))
+        return self._oy
+
+    @property
+    def offset_sigma(self) -> float:
+        """1σ of the centre-of-friction offset (m), from its posterior."""
+        return self._oy_sigma
 
     @property
     def mu_p(self) -> float:
@@ -113,12 +167,12 @@ class PushIdentifier:
 
     def estimate(self) -> IdentEstimate:
         """The current estimate."""
-        c2_sigma = math.sqrt(max(float(self.P[0, 0]), 0.0))
         return IdentEstimate(
             c=self.c,
             mu_p=self.mu_p,
             offset_y=self.offset_y,
-            c_sigma=c2_sigma / (2.0 * self.c),
+            c_sigma=self._c_sigma,
+            offset_sigma=self._oy_sigma,
             updates_c=self._n_c,
             updates_offset=self._n_o,
             updates_mu=self._n_mu,
@@ -135,26 +189,23 @@ class PushIdentifier:
         a commanded slide and whether the contact is believed closed. Returns True when the
         estimate changed."""
         z = np.asarray(z, dtype=float)
+        u_S = np.asarray(u_S, dtype=float)
         if not np.all(np.isfinite(z)) or not in_contact or float(u_S[0]) <= 0.0:
-            self._win = []  # a window must be one unbroken push
+            self._win = []  # a window (and a track) must be one unbroken push
+            self._track_z = None
             return False
         if self._win and self._jumped(self._win[-1][0], z):
             self._win = []  # a shove: the window's start no longer belongs to this push
-        self._win.append((z.copy(), np.asarray(u_S, dtype=float).copy(), bool(commanded_slide)))
+            self._track_z = None
+        moved = self._track(z, u_S, bool(commanded_slide))
+        self._win.append((z.copy(), u_S.copy(), bool(commanded_slide)))
         if len(self._win) <= self.p.ident_window:
-            return False
+            return moved
         win, self._win = self._win, self._win[-1:]
-        z0, z1 = win[0][0], win[-1][0]
-        us = np.array([w[1] for w in win[1:]])  # executed between z0 and z1
-        slid = any(w[2] for w in win[1:])
-        dpy_meas = float(z1[3] - z0[3])
-        if slid:
-            # c and o_y hold: the brick's contact-point motion in a slide is the pusher's
-            # less a slip of 5–20 mm measured from two noisy, delayed p_y readings, whose
-            # error reads as a turn the model does not explain (on MuJoCo the initial slides
-            # of a straight push took c to its lower bound on 4 of 5 seeds)
-            return self._update_mu(z0, us, dpy_meas)
-        return self._update_c(z0, z1, us, dpy_meas, float(np.mean([w[0][3] for w in win])))
+        if not any(w[2] for w in win[1:]):
+            return moved  # no slide in the window: nothing for μ_p
+        us = np.array([w[1] for w in win[1:]])  # executed between the window's ends
+        return self._update_mu(win[0][0], us, float(win[-1][0][3] - win[0][0][3])) or moved
 
     def _jumped(self, z_prev: Array, z: Array) -> bool:
         """Whether the slider moved between two periods by more than any command can move it
@@ -162,53 +213,77 @@ class PushIdentifier:
         d = np.abs(z - z_prev)
         return bool(max(d[0], d[1], d[3]) > self.p.filter_jump)
 
-    def _update_c(self, z0: Array, z1: Array, us: Array, slip: float, py: float) -> bool:
-        p, Ts = self.p, self.p.Ts
-        px = self.model0.p_x
-        dth = math.atan2(math.sin(z1[2] - z0[2]), math.cos(z1[2] - z0[2]))
-        # the brick's contact point moved with the pusher less the measured slip along the face
-        sx, sy = float(us[:, 0].sum() * Ts), float(us[:, 1].sum() * Ts) - slip
-        phi = np.array([dth, -(2.0 * dth * py + sx)])
-        y = px * sy - py * sx - dth * (px * px + py * py)
-        den = self.theta[0] + px * px + (py - self.theta[1]) ** 2 - self.theta[1] ** 2
-        # measurement noise: the tracker's heading noise on both ends (plus a floor for
-        # model error), scaled by the denominator; the p_y noise enters through sx
-        r = (den * (math.sqrt(2.0) * p.ident_theta_sigma + 0.0005)) ** 2
-        r += (sx * p.ident_py_sigma / math.sqrt(len(us))) ** 2
-        r += 2.0 * (px * p.ident_py_sigma) ** 2  # the slip, from two p_y measurements
-        # excited: the turn the commands ask for (the sticking map at the current estimate)
-        # is beyond ident_min_dtheta and 3σ of the tracked turn's noise (two headings). Judged
-        # on the measured turn, the windows whose heading noise happened to be large were
-        # the ones kept: a turn without a cause reads as c → 0, and a straight MuJoCo push
-        # took c to its lower bound through them (the noise test)
-        c2_now, oy_now = float(self.theta[0] - self.theta[1] ** 2), float(self.theta[1])
-        pyc = py - oy_now
-        dth_cmd = float((px * us[:, 1] - pyc * us[:, 0]).sum() * Ts) / (
-            c2_now + px * px + pyc * pyc
-        )
-        excited = abs(dth_cmd) >= max(
-            p.ident_min_dtheta, 3.0 * math.sqrt(2.0) * p.ident_theta_sigma
-        )
-        c2_held = float(self.theta[0] - self.theta[1] ** 2)
-        self.P = self.P + np.diag([p.ident_random_walk * self.model0.c**2, 1e-8]) ** 2
-        # one parameter per window: a commanded turn measures c (θ₁ with o_y held), a
-        # straight push o_y (θ₂ with c held). Updated jointly from one scalar, a turn at
-        # |p_y| ≈ 25 mm put most of its innovation into o_y (its regressor 2 Δθ p_y + s_x
-        # against a ±1 cm prior): −1.6 mm on a symmetric brick, a steady 3° heading error
-        j = 0 if excited else 1
-        S = phi[j] ** 2 * self.P[j, j] + r
-        k = self.P[j, j] * phi[j] / S
-        self.theta[j] += k * (y - float(phi @ self.theta))
-        self.P[j, j] -= k * phi[j] * self.P[j, j]
-        self.P = 0.5 * (self.P + self.P.T)
-        # physical bounds: c within its range, |o_y| ≤ b/4 (projection keeps θ₁ consistent)
-        oy = float(np.clip(self.theta[1], -self.oy_max, self.oy_max))
-        c2 = self.theta[0] - self.theta[1] ** 2 if excited else c2_held
-        c2 = float(np.clip(c2, self.c_lo**2, self.c_hi**2))
-        self.theta = np.array([c2 + oy * oy, oy])
-        self._n_o += int(not excited)
-        self._n_c += int(excited)
+    def _track(self, z: Array, u_S: Array, commanded_slide: bool) -> bool:
+        """One period of the heading track (``z`` at its end, ``u_S`` executed during it);
+        returns True when the estimate of c or o_y moved."""
+        p, px = self.p, self.model0.p_x
+        prev = self._track_z
+        if prev is None or commanded_slide:
+            # a new track: its start heading is unknown (the tracked one is off by the noise)
+            # and its slow heading error at its stationary spread
+            self._track_z, self._track_theta0 = z.copy(), float(z[2])
+            self._turn[:] = 0.0
+            self._x[:] = 0.0
+            self._P = (_START_SIGMA**2, 0.0, p.ident_heading_slow**2)
+            self._track_n = 0
+            return False
+        vn, vt = float(u_S[0]), float(u_S[1])
+        pyc = float(prev[3]) - self._cand_oy
+        pyc2 = pyc * pyc
+        c2_pyc2 = self._cand_c2 + pyc2
+        px_pyc = px * pyc
+        mu_px_pyc = self._mu * px_pyc
+        mu_d0 = self._mu * self._cand_d0
+        # a command outside a candidate's motion cone slides: that slider sees the cone's edge
+        vt_hi = vn * (mu_d0 - px_pyc) / (c2_pyc2 - mu_px_pyc)
+        vt_lo = vn * (-mu_d0 - px_pyc) / (c2_pyc2 + mu_px_pyc)
+        vt_seen = np.minimum(np.maximum(vt, vt_lo), vt_hi)
+        self._turn += p.Ts * (px * vt_seen - vn * pyc) / (self._cand_d0 + pyc2)
+        pyc_now = float(prev[3]) - self._oy
+        turn_now = p.Ts * (px * vt - pyc_now * vn) / (self._c**2 + px * px + pyc_now**2)
+        self._n_c += int(abs(turn_now) > p.ident_min_dtheta / p.ident_window)
+        dth = float(z[2]) - self._track_theta0
+        r = math.atan2(math.sin(dth), math.cos(dth)) - self._turn
+        # the filter: start heading constant, slow error first-order (φ, q), white on top;
+        # its covariance (p00, p01, p11) is the same for every candidate
+        phi = self._slow_phi
+        p00, p01, p11 = self._P
+        p01, p11 = phi * p01, phi * phi * p11 + self._slow_q
+        S = p00 + 2.0 * p01 + p11 + p.ident_heading_white**2
+        k0, k1 = (p00 + p01) / S, (p01 + p11) / S
+        x0, x1 = self._x
+        x1 *= phi
+        nu = r - x0 - x1
+        self._track_n += 1
+        self._cost *= self._forget  # older tracks fade
+        if self._track_n > p.ident_settle:
+            self._cost += nu * nu / S
+        x0 += k0 * nu
+        x1 += k1 * nu
+        h0, h1 = p00 + p01, p01 + p11
+        self._P = (p00 - k0 * h0, p01 - k0 * h1, p11 - k1 * h1)
+        self._track_z = z.copy()
+        self._n_o += 1
+        if self._track_n % p.ident_window:
+            return False
+        self._posterior()  # once per window: the grid's posterior is most of the cost
         return True
+
+    def _posterior(self) -> None:
+        """The estimates from the grid posterior: its peak (refined along each axis) and each
+        parameter's marginal spread. The peak, not the marginals': a straight push through the
+        centre fits o_y = 0 at any c, but the offsets beside it turn a slider less the larger
+        its c, so the marginal of c drifted up without any turn to measure it."""
+        logp = (self._log_prior - 0.5 * self._cost).reshape(self.logc_grid.size, -1)
+        i, j = np.unravel_index(int(np.argmax(logp)), logp.shape)
+        logc = _peak(self.logc_grid, logp[:, j])
+        self._c = float(np.exp(logc))
+        self._oy = _peak(self.oy_grid, logp[i, :])
+        w = np.exp(logp - logp[i, j])
+        w_c, w_o = w.sum(axis=1), w.sum(axis=0)
+        w_c, w_o = w_c / w_c.sum(), w_o / w_o.sum()
+        self._c_sigma = self._c * math.sqrt(float(w_c @ (self.logc_grid - logc) ** 2))
+        self._oy_sigma = math.sqrt(float(w_o @ (self.oy_grid - self._oy) ** 2))
 
     def _update_mu(self, z0: Array, us: Array, dpy_meas: float) -> bool:
         p, Ts = self.p, self.p.Ts

@@ -107,23 +107,40 @@ class PushControlParams:
     timeout_slack: float = 5.0  # s
 
     # --- online identification (control_worker/push/identification.py; not in the seed)
-    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: it
-    # speeds shove recovery on the MuJoCo plant but costs switches and a slower shove on the
-    # model plant, whose estimate wanders on noise; docs/control.md)
+    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: the
+    # model-plant rows have not been run with it; docs/control.md)
     identify: bool = False
-    ident_window: int = 10  # periods per identification window
+    ident_window: int = 10  # periods per μ_p window
     ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
     ident_mu_grid: tuple[float, float, float] = (0.05, 0.8, 76)  # μ_p candidates (lo, hi, n)
-    ident_min_dtheta: float = math.radians(1.0)  # rad: a sticking window excites c beyond this
+    # rad over ident_window periods: a commanded turn beyond this counts as c's excitation
+    ident_min_dtheta: float = math.radians(1.0)
     ident_min_slip_spread: float = 0.001  # m: a sliding window informs μ_p beyond this spread
-    ident_theta_sigma: float = math.radians(0.5)  # rad, the tracker's heading noise (1σ)
+    # the tracker's heading error as the heading tracks model it, measured in closed loop on
+    # MuJoCo `proposed` (tracker, seed 1): 0.79° sd with a lag-1 correlation of 0.4, counted as
+    # white of (1 + ρ)/(1 − ρ) its variance, and a slow part that does not average out (the
+    # mean over 160 frames still 0.32° sd)
+    ident_heading_white: float = math.radians(1.07)  # rad, 1σ
+    ident_heading_slow: float = math.radians(0.35)  # rad, 1σ
+    ident_heading_slow_tau: float = 10.0  # s, its correlation time
+    ident_offset_memory: float = 20.0  # s: older heading tracks fade with this time constant
+    # periods at a track's start that only settle its filter: after a slide the pusher still
+    # moves along the face for a few periods (the delay, the drive), which the commands do not
+    # say; counted, the split table's first offset read 13 mm instead of ~9 (docs/control.md)
+    ident_settle: int = 6
     ident_py_sigma: float = 0.001  # m, the tracker's position noise (1σ)
-    ident_random_walk: float = 0.01  # per window, on c² relative to the prior c²
-    ident_min_change: float = 0.02  # relative change of c or μ_p that updates the MPC
+    # an estimate is adopted when it is clear of the value in use by this many of its own σ…
+    ident_adopt_sigmas: float = 2.0
+    ident_offset_step: float = 0.002  # m …and by this much for o_y
+    ident_min_change: float = 0.02  # …and by this relative change for c and μ_p
     # the identified c and μ_p go to the pose filter and the delay predictor (the state the
-    # MPC starts from); True also writes them into the QPs. Measured on MuJoCo corners: a
-    # larger c in the QPs makes the MPC's recoveries slower (seed 0's shoves 14.65 s, 12.2 s
-    # with the QPs updated, 4.9 s and 4.6 s without; docs/control.md). o_y enters both.
+    # MPC starts from). Off: on MuJoCo `proposed` (tracker, seeds 0–4) adopting them took the
+    # runs from 1 switch after 2 s to 1–9, each change of c or μ_p a correction
+    # (docs/control.md); c is still estimated, since the offset is fitted jointly with it.
+    ident_adopt_model: bool = False
+    # …and True also writes them into the QPs. Measured on MuJoCo corners: a larger c in the
+    # QPs makes the MPC's recoveries slower (seed 0's shoves 14.65 s, 12.2 s with the QPs
+    # updated, 4.9 s and 4.6 s without; docs/control.md). o_y enters both.
     ident_mpc: bool = False
 
     def __post_init__(self) -> None:
@@ -164,6 +181,17 @@ class PushControlParams:
             problems.append("need end_lateral_tol, end_heading_tol > 0 and end_overshoot >= 0")
         if self.ident_window < 2:
             problems.append("ident_window must be >= 2")
+        if (
+            min(self.ident_heading_white, self.ident_heading_slow_tau, self.ident_offset_memory)
+            <= 0
+        ):
+            problems.append(
+                "ident_heading_white, ident_heading_slow_tau, ident_offset_memory must be > 0"
+            )
+        if self.ident_heading_slow < 0 or self.ident_settle < 0 or self.ident_adopt_sigmas < 0:
+            problems.append("ident_heading_slow, ident_settle, ident_adopt_sigmas must be >= 0")
+        if self.ident_mpc and not self.ident_adopt_model:
+            problems.append("ident_mpc needs ident_adopt_model")
         lo, hi = self.ident_c_bounds
         if not 0 < lo < 1 < hi:
             problems.append("ident_c_bounds must satisfy 0 < lo < 1 < hi")
