@@ -59,7 +59,7 @@ from control_worker.push.pusher_slider import PusherSlider
 
 Array = NDArray[np.float64]
 
-_C_STEP = math.log(1.1)  # the c grid's spacing in log c (10 %; the marginal's peak is refined)
+_C_STEP = math.log(1.1)  # the c grid's spacing in log c (10 %; the peak is refined)
 _OY_STEP = 0.001  # m, the o_y grid's spacing (refined likewise)
 _C_PRIOR = 0.5  # 1σ of log c around the model's
 _OY_PRIOR = 0.01  # m, 1σ of o_y
@@ -107,10 +107,8 @@ class PushIdentifier:
         # log c on a grid through the model's c (the prior's peak is the model itself)
         k = np.arange(math.ceil(math.log(lo) / _C_STEP), math.floor(math.log(hi) / _C_STEP) + 1)
         self.logc_grid: Array = math.log(m.c) + _C_STEP * k.astype(float)
-        self.oy_max = params.b / 4.0
-        n_o = int(round(self.oy_max / _OY_STEP))
+        n_o = int(params.b / 4.0 / _OY_STEP)  # |o_y| ≤ b/4
         self.oy_grid: Array = _OY_STEP * np.arange(-n_o, n_o + 1, dtype=float)
-        self.oy_max = float(self.oy_grid[-1])
         # candidates as flat arrays (c outer, o_y inner)
         self._cand_c2 = np.repeat(np.exp(2.0 * self.logc_grid), self.oy_grid.size)
         self._cand_d0 = self._cand_c2 + m.p_x**2  # the sticking map's c² + p_x²
@@ -177,10 +175,6 @@ class PushIdentifier:
             updates_offset=self._n_o,
             updates_mu=self._n_mu,
         )
-
-    def model(self) -> PusherSlider:
-        """The pushing model with the current c and μ_p (the offset is applied separately)."""
-        return PusherSlider(self.model0.a, self.model0.b, self.mu_p, c=self.c)
 
     # ------------------------------------------------------------------ data
     def observe(self, z: Array, u_S: Array, commanded_slide: bool, in_contact: bool) -> bool:

@@ -416,7 +416,7 @@ def _bench_mpc(args: argparse.Namespace) -> int:
         }
 
     base = run(replace(p, identify=False), Conditions())
-    # identification on, against a plant whose c is 30 % off so that the model is updated
+    # identification on, against a plant whose c is 30 % off (there is something to learn)
     ident = run(replace(p, identify=True), Conditions(c_scale=1.3))
     mpc_ms, mpc_cpu_ms, step_ms = base["mpc_ms"], base["mpc_cpu_ms"], base["step_ms"]
     statuses = base["statuses"]
@@ -446,8 +446,8 @@ def _bench_mpc(args: argparse.Namespace) -> int:
                 ),
                 "ratio_mean": float(np.mean(ident["step_cpu_ms"]) / np.mean(base["step_cpu_ms"])),
                 "estimate": None if ident["ident"] is None else ident["ident"].as_dict(),
-                "note": "the same closed loop with identification on (plant c × 1.3, so the MPC "
-                "takes new models in place); CPU time of the whole controller step",
+                "note": "the same closed loop with identification on (plant c × 1.3); CPU time "
+                "of the whole controller step",
             },
             "note": "step_ms = wall time of the three QPs with their updates; step_cpu_ms = the "
             "process's CPU time for the same (robust to a busy machine); controller_step_ms adds "
