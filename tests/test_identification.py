@@ -276,3 +276,35 @@ def test_a_large_offset_is_adopted_within_six_seconds_and_a_slow_heading_error_i
             assert ident.offset_y == pytest.approx(offset, abs=0.0015)
         else:
             assert not any(claimed)
+
+
+class _Estimates:
+    """Stands in for the identifier: hands the controller one estimate per period."""
+
+    def __init__(self, offsets):
+        self.offsets = list(offsets)
+        self.now = (0.0, 0.01)
+
+    def observe(self, *args, **kwargs) -> bool:
+        self.now = self.offsets.pop(0)
+        return True
+
+    def estimate(self):
+        oy, sigma = self.now
+        c = P.model().c
+        return replace(PushIdentifier(P).estimate(), c=c, offset_y=oy, offset_sigma=sigma)
+
+
+def test_the_controller_moves_its_offset_only_to_the_near_edge_of_the_estimate_s_band():
+    """The split table's first clear offset estimate was 13–14 mm against the 8–9 mm it
+    settled at; adopted whole, it cost a slide there and another back. The offset in use
+    moves only when the estimate is clear of it by 2 σ and 2 mm, and then to the band's
+    near edge."""
+    ctl = PushController(replace(P, identify=True))
+    ctl.reset(np.zeros(4), [(0.1, 0.0)], 0.0)
+    ctl.ident = _Estimates([(0.014, 0.003), (0.009, 0.001), (0.011, 0.0005), (0.0105, 0.0001)])
+    used = []
+    for _ in range(4):
+        ctl._identify(np.zeros(4))
+        used.append(ctl._offset)
+    assert used == pytest.approx([0.008, 0.008, 0.010, 0.010])

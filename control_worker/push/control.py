@@ -162,9 +162,12 @@ class PushController:
             return
         est, k = self.ident.estimate(), p.ident_adopt_sigmas
         # the offset moves the contact coordinate the MPC steers by: each wander of an
-        # estimate still unsure of itself would be a slide
-        if abs(est.offset_y - self._offset) > max(p.ident_offset_step, k * est.offset_sigma):
-            self._offset = est.offset_y
+        # estimate still unsure of itself would be a slide. It moves only to the near edge
+        # of the estimate's band: the first clear estimate of the split table's offset was
+        # 13–14 mm against the 8–9 it settled at, and adopted whole it cost a slide back
+        gap, band = est.offset_y - self._offset, k * est.offset_sigma
+        if abs(gap) > max(p.ident_offset_step, band):
+            self._offset = est.offset_y - math.copysign(band, gap)
         if not p.ident_adopt_model:
             return
         c, mu = self.model.c, self.model.mu_p
