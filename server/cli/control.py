@@ -371,53 +371,70 @@ def _bench_mpc(args: argparse.Namespace) -> int:
     except ValueError as exc:
         raise CliError(str(exc)) from exc
 
-    def run(p: PushControlParams, cond: Conditions) -> dict[str, Any]:
-        plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
-        ctl = PushController(p)
-        # time the three QPs (updates included) inside the controller's real closed loop
-        mpc_ms: list[float] = []
-        mpc_cpu_ms: list[float] = []
-        inner = ctl.mpc.solve
+    class Loop:
+        """One closed loop (plant + controller) stepped from outside, with its timings."""
 
-        def timed(*a, **k):
-            t0, c0 = time.perf_counter(), time.process_time()
-            out = inner(*a, **k)
-            mpc_ms.append((time.perf_counter() - t0) * 1e3)
-            mpc_cpu_ms.append((time.process_time() - c0) * 1e3)  # excludes preemption
-            return out
+        def __init__(self, p: PushControlParams, cond: Conditions):
+            self.plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
+            self.ctl = ctl = PushController(p)
+            self.p = p
+            # time the three QPs (updates included) inside the controller's real closed loop
+            self.mpc_ms: list[float] = []
+            self.mpc_cpu_ms: list[float] = []
+            inner = ctl.mpc.solve
 
-        ctl.mpc.solve = timed  # type: ignore[method-assign]
-        x = plant.measure()
-        length = args.steps * p.Ts * p.u_nom[0] * 1.5 + 0.05  # long enough never to finish
-        ctl.reset(x, [(length, 0.0)], 0.0)
-        step_ms: list[float] = []
-        step_cpu_ms: list[float] = []
-        statuses: dict[str, int] = {}
-        desc = f"bench mpc H={p.H}" + (" identify" if p.identify else "")
-        for k in progress(range(args.steps), desc=desc, total=args.steps):
+            def timed(*a, **k):
+                t0, c0 = time.perf_counter(), time.process_time()
+                out = inner(*a, **k)
+                self.mpc_ms.append((time.perf_counter() - t0) * 1e3)
+                self.mpc_cpu_ms.append((time.process_time() - c0) * 1e3)  # excludes preemption
+                return out
+
+            ctl.mpc.solve = timed  # type: ignore[method-assign]
+            self.x = self.plant.measure()
+            length = args.steps * p.Ts * p.u_nom[0] * 1.5 + 0.05  # long enough never to finish
+            ctl.reset(self.x, [(length, 0.0)], 0.0)
+            self.step_ms: list[float] = []
+            self.step_cpu_ms: list[float] = []
+            self.statuses: dict[str, int] = {}
+            self.done = False
+
+        def step(self, k: int) -> None:
+            if self.done:
+                return
             t0, c0 = time.perf_counter(), time.process_time()
-            s = ctl.step(x, k * p.Ts)
-            step_ms.append((time.perf_counter() - t0) * 1e3)
-            step_cpu_ms.append((time.process_time() - c0) * 1e3)
+            s = self.ctl.step(self.x, k * self.p.Ts)
+            self.step_ms.append((time.perf_counter() - t0) * 1e3)
+            self.step_cpu_ms.append((time.process_time() - c0) * 1e3)
             for st in s.statuses:
-                statuses[st] = statuses.get(st, 0) + 1
-            if s.done:
-                break
-            plant.apply(s.v_WP)
-            plant.step()
-            x = plant.measure()
-        return {
-            "mpc_ms": np.asarray(mpc_ms),
-            "mpc_cpu_ms": np.asarray(mpc_cpu_ms),
-            "step_ms": np.asarray(step_ms),
-            "step_cpu_ms": np.asarray(step_cpu_ms),
-            "statuses": statuses,
-            "ident": ctl.ident_estimate,
-        }
+                self.statuses[st] = self.statuses.get(st, 0) + 1
+            self.done = s.done
+            if not s.done:
+                self.plant.apply(s.v_WP)
+                self.plant.step()
+                self.x = self.plant.measure()
 
-    base = run(replace(p, identify=False), Conditions())
-    # identification on, against a plant whose c is 30 % off (there is something to learn)
-    ident = run(replace(p, identify=True), Conditions(c_scale=1.3))
+        def result(self) -> dict[str, Any]:
+            return {
+                "mpc_ms": np.asarray(self.mpc_ms),
+                "mpc_cpu_ms": np.asarray(self.mpc_cpu_ms),
+                "step_ms": np.asarray(self.step_ms),
+                "step_cpu_ms": np.asarray(self.step_cpu_ms),
+                "statuses": self.statuses,
+                "ident": self.ctl.ident_estimate,
+            }
+
+    # without identification, and with it against a plant whose c is 30 % off (there is
+    # something to learn), stepped alternately: a drift of the machine's speed (measured:
+    # medians of 1.1–1.9 ms for the same loop run after run) falls on both alike
+    loops = (
+        Loop(replace(p, identify=False), Conditions()),
+        Loop(replace(p, identify=True), Conditions(c_scale=1.3)),
+    )
+    for k in progress(range(args.steps), desc=f"bench mpc H={p.H}", total=args.steps):
+        for loop in loops:
+            loop.step(k)
+    base, ident = loops[0].result(), loops[1].result()
     mpc_ms, mpc_cpu_ms, step_ms = base["mpc_ms"], base["mpc_cpu_ms"], base["step_ms"]
     statuses = base["statuses"]
     a, b = np.asarray(mpc_ms), np.asarray(step_ms)
@@ -446,8 +463,8 @@ def _bench_mpc(args: argparse.Namespace) -> int:
                 ),
                 "ratio_mean": float(np.mean(ident["step_cpu_ms"]) / np.mean(base["step_cpu_ms"])),
                 "estimate": None if ident["ident"] is None else ident["ident"].as_dict(),
-                "note": "the same closed loop with identification on (plant c × 1.3); CPU time "
-                "of the whole controller step",
+                "note": "the same closed loop with identification on (plant c × 1.3), stepped "
+                "alternately with the one without; CPU time of the whole controller step",
             },
             "note": "step_ms = wall time of the three QPs with their updates; step_cpu_ms = the "
             "process's CPU time for the same (robust to a busy machine); controller_step_ms adds "
