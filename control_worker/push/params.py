@@ -107,10 +107,11 @@ class PushControlParams:
     timeout_slack: float = 5.0  # s
 
     # --- online identification (control_worker/push/identification.py; not in the seed)
-    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: the
-    # model-plant rows have not been run with it; docs/control.md)
+    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: with it
+    # the model plant's straight push met its target on 16 of 20 seeds, 17 without, and the
+    # report's other rows have not been run with it; docs/control.md)
     identify: bool = False
-    ident_window: int = 10  # periods per μ_p window
+    ident_window: int = 10  # periods per μ_p window, and per posterior update of c and o_y
     ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
     ident_mu_grid: tuple[float, float, float] = (0.05, 0.8, 76)  # μ_p candidates (lo, hi, n)
     # rad over ident_window periods: a commanded turn beyond this counts as c's excitation
