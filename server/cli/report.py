@@ -1112,14 +1112,13 @@ def reliability_table(o: Outcome | None, predicted: str) -> str:
         "|---|---|---|---|---|",
     ]
     if o is None or o.error:
-        return "\n".join([*lines, f"| {'not run' if o is None else o.error} | | | | |"])
+        return "\n".join([*lines, table_row(["not run" if o is None else o.error, "", "", "", ""])])
     for b in o.runs[0]["reliability"]:
         if b["count"]:
             (lo, hi), (ilo, ihi) = b["bin"], b["observed_interval"]
-            lines.append(
-                f"| {lo:.1f}–{hi:.1f} | {b['count']} | {b['mean_predicted']:.2f} "
-                f"| {b['observed_frequency']:.2f} | {ilo:.2f}–{ihi:.2f} |"
-            )
+            cells = [f"{lo:.1f}–{hi:.1f}", str(b["count"]), f"{b['mean_predicted']:.2f}"]
+            cells += [f"{b['observed_frequency']:.2f}", f"{ilo:.2f}–{ihi:.2f}"]
+            lines.append(table_row(cells))
     return "\n".join(lines)
 
 
