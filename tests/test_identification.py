@@ -52,6 +52,21 @@ def test_identifies_c_and_mu_p_of_a_mismatched_model():
     assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
 
+def test_slides_seen_before_c_is_known_are_rescored_once_it_is():
+    """μ_p's windows scored at the model's c (30 % low here) read μ_p 30 % low for the rest
+    of the push: once turns have measured c, the stored windows count at the new c."""
+    truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
+    ident = PushIdentifier(QUIET)
+    for py in (0.015, -0.015, 0.01, -0.01):
+        _drive(ident, truth, [(0.005, -math.copysign(0.012, py))] * 11, (0, 0, 0, py), slide=True)
+    assert ident.c == P.model().c  # slides do not measure c
+    x = _drive(ident, truth, [(0.005, 0.0)] * 120, (0.0, 0.0, 0.0, 0.01))
+    _drive(ident, truth, [(0.005, 0.0)] * 60, (x[0], x[1], x[2], -0.01))
+    assert ident.c == pytest.approx(truth.c, rel=0.03)
+    _drive(ident, truth, [(0.005, -0.012)] * 11, (0, 0, 0, 0.015), slide=True)
+    assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
+
+
 def test_identifies_the_centre_of_friction_offset_from_straight_pushes():
     truth = PusherSlider(P.a, P.b, P.mu_p)
     ident = PushIdentifier(QUIET)

@@ -31,9 +31,9 @@ offset (on the MuJoCo brick, whose c is 1.5 × the model's, the offset read 1.5 
 early on). Older tracks fade with the time constant ``ident_offset_memory``.
 
 μ_p — windows in which the contact slid. The pusher's slip along the face over a window is
-predicted from the executed commands by the motion cone, which depends on μ_p (at the
-current c, o_y); a grid of candidate μ_p (``ident_mu_grid``) keeps the accumulated squared
-error of each (a grid Bayes filter), and the estimate is the posterior mean.
+predicted from the executed commands by the motion cone, which depends on μ_p and on c; the
+windows are kept (the last 100), and each new one rescores them all at the current c and o_y
+over a grid of candidate μ_p (``ident_mu_grid``): the estimate is that grid's posterior mean.
 
 A window, and a heading track, is one unbroken push: it restarts when the contact opens, the
 pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a shove: a
@@ -64,6 +64,7 @@ _OY_STEP = 0.001  # m, the o_y grid's spacing (refined likewise)
 _C_PRIOR = 0.5  # 1σ of log c around the model's
 _OY_PRIOR = 0.01  # m, 1σ of o_y
 _START_SIGMA = math.radians(5.0)  # a track's start heading, before its first frames
+_MU_WINDOWS = 100  # sliding windows kept for μ_p (the oldest goes first)
 
 
 @dataclass(frozen=True)
@@ -142,6 +143,7 @@ class PushIdentifier:
         self._mu = m.mu_p
         self._n_c = self._n_o = self._n_mu = 0
         self._win: list[tuple[Array, Array, bool]] = []
+        self._mu_win: list[tuple[float, Array, float]] = []  # (p_y at start, commands, Δp_y)
 
     # ------------------------------------------------------------------ estimates
     @property
@@ -298,21 +300,34 @@ class PushIdentifier:
         self._oy_sigma = math.sqrt(float(w_o @ (self.oy_grid - self._oy) ** 2))
 
     def _update_mu(self, z0: Array, us: Array, dpy_meas: float) -> bool:
+        """A sliding window joins the stored ones, and μ_p's posterior is recomputed over all
+        of them at the current c and o_y: the motion cone depends on c as much as on μ_p, and
+        windows scored once at the c held before any turn had measured it (the model's, 30 %
+        low on the model plant with c + 30 %) left μ_p 30 % low for the rest of the push."""
+        self._mu_win.append((float(z0[3]), us.copy(), dpy_meas))
+        if len(self._mu_win) > _MU_WINDOWS:
+            self._mu_win.pop(0)
         p, Ts = self.p, self.p.Ts
         c2, px, oy = self.c**2, self.model0.p_x, self.offset_y
-        mu = self.mu_grid
-        py = np.full(mu.size, float(z0[3]) - oy)
-        for vn, vt in us:
-            g_l = (mu * c2 - px * py + mu * px * px) / (c2 + py * py - mu * px * py)
-            g_r = (-mu * c2 - px * py - mu * px * px) / (c2 + py * py + mu * px * py)
-            slip = np.where(vt > g_l * vn, vt - g_l * vn, np.where(vt < g_r * vn, vt - g_r * vn, 0))
-            py = py + Ts * slip
-        pred = py - (float(z0[3]) - oy)
-        if float(pred.max() - pred.min()) < p.ident_min_slip_spread:
+        mu = self.mu_grid[None, :]
+        py0 = np.array([w[0] for w in self._mu_win])[:, None] - oy
+        u = np.stack([w[1] for w in self._mu_win])  # (windows, periods, [v_n, v_t])
+        py = np.repeat(py0, mu.size, axis=1)
+        mu_d = mu * (c2 + px * px)
+        for k in range(u.shape[1]):
+            vn, vt = u[:, k, 0:1], u[:, k, 1:2]
+            mpp, d = mu * px * py, c2 + py * py
+            g_l = (mu_d - px * py) / (d - mpp)
+            g_r = (-mu_d - px * py) / (d + mpp)
+            py += Ts * (vt - np.clip(vt, g_r * vn, g_l * vn))  # the slip beyond the cone
+        pred = py - py0
+        informative = pred.max(axis=1) - pred.min(axis=1) >= p.ident_min_slip_spread
+        if not informative[-1]:
             return False  # every candidate μ_p predicts the same slip: no information
-        sigma2 = 2.0 * p.ident_py_sigma**2 + (0.1 * float(np.abs(pred).max())) ** 2
-        self.mu_cost += (pred - dpy_meas) ** 2 / sigma2
+        meas = np.array([w[2] for w in self._mu_win])[:, None]
+        sigma2 = 2.0 * p.ident_py_sigma**2 + (0.1 * np.abs(pred).max(axis=1, keepdims=True)) ** 2
+        self.mu_cost = np.sum(((pred - meas) ** 2 / sigma2)[informative], axis=0)
         w = np.exp(-0.5 * (self.mu_cost - self.mu_cost.min()))
-        self._mu = float(np.sum(w * mu) / np.sum(w))
+        self._mu = float(np.sum(w * self.mu_grid) / np.sum(w))
         self._n_mu += 1
         return True
