@@ -191,6 +191,9 @@ BASELINE = (
     Figure("smallest input total variation", _fewest("u_total_variation"), "{:.3f} m/s"),
     Figure("worst final |y|", worst("final_y_m", absolute=True), "{:.2f} mm", "", None, MM),
 )
+# each scenario's figures, for the tables that run every scenario
+SCENARIOS = {"proposed": STRAIGHT, "disturbance": DISTURBANCE, "trajectory": TRAJECTORY}
+
 IDENTIFIED = (
     Figure(
         "identified c ÷ the plant's c (worst)",
@@ -303,59 +306,49 @@ def experiments() -> list[Experiment]:
             BASELINE,
             seeds=(0, 1),
         ),
-        _push(
-            "push-trajectory-model-mismatch-ident",
-            "`trajectory`, model plant with c +30 % and μ_p −20 %, identification on",
-            f"--scenario trajectory --plant model --c-scale 1.3 --feedback tracker {ident}",
-            TRAJECTORY + IDENTIFIED,
-            seeds=(0, 1),
-        ),
     ]
-    # The quick run has the MuJoCo rows at the default (identification off); identification
-    # itself stays in it through the model-mismatch row above.
+    # Every push scenario with identification off and on, in three worlds: the MuJoCo brick
+    # on its corners, the same brick on a table whose halves differ in friction (its straight
+    # push and its shoves), and the model plant with c + 30 % (μ_p − 20 %, like every plant
+    # here). (slug, what, the plant's options before and after the feedback's, seeds per
+    # scenario)
+    worlds: tuple[tuple[str, str, str, str, dict[str, tuple[int, ...]]], ...] = (
+        ("mujoco", "MuJoCo plant", "--plant mujoco", "", dict.fromkeys(SCENARIOS, seeds5)),
+        (
+            "split",
+            "MuJoCo plant, table μ 0.40 / 0.25 left / right",
+            "--plant mujoco",
+            " --split-friction 0.4,0.25",
+            {"proposed": (0, 1, 2), "disturbance": (0, 1, 2)},
+        ),
+        (
+            "mismatch",
+            "model plant with c +30 % and μ_p −20 %",
+            "--plant model --c-scale 1.3",
+            "",
+            {"proposed": seeds5, "disturbance": (0, 1, 2), "trajectory": (0, 1, 2)},
+        ),
+    )
     for on, flag in (("off", ""), ("on", f" {ident}")):
-        mj = "--plant mujoco --feedback tracker" + flag
-        quick_too = on == "off"
-        exps += [
-            _push(
-                f"push-proposed-mujoco-ident-{on}",
-                f"`proposed`, MuJoCo plant, ident {on}",
-                f"--scenario proposed {mj}",
-                STRAIGHT,
-                seeds=seeds5,
-                in_quick=quick_too,
-            ),
-            _push(
-                f"push-disturbance-mujoco-ident-{on}",
-                f"`disturbance`, MuJoCo plant, ident {on}",
-                f"--scenario disturbance {mj}",
-                DISTURBANCE,
-                seeds=seeds5,
-                in_quick=quick_too,
-            ),
-            _push(
-                f"push-trajectory-mujoco-ident-{on}",
-                f"`trajectory`, MuJoCo plant, ident {on}",
-                f"--scenario trajectory {mj}",
-                TRAJECTORY,
-                seeds=seeds5,
-                in_quick=quick_too,
-            ),
-            _push(
-                f"push-proposed-split-ident-{on}",
-                f"`proposed`, MuJoCo plant, table μ 0.40 / 0.25 left / right, ident {on}",
-                f"--scenario proposed {mj} --split-friction 0.4,0.25",
-                STRAIGHT,
-                in_quick=quick_too,
-            ),
-            _push(
-                f"push-disturbance-split-ident-{on}",
-                f"`disturbance`, MuJoCo plant, split table, ident {on}",
-                f"--scenario disturbance {mj} --split-friction 0.4,0.25",
-                DISTURBANCE,
-                in_quick=quick_too,
-            ),
-        ]
+        for slug, world, before, after, seeds in worlds:
+            for scenario, scenario_seeds in seeds.items():
+                key = f"push-{scenario}-{slug}-ident-{on}"
+                # the quick run has the MuJoCo rows at the default (identification off), and
+                # identification itself through the mismatch's `trajectory`
+                quick_row = key == "push-trajectory-mismatch-ident-on" or (
+                    on == "off" and slug != "mismatch"
+                )
+                exps.append(
+                    _push(
+                        key,
+                        f"`{scenario}`, {world}, ident {on}",
+                        f"--scenario {scenario} {before} --feedback tracker{flag}{after}",
+                        SCENARIOS[scenario]
+                        + (IDENTIFIED if slug == "mismatch" and on == "on" else ()),
+                        seeds=scenario_seeds,
+                        in_quick=quick_row,
+                    )
+                )
     exps += _ablations()
     exps += [
         _push_targets(plant, fb)
@@ -925,7 +918,7 @@ HEADLINE = (
         "the same with online identification",
     ),
     Headline(
-        "push-trajectory-model-mismatch-ident",
+        "push-trajectory-mismatch-ident-on",
         "identified c ÷ the plant's c (worst)",
         "identified c against the plant's (model plant, c +30 %)",
     ),
@@ -1082,25 +1075,15 @@ def _push_summary(o: Outcome | None, scenario: str) -> str:
 def identification_table(done: dict[str, Outcome]) -> str:
     """docs/control.md: every push scenario with identification off and on, side by side."""
     lines = ["| plant | scenario | identify off | identify on |", "|---|---|---|---|"]
-    for plant, slug in (("MuJoCo", "mujoco"), ("MuJoCo, split table", "split")):
-        for scenario in ("proposed", "disturbance", "trajectory"):
+    worlds = (("MuJoCo", "mujoco"), ("MuJoCo, split table", "split"))
+    for plant, slug in (*worlds, ("model, c × 1.3, μ_p × 0.8", "mismatch")):
+        for scenario in SCENARIOS:
             off = done.get(f"push-{scenario}-{slug}-ident-off")
             on = done.get(f"push-{scenario}-{slug}-ident-on")
             if off is None and on is None:
                 continue
             cells = [plant, f"`{scenario}`", _push_summary(off, scenario)]
             lines.append(table_row([*cells, _push_summary(on, scenario)]))
-    mismatch = done.get("push-trajectory-model-mismatch-ident")
-    lines.append(
-        table_row(
-            [
-                "model, c × 1.3, μ_p × 0.8",
-                "`trajectory`",
-                "—",
-                _push_summary(mismatch, "trajectory"),
-            ]
-        )
-    )
     return "\n".join(lines)
 
 
