@@ -52,6 +52,16 @@ def c_from_max_torque(tau_max: float, mu_g: float, mass: float) -> float:
     return float(tau_max / (mu_g * mass * GRAVITY))
 
 
+def cone_edges(c2, p_x, mu, p_y):
+    """Motion-cone edges (γ_l, γ_r): the ratios v_t / v_n beyond which a contact at p_y
+    slides left / right, for the limit-surface c², the face coordinate p_x and the pusher's
+    friction μ. Plain arithmetic, so it takes floats, complex numbers and broadcasting arrays
+    alike (the identifier scores whole grids of candidate c, o_y or μ with it)."""
+    g_l = (mu * c2 - p_x * p_y + mu * p_x * p_x) / (c2 + p_y * p_y - mu * p_x * p_y)
+    g_r = (-mu * c2 - p_x * p_y - mu * p_x * p_x) / (c2 + p_y * p_y + mu * p_x * p_y)
+    return g_l, g_r
+
+
 def rot_WS(theta: float) -> Array:
     """Rotation of S in W, i.e. C(θ)ᵀ: maps slider-frame vectors to world vectors."""
     c, s = np.cos(theta), np.sin(theta)
@@ -91,10 +101,7 @@ class PusherSlider:
 
     def gamma(self, p_y):
         """Motion-cone edges (γ_l, γ_r) at contact position p_y (scalar, array or complex)."""
-        c2, px, mu = self.c**2, self.p_x, self.mu_p
-        g_l = (mu * c2 - px * p_y + mu * px**2) / (c2 + p_y**2 - mu * px * p_y)
-        g_r = (-mu * c2 - px * p_y - mu * px**2) / (c2 + p_y**2 + mu * px * p_y)
-        return g_l, g_r
+        return cone_edges(self.c**2, self.p_x, self.mu_p, p_y)
 
     def gamma_slope(self, p_y: float) -> tuple[float, float]:
         """(∂γ_l/∂p_y, ∂γ_r/∂p_y), by complex step (exact to rounding; γ is rational)."""
@@ -164,8 +171,7 @@ class PusherSlider:
             return 0.0, 0.0, 0.0, v_t
         c2, px, mu = self.c * self.c, -self.a / 2.0, self.mu_p
         den = c2 + px * px + p_y * p_y
-        g_l = (mu * c2 - px * p_y + mu * px * px) / (c2 + p_y * p_y - mu * px * p_y)
-        g_r = (-mu * c2 - px * p_y - mu * px * px) / (c2 + p_y * p_y + mu * px * p_y)
+        g_l, g_r = cone_edges(c2, px, mu, p_y)
         if v_t > g_l * v_n:
             vx, vy, dpy = v_n, g_l * v_n, v_t - g_l * v_n  # slider sees the cone edge
         elif v_t < g_r * v_n:
