@@ -395,10 +395,26 @@ class Bus:
             except Exception:
                 pass
         self._declared.clear()
+        close_session(self.session)
+
+
+def close_session(session: Any, timeout_s: float = 5.0) -> bool:
+    """Close a Zenoh session, waiting at most ``timeout_s``; whether it closed in time.
+
+    Bounded because a router stopped by SIGINT did not exit within 20 s in 1 of 14 starts of
+    tests/test_logs.py's router tests (none of 20 with the bound); a process past the bound
+    exits without it."""
+
+    def close() -> None:
         try:
-            self.session.close()
+            session.close()
         except Exception:
             pass
+
+    closer = threading.Thread(target=close, daemon=True, name="zenoh-close")
+    closer.start()
+    closer.join(timeout_s)
+    return not closer.is_alive()
 
 
 # ---------------------------------------------------------------------------------------------

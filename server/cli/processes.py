@@ -17,7 +17,7 @@ import threading
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
-from server.bus import BusConfig
+from server.bus import BusConfig, close_session
 
 log = logging.getLogger("pushpick.processes")
 
@@ -163,10 +163,5 @@ def run_router(cfg: RouterConfig, stop: threading.Event | None = None) -> None:
         while not stop.wait(0.5):
             pass
     finally:
-        # bounded: a router stopped by SIGINT did not exit within 20 s in 1 of 14 starts of
-        # tests/test_logs.py's router tests (none of 20 with this); the process exits either way
-        closer = threading.Thread(target=session.close, daemon=True)
-        closer.start()
-        closer.join(5.0)
-        if closer.is_alive():
+        if not close_session(session):
             log.warning("the Zenoh session did not close within 5 s; exiting without it")
