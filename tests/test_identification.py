@@ -12,7 +12,7 @@ from control_worker.push.control import PushController
 from control_worker.push.identification import PushIdentifier
 from control_worker.push.mpc import FamilyMPC
 from control_worker.push.params import PushControlParams
-from control_worker.push.pusher_slider import PusherSlider, rot_WS
+from control_worker.push.pusher_slider import PusherSlider, cone_edges, rot_WS
 
 P = PushControlParams()
 # the drives below are noise-free: tell μ_p's filter so, or it averages like for a tracker
@@ -65,6 +65,25 @@ def test_slides_seen_before_c_is_known_are_rescored_once_it_is():
     assert ident.c == pytest.approx(truth.c, rel=0.03)
     _drive(ident, truth, [(0.005, -0.012)] * 11, (0, 0, 0, 0.015), slide=True)
     assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
+
+
+def test_each_candidate_s_turn_is_the_sticking_map_within_its_cone():
+    """A period of a heading track adds, per candidate (c, o_y), the sticking map's turn with
+    v_t clipped to that candidate's motion cone (an in-place rewrite of these sums once
+    dropped a term of the right edge's numerator, for 46 of the 779 candidates here)."""
+    ident = PushIdentifier(P)
+    z0 = np.array([0.0, 0.0, 0.0, 0.012])
+    ident.observe(z0, np.array([0.005, 0.0]), False, in_contact=True)  # opens the track
+    u = np.array([0.006, 0.004])  # outside some candidates' cones, inside others'
+    turn0 = ident._turn.copy()
+    ident.observe(z0 + np.array([0.0003, 0.0, 0.0, 0.0]), u, False, in_contact=True)
+    pyc = z0[3] - ident._cand_oy
+    g_l, g_r = cone_edges(ident._cand_c2, P.model().p_x, ident.mu_p, pyc)
+    vt = np.clip(u[1], g_r * u[0], g_l * u[0])
+    assert np.any(vt != u[1]) and np.any(vt == u[1])
+    px = P.model().p_x
+    expected = P.Ts * (px * vt - pyc * u[0]) / (ident._cand_c2 + px * px + pyc * pyc)
+    np.testing.assert_allclose(ident._turn - turn0, expected, rtol=1e-12, atol=1e-15)
 
 
 def test_identifies_the_centre_of_friction_offset_from_straight_pushes():

@@ -424,17 +424,19 @@ def _bench_mpc(args: argparse.Namespace) -> int:
                 "ident": self.ctl.ident_estimate,
             }
 
-    # without identification, and with it against a plant whose c is 30 % off (there is
-    # something to learn), stepped alternately: a drift of the machine's speed (measured:
-    # medians of 1.1–1.9 ms for the same loop run after run) falls on both alike
+    # the default loop, and a pair without and with identification against one plant whose
+    # c is 30 % off (there is something to learn; the pair differs by identification only,
+    # not by the plant its MPCs answer), all stepped alternately: a drift of the machine's
+    # speed (measured: medians of 1.1–1.9 ms for the same loop run after run) falls on all
     loops = (
         Loop(replace(p, identify=False), Conditions()),
+        Loop(replace(p, identify=False), Conditions(c_scale=1.3)),
         Loop(replace(p, identify=True), Conditions(c_scale=1.3)),
     )
     for k in progress(range(args.steps), desc=f"bench mpc H={p.H}", total=args.steps):
         for loop in loops:
             loop.step(k)
-    base, ident = loops[0].result(), loops[1].result()
+    base, without, ident = (loop.result() for loop in loops)
     mpc_ms, mpc_cpu_ms, step_ms = base["mpc_ms"], base["mpc_cpu_ms"], base["step_ms"]
     statuses = base["statuses"]
     a, b = np.asarray(mpc_ms), np.asarray(step_ms)
@@ -456,15 +458,20 @@ def _bench_mpc(args: argparse.Namespace) -> int:
                 "controller_step_cpu_ms_p50": float(np.percentile(ident["step_cpu_ms"], 50)),
                 "controller_step_cpu_ms_p99": float(np.percentile(ident["step_cpu_ms"], 99)),
                 "controller_step_cpu_ms_mean": float(np.mean(ident["step_cpu_ms"])),
-                "without_controller_step_cpu_ms_p50": float(np.percentile(base["step_cpu_ms"], 50)),
-                "without_controller_step_cpu_ms_mean": float(np.mean(base["step_cpu_ms"])),
-                "ratio_p50": float(
-                    np.percentile(ident["step_cpu_ms"], 50) / np.percentile(base["step_cpu_ms"], 50)
+                "without_controller_step_cpu_ms_p50": float(
+                    np.percentile(without["step_cpu_ms"], 50)
                 ),
-                "ratio_mean": float(np.mean(ident["step_cpu_ms"]) / np.mean(base["step_cpu_ms"])),
+                "without_controller_step_cpu_ms_mean": float(np.mean(without["step_cpu_ms"])),
+                "ratio_p50": float(
+                    np.percentile(ident["step_cpu_ms"], 50)
+                    / np.percentile(without["step_cpu_ms"], 50)
+                ),
+                "ratio_mean": float(
+                    np.mean(ident["step_cpu_ms"]) / np.mean(without["step_cpu_ms"])
+                ),
                 "estimate": None if ident["ident"] is None else ident["ident"].as_dict(),
-                "note": "the same closed loop with identification on (plant c × 1.3), stepped "
-                "alternately with the one without; CPU time of the whole controller step",
+                "note": "the closed loop against a plant with c × 1.3, with identification on "
+                "and off, stepped alternately; CPU time of the whole controller step",
             },
             "note": "step_ms = wall time of the three QPs with their updates; step_cpu_ms = the "
             "process's CPU time for the same (robust to a busy machine); controller_step_ms adds "
