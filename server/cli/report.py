@@ -918,9 +918,24 @@ HEADLINE = (
         "the same with online identification",
     ),
     Headline(
+        "push-proposed-mismatch-ident-off",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "straight push on the model plant with c +30 % and μ_p −20 %",
+    ),
+    Headline(
+        "push-proposed-mismatch-ident-on",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "the same with online identification",
+    ),
+    Headline(
         "push-trajectory-mismatch-ident-on",
         "identified c ÷ the plant's c (worst)",
-        "identified c against the plant's (model plant, c +30 %)",
+        "identified c against the plant's (model plant, c +30 %, trajectory)",
+    ),
+    Headline(
+        "push-trajectory-mismatch-ident-on",
+        "identified μ_p ÷ the plant's μ_p (worst)",
+        "identified μ_p against the plant's (the same runs)",
     ),
     Headline(
         "ablation-model-pose-filter-off",
