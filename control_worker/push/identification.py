@@ -131,6 +131,7 @@ class PushIdentifier:
         n = self._cand_oy.size
         self._cost = np.zeros(n)  # each candidate's −2 log likelihood over the tracks seen
         self._turn = np.zeros(n)  # the open track's predicted turn since its start
+        self._buf = np.zeros((6, n))  # scratch rows for the per-period arithmetic
         self._x = np.zeros((2, n))  # its filter's state (start heading, slow error)
         self._P = (0.0, 0.0, 0.0)  # the filter's covariance (p00, p01, p11)
         self._track_z: Array | None = None  # the last point of the open track
@@ -224,18 +225,38 @@ class PushIdentifier:
             self._track_n = 0
             return False
         vn, vt = float(u_S[0]), float(u_S[1])
-        # per candidate; a command outside a candidate's motion cone slides, and that
-        # candidate's slider sees the cone's edge
-        pyc = float(prev[3]) - self._cand_oy  # p'_y
-        g_l, g_r = cone_edges(self._cand_c2, px, self._mu, pyc)
-        vt_seen = np.clip(vt, g_r * vn, g_l * vn)
+        # per candidate, into preallocated rows: this runs every period, and the same sums as
+        # plain array expressions (``cone_edges``) cost a third more (147 against 108 µs an
+        # observe, measured side by side); tests/test_identification.py pins the two equal
+        pyc, pyc2, den, mpp, hi, lo = self._buf
+        np.subtract(float(prev[3]), self._cand_oy, out=pyc)  # p'_y
+        np.multiply(pyc, pyc, out=pyc2)
+        np.multiply(pyc, self._mu * px, out=mpp)  # μ p_x p'_y
+        # a command outside a candidate's motion cone slides: that slider sees the cone's edge,
+        # v_n (±μ (c² + p_x²) − p_x p'_y) / (c² + p'_y² ∓ μ p_x p'_y)
+        np.multiply(self._cand_d0, self._mu * vn, out=hi)  # v_n μ (c² + p_x²)
+        np.multiply(pyc, px * vn, out=lo)  # v_n p_x p'_y
+        np.add(hi, lo, out=den)  # den is free until the denominators below
+        np.subtract(hi, lo, out=hi)  # the left edge's numerator
+        np.negative(den, out=lo)  # the right edge's: −v_n μ (c² + p_x²) − v_n p_x p'_y
+        np.add(self._cand_c2, pyc2, out=den)  # c² + p'_y²
+        np.divide(hi, np.subtract(den, mpp, out=den), out=hi)
+        np.add(den, mpp, out=den)
+        np.divide(lo, np.add(den, mpp, out=den), out=lo)
+        np.minimum(np.maximum(vt, lo, out=lo), hi, out=hi)  # the v_t each candidate sees
         # the turn in this period, Ts (p_x v_t − p'_y v_n) / (c² + p_x² + p'_y²)
-        self._turn += p.Ts * (px * vt_seen - pyc * vn) / (self._cand_d0 + pyc * pyc)
+        np.multiply(hi, p.Ts * px, out=hi)
+        np.multiply(pyc, p.Ts * vn, out=lo)
+        np.subtract(hi, lo, out=hi)
+        np.add(self._cand_d0, pyc2, out=den)
+        np.divide(hi, den, out=hi)
+        self._turn += hi
         pyc_now = float(prev[3]) - self._oy
         turn_now = p.Ts * (px * vt - pyc_now * vn) / (self._c**2 + px * px + pyc_now**2)
         self._n_c += int(abs(turn_now) > p.ident_min_dtheta / p.ident_window)
         dth = float(z[2]) - self._track_theta0
-        nu = math.atan2(math.sin(dth), math.cos(dth)) - self._turn  # each candidate's residual
+        nu, tmp = pyc, pyc2  # reused: each candidate's residual, then its innovation
+        np.subtract(math.atan2(math.sin(dth), math.cos(dth)), self._turn, out=nu)
         # the filter: start heading constant, slow error first-order (φ, q), white on top;
         # its covariance (p00, p01, p11) is the same for every candidate
         phi = self._slow_phi
@@ -250,9 +271,11 @@ class PushIdentifier:
         self._track_n += 1
         self._cost *= self._forget  # older tracks fade
         if self._track_n > p.ident_settle:
-            self._cost += nu * nu / S
-        x0 += k0 * nu
-        x1 += k1 * nu
+            np.multiply(nu, nu, out=tmp)
+            tmp *= 1.0 / S
+            self._cost += tmp
+        x0 += np.multiply(nu, k0, out=tmp)
+        x1 += np.multiply(nu, k1, out=tmp)
         h0, h1 = p00 + p01, p01 + p11
         self._P = (p00 - k0 * h0, p01 - k0 * h1, p11 - k1 * h1)
         self._track_z = z.copy()
