@@ -304,8 +304,8 @@ class PushIdentifier:
     def _update_mu(self, z0: Array, us: Array, dpy_meas: float) -> bool:
         """A sliding window joins the stored ones, and μ_p's posterior is recomputed over all
         of them at the current c and o_y: the motion cone depends on c as much as on μ_p, and
-        windows scored once at the c held before any turn had measured it (the model's, 30 %
-        low on the model plant with c + 30 %) left μ_p 30 % low for the rest of the push."""
+        windows scored once at the c held before any turn had measured it (the model's, 23 %
+        below the plant's with c × 1.3) left μ_p 22–37 % low for the rest of the push."""
         self._mu_win.append((float(z0[3]), us.copy(), dpy_meas))
         if len(self._mu_win) > _MU_WINDOWS:
             self._mu_win.pop(0)
