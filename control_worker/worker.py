@@ -87,7 +87,10 @@ log = logging.getLogger("pushpick.control")
 class ControlWorkerSettings:
     cell: str = "cell0"
     state_timeout_periods: int = 10  # realtime: a state older than this many periods is a fault
-    lockstep_state_timeout_s: float = 2.0  # lockstep: wall time to wait for the tick's state
+    # lockstep: wall time to wait for the tick's state. A cell that is alive but slow (a loaded
+    # host) is waited for: at 2 s a `pushpick up` with 4 cells under a full test run failed a
+    # job "no fresh state"; one whose liveliness token is gone fails at once ("cell lost")
+    lockstep_state_timeout_s: float = 5.0
     cell_wait_s: float = 10.0  # wait this long for the cell's info before giving up
     mc_runs: int | None = None  # outcome-band Monte-Carlo runs (None: the planner's default)
     ident: str | None = None  # liveliness id (default: control-<host>-<pid>)
@@ -423,10 +426,15 @@ class ControlWorker:
             else self.s.state_timeout_periods * self.info.period_s
         )
         deadline = time.monotonic() + max(wait_s, 0.05)
+        next_presence = time.monotonic() + 0.25
         while True:
             if ex.stop_reason:
                 raise ExecutionStopped(ex.stop_reason)
             self._check_lease(ex)
+            if lockstep and time.monotonic() > next_presence:
+                next_presence = time.monotonic() + 0.25
+                if not self.cells.alive(self.cell, "cell"):
+                    raise ExecutionStopped("cell lost")
             item = self.state_inbox.get(timeout=0.01)
             if item is not None:
                 try:

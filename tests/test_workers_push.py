@@ -4,6 +4,8 @@ tests exercise the bus path and its safety behaviour, not the physics."""
 
 from __future__ import annotations
 
+import os
+import signal
 import threading
 import time
 from dataclasses import dataclass
@@ -253,6 +255,31 @@ def test_losing_the_cell_mid_push_ends_the_execution_with_cell_lost(hub) -> None
         assert not res.success and res.reason.startswith("cell lost"), res.reason
         assert time.monotonic() - t_kill < 5.0
         io.close()
+
+
+def test_a_lockstep_cell_that_stalls_is_waited_for_and_one_that_dies_is_lost(hub) -> None:
+    """Lockstep has no real-time deadline: a cell frozen for 3 s (a loaded host; SIGSTOP here)
+    is waited for, where a 2 s wait once failed a `pushpick up` job "no fresh state"; a cell
+    killed mid-push still ends the push "cell lost" within a second of its token going."""
+    bus, ep = hub
+    with procs() as ps:
+        system = _system("lockstep", ps, bus, ep, "ps0")
+        run = _Running(system.io, "stall-1", length=0.02)
+        assert run.started.wait(20)
+        os.kill(system.cell_proc.pid, signal.SIGSTOP)
+        time.sleep(3.0)
+        os.kill(system.cell_proc.pid, signal.SIGCONT)
+        res = run.result(timeout_s=60)
+        assert "cell lost" not in res.reason, res.reason
+        system.io.close()
+    with procs() as ps:
+        system = _system("lockstep", ps, bus, ep, "ps1")
+        run = _Running(system.io, "stall-2", length=0.05)
+        assert run.started.wait(20)
+        ps.kill(system.cell_proc)
+        res = run.result(timeout_s=30)
+        assert not res.success and res.reason.startswith("cell lost"), res.reason
+        system.io.close()
 
 
 def test_a_stale_slider_track_stops_the_push_with_slider_track_lost(hub) -> None:
