@@ -49,6 +49,7 @@ the robot report.
 from __future__ import annotations
 
 import math
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -64,7 +65,7 @@ _OY_STEP = 0.001  # m, the o_y grid's spacing (refined likewise)
 _C_PRIOR = 0.5  # 1σ of log c around the model's
 _OY_PRIOR = 0.01  # m, 1σ of o_y
 _START_SIGMA = math.radians(5.0)  # a track's start heading, before its first frames
-_MU_WINDOWS = 100  # sliding windows kept for μ_p (the oldest goes first)
+_MU_WINDOWS = 100  # sliding windows kept for μ_p
 
 
 @dataclass(frozen=True)
@@ -139,11 +140,11 @@ class PushIdentifier:
         self._track_n = 0
         self._c, self._oy = m.c, 0.0
         self._c_sigma, self._oy_sigma = _C_PRIOR * m.c, _OY_PRIOR
-        self.mu_cost = np.zeros(self.mu_grid.size)
         self._mu = m.mu_p
         self._n_c = self._n_o = self._n_mu = 0
         self._win: list[tuple[Array, Array, bool]] = []
-        self._mu_win: list[tuple[float, Array, float]] = []  # (p_y at start, commands, Δp_y)
+        # the sliding windows kept for μ_p: (p_y at start, commands, Δp_y), oldest dropped
+        self._mu_win: deque[tuple[float, Array, float]] = deque(maxlen=_MU_WINDOWS)
 
     # ------------------------------------------------------------------ estimates
     @property
@@ -307,8 +308,6 @@ class PushIdentifier:
         windows scored once at the c held before any turn had measured it (the model's, 23 %
         below the plant's with c × 1.3) left μ_p 22–37 % low for the rest of the push."""
         self._mu_win.append((float(z0[3]), us.copy(), dpy_meas))
-        if len(self._mu_win) > _MU_WINDOWS:
-            self._mu_win.pop(0)
         p, Ts = self.p, self.p.Ts
         c2, px, oy = self.c**2, self.model0.p_x, self.offset_y
         mu = self.mu_grid[None, :]
@@ -325,8 +324,8 @@ class PushIdentifier:
             return False  # every candidate μ_p predicts the same slip: no information
         meas = np.array([w[2] for w in self._mu_win])[:, None]
         sigma2 = 2.0 * p.ident_py_sigma**2 + (0.1 * np.abs(pred).max(axis=1, keepdims=True)) ** 2
-        self.mu_cost = np.sum(((pred - meas) ** 2 / sigma2)[informative], axis=0)
-        w = np.exp(-0.5 * (self.mu_cost - self.mu_cost.min()))
+        cost = np.sum(((pred - meas) ** 2 / sigma2)[informative], axis=0)
+        w = np.exp(-0.5 * (cost - cost.min()))
         self._mu = float(np.sum(w * self.mu_grid) / np.sum(w))
         self._n_mu += 1
         return True
