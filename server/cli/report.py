@@ -12,6 +12,7 @@ import os
 import statistics
 import time
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 from control_worker.push.params import TABLE4_W
@@ -194,6 +195,49 @@ BASELINE = (
 # each scenario's figures, for the tables that run every scenario
 SCENARIOS = {"proposed": STRAIGHT, "disturbance": DISTURBANCE, "trajectory": TRAJECTORY}
 
+
+@dataclass(frozen=True)
+class IdentWorld:
+    """A world every push scenario runs in with identification off and on."""
+
+    slug: str  # in the rows' keys
+    what: str  # in results.md's rows
+    label: str  # in docs/control.md's table
+    before: str  # the plant's options before the feedback's…
+    after: str  # …and after them
+    seeds: dict[str, tuple[int, ...]]  # per scenario run
+
+
+# The MuJoCo brick on its corners, the same brick on a table whose halves differ in friction
+# (its straight push and its shoves), and the model plant with c + 30 % (μ_p − 20 %, like
+# every plant here); the MuJoCo corner-support targets are stated over seeds 0–4.
+IDENT_WORLDS = (
+    IdentWorld(
+        "mujoco",
+        "MuJoCo plant",
+        "MuJoCo",
+        "--plant mujoco",
+        "",
+        dict.fromkeys(SCENARIOS, tuple(range(5))),
+    ),
+    IdentWorld(
+        "split",
+        "MuJoCo plant, table μ 0.40 / 0.25 left / right",
+        "MuJoCo, split table",
+        "--plant mujoco",
+        " --split-friction 0.4,0.25",
+        {"proposed": (0, 1, 2), "disturbance": (0, 1, 2)},
+    ),
+    IdentWorld(
+        "mismatch",
+        "model plant with c +30 % and μ_p −20 %",
+        "model, c × 1.3, μ_p × 0.8",
+        "--plant model --c-scale 1.3",
+        "",
+        {"proposed": tuple(range(5)), "disturbance": (0, 1, 2), "trajectory": (0, 1, 2)},
+    ),
+)
+
 IDENTIFIED = (
     Figure(
         "identified c ÷ the plant's c (worst)",
@@ -263,7 +307,6 @@ def _ablations() -> list[Experiment]:
 def experiments() -> list[Experiment]:
     """Every experiment and bench the README quotes, in the order results.md shows them."""
     seeds20 = tuple(range(20))
-    seeds5 = tuple(range(5))  # the MuJoCo corner-support targets are stated over seeds 0–4
     ident = "--set identify=true"
     exps: list[Experiment] = [
         _push(
@@ -307,44 +350,22 @@ def experiments() -> list[Experiment]:
             seeds=(0, 1),
         ),
     ]
-    # Every push scenario with identification off and on, in three worlds: the MuJoCo brick
-    # on its corners, the same brick on a table whose halves differ in friction (its straight
-    # push and its shoves), and the model plant with c + 30 % (μ_p − 20 %, like every plant
-    # here). (slug, what, the plant's options before and after the feedback's, seeds per
-    # scenario)
-    worlds: tuple[tuple[str, str, str, str, dict[str, tuple[int, ...]]], ...] = (
-        ("mujoco", "MuJoCo plant", "--plant mujoco", "", dict.fromkeys(SCENARIOS, seeds5)),
-        (
-            "split",
-            "MuJoCo plant, table μ 0.40 / 0.25 left / right",
-            "--plant mujoco",
-            " --split-friction 0.4,0.25",
-            {"proposed": (0, 1, 2), "disturbance": (0, 1, 2)},
-        ),
-        (
-            "mismatch",
-            "model plant with c +30 % and μ_p −20 %",
-            "--plant model --c-scale 1.3",
-            "",
-            {"proposed": seeds5, "disturbance": (0, 1, 2), "trajectory": (0, 1, 2)},
-        ),
-    )
     for on, flag in (("off", ""), ("on", f" {ident}")):
-        for slug, world, before, after, seeds in worlds:
-            for scenario, scenario_seeds in seeds.items():
-                key = f"push-{scenario}-{slug}-ident-{on}"
+        for w in IDENT_WORLDS:
+            for scenario, scenario_seeds in w.seeds.items():
+                key = f"push-{scenario}-{w.slug}-ident-{on}"
                 # the quick run has the MuJoCo rows at the default (identification off), and
                 # identification itself through the mismatch's `trajectory`
                 quick_row = key == "push-trajectory-mismatch-ident-on" or (
-                    on == "off" and slug != "mismatch"
+                    on == "off" and w.slug != "mismatch"
                 )
                 exps.append(
                     _push(
                         key,
-                        f"`{scenario}`, {world}, ident {on}",
-                        f"--scenario {scenario} {before} --feedback tracker{flag}{after}",
+                        f"`{scenario}`, {w.what}, ident {on}",
+                        f"--scenario {scenario} {w.before} --feedback tracker{flag}{w.after}",
                         SCENARIOS[scenario]
-                        + (IDENTIFIED if slug == "mismatch" and on == "on" else ()),
+                        + (IDENTIFIED if w.slug == "mismatch" and on == "on" else ()),
                         seeds=scenario_seeds,
                         in_quick=quick_row,
                     )
@@ -1090,14 +1111,13 @@ def _push_summary(o: Outcome | None, scenario: str) -> str:
 def identification_table(done: dict[str, Outcome]) -> str:
     """docs/control.md: every push scenario with identification off and on, side by side."""
     lines = ["| plant | scenario | identify off | identify on |", "|---|---|---|---|"]
-    worlds = (("MuJoCo", "mujoco"), ("MuJoCo, split table", "split"))
-    for plant, slug in (*worlds, ("model, c × 1.3, μ_p × 0.8", "mismatch")):
+    for w in IDENT_WORLDS:
         for scenario in SCENARIOS:
-            off = done.get(f"push-{scenario}-{slug}-ident-off")
-            on = done.get(f"push-{scenario}-{slug}-ident-on")
+            off = done.get(f"push-{scenario}-{w.slug}-ident-off")
+            on = done.get(f"push-{scenario}-{w.slug}-ident-on")
             if off is None and on is None:
                 continue
-            cells = [plant, f"`{scenario}`", _push_summary(off, scenario)]
+            cells = [w.label, f"`{scenario}`", _push_summary(off, scenario)]
             lines.append(table_row([*cells, _push_summary(on, scenario)]))
     return "\n".join(lines)
 
