@@ -89,7 +89,8 @@ class ControlWorkerSettings:
     state_timeout_periods: int = 10  # realtime: a state older than this many periods is a fault
     # lockstep: wall time to wait for the tick's state. A cell that is alive but slow (a loaded
     # host) is waited for: at 2 s a `pushpick up` with 4 cells under a full test run failed a
-    # job "no fresh state"; one whose liveliness token is gone fails at once ("cell lost")
+    # job "no fresh state"; on either clock one whose liveliness token is gone fails at once
+    # ("cell lost", checked every 0.25 s)
     lockstep_state_timeout_s: float = 5.0
     cell_wait_s: float = 10.0  # wait this long for the cell's info before giving up
     mc_runs: int | None = None  # outcome-band Monte-Carlo runs (None: the planner's default)
@@ -419,10 +420,9 @@ class ControlWorker:
         """The next cell state newer than ``after_seq``; raises ``ExecutionStopped`` on a stop
         request, an e-stop, or a cell that went silent or away."""
         assert self.info is not None
-        lockstep = self.info.clock == "lockstep"
         wait_s = (
             self.s.lockstep_state_timeout_s
-            if lockstep
+            if self.info.clock == "lockstep"
             else self.s.state_timeout_periods * self.info.period_s
         )
         deadline = time.monotonic() + max(wait_s, 0.05)
@@ -431,7 +431,7 @@ class ControlWorker:
             if ex.stop_reason:
                 raise ExecutionStopped(ex.stop_reason)
             self._check_lease(ex)
-            if lockstep and time.monotonic() > next_presence:
+            if time.monotonic() > next_presence:  # a cell whose token went is lost now
                 next_presence = time.monotonic() + 0.25
                 if not self.cells.alive(self.cell, "cell"):
                     raise ExecutionStopped("cell lost")
@@ -454,8 +454,6 @@ class ControlWorker:
                 if s.seq > after_seq:
                     return s
             if time.monotonic() > deadline:
-                if not self.cells.alive(self.cell, "cell"):
-                    raise ExecutionStopped("cell lost")
                 raise ExecutionStopped(f"cell lost: no fresh state for {wait_s:g} s")
 
     def _orchestrators_alive(self) -> list[tuple[str, str, str]]:
