@@ -377,7 +377,6 @@ def _bench_mpc(args: argparse.Namespace) -> int:
         def __init__(self, p: PushControlParams, cond: Conditions):
             self.plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
             self.ctl = ctl = PushController(p)
-            self.p = p
             # time the three QPs (updates included) inside the controller's real closed loop
             self.mpc_ms: list[float] = []
             self.mpc_cpu_ms: list[float] = []
@@ -403,7 +402,7 @@ def _bench_mpc(args: argparse.Namespace) -> int:
             if self.done:
                 return
             t0, c0 = time.perf_counter(), time.process_time()
-            s = self.ctl.step(self.x, k * self.p.Ts)
+            s = self.ctl.step(self.x, k * self.ctl.params.Ts)
             self.step_ms.append((time.perf_counter() - t0) * 1e3)
             self.step_cpu_ms.append((time.process_time() - c0) * 1e3)
             for st in s.statuses:
