@@ -87,10 +87,9 @@ log = logging.getLogger("pushpick.control")
 class ControlWorkerSettings:
     cell: str = "cell0"
     state_timeout_periods: int = 10  # realtime: a state older than this many periods is a fault
-    # lockstep: wall time to wait for the tick's state. A cell that is alive but slow (a loaded
-    # host) is waited for: at 2 s a `pushpick up` with 4 cells under a full test run failed a
-    # job "no fresh state"; on either clock one whose liveliness token is gone fails at once
-    # ("cell lost", checked every 0.25 s)
+    # lockstep: wall time to wait for the tick's state (a cell that is alive but slow, on a
+    # loaded host, is waited for); on either clock one whose liveliness token is gone fails at
+    # once ("cell lost", checked every 0.25 s)
     lockstep_state_timeout_s: float = 5.0
     cell_wait_s: float = 10.0  # wait this long for the cell's info before giving up
     mc_runs: int | None = None  # outcome-band Monte-Carlo runs (None: the planner's default)
@@ -427,6 +426,7 @@ class ControlWorker:
         )
         deadline = time.monotonic() + max(wait_s, 0.05)
         next_presence = time.monotonic() + 0.25
+        stopped = ""  # the newest state's stop reason: why a live cell may not have advanced
         while True:
             if ex.stop_reason:
                 raise ExecutionStopped(ex.stop_reason)
@@ -453,8 +453,12 @@ class ControlWorker:
                     raise ExecutionStopped("estop: the cell is latched")
                 if s.seq > after_seq:
                     return s
+                stopped = s.stopped_reason
             if time.monotonic() > deadline:
-                raise ExecutionStopped(f"cell lost: no fresh state for {wait_s:g} s")
+                raise ExecutionStopped(
+                    f"cell lost: no fresh state for {wait_s:g} s"
+                    + (f"; its last state said motion stopped: {stopped}" if stopped else "")
+                )
 
     def _orchestrators_alive(self) -> list[tuple[str, str, str]]:
         presence = getattr(self, "orchestrators", None)

@@ -212,7 +212,11 @@ class CellRuntimeConfig:
     cell: str = "cell0"
     clock: Literal["lockstep", "realtime"] = "lockstep"
     watchdog_periods: int = 5  # realtime: stop after this many periods without a valid command
-    lockstep_watchdog_s: float = 0.5  # lockstep: stop after this wall time without one
+    # lockstep: stop after this wall time without one. Nothing moves between lockstep commands,
+    # so this only catches a controller gone silent; it outlasts a control worker's longest
+    # legitimate wait between two commands (the tick's track, 5 s): a stop inside that wait
+    # dropped the command already in flight, and a lockstep sender waiting for its tick hung.
+    lockstep_watchdog_s: float = 6.0
     idle_publish_s: float = 0.1  # republish the latest state this often when nothing ticks
     dedup_window: int = 4096  # how many recent command ids are remembered
     camera_rate_hz: float | None = None  # frames published on cell/camera; None: the camera's

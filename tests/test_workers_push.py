@@ -287,8 +287,7 @@ def test_a_stale_slider_track_stops_the_push_with_slider_track_lost(hub) -> None
     cell = "pt0"
     with procs() as ps:
         # In lockstep each tick past the stale point waits the worker's track wait (5 s) before
-        # it uses the older track. A 0.5 s wait once ended the push "cell lost" instead under two
-        # xdist workers (probably against the cell's 0.5 s lockstep watchdog; not verified).
+        # it uses the older track (the cell's lockstep watchdog outlasts that wait).
         io = _system("lockstep", ps, bus, ep, cell, stale_after_s=0.3).io
         tel: list[TelemetryMsg] = []
         res = io.execute(_Job(io, "stale-1").ctx, _plan(0.05), tel.append)

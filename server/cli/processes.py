@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from typing import Any, Literal
 
 from server.bus import BusConfig, close_session
+from sim.cell import CellRuntimeConfig
 
 log = logging.getLogger("pushpick.processes")
 
@@ -32,7 +33,7 @@ class CellProcessConfig:
     clock: Literal["lockstep", "realtime"] = "lockstep"
     period_s: float | None = None  # None: the driver's own period (the sim world's)
     watchdog_periods: int = 5  # stop motion after this many periods without a valid command
-    lockstep_watchdog_s: float = 0.5  # lockstep: wall time without a command before stopping
+    lockstep_watchdog_s: float = CellRuntimeConfig.lockstep_watchdog_s  # lockstep: wall time
     seed: int = 0  # sim driver: scene and noise seed
     options: tuple[tuple[str, Any], ...] = ()  # driver-specific settings (name, value)
 

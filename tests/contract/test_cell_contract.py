@@ -19,6 +19,7 @@ from server.protocol import (
     HEALTH,
     SCHEMA_VERSION,
     CellInfo,
+    CellState,
     EstopReleaseRequest,
     EstopReply,
     EstopRequest,
@@ -28,6 +29,7 @@ from server.protocol import (
     decode,
     key,
 )
+from sim.cell import CellRuntimeConfig
 from tests.contract.conftest import RunningCell
 
 
@@ -126,6 +128,36 @@ def test_lockstep_watchdog_stops_motion_in_wall_time(lockstep_cell: RunningCell)
     c.wait_state(lambda s: _speed(s.v_WP) > 0)
     s = c.wait_state(lambda s: s.stopped_reason.startswith("watchdog"), timeout_s=3.0)
     assert _speed(s.v_WP) == 0.0
+
+
+def test_lockstep_cell_at_its_defaults_keeps_moving_while_its_controller_waits(
+    driver: tuple[str, dict[str, Any]],
+) -> None:
+    # A lockstep controller may wait seconds between two commands (for the tick's slider
+    # track): a stop inside that wait drops its next command already in flight, and the
+    # controller waiting for the tick it asked for never gets it.
+    from control_worker.worker import ControlWorkerSettings
+
+    waits = ControlWorkerSettings()
+    assert CellRuntimeConfig().lockstep_watchdog_s > waits.lockstep_track_wait_s
+    c = RunningCell(driver, "lockstep", lockstep_watchdog_s=CellRuntimeConfig().lockstep_watchdog_s)
+    try:
+        _place_free(c)
+        c.client.send("velocity", v_WP=[0.02, 0.0])
+        moving = c.client.wait_state(lambda s: _speed(s.v_WP) > 0)
+        seen = []
+        until = time.monotonic() + 1.5
+        while time.monotonic() < until:
+            item = c.client.inbox.get(timeout=0.05)
+            if item is not None:
+                seen.append(decode(CellState, item.payload))
+        assert len(seen) >= 5  # the idle republication
+        assert [s.stopped_reason for s in seen if s.stopped_reason] == []
+        cid = c.client.send("velocity", v_WP=[0.02, 0.0])
+        s = c.client.wait_state(lambda s: s.applied is not None and s.applied.cmd_id == cid)
+        assert s.seq == moving.seq + 1 and _speed(s.v_WP) > 0
+    finally:
+        c.close()
 
 
 def test_estop_latches_within_one_period_and_needs_a_release(realtime_cell: RunningCell) -> None:
