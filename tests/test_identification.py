@@ -229,6 +229,31 @@ def test_a_slide_informs_mu_p_but_holds_c_and_the_offset():
     assert (est.c, est.offset_y, est.updates_c) == (P.model().c, 0.0, 0)
 
 
+def test_slides_that_hardly_tell_mu_p_apart_leave_it_near_the_model_s_and_say_so():
+    """Slides far outside every cone (v_t = 4 v_n) slip nearly as much at any μ_p: through
+    1 mm of tracker noise they hardly inform it. A flat prior's posterior mean over the grid's
+    [0.05, 0.8] then read high (+30 to +104 % on the straight push of the model plant with
+    μ_p × 0.8); the estimate must stay near the model's and report its spread."""
+    truth = PusherSlider(P.a, P.b, P.mu_p)  # the model itself
+    rng = np.random.default_rng(5)
+    reads = []
+    for _ in range(8):
+        ident = PushIdentifier(P)
+        for py in (0.012, -0.012) * 2:
+            x = np.array([0.0, 0.0, 0.0, py])
+            u = np.array([0.002, -math.copysign(0.008, py)])
+            ident.observe(x, np.zeros(2), False, in_contact=False)
+            for _ in range(11):
+                x = truth.integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
+                noisy = x + np.array([0, 0, rng.normal(0, math.radians(0.5)), rng.normal(0, 1e-3)])
+                ident.observe(noisy, u, True, in_contact=True)
+        est = ident.estimate()
+        assert est.updates_mu >= 2
+        reads.append(est.mu_p / truth.mu_p)
+        assert est.mu_sigma > 0.1 * est.mu_p  # not measured, and it says so
+    assert 0.8 < float(np.median(reads)) < 1.2, reads
+
+
 def test_the_tracker_s_heading_noise_on_a_straight_push_does_not_collapse_c():
     """The tracker's heading error is larger than ident_theta_sigma (p95 ≈ 1.8°) and enters
     its p_y too (the contact is seen from the tracked pose: δp_y = −p_x δθ). Windows picked by

@@ -173,7 +173,7 @@ class PushController:
         c, mu = self.model.c, self.model.mu_p
         if abs(est.c - c) > max(p.ident_min_change * c, k * est.c_sigma):
             c = est.c
-        if abs(est.mu_p / mu - 1.0) > p.ident_min_change:
+        if abs(est.mu_p - mu) > max(p.ident_min_change * mu, k * est.mu_sigma):
             mu = est.mu_p
         self._use_model(PusherSlider(self.model.a, self.model.b, mu, c=c))
 

@@ -33,7 +33,8 @@ early on). Older tracks fade with the time constant ``ident_offset_memory``.
 μ_p — windows in which the contact slid. The pusher's slip along the face over a window is
 predicted from the executed commands by the motion cone, which depends on μ_p and on c; the
 windows are kept (the last 100), and each new one rescores them all at the current c and o_y
-over a grid of candidate μ_p (``ident_mu_grid``): the estimate is that grid's posterior mean.
+over a log-spaced grid of candidate μ_p (``ident_mu_grid``) with a log-normal prior on the
+model's μ_p (±50 %): the estimate is the posterior's peak, with its spread (``mu_sigma``).
 
 A window, and a heading track, is one unbroken push: it restarts when the contact opens, the
 pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a shove: a
@@ -66,6 +67,7 @@ _C_PRIOR = 0.5  # 1σ of log c around the model's
 _OY_PRIOR = 0.01  # m, 1σ of o_y
 _START_SIGMA = math.radians(5.0)  # a track's start heading, before its first frames
 _MU_WINDOWS = 100  # sliding windows kept for μ_p
+_MU_PRIOR = 0.5  # 1σ of log μ_p around the model's (as for c)
 
 
 @dataclass(frozen=True)
@@ -77,6 +79,7 @@ class IdentEstimate:
     offset_y: float  # m, centre of friction along the face, in S
     c_sigma: float  # m, 1σ of c (its posterior spread)
     offset_sigma: float  # m, 1σ of o_y (its posterior spread)
+    mu_sigma: float  # 1σ of μ_p (its posterior spread; the prior's until slides inform it)
     updates_c: int  # track periods with a commanded turn (the turns that excite c)
     updates_offset: int  # track periods (sticking, unbroken), used for c and o_y
     updates_mu: int  # sliding windows used for μ_p
@@ -123,7 +126,13 @@ class PushIdentifier:
         self._slow_phi = math.exp(-params.Ts / params.ident_heading_slow_tau)
         self._slow_q = params.ident_heading_slow**2 * (1.0 - self._slow_phi**2)
         lo_mu, hi_mu, n_mu = params.ident_mu_grid
-        self.mu_grid = np.linspace(lo_mu, hi_mu, int(n_mu))
+        # log-spaced, with a log-normal prior on the model's μ_p: on a straight push the
+        # slides hardly tell one μ_p from another (the plant's and the model's predicted slips
+        # differ by 0.26 mm a window against 1.0–1.2 mm of tracker noise), and the mean of a
+        # flat prior over [0.05, 0.8] then read +30 to +104 % on the model plant with μ_p × 0.8
+        self.logmu_grid: Array = np.linspace(math.log(lo_mu), math.log(hi_mu), int(n_mu))
+        self.mu_grid: Array = np.exp(self.logmu_grid)
+        self._mu_log_prior = -0.5 * ((self.logmu_grid - math.log(m.mu_p)) / _MU_PRIOR) ** 2
         self.reset()
 
     def reset(self) -> None:
@@ -140,7 +149,7 @@ class PushIdentifier:
         self._track_n = 0
         self._c, self._oy = m.c, 0.0
         self._c_sigma, self._oy_sigma = _C_PRIOR * m.c, _OY_PRIOR
-        self._mu = m.mu_p
+        self._mu, self._mu_sigma = m.mu_p, _MU_PRIOR * m.mu_p
         self._n_c = self._n_o = self._n_mu = 0
         self._win: list[tuple[Array, Array, bool]] = []
         # the sliding windows kept for μ_p: (p_y at start, commands, Δp_y), oldest dropped
@@ -164,7 +173,7 @@ class PushIdentifier:
 
     @property
     def mu_p(self) -> float:
-        """Current μ_p (posterior mean on the grid once a sliding window was seen)."""
+        """Current μ_p (its posterior's peak once a sliding window was seen)."""
         return self._mu
 
     def estimate(self) -> IdentEstimate:
@@ -175,6 +184,7 @@ class PushIdentifier:
             offset_y=self.offset_y,
             c_sigma=self._c_sigma,
             offset_sigma=self._oy_sigma,
+            mu_sigma=self._mu_sigma,
             updates_c=self._n_c,
             updates_offset=self._n_o,
             updates_mu=self._n_mu,
@@ -314,18 +324,26 @@ class PushIdentifier:
         py0 = np.array([w[0] for w in self._mu_win])[:, None] - oy
         u = np.stack([w[1] for w in self._mu_win])  # (windows, periods, [v_n, v_t])
         py = np.repeat(py0, mu.size, axis=1)
+        carried = np.zeros_like(py)  # the pusher's motion the slider took along (in the cone)
         for k in range(u.shape[1]):
             vn, vt = u[:, k, 0:1], u[:, k, 1:2]
             g_l, g_r = cone_edges(c2, px, mu, py)
-            py += Ts * (vt - np.clip(vt, g_r * vn, g_l * vn))  # the slip beyond the cone
+            inside = Ts * np.clip(vt, g_r * vn, g_l * vn)
+            carried += inside
+            py += Ts * vt - inside  # the slip beyond the cone
         pred = py - py0
         informative = pred.max(axis=1) - pred.min(axis=1) >= p.ident_min_slip_spread
         if not informative[-1]:
             return False  # every candidate μ_p predicts the same slip: no information
         meas = np.array([w[2] for w in self._mu_win])[:, None]
-        sigma2 = 2.0 * p.ident_py_sigma**2 + (0.1 * np.abs(pred).max(axis=1, keepdims=True)) ** 2
-        cost = np.sum(((pred - meas) ** 2 / sigma2)[informative], axis=0)
-        w = np.exp(-0.5 * (cost - cost.min()))
-        self._mu = float(np.sum(w * self.mu_grid) / np.sum(w))
+        # the tracker's noise at both ends, and the cone's own error (10 % of what it carries,
+        # each candidate its own: a plant's cone is not exactly the quasi-static one)
+        sigma2 = 2.0 * p.ident_py_sigma**2 + (0.1 * carried) ** 2
+        nll = (pred - meas) ** 2 / sigma2 + np.log(sigma2)
+        logp = self._mu_log_prior - 0.5 * np.sum(nll[informative], axis=0)
+        logmu = _peak(self.logmu_grid, logp)
+        w = np.exp(logp - logp.max())
+        self._mu = math.exp(logmu)
+        self._mu_sigma = self._mu * math.sqrt(float(w @ (self.logmu_grid - logmu) ** 2 / w.sum()))
         self._n_mu += 1
         return True
