@@ -209,21 +209,27 @@ def test_tracker_noise_on_a_straight_push_does_not_move_c():
     assert abs(ident.offset_y) < 0.002
 
 
+def _noisy_slides(ident: PushIdentifier, truth: PusherSlider, pys, u, seed: int) -> None:
+    """Commanded slides of 11 periods from each start p_y in ``pys``, towards the face's
+    centre (u = (v_n, |v_t|)), seen through a tracker's noise (1 mm on p_y, 0.5° heading)."""
+    rng = np.random.default_rng(seed)
+    for py in pys:
+        x = np.array([0.0, 0.0, 0.0, py])
+        cmd = np.array([u[0], -math.copysign(u[1], py)])
+        ident.observe(x, np.zeros(2), False, in_contact=False)
+        for _ in range(11):
+            x = truth.integrate(x, rot_WS(float(x[2])) @ cmd, P.Ts, 5, world=True)
+            noisy = x + np.array([0, 0, rng.normal(0, math.radians(0.5)), rng.normal(0, 1e-3)])
+            ident.observe(noisy, cmd, True, in_contact=True)
+
+
 def test_a_slide_informs_mu_p_but_holds_c_and_the_offset():
     """In a slide the brick's contact point moves with the pusher less the slip, measured from
     two noisy p_y readings: 1 mm of tracker noise on a 10 mm slip read as a turn moved c (to its
     lower bound on MuJoCo). A window with a commanded slide updates μ_p only."""
     truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p)  # the model's own c: nothing to learn
     ident = PushIdentifier(P)
-    rng = np.random.default_rng(3)
-    for py in (0.015, -0.015, 0.01, -0.01) * 3:
-        x = np.array([0.0, 0.0, 0.0, py])
-        u = np.array([0.01, -math.copysign(0.02, py)])
-        ident.observe(x, np.zeros(2), False, in_contact=False)
-        for _ in range(11):
-            x = truth.integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
-            noisy = x + np.array([0, 0, rng.normal(0, math.radians(0.5)), rng.normal(0, 1e-3)])
-            ident.observe(noisy, u, True, in_contact=True)
+    _noisy_slides(ident, truth, (0.015, -0.015, 0.01, -0.01) * 3, (0.01, 0.02), seed=3)
     est = ident.estimate()
     assert est.updates_mu >= 6
     assert (est.c, est.offset_y, est.updates_c) == (P.model().c, 0.0, 0)
@@ -235,18 +241,10 @@ def test_slides_that_hardly_tell_mu_p_apart_leave_it_near_the_model_s_and_say_so
     [0.05, 0.8] then read high (+30 to +104 % on the straight push of the model plant with
     μ_p × 0.8); the estimate must stay near the model's and report its spread."""
     truth = PusherSlider(P.a, P.b, P.mu_p)  # the model itself
-    rng = np.random.default_rng(5)
     reads = []
-    for _ in range(8):
+    for seed in range(8):
         ident = PushIdentifier(P)
-        for py in (0.012, -0.012) * 2:
-            x = np.array([0.0, 0.0, 0.0, py])
-            u = np.array([0.002, -math.copysign(0.008, py)])
-            ident.observe(x, np.zeros(2), False, in_contact=False)
-            for _ in range(11):
-                x = truth.integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
-                noisy = x + np.array([0, 0, rng.normal(0, math.radians(0.5)), rng.normal(0, 1e-3)])
-                ident.observe(noisy, u, True, in_contact=True)
+        _noisy_slides(ident, truth, (0.012, -0.012) * 2, (0.002, 0.008), seed=5 + 100 * seed)
         est = ident.estimate()
         assert est.updates_mu >= 2
         reads.append(est.mu_p / truth.mu_p)
