@@ -139,18 +139,14 @@ class ControlWorker:
 
     # -- cell access ------------------------------------------------------------------------
     def fetch_info(self, timeout_s: float) -> CellInfo:
-        """The cell's ``CellInfo`` (refusing an unknown schema: ``decode`` raises)."""
-        deadline = time.monotonic() + timeout_s
-        last = "no answer"
-        while time.monotonic() < deadline:
-            try:
-                return self.bus.request(
-                    key(self.cell, "cell", CELL_INFO), None, CellInfo, timeout_s=1.0
-                )
-            except Exception as exc:  # noqa: BLE001 - retried until the deadline
-                last = str(exc)
-                time.sleep(0.1)
-        raise ExecutionStopped(f"cell {self.cell} not available: {last}")
+        """The cell's ``CellInfo``, asked until ``timeout_s`` for a cell still joining (refusing
+        an unknown schema: ``decode`` raises)."""
+        try:
+            return self.bus.request_retried(
+                key(self.cell, "cell", CELL_INFO), None, CellInfo, within_s=timeout_s
+            )
+        except Exception as exc:  # noqa: BLE001 - the bus's error (a worker imports no server.bus)
+            raise ExecutionStopped(f"cell {self.cell} not available: {exc}") from exc
 
     def _command(self, pub: Any, state: CellState | None, job_id: str, kind: str, **kw: Any) -> str:
         assert self.info is not None

@@ -317,6 +317,21 @@ class Bus:
         except ValueError as exc:
             raise BusError(f"bad reply on {keyexpr}: {exc}") from exc
 
+    def request_retried(
+        self, keyexpr: str, msg: BaseModel | None, model: type[M], within_s: float
+    ) -> M:
+        """``request`` (1 s a try) asked again every 0.1 s until ``within_s`` has passed: a peer
+        that is still joining answers a later try (its liveliness token can cross two routers
+        before its queryable does). The last try's ``BusError`` when none answered."""
+        deadline = time.monotonic() + within_s
+        while True:
+            try:
+                return self.request(keyexpr, msg, model, timeout_s=1.0)
+            except BusError:
+                if time.monotonic() > deadline:
+                    raise
+                time.sleep(0.1)
+
     def request_all(
         self, keyexpr: str, msg: BaseModel | None, model: type[M], timeout_s: float = 5.0
     ) -> list[M]:

@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-from server.bus import Bus, BusConfig, BusError, free_endpoint
+from server.bus import Bus, BusConfig, free_endpoint
 from server.bus_io import estop, release_estop
 from server.cli.processes import CellProcessConfig, RouterConfig, run_cell, run_router
 from server.protocol import (
@@ -41,20 +41,6 @@ def _peer(router: str) -> BusConfig:
     return BusConfig(connect=(router,), listen=("tcp/127.0.0.1:0",))
 
 
-def _cell_info(ops: Bus, cell: str, timeout_s: float) -> CellInfo:
-    """The cell's info, asked again until ``timeout_s`` like the workers ask a cell that is
-    still joining (``ControlWorker.fetch_info``): its liveliness token can cross the two routers
-    before its queryable does (one full make test saw no answer within 5 s of the token)."""
-    deadline = time.monotonic() + timeout_s
-    while True:
-        try:
-            return ops.request(key(cell, "cell", CELL_INFO), None, CellInfo, timeout_s=1.0)
-        except BusError:
-            if time.monotonic() > deadline:
-                raise
-            time.sleep(0.1)
-
-
 def test_cell_behind_router_b_is_seen_and_served_from_router_a(
     two_hosts: tuple[str, str, Procs],
 ) -> None:
@@ -68,7 +54,9 @@ def test_cell_behind_router_b_is_seen_and_served_from_router_a(
     try:
         presence = ops.presence(alive_selector(cell, "*"))
         assert presence.wait_for(cell, "cell", timeout_s=15.0)
-        info = _cell_info(ops, cell, timeout_s=15.0)
+        # asked like a worker asks a cell still joining: one full make test saw no answer
+        # within 5 s of the token across the two routers
+        info = ops.request_retried(key(cell, "cell", CELL_INFO), None, CellInfo, within_s=15.0)
         assert info.cell == cell and info.clock == "realtime"
         inbox = ops.inbox()
         ops.subscribe(key(cell, "cell", CELL_STATE), inbox, "s")
