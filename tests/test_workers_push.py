@@ -259,7 +259,7 @@ def test_losing_the_cell_mid_push_ends_the_execution_with_cell_lost(hub) -> None
 
 def test_a_lockstep_cell_that_stalls_is_waited_for_and_one_that_dies_is_lost(hub) -> None:
     """Lockstep has no real-time deadline: a cell frozen for 3 s (a loaded host; SIGSTOP here)
-    is waited for, where a 2 s wait once failed a `pushpick up` job "no fresh state"; a cell
+    is waited for (the worker's 2 s wait before ended such a push "no fresh state"); a cell
     killed mid-push still ends the push "cell lost" within a second of its token going."""
     bus, ep = hub
     with procs() as ps:

@@ -170,11 +170,12 @@ class PushController:
             self._offset = est.offset_y - math.copysign(band, gap)
         if not p.ident_adopt_model:
             return
-        c, mu = self.model.c, self.model.mu_p
-        if abs(est.c - c) > max(p.ident_min_change * c, k * est.c_sigma):
-            c = est.c
-        if abs(est.mu_p - mu) > max(p.ident_min_change * mu, k * est.mu_sigma):
-            mu = est.mu_p
+
+        def adopted(new: float, old: float, sigma: float) -> float:
+            return new if abs(new - old) > max(p.ident_min_change * old, k * sigma) else old
+
+        c = adopted(est.c, self.model.c, est.c_sigma)
+        mu = adopted(est.mu_p, self.model.mu_p, est.mu_sigma)
         self._use_model(PusherSlider(self.model.a, self.model.b, mu, c=c))
 
     def _shift(self, x: Array, sign: float) -> Array:

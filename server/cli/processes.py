@@ -32,8 +32,9 @@ class CellProcessConfig:
     driver: str = "sim"  # a name in sim.cell.DRIVERS or "package.module:Class"
     clock: Literal["lockstep", "realtime"] = "lockstep"
     period_s: float | None = None  # None: the driver's own period (the sim world's)
-    watchdog_periods: int = 5  # stop motion after this many periods without a valid command
-    lockstep_watchdog_s: float = CellRuntimeConfig.lockstep_watchdog_s  # lockstep: wall time
+    # the runtime's watchdog: realtime periods, lockstep wall time without a valid command
+    watchdog_periods: int = CellRuntimeConfig.watchdog_periods
+    lockstep_watchdog_s: float = CellRuntimeConfig.lockstep_watchdog_s
     seed: int = 0  # sim driver: scene and noise seed
     options: tuple[tuple[str, Any], ...] = ()  # driver-specific settings (name, value)
 
