@@ -1,7 +1,7 @@
 """The seed's pushing experiments (seed 001 §5.1–5.3) reproduced against the simulated plant.
 
 Every scenario runs under the same realistic conditions: a loop delay of 3 periods, a plant
-μ_sp 20 % below the controller's model, and one of two feedbacks (``--feedback``):
+μ_sp 20 % below the nominal model's, and one of two feedbacks (``--feedback``):
 
 * ``tracker`` (default): every period the plant's true brick and the pusher rod are rendered
   with ``sim.camera`` (192 × 144, the cell's stream profile), and ``perception_worker.tracking``
@@ -51,7 +51,7 @@ class Conditions:
     pose_noise_xy: float = 0.001  # m
     pose_noise_theta: float = math.radians(0.5)
     plant_delay: int = 3  # periods
-    mu_p_mismatch: float = -0.20  # plant μ_sp = (1 + this) · model μ_sp
+    mu_p_mismatch: float = -0.20  # plant μ_sp = (1 + this) · the nominal model's μ_sp
     process_noise_v: float = 0.0002  # m/s per period
     # initial state [x, y, θ, p_y]: the pusher placed by hand 2 cm off the face centre, as in
     # the seed's Fig. 12, and a small heading error
@@ -67,9 +67,9 @@ class Conditions:
     # within these of the last waypoint and the planned final heading
     goal_position_tol: float = 0.005  # m
     goal_heading_tol: float = math.radians(3.0)  # rad
-    # the world: "model" integrates the quasi-static equations (with c × c_scale), "mujoco"
-    # is the physics plant (sim/mujoco_plant.py) with the brick on `support`, and a table
-    # whose halves y ≥ 0 / y < 0 have the friction mu_g_split (None: the controller's μ_g)
+    # the world: "model" integrates the quasi-static equations (with the nominal c × c_scale),
+    # "mujoco" is the physics plant (sim/mujoco_plant.py) with the brick on `support`, and a
+    # table whose halves y ≥ 0 / y < 0 have the friction mu_g_split (None: the nominal μ_g)
     plant: str = "model"
     c_scale: float = 1.0
     support: str = "corners"
@@ -118,25 +118,37 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
 
 
+# The world's brick: the nominal juice brick of PushControlParams' defaults. A plant is built
+# from it and from Conditions, never from the parameters a controller is run with, so that
+# `--set mu_p=…` (or c, a, b) changes what the controller assumes and not the world it pushes.
+NOMINAL = PushControlParams()
+
+
+def plant_mu_p(cond: Conditions, scale: float | None = None) -> float:
+    """The plant's μ_sp: ``scale`` (default 1 + ``cond.mu_p_mismatch``) × the nominal one."""
+    return NOMINAL.mu_p * (1.0 + cond.mu_p_mismatch if scale is None else scale)
+
+
 def make_plant(
     p: PushControlParams,
     cond: Conditions,
-    mu_p: float,
     x0: Sequence[float],
     seed: int,
     shoves: tuple[tuple[float, float], ...] = (),
+    mu_p_scale: float | None = None,
 ) -> Plant:
-    """The plant the controller ``p`` is told about (slider, period), with the realistic
-    ``cond`` (noise, delay, which world: ``cond.plant``) and its own friction ``mu_p``."""
-    # what both plants take alike: the slider and period the controller is told, the world's
+    """The world's plant (the nominal brick with the realistic ``cond``: noise, delay,
+    which world ``cond.plant``, its friction μ_sp = ``plant_mu_p(cond, mu_p_scale)``) stepped
+    at the period of the controller ``p``."""
+    # what both plants take alike: the nominal slider, the controller's period, the world's
     # friction, delay, noise and shoves
     shared: dict[str, Any] = {
-        "a": p.a,
-        "b": p.b,
-        "mu_g": p.mu_g,
-        "mass": p.mass,
+        "a": NOMINAL.a,
+        "b": NOMINAL.b,
+        "mu_g": NOMINAL.mu_g,
+        "mass": NOMINAL.mass,
         "Ts": p.Ts,
-        "mu_p": mu_p,
+        "mu_p": plant_mu_p(cond, mu_p_scale),
         "d": cond.plant_delay,
         "pose_noise_xy": cond.pose_noise_xy,
         "pose_noise_theta": cond.pose_noise_theta,
@@ -146,17 +158,16 @@ def make_plant(
     if cond.plant == "mujoco":
         mj = MuJoCoPlantParams(**shared, mu_g_split=cond.mu_g_split, support=cond.support)
         return MuJoCoPusherPlant(mj, x0=tuple(x0), seed=seed)
-    model = PlantParams(**shared, c=p.model().c * cond.c_scale)
+    model = PlantParams(**shared, c=NOMINAL.model().c * cond.c_scale)
     return PusherSliderPlant(model, x0=tuple(x0), seed=seed)
 
 
-def true_parameters(p: PushControlParams, cond: Conditions) -> dict[str, Any]:
+def true_parameters(cond: Conditions) -> dict[str, Any]:
     """The plant's own c and μ_p where it has them (the model plant), to judge the
     identification; the MuJoCo plant has no c (its support has a limit surface of its own)."""
-    mu = p.mu_p * (1.0 + cond.mu_p_mismatch)
     if cond.plant == "mujoco":
-        return {"plant_mu_p": mu}
-    return {"plant_c": p.model().c * cond.c_scale, "plant_mu_p": mu}
+        return {"plant_mu_p": plant_mu_p(cond)}
+    return {"plant_c": NOMINAL.model().c * cond.c_scale, "plant_mu_p": plant_mu_p(cond)}
 
 
 def plant_record(cond: Conditions) -> dict[str, Any]:
@@ -320,14 +331,7 @@ def run_scenario(
     compensate = p.d > 0  # std-mpc compensates no delay, measured or not
     p, cond = feedback_setup(feedback, p, cond)
     waypoints = cond.trajectory_points if name == "trajectory" else ((cond.line_length, 0.0),)
-    plant = make_plant(
-        p,
-        cond,
-        p.mu_p * (1.0 + cond.mu_p_mismatch),
-        cond.x0,
-        seed,
-        shoves=cond.shoves if name == "disturbance" else (),
-    )
+    plant = make_plant(p, cond, cond.x0, seed, shoves=cond.shoves if name == "disturbance" else ())
     ctl = PushController(p)
     fb: NoisyTruth | TrackerFeedback = (
         NoisyTruth(plant)
@@ -421,7 +425,7 @@ def run_scenario(
     metrics = compute_metrics(name, log, status, reason, cond, waypoints, traj.X, p)
     est = ctl.ident_estimate
     if est is not None:
-        metrics["identification"] = {**est.as_dict(), **true_parameters(p, cond)}
+        metrics["identification"] = {**est.as_dict(), **true_parameters(cond)}
     metrics["perception"] = fb.record()
     metrics["wall_s"] = wall
     metrics["real_time_factor"] = float(log["t"][-1] + p.Ts) / wall if wall > 0 else None
@@ -513,7 +517,7 @@ def compute_metrics(name, log, status, reason, cond: Conditions, waypoints, X, p
             "pose_noise_xy_m": cond.pose_noise_xy,
             "pose_noise_theta_rad": cond.pose_noise_theta,
             "plant_delay_periods": cond.plant_delay,
-            "plant_mu_p": p.mu_p * (1 + cond.mu_p_mismatch),
+            "plant_mu_p": plant_mu_p(cond),
             "model_mu_p": p.mu_p,
             "process_noise_v": cond.process_noise_v,
             "x0": list(cond.x0),
@@ -597,7 +601,7 @@ class TargetsConfig:
     n: int = 16
     distance_m: tuple[float, float] = (0.03, 0.15)
     bearing_rad: tuple[float, float] = (-math.pi / 4, math.pi / 4)  # off the face normal
-    mu_p_scale: tuple[float, float] = (0.7, 1.3)  # plant μ_sp = scale · model μ_sp, per run
+    mu_p_scale: tuple[float, float] = (0.7, 1.3)  # plant μ_sp = scale · nominal μ_sp, per run
     tolerance_m: float = 0.012  # control_worker.push.execution.PushExecParams.target_tol_m
 
 
@@ -630,7 +634,9 @@ def run_push_targets(
         r, b = rng.uniform(*cfg.distance_m), rng.uniform(*cfg.bearing_rad)
         target = (float(r * math.cos(b)), float(r * math.sin(b)))
         scale = float(rng.uniform(*cfg.mu_p_scale))
-        plant = make_plant(p, cond, p.mu_p * scale, (0.0, 0.0, 0.0, 0.0), int(rng.integers(2**31)))
+        plant = make_plant(
+            p, cond, (0.0, 0.0, 0.0, 0.0), int(rng.integers(2**31)), mu_p_scale=scale
+        )
         ctl = PushController(p)
         fb: NoisyTruth | TrackerFeedback = (
             NoisyTruth(plant)
@@ -664,7 +670,7 @@ def run_push_targets(
             {
                 "target_m": list(target),
                 "bearing_rad": float(b),
-                "plant_mu_p": p.mu_p * scale,
+                "plant_mu_p": plant_mu_p(cond, scale),
                 "status": status,
                 "reason": reason,
                 "final_distance_m": dist,

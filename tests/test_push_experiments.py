@@ -16,6 +16,7 @@ from sim.push_experiments import (
     Conditions,
     TargetsConfig,
     compute_metrics,
+    make_plant,
     recovery_times,
     run_push_targets,
     run_scenario,
@@ -194,6 +195,29 @@ def test_scenario_on_the_mujoco_plant(tmp_path):
     assert m["final_position_error_m"] < 0.005
     with pytest.raises(ValueError, match="plant"):
         Conditions(plant="drake")
+
+
+@pytest.mark.parametrize("world", ["model", "mujoco"])
+def test_the_plant_is_the_world_s_brick_whatever_the_controller_is_told(world):
+    """`--set mu_p=…` (or c, a, b) changes what the controller assumes, not the world it
+    pushes: the plant was built from the controller's parameters, so "the controller given the
+    plant's μ_p" moved the plant's μ_p by the same factor and compared nothing."""
+    nominal = PushControlParams()
+    told = replace(nominal, mu_p=0.1, c=0.05, a=0.08, b=0.07, mass=2.0, mu_g=0.5)
+    cond = Conditions(plant=world, c_scale=1.3 if world == "model" else 1.0)
+    plant = make_plant(told, cond, cond.x0, seed=0).params
+    assert plant.mu_p == pytest.approx(0.8 * nominal.mu_p)
+    assert (plant.a, plant.b, plant.mass, plant.mu_g) == (
+        nominal.a,
+        nominal.b,
+        nominal.mass,
+        nominal.mu_g,
+    )
+    if world == "model":
+        assert plant.c == pytest.approx(1.3 * nominal.model().c)
+    assert make_plant(told, cond, cond.x0, 0, mu_p_scale=1.2).params.mu_p == pytest.approx(
+        1.2 * nominal.mu_p
+    )
 
 
 def test_cli_sim_push_plant_option(tmp_path):

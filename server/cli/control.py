@@ -170,14 +170,15 @@ def _add_plant_options(p: argparse.ArgumentParser, mismatch: bool = True) -> Non
             type=float,
             default=1.0,
             metavar="S",
-            help="model plant: its limit-surface c = S × the controller's (default 1)",
+            help="model plant: its limit-surface c = S × the nominal brick's (default 1)",
         )
         p.add_argument(
             "--mu-p-scale",
             type=float,
             default=0.8,
             metavar="S",
-            help="plant μ_sp = S × the controller's (default 0.8, the seed's −20 %%)",
+            help="plant μ_sp = S × the nominal brick's 0.19 (default 0.8, the seed's −20 %%); "
+            "--set mu_p changes only the controller's",
         )
 
 
@@ -375,7 +376,7 @@ def _bench_mpc(args: argparse.Namespace) -> int:
         """One closed loop (plant + controller) stepped from outside, with its timings."""
 
         def __init__(self, p: PushControlParams, cond: Conditions):
-            self.plant = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, args.seed)
+            self.plant = make_plant(p, cond, cond.x0, args.seed)
             self.ctl = ctl = PushController(p)
             # time the three QPs (updates included) inside the controller's real closed loop
             self.mpc_ms: list[float] = []

@@ -86,7 +86,7 @@ def time_plant(plant: str, seconds: float, seed: int) -> dict[str, float]:
 
     p = PushControlParams()
     cond = Conditions(plant=plant)
-    pl = make_plant(p, cond, p.mu_p * (1 + cond.mu_p_mismatch), cond.x0, seed)
+    pl = make_plant(p, cond, cond.x0, seed)
     ctl = PushController(p)
     steps = int(round(seconds / p.Ts))
     x = pl.measure()
