@@ -30,7 +30,7 @@ from numpy.typing import NDArray
 
 from control_worker.push.control import PushController
 from control_worker.push.execution import MeasurementAge
-from control_worker.push.params import TABLE4_W, PushControlParams
+from control_worker.push.params import TABLE4_MU_P, TABLE4_W, PushControlParams
 from control_worker.push.trajectory import error_in_frame
 from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
 from sim.pusher_plant import PlantParams, PusherSliderPlant
@@ -92,11 +92,12 @@ class ScenarioRun:
     controller_params: dict[str, Any] = field(default_factory=dict)
 
 
-# the baselines without our additions: raw measurements, Table 4's diagonal W_H and its W
+# the baselines without our additions: raw measurements, Table 4's diagonal W_H, its W and μ_sp
 _NONE_OF_OURS: dict[str, Any] = {
     "pose_filter_gain": 1.0,
     "riccati_terminal": False,
     "W": TABLE4_W,
+    "mu_p": TABLE4_MU_P,
 }
 
 
@@ -118,10 +119,10 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
 
 
-# The world's brick: the nominal juice brick of PushControlParams' defaults. A plant is built
-# from it and from Conditions, never from the parameters a controller is run with, so that
+# The world's brick: the nominal juice brick (Table 4's slider and μ_sp). A plant is built from
+# it and from Conditions, never from the parameters a controller is run with, so that
 # `--set mu_p=…` (or c, a, b) changes what the controller assumes and not the world it pushes.
-NOMINAL = PushControlParams()
+NOMINAL = replace(PushControlParams(), mu_p=TABLE4_MU_P)
 
 
 def plant_mu_p(cond: Conditions, scale: float | None = None) -> float:

@@ -11,7 +11,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from control_worker.push.params import PushControlParams
+from control_worker.push.params import TABLE4_MU_P, PushControlParams
 from sim.push_experiments import (
     Conditions,
     TargetsConfig,
@@ -202,7 +202,7 @@ def test_the_plant_is_the_world_s_brick_whatever_the_controller_is_told(world):
     """`--set mu_p=…` (or c, a, b) changes what the controller assumes, not the world it
     pushes: the plant was built from the controller's parameters, so "the controller given the
     plant's μ_p" moved the plant's μ_p by the same factor and compared nothing."""
-    nominal = PushControlParams()
+    nominal = replace(PushControlParams(), mu_p=TABLE4_MU_P)  # the juice brick's
     told = replace(nominal, mu_p=0.1, c=0.05, a=0.08, b=0.07, mass=2.0, mu_g=0.5)
     cond = Conditions(plant=world, c_scale=1.3 if world == "model" else 1.0)
     plant = make_plant(told, cond, cond.x0, seed=0).params

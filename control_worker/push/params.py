@@ -15,6 +15,7 @@ from typing import Any
 from control_worker.push.pusher_slider import PusherSlider
 
 TABLE4_W: tuple[float, float, float, float] = (10.0, 10.0, 0.05, 0.1)  # the seed's W
+TABLE4_MU_P = 0.19  # the seed's pusher–slider friction μ_sp (the juice brick's nominal)
 
 
 @dataclass(frozen=True)
@@ -24,7 +25,13 @@ class PushControlParams:
     b: float = 0.082
     mass: float = 0.287
     mu_g: float = 0.32
-    mu_p: float = 0.19
+    # μ_sp: a lower bound of the brick's, not Table 4's 0.19 (not in the seed). The motion cone
+    # the MPC plans sticking in must not be wider than the plant's: where it was (c × 1.3, or
+    # the MuJoCo brick, whose cones at p_y = 0 are 0.27 and 0.24 against the model's 0.43 at
+    # 0.19), a third of the sticking commands slid and each drift cost a slide back. Measured
+    # on `proposed`, tracker, seeds 0–19, at 0.14 / 0.19: model plant 18 / 17 of 20, MuJoCo
+    # 17 / 12, c × 1.3 19 / 6 (docs/control.md)
+    mu_p: float = 0.14
     c: float | None = None  # limit-surface constant; None → exact uniform-pressure value
     # --- controller (Table 4)
     Ts: float = 0.050  # control period (s)

@@ -15,7 +15,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from control_worker.push.params import TABLE4_W
+from control_worker.push.params import TABLE4_MU_P, TABLE4_W
 from server.cli._common import CliError, Groups, info
 from server.report import (
     Experiment,
@@ -265,6 +265,7 @@ ABLATIONS = (
     ("d = 0", "--set d=0"),
     ("Table 4's W_H", "--set riccati_terminal=false"),
     ("Table 4's W", "--set W=" + ",".join(f"{v:g}" for v in TABLE4_W)),
+    ("Table 4's μ_sp", f"--set mu_p={TABLE4_MU_P:g}"),
 )
 
 
