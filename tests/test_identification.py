@@ -11,10 +11,12 @@ import pytest
 from control_worker.push.control import PushController
 from control_worker.push.identification import PushIdentifier
 from control_worker.push.mpc import FamilyMPC
-from control_worker.push.params import PushControlParams
+from control_worker.push.params import TABLE4_MU_P, PushControlParams
 from control_worker.push.pusher_slider import PusherSlider, cone_edges, rot_WS
 
-P = PushControlParams()
+# Table 4's model (μ_sp 0.19, not the controller's lower bound) against truths 20–30 % off it:
+# the identifier's own prior is centred on the model it is given
+P = replace(PushControlParams(), mu_p=TABLE4_MU_P)
 # the drives below are noise-free: tell μ_p's filter so, or it averages like for a tracker
 # (c and o_y keep the tracker's heading-noise model: their grid needs a posterior that is not a
 # spike between two grid points)

@@ -10,7 +10,7 @@ import pytest
 from scipy.optimize import minimize
 
 from control_worker.push.mpc import FamilyMPC, family_schedules
-from control_worker.push.params import PushControlParams
+from control_worker.push.params import TABLE4_MU_P, PushControlParams
 from control_worker.push.pusher_slider import MODES
 
 
@@ -125,7 +125,9 @@ def test_algorithm1_keeps_previous_mode_within_epsilon():
 
 def test_a_slide_keeps_its_bonus_only_toward_the_face_centre():
     dx0 = np.array([0.0, 0.0, 0.0, 0.004])  # on the line, contact 4 mm above the centre
-    p0 = replace(PushControlParams(), H=8, epsilon=0.0)
+    # at Table 4's μ_sp the stick is the cheapest family here (at the controller's narrower
+    # cone the slide toward the centre already is, and the rule has nothing to decide)
+    p0 = replace(PushControlParams(), H=8, epsilon=0.0, mu_p=TABLE4_MU_P)
     model = p0.model()  # the rule's premise: sliding right lowers p_y, sliding left raises it
     for u_t, mode, sign in ((-0.01, "SR", -1.0), (0.01, "SL", 1.0)):
         u = np.array([0.005, u_t])
