@@ -28,7 +28,7 @@ class PushControlParams:
     # μ_sp: a lower bound of the brick's, not Table 4's 0.19 (not in the seed). The motion cone
     # the MPC plans sticking in must not be wider than the plant's: where it was (c × 1.3, or
     # the MuJoCo brick, whose cones at p_y = 0 are 0.27 and 0.24 against the model's 0.43 at
-    # 0.19), a third of the sticking commands slid and each drift cost a slide back. Measured
+    # 0.19), two in five sticking commands slid and each drift cost a slide back. Measured
     # on `proposed`, tracker, seeds 0–19, at 0.14 / 0.19: model plant 18 / 17 of 20, MuJoCo
     # 17 / 12, c × 1.3 19 / 6 (docs/control.md)
     mu_p: float = 0.14
@@ -114,9 +114,9 @@ class PushControlParams:
     timeout_slack: float = 5.0  # s
 
     # --- online identification (control_worker/push/identification.py; not in the seed)
-    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: with it
-    # the model plant's straight push met its target on 16 of 20 seeds, 17 without, and the
-    # report's other rows have not been run with it; docs/control.md)
+    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: it helps
+    # the split table and the MuJoCo shoves but costs the model plant with c × 1.3 a straight
+    # push; docs/control.md weighs the report's rows with it and without)
     identify: bool = False
     ident_window: int = 10  # periods per μ_p window, and per posterior update of c and o_y
     ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
@@ -142,13 +142,13 @@ class PushControlParams:
     ident_offset_step: float = 0.002  # m …and by this much for o_y
     ident_min_change: float = 0.02  # …and by this relative change for c and μ_p
     # the identified c and μ_p go to the pose filter and the delay predictor (the state the
-    # MPC starts from). Off: on MuJoCo `proposed` (tracker, seeds 0–4) adopting them took the
-    # runs from 1 switch after 2 s to 1–9, each change of c or μ_p a correction
+    # MPC starts from). Off: on MuJoCo `proposed` (tracker, seeds 0–4, Table 4's μ_sp) adopting
+    # them took the runs from 1 switch after 2 s to 1–9, each change of c or μ_p a correction
     # (docs/control.md); c is still estimated, since the offset is fitted jointly with it.
     ident_adopt_model: bool = False
-    # …and True also writes them into the QPs. Measured on MuJoCo corners: a larger c in the
-    # QPs makes the MPC's recoveries slower (seed 0's shoves 14.65 s, 12.2 s with the QPs
-    # updated, 4.9 s and 4.6 s without; docs/control.md). o_y enters both.
+    # …and True also writes them into the QPs. Measured on MuJoCo corners (Table 4's μ_sp): a
+    # larger c in the QPs makes the MPC's recoveries slower (seed 0's shoves 14.65 s, 12.2 s
+    # with the QPs updated, 4.9 s and 4.6 s without; docs/control.md). o_y enters both.
     ident_mpc: bool = False
 
     def __post_init__(self) -> None:
