@@ -77,9 +77,10 @@ class PushPlannerParams:
     band_runs: int = 16
     # the band's controller decides every band_subsample periods with H, d, H_m and the filter
     # gains scaled to keep their durations (the world keeps the executing period and its exact
-    # delays); 1 = the executing controller: 5.8 s CPU a band (bench band), a plan at 4: 2.2 s.
-    # What 4 costs in calibration: docs/pick.md (`pushpick sim band-calibration --subsample 1`)
-    band_subsample: int = 4
+    # delays); 1 = the executing controller: 1.7 s CPU a band (bench band), a plan's median
+    # 2.8 s. At 4 a plan's median is 0.72 s, but the coarser controller flags more of the pushes
+    # that succeed (docs/pick.md, `pushpick sim band-calibration --subsample 4`)
+    band_subsample: int = 1
     band_seed: int = 0
     band_confidence: float = 0.95  # of the success interval
     pose_noise_xy_m: float = 0.001  # σ of the tracked slider position

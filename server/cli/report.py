@@ -701,13 +701,14 @@ def _band_calibration(
 def _speed() -> list[Experiment]:
     return [
         _band_calibration(
-            "band-calibration", "the outcome band's predicted success against executed push jobs"
+            "band-calibration",
+            "the outcome band's predicted success against executed push jobs",
+            timeout_s=7200.0,  # the executing controller's band: about 4 × the shortcut's CPU
         ),
         _band_calibration(
-            "band-calibration-subsample-1",
-            "the same with the band's runs on the executing controller (the shortcut's cost)",
-            "--subsample 1 ",
-            timeout_s=7200.0,  # ~55 min of wall time here beside other work; 4.6x the band's CPU
+            "band-calibration-subsample-4",
+            "the same with the band's runs on a controller deciding every 4 periods (a shortcut)",
+            "--subsample 4 ",
             in_quick=False,
         ),
         Experiment(
@@ -1035,12 +1036,12 @@ HEADLINE = (
         "a push plan with its 16-run outcome band, median CPU time",
     ),
     Headline(
-        "band-calibration-subsample-1",
+        "band-calibration-subsample-4",
         "Brier score less the base rate's",
-        "the same band on the executing controller: Brier score less the base rate's",
+        "the same band on a controller deciding every 4 periods: Brier score less the base rate's",
     ),
     Headline(
-        "band-calibration-subsample-1",
+        "band-calibration-subsample-4",
         "band planning CPU time (median)",
         "… and its plan's median CPU time",
     ),
@@ -1151,9 +1152,9 @@ DOC_TABLES: tuple[tuple[str, str, Callable[[dict[str, Outcome]], str]], ...] = (
     ),
     (
         "pick.md",
-        "band-reliability-subsample-1",
+        "band-reliability-subsample-4",
         lambda done: reliability_table(
-            done.get("band-calibration-subsample-1"), "predicted (executing controller)"
+            done.get("band-calibration-subsample-4"), "predicted (every 4 periods)"
         ),
     ),
 )
