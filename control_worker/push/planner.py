@@ -24,9 +24,9 @@ When no grasp of the fruit is feasible:
    line, heading and distance, ``PushExecParams.target_tol_m``) and collision-free or not;
    the success fraction comes with its 95 % Wilson interval. A band that touches another
    object, or whose interval's lower bound is below ``min_band_success``, flags the plan.
-   To keep a plan within 5 s, the band's controller decides every ``band_subsample`` periods
-   (H, d, H_m and the filter gains scaled to keep their durations; the simulated world keeps
-   the executing period and exact delays).
+   The band's controller is the executing one; ``band_subsample`` > 1 makes it decide every
+   that many periods, a cheaper and coarser prediction (H, d, H_m and the filter gains scaled
+   to keep their durations; the simulated world keeps the executing period and exact delays).
 
 All geometry comes from ``control_worker.grasp.selection`` (one obstacle model).
 """
@@ -78,7 +78,7 @@ class PushPlannerParams:
     # the band's controller decides every band_subsample periods with H, d, H_m and the filter
     # gains scaled to keep their durations (the world keeps the executing period and its exact
     # delays); 1 = the executing controller: 1.7 s CPU a band (bench band), a plan's median
-    # 2.8 s. At 4 a plan's median is 0.72 s, but the coarser controller flags more of the pushes
+    # 3.7 s. At 4 a plan's median is 0.76 s, but the coarser controller flags more of the pushes
     # that succeed (docs/pick.md, `pushpick sim band-calibration --subsample 4`)
     band_subsample: int = 1
     band_seed: int = 0

@@ -63,7 +63,7 @@ def register(groups: Groups) -> None:
         "--subsamples",
         default=None,
         metavar="K,K",
-        help="decision periods to compare (default: 1 and the planner's band_subsample)",
+        help="decision periods to compare (default: 1, 4 and --subsample if given)",
     )
     b.add_argument("--json", action="store_true", help="print one JSON object (default: also)")
     _add_band_options(b)
@@ -160,7 +160,7 @@ def _bench_band(args: argparse.Namespace) -> int:
         raise CliError("--n must be in [1, 1000]")
     pp = _planner_params(args)
     if args.subsamples is None:
-        ks = sorted({1, pp.band_subsample})
+        ks = sorted({1, 4, pp.band_subsample})
     else:
         try:
             ks = sorted({int(v) for v in args.subsamples.split(",")})
