@@ -33,7 +33,7 @@ from control_worker.push.execution import MeasurementAge
 from control_worker.push.params import TABLE4_MU_P, TABLE4_W, PushControlParams
 from control_worker.push.trajectory import error_in_frame
 from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
-from sim.pusher_plant import PlantParams, PusherSliderPlant
+from sim.pusher_plant import PlantParams, PusherSliderPlant, uniform_pressure_c
 
 Array = NDArray[np.float64]
 
@@ -119,15 +119,20 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     raise ValueError(f"unknown scenario {name!r}; choose from {', '.join(SCENARIOS)}")
 
 
-# The world's brick: the nominal juice brick (Table 4's slider and μ_sp). A plant is built from
-# it and from Conditions, never from the parameters a controller is run with, so that
+# The world's brick: the plants' own (PlantParams' defaults, Table 4's slider). A plant is built
+# from it and from Conditions, never from the parameters a controller is run with, so that
 # `--set mu_p=…` (or c, a, b) changes what the controller assumes and not the world it pushes.
-NOMINAL = replace(PushControlParams(), mu_p=TABLE4_MU_P)
+BRICK = PlantParams()
 
 
 def plant_mu_p(cond: Conditions, scale: float | None = None) -> float:
-    """The plant's μ_sp: ``scale`` (default 1 + ``cond.mu_p_mismatch``) × the nominal one."""
-    return NOMINAL.mu_p * (1.0 + cond.mu_p_mismatch if scale is None else scale)
+    """The plant's μ_sp: ``scale`` (default 1 + ``cond.mu_p_mismatch``) × the brick's."""
+    return BRICK.mu_p * (1.0 + cond.mu_p_mismatch if scale is None else scale)
+
+
+def plant_c(cond: Conditions) -> float:
+    """The model plant's limit-surface c: ``cond.c_scale`` × the brick's uniform-pressure c."""
+    return uniform_pressure_c(BRICK.a, BRICK.b) * cond.c_scale
 
 
 def make_plant(
@@ -138,16 +143,16 @@ def make_plant(
     shoves: tuple[tuple[float, float], ...] = (),
     mu_p_scale: float | None = None,
 ) -> Plant:
-    """The world's plant (the nominal brick with the realistic ``cond``: noise, delay,
+    """The world's plant (the brick with the realistic ``cond``: noise, delay,
     which world ``cond.plant``, its friction μ_sp = ``plant_mu_p(cond, mu_p_scale)``) stepped
     at the period of the controller ``p``."""
-    # what both plants take alike: the nominal slider, the controller's period, the world's
-    # friction, delay, noise and shoves
+    # what both plants take alike: the brick, the controller's period, the world's friction,
+    # delay, noise and shoves
     shared: dict[str, Any] = {
-        "a": NOMINAL.a,
-        "b": NOMINAL.b,
-        "mu_g": NOMINAL.mu_g,
-        "mass": NOMINAL.mass,
+        "a": BRICK.a,
+        "b": BRICK.b,
+        "mu_g": BRICK.mu_g,
+        "mass": BRICK.mass,
         "Ts": p.Ts,
         "mu_p": plant_mu_p(cond, mu_p_scale),
         "d": cond.plant_delay,
@@ -159,7 +164,7 @@ def make_plant(
     if cond.plant == "mujoco":
         mj = MuJoCoPlantParams(**shared, mu_g_split=cond.mu_g_split, support=cond.support)
         return MuJoCoPusherPlant(mj, x0=tuple(x0), seed=seed)
-    model = PlantParams(**shared, c=NOMINAL.model().c * cond.c_scale)
+    model = PlantParams(**shared, c=plant_c(cond))
     return PusherSliderPlant(model, x0=tuple(x0), seed=seed)
 
 
@@ -168,7 +173,7 @@ def true_parameters(cond: Conditions) -> dict[str, Any]:
     identification; the MuJoCo plant has no c (its support has a limit surface of its own)."""
     if cond.plant == "mujoco":
         return {"plant_mu_p": plant_mu_p(cond)}
-    return {"plant_c": NOMINAL.model().c * cond.c_scale, "plant_mu_p": plant_mu_p(cond)}
+    return {"plant_c": plant_c(cond), "plant_mu_p": plant_mu_p(cond)}
 
 
 def plant_record(cond: Conditions) -> dict[str, Any]:

@@ -34,6 +34,12 @@ from control_worker.push.pusher_slider import GRAVITY, PusherSlider, rot_WS
 Array = NDArray[np.float64]
 
 
+def uniform_pressure_c(a: float, b: float) -> float:
+    """The limit-surface constant c of an a × b slider under uniform pressure (μ_p does not
+    enter it): what ``PlantParams(c=None)`` integrates, and what a c-scale multiplies."""
+    return PusherSlider(a, b, 0.0).c
+
+
 @dataclass(frozen=True)
 class PlantParams:
     """The world's truth and imperfections. Defaults: the seed's Table 4 slider, no noise."""

@@ -32,7 +32,7 @@ from control_worker.push.pusher_slider import rot_WS
 from sim.camera import Frame, RgbdCamera
 from sim.grasp_plant import Fruit, GraspPlant, GraspPlantParams
 from sim.mujoco_plant import SUPPORTS, MuJoCoPlantParams, MuJoCoPusherPlant
-from sim.pusher_plant import PlantParams, PusherSliderPlant
+from sim.pusher_plant import PlantParams, PusherSliderPlant, uniform_pressure_c
 from sim.scene import Scene, SceneObject
 
 PHYSICS = ("model", "mujoco")
@@ -230,7 +230,7 @@ class SimWorld:
             d=cfg.delay_periods,
             pose_noise_xy=cfg.pose_noise_xy_m,
             pose_noise_theta=cfg.pose_noise_theta_rad,
-            c=None if cfg.c_scale == 1.0 else _c_uniform(a, b) * cfg.c_scale,
+            c=None if cfg.c_scale == 1.0 else uniform_pressure_c(a, b) * cfg.c_scale,
         )
         return PusherSliderPlant(params, x0=x0, seed=seed)
 
@@ -477,9 +477,3 @@ class SimWorld:
             self.scene.crate,
         )
         return True, f"picked and placed {g.obj}", details
-
-
-def _c_uniform(a: float, b: float) -> float:
-    from control_worker.push.pusher_slider import PusherSlider
-
-    return PusherSlider(a, b, 0.19).c

@@ -197,27 +197,33 @@ def test_scenario_on_the_mujoco_plant(tmp_path):
         Conditions(plant="drake")
 
 
+NOMINAL = replace(PushControlParams(), mu_p=TABLE4_MU_P)  # the juice brick's
+TOLD = replace(NOMINAL, mu_p=0.1, c=0.05, a=0.08, b=0.07, mass=2.0, mu_g=0.5)
+
+
 @pytest.mark.parametrize("world", ["model", "mujoco"])
 def test_the_plant_is_the_world_s_brick_whatever_the_controller_is_told(world):
     """`--set mu_p=…` (or c, a, b) changes what the controller assumes, not the world it
     pushes: the plant was built from the controller's parameters, so "the controller given the
     plant's μ_p" moved the plant's μ_p by the same factor and compared nothing."""
-    nominal = replace(PushControlParams(), mu_p=TABLE4_MU_P)  # the juice brick's
-    told = replace(nominal, mu_p=0.1, c=0.05, a=0.08, b=0.07, mass=2.0, mu_g=0.5)
-    cond = Conditions(plant=world, c_scale=1.3 if world == "model" else 1.0)
-    plant = make_plant(told, cond, cond.x0, seed=0).params
-    assert plant.mu_p == pytest.approx(0.8 * nominal.mu_p)
+    cond = Conditions(plant=world)
+    plant = make_plant(TOLD, cond, cond.x0, seed=0).params
+    assert plant.mu_p == pytest.approx(0.8 * NOMINAL.mu_p)
     assert (plant.a, plant.b, plant.mass, plant.mu_g) == (
-        nominal.a,
-        nominal.b,
-        nominal.mass,
-        nominal.mu_g,
+        NOMINAL.a,
+        NOMINAL.b,
+        NOMINAL.mass,
+        NOMINAL.mu_g,
     )
-    if world == "model":
-        assert plant.c == pytest.approx(1.3 * nominal.model().c)
-    assert make_plant(told, cond, cond.x0, 0, mu_p_scale=1.2).params.mu_p == pytest.approx(
-        1.2 * nominal.mu_p
+    assert make_plant(TOLD, cond, cond.x0, 0, mu_p_scale=1.2).params.mu_p == pytest.approx(
+        1.2 * NOMINAL.mu_p
     )
+
+
+def test_the_model_plant_s_c_is_the_brick_s_times_c_scale_whatever_the_controller_is_told():
+    cond = Conditions(c_scale=1.3)
+    plant = make_plant(TOLD, cond, cond.x0, seed=0).params
+    assert plant.c == pytest.approx(1.3 * NOMINAL.model().c)
 
 
 def test_cli_sim_push_plant_option(tmp_path):
