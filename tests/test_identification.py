@@ -153,15 +153,15 @@ def test_identified_model_feeds_the_estimator_and_the_qps_only_when_asked():
     # by default the identified c and μ_p stay with the identifier (the offset is adopted)
     kept = _closed_loop(replace(QUIET, identify=True), truth, 120)
     assert kept.model == nominal and kept.ident_estimate != PushIdentifier(P).estimate()
-    ctl = _closed_loop(replace(QUIET, identify=True, ident_adopt_model=True), truth, 120)
+    # where an estimate goes, not whether it is sure yet: any change beyond 2 % is adopted
+    asked = replace(QUIET, identify=True, ident_adopt_model=True, ident_adopt_sigmas=0.0)
+    ctl = _closed_loop(asked, truth, 120)
     # the pose filter and the delay predictor use the identified model …
     assert ctl.model != nominal
     assert ctl.delay.model == ctl.model
     # … while the QPs keep the nominal one (ident_mpc off by default)
     assert all(qp.model == nominal for qp in ctl.mpc.qps)
-    both = _closed_loop(
-        replace(QUIET, identify=True, ident_adopt_model=True, ident_mpc=True), truth, 120
-    )
+    both = _closed_loop(replace(asked, ident_mpc=True), truth, 120)
     assert both.model != nominal
     assert all(qp.model == both.model for qp in both.mpc.qps)
 
@@ -171,11 +171,8 @@ def test_a_shove_is_not_read_as_a_centre_of_friction_offset():
     # with it): the window across the shove must not turn the jump into an offset
     ident = PushIdentifier(QUIET)
     x = _drive(ident, P.model(), [(0.005, 0.0)] * 15, (0.0, 0.0, 0.0, 0.0))
-    shoved = x + np.array([0.0, 0.024, 0.0, -0.024])
-    for _ in range(2):  # the pusher keeps pushing while the shove happens
-        ident.observe(shoved, np.array([0.005, 0.0]), False, in_contact=True)
-    x = shoved
-    for _ in range(30):
+    x = x + np.array([0.0, 0.024, 0.0, -0.024])
+    for _ in range(32):  # the pusher keeps pushing through the shove
         x = P.model().integrate(x, rot_WS(float(x[2])) @ np.array([0.005, 0.0]), P.Ts, 5, True)
         ident.observe(x, np.array([0.005, 0.0]), False, in_contact=True)
     assert abs(ident.offset_y) < 0.001
@@ -235,6 +232,29 @@ def test_a_slide_informs_mu_p_but_holds_c_and_the_offset():
     est = ident.estimate()
     assert est.updates_mu >= 6
     assert (est.c, est.offset_y, est.updates_c) == (P.model().c, 0.0, 0)
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_mu_p_through_the_tracker_s_noise_is_read_from_every_frame_of_a_push(seed):
+    """The corrections of a shove recovery: short slides between sticking stretches, p_y seen
+    with the tracker's 1 mm. Scored from the two frames at a window's ends, μ_p read −30 to
+    +23 % on the model plant with c × 1.3 and μ_p × 0.8 (disturbance, seeds 0–4); p_y does not
+    move while the contact sticks, so the frames around a slide pin its ends, and a filter over
+    every frame reads μ_p within 10 % (c known here: the turns tell it, the slides do not)."""
+    truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
+    ident = PushIdentifier(replace(P, c=truth.c))  # the model's c is the truth's
+    rng = np.random.default_rng(seed)
+    x = np.array([0.0, 0.0, 0.0, 0.0])
+    ident.observe(x, np.zeros(2), False, in_contact=False)
+    for k in range(48):  # 48 corrections: stick 1 s, slide 0.4 s beyond the cone, each way
+        side = 1.0 if k % 2 else -1.0
+        for cmd, slide, n in (((0.005, 0.0), False, 20), ((0.01, side * 0.006), True, 8)):
+            for _ in range(n):
+                x = truth.integrate(x, rot_WS(float(x[2])) @ np.asarray(cmd), P.Ts, 5, world=True)
+                noisy = x + np.array([0.0, 0.0, 0.0, rng.normal(0.0, 1e-3)])
+                ident.observe(noisy, np.asarray(cmd), slide, in_contact=True)
+    assert ident.estimate().updates_mu >= 48
+    assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
 
 def test_slides_that_hardly_tell_mu_p_apart_leave_it_near_the_model_s_and_say_so():
@@ -357,13 +377,28 @@ class _Estimates:
 def test_the_controller_moves_its_offset_only_to_the_near_edge_of_the_estimate_s_band():
     """The split table's first clear offset estimate was 13–14 mm against the 8–9 mm it
     settled at; adopted whole, it cost a slide there and another back. The offset in use
-    moves only when the estimate is clear of it by 2 σ and 2 mm, and then to the band's
-    near edge."""
+    moves only when it lies more than 1 mm outside the estimate's 2 σ band, and then to the
+    band's near edge; so it also follows an estimate that has become sure (a floor of 2 mm
+    on the gap left it 1.5 mm off one sure to 0.1 mm for good)."""
     ctl = PushController(replace(P, identify=True))
     ctl.reset(np.zeros(4), [(0.1, 0.0)], 0.0)
-    ctl.ident = _Estimates([(0.014, 0.003), (0.009, 0.001), (0.011, 0.0005), (0.0105, 0.0001)])
+    ctl.ident = _Estimates(
+        [(0.014, 0.003), (0.009, 0.001), (0.011, 0.0005), (0.0105, 0.0001), (0.0115, 0.0001)]
+    )
     used = []
-    for _ in range(4):
+    for _ in range(5):
         ctl._identify(np.zeros(4))
         used.append(ctl._offset)
-    assert used == pytest.approx([0.008, 0.008, 0.010, 0.010])
+    assert used == pytest.approx([0.008, 0.008, 0.010, 0.010, 0.0113])
+
+
+def test_an_offset_read_from_an_early_heading_drift_is_not_adopted():
+    """The model plant with c × 1.3 has no offset, but its straight push read 2.7 ± 1.0 mm
+    after 8 s (seed 17, the tracker's slow heading error); adopted (0.7 mm, the band's edge),
+    that offset switched the push 11 times after 2 s, against once without identification."""
+    ctl = PushController(replace(P, identify=True))
+    ctl.reset(np.zeros(4), [(0.1, 0.0)], 0.0)
+    ctl.ident = _Estimates([(0.0027, 0.001), (0.0002, 0.001)])
+    for _ in range(2):
+        ctl._identify(np.zeros(4))
+        assert ctl._offset == 0.0

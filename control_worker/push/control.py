@@ -153,7 +153,7 @@ class PushController:
     def _identify(self, z: Array) -> None:
         """Feed the identifier the measurement and the command executed up to it; adopt an
         estimate when it is clear of the value in use: beyond ``ident_adopt_sigmas`` of its
-        own spread, and beyond ``ident_offset_step`` for o_y or ``ident_min_change``
+        own spread, by ``ident_offset_step`` more for o_y, and by ``ident_min_change``
         (relative) for c and μ_p (those with ``ident_adopt_model`` only)."""
         assert self.ident is not None
         p = self.params
@@ -162,11 +162,12 @@ class PushController:
             return
         est, k = self.ident.estimate(), p.ident_adopt_sigmas
         # the offset moves the contact coordinate the MPC steers by: each wander of an
-        # estimate still unsure of itself would be a slide. It moves only to the near edge
-        # of the estimate's band: the first clear estimate of the split table's offset was
-        # 13–14 mm against the 8–9 it settled at, and adopted whole it cost a slide back
+        # estimate still unsure of itself would be a slide. It moves only when it lies beyond
+        # the estimate's band (by ident_offset_step), and only to the band's near edge: the
+        # first clear estimate of the split table's offset was 13–14 mm against the 8–9 it
+        # settled at, and adopted whole it cost a slide back
         gap, band = est.offset_y - self._offset, k * est.offset_sigma
-        if abs(gap) > max(p.ident_offset_step, band):
+        if abs(gap) - band > p.ident_offset_step:
             self._offset = est.offset_y - math.copysign(band, gap)
         if not p.ident_adopt_model:
             return

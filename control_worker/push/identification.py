@@ -30,21 +30,30 @@ both, and with c held at a wrong value the turns that steer against an offset re
 offset (on the MuJoCo brick, whose c is 1.5 × the model's, the offset read 1.5 × too large
 early on). Older tracks fade with the time constant ``ident_offset_memory``.
 
-μ_p — windows in which the contact slid. The pusher's slip along the face over a window is
-predicted from the executed commands by the motion cone, which depends on μ_p and on c; the
-windows are kept (the last 100), and each new one rescores them all at the current c and o_y
-over a log-spaced grid of candidate μ_p (``ident_mu_grid``) with a log-normal prior on the
-model's μ_p (±50 %): the estimate is the posterior's peak, with its spread (``mu_sigma``).
+μ_p — every tracked p_y of each unbroken push (a *contact track*). Each period the pusher
+slips along the face by what the motion cone does not carry of its tangential motion, and the
+cone depends on μ_p and on c; for every candidate (c, μ_p) on the c grid × a log-spaced μ grid
+(``ident_mu_grid``) a Kalman filter on p_y predicts the slip from the executed commands and
+corrects it with the measured p_y, and the candidate's cost is the sum of its normalised
+innovations. The posterior (a log-normal prior on the model's μ_p, ±50 %, times c's posterior
+from the heading tracks) gives μ_p as the peak of its marginal, with its spread
+(``mu_sigma``): so a push that has not measured c does not claim to know μ_p either (the cone
+fixes only a ridge of (c, μ_p)). Why a filter over every frame and not the slip between two
+frames: p_y does not move while the contact sticks, so the frames before and after a slide
+pin its ends to a fraction of the tracker's 1 mm; two-frame windows read μ_p −30 to +23 % on
+the model plant with c × 1.3 and μ_p × 0.8 (disturbance, seeds 0–4), the filter −0.3 to +7 %.
+The stored periods (the last ``_MU_PERIODS``) are filtered again when o_y has moved by more than
+``_MU_RESCORE_OY`` since they were (the cone is taken at p_y − o_y).
 
-A window, and a heading track, is one unbroken push: it restarts when the contact opens, the
-pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a shove: a
-window across it read a 24 mm "slip" as centre-of-friction offset); a track also restarts at
-a commanded slide (the contact moves in a way the sticking map does not predict: c and o_y
-hold through slides). Updates need excitation by construction — a candidate's cost only
-separates from another's where their predicted headings differ — and μ_p's only where the
-slip predictions across the μ grid spread beyond ``ident_min_slip_spread``. Estimates stay
-within their grids' physical bounds. Nothing here knows the plant: only what a tracker and
-the robot report.
+A contact track, and a heading track, is one unbroken push: it restarts when the contact
+opens, the pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a
+shove: a window across it read a 24 mm "slip" as centre-of-friction offset); a heading track
+also restarts at a commanded slide (the contact moves in a way the sticking map does not
+predict: c and o_y hold through slides). Updates need excitation by construction — a
+candidate's cost only separates from another's where their predictions differ; μ_p's
+posterior is recomputed once per ``ident_window`` periods when a period's slip predictions
+across the μ grid spread beyond ``ident_min_slip_spread``. Estimates stay within their grids'
+physical bounds. Nothing here knows the plant: only what a tracker and the robot report.
 """
 
 from __future__ import annotations
@@ -66,8 +75,14 @@ _OY_STEP = 0.001  # m, the o_y grid's spacing (refined likewise)
 _C_PRIOR = 0.5  # 1σ of log c around the model's
 _OY_PRIOR = 0.01  # m, 1σ of o_y
 _START_SIGMA = math.radians(5.0)  # a track's start heading, before its first frames
-_MU_WINDOWS = 100  # sliding windows kept for μ_p
 _MU_PRIOR = 0.5  # 1σ of log μ_p around the model's (as for c)
+_MU_PERIODS = 1200  # periods of contact tracks kept for μ_p (a minute)
+_MU_RESCORE_OY = 0.001  # m: the kept periods are filtered again when o_y moved by this
+_MU_C_STEP = 0.01  # μ_p's posterior is taken again at c when c moved by this (in log c)
+# the cone's own error, per period, as a fraction of what it carries: a plant's cone is not
+# exactly the quasi-static one (MuJoCo's drive lags, its support is not uniform)
+_CONE_ERROR = 0.1
+_PY_DRIFT = 5e-5  # m, 1σ a period: p_y's own wander while sticking (compliance, drive)
 
 
 @dataclass(frozen=True)
@@ -82,7 +97,7 @@ class IdentEstimate:
     mu_sigma: float  # 1σ of μ_p (its posterior spread; the prior's until slides inform it)
     updates_c: int  # track periods with a commanded turn (the turns that excite c)
     updates_offset: int  # track periods (sticking, unbroken), used for c and o_y
-    updates_mu: int  # sliding windows used for μ_p
+    updates_mu: int  # contact-track periods whose predicted slip tells μ_p candidates apart
 
     def as_dict(self) -> dict[str, float | int]:
         """The fields as plain numbers."""
@@ -133,6 +148,15 @@ class PushIdentifier:
         self.logmu_grid: Array = np.linspace(math.log(lo_mu), math.log(hi_mu), int(n_mu))
         self.mu_grid: Array = np.exp(self.logmu_grid)
         self._mu_log_prior = -0.5 * ((self.logmu_grid - math.log(m.mu_p)) / _MU_PRIOR) ** 2
+        # the (c, μ_p) candidates of the contact tracks' filters (c along the rows), as the
+        # constants of their cone edges: c², μ (c² + p_x²) and μ p_x
+        c2, mu, px = np.exp(2.0 * self.logc_grid)[:, None], self.mu_grid[None, :], m.p_x
+        shape = (self.logc_grid.size, self.mu_grid.size)
+        self._kf_c2: Array = np.broadcast_to(c2, shape).copy()
+        self._kf_A: Array = mu * (c2 + px * px)
+        self._kf_negA: Array = -self._kf_A
+        self._kf_B: Array = np.broadcast_to(mu * px, shape).copy()
+        self._kf_buf = np.zeros((4, *shape))  # scratch for the per-period arithmetic
         self.reset()
 
     def reset(self) -> None:
@@ -151,9 +175,18 @@ class PushIdentifier:
         self._c_sigma, self._oy_sigma = _C_PRIOR * m.c, _OY_PRIOR
         self._mu, self._mu_sigma = m.mu_p, _MU_PRIOR * m.mu_p
         self._n_c = self._n_o = self._n_mu = 0
-        self._win: list[tuple[Array, Array, bool]] = []
-        # the sliding windows kept for μ_p: (p_y at start, commands, Δp_y), oldest dropped
-        self._mu_win: deque[tuple[float, Array, float]] = deque(maxlen=_MU_WINDOWS)
+        self._last_z: Array | None = None  # the last measurement of the unbroken push
+        # the contact tracks' kept periods: (p_y measured, v_n, v_t, whether a track starts)
+        self._mu_hist: deque[tuple[float, float, float, bool]] = deque(maxlen=_MU_PERIODS)
+        self._kf_reset_all(0.0)
+        self._mu_pending = False  # an informative period since μ_p's last posterior
+        self._mu_since = 0  # periods since μ_p's last posterior
+        self._mu_c = m.c  # the c it was computed at
+        # the candidate nearest the estimate (the model's own c row and μ_p column)
+        self._kf_ij = (
+            int(np.argmin(np.abs(self.logc_grid - math.log(m.c)))),
+            int(np.argmin(np.abs(self.logmu_grid - math.log(m.mu_p)))),
+        )
 
     # ------------------------------------------------------------------ estimates
     @property
@@ -199,21 +232,33 @@ class PushIdentifier:
         z = np.asarray(z, dtype=float)
         u_S = np.asarray(u_S, dtype=float)
         if not np.all(np.isfinite(z)) or not in_contact or float(u_S[0]) <= 0.0:
-            self._win = []  # a window (and a track) must be one unbroken push
-            self._track_z = None
+            self._restart()  # a track must be one unbroken push
             return False
-        if self._win and self._jumped(self._win[-1][0], z):
-            self._win = []  # a shove: the window's start no longer belongs to this push
-            self._track_z = None
+        if self._last_z is not None and self._jumped(self._last_z, z):
+            self._restart()  # a shove: the track's start no longer belongs to this push
+        first = self._last_z is None
+        self._last_z = z.copy()
         moved = self._track(z, u_S, bool(commanded_slide))
-        self._win.append((z.copy(), u_S.copy(), bool(commanded_slide)))
-        if len(self._win) <= self.p.ident_window:
+        if first:
+            self._mu_hist.append((float(z[3]), 0.0, 0.0, True))
+            self._kf_start(float(z[3]))
             return moved
-        win, self._win = self._win, self._win[-1:]
-        if not any(w[2] for w in win[1:]):
-            return moved  # no slide in the window: nothing for μ_p
-        us = np.array([w[1] for w in win[1:]])  # executed between the window's ends
-        return self._update_mu(win[0][0], us, float(win[-1][0][3] - win[0][0][3])) or moved
+        self._mu_hist.append((float(z[3]), float(u_S[0]), float(u_S[1]), False))
+        informative = self._kf_step(float(z[3]), float(u_S[0]), float(u_S[1]))
+        self._n_mu += int(informative)
+        self._mu_pending |= informative
+        self._mu_since += 1
+        # μ_p's posterior follows new slips, and c (a new c moves it along the ridge)
+        c_moved = abs(math.log(self.c / self._mu_c)) > _MU_C_STEP
+        if self._n_mu and (c_moved or (self._mu_pending and self._mu_since >= self.p.ident_window)):
+            self._mu_pending, self._mu_since = False, 0
+            self._update_mu()
+            return True
+        return moved
+
+    def _restart(self) -> None:
+        self._last_z = None
+        self._track_z = None
 
     def _jumped(self, z_prev: Array, z: Array) -> bool:
         """Whether the slider moved between two periods by more than any command can move it
@@ -312,38 +357,88 @@ class PushIdentifier:
         self._c_sigma = self._c * math.sqrt(float(w_c @ (self.logc_grid - logc) ** 2))
         self._oy_sigma = math.sqrt(float(w_o @ (self.oy_grid - self._oy) ** 2))
 
-    def _update_mu(self, z0: Array, us: Array, dpy_meas: float) -> bool:
-        """A sliding window joins the stored ones, and μ_p's posterior is recomputed over all
-        of them at the current c and o_y: the motion cone depends on c as much as on μ_p, and
-        windows scored once at the c held before any turn had measured it (the model's, 23 %
-        below the plant's with c × 1.3) left μ_p 22–37 % low for the rest of the push."""
-        self._mu_win.append((float(z0[3]), us.copy(), dpy_meas))
-        p, Ts = self.p, self.p.Ts
-        c2, px, oy = self.c**2, self.model0.p_x, self.offset_y
-        mu = self.mu_grid[None, :]
-        py0 = np.array([w[0] for w in self._mu_win])[:, None] - oy
-        u = np.stack([w[1] for w in self._mu_win])  # (windows, periods, [v_n, v_t])
-        py = np.repeat(py0, mu.size, axis=1)
-        carried = np.zeros_like(py)  # the pusher's motion the slider took along (in the cone)
-        for k in range(u.shape[1]):
-            vn, vt = u[:, k, 0:1], u[:, k, 1:2]
-            g_l, g_r = cone_edges(c2, px, mu, py)
-            inside = Ts * np.clip(vt, g_r * vn, g_l * vn)
-            carried += inside
-            py += Ts * vt - inside  # the slip beyond the cone
-        pred = py - py0
-        informative = pred.max(axis=1) - pred.min(axis=1) >= p.ident_min_slip_spread
-        if not informative[-1]:
-            return False  # every candidate μ_p predicts the same slip: no information
-        meas = np.array([w[2] for w in self._mu_win])[:, None]
-        # the tracker's noise at both ends, and the cone's own error (10 % of what it carries,
-        # each candidate its own: a plant's cone is not exactly the quasi-static one)
-        sigma2 = 2.0 * p.ident_py_sigma**2 + (0.1 * carried) ** 2
-        nll = (pred - meas) ** 2 / sigma2 + np.log(sigma2)
-        logp = self._mu_log_prior - 0.5 * np.sum(nll[informative], axis=0)
-        logmu = _peak(self.logmu_grid, logp)
-        w = np.exp(logp - logp.max())
+    # ------------------------------------------------------------------ μ_p
+    def _kf_reset_all(self, oy: float) -> None:
+        """Every (c, μ_p) candidate's cost back to zero, its contact filter closed, with the
+        contact coordinate taken at p_y − ``oy`` from now on."""
+        shape = (self.logc_grid.size, self.mu_grid.size)
+        self._kf_cost = np.zeros(shape)
+        self._kf_x = np.zeros(shape)  # each candidate's filtered p_y − o_y
+        self._kf_P = 0.0  # their variance
+        self._kf_oy = oy
+
+    def _kf_start(self, py: float) -> None:
+        """A new contact track: its p_y is the measured one, with the tracker's noise."""
+        self._kf_x.fill(py - self._kf_oy)
+        self._kf_P = self.p.ident_py_sigma**2
+
+    def _kf_step(self, py: float, vn: float, vt: float) -> bool:
+        """One period of every candidate's contact filter (``vn``, ``vt`` executed during it,
+        ``py`` measured at its end); returns whether the candidates' slips told them apart.
+        Into preallocated rows, as for the heading tracks: this runs every period, and the
+        same sums through ``cone_edges`` cost twice as much (tests/test_identification.py
+        pins the two equal). The filters share one variance: the cone's error is taken at
+        the candidate nearest the estimate, so the gain is one number."""
+        Ts, x = self.p.Ts, self._kf_x
+        t, den, hi, lo = self._kf_buf
+        # the cone edges (cone_edges): (±μ (c² + p_x²) − p_x p_y) / (c² + p_y² ∓ μ p_x p_y)
+        np.multiply(x, self.model0.p_x, out=t)
+        np.multiply(x, x, out=den)
+        den += self._kf_c2
+        np.multiply(self._kf_B, x, out=hi)
+        np.add(den, hi, out=lo)  # the right edge's denominator
+        np.subtract(den, hi, out=den)  # the left edge's
+        np.subtract(self._kf_A, t, out=hi)
+        hi /= den
+        np.subtract(self._kf_negA, t, out=t)
+        np.divide(t, lo, out=lo)
+        # the tangential motion each candidate's cone carries (v_n > 0), and the slip beyond it
+        np.minimum(np.maximum(lo, vt / vn, out=lo), hi, out=hi)
+        hi *= Ts * vn
+        spread = float(hi.max() - hi.min())
+        x += Ts * vt
+        x -= hi
+        carried = float(hi[self._kf_ij])
+        self._kf_P += (_CONE_ERROR * carried) ** 2 + _PY_DRIFT**2
+        S = self._kf_P + self.p.ident_py_sigma**2
+        np.subtract(py - self._kf_oy, x, out=t)  # the innovation
+        np.multiply(t, t, out=lo)
+        lo *= 1.0 / S
+        self._kf_cost += lo
+        K = self._kf_P / S
+        t *= K
+        x += t
+        self._kf_P *= 1.0 - K
+        return spread > self.p.ident_min_slip_spread
+
+    def _update_mu(self) -> None:
+        """μ_p's posterior from the contact tracks at the heading tracks' c, its spread widened
+        by c's along the ridge of (c, μ_p) that slides fix; the kept periods are filtered again
+        first if o_y has moved since they were (``_MU_RESCORE_OY``)."""
+        if abs(self.offset_y - self._kf_oy) > _MU_RESCORE_OY:
+            self._kf_reset_all(self.offset_y)
+            for py, vn, vt, start in self._mu_hist:
+                if start:
+                    self._kf_start(py)
+                else:
+                    self._kf_step(py, vn, vt)
+        logp = self._mu_log_prior[None, :] - 0.5 * self._kf_cost  # per c row
+        # at ĉ, between the two rows around it: c comes from the turns, not from the slides
+        # (on MuJoCo the slides alone fit c 25 % below the turns' and μ_p 20 % low with it)
+        g = self.logc_grid
+        f = float(np.clip((math.log(self.c) - g[0]) / (g[1] - g[0]), 0.0, g.size - 1.0))
+        i = min(int(f), g.size - 2)
+        t = f - i
+        row = (1.0 - t) * logp[i] + t * logp[i + 1]
+        logmu = _peak(self.logmu_grid, row)
+        w = np.exp(row - row.max())
+        var = float(w @ (self.logmu_grid - logmu) ** 2 / w.sum())
+        # the ridge: how far μ_p's peak moves per unit log c, times c's own spread
+        slope = (_peak(self.logmu_grid, logp[i + 1]) - _peak(self.logmu_grid, logp[i])) / (
+            g[1] - g[0]
+        )
+        var += (slope * self._c_sigma / self.c) ** 2
         self._mu = math.exp(logmu)
-        self._mu_sigma = self._mu * math.sqrt(float(w @ (self.logmu_grid - logmu) ** 2 / w.sum()))
-        self._n_mu += 1
-        return True
+        self._mu_sigma = self._mu * math.sqrt(var)
+        self._mu_c = self.c
+        self._kf_ij = (int(round(f)), int(np.argmin(np.abs(self.logmu_grid - logmu))))

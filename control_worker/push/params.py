@@ -118,12 +118,13 @@ class PushControlParams:
     # the split table and the MuJoCo shoves but costs the model plant with c × 1.3 a straight
     # push; docs/control.md weighs the report's rows with it and without)
     identify: bool = False
-    ident_window: int = 10  # periods per μ_p window, and per posterior update of c and o_y
+    ident_window: int = 10  # periods per posterior update of c and o_y, and of μ_p
     ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
-    ident_mu_grid: tuple[float, float, float] = (0.05, 0.8, 76)  # μ_p candidates (lo, hi, n)
+    ident_mu_grid: tuple[float, float, float] = (0.05, 0.8, 31)  # μ_p candidates (lo, hi, n)
     # rad over ident_window periods: a commanded turn beyond this counts as c's excitation
     ident_min_dtheta: float = math.radians(1.0)
-    ident_min_slip_spread: float = 0.001  # m: a sliding window informs μ_p beyond this spread
+    # m: a period informs μ_p when the slips its candidates predict spread beyond this
+    ident_min_slip_spread: float = 0.0001
     # the tracker's heading error as the heading tracks model it, measured in closed loop on
     # MuJoCo `proposed` (tracker, seed 1): 0.79° sd with a lag-1 correlation of 0.4, counted as
     # white of (1 + ρ)/(1 − ρ) its variance, and a slow part that does not average out (the
@@ -139,8 +140,13 @@ class PushControlParams:
     ident_py_sigma: float = 0.001  # m, the tracker's position noise (1σ)
     # an estimate is adopted when it is clear of the value in use by this many of its own σ…
     ident_adopt_sigmas: float = 2.0
-    ident_offset_step: float = 0.002  # m …and by this much for o_y
-    ident_min_change: float = 0.02  # …and by this relative change for c and μ_p
+    # …the offset in use then moves to the near edge of that band, when it lies more than this
+    # outside it. A floor on the gap instead (2 mm) left the offset in use stuck up to 2 mm
+    # off an estimate sure to 0.4 mm, for the rest of the push, and adopted a heading drift
+    # read early as 2.7 ± 1.0 mm on the model plant with c × 1.3 (18 of 20 seeds meet the
+    # straight-push target with this rule, 17 with the floor; docs/control.md)
+    ident_offset_step: float = 0.001  # m
+    ident_min_change: float = 0.02  # …and c and μ_p by this relative change
     # the identified c and μ_p go to the pose filter and the delay predictor (the state the
     # MPC starts from). Off: on MuJoCo `proposed` (tracker, seeds 0–4, Table 4's μ_sp) adopting
     # them took the runs from 1 switch after 2 s to 1–9, each change of c or μ_p a correction
