@@ -253,7 +253,7 @@ def test_mu_p_through_the_tracker_s_noise_is_read_from_every_frame_of_a_push(see
                 x = truth.integrate(x, rot_WS(float(x[2])) @ np.asarray(cmd), P.Ts, 5, world=True)
                 noisy = x + np.array([0.0, 0.0, 0.0, rng.normal(0.0, 1e-3)])
                 ident.observe(noisy, np.asarray(cmd), slide, in_contact=True)
-    assert ident.estimate().updates_mu >= 48
+    assert ident.estimate().updates_mu >= 40  # about one posterior with news per slide
     assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
 

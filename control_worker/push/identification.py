@@ -79,6 +79,8 @@ _MU_PRIOR = 0.5  # 1σ of log μ_p around the model's (as for c)
 _MU_PERIODS = 1200  # periods of contact tracks kept for μ_p (a minute)
 _MU_RESCORE_OY = 0.001  # m: the kept periods are filtered again when o_y moved by this
 _MU_C_STEP = 0.01  # μ_p's posterior is taken again at c when c moved by this (in log c)
+_MU_C_ROWS = 4  # c rows scored for μ_p, around c (others are scored when c gets there)
+_MU_BATCH = 40  # periods scored at once at most
 # the cone's own error, per period, as a fraction of what it carries: a plant's cone is not
 # exactly the quasi-static one (MuJoCo's drive lags, its support is not uniform)
 _CONE_ERROR = 0.1
@@ -97,7 +99,7 @@ class IdentEstimate:
     mu_sigma: float  # 1σ of μ_p (its posterior spread; the prior's until slides inform it)
     updates_c: int  # track periods with a commanded turn (the turns that excite c)
     updates_offset: int  # track periods (sticking, unbroken), used for c and o_y
-    updates_mu: int  # contact-track periods whose predicted slip tells μ_p candidates apart
+    updates_mu: int  # μ_p's posteriors with new slips that tell its candidates apart
 
     def as_dict(self) -> dict[str, float | int]:
         """The fields as plain numbers."""
@@ -148,15 +150,6 @@ class PushIdentifier:
         self.logmu_grid: Array = np.linspace(math.log(lo_mu), math.log(hi_mu), int(n_mu))
         self.mu_grid: Array = np.exp(self.logmu_grid)
         self._mu_log_prior = -0.5 * ((self.logmu_grid - math.log(m.mu_p)) / _MU_PRIOR) ** 2
-        # the (c, μ_p) candidates of the contact tracks' filters (c along the rows), as the
-        # constants of their cone edges: c², μ (c² + p_x²) and μ p_x
-        c2, mu, px = np.exp(2.0 * self.logc_grid)[:, None], self.mu_grid[None, :], m.p_x
-        shape = (self.logc_grid.size, self.mu_grid.size)
-        self._kf_c2: Array = np.broadcast_to(c2, shape).copy()
-        self._kf_A: Array = mu * (c2 + px * px)
-        self._kf_negA: Array = -self._kf_A
-        self._kf_B: Array = np.broadcast_to(mu * px, shape).copy()
-        self._kf_buf = np.zeros((4, *shape))  # scratch for the per-period arithmetic
         self.reset()
 
     def reset(self) -> None:
@@ -176,17 +169,12 @@ class PushIdentifier:
         self._mu, self._mu_sigma = m.mu_p, _MU_PRIOR * m.mu_p
         self._n_c = self._n_o = self._n_mu = 0
         self._last_z: Array | None = None  # the last measurement of the unbroken push
-        # the contact tracks' kept periods: (p_y measured, v_n, v_t, whether a track starts)
-        self._mu_hist: deque[tuple[float, float, float, bool]] = deque(maxlen=_MU_PERIODS)
-        self._kf_reset_all(0.0)
+        self._contact = _ContactTracks(
+            self.p, m.p_x, np.exp(2.0 * self.logc_grid), self.mu_grid, self._c_row()
+        )
         self._mu_pending = False  # an informative period since μ_p's last posterior
         self._mu_since = 0  # periods since μ_p's last posterior
         self._mu_c = m.c  # the c it was computed at
-        # the candidate nearest the estimate (the model's own c row and μ_p column)
-        self._kf_ij = (
-            int(np.argmin(np.abs(self.logc_grid - math.log(m.c)))),
-            int(np.argmin(np.abs(self.logmu_grid - math.log(m.mu_p)))),
-        )
 
     # ------------------------------------------------------------------ estimates
     @property
@@ -229,28 +217,29 @@ class PushIdentifier:
         velocity executed during it in the slider frame [v_n, v_t], whether that command was
         a commanded slide and whether the contact is believed closed. Returns True when the
         estimate changed."""
-        z = np.asarray(z, dtype=float)
+        z = np.array(z, dtype=float)  # a copy: the last one is kept
         u_S = np.asarray(u_S, dtype=float)
-        if not np.all(np.isfinite(z)) or not in_contact or float(u_S[0]) <= 0.0:
+        vn, vt, py = float(u_S[0]), float(u_S[1]), float(z[3])
+        if not math.isfinite(float(z.sum())) or not in_contact or vn <= 0.0:
             self._restart()  # a track must be one unbroken push
             return False
         if self._last_z is not None and self._jumped(self._last_z, z):
             self._restart()  # a shove: the track's start no longer belongs to this push
         first = self._last_z is None
-        self._last_z = z.copy()
+        self._last_z = z
         moved = self._track(z, u_S, bool(commanded_slide))
         if first:
-            self._mu_hist.append((float(z[3]), 0.0, 0.0, True))
-            self._kf_start(float(z[3]))
+            self._contact.start(py)
             return moved
-        self._mu_hist.append((float(z[3]), float(u_S[0]), float(u_S[1]), False))
-        informative = self._kf_step(float(z[3]), float(u_S[0]), float(u_S[1]))
-        self._n_mu += int(informative)
-        self._mu_pending |= informative
+        # (one informative period is enough to know that μ_p's posterior has news)
+        self._mu_pending |= self._contact.step(
+            py, vn, vt, self.c, self.mu_p, self.offset_y, check=not self._mu_pending
+        )
         self._mu_since += 1
         # μ_p's posterior follows new slips, and c (a new c moves it along the ridge)
-        c_moved = abs(math.log(self.c / self._mu_c)) > _MU_C_STEP
-        if self._n_mu and (c_moved or (self._mu_pending and self._mu_since >= self.p.ident_window)):
+        news = self._mu_pending and self._mu_since >= self.p.ident_window
+        if news or (self._n_mu and abs(math.log(self.c / self._mu_c)) > _MU_C_STEP):
+            self._n_mu += int(self._mu_pending)
             self._mu_pending, self._mu_since = False, 0
             self._update_mu()
             return True
@@ -263,8 +252,9 @@ class PushIdentifier:
     def _jumped(self, z_prev: Array, z: Array) -> bool:
         """Whether the slider moved between two periods by more than any command can move it
         (``filter_jump`` in x, y or p_y: a shove, or a tracker's jump)."""
-        d = np.abs(z - z_prev)
-        return bool(max(d[0], d[1], d[3]) > self.p.filter_jump)
+        a, b = z.tolist(), z_prev.tolist()
+        jump = max(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(a[3] - b[3]))
+        return jump > self.p.filter_jump
 
     def _track(self, z: Array, u_S: Array, commanded_slide: bool) -> bool:
         """One period of the heading track (``z`` at its end, ``u_S`` executed during it);
@@ -358,87 +348,168 @@ class PushIdentifier:
         self._oy_sigma = math.sqrt(float(w_o @ (self.oy_grid - self._oy) ** 2))
 
     # ------------------------------------------------------------------ μ_p
-    def _kf_reset_all(self, oy: float) -> None:
-        """Every (c, μ_p) candidate's cost back to zero, its contact filter closed, with the
-        contact coordinate taken at p_y − ``oy`` from now on."""
-        shape = (self.logc_grid.size, self.mu_grid.size)
-        self._kf_cost = np.zeros(shape)
-        self._kf_x = np.zeros(shape)  # each candidate's filtered p_y − o_y
-        self._kf_P = 0.0  # their variance
-        self._kf_oy = oy
-
-    def _kf_start(self, py: float) -> None:
-        """A new contact track: its p_y is the measured one, with the tracker's noise."""
-        self._kf_x.fill(py - self._kf_oy)
-        self._kf_P = self.p.ident_py_sigma**2
-
-    def _kf_step(self, py: float, vn: float, vt: float) -> bool:
-        """One period of every candidate's contact filter (``vn``, ``vt`` executed during it,
-        ``py`` measured at its end); returns whether the candidates' slips told them apart.
-        Into preallocated rows, as for the heading tracks: this runs every period, and the
-        same sums through ``cone_edges`` cost twice as much (tests/test_identification.py
-        pins the two equal). The filters share one variance: the cone's error is taken at
-        the candidate nearest the estimate, so the gain is one number."""
-        Ts, x = self.p.Ts, self._kf_x
-        t, den, hi, lo = self._kf_buf
-        # the cone edges (cone_edges): (±μ (c² + p_x²) − p_x p_y) / (c² + p_y² ∓ μ p_x p_y)
-        np.multiply(x, self.model0.p_x, out=t)
-        np.multiply(x, x, out=den)
-        den += self._kf_c2
-        np.multiply(self._kf_B, x, out=hi)
-        np.add(den, hi, out=lo)  # the right edge's denominator
-        np.subtract(den, hi, out=den)  # the left edge's
-        np.subtract(self._kf_A, t, out=hi)
-        hi /= den
-        np.subtract(self._kf_negA, t, out=t)
-        np.divide(t, lo, out=lo)
-        # the tangential motion each candidate's cone carries (v_n > 0), and the slip beyond it
-        np.minimum(np.maximum(lo, vt / vn, out=lo), hi, out=hi)
-        hi *= Ts * vn
-        spread = float(hi.max() - hi.min())
-        x += Ts * vt
-        x -= hi
-        carried = float(hi[self._kf_ij])
-        self._kf_P += (_CONE_ERROR * carried) ** 2 + _PY_DRIFT**2
-        S = self._kf_P + self.p.ident_py_sigma**2
-        np.subtract(py - self._kf_oy, x, out=t)  # the innovation
-        np.multiply(t, t, out=lo)
-        lo *= 1.0 / S
-        self._kf_cost += lo
-        K = self._kf_P / S
-        t *= K
-        x += t
-        self._kf_P *= 1.0 - K
-        return spread > self.p.ident_min_slip_spread
+    def _c_row(self) -> int:
+        """The c grid's row at or below the current c."""
+        g = self.logc_grid
+        return int(np.clip((math.log(self.c) - g[0]) // (g[1] - g[0]), 0, g.size - 2))
 
     def _update_mu(self) -> None:
         """μ_p's posterior from the contact tracks at the heading tracks' c, its spread widened
-        by c's along the ridge of (c, μ_p) that slides fix; the kept periods are filtered again
-        first if o_y has moved since they were (``_MU_RESCORE_OY``)."""
-        if abs(self.offset_y - self._kf_oy) > _MU_RESCORE_OY:
-            self._kf_reset_all(self.offset_y)
-            for py, vn, vt, start in self._mu_hist:
-                if start:
-                    self._kf_start(py)
-                else:
-                    self._kf_step(py, vn, vt)
-        logp = self._mu_log_prior[None, :] - 0.5 * self._kf_cost  # per c row
-        # at ĉ, between the two rows around it: c comes from the turns, not from the slides
+        by c's along the ridge of (c, μ_p) that slides fix."""
+        # at ĉ, between the two c rows around it: c comes from the turns, not from the slides
         # (on MuJoCo the slides alone fit c 25 % below the turns' and μ_p 20 % low with it)
         g = self.logc_grid
         f = float(np.clip((math.log(self.c) - g[0]) / (g[1] - g[0]), 0.0, g.size - 1.0))
         i = min(int(f), g.size - 2)
         t = f - i
-        row = (1.0 - t) * logp[i] + t * logp[i + 1]
+        cost, r0 = self._contact.cost(self.offset_y, i)
+        lo, hi = (
+            self._mu_log_prior - 0.5 * cost[i - r0],
+            self._mu_log_prior - 0.5 * cost[i - r0 + 1],
+        )
+        row = (1.0 - t) * lo + t * hi
         logmu = _peak(self.logmu_grid, row)
         w = np.exp(row - row.max())
         var = float(w @ (self.logmu_grid - logmu) ** 2 / w.sum())
         # the ridge: how far μ_p's peak moves per unit log c, times c's own spread
-        slope = (_peak(self.logmu_grid, logp[i + 1]) - _peak(self.logmu_grid, logp[i])) / (
-            g[1] - g[0]
-        )
+        slope = (_peak(self.logmu_grid, hi) - _peak(self.logmu_grid, lo)) / (g[1] - g[0])
         var += (slope * self._c_sigma / self.c) ** 2
         self._mu = math.exp(logmu)
         self._mu_sigma = self._mu * math.sqrt(var)
         self._mu_c = self.c
-        self._kf_ij = (int(round(f)), int(np.argmin(np.abs(self.logmu_grid - logmu))))
+
+
+class _ContactTracks:
+    """μ_p's evidence: per (c, μ_p) candidate, a Kalman filter on p_y over every period of each
+    unbroken push, and its cost (the sum of its normalised innovations).
+
+    Each period's cone is taken at the p_y measured at its start, for every candidate, and all
+    of them share one variance and gain (its cone error taken at the estimate). The filters
+    are then linear in their inputs, so a batch of periods is scored in closed form, whole
+    arrays at a time, and a period costs a few floats (the same filter per candidate, each at
+    its own p_y, every period, took the controller's step to 1.25 × its time without
+    identification; ``bench mpc``). At the plant's c and o_y the two read μ_p alike (model
+    plant with c × 1.3: −0.3 to +3.5 % against +1.6 to +5.4 % on `trajectory`, seeds 0–4).
+    The periods are kept (the last ``_MU_PERIODS``), and scored again when the offset has
+    moved by ``_MU_RESCORE_OY`` (each cone is taken at p_y − o_y)."""
+
+    def __init__(self, p: PushControlParams, p_x: float, c2: Array, mu: Array, row: int):
+        self.p, self.p_x = p, p_x
+        self.c2_grid = c2
+        self.mu: Array = mu[None, None, :]  # (period, c, μ_p) broadcasting
+        self.rows = min(_MU_C_ROWS, c2.size)
+        self.mu_ends = (float(mu[0]), float(mu[-1]))
+        self._place(row)
+        self.r = p.ident_py_sigma**2  # the tracker's p_y variance
+        # kept periods: p_y measured, v_n, v_t, the p_y measured at the start (its cone's), the
+        # innovation variance and the gain; v_n = 0 starts a track
+        self.kept: deque[tuple[float, float, float, float, float, float]] = deque(
+            maxlen=_MU_PERIODS
+        )
+        self.last, self.var = 0.0, self.r  # the last p_y measured, the filters' variance
+        self._reset(0.0)
+
+    def _place(self, row: int) -> None:
+        """Score the c rows around ``row`` (the window's first row r0)."""
+        self.r0 = int(np.clip(row - 1, 0, self.c2_grid.size - self.rows))
+        self.c2: Array = self.c2_grid[self.r0 : self.r0 + self.rows][None, :, None]
+
+    def _reset(self, oy: float) -> None:
+        shape = (self.c2.shape[1], self.mu.shape[2])
+        self._cost = np.zeros(shape)
+        self._x = np.zeros(shape)  # each candidate's filtered p_y − o_y
+        self._oy = oy  # the offset the costs were scored at
+        self._batch: list[tuple[float, float, float, float, float, float]] = []
+
+    def start(self, py: float) -> None:
+        """A new track from the measured p_y (the tracker's variance)."""
+        self.last, self.var = py, self.r
+        row = (py, 0.0, 0.0, py, 0.0, 0.0)
+        self.kept.append(row)
+        self._add(row)
+
+    def step(
+        self, py: float, vn: float, vt: float, c: float, mu: float, oy: float, check: bool
+    ) -> bool:
+        """One period (``vn`` > 0, ``vt`` executed during it, ``py`` measured at its end) with
+        the estimate (c, μ_p, o_y); with ``check``, returns whether it informs μ_p: the slips
+        that the μ grid's ends predict at c (slip falls with μ_p) spread beyond
+        ``ident_min_slip_spread``."""
+        Ts, at = self.p.Ts, self.last
+        g_l, g_r = cone_edges(c * c, self.p_x, mu, at - oy)
+        carried = Ts * min(max(vt, g_r * vn), g_l * vn)
+        spread = 0.0
+        for m, sign in ((self.mu_ends[0], 1.0), (self.mu_ends[1], -1.0)) if check else ():
+            e_l, e_r = cone_edges(c * c, self.p_x, m, at - oy)
+            spread += sign * min(max(vt, e_r * vn), e_l * vn)
+        self.var += (_CONE_ERROR * carried) ** 2 + _PY_DRIFT**2
+        S = self.var + self.r
+        K = self.var / S
+        self.last = py
+        self.var *= 1.0 - K
+        row = (py, vn, vt, at, S, K)
+        self.kept.append(row)
+        self._add(row)
+        return Ts * -spread > self.p.ident_min_slip_spread
+
+    def _add(self, row: tuple[float, float, float, float, float, float]) -> None:
+        if row[1] == 0.0:  # a track starts: score the last one's open batch first
+            self._score()
+            self._x.fill(row[0] - self._oy)
+            return
+        self._batch.append(row)
+        if len(self._batch) >= _MU_BATCH:
+            self._score()
+
+    def _score(self) -> None:
+        """Every candidate's filter through the open batch, in closed form: with a gain k_j
+        shared by all, x_j = a_j (x_{j−1} + s_j) + k_j y_j (a_j = 1 − k_j), so each state is
+        x_0 times a product of the a's plus a weighted sum of the inputs a_j s_j + k_j y_j.
+        The batch waits until the costs are asked for (a posterior) or it is full."""
+        if not self._batch:
+            return
+        b = np.array(self._batch)
+        self._batch = []
+        y, vn, vt, at, S, K = (b[:, i] for i in range(6))
+        y = y - self._oy
+        g_l, g_r = cone_edges(self.c2, self.p_x, self.mu, (at - self._oy)[:, None, None])
+        v_n, v_t = vn[:, None, None], vt[:, None, None]
+        slip = self.p.Ts * (v_t - np.minimum(np.maximum(v_t, g_r * v_n), g_l * v_n))
+        slip = slip.reshape(len(b), -1)
+        a = 1.0 - K
+        # L[j, i] = a_{i+1} ⋯ a_j for i ≤ j (1 on the diagonal); A_j = a_0 ⋯ a_j
+        ca = np.cumprod(a)
+        L = np.tril(np.divide.outer(ca, ca)) if np.all(ca > 0) else self._products(a)
+        u = a[:, None] * slip + (K * y)[:, None]
+        x0 = self._x.reshape(-1)
+        X = ca[:, None] * x0[None, :] + L @ u  # the filtered states after each period
+        prev = np.vstack([x0[None, :], X[:-1]])
+        nu = y[:, None] - prev - slip  # the innovations
+        self._cost += ((nu * nu) / S[:, None]).sum(axis=0).reshape(self._cost.shape)
+        self._x = X[-1].reshape(self._x.shape)
+
+    @staticmethod
+    def _products(a: Array) -> Array:
+        """L[j, i] = a_{i+1} ⋯ a_j (i ≤ j) without dividing (a zero a_j: a sure measurement)."""
+        n = a.size
+        L = np.zeros((n, n))
+        for j in range(n):
+            L[j, j] = 1.0
+            for i in range(j - 1, -1, -1):
+                L[j, i] = L[j, i + 1] * a[i + 1]
+        return L
+
+    def cost(self, oy: float, row: int) -> tuple[Array, int]:
+        """The candidates' costs (c rows, μ_p columns) with every period scored, at ``oy``, on
+        rows that hold c rows ``row`` and ``row`` + 1, and the grid row of their first. The
+        kept periods are scored again when the offset has moved by ``_MU_RESCORE_OY``, or
+        on other rows when c has left these."""
+        moved = not self.r0 <= row <= self.r0 + self.rows - 2
+        if moved or abs(oy - self._oy) > _MU_RESCORE_OY:
+            if moved:
+                self._place(row)
+            self._reset(oy)
+            for kept in self.kept:
+                self._add(kept)
+        self._score()
+        return self._cost, self.r0
