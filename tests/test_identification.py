@@ -257,6 +257,42 @@ def test_mu_p_through_the_tracker_s_noise_is_read_from_every_frame_of_a_push(see
     assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
 
+def test_the_contact_filters_batches_are_the_plain_recursion():
+    """μ_p's contact filters are scored a batch at a time in closed form; they must be the
+    plain recursion, period by period: each candidate's p_y predicted through its cone (taken
+    at the p_y measured at the period's start) and corrected with the shared gain."""
+    ident = PushIdentifier(P)
+    rng = np.random.default_rng(4)
+    py = 0.004
+    ident.observe(np.array([0.0, 0.0, 0.0, py]), np.zeros(2), False, in_contact=False)
+    periods = []
+    for k in range(137):  # sticking, slides each way and a restart
+        u = np.array([0.004 + 0.006 * rng.random(), rng.normal(0.0, 0.004)])
+        if k == 70:
+            ident.observe(np.array([0.0, 0.0, 0.0, py]), np.zeros(2), False, in_contact=False)
+        py = float(np.clip(py + rng.normal(0.0, 0.0004), -0.02, 0.02))
+        ident.observe(np.array([0.0, 0.0, 0.0, py]), u, bool(abs(u[1]) > 0.003), in_contact=True)
+        periods.append((py, u))
+    tracks = ident._contact
+    cost, r0 = tracks.cost(tracks._oy, tracks.r0 + 1)
+    # the plain recursion over the kept periods
+    c2 = tracks.c2_grid[r0 : r0 + tracks.rows][:, None]
+    mu = ident.mu_grid[None, :]
+    want = np.zeros_like(cost)
+    x = None
+    for y, vn, vt, at, S, K in tracks.kept:
+        if vn == 0.0:
+            x = np.full(cost.shape, y - tracks._oy)
+            continue
+        g_l, g_r = cone_edges(c2, P.model().p_x, mu, at - tracks._oy)
+        x = x + P.Ts * (vt - np.clip(vt, g_r * vn, g_l * vn))
+        nu = (y - tracks._oy) - x
+        want += nu * nu / S
+        x = x + K * nu
+    assert len(tracks.kept) == 137 and sum(row[1] == 0.0 for row in tracks.kept) == 2
+    np.testing.assert_allclose(cost, want, rtol=1e-9, atol=1e-12)
+
+
 def test_slides_that_hardly_tell_mu_p_apart_leave_it_near_the_model_s_and_say_so():
     """Slides far outside every cone (v_t = 4 v_n) slip nearly as much at any μ_p: through
     1 mm of tracker noise they hardly inform it. A flat prior's posterior mean over the grid's

@@ -32,18 +32,18 @@ early on). Older tracks fade with the time constant ``ident_offset_memory``.
 
 μ_p — every tracked p_y of each unbroken push (a *contact track*). Each period the pusher
 slips along the face by what the motion cone does not carry of its tangential motion, and the
-cone depends on μ_p and on c; for every candidate (c, μ_p) on the c grid × a log-spaced μ grid
-(``ident_mu_grid``) a Kalman filter on p_y predicts the slip from the executed commands and
-corrects it with the measured p_y, and the candidate's cost is the sum of its normalised
-innovations. The posterior (a log-normal prior on the model's μ_p, ±50 %, times c's posterior
-from the heading tracks) gives μ_p as the peak of its marginal, with its spread
-(``mu_sigma``): so a push that has not measured c does not claim to know μ_p either (the cone
-fixes only a ridge of (c, μ_p)). Why a filter over every frame and not the slip between two
-frames: p_y does not move while the contact sticks, so the frames before and after a slide
-pin its ends to a fraction of the tracker's 1 mm; two-frame windows read μ_p −30 to +23 % on
-the model plant with c × 1.3 and μ_p × 0.8 (disturbance, seeds 0–4), the filter −0.3 to +7 %.
-The stored periods (the last ``_MU_PERIODS``) are filtered again when o_y has moved by more than
-``_MU_RESCORE_OY`` since they were (the cone is taken at p_y − o_y).
+cone depends on μ_p and on c; for every candidate (c, μ_p) on the c rows around the current c
+× a log-spaced μ grid (``ident_mu_grid``) a Kalman filter on p_y predicts the slip from the
+executed commands and corrects it with the measured p_y, and the candidate's cost is the sum
+of its normalised innovations (``_ContactTracks``). With a log-normal prior on the model's
+μ_p (±50 %), the posterior at the heading tracks' c (between the two rows around it) gives
+μ_p as its peak; its spread (``mu_sigma``) adds c's along the ridge of (c, μ_p) that a cone
+fixes, so a push that has not measured c does not claim to know μ_p either. Why c from the
+turns and not from the slides too: on MuJoCo the slides alone fit c 25 % below the turns' and
+μ_p 20 % low with it. Why a filter over every frame and not the slip between two frames: p_y
+does not move while the contact sticks, so the frames before and after a slide pin its ends
+to a fraction of the tracker's 1 mm; two-frame windows read μ_p −30 to +23 % on the model
+plant with c × 1.3 and μ_p × 0.8 (`disturbance`, seeds 0–4), the filter +1.5 to +7.8 %.
 
 A contact track, and a heading track, is one unbroken push: it restarts when the contact
 opens, the pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a
@@ -51,9 +51,10 @@ shove: a window across it read a 24 mm "slip" as centre-of-friction offset); a h
 also restarts at a commanded slide (the contact moves in a way the sticking map does not
 predict: c and o_y hold through slides). Updates need excitation by construction — a
 candidate's cost only separates from another's where their predictions differ; μ_p's
-posterior is recomputed once per ``ident_window`` periods when a period's slip predictions
-across the μ grid spread beyond ``ident_min_slip_spread``. Estimates stay within their grids'
-physical bounds. Nothing here knows the plant: only what a tracker and the robot report.
+posterior is recomputed at most once per ``ident_window`` periods, when a period's slips at
+the μ grid's ends spread beyond ``ident_min_slip_spread``, and when c has moved. Estimates
+stay within their grids' physical bounds. Nothing here knows the plant: only what a tracker
+and the robot report.
 """
 
 from __future__ import annotations
@@ -194,7 +195,7 @@ class PushIdentifier:
 
     @property
     def mu_p(self) -> float:
-        """Current μ_p (its posterior's peak once a sliding window was seen)."""
+        """Current μ_p (its posterior's peak once a slide has informed it)."""
         return self._mu
 
     def estimate(self) -> IdentEstimate:
@@ -476,28 +477,18 @@ class _ContactTracks:
         v_n, v_t = vn[:, None, None], vt[:, None, None]
         slip = self.p.Ts * (v_t - np.minimum(np.maximum(v_t, g_r * v_n), g_l * v_n))
         slip = slip.reshape(len(b), -1)
-        a = 1.0 - K
-        # L[j, i] = a_{i+1} ⋯ a_j for i ≤ j (1 on the diagonal); A_j = a_0 ⋯ a_j
-        ca = np.cumprod(a)
-        L = np.tril(np.divide.outer(ca, ca)) if np.all(ca > 0) else self._products(a)
+        a = 1.0 - K  # > 0: the tracker's variance is
+        # x_j = (a_0 ⋯ a_j) x0 + Σ_{i ≤ j} (a_{i+1} ⋯ a_j) u_i, the products from log sums
+        la = np.cumsum(np.log(a))
+        L = np.exp(np.tril(np.subtract.outer(la, la)))
+        L = np.tril(L)
         u = a[:, None] * slip + (K * y)[:, None]
         x0 = self._x.reshape(-1)
-        X = ca[:, None] * x0[None, :] + L @ u  # the filtered states after each period
+        X = np.exp(la)[:, None] * x0[None, :] + L @ u  # the filtered states after each period
         prev = np.vstack([x0[None, :], X[:-1]])
         nu = y[:, None] - prev - slip  # the innovations
         self._cost += ((nu * nu) / S[:, None]).sum(axis=0).reshape(self._cost.shape)
         self._x = X[-1].reshape(self._x.shape)
-
-    @staticmethod
-    def _products(a: Array) -> Array:
-        """L[j, i] = a_{i+1} ⋯ a_j (i ≤ j) without dividing (a zero a_j: a sure measurement)."""
-        n = a.size
-        L = np.zeros((n, n))
-        for j in range(n):
-            L[j, j] = 1.0
-            for i in range(j - 1, -1, -1):
-                L[j, i] = L[j, i + 1] * a[i + 1]
-        return L
 
     def cost(self, oy: float, row: int) -> tuple[Array, int]:
         """The candidates' costs (c rows, μ_p columns) with every period scored, at ``oy``, on

@@ -196,11 +196,17 @@ class PushControlParams:
         if self.ident_window < 2:
             problems.append("ident_window must be >= 2")
         if (
-            min(self.ident_heading_white, self.ident_heading_slow_tau, self.ident_offset_memory)
+            min(
+                self.ident_heading_white,
+                self.ident_heading_slow_tau,
+                self.ident_offset_memory,
+                self.ident_py_sigma,
+            )
             <= 0
         ):
             problems.append(
-                "ident_heading_white, ident_heading_slow_tau, ident_offset_memory must be > 0"
+                "ident_heading_white, ident_heading_slow_tau, ident_offset_memory, "
+                "ident_py_sigma must be > 0"
             )
         if self.ident_heading_slow < 0 or self.ident_settle < 0 or self.ident_adopt_sigmas < 0:
             problems.append("ident_heading_slow, ident_settle, ident_adopt_sigmas must be >= 0")
