@@ -98,6 +98,7 @@ _NONE_OF_OURS: dict[str, Any] = {
     "riccati_terminal": False,
     "W": TABLE4_W,
     "mu_p": TABLE4_MU_P,
+    "identify": False,
 }
 
 

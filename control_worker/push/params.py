@@ -114,10 +114,11 @@ class PushControlParams:
     timeout_slack: float = 5.0  # s
 
     # --- online identification (control_worker/push/identification.py; not in the seed)
-    # estimate c, μ_p and the centre-of-friction offset during a push (off by default: it helps
-    # the split table and the MuJoCo shoves but costs the model plant with c × 1.3 a straight
-    # push; docs/control.md weighs the report's rows with it and without)
-    identify: bool = False
+    # estimate c, μ_p and the centre-of-friction offset during a push (on by default: it
+    # brings back the split table's and the MuJoCo corners' shoves, and straight pushes meet
+    # their target as often as without it: `proposed`, seeds 0–19, on / off, model plant
+    # 18 / 18, c × 1.3 19 / 19, MuJoCo 17 / 17; docs/control.md weighs the report's rows)
+    identify: bool = True
     ident_window: int = 10  # periods per posterior update of c and o_y, and of μ_p
     ident_c_bounds: tuple[float, float] = (0.5, 3.0)  # c within these × the uniform-pressure c
     ident_mu_grid: tuple[float, float, float] = (0.05, 0.8, 31)  # μ_p candidates (lo, hi, n)

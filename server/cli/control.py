@@ -424,12 +424,12 @@ def _bench_mpc(args: argparse.Namespace) -> int:
                 "ident": self.ctl.ident_estimate,
             }
 
-    # the default loop, and a pair without and with identification against one plant whose
+    # the default loop (identification on), and a pair without and with it against one plant whose
     # c is 30 % off (there is something to learn; the pair differs by identification only,
     # not by the plant its MPCs answer), all stepped alternately: a drift of the machine's
     # speed (measured: medians of 1.1–1.9 ms for the same loop run after run) falls on all
     loops = (
-        Loop(replace(p, identify=False), Conditions()),
+        Loop(p, Conditions()),
         Loop(replace(p, identify=False), Conditions(c_scale=1.3)),
         Loop(replace(p, identify=True), Conditions(c_scale=1.3)),
     )

@@ -351,12 +351,12 @@ def experiments() -> list[Experiment]:
             seeds=(0, 1),
         ),
     ]
-    for on, flag in (("off", ""), ("on", f" {ident}")):
+    for on, flag in (("off", " --set identify=false"), ("on", f" {ident}")):
         for w in IDENT_WORLDS:
             for scenario, scenario_seeds in w.seeds.items():
                 key = f"push-{scenario}-{w.slug}-ident-{on}"
-                # the quick run has the MuJoCo rows at the default (identification off), and
-                # identification itself through the mismatch's `trajectory`
+                # the quick run has the MuJoCo rows without identification, and identification
+                # itself through the mismatch's `trajectory`
                 quick_row = key == "push-trajectory-mismatch-ident-on" or (
                     on == "off" and w.slug != "mismatch"
                 )
