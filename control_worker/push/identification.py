@@ -278,15 +278,10 @@ class PushIdentifier:
         pyc, pyc2, den, mpp, hi, lo = self._buf
         np.subtract(float(prev[3]), self._cand_oy, out=pyc)  # p'_y
         np.multiply(pyc, pyc, out=pyc2)
-        # the cones at the model's μ_p, not the estimate's: the MPC plans its sticking inside
-        # that cone (the controller's μ_p is a lower bound of the brick's), and an estimate
-        # still unsure of itself (0.078 ± 0.037 after the split table's first slide) bent the
-        # fit of c and o_y (its first shove back in 6.05–8.80 s, 5.30–7.35 s at the model's)
-        mu_t = self.model0.mu_p
-        np.multiply(pyc, mu_t * px, out=mpp)  # μ p_x p'_y
+        np.multiply(pyc, self._mu * px, out=mpp)  # μ p_x p'_y
         # a command outside a candidate's motion cone slides: that slider sees the cone's edge,
         # v_n (±μ (c² + p_x²) − p_x p'_y) / (c² + p'_y² ∓ μ p_x p'_y)
-        np.multiply(self._cand_d0, mu_t * vn, out=hi)  # v_n μ (c² + p_x²)
+        np.multiply(self._cand_d0, self._mu * vn, out=hi)  # v_n μ (c² + p_x²)
         np.multiply(pyc, px * vn, out=lo)  # v_n p_x p'_y
         np.add(hi, lo, out=den)  # den is free until the denominators below
         np.subtract(hi, lo, out=hi)  # the left edge's numerator
