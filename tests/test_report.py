@@ -124,7 +124,7 @@ def test_the_push_rows_draw_no_figures(tmp_path: Path) -> None:
 
 def test_the_quick_run_leaves_out_the_full_only_rows_and_says_so(tmp_path: Path) -> None:
     left_out = [e.key for e in experiments() if not e.in_quick]
-    assert "ablation-mujoco-d---0" in left_out and "push-proposed-mujoco-ident-off" not in left_out
+    assert "ablation-mujoco-d---0" in left_out and "push-proposed-mujoco-ident-on" not in left_out
     r = subprocess.run(
         [sys.executable, "-m", "server.cli", "report", "--quick", "--only", "ablation-mujoco-d"]
         + ["--out", str(tmp_path)],

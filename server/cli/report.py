@@ -355,10 +355,10 @@ def experiments() -> list[Experiment]:
         for w in IDENT_WORLDS:
             for scenario, scenario_seeds in w.seeds.items():
                 key = f"push-{scenario}-{w.slug}-ident-{on}"
-                # the quick run has the MuJoCo rows without identification, and identification
-                # itself through the mismatch's `trajectory`
+                # the quick run has the MuJoCo rows at the default (identification on), and the
+                # identified values through the mismatch's `trajectory`
                 quick_row = key == "push-trajectory-mismatch-ident-on" or (
-                    on == "off" and w.slug != "mismatch"
+                    on == "on" and w.slug != "mismatch"
                 )
                 exps.append(
                     _push(
@@ -905,50 +905,52 @@ HEADLINE = (
         "worst distance from P2",
         "frame-switching trajectory, distance from P2 (model plant)",
     ),
+    # identification is on by default: each world's line is the default, the line below it
+    # the same runs without identification
     Headline(
-        "push-proposed-mujoco-ident-off",
+        "push-proposed-mujoco-ident-on",
         "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
         "straight push on the MuJoCo plant (corner support)",
     ),
     Headline(
-        "push-disturbance-mujoco-ident-off",
+        "push-disturbance-mujoco-ident-on",
         "slowest recovery",
         "shove recovery on the MuJoCo plant, slowest",
     ),
     Headline(
-        "push-disturbance-mujoco-ident-on",
+        "push-disturbance-mujoco-ident-off",
         "slowest recovery",
-        "the same with online identification",
+        "the same without online identification",
     ),
     Headline(
-        "push-trajectory-mujoco-ident-off",
+        "push-trajectory-mujoco-ident-on",
         "worst distance from P2",
         "trajectory on the MuJoCo plant, distance from P2",
     ),
     Headline(
-        "push-trajectory-mujoco-ident-off",
+        "push-trajectory-mujoco-ident-on",
         "worst heading error at P2",
         "trajectory on the MuJoCo plant, heading error at P2",
     ),
     Headline(
-        "push-disturbance-split-ident-off",
+        "push-disturbance-split-ident-on",
         "slowest recovery",
         "shove recovery, MuJoCo split-friction table",
     ),
     Headline(
-        "push-disturbance-split-ident-on",
+        "push-disturbance-split-ident-off",
         "slowest recovery",
-        "the same with online identification",
-    ),
-    Headline(
-        "push-proposed-mismatch-ident-off",
-        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
-        "straight push on the model plant with c +30 % and μ_p −20 %",
+        "the same without online identification",
     ),
     Headline(
         "push-proposed-mismatch-ident-on",
         "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
-        "the same with online identification",
+        "straight push on the model plant with c +30 % and μ_p −20 %",
+    ),
+    Headline(
+        "push-proposed-mismatch-ident-off",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "the same without online identification",
     ),
     Headline(
         "push-trajectory-mismatch-ident-on",
