@@ -33,7 +33,7 @@ from control_worker.push.execution import MeasurementAge
 from control_worker.push.params import TABLE4_MU_P, TABLE4_W, PushControlParams
 from control_worker.push.trajectory import error_in_frame
 from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
-from sim.pusher_plant import PlantParams, PusherSliderPlant, uniform_pressure_c
+from sim.pusher_plant import PlantParams, PusherSliderPlant
 
 Array = NDArray[np.float64]
 
@@ -132,8 +132,8 @@ def plant_mu_p(cond: Conditions, scale: float | None = None) -> float:
 
 
 def plant_c(cond: Conditions) -> float:
-    """The model plant's limit-surface c: ``cond.c_scale`` × the brick's uniform-pressure c."""
-    return uniform_pressure_c(BRICK.a, BRICK.b) * cond.c_scale
+    """The model plant's limit-surface c: ``cond.c_scale`` × the brick's."""
+    return BRICK.model().c * cond.c_scale
 
 
 def make_plant(

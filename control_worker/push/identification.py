@@ -171,7 +171,7 @@ class PushIdentifier:
         self._n_c = self._n_o = self._n_mu = 0
         self._last_z: Array | None = None  # the last measurement of the unbroken push
         self._contact = _ContactTracks(
-            self.p, m.p_x, np.exp(2.0 * self.logc_grid), self.mu_grid, self._c_row()
+            self.p, m.p_x, np.exp(2.0 * self.logc_grid), self.mu_grid, self._c_rows()[0]
         )
         self._mu_pending = False  # an informative period since μ_p's last posterior
         self._mu_since = 0  # periods since μ_p's last posterior
@@ -349,20 +349,20 @@ class PushIdentifier:
         self._oy_sigma = math.sqrt(float(w_o @ (self.oy_grid - self._oy) ** 2))
 
     # ------------------------------------------------------------------ μ_p
-    def _c_row(self) -> int:
-        """The c grid's row at or below the current c."""
+    def _c_rows(self) -> tuple[int, float]:
+        """The c grid's row i at or below the current c (at most the last but one) and where
+        c lies between rows i and i + 1 (0–1, in log c)."""
         g = self.logc_grid
-        return int(np.clip((math.log(self.c) - g[0]) // (g[1] - g[0]), 0, g.size - 2))
+        f = float(np.clip((math.log(self.c) - g[0]) / (g[1] - g[0]), 0.0, g.size - 1.0))
+        i = min(int(f), g.size - 2)
+        return i, f - i
 
     def _update_mu(self) -> None:
         """μ_p's posterior from the contact tracks at the heading tracks' c, its spread widened
         by c's along the ridge of (c, μ_p) that slides fix."""
         # at ĉ, between the two c rows around it: c comes from the turns, not from the slides
         # (on MuJoCo the slides alone fit c 25 % below the turns' and μ_p 20 % low with it)
-        g = self.logc_grid
-        f = float(np.clip((math.log(self.c) - g[0]) / (g[1] - g[0]), 0.0, g.size - 1.0))
-        i = min(int(f), g.size - 2)
-        t = f - i
+        i, t = self._c_rows()
         cost, r0 = self._contact.cost(self.offset_y, i)
         lo, hi = (
             self._mu_log_prior - 0.5 * cost[i - r0],
@@ -373,7 +373,7 @@ class PushIdentifier:
         w = np.exp(row - row.max())
         var = float(w @ (self.logmu_grid - logmu) ** 2 / w.sum())
         # the ridge: how far μ_p's peak moves per unit log c, times c's own spread
-        slope = (_peak(self.logmu_grid, hi) - _peak(self.logmu_grid, lo)) / (g[1] - g[0])
+        slope = (_peak(self.logmu_grid, hi) - _peak(self.logmu_grid, lo)) / _C_STEP
         var += (slope * self._c_sigma / self.c) ** 2
         self._mu = math.exp(logmu)
         self._mu_sigma = self._mu * math.sqrt(var)
@@ -437,13 +437,14 @@ class _ContactTracks:
         that the μ grid's ends predict at c (slip falls with μ_p) spread beyond
         ``ident_min_slip_spread``."""
         Ts, at = self.p.Ts, self.last
-        g_l, g_r = cone_edges(c * c, self.p_x, mu, at - oy)
-        carried = Ts * min(max(vt, g_r * vn), g_l * vn)
-        spread = 0.0
-        for m, sign in ((self.mu_ends[0], 1.0), (self.mu_ends[1], -1.0)) if check else ():
-            e_l, e_r = cone_edges(c * c, self.p_x, m, at - oy)
-            spread += sign * min(max(vt, e_r * vn), e_l * vn)
-        self.var += (_CONE_ERROR * carried) ** 2 + _PY_DRIFT**2
+
+        def carried(m: float) -> float:  # the tangential motion a cone at μ_p = m carries
+            g_l, g_r = cone_edges(c * c, self.p_x, m, at - oy)
+            return Ts * min(max(vt, g_r * vn), g_l * vn)
+
+        # slip falls with μ_p: the grid's ends bound the candidates' spread
+        spread = carried(self.mu_ends[1]) - carried(self.mu_ends[0]) if check else 0.0
+        self.var += (_CONE_ERROR * carried(mu)) ** 2 + _PY_DRIFT**2
         S = self.var + self.r
         K = self.var / S
         self.last = py
@@ -451,7 +452,7 @@ class _ContactTracks:
         row = (py, vn, vt, at, S, K)
         self.kept.append(row)
         self._add(row)
-        return Ts * -spread > self.p.ident_min_slip_spread
+        return spread > self.p.ident_min_slip_spread
 
     def _add(self, row: tuple[float, float, float, float, float, float]) -> None:
         if row[1] == 0.0:  # a track starts: score the last one's open batch first
@@ -477,11 +478,11 @@ class _ContactTracks:
         v_n, v_t = vn[:, None, None], vt[:, None, None]
         slip = self.p.Ts * (v_t - np.minimum(np.maximum(v_t, g_r * v_n), g_l * v_n))
         slip = slip.reshape(len(b), -1)
-        a = 1.0 - K  # > 0: the tracker's variance is
-        # x_j = (a_0 ⋯ a_j) x0 + Σ_{i ≤ j} (a_{i+1} ⋯ a_j) u_i, the products from log sums
+        a = 1.0 - K  # > 0, since the tracker's variance is
+        # x_j = (a_0 ⋯ a_j) x0 + Σ_{i ≤ j} (a_{i+1} ⋯ a_j) u_i, the products from log sums (the
+        # upper triangle zeroed before exp, where its sums would overflow, and after it)
         la = np.cumsum(np.log(a))
-        L = np.exp(np.tril(np.subtract.outer(la, la)))
-        L = np.tril(L)
+        L = np.tril(np.exp(np.tril(np.subtract.outer(la, la))))
         u = a[:, None] * slip + (K * y)[:, None]
         x0 = self._x.reshape(-1)
         X = np.exp(la)[:, None] * x0[None, :] + L @ u  # the filtered states after each period
