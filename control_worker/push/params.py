@@ -101,6 +101,14 @@ class PushControlParams:
     # P2 33–39° off Θ. 60 mm is above the tightest sticking turn of the MuJoCo brick
     # (c ≈ 40 mm, |p_y| ≤ λ b/2: c²/|p_y| ≈ 52 mm) (docs/control.md).
     turn_radius: float = 0.06
+    # m: the slider's lead on the reference's clock, as the MPC sees it, is capped at this
+    # (inf = the seed's clock). A slider ahead of its clock (after a shove, or a fast
+    # correction) was slowed to u_n_min for seconds, and a slow push cannot steer: its turn
+    # rate scales with v_n. A lag is left whole, since capped it slowed the catch-up of the
+    # model plant's straight pushes into more slides. At 6 mm the split table's shoves
+    # recover within 5 s, but on the model plant with c × 1.3 `disturbance` reads μ_p up to
+    # 19 % off (within 10 % without), so the cap is not the default (docs/control.md).
+    max_lead: float = math.inf
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
     # a translation ends only on its line and heading too: within end_lateral_tol (m) of the
@@ -219,6 +227,8 @@ class PushControlParams:
         mlo, mhi, mn = self.ident_mu_grid
         if not (0 < mlo < mhi and mn >= 2):
             problems.append("ident_mu_grid must be (lo, hi, n) with 0 < lo < hi, n >= 2")
+        if not self.max_lead >= 0:
+            problems.append("max_lead must be >= 0")
         if self.filter_jump <= 0:
             problems.append("filter_jump must be > 0")
         if problems:

@@ -371,6 +371,21 @@ def experiments() -> list[Experiment]:
                         in_quick=quick_row,
                     )
                 )
+    # the lead on the clock capped (params.max_lead, not the default) where it trades: the
+    # split table's straight push and shoves against μ_p's reading with c × 1.3
+    split, mismatch = (w for w in IDENT_WORLDS if w.slug in ("split", "mismatch"))
+    for w, scenario in ((split, "proposed"), (split, "disturbance"), (mismatch, "disturbance")):
+        exps.append(
+            _push(
+                f"push-{scenario}-{w.slug}-max-lead",
+                f"`{scenario}`, {w.what}, ident on, lead capped at 6 mm",
+                f"--scenario {scenario} {w.before} --feedback tracker {ident}"
+                f" --set max_lead=0.006{w.after}",
+                SCENARIOS[scenario] + (IDENTIFIED if w is mismatch else ()),
+                seeds=w.seeds[scenario],
+                in_quick=False,
+            )
+        )
     exps += _ablations()
     exps += [
         _push_targets(plant, fb)
