@@ -99,6 +99,7 @@ _NONE_OF_OURS: dict[str, Any] = {
     "W": TABLE4_W,
     "mu_p": TABLE4_MU_P,
     "identify": False,
+    "max_lead": math.inf,
 }
 
 
@@ -108,7 +109,8 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     The two baselines are the seed's: STD-MPC is the controller of its ref. [9] and DC-MPC
     adds only the delay compensation, so neither has our additions (they are not in the
     seed): raw measurements (``pose_filter_gain = 1``), Table 4's diagonal W_H
-    (``riccati_terminal = False``) and Table 4's W. ``proposed`` and the scenarios built on it
+    (``riccati_terminal = False``), Table 4's W, the reference's own clock (``max_lead =
+    inf``) and no identification. ``proposed`` and the scenarios built on it
     run with every contribution on, ours included."""
     p = base if base is not None else PushControlParams()
     if name == "std-mpc":

@@ -68,6 +68,8 @@ def test_scenario_controller_settings():
     # …and Table 4's diagonal W_H, not our Riccati cost-to-go
     assert not scenario_params("std-mpc").riccati_terminal and not dc.riccati_terminal
     assert scenario_params("proposed").riccati_terminal
+    # …and the reference's own clock, the slider's lead on it not capped
+    assert scenario_params("std-mpc").max_lead == math.inf == dc.max_lead
     pr = scenario_params("proposed")
     assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
     assert pr.pose_filter_gain == PushControlParams().pose_filter_gain

@@ -102,13 +102,13 @@ class PushControlParams:
     # (c ≈ 40 mm, |p_y| ≤ λ b/2: c²/|p_y| ≈ 52 mm) (docs/control.md).
     turn_radius: float = 0.06
     # m: the slider's lead on the reference's clock, as the MPC sees it, is capped at this
-    # (inf = the seed's clock). A slider ahead of its clock (after a shove, or a fast
-    # correction) was slowed to u_n_min for seconds, and a slow push cannot steer: its turn
-    # rate scales with v_n. A lag is left whole, since capped it slowed the catch-up of the
-    # model plant's straight pushes into more slides. At 6 mm the split table's shoves
-    # recover within 5 s, but on the model plant with c × 1.3 `disturbance` reads μ_p up to
-    # 19 % off (within 10 % without), so the cap is not the default (docs/control.md).
-    max_lead: float = math.inf
+    # (not in the seed; inf = the seed's clock). Held to its clock, a slider ahead of it (after
+    # a shove, or a fast correction) was slowed to u_n_min for seconds, and a slow push cannot
+    # steer: its turn rate scales with v_n. The split table's first shove then took 6.05–8.80 s
+    # to come back under 5 mm, 4.40–4.50 s capped. A lag is left whole: capped too, it cost the
+    # model plant's straight push 4 of its 18 seeds in 20. The price: faster recoveries leave
+    # identification fewer slides to read μ_p from (docs/control.md).
+    max_lead: float = 0.006
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
     # a translation ends only on its line and heading too: within end_lateral_tol (m) of the

@@ -266,6 +266,7 @@ ABLATIONS = (
     ("Table 4's W_H", "--set riccati_terminal=false"),
     ("Table 4's W", "--set W=" + ",".join(f"{v:g}" for v in TABLE4_W)),
     ("Table 4's μ_sp", f"--set mu_p={TABLE4_MU_P:g}"),
+    ("the clock's lead uncapped", "--set max_lead=inf"),
 )
 
 
@@ -371,16 +372,16 @@ def experiments() -> list[Experiment]:
                         in_quick=quick_row,
                     )
                 )
-    # the lead on the clock capped (params.max_lead, not the default) where it trades: the
-    # split table's straight push and shoves against μ_p's reading with c × 1.3
+    # the reference's clock held (max_lead = inf) where the cap trades: the split table's
+    # straight push and shoves against μ_p's reading with c × 1.3
     split, mismatch = (w for w in IDENT_WORLDS if w.slug in ("split", "mismatch"))
     for w, scenario in ((split, "proposed"), (split, "disturbance"), (mismatch, "disturbance")):
         exps.append(
             _push(
-                f"push-{scenario}-{w.slug}-max-lead",
-                f"`{scenario}`, {w.what}, ident on, lead capped at 6 mm",
+                f"push-{scenario}-{w.slug}-clock-held",
+                f"`{scenario}`, {w.what}, ident on, the slider's lead on the clock uncapped",
                 f"--scenario {scenario} {w.before} --feedback tracker {ident}"
-                f" --set max_lead=0.006{w.after}",
+                f" --set max_lead=inf{w.after}",
                 SCENARIOS[scenario] + (IDENTIFIED if w is mismatch else ()),
                 seeds=w.seeds[scenario],
                 in_quick=False,
