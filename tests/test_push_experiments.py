@@ -258,8 +258,10 @@ def test_trajectory_ends_at_p2_on_its_heading_on_a_plant_the_model_gets_wrong():
 def test_a_capped_lead_brings_the_split_table_s_shoves_back_within_5_s():
     """params.max_lead: held to the clock, a shoved slider that ran ahead of it was slowed
     for seconds and the split table's first shove took over 6 s to come back under 5 mm; with
-    the lead the MPC sees capped at 6 mm every shove is back within 5 s."""
+    the lead the MPC sees capped at 6 mm (the default) every shove is back within 5 s."""
     split = Conditions(plant="mujoco", mu_g_split=(0.4, 0.25))
+    capped_at = PushControlParams().max_lead
+    assert capped_at == 0.006
     for seed in (0, 1):
         runs = {
             lead: run_scenario(
@@ -269,9 +271,9 @@ def test_a_capped_lead_brings_the_split_table_s_shoves_back_within_5_s():
                 params=replace(PushControlParams(), max_lead=lead),
                 feedback=TRUTH,
             ).metrics["recovery"]
-            for lead in (math.inf, 0.006)
+            for lead in (math.inf, capped_at)
         }
-        capped = [r["recovery_s"] for r in runs[0.006]]
+        capped = [r["recovery_s"] for r in runs[capped_at]]
         assert all(t is not None and t <= 5.0 for t in capped), (seed, capped)
         clock = runs[math.inf][0]["recovery_s"]
         assert clock is None or clock > capped[0], (seed, clock, capped)

@@ -105,9 +105,9 @@ class PushControlParams:
     # (not in the seed; inf = the seed's clock). Held to its clock, a slider ahead of it (after
     # a shove, or a fast correction) was slowed to u_n_min for seconds, and a slow push cannot
     # steer: its turn rate scales with v_n. The split table's first shove then took 6.05–8.80 s
-    # to come back under 5 mm, 4.40–4.50 s capped. A lag is left whole: capped too, it cost the
-    # model plant's straight push 4 of its 18 seeds in 20. The price: faster recoveries leave
-    # identification fewer slides to read μ_p from (docs/control.md).
+    # to come back under 5 mm, 4.40–4.50 s capped. A lag is left whole: capped too, the model
+    # plant's straight push met its target on 14 of 20 seeds instead of 18. The price: faster
+    # recoveries leave identification fewer slides to read μ_p from (docs/control.md).
     max_lead: float = 0.006
     goal_tol: float = 0.001  # m: a translation ends this short of its end point
     rot_tol: float = math.radians(1.0)  # rad: a rotation ends within this of its target
