@@ -261,3 +261,17 @@ def test_two_fillets_share_a_short_line():
     np.testing.assert_allclose(tr.segments[2].target[:2], (0.1, 0.024), atol=1e-12)
     np.testing.assert_allclose(tr.segments[3].start[:2], (0.1, 0.024), atol=1e-12)
     np.testing.assert_allclose(tr.segments[3].target[:2], (0.084, 0.04), atol=1e-12)
+
+
+def test_the_lead_on_a_line_s_clock_is_capped_but_not_a_rotation_s_offset():
+    line = Trajectory([(0.3, 0.0)], v=0.005, alpha=0.1)
+    line.start(np.zeros(4), 0.0)
+    ahead = np.array([0.02, 0.003, 0.0, 0.0])  # 20 mm ahead of the clock at t = 0
+    np.testing.assert_allclose(line.error(ahead, 0.0), [0.02, 0.003, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(line.error(ahead, 0.0, 0.006), [0.006, 0.003, 0.0, 0.0])
+    behind = np.array([0.0, 0.0, 0.0, 0.0])  # a lag is left whole
+    assert line.error(behind, 4.0, 0.006)[0] == pytest.approx(-0.02)
+    turn = Trajectory([(0.0, 0.1)], v=0.005, alpha=0.1)  # a rotation in place first
+    turn.start(np.zeros(4), 0.0)
+    assert turn.frame.kind == "rotate"
+    assert turn.error(ahead, 0.0, 0.006)[0] == pytest.approx(0.02)

@@ -234,8 +234,7 @@ class PushController:
             return self._stop(x, t, *self._finished, True)
         x_hat = self._shift(self.delay.predict(self._shift(x_f, -1.0)), 1.0)
         t_pred = t + p.d * p.Ts
-        dx0 = error_in_frame(self._shift(x_hat, -1.0), traj.ref_pose(t_pred))
-        dx0[0] = min(dx0[0], p.max_lead)  # the lead on the clock, capped (params.max_lead)
+        dx0 = traj.error(self._shift(x_hat, -1.0), t_pred, p.max_lead)
         sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts), self._offset)
         if not sol.feasible:
             self._executing = self._push_command(np.zeros(2), False)

@@ -430,5 +430,12 @@ class Trajectory:
         assert self.frame is not None
         return np.array([self.frame.ref_velocity(t + n * Ts) for n in range(H)])
 
-    def error(self, x_world, t: float) -> Array:
-        return error_in_frame(np.asarray(x_world, dtype=float), self.ref_pose(t))
+    def error(self, x_world, t: float, max_lead: float = math.inf) -> Array:
+        """δx of ``x_world`` from the reference at t; on a line or an arc the slider's lead on
+        the reference's clock (δx > 0) is capped at ``max_lead`` (a rotation's δx is not a
+        lead: its reference does not move)."""
+        assert self.frame is not None
+        e = error_in_frame(np.asarray(x_world, dtype=float), self.ref_pose(t))
+        if self.frame.kind != "rotate":
+            e[0] = min(e[0], max_lead)
+        return e

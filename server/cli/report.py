@@ -374,7 +374,8 @@ def experiments() -> list[Experiment]:
                 )
     # the reference's clock held (max_lead = inf) where the cap trades: the split table's
     # straight push and shoves against μ_p's reading with c × 1.3
-    split, mismatch = (w for w in IDENT_WORLDS if w.slug in ("split", "mismatch"))
+    worlds = {w.slug: w for w in IDENT_WORLDS}
+    split, mismatch = worlds["split"], worlds["mismatch"]
     for w, scenario in ((split, "proposed"), (split, "disturbance"), (mismatch, "disturbance")):
         exps.append(
             _push(
