@@ -100,6 +100,7 @@ _NONE_OF_OURS: dict[str, Any] = {
     "mu_p": TABLE4_MU_P,
     "identify": False,
     "max_lead": math.inf,
+    "centred_band": 0.0,
 }
 
 
@@ -110,8 +111,8 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     adds only the delay compensation, so neither has our additions (they are not in the
     seed): raw measurements (``pose_filter_gain = 1``), Table 4's diagonal W_H
     (``riccati_terminal = False``), Table 4's W, the reference's own clock (``max_lead =
-    inf``) and no identification. ``proposed`` and the scenarios built on it
-    run with every contribution on, ours included."""
+    inf``), Algorithm 1's ε alike everywhere (``centred_band = 0``) and no identification.
+    ``proposed`` and the scenarios built on it run with every contribution on, ours included."""
     p = base if base is not None else PushControlParams()
     if name == "std-mpc":
         return replace(p, d=0, H_m=1, epsilon=0.0, **_NONE_OF_OURS)

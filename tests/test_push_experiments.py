@@ -70,8 +70,11 @@ def test_scenario_controller_settings():
     assert scenario_params("proposed").riccati_terminal
     # …and the reference's own clock, the slider's lead on it not capped
     assert scenario_params("std-mpc").max_lead == math.inf == dc.max_lead
+    # …and Algorithm 1's ε (0 for them) alike everywhere, with no band of stickier sticking
+    assert scenario_params("std-mpc").centred_band == 0.0 == dc.centred_band
     pr = scenario_params("proposed")
     assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
+    assert pr.centred_band > 0.0 and pr.epsilon_centred > pr.epsilon
     assert pr.pose_filter_gain == PushControlParams().pose_filter_gain
     with pytest.raises(ValueError):
         scenario_params("nope")
@@ -277,3 +280,16 @@ def test_a_capped_lead_brings_the_split_table_s_shoves_back_within_5_s():
         assert all(t is not None and t <= 5.0 for t in capped), (seed, capped)
         clock = runs[math.inf][0]["recovery_s"]
         assert clock is None or clock > capped[0], (seed, clock, capped)
+
+
+def test_a_centred_contact_is_not_re_centred_on_the_corner_supported_brick():
+    """params.epsilon_centred / centred_band: on the MuJoCo brick with the tracker in the loop,
+    the seed's ε let the MPC re-centre a contact its estimate could not tell from centred
+    (seed 1: 9 switches after 2 s, each slide overshooting into the next correction); with
+    sticking's ε raised near the centre of friction the straight push meets its target."""
+    m = run_scenario(
+        "proposed", seed=1, conditions=Conditions(plant="mujoco"), feedback="tracker"
+    ).metrics
+    assert m["completed"], m["reason"]
+    assert m["mode_switches_after_2s"] <= 4
+    assert abs(m["final_y_m"]) <= 0.003

@@ -410,14 +410,23 @@ class FamilyMPC:
             qp.set_model(model, data, W_H)
         self.model = model
 
-    def _keeps_bonus(self, p_y: float) -> bool:
-        """Whether the previous mode still gets Algorithm 1's ε. With ``eps_toward_centre`` a
-        slide keeps it only while it carries the contact toward the face centre (SR lowers p_y,
-        SL raises it): held beyond, it leaves the contact off-centre on the other side, where
-        going straight needs a heading offset and the next correction follows (docs/control.md)."""
-        if not self.p.eps_toward_centre or self.prev_mode in (None, "ST"):
-            return True
-        return p_y > 0.0 if self.prev_mode == "SR" else p_y < 0.0
+    def _bonus(self, p_y: float) -> float:
+        """Algorithm 1's ε for the previous mode at the contact coordinate p_y (in the centre-of-
+        friction frame). Sticking keeps ``epsilon``, raised to ``epsilon_centred`` within
+        ``centred_band`` of the centre, where a slide would re-centre a contact the estimate
+        cannot tell from centred. With ``eps_toward_centre`` a slide keeps ε only while it
+        carries the contact toward the face centre (SR lowers p_y, SL raises it): held beyond,
+        it leaves the contact off-centre on the other side, where going straight needs a heading
+        offset and the next correction follows (docs/control.md)."""
+        p = self.p
+        if self.prev_mode is None:
+            return 0.0
+        if self.prev_mode == "ST":
+            return max(p.epsilon, p.epsilon_centred) if abs(p_y) < p.centred_band else p.epsilon
+        if not p.eps_toward_centre:
+            return p.epsilon
+        toward = p_y > 0.0 if self.prev_mode == "SR" else p_y < 0.0
+        return p.epsilon if toward else 0.0
 
     def solve(self, dx0, xdot_ref=None, py_shift: float = 0.0) -> MPCSolution:
         """Decide δu from the deviation δx_0 = [δx, δy, δθ, p_y] in the reference frame.
@@ -445,7 +454,7 @@ class FamilyMPC:
             statuses.append(status)
             costs.append(cost)
         # Algorithm 1: the previous mode's cost lowered by ε
-        bonus = p.epsilon if self._keeps_bonus(x0[3]) else 0.0
+        bonus = self._bonus(x0[3])
         ranked = [
             (c - (bonus if MODES[j] == self.prev_mode else 0.0), j)
             for j, c in enumerate(costs)

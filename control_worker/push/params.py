@@ -69,6 +69,15 @@ class PushControlParams:
     # ~1.5 mm on the far side, and the heading offset that needs drove the next correction:
     # `proposed` ≤ 4 switches on 77 of 80 seeds instead of 71 (docs/control.md).
     eps_toward_centre: bool = True
+    # …and sticking's ε raised to epsilon_centred while the contact the MPC starts from lies
+    # within centred_band of the centre of friction (not in the seed; 0 = the seed's ε
+    # everywhere). There a slide re-centres a contact the tracker cannot tell from centred
+    # (its filtered p_y is 0.4 mm sd off the true one, for seconds up to 2 mm) and overshoots
+    # into the next correction: MuJoCo `proposed` seeds 0 and 1 switched 7 and 9 times after
+    # 2 s, 1 and 1 with the band. Further out (a shove, a turn) sticking keeps the seed's ε:
+    # ε = 0.003 everywhere slowed shove recoveries to 5.5–6.1 s (docs/control.md).
+    epsilon_centred: float = 0.003
+    centred_band: float = 0.003  # m
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
@@ -176,8 +185,10 @@ class PushControlParams:
             problems.append("H must be >= 2")
         if not 1 <= self.H_m <= self.H:
             problems.append("H_m must be in [1, H]")
-        if self.epsilon < 0:
-            problems.append("epsilon must be >= 0")
+        if self.epsilon < 0 or self.epsilon_centred < 0:
+            problems.append("epsilon and epsilon_centred must be >= 0")
+        if self.centred_band < 0:
+            problems.append("centred_band must be >= 0")
         if not (0 < self.u_n_min < self.u_n_max):
             problems.append("need 0 < u_n_min < u_n_max")
         if not self.u_t_min < self.u_t_max:
