@@ -106,7 +106,7 @@ def test_qp_matches_independent_solve(dx0):
 def test_algorithm1_keeps_previous_mode_within_epsilon():
     dx0 = np.array([0.0, 0.002, 0.02, 0.004])
     p0 = replace(
-        PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False
+        PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False, centred_band=0.0
     )  # the seed's Algorithm 1
     free = FamilyMPC(p0).solve(dx0)
     costs = np.array(free.costs, dtype=float)

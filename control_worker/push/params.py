@@ -72,8 +72,8 @@ class PushControlParams:
     # …and sticking's ε raised to epsilon_centred while the contact the MPC starts from lies
     # within centred_band of the centre of friction (not in the seed; 0 = the seed's ε
     # everywhere). There a slide re-centres a contact the tracker cannot tell from centred
-    # (its filtered p_y is 0.4 mm sd off the true one, for seconds up to 2 mm) and overshoots
-    # into the next correction: MuJoCo `proposed` seeds 0 and 1 switched 7 and 9 times after
+    # (its filtered p_y is 0.4 mm sd off the true one, 0.8 mm at p95) and overshoots into the
+    # next correction: MuJoCo `proposed` seeds 0 and 1 switched 7 and 9 times after
     # 2 s, 1 and 1 with the band. Further out (a shove, a turn) sticking keeps the seed's ε:
     # ε = 0.003 everywhere slowed shove recoveries to 5.5–6.1 s (docs/control.md).
     epsilon_centred: float = 0.003
