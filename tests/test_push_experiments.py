@@ -74,7 +74,7 @@ def test_scenario_controller_settings():
     assert scenario_params("std-mpc").centred_band == 0.0 == dc.centred_band
     pr = scenario_params("proposed")
     assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
-    assert pr.centred_band > 0.0 and pr.epsilon_centred > pr.epsilon
+    assert pr.centred_band == 0.0  # sticking's larger ε near the centre is an option, off
     assert pr.pose_filter_gain == PushControlParams().pose_filter_gain
     with pytest.raises(ValueError):
         scenario_params("nope")
@@ -284,11 +284,15 @@ def test_a_capped_lead_brings_the_split_table_s_shoves_back_within_5_s():
 
 def test_a_centred_contact_is_not_re_centred_on_the_corner_supported_brick():
     """params.epsilon_centred / centred_band: on the MuJoCo brick with the tracker in the loop,
-    the seed's ε let the MPC re-centre a contact its estimate could not tell from centred
-    (seed 1: 9 switches after 2 s, each slide overshooting into the next correction); with
-    sticking's ε raised near the centre of friction the straight push meets its target."""
+    the seed's ε lets the MPC re-centre a contact its estimate cannot tell from centred (seed
+    1: 9 switches after 2 s, each slide overshooting into the next correction); with sticking's
+    ε raised within 3 mm of the centre of friction the straight push meets its target."""
     m = run_scenario(
-        "proposed", seed=1, conditions=Conditions(plant="mujoco"), feedback="tracker"
+        "proposed",
+        seed=1,
+        conditions=Conditions(plant="mujoco"),
+        params=replace(PushControlParams(), centred_band=0.003),
+        feedback="tracker",
     ).metrics
     assert m["completed"], m["reason"]
     assert m["mode_switches_after_2s"] <= 4

@@ -70,14 +70,15 @@ class PushControlParams:
     # `proposed` ≤ 4 switches on 77 of 80 seeds instead of 71 (docs/control.md).
     eps_toward_centre: bool = True
     # …and sticking's ε raised to epsilon_centred while the contact the MPC starts from lies
-    # within centred_band of the centre of friction (not in the seed; 0 = the seed's ε
-    # everywhere). There a slide re-centres a contact the tracker cannot tell from centred
-    # (its filtered p_y is 0.4 mm sd off the true one, 0.8 mm at p95) and overshoots into the
-    # next correction: MuJoCo `proposed` seeds 0 and 1 switched 7 and 9 times after
-    # 2 s, 1 and 1 with the band. Further out (a shove, a turn) sticking keeps the seed's ε:
-    # ε = 0.003 everywhere slowed shove recoveries to 5.5–6.1 s (docs/control.md).
+    # within centred_band (m) of the centre of friction (not in the seed; 0, the default, is the
+    # seed's ε everywhere). There a slide re-centres a contact the tracker cannot tell from
+    # centred (its filtered p_y is 0.4 mm sd off the true one, 0.8 mm at p95) and overshoots
+    # into the next correction: with a 3 mm band MuJoCo `proposed` seeds 0 and 1 switch once
+    # instead of 7 and 9 times after 2 s. Off by default because it also holds back the slides
+    # that correct a real drift near the centre: an off-axis push to a target then ends 4 mm
+    # beside its line, `goal_missed` (docs/control.md).
     epsilon_centred: float = 0.003
-    centred_band: float = 0.003  # m
+    centred_band: float = 0.0
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor

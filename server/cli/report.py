@@ -260,8 +260,7 @@ IDENTIFIED = (
 ABLATIONS = (
     ("none (proposed)", ""),
     ("pose filter off", "--set pose_filter_gain=1 --set contact_filter_gain=1"),
-    ("Algorithm 1's ε off", "--set epsilon=0 --set centred_band=0"),
-    ("the seed's ε near the centre", "--set centred_band=0"),
+    ("Algorithm 1's ε off", "--set epsilon=0"),
     ("H_m = 1", "--set H_m=1"),
     ("d = 0", "--set d=0"),
     ("Table 4's W_H", "--set riccati_terminal=false"),
