@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import json
 import math
 import subprocess
@@ -135,6 +136,7 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
         ["push", "--scenario", "bogus", "--out", "/tmp/x"],
         ["push-targets", "--n", "0", "--out", "/tmp/x"],
         ["push-targets", "--set", "nope=1", "--out", "/tmp/x"],
+        ["push", "--scenario", "proposed", "--camera-scale", "0.1", "--out", "/tmp/x"],
     ],
 )
 def test_cli_rejects_bad_input_with_one_line(argv):
@@ -297,3 +299,15 @@ def test_a_centred_contact_is_not_re_centred_on_the_corner_supported_brick():
     assert m["completed"], m["reason"]
     assert m["mode_switches_after_2s"] <= 4
     assert abs(m["final_y_m"]) <= 0.003
+
+
+def test_camera_scale_sets_the_tracker_s_stream():
+    """``--camera-scale``: the tracker reads the plant rendered at that scale of the 640 × 480
+    sensor (the default is the sim cell's 192 × 144 stream)."""
+    from server.cli.control import _conditions_from_args
+
+    args = argparse.Namespace(plant="model", support="corners", split_friction=None)
+    assert _conditions_from_args(args).camera_scale == Conditions().camera_scale == 0.3
+    cond = _conditions_from_args(argparse.Namespace(**vars(args), camera_scale=0.5))
+    m = run_scenario("proposed", seed=0, conditions=replace(SHORT, camera_scale=cond.camera_scale))
+    assert m.metrics["perception"]["image"] == [320, 240]
