@@ -388,6 +388,20 @@ def experiments() -> list[Experiment]:
                 in_quick=False,
             )
         )
+    # the straight pushes that miss, with the tracker reading a 320 × 240 stream instead of the
+    # sim cell's 192 × 144: what of the miss is the tracked pose's error
+    for w in (split, worlds["mujoco"]):
+        exps.append(
+            _push(
+                f"push-proposed-{w.slug}-stream-320",
+                f"`proposed`, {w.what}, ident on, the tracker at 320 × 240",
+                f"--scenario proposed {w.before} --feedback tracker --camera-scale 0.5"
+                f" {ident}{w.after}",
+                STRAIGHT + TRACKING,
+                seeds=w.seeds["proposed"],
+                in_quick=False,
+            )
+        )
     exps += _ablations()
     exps += [
         _push_targets(plant, fb)
@@ -928,6 +942,11 @@ HEADLINE = (
         "push-proposed-mujoco-ident-on",
         "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
         "straight push on the MuJoCo plant (corner support)",
+    ),
+    Headline(
+        "push-proposed-mujoco-stream-320",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "the same with the tracker at 320 × 240 (`--camera-scale 0.5`)",
     ),
     Headline(
         "push-disturbance-mujoco-ident-on",
