@@ -137,6 +137,7 @@ def test_cli_sim_push_writes_metrics_and_figures(tmp_path):
         ["push-targets", "--n", "0", "--out", "/tmp/x"],
         ["push-targets", "--set", "nope=1", "--out", "/tmp/x"],
         ["push", "--scenario", "proposed", "--camera-scale", "0.1", "--out", "/tmp/x"],
+        ["push", "--feedback", "noisy-truth", "--camera-scale", "0.5", "--out", "/tmp/x"],
     ],
 )
 def test_cli_rejects_bad_input_with_one_line(argv):

@@ -105,6 +105,13 @@ def progress(it: Iterable[T], desc: str, total: int | None = None) -> Iterator[T
     yield from tqdm(it, desc=desc, total=total, file=sys.stderr, leave=False, dynamic_ncols=True)
 
 
+def check_camera_scale(scale: float) -> float:
+    """``--camera-scale``: an image of ``scale`` × the 640 × 480 sensor, within [0.2, 1]."""
+    if not 0.2 <= scale <= 1.0:
+        raise CliError("--camera-scale must be in [0.2, 1]")
+    return scale
+
+
 def out_dir(path: str | Path) -> Path:
     p = Path(path)
     try:

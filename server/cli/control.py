@@ -13,6 +13,7 @@ from server.cli._common import (
     SHARED_ENV,
     CliError,
     Groups,
+    check_camera_scale,
     emit_json,
     info,
     out_dir,
@@ -201,9 +202,9 @@ def _conditions_from_args(args: argparse.Namespace):
         raise CliError("--split-friction needs --plant mujoco")
     changes: dict[str, Any] = {"plant": args.plant, "support": args.support, "mu_g_split": split}
     if getattr(args, "camera_scale", None) is not None:
-        if not 0.2 <= args.camera_scale <= 1.0:
-            raise CliError("--camera-scale must be in [0.2, 1]")
-        changes["camera_scale"] = args.camera_scale
+        if getattr(args, "feedback", "tracker") != "tracker":
+            raise CliError("--camera-scale needs --feedback tracker")
+        changes["camera_scale"] = check_camera_scale(args.camera_scale)
     if hasattr(args, "c_scale"):
         if not (0.1 <= args.c_scale <= 10 and 0.1 <= args.mu_p_scale <= 10):
             raise CliError("--c-scale and --mu-p-scale must be in [0.1, 10]")
@@ -217,8 +218,9 @@ def _add_feedback_option(p: argparse.ArgumentParser) -> None:
         choices=("tracker", "noisy-truth"),
         default="tracker",
         help="slider measurement: 'tracker' renders every period and runs the perception "
-        "worker's tracker (192 × 144, 1 period camera latency measured from the stamps, 2 of "
-        "actuation); 'noisy-truth' is the seed's σ = 1 mm / 0.5° (default tracker)",
+        "worker's tracker (192 × 144 unless --camera-scale, 1 period camera latency measured "
+        "from the stamps, 2 of actuation); 'noisy-truth' is the seed's σ = 1 mm / 0.5° "
+        "(default tracker)",
     )
     p.add_argument(
         "--camera-scale",

@@ -8,7 +8,15 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from server.cli._common import CliError, Groups, emit_json, info, out_dir, write_json
+from server.cli._common import (
+    CliError,
+    Groups,
+    check_camera_scale,
+    emit_json,
+    info,
+    out_dir,
+    write_json,
+)
 
 
 def register(groups: Groups) -> None:
@@ -188,8 +196,7 @@ def _pick_scenes(args: argparse.Namespace) -> int:
         raise CliError("--band-runs must be >= 0")
     if args.sigma is not None and min(args.sigma) <= 0:
         raise CliError("--sigma needs two positive numbers")
-    if not 0.2 <= args.camera_scale <= 1.0:
-        raise CliError("--camera-scale must be in [0.2, 1]")
+    check_camera_scale(args.camera_scale)
     from server.cli.inprocess import run_pick_scenes
 
     out = out_dir(args.out)
