@@ -13,7 +13,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-import open3d as o3d
 
 from sim.scene import ALBEDO, Scene, SceneObject
 
@@ -26,6 +25,11 @@ D435_K = np.array(
     ]
 )
 WIDTH, HEIGHT = 640, 480
+# The cell's camera stream (``cell/camera``, the push loop's slider tracker) as a scale of the
+# sensor: 320 × 240. At 192 × 144 the tracked position's p95 error was 2.0–2.3 mm, which made the
+# straight push's sticking and sliding families trade places (docs/control.md); at 320 × 240 it
+# is 0.5–0.7 mm, for about 6.6 ms of ray casting per frame instead of 2.7 ms.
+STREAM_SCALE = 0.5
 
 
 def look_at(
@@ -217,6 +221,8 @@ class RgbdCamera:
         per camera pose and table (``_background``). The frame equals a full cast."""
         bodies = scene.bodies() + tuple(extra)
         bg = self._background(scene.table_extent)
+        import open3d as o3d  # here: a second to import, and only ray casting needs it
+
         rc = o3d.t.geometry.RaycastingScene()
         rc.add_triangles(bg.table_v, _TABLE_FACES)  # type: ignore[call-overload]
         for b in bodies:
@@ -293,6 +299,8 @@ class RgbdCamera:
         tx, ty = key[1]
         corners = [[-tx / 2, -ty / 2], [tx / 2, -ty / 2], [tx / 2, ty / 2], [-tx / 2, ty / 2]]
         table_v = np.array([[x, y, 0.0] for x, y in corners], np.float32)
+        import open3d as o3d  # here: a second to import, and only ray casting needs it
+
         rc = o3d.t.geometry.RaycastingScene()
         rc.add_triangles(table_v, _TABLE_FACES)  # type: ignore[call-overload]
         rays = self._rays_W()

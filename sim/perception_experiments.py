@@ -23,7 +23,7 @@ from perception_worker.models import default_models
 from perception_worker.refine import RefineParams, refine_pose
 from perception_worker.scene_estimate import ObjectEstimate, SceneEstimate, estimate_scene
 from perception_worker.tracking import MarkerSpec, SliderTracker
-from sim.camera import Frame, RgbdCamera, wrist_pose
+from sim.camera import STREAM_SCALE, Frame, RgbdCamera, wrist_pose
 from sim.scene import Marker, Scene, SceneObject, make_apple, planar_pose, random_pick_scene
 
 # Tables 2–3: five apples of clearly different sizes (scale of the CAD apple; apple 1 is the
@@ -528,12 +528,12 @@ def run_bench(*, repeat: int = 30, seed: int = 0) -> dict[str, Any]:
         ),
         "render_frame": (lambda: cam.render(scene, rng), few),
     }
-    # The push loop's tracker: one frame of the cell's stream profile (192 × 144), the pusher
+    # The push loop's tracker: one frame of the cell's stream profile (320 × 240), the pusher
     # rod touching the brick's face; render_stream_frame is the sim cell's cost per period.
     from perception_worker.tracking import SliderTrack
     from sim.camera import pusher_body
 
-    stream = RgbdCamera.scaled(0.3)
+    stream = RgbdCamera.scaled(STREAM_SCALE)
     stream.X_WC = cam.X_WC
     a = b0.size[0] / 2 + 0.006  # the rod's axis, behind the −x face
     p_rod = b0.X_WO[:2, 3] - a * b0.X_WO[:2, 0]

@@ -4,7 +4,7 @@ Every scenario runs under the same realistic conditions: a loop delay of 3 perio
 μ_sp 20 % below the nominal model's, and one of two feedbacks (``--feedback``):
 
 * ``tracker`` (default): every period the plant's true brick and the pusher rod are rendered
-  with ``sim.camera`` (192 × 144, the cell's stream profile), and ``perception_worker.tracking``
+  with ``sim.camera`` (320 × 240, the cell's stream profile), and ``perception_worker.tracking``
   — the perception worker's code — tracks the brick in the frame. The frame reaches the
   controller ``frame_latency_periods`` (1) after its capture; the robot's actuation delay is
   the rest of the 3 (2). The controller compensates the delay it measures from the capture
@@ -32,6 +32,7 @@ from control_worker.push.control import PushController
 from control_worker.push.execution import MeasurementAge
 from control_worker.push.params import TABLE4_MU_P, TABLE4_W, PushControlParams
 from control_worker.push.trajectory import error_in_frame
+from sim.camera import STREAM_SCALE
 from sim.mujoco_plant import MuJoCoPlantParams, MuJoCoPusherPlant
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 
@@ -61,7 +62,7 @@ class Conditions:
     shoves: tuple[tuple[float, float], ...] = ((6.0, 0.024), (36.0, 0.020))  # (t, Δy)
     t_max_factor: float = 1.6  # run at most this × the nominal duration (+10 s)
     frame_latency_periods: int = 1  # tracker feedback: capture → estimate at the controller
-    camera_scale: float = 0.3  # tracker feedback: 192 × 144 (the sim cell's stream profile)
+    camera_scale: float = STREAM_SCALE  # tracker feedback: the sim cell's stream profile
     slider_height_m: float = 0.056  # the juice brick's height (perception_worker.models)
     # a run is `completed` when the controller reached its goal and the true final pose is
     # within these of the last waypoint and the planned final heading
@@ -100,7 +101,6 @@ _NONE_OF_OURS: dict[str, Any] = {
     "mu_p": TABLE4_MU_P,
     "identify": False,
     "max_lead": math.inf,
-    "centred_band": 0.0,
 }
 
 
@@ -111,7 +111,7 @@ def scenario_params(name: str, base: PushControlParams | None = None) -> PushCon
     adds only the delay compensation, so neither has our additions (they are not in the
     seed): raw measurements (``pose_filter_gain = 1``), Table 4's diagonal W_H
     (``riccati_terminal = False``), Table 4's W, the reference's own clock (``max_lead =
-    inf``), Algorithm 1's ε alike everywhere (``centred_band = 0``) and no identification.
+    inf``) and no identification.
     ``proposed`` and the scenarios built on it run with every contribution on, ours included."""
     p = base if base is not None else PushControlParams()
     if name == "std-mpc":

@@ -6,8 +6,9 @@ onto a ``Reading`` — what a robot cell measures: the pusher, contact, the grip
 readings, never an object's pose. The true scene goes out only through ``truth()`` (the
 runtime publishes it on the sim-only ``sim/truth`` key). Driver options (``pushpick.toml`` /
 ``CellProcessConfig.options``): ``camera_scale`` (1.0 = 640 × 480, the ``cell/frame`` stills
-the scene estimate reads), ``stream_scale`` (0.3 = 192 × 144, the ``cell/camera`` stream the
-slider tracker reads: a camera profile a renderer on two cores sustains every period),
+the scene estimate reads), ``stream_scale`` (``sim.camera.STREAM_SCALE``: 0.5 = 320 × 240, the
+``cell/camera`` stream the slider tracker reads: a profile a renderer on two cores sustains every
+period),
 ``camera_rate_hz`` (default one frame per control period), ``physics`` (``"model"``, the
 default, or ``"mujoco"``: the push plant of ``sim.world``) and ``support`` (MuJoCo: ``"corners"``
 or ``"patch"``). Frames show the pusher rod.
@@ -37,6 +38,7 @@ from server.protocol import (
     Pose3D,
     SimTruthMsg,
 )
+from sim.camera import STREAM_SCALE, WIDTH
 from sim.cell import Applied, CellDriver, DriverConfig, DriverError, Frame, Reading
 
 TIP_Z = 0.02  # m, pusher tip height while pushing
@@ -83,7 +85,7 @@ class SimDriver(CellDriver):
         # A fresh frame every control period by default (the push loop's feedback), at the
         # stream's lower resolution (640 × 480 ray casting costs hundreds of ms on two cores).
         self._camera_rate_hz = float(opts.get("camera_rate_hz", 1.0 / self.world.period_s))
-        self._stream_scale = float(opts.get("stream_scale", 0.3))
+        self._stream_scale = float(opts.get("stream_scale", STREAM_SCALE))
         self._ticks = 0
         self._reading: Reading | None = None
         self._gripper_cmd: CellCommand | None = None
@@ -250,8 +252,6 @@ class SimDriver(CellDriver):
         return self._job(1.0, 1)
 
     def stream_job(self) -> Callable[[], Frame]:
-        from sim.camera import WIDTH
-
         # stream_scale is of the 640 × 480 sensor, never finer than the stills
         return self._job(min(1.0, self._stream_scale * WIDTH / self.world.camera.width), 2)
 

@@ -105,9 +105,7 @@ def test_qp_matches_independent_solve(dx0):
 
 def test_algorithm1_keeps_previous_mode_within_epsilon():
     dx0 = np.array([0.0, 0.002, 0.02, 0.004])
-    p0 = replace(
-        PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False, centred_band=0.0
-    )  # the seed's Algorithm 1
+    p0 = replace(PushControlParams(), H=8, epsilon=0.0, eps_toward_centre=False)  # the seed's
     free = FamilyMPC(p0).solve(dx0)
     costs = np.array(free.costs, dtype=float)
     order = np.argsort(costs)
@@ -121,23 +119,6 @@ def test_algorithm1_keeps_previous_mode_within_epsilon():
     loose = FamilyMPC(replace(p0, epsilon=gap * 0.5))
     loose.prev_mode = runner_up
     assert loose.solve(dx0).mode == MODES[order[0]]
-
-
-def test_sticking_keeps_a_larger_epsilon_only_near_the_centre_of_friction():
-    dx0 = np.array([0.0, 0.002, 0.02, 0.001])  # contact 1 mm from the centre of friction
-    p0 = replace(PushControlParams(), H=8, epsilon=0.0, centred_band=0.0)
-    costs = dict(zip(MODES, FamilyMPC(p0).solve(dx0).costs, strict=True))
-    slide = min(("SL", "SR"), key=lambda m: costs[m])
-    assert costs[slide] < costs["ST"]  # the premise: a slide is the cheapest family here
-    gap = costs["ST"] - costs[slide]
-    p1 = replace(p0, epsilon=0.5 * gap, epsilon_centred=2.0 * gap)
-    # within the band sticking keeps ε_centred and wins; a band narrower than |p_y| leaves it
-    # the seed's ε, and the slide wins. The band is about the centre of friction: δx_0's p_y,
-    # not the face coordinate p_y + py_shift (4 mm here, beyond the band)
-    for band, shift, expected in ((0.002, 0.0, "ST"), (0.0005, 0.0, slide), (0.002, 0.003, "ST")):
-        mpc = FamilyMPC(replace(p1, centred_band=band))
-        mpc.prev_mode = "ST"
-        assert mpc.solve(dx0, py_shift=shift).mode == expected, (band, shift)
 
 
 def test_a_slide_keeps_its_bonus_only_toward_the_face_centre():

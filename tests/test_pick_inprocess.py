@@ -83,7 +83,7 @@ def test_push_job_and_bad_input_end_with_reasons() -> None:
 
 
 def test_a_push_on_tracker_feedback_runs_on_the_camera_stream() -> None:
-    """The default feedback: every period a 192 × 144 frame with the pusher rod is tracked by
+    """The default feedback: every period a 320 × 240 frame with the pusher rod is tracked by
     the perception worker's code; the push ends on target by the world's truth."""
     w = blocked_world()
     io = InProcessIO(w, perception="truth", band_runs=0)

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 
 from control_worker.push.params import TABLE4_MU_P, PushControlParams
+from sim.camera import STREAM_SCALE
 from sim.push_experiments import (
     Conditions,
     TargetsConfig,
@@ -71,11 +72,8 @@ def test_scenario_controller_settings():
     assert scenario_params("proposed").riccati_terminal
     # …and the reference's own clock, the slider's lead on it not capped
     assert scenario_params("std-mpc").max_lead == math.inf == dc.max_lead
-    # …and Algorithm 1's ε (0 for them) alike everywhere, with no band of stickier sticking
-    assert scenario_params("std-mpc").centred_band == 0.0 == dc.centred_band
     pr = scenario_params("proposed")
     assert (pr.d, pr.H_m, pr.epsilon, pr.H) == (3, 3, 0.001, 20)
-    assert pr.centred_band == 0.0  # sticking's larger ε near the centre is an option, off
     assert pr.pose_filter_gain == PushControlParams().pose_filter_gain
     with pytest.raises(ValueError):
         scenario_params("nope")
@@ -285,17 +283,13 @@ def test_a_capped_lead_brings_the_split_table_s_shoves_back_within_5_s():
         assert clock is None or clock > capped[0], (seed, clock, capped)
 
 
-def test_a_centred_contact_is_not_re_centred_on_the_corner_supported_brick():
-    """params.epsilon_centred / centred_band: on the MuJoCo brick with the tracker in the loop,
-    the seed's ε lets the MPC re-centre a contact its estimate cannot tell from centred (seed
-    1: 9 switches after 2 s, each slide overshooting into the next correction); with sticking's
-    ε raised within 3 mm of the centre of friction the straight push meets its target."""
+def test_the_corner_supported_brick_s_straight_push_holds_through_the_cell_s_stream():
+    """On the MuJoCo brick with the tracker reading the sim cell's stream (320 × 240) the
+    straight push meets its target. At 192 × 144 (seed 1: 9 switches after 2 s) the tracked
+    position's error let a slide re-centre a contact the estimate could not tell from
+    centred, and each slide overshot into the next correction."""
     m = run_scenario(
-        "proposed",
-        seed=1,
-        conditions=Conditions(plant="mujoco"),
-        params=replace(PushControlParams(), centred_band=0.003),
-        feedback="tracker",
+        "proposed", seed=1, conditions=Conditions(plant="mujoco"), feedback="tracker"
     ).metrics
     assert m["completed"], m["reason"]
     assert m["mode_switches_after_2s"] <= 4
@@ -304,11 +298,11 @@ def test_a_centred_contact_is_not_re_centred_on_the_corner_supported_brick():
 
 def test_camera_scale_sets_the_tracker_s_stream():
     """``--camera-scale``: the tracker reads the plant rendered at that scale of the 640 × 480
-    sensor (the default is the sim cell's 192 × 144 stream)."""
+    sensor (the default is the sim cell's 320 × 240 stream)."""
     from server.cli.control import _conditions_from_args
 
     args = argparse.Namespace(plant="model", support="corners", split_friction=None)
-    assert _conditions_from_args(args).camera_scale == Conditions().camera_scale == 0.3
-    cond = _conditions_from_args(argparse.Namespace(**vars(args), camera_scale=0.5))
+    assert _conditions_from_args(args).camera_scale == Conditions().camera_scale == STREAM_SCALE
+    cond = _conditions_from_args(argparse.Namespace(**vars(args), camera_scale=0.3))
     m = run_scenario("proposed", seed=0, conditions=replace(SHORT, camera_scale=cond.camera_scale))
-    assert m.metrics["perception"]["image"] == [320, 240]
+    assert m.metrics["perception"]["image"] == [192, 144]

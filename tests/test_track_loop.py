@@ -9,7 +9,7 @@ from control_worker.push.execution import MeasurementAge
 from perception_worker.association import associate, moved
 from perception_worker.tracking import SliderTrack
 from server.protocol import ObjectEstimateMsg, Pose2D, Pose3D, SceneEstimateMsg
-from sim.camera import RgbdCamera, look_at, pusher_body
+from sim.camera import STREAM_SCALE, RgbdCamera, look_at, pusher_body
 from sim.pusher_plant import PlantParams, PusherSliderPlant
 from sim.scene import Scene, make_brick
 
@@ -17,7 +17,7 @@ SIZE = np.array([0.062, 0.082, 0.056])
 
 
 def _camera() -> RgbdCamera:
-    cam = RgbdCamera.scaled(0.3)  # the sim cell's stream profile, 192 x 144
+    cam = RgbdCamera.scaled(STREAM_SCALE)  # the sim cell's stream profile, 320 x 240
     cam.X_WC = look_at(np.array([0.03, 0.0, 0.55]), np.array([0.15, 0.0, 0.0]))
     return cam
 

@@ -412,18 +412,14 @@ class FamilyMPC:
 
     def _bonus(self, p_y: float) -> float:
         """Algorithm 1's ε for the previous mode at the contact coordinate p_y (in the centre-of-
-        friction frame). Sticking keeps ``epsilon``, raised to ``epsilon_centred`` within
-        ``centred_band`` of the centre, where a slide would re-centre a contact the estimate
-        cannot tell from centred. With ``eps_toward_centre`` a slide keeps ε only while it
-        carries the contact toward the face centre (SR lowers p_y, SL raises it): held beyond,
-        it leaves the contact off-centre on the other side, where going straight needs a heading
-        offset and the next correction follows (docs/control.md)."""
+        friction frame). Sticking keeps ``epsilon``. With ``eps_toward_centre`` a slide keeps ε
+        only while it carries the contact toward the face centre (SR lowers p_y, SL raises it):
+        held beyond, it leaves the contact off-centre on the other side, where going straight
+        needs a heading offset and the next correction follows (docs/control.md)."""
         p = self.p
         if self.prev_mode is None:
             return 0.0
-        if self.prev_mode == "ST":
-            return max(p.epsilon, p.epsilon_centred) if abs(p_y) < p.centred_band else p.epsilon
-        if not p.eps_toward_centre:
+        if self.prev_mode == "ST" or not p.eps_toward_centre:
             return p.epsilon
         toward = p_y > 0.0 if self.prev_mode == "SR" else p_y < 0.0
         return p.epsilon if toward else 0.0

@@ -69,16 +69,6 @@ class PushControlParams:
     # ~1.5 mm on the far side, and the heading offset that needs drove the next correction:
     # `proposed` ≤ 4 switches on 77 of 80 seeds instead of 71 (docs/control.md).
     eps_toward_centre: bool = True
-    # …and sticking's ε raised to epsilon_centred while the contact the MPC starts from lies
-    # within centred_band (m) of the centre of friction (not in the seed; 0, the default, is the
-    # seed's ε everywhere). There a slide re-centres a contact the tracker cannot tell from
-    # centred (its filtered p_y is 0.4 mm sd off the true one, 0.8 mm at p95) and overshoots
-    # into the next correction: with a 3 mm band MuJoCo `proposed` seeds 0 and 1 switch once
-    # instead of 7 and 9 times after 2 s. Off by default because it also holds back the slides
-    # that correct a real drift near the centre: an off-axis push to a target then ends 4 mm
-    # beside its line, `goal_missed` (docs/control.md).
-    epsilon_centred: float = 0.003
-    centred_band: float = 0.0
     cone_margin: float = 0.0005  # m/s: sliding families stay this far outside the cone (10 % of ū)
     alpha: float = math.radians(5.0)  # rad/s, angular speed of rotation references (seed §5.3)
     predictor_substeps: int = 5  # RK4 steps per period in the delay predictor
@@ -186,10 +176,8 @@ class PushControlParams:
             problems.append("H must be >= 2")
         if not 1 <= self.H_m <= self.H:
             problems.append("H_m must be in [1, H]")
-        if self.epsilon < 0 or self.epsilon_centred < 0:
-            problems.append("epsilon and epsilon_centred must be >= 0")
-        if self.centred_band < 0:
-            problems.append("centred_band must be >= 0")
+        if self.epsilon < 0:
+            problems.append("epsilon must be >= 0")
         if not (0 < self.u_n_min < self.u_n_max):
             problems.append("need 0 < u_n_min < u_n_max")
         if not self.u_t_min < self.u_t_max:

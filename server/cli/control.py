@@ -101,7 +101,7 @@ def register(groups: Groups) -> None:
         "bench",
         "push",
         "the speed of a lockstep `sim push` with perception in the loop: every period the "
-        "brick and the pusher rod are rendered (192 x 144) and tracked, the MPC steps and the "
+        "brick and the pusher rod are rendered (320 x 240) and tracked, the MPC steps and the "
         "plant moves; prints the real-time factor (simulated s per wall s, and per CPU s of the "
         "process) and the renderer's, tracker's and controller's medians; writes nothing",
         _bench_push,
@@ -218,7 +218,7 @@ def _add_feedback_option(p: argparse.ArgumentParser) -> None:
         choices=("tracker", "noisy-truth"),
         default="tracker",
         help="slider measurement: 'tracker' renders every period and runs the perception "
-        "worker's tracker (192 × 144 unless --camera-scale, 1 period camera latency measured "
+        "worker's tracker (320 × 240 unless --camera-scale, 1 period camera latency measured "
         "from the stamps, 2 of actuation); 'noisy-truth' is the seed's σ = 1 mm / 0.5° "
         "(default tracker)",
     )
@@ -227,8 +227,8 @@ def _add_feedback_option(p: argparse.ArgumentParser) -> None:
         type=float,
         default=None,
         metavar="S",
-        help="tracker: the rendered stream as a scale of the 640 × 480 sensor (default 0.3, "
-        "192 × 144: the sim cell's stream profile; 0.5 is 320 × 240)",
+        help="tracker: the rendered stream as a scale of the 640 × 480 sensor (default 0.5, "
+        "320 × 240: the sim cell's stream profile; 0.3 is 192 × 144)",
     )
 
 

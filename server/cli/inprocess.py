@@ -8,7 +8,7 @@ depth refinement (what the perception worker runs on images from the bus); plan 
 the world's clock.
 
 The push's slider feedback (``feedback``): ``tracker`` (default) renders the cell's camera
-stream every period (192 × 144, the brick and the pusher rod in view, like the sim cell's
+stream every period (320 × 240, the brick and the pusher rod in view, like the sim cell's
 ``cell/camera``) and tracks the pushed brick with the perception worker's code
 (``perception_worker.tracking.SliderTrack``, re-acquired from a scene estimate when lost); the
 estimate reaches the push one period after its capture and the push compensates the delay it
@@ -47,7 +47,6 @@ from server.protocol import (
 from sim.world import SimWorld, SimWorldConfig
 
 FEEDBACKS = ("tracker", "noisy-truth")
-STREAM_SCALE = 0.3  # of the 640 × 480 sensor: the sim cell's cell/camera profile (192 × 144)
 
 
 class InProcessIO:
@@ -265,10 +264,10 @@ class _StreamTracker:
 
     def __init__(self, io: InProcessIO, plan: PushPlanMsg) -> None:
         from perception_worker.tracking import SliderTrack
-        from sim.camera import WIDTH, RgbdCamera
+        from sim.camera import STREAM_SCALE, RgbdCamera
 
         self.io, self.world = io, io.world
-        self.cam = RgbdCamera.scaled(STREAM_SCALE * WIDTH / RgbdCamera().width)
+        self.cam = RgbdCamera.scaled(STREAM_SCALE)
         self.cam.X_WC = self.world.camera.X_WC
         self.rng = np.random.default_rng(np.random.SeedSequence([self.world.cfg.seed, 11]))
         start = np.array([plan.start.x, plan.start.y, plan.start.theta])

@@ -81,7 +81,7 @@ def register(groups: Groups) -> None:
         "--feedback",
         choices=("tracker", "noisy-truth"),
         default="tracker",
-        help="what a push measures the brick by: tracker = the camera stream (192x144, the "
+        help="what a push measures the brick by: tracker = the camera stream (320x240, the "
         "pusher rod in view) tracked by the perception worker's code, its delay measured from "
         "the capture stamps (default); noisy-truth = the true pose with the tracker's noise, "
         "at once (for comparison)",

@@ -388,14 +388,14 @@ def experiments() -> list[Experiment]:
                 in_quick=False,
             )
         )
-    # the straight pushes that miss, with the tracker reading a 320 × 240 stream instead of the
-    # sim cell's 192 × 144: what of the miss is the tracked pose's error
-    for w in (split, worlds["mujoco"]):
+    # the MuJoCo straight push with the tracker reading a 192 × 144 stream instead of the sim
+    # cell's 320 × 240: what the tracked pose's error costs the controller
+    for w in (worlds["mujoco"],):
         exps.append(
             _push(
-                f"push-proposed-{w.slug}-stream-320",
-                f"`proposed`, {w.what}, ident on, the tracker at 320 × 240",
-                f"--scenario proposed {w.before} --feedback tracker --camera-scale 0.5"
+                f"push-proposed-{w.slug}-stream-192",
+                f"`proposed`, {w.what}, ident on, the tracker at 192 × 144",
+                f"--scenario proposed {w.before} --feedback tracker --camera-scale 0.3"
                 f" {ident}{w.after}",
                 STRAIGHT + TRACKING,
                 seeds=w.seeds["proposed"],
@@ -798,7 +798,7 @@ def _speed() -> list[Experiment]:
             key="bench-push",
             area="Speed",
             what="a lockstep `sim push` (proposed, 60 s) with perception in the loop: each period "
-            "a 192 × 144 frame rendered and tracked, the MPC step, the plant",
+            "a 320 × 240 frame rendered and tracked, the MPC step, the plant",
             command="bench push --json",
             figures=(
                 Figure(
@@ -944,9 +944,9 @@ HEADLINE = (
         "straight push on the MuJoCo plant (corner support)",
     ),
     Headline(
-        "push-proposed-mujoco-stream-320",
+        "push-proposed-mujoco-stream-192",
         "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
-        "the same with the tracker at 320 × 240 (`--camera-scale 0.5`)",
+        "the same with the tracker at 192 × 144 (`--camera-scale 0.3`)",
     ),
     Headline(
         "push-disturbance-mujoco-ident-on",
