@@ -397,7 +397,7 @@ def run_scenario(
                 status, reason = "goal_reached", "pushed the full length open loop"
         else:
             x_now = age.advance(x_meas, t - t_cap) if compensate else x_meas
-            step = ctl.step(x_now, t)
+            step = ctl.step(x_now, t, (x_meas, age.periods(t - t_cap)) if compensate else None)
             age.record(step.v_WP)
             u, v_WP, mode, costs, solve_ms = step.u, step.v_WP, step.mode, step.costs, step.solve_ms
             ref = step.x_ref[:3]
@@ -662,7 +662,9 @@ def run_push_targets(
         status, reason, path = "time_limit", "", [plant.true_state[:2].copy()]
         for k in range(int((cond.t_max_factor * nominal + 10.0) / p.Ts)):
             z_now = age.advance(z, k * p.Ts - t_cap) if compensate else z
-            step = ctl.step(z_now, k * p.Ts)
+            step = ctl.step(
+                z_now, k * p.Ts, (z, age.periods(k * p.Ts - t_cap)) if compensate else None
+            )
             age.record(step.v_WP)
             if step.done:
                 status, reason = step.status, step.reason

@@ -135,6 +135,34 @@ def test_controller_identification_is_switchable():
         replace(P, ident_window=1)
 
 
+def test_the_identifier_reads_each_frame_as_captured_with_the_command_before_it():
+    """A measurement carried to the present by the model (``MeasurementAge``) would feed the
+    model's own motion back to the identifier as data: the controller gives it the capture,
+    with the command that ran in the period before the capture, once per frame; a frame
+    skipped breaks its tracks."""
+    ctl = PushController(replace(P, identify=True))
+    ident = ctl.ident
+    assert ident is not None
+    seen: list[tuple[int, np.ndarray, np.ndarray]] = []
+    breaks: list[int] = []
+    ident.observe = lambda z, u_S, slide, in_contact: bool(seen.append((k, z, u_S)))  # type: ignore[method-assign]
+    ident.restart = lambda: breaks.append(k)  # type: ignore[method-assign]
+    cap = [np.array([0.001 * j, 0.0, 0.0, 0.0]) for j in range(20)]  # the frame of period j
+    ctl.reset(cap[0], [(0.3, 0.0)], 0.0)
+    ages = [0] + [1] * 9 + [2] + [1] * 3  # a frame seen twice (age 2), then one skipped
+    decided = []
+    for k, age in enumerate(ages):
+        x_now = cap[k - age] + [0.0, 0.0, 0.0, 0.002]  # carried to the present: not the capture
+        decided.append(ctl.step(x_now, k * P.Ts, (cap[k - age], age)).v_WP)
+    ran = [np.zeros(2)] * P.d + decided  # the command that ran in period j (the delay line)
+    assert [k for k, _, _ in seen] == [k for k in range(2, len(ages)) if k != 10]
+    for k, z, u_S in seen:
+        j = k - ages[k]  # the frame's period
+        np.testing.assert_array_equal(z, cap[j])
+        np.testing.assert_allclose(u_S, ran[j - 1])  # θ = 0: the slider frame is the world's
+    assert breaks == [11]  # frame 9 came after 8, frame 10 never
+
+
 def _closed_loop(params: PushControlParams, truth: PusherSlider, steps: int) -> PushController:
     """The controller pushing a noise-free `truth` (no delay in the world) for `steps` periods."""
     ctl = PushController(params)
@@ -418,12 +446,13 @@ def test_the_controller_moves_its_offset_only_to_the_near_edge_of_the_estimate_s
     on the gap left it 1.5 mm off one sure to 0.1 mm for good)."""
     ctl = PushController(replace(P, identify=True))
     ctl.reset(np.zeros(4), [(0.1, 0.0)], 0.0)
-    ctl.ident = _Estimates(
+    ctl.ident = est = _Estimates(
         [(0.014, 0.003), (0.009, 0.001), (0.011, 0.0005), (0.0105, 0.0001), (0.0115, 0.0001)]
     )
     used = []
     for _ in range(5):
-        ctl._identify(np.zeros(4))
+        est.observe()
+        ctl._adopt()
         used.append(ctl._offset)
     assert used == pytest.approx([0.008, 0.008, 0.010, 0.010, 0.0113])
 
@@ -434,7 +463,8 @@ def test_an_offset_read_from_an_early_heading_drift_is_not_adopted():
     that offset switched the push 11 times after 2 s, against once without identification."""
     ctl = PushController(replace(P, identify=True))
     ctl.reset(np.zeros(4), [(0.1, 0.0)], 0.0)
-    ctl.ident = _Estimates([(0.0027, 0.001), (0.0002, 0.001)])
+    ctl.ident = est = _Estimates([(0.0027, 0.001), (0.0002, 0.001)])
     for _ in range(2):
-        ctl._identify(np.zeros(4))
+        est.observe()
+        ctl._adopt()
         assert ctl._offset == 0.0

@@ -35,6 +35,8 @@ from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import PusherSlider, rot_WS
 from control_worker.push.trajectory import Trajectory, error_in_frame
 
+_RAN_KEEP = 40  # periods of executed commands kept: a measurement older than this is not used
+
 Array = NDArray[np.float64]
 
 FAMILIES = ("ST", "SL", "SR")
@@ -104,6 +106,11 @@ class PushController:
         self._offset = 0.0
         self._slide_fifo: deque[bool] = deque([False] * p.d)
         self._executing_slide = False
+        # what ran in each past period (world command, commanded slide), newest last, and the
+        # period count: the identifier pairs a measurement with the command before its capture
+        self._ran: deque[tuple[Array, bool]] = deque(maxlen=_RAN_KEEP)
+        self._k = 0
+        self._ident_capture: int | None = None  # the period of the last frame identified on
 
     def reset(self, x0, waypoints: Sequence[Sequence[float]], t0: float = 0.0) -> None:
         """Start a push from state x0 through `waypoints` (world (x, y) points, m)."""
@@ -132,6 +139,9 @@ class PushController:
         self._executing = np.zeros(2)  # world command running during the current period
         self._slide_fifo = deque([False] * p.d)
         self._executing_slide = False
+        self._ran.clear()
+        self._k = 0
+        self._ident_capture = None
         self._offset = 0.0
         if self.ident is not None:
             self.ident.reset()
@@ -150,16 +160,31 @@ class PushController:
         if self.params.ident_mpc:
             self.mpc.set_model(model)  # the QPs are updated in place
 
-    def _identify(self, z: Array) -> None:
-        """Feed the identifier the measurement and the command executed up to it; adopt an
-        estimate when it is clear of the value in use: beyond ``ident_adopt_sigmas`` of its
-        own spread, by ``ident_offset_step`` more for o_y, and by ``ident_min_change``
-        (relative) for c and μ_p (those with ``ident_adopt_model`` only)."""
+    def _identify(self, z: Array, age_periods: int) -> None:
+        """Feed the identifier the measurement ``z`` as captured ``age_periods`` ago and the
+        command that ran in the period before its capture (a measurement carried to the
+        present by the model would feed the model's own motion back as data: on the model
+        plant with c × 1.3 and μ_p × 0.8 it read μ_p +12 to +17 % on `disturbance`, +8 to +10 %
+        from the captures). A frame seen again is not used twice, and a frame skipped breaks
+        the tracks."""
+        assert self.ident is not None
+        capture = self._k - age_periods
+        if age_periods >= len(self._ran) or capture == self._ident_capture:
+            return
+        if self._ident_capture is not None and capture != self._ident_capture + 1:
+            self.ident.restart()
+        self._ident_capture = capture
+        v_WP, slide = self._ran[-1 - age_periods]
+        u_S = rot_WS(float(z[2])).T @ v_WP
+        if self.ident.observe(z, u_S, slide, in_contact=True):
+            self._adopt()
+
+    def _adopt(self) -> None:
+        """Adopt the identifier's estimate when it is clear of the value in use: beyond
+        ``ident_adopt_sigmas`` of its own spread, by ``ident_offset_step`` more for o_y, and
+        by ``ident_min_change`` (relative) for c and μ_p (those with ``ident_adopt_model``)."""
         assert self.ident is not None
         p = self.params
-        u_S = rot_WS(float(z[2])).T @ self._executing
-        if not self.ident.observe(z, u_S, self._executing_slide, in_contact=True):
-            return
         est, k = self.ident.estimate(), p.ident_adopt_sigmas
         # the offset moves the contact coordinate the MPC steers by: each wander of an
         # estimate still unsure of itself would be a slide. It moves only when it lies beyond
@@ -213,10 +238,14 @@ class PushController:
         self._jumped = jump
         return self._x_est
 
-    def step(self, x_measured, t: float) -> ControlStep:
+    def step(self, x_measured, t: float, captured: tuple[Any, int] | None = None) -> ControlStep:
+        """One period from the measured state ``x_measured`` = [x, y, θ, p_y] at ``t``.
+        ``captured``: the measurement as captured and its age in periods, when ``x_measured``
+        is it carried to the present (``MeasurementAge``); the identifier reads the capture."""
         if self.trajectory is None:
             raise RuntimeError("PushController.step() before reset()")
         p, traj = self.params, self.trajectory
+        self._k += 1
         x = np.asarray(x_measured, dtype=float).reshape(-1)
         if x.shape != (4,) or not np.all(np.isfinite(x)):
             return self._stop(x, t, "safe_stop", "bad measurement (not 4 finite numbers)", False)
@@ -226,7 +255,8 @@ class PushController:
             self._finished = ("contact_lost", f"|p_y| = {abs(x[3]):.4f} m is beyond the face")
             return self._stop(x, t, *self._finished, True)
         if self.ident is not None:
-            self._identify(x)
+            z, age = (x, 0) if captured is None else (np.asarray(captured[0], float), captured[1])
+            self._identify(z, int(age))
         x_f = self._filter(x)
         event = traj.update(x_f, t)
         if traj.done:
@@ -305,7 +335,9 @@ class PushController:
         (and notes whether that one was a commanded slide, for the identifier)."""
         self._slide_fifo.append(slide)
         self._executing_slide = self._slide_fifo.popleft()
-        return self.delay.push(v_WP)
+        executed = self.delay.push(v_WP)
+        self._ran.append((executed, self._executing_slide))
+        return executed
 
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:
         self._executing = self._push_command(np.zeros(2), False)

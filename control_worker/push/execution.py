@@ -150,6 +150,7 @@ class PushSession:
         x = self._state(pose, p_WP)  # type: ignore[arg-type]
         age = 0.0 if capture_s is None else max(0.0, float(t) - float(capture_s))
         self.ages_s.append(age)
+        captured = (x, self.age.periods(age))
         if age > 0.0:
             x = self.age.advance(x, age)
             pose = (float(x[0]), float(x[1]), float(x[2]) - self.face * np.pi / 2)
@@ -171,7 +172,7 @@ class PushSession:
             self.age.record(v)
             tel = self._telemetry(t, x, x, np.zeros(2), "ST", {}, {"stop": self._failure}, 0.0)
             return v, tel
-        st = self.ctl.step(x, t)
+        st = self.ctl.step(x, t, captured)
         self.age.record(np.asarray(st.v_WP, float))
         self._last = st
         self._last_pose = np.array(pose)

@@ -222,10 +222,10 @@ class PushIdentifier:
         u_S = np.asarray(u_S, dtype=float)
         vn, vt, py = float(u_S[0]), float(u_S[1]), float(z[3])
         if not math.isfinite(float(z.sum())) or not in_contact or vn <= 0.0:
-            self._restart()  # a track must be one unbroken push
+            self.restart()  # a track must be one unbroken push
             return False
         if self._last_z is not None and self._jumped(self._last_z, z):
-            self._restart()  # a shove: the track's start no longer belongs to this push
+            self.restart()  # a shove: the track's start no longer belongs to this push
         first = self._last_z is None
         self._last_z = z
         moved = self._track(z, u_S, bool(commanded_slide))
@@ -246,7 +246,8 @@ class PushIdentifier:
             return True
         return moved
 
-    def _restart(self) -> None:
+    def restart(self) -> None:
+        """Break the open tracks (a gap in the measurements): the next period starts new ones."""
         self._last_z = None
         self._track_z = None
 
