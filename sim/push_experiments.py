@@ -473,7 +473,8 @@ def recovery_times(t: Array, y: Array, shoves, threshold: float = 0.005) -> list
         tw, yw = t[win], np.abs(y[win])
         k = int(np.argmax(yw))
         after = np.nonzero(yw[k:] < threshold)[0]
-        rec = float(tw[k + after[0]] - tw[k]) if after.size else None
+        # on the period clock (t = k Ts): 100 periods are 5.0 s, not 5.000000000000007
+        rec = round(float(tw[k + after[0]] - tw[k]), 9) if after.size else None
         out.append(
             {
                 "t_shove": ts,

@@ -117,6 +117,11 @@ def test_recovery_times():
     rec = recovery_times(t, y, [(5.0, 0.02)])
     assert rec[0]["peak_m"] == pytest.approx(0.02)
     assert rec[0]["recovery_s"] == pytest.approx(math.log(4), abs=0.06)
+    # the log's clock is k · Ts: a recovery of 100 periods is 5 s, within a 5 s target
+    t = np.arange(1200) * 0.05
+    assert t[833] - t[733] > 5.0  # 41.65 and 36.65 s: float arithmetic
+    y = np.where((t >= 36.65) & (t < 41.625), 0.02, 0.0)
+    assert recovery_times(t, y, [(36.0, 0.02)])[0]["recovery_s"] == 5.0
 
 
 def test_cli_sim_push_writes_metrics_and_figures(tmp_path):

@@ -135,9 +135,11 @@ class PushControlParams:
     # m: a period informs μ_p when the slips its candidates predict spread beyond this
     ident_min_slip_spread: float = 0.0001
     # the tracker's heading error as the heading tracks model it, measured in closed loop on
-    # MuJoCo `proposed` (tracker, seed 1): 0.79° sd with a lag-1 correlation of 0.4, counted as
-    # white of (1 + ρ)/(1 − ρ) its variance, and a slow part that does not average out (the
-    # mean over 160 frames still 0.32° sd)
+    # MuJoCo `proposed` (tracker, seed 1) at 192 × 144: 0.79° sd with a lag-1 correlation of
+    # 0.4, counted as white of (1 + ρ)/(1 − ρ) its variance, and a slow part that does not
+    # average out (the mean over 160 frames still 0.32° sd). The sim cell's 320 × 240 stream
+    # is less noisy (0.62° sd, ρ 0.21, slow 0.14°; p_y 0.26 mm sd against 0.71): these bounds,
+    # and ident_py_sigma's, stay on the safe side of it
     ident_heading_white: float = math.radians(1.07)  # rad, 1σ
     ident_heading_slow: float = math.radians(0.35)  # rad, 1σ
     ident_heading_slow_tau: float = 10.0  # s, its correlation time

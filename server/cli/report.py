@@ -969,6 +969,11 @@ HEADLINE = (
         "trajectory on the MuJoCo plant, heading error at P2",
     ),
     Headline(
+        "push-proposed-split-ident-on",
+        "runs with final |y| ≤ 3 mm and ≤ 4 switches after 2 s",
+        "straight push, MuJoCo split-friction table",
+    ),
+    Headline(
         "push-disturbance-split-ident-on",
         "slowest recovery",
         "shove recovery, MuJoCo split-friction table",
@@ -989,12 +994,32 @@ HEADLINE = (
         "the same without online identification",
     ),
     Headline(
+        "push-disturbance-mismatch-ident-on",
+        "slowest recovery",
+        "shove recovery on the same plant, slowest",
+    ),
+    Headline(
+        "push-trajectory-mismatch-ident-on",
+        "worst distance from P2",
+        "trajectory on the same plant, distance from P2",
+    ),
+    Headline(
         "push-trajectory-mismatch-ident-on",
         "identified c ÷ the plant's c (worst)",
         "identified c against the plant's (model plant, c +30 %, trajectory)",
     ),
     Headline(
         "push-trajectory-mismatch-ident-on",
+        "identified μ_p ÷ the plant's μ_p (worst)",
+        "identified μ_p against the plant's (the same runs)",
+    ),
+    Headline(
+        "push-disturbance-mismatch-ident-on",
+        "identified c ÷ the plant's c (worst)",
+        "identified c against the plant's (the same plant, shoves)",
+    ),
+    Headline(
+        "push-disturbance-mismatch-ident-on",
         "identified μ_p ÷ the plant's μ_p (worst)",
         "identified μ_p against the plant's (the same runs)",
     ),
@@ -1180,9 +1205,44 @@ def reliability_table(o: Outcome | None, predicted: str) -> str:
     return "\n".join(lines)
 
 
+# docs/perception.md's bench table: (step, the bench's field without its _ms / _cpu_ms);
+# {stream} is the stream frame's size
+PERCEPTION_BENCH = (
+    ("refinement, closed form (1 ROI render + trimmed LS)", "refine_closed_form"),
+    ("refinement, the seed's search (7 renders)", "refine_search"),
+    ("PnP", "pnp"),
+    ("slider tracking update, 640 × 480 frame", "track_update_depth"),
+    ("slider tracking update, {stream} frame of the cell's stream", "track_update_stream"),
+    ("scene estimate, 1 apple + 3 bricks, simulated DOPE", "scene_estimate_sim_dope"),
+    ("scene estimate, weight-free detectors", "scene_estimate_weight_free"),
+    ("render one 640 × 480 RGB-D frame (sim)", "render_frame"),
+    ("render one {stream} stream frame with the pusher rod (sim)", "render_stream_frame"),
+)
+
+
+def perception_bench_table(o: Outcome | None) -> str:
+    """docs/perception.md: the bench-perception row's medians, wall and CPU, per step."""
+    lines = ["| step | wall median | CPU median |", "|---|---|---|"]
+    if o is None or o.error:
+        return "\n".join([*lines, table_row(["not run" if o is None else o.error, "", ""])])
+    r = o.runs[0]
+    stream = "{} × {}".format(*r["stream_image"])
+    for what, key in PERCEPTION_BENCH:
+        ms, cpu = f"{r[key + '_ms']:.2f} ms", f"{r[key + '_cpu_ms']:.2f} ms"
+        lines.append(table_row([what.format(stream=stream), ms, cpu]))
+    apart = f"{r['closed_form_vs_search_mm']:.1g} mm apart"
+    lines.append(table_row(["closed form vs search, same frame", apart, ""]))
+    return "\n".join(lines)
+
+
 # (document in docs/, table name, its rendering from the experiments' outcomes)
 DOC_TABLES: tuple[tuple[str, str, Callable[[dict[str, Outcome]], str]], ...] = (
     ("control.md", "identification", identification_table),
+    (
+        "perception.md",
+        "perception-bench",
+        lambda done: perception_bench_table(done.get("bench-perception")),
+    ),
     (
         "pick.md",
         "band-reliability",
