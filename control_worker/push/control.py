@@ -165,8 +165,8 @@ class PushController:
         command that ran in the period before its capture (a measurement carried to the
         present by the model would feed the model's own motion back as data: on the model
         plant with c × 1.3 and μ_p × 0.8 it read μ_p +11.9 to +16.9 % on `disturbance`, seeds
-        0–2, and +7.8 to +10.2 % from the captures). A frame seen again is not used twice, and a frame skipped breaks
-        the tracks."""
+        0–2, and +7.8 to +10.2 % from the captures). A frame seen again is not used twice,
+        and a frame skipped breaks the tracks."""
         assert self.ident is not None
         capture = self._k - age_periods
         if age_periods >= len(self._ran) or capture == self._ident_capture:
