@@ -159,10 +159,15 @@ def test_the_docs_tables_are_the_ones_generated_from_the_results() -> None:
     out = ROOT / "docs" / "results"
     outcomes = {e.key: o for e in experiments() if (o := load(e, out)) is not None}
     texts = splice_doc_tables(ROOT / "docs", outcomes)
-    assert {p.name for p in texts} == {"control.md", "pick.md"}
+    assert {p.name for p in texts} == {"control.md", "perception.md", "pick.md"}
     stale = [p.name for p, text in texts.items() if text != p.read_text()]
     assert not stale, f"{stale}: run `pushpick report --render-only --docs docs`"
     assert re.search(r"\| MuJoCo \| `proposed` \| \d of 5;", texts[ROOT / "docs" / "control.md"])
+    # the perception bench's table names the stream's frame size and gives every step
+    bench = texts[ROOT / "docs" / "perception.md"]
+    assert re.search(
+        r"\| slider tracking update, \d+ × \d+ frame of the cell's stream \| [\d.]+ ms", bench
+    )
 
 
 def test_splice_replaces_only_between_the_markers_and_refuses_a_readme_without_them(
