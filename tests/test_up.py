@@ -182,14 +182,15 @@ def scene(c: httpx.Client, cell: str, timeout_s: float = 180.0) -> dict:
 
 
 def _worker_detail(
-    c: httpx.Client, cell: str, role: str, want: str, timeout_s: float = 20.0
+    c: httpx.Client, cell: str, role: str, want: str, at_least: int = 1, timeout_s: float = 20.0
 ) -> dict:
-    """The health detail of a cell's worker once it reports ``want`` as non-zero."""
+    """The health detail of a cell's worker once it reports ``want`` as ``at_least`` (or the
+    last one at the timeout): the listing's health can be a snapshot taken mid-push."""
     deadline = time.monotonic() + timeout_s
     while True:
         ws = [w for w in c.get("/workers").json() if w["cell"] == cell and w["role"] == role]
         detail = (ws[0]["health"] or {}).get("detail", {}) if ws else {}
-        if detail.get(want) or time.monotonic() > deadline:
+        if (detail.get(want) or 0) >= at_least or time.monotonic() > deadline:
             return detail
         time.sleep(0.5)
 
@@ -213,13 +214,14 @@ def test_a_push_runs_on_tracks_and_no_worker_subscribes_to_object_poses(svc: Ser
     with svc.client() as c:
         done, states = push_with_override(c, "cell2")
         assert "executing" in states, (done["state"], done["reason"])
-        control = _worker_detail(c, "cell2", "control", "tracks_used")
-        perception = _worker_detail(c, "cell2", "perception", "frames_tracked")
+        control = _worker_detail(c, "cell2", "control", "tracks_used", at_least=11)
+        perception = _worker_detail(c, "cell2", "perception", "frames_tracked", at_least=11)
     # The push ran on the perception worker's track over the authenticated bus (an ACL that
     # kept the track from the control worker would stop every push "slider track lost").
     assert "slider track lost" not in (done["reason"] or ""), done["reason"]
-    assert control["tracks_used"] > 10, control
-    assert perception["frames_tracked"] > 10, perception
+    why = (done["state"], done["reason"])
+    assert control["tracks_used"] > 10, (why, control)
+    assert perception["frames_tracked"] > 10, (why, perception)
     for role, detail in (("control", control), ("perception", perception)):
         allowed = PERMISSIONS[role].subscribe
         for sub in detail["subscriptions"]:
