@@ -32,6 +32,21 @@ WIDTH, HEIGHT = 640, 480
 STREAM_SCALE = 0.5
 
 
+def _cast(
+    meshes: list[tuple[np.ndarray, np.ndarray]], rays: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Cast ``rays`` (…, 6: origin, direction) at the triangle ``meshes`` (vertices, faces; the
+    geometry id is the index in the list): hit distance, geometry id, primitive normal."""
+    import open3d as o3d  # here: a second to import, and only ray casting needs it
+
+    rc = o3d.t.geometry.RaycastingScene()
+    for v, f in meshes:
+        rc.add_triangles(v, f)  # type: ignore[call-overload]
+    ans = rc.cast_rays(o3d.core.Tensor(np.ascontiguousarray(rays)))  # type: ignore[call-overload]
+    t = ans["t_hit"].numpy()
+    return t, ans["geometry_ids"].numpy().astype(np.int32), ans["primitive_normals"].numpy()
+
+
 def look_at(
     eye: np.ndarray, target: np.ndarray, up: tuple[float, float, float] = (1.0, 0.0, 0.0)
 ) -> np.ndarray:
@@ -221,21 +236,13 @@ class RgbdCamera:
         per camera pose and table (``_background``). The frame equals a full cast."""
         bodies = scene.bodies() + tuple(extra)
         bg = self._background(scene.table_extent)
-        import open3d as o3d  # here: a second to import, and only ray casting needs it
-
-        rc = o3d.t.geometry.RaycastingScene()
-        rc.add_triangles(bg.table_v, _TABLE_FACES)  # type: ignore[call-overload]
-        for b in bodies:
-            rc.add_triangles(b.vertices_W().astype(np.float32), b.faces.astype(np.uint32))  # type: ignore[call-overload]
+        meshes = [(bg.table_v, _TABLE_FACES)]
+        meshes += [(b.vertices_W().astype(np.float32), b.faces.astype(np.uint32)) for b in bodies]
         p = self.X_WC[:3, 3]
         rays = self._rays_W()
         dirs_W = rays[..., 3:]
         idx = self._body_pixels(bodies)
-        sub = rays.reshape(-1, 6)[idx]
-        ans = rc.cast_rays(o3d.core.Tensor(np.ascontiguousarray(sub)))  # type: ignore[call-overload]
-        t_s = ans["t_hit"].numpy()
-        gid_s = ans["geometry_ids"].numpy().astype(np.int32)
-        n_s = ans["primitive_normals"].numpy()
+        t_s, gid_s, n_s = _cast(meshes, rays.reshape(-1, 6)[idx])
         t = bg.t.copy()
         gid = bg.gid.copy()
         t.reshape(-1)[idx] = t_s
@@ -299,15 +306,8 @@ class RgbdCamera:
         tx, ty = key[1]
         corners = [[-tx / 2, -ty / 2], [tx / 2, -ty / 2], [tx / 2, ty / 2], [-tx / 2, ty / 2]]
         table_v = np.array([[x, y, 0.0] for x, y in corners], np.float32)
-        import open3d as o3d  # here: a second to import, and only ray casting needs it
-
-        rc = o3d.t.geometry.RaycastingScene()
-        rc.add_triangles(table_v, _TABLE_FACES)  # type: ignore[call-overload]
         rays = self._rays_W()
-        ans = rc.cast_rays(o3d.core.Tensor(rays))  # type: ignore[call-overload]
-        t = ans["t_hit"].numpy()
-        gid = ans["geometry_ids"].numpy().astype(np.int32)
-        n_W = ans["primitive_normals"].numpy()
+        t, gid, n_W = _cast([(table_v, _TABLE_FACES)], rays)
         hit = np.isfinite(t) & (t < self.z_max)
         cos_in = np.abs(np.einsum("ijk,ijk->ij", n_W, rays[..., 3:])) * self._inv_norm
         shade = 0.35 + 0.65 * np.clip(np.abs(n_W @ _LIGHT), 0.0, 1.0)

@@ -390,18 +390,18 @@ def experiments() -> list[Experiment]:
         )
     # the MuJoCo straight push with the tracker reading a 192 × 144 stream instead of the sim
     # cell's 320 × 240: what the tracked pose's error costs the controller
-    for w in (worlds["mujoco"],):
-        exps.append(
-            _push(
-                f"push-proposed-{w.slug}-stream-192",
-                f"`proposed`, {w.what}, ident on, the tracker at 192 × 144",
-                f"--scenario proposed {w.before} --feedback tracker --camera-scale 0.3"
-                f" {ident}{w.after}",
-                STRAIGHT + TRACKING,
-                seeds=w.seeds["proposed"],
-                in_quick=False,
-            )
+    mujoco = worlds["mujoco"]
+    exps.append(
+        _push(
+            "push-proposed-mujoco-stream-192",
+            f"`proposed`, {mujoco.what}, ident on, the tracker at 192 × 144",
+            f"--scenario proposed {mujoco.before} --feedback tracker --camera-scale 0.3"
+            f" {ident}{mujoco.after}",
+            STRAIGHT + TRACKING,
+            seeds=mujoco.seeds["proposed"],
+            in_quick=False,
         )
+    )
     exps += _ablations()
     exps += [
         _push_targets(plant, fb)
