@@ -8,7 +8,7 @@ Every scenario runs under the same realistic conditions: a loop delay of 3 perio
   — the perception worker's code — tracks the brick in the frame. The frame reaches the
   controller ``frame_latency_periods`` (1) after its capture; the robot's actuation delay is
   the rest of the 3 (2). The controller compensates the delay it measures from the capture
-  stamp (``control_worker.push.execution.MeasurementAge``) and its FIFO the actuation delay;
+  stamp (``PushController.step`` with the frame's age) and its FIFO the actuation delay;
   p_y is the pusher's logged position at capture seen from the tracked pose.
 * ``noisy-truth``: the seed's idealised measurement, true pose + σ = 1 mm / 0.5° white noise,
   with the whole 3-period delay as actuation (the controller's constant d = 3).
@@ -29,7 +29,6 @@ import numpy as np
 from numpy.typing import NDArray
 
 from control_worker.push.control import PushController
-from control_worker.push.execution import MeasurementAge
 from control_worker.push.params import TABLE4_MU_P, TABLE4_W, PushControlParams
 from control_worker.push.trajectory import error_in_frame
 from sim.camera import STREAM_SCALE
@@ -348,7 +347,6 @@ def run_scenario(
         if feedback == "noisy-truth"
         else TrackerFeedback(plant, p, cond, seed, _view_centre(cond.x0, waypoints))
     )
-    age = MeasurementAge(ctl.model, p.d, p.Ts, p.predictor_substeps)
     wall0, cpu0 = time.perf_counter(), time.process_time()
     x_meas, t_cap = fb.measure(0.0)
     ctl.reset(x_meas, waypoints, t0=0.0)
@@ -396,9 +394,7 @@ def run_scenario(
             if done:
                 status, reason = "goal_reached", "pushed the full length open loop"
         else:
-            x_now = age.advance(x_meas, t - t_cap) if compensate else x_meas
-            step = ctl.step(x_now, t, (x_meas, age.periods(t - t_cap)) if compensate else None)
-            age.record(step.v_WP)
+            step = ctl.step(x_meas, t, t - t_cap if compensate else 0.0)
             u, v_WP, mode, costs, solve_ms = step.u, step.v_WP, step.mode, step.costs, step.solve_ms
             ref = step.x_ref[:3]
             seg = step.segment
@@ -654,7 +650,6 @@ def run_push_targets(
             if feedback == "noisy-truth"
             else TrackerFeedback(plant, p, cond, seed, (target[0] / 2, target[1] / 2))
         )
-        age = MeasurementAge(ctl.model, p.d, p.Ts, p.predictor_substeps)
         z, t_cap = fb.measure(0.0)
         ctl.reset(z, [target], t0=0.0)
         traj = ctl.trajectory
@@ -662,11 +657,7 @@ def run_push_targets(
         nominal = r / p.u_nom[0] + abs(float(traj.X[0, 2])) / p.alpha
         status, reason, path = "time_limit", "", [plant.true_state[:2].copy()]
         for k in range(int((cond.t_max_factor * nominal + 10.0) / p.Ts)):
-            z_now = age.advance(z, k * p.Ts - t_cap) if compensate else z
-            step = ctl.step(
-                z_now, k * p.Ts, (z, age.periods(k * p.Ts - t_cap)) if compensate else None
-            )
-            age.record(step.v_WP)
+            step = ctl.step(z, k * p.Ts, k * p.Ts - t_cap if compensate else 0.0)
             if step.done:
                 status, reason = step.status, step.reason
                 break

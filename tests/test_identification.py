@@ -136,10 +136,10 @@ def test_controller_identification_is_switchable():
 
 
 def test_the_identifier_reads_each_frame_as_captured_with_the_command_before_it():
-    """A measurement carried to the present by the model (``MeasurementAge``) would feed the
-    model's own motion back to the identifier as data: the controller gives it the capture,
-    with the command that ran in the period before the capture, once per frame; a frame
-    skipped breaks its tracks."""
+    """A measurement carried to the present by the model would feed the model's own motion
+    back to the identifier as data: the controller gives it the capture, with the command
+    that ran in the period before the capture, once per frame; a frame skipped breaks its
+    tracks."""
     ctl = PushController(replace(P, identify=True))
     ident = ctl.ident
     assert ident is not None
@@ -152,8 +152,7 @@ def test_the_identifier_reads_each_frame_as_captured_with_the_command_before_it(
     ages = [0] + [1] * 9 + [2] + [1] * 3  # a frame seen twice (age 2), then one skipped
     decided = []
     for k, age in enumerate(ages):
-        x_now = cap[k - age] + [0.0, 0.0, 0.0, 0.002]  # carried to the present: not the capture
-        decided.append(ctl.step(x_now, k * P.Ts, (cap[k - age], age)).v_WP)
+        decided.append(ctl.step(cap[k - age], k * P.Ts, age * P.Ts).v_WP)
     ran = [np.zeros(2)] * P.d + decided  # the command that ran in period j (the delay line)
     assert [k for k, _, _ in seen] == [k for k in range(2, len(ages)) if k != 10]
     for k, z, u_S in seen:

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from control_worker.push.execution import MeasurementAge
+from control_worker.push.delay import MeasurementAge
 from perception_worker.association import associate, moved
 from perception_worker.tracking import SliderTrack
 from server.protocol import ObjectEstimateMsg, Pose2D, Pose3D, SceneEstimateMsg

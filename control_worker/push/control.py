@@ -28,14 +28,12 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from control_worker.push.delay import DelayCompensator
+from control_worker.push.delay import DelayCompensator, MeasurementAge
 from control_worker.push.identification import IdentEstimate, PushIdentifier
 from control_worker.push.mpc import FamilyMPC
 from control_worker.push.params import PushControlParams
 from control_worker.push.pusher_slider import PusherSlider, rot_WS
 from control_worker.push.trajectory import Trajectory, error_in_frame
-
-_RAN_KEEP = 40  # periods of executed commands kept: a measurement older than this is not used
 
 Array = NDArray[np.float64]
 
@@ -106,9 +104,10 @@ class PushController:
         self._offset = 0.0
         self._slide_fifo: deque[bool] = deque([False] * p.d)
         self._executing_slide = False
-        # what ran in each past period (world command, commanded slide), newest last, and the
-        # period count: the identifier pairs a measurement with the command before its capture
-        self._ran: deque[tuple[Array, bool]] = deque(maxlen=_RAN_KEEP)
+        # what ran in each past period (world command, commanded slide): a stamped measurement
+        # is carried to the present through it, and the identifier reads the capture with the
+        # command that ran before it; the period count places the captures
+        self.age = MeasurementAge(self.model, 0, p.Ts, p.predictor_substeps)
         self._k = 0
         self._ident_capture: int | None = None  # the period of the last frame identified on
 
@@ -139,7 +138,7 @@ class PushController:
         self._executing = np.zeros(2)  # world command running during the current period
         self._slide_fifo = deque([False] * p.d)
         self._executing_slide = False
-        self._ran.clear()
+        self.age.reset()
         self._k = 0
         self._ident_capture = None
         self._offset = 0.0
@@ -157,6 +156,7 @@ class PushController:
             return
         self.model = model
         self.delay.model = model
+        self.age.model = model
         if self.params.ident_mpc:
             self.mpc.set_model(model)  # the QPs are updated in place
 
@@ -168,13 +168,13 @@ class PushController:
         0–2, and +7.8 to +10.2 % from the captures). A frame seen again is not used twice,
         and a frame skipped breaks the tracks."""
         assert self.ident is not None
-        capture = self._k - age_periods
-        if age_periods >= len(self._ran) or capture == self._ident_capture:
+        capture, before = self._k - age_periods, self.age.ran(age_periods)
+        if before is None or capture == self._ident_capture:
             return
         if self._ident_capture is not None and capture != self._ident_capture + 1:
             self.ident.restart()
         self._ident_capture = capture
-        v_WP, slide = self._ran[-1 - age_periods]
+        v_WP, slide = before
         u_S = rot_WS(float(z[2])).T @ v_WP
         if self.ident.observe(z, u_S, slide, in_contact=True):
             self._adopt()
@@ -238,25 +238,27 @@ class PushController:
         self._jumped = jump
         return self._x_est
 
-    def step(self, x_measured, t: float, captured: tuple[Any, int] | None = None) -> ControlStep:
-        """One period from the measured state ``x_measured`` = [x, y, θ, p_y] at ``t``.
-        ``captured``: the measurement as captured and its age in periods, when ``x_measured``
-        is it carried to the present (``MeasurementAge``); the identifier reads the capture."""
+    def step(self, x_measured, t: float, age_s: float = 0.0) -> ControlStep:
+        """One period at ``t`` from the state ``x_measured`` = [x, y, θ, p_y] measured
+        ``age_s`` ago (a frame's capture stamp, seed 001 §3.3): it is carried to the present
+        through the commands that ran since (``age``), and the FIFO then covers the actuation
+        delay d; the identifier reads the capture itself. ``ControlStep.x_measured`` is the
+        state carried to ``t``."""
         if self.trajectory is None:
             raise RuntimeError("PushController.step() before reset()")
         p, traj = self.params, self.trajectory
         self._k += 1
-        x = np.asarray(x_measured, dtype=float).reshape(-1)
-        if x.shape != (4,) or not np.all(np.isfinite(x)):
-            return self._stop(x, t, "safe_stop", "bad measurement (not 4 finite numbers)", False)
+        z = np.asarray(x_measured, dtype=float).reshape(-1)
+        if z.shape != (4,) or not np.all(np.isfinite(z)):
+            return self._stop(z, t, "safe_stop", "bad measurement (not 4 finite numbers)", False)
+        x = self.age.advance(z, age_s) if age_s > 0.0 else z
         if self._finished is not None:
             return self._stop(x, t, *self._finished, True)
         if abs(x[3]) > p.b / 2.0:
             self._finished = ("contact_lost", f"|p_y| = {abs(x[3]):.4f} m is beyond the face")
             return self._stop(x, t, *self._finished, True)
         if self.ident is not None:
-            z, age = (x, 0) if captured is None else (np.asarray(captured[0], float), captured[1])
-            self._identify(z, int(age))
+            self._identify(z, self.age.periods(age_s))
         x_f = self._filter(x)
         event = traj.update(x_f, t)
         if traj.done:
@@ -336,7 +338,7 @@ class PushController:
         self._slide_fifo.append(slide)
         self._executing_slide = self._slide_fifo.popleft()
         executed = self.delay.push(v_WP)
-        self._ran.append((executed, self._executing_slide))
+        self.age.record(executed, self._executing_slide)
         return executed
 
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:

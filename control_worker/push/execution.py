@@ -10,14 +10,14 @@ so θ_S is unwrapped against the previous period modulo π.
 
 Measured delay (seed 001 §3.3: the delay comes from the vision pipeline): a tracked pose is
 stamped with its frame's capture time. ``step`` takes that stamp; the state at capture (the
-tracked pose and the pusher where it was then) is carried to the present through the commands
-that ran since (``MeasurementAge``), and the controller's FIFO then covers the actuation delay
-``d``. A measurement of age 0 (lockstep, noisy truth) goes to the controller unchanged.
+tracked pose and the pusher where it was then) goes to the controller with its age, which
+carries it to the present through the commands that ran since (``PushController.step``), and
+its FIFO then covers the actuation delay ``d``. A measurement of age 0 (lockstep, noisy truth)
+is used unchanged.
 """
 
 from __future__ import annotations
 
-from collections import deque
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -37,37 +37,6 @@ class PushExecParams:
     )
     target_tol_m: float = 0.012  # the push succeeds if it ends this close to the target
     start_tol_m: float = 0.03  # the tracked object must start this close to the plan's start
-
-
-class MeasurementAge:
-    """The commands that ran in past periods, to carry a stamped measurement to the present.
-
-    ``record(v)`` is called once per period with the command just issued; with an actuation
-    delay of d periods the command that runs during that period is the one issued d periods
-    earlier (zero before the first). ``advance(x, age_s)`` integrates the model from the state
-    measured ``age_s`` ago through the ``round(age_s / Ts)`` commands that ran since."""
-
-    def __init__(self, model: Any, d: int, Ts: float, substeps: int = 5, keep: int = 40) -> None:
-        self.model, self.d, self.Ts, self.substeps = model, int(d), float(Ts), int(substeps)
-        self._issued: deque[np.ndarray] = deque(maxlen=keep + self.d + 1)
-        self._ran: deque[np.ndarray] = deque(maxlen=keep)
-        self.last_age_periods = 0
-
-    def periods(self, age_s: float) -> int:
-        return max(0, int(round(age_s / self.Ts)))
-
-    def advance(self, x: np.ndarray, age_s: float) -> np.ndarray:
-        n = min(self.periods(age_s), len(self._ran))
-        self.last_age_periods = n
-        x = np.asarray(x, float).copy()
-        for v in list(self._ran)[len(self._ran) - n :]:
-            x = self.model.integrate(x, v, self.Ts, self.substeps, world=True)
-        return x
-
-    def record(self, v_WP: np.ndarray) -> None:
-        self._issued.append(np.asarray(v_WP, float).copy())
-        k = len(self._issued) - 1 - self.d
-        self._ran.append(self._issued[k].copy() if k >= 0 else np.zeros(2))
 
 
 def face_of(plan: PushPlanMsg) -> int:
@@ -100,8 +69,6 @@ class PushSession:
         if controller is not None and controller.params != self.control:
             raise ValueError("the controller was built for other parameters than this push's")
         self.ctl = controller or PushController(self.control)
-        c2 = self.control
-        self.age = MeasurementAge(self.ctl.model, c2.d, c2.Ts, c2.predictor_substeps)
         self.ages_s: list[float] = []
         self._theta: float | None = None
         self._seq = 0
@@ -150,11 +117,7 @@ class PushSession:
         x = self._state(pose, p_WP)  # type: ignore[arg-type]
         age = 0.0 if capture_s is None else max(0.0, float(t) - float(capture_s))
         self.ages_s.append(age)
-        captured = (x, self.age.periods(age))
-        if age > 0.0:
-            x = self.age.advance(x, age)
-            pose = (float(x[0]), float(x[1]), float(x[2]) - self.face * np.pi / 2)
-        if self._t0 is None:
+        if self._t0 is None:  # (nothing has run yet to carry the first measurement through)
             self._t0 = t
             off = float(np.hypot(pose[0] - self.plan.start.x, pose[1] - self.plan.start.y))
             if off > self.p.start_tol_m:
@@ -168,14 +131,12 @@ class PushSession:
                 ]
                 self.ctl.reset(x, wps, t)
         if self._failure:
-            v = np.zeros(2)
-            self.age.record(v)
             tel = self._telemetry(t, x, x, np.zeros(2), "ST", {}, {"stop": self._failure}, 0.0)
-            return v, tel
-        st = self.ctl.step(x, t, captured)
-        self.age.record(np.asarray(st.v_WP, float))
+            return np.zeros(2), tel
+        st = self.ctl.step(x, t, age)
+        x = st.x_measured  # carried to the present
         self._last = st
-        self._last_pose = np.array(pose)
+        self._last_pose = np.array([x[0], x[1], x[2] - self.face * np.pi / 2])
         self.max_abs_py = max(self.max_abs_py, abs(float(x[3])))
         costs = {
             k: (None if v is None else float(v))
