@@ -23,18 +23,18 @@ P = replace(PushControlParams(), mu_p=TABLE4_MU_P)
 QUIET = replace(P, ident_py_sigma=1e-5)
 
 
-def _drive(ident: PushIdentifier, truth: PusherSlider, commands, x0, offset=0.0):
+def _drive(ident: PushIdentifier, truth: PusherSlider, commands, x0, offset=0.0, slide=False):
     """Feed the identifier a noise-free push of `truth` (centre of friction at `offset`)."""
     x = np.asarray(x0, dtype=float)
-    ident.observe(x, np.zeros(2), in_contact=False)  # a new push: a new window
-    ident.observe(x, np.asarray(commands[0]), in_contact=True)
+    ident.observe(x, np.zeros(2), False, in_contact=False)  # a new push: a new window
+    ident.observe(x, np.asarray(commands[0]), slide, in_contact=True)
     for u in commands:
         xs = x.copy()
         xs[3] -= offset
         xs = truth.integrate(xs, rot_WS(float(x[2])) @ np.asarray(u), P.Ts, 5, world=True)
         xs[3] += offset
         x = xs
-        ident.observe(x, np.asarray(u), in_contact=True)
+        ident.observe(x, np.asarray(u), slide, in_contact=True)
     return x
 
 
@@ -49,7 +49,7 @@ def test_identifies_c_and_mu_p_of_a_mismatched_model():
     assert ident.c == pytest.approx(truth.c, rel=0.03)
     # … slides along the face inform μ_p
     for py in (0.015, -0.015, 0.01, -0.01):
-        _drive(ident, truth, [(0.005, -math.copysign(0.012, py))] * 11, (0, 0, 0, py))
+        _drive(ident, truth, [(0.005, -math.copysign(0.012, py))] * 11, (0, 0, 0, py), slide=True)
     assert ident.estimate().updates_mu >= 3
     assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
@@ -60,12 +60,12 @@ def test_slides_seen_before_c_is_known_are_rescored_once_it_is():
     truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
     ident = PushIdentifier(QUIET)
     for py in (0.015, -0.015, 0.01, -0.01):
-        _drive(ident, truth, [(0.005, -math.copysign(0.012, py))] * 11, (0, 0, 0, py))
-    assert ident.c < 0.9 * truth.c  # four short slides do not tell c yet
+        _drive(ident, truth, [(0.005, -math.copysign(0.012, py))] * 11, (0, 0, 0, py), slide=True)
+    assert ident.c == P.model().c  # slides do not measure c
     x = _drive(ident, truth, [(0.005, 0.0)] * 120, (0.0, 0.0, 0.0, 0.01))
     _drive(ident, truth, [(0.005, 0.0)] * 60, (x[0], x[1], x[2], -0.01))
     assert ident.c == pytest.approx(truth.c, rel=0.03)
-    _drive(ident, truth, [(0.005, -0.012)] * 11, (0, 0, 0, 0.015))
+    _drive(ident, truth, [(0.005, -0.012)] * 11, (0, 0, 0, 0.015), slide=True)
     assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
 
@@ -75,10 +75,10 @@ def test_each_candidate_s_turn_is_the_sticking_map_within_its_cone():
     dropped a term of the right edge's numerator, for 46 of the 779 candidates here)."""
     ident = PushIdentifier(P)
     z0 = np.array([0.0, 0.0, 0.0, 0.012])
-    ident.observe(z0, np.array([0.005, 0.0]), in_contact=True)  # opens the track
+    ident.observe(z0, np.array([0.005, 0.0]), False, in_contact=True)  # opens the track
     u = np.array([0.006, 0.004])  # outside some candidates' cones, inside others'
     turn0 = ident._turn.copy()
-    ident.observe(z0 + np.array([0.0003, 0.0, 0.0, 0.0]), u, in_contact=True)
+    ident.observe(z0 + np.array([0.0003, 0.0, 0.0, 0.0]), u, False, in_contact=True)
     pyc = z0[3] - ident._cand_oy
     g_l, g_r = cone_edges(ident._cand_c2, P.model().p_x, ident.mu_p, pyc)
     vt = np.clip(u[1], g_r * u[0], g_l * u[0])
@@ -103,7 +103,7 @@ def test_estimates_stay_within_physical_bounds_and_need_excitation():
     assert ident.estimate().updates_c == 0 and ident.c == pytest.approx(c0)
     # absurd data (the slider spinning hard) cannot push c outside its bounds
     for k in range(40):
-        ident.observe(np.array([0.0, 0.0, 0.2 * k, 0.02]), np.array([0.005, 0.0]), True)
+        ident.observe(np.array([0.0, 0.0, 0.2 * k, 0.02]), np.array([0.005, 0.0]), False, True)
     lo, hi = P.ident_c_bounds
     assert lo * c0 <= ident.c <= hi * c0
     assert abs(ident.offset_y) <= P.b / 4
@@ -145,7 +145,7 @@ def test_the_identifier_reads_each_frame_as_captured_with_the_command_before_it(
     assert ident is not None
     seen: list[tuple[int, np.ndarray, np.ndarray]] = []
     breaks: list[int] = []
-    ident.observe = lambda z, u_S, in_contact: bool(seen.append((k, z, u_S)))  # type: ignore[method-assign]
+    ident.observe = lambda z, u_S, slide, in_contact: bool(seen.append((k, z, u_S)))  # type: ignore[method-assign]
     ident.restart = lambda: breaks.append(k)  # type: ignore[method-assign]
     cap = [np.array([0.001 * j, 0.0, 0.0, 0.0]) for j in range(20)]  # the frame of period j
     ctl.reset(cap[0], [(0.3, 0.0)], 0.0)
@@ -201,7 +201,7 @@ def test_a_shove_is_not_read_as_a_centre_of_friction_offset():
     x = x + np.array([0.0, 0.024, 0.0, -0.024])
     for _ in range(32):  # the pusher keeps pushing through the shove
         x = P.model().integrate(x, rot_WS(float(x[2])) @ np.array([0.005, 0.0]), P.Ts, 5, True)
-        ident.observe(x, np.array([0.005, 0.0]), in_contact=True)
+        ident.observe(x, np.array([0.005, 0.0]), False, in_contact=True)
     assert abs(ident.offset_y) < 0.001
 
 
@@ -225,61 +225,40 @@ def test_tracker_noise_on_a_straight_push_does_not_move_c():
     ident = PushIdentifier(P)
     x = np.zeros(4)
     u = np.array([0.005, 0.0])
-    ident.observe(x, np.zeros(2), in_contact=False)
+    ident.observe(x, np.zeros(2), False, in_contact=False)
     for _ in range(300):
         x = P.model().integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
         noise = rng.normal(0.0, 1.0, 4) * np.array([0.001, 0.001, math.radians(0.5), 0.001])
-        ident.observe(x + noise, u, in_contact=True)
+        ident.observe(x + noise, u, False, in_contact=True)
     assert ident.estimate().updates_offset > 20
     assert ident.c == pytest.approx(P.model().c, rel=0.02)
     assert abs(ident.offset_y) < 0.002
 
 
-def _noisy_slides(
-    ident: PushIdentifier, truth: PusherSlider, pys, u, seed: int, noise: float = 1.0
-) -> None:
+def _noisy_slides(ident: PushIdentifier, truth: PusherSlider, pys, u, seed: int) -> None:
     """Commanded slides of 11 periods from each start p_y in ``pys``, towards the face's
-    centre (u = (v_n, |v_t|)), seen through a tracker's noise (``noise`` × 1 mm on p_y and
-    0.5° on the heading)."""
+    centre (u = (v_n, |v_t|)), seen through a tracker's noise (1 mm on p_y, 0.5° heading)."""
     rng = np.random.default_rng(seed)
     for py in pys:
         x = np.array([0.0, 0.0, 0.0, py])
         cmd = np.array([u[0], -math.copysign(u[1], py)])
-        ident.observe(x, np.zeros(2), in_contact=False)
+        ident.observe(x, np.zeros(2), False, in_contact=False)
         for _ in range(11):
             x = truth.integrate(x, rot_WS(float(x[2])) @ cmd, P.Ts, 5, world=True)
-            dth, dpy = noise * rng.normal(0, math.radians(0.5)), noise * rng.normal(0, 1e-3)
-            noisy = x + np.array([0.0, 0.0, dth, dpy])
-            ident.observe(noisy, cmd, in_contact=True)
+            noisy = x + np.array([0, 0, rng.normal(0, math.radians(0.5)), rng.normal(0, 1e-3)])
+            ident.observe(noisy, cmd, True, in_contact=True)
 
 
-def test_commanded_slides_measure_c():
-    """A heading track runs on through commanded slides: a slide turns the slider by its
-    cone's edge, which depends on c, so noise-free slides of a slider whose c is 1.3 × the
-    model's tell most of that c, within twelve short slides (tracks broken at each slide left
-    c at the model's: on the model plant
-    with c × 1.3, `disturbance`, c read +4.3 to +7.6 % and μ_p +7.8 to +10.2 %)."""
-    truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
-    ident = PushIdentifier(QUIET)
-    _noisy_slides(ident, truth, (0.015, -0.015, 0.01, -0.01) * 3, (0.01, 0.02), seed=3, noise=0.0)
-    assert ident.estimate().updates_c > 0
-    assert ident.c == pytest.approx(truth.c, rel=0.1)  # from the model's, 23 % below it
-    assert abs(ident.offset_y) < 2e-4
-
-
-def test_noisy_slides_move_c_and_the_offset_only_within_their_spread():
-    """Slides seen through the tracker's noise (1 mm on p_y, 0.5° heading) inform μ_p and c;
-    the slider here has the model's own c and no offset, and neither estimate may leave its
-    own 2 σ band (the controller adopts nothing inside it)."""
+def test_a_slide_informs_mu_p_but_holds_c_and_the_offset():
+    """In a slide the brick's contact point moves with the pusher less the slip, measured from
+    two noisy p_y readings: 1 mm of tracker noise on a 10 mm slip read as a turn moved c (to its
+    lower bound on MuJoCo). A window with a commanded slide updates μ_p only."""
     truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p)  # the model's own c: nothing to learn
-    for seed in range(4):
-        ident = PushIdentifier(P)
-        pys = (0.015, -0.015, 0.01, -0.01) * 3
-        _noisy_slides(ident, truth, pys, (0.01, 0.02), seed=3 + 10 * seed)
-        est = ident.estimate()
-        assert est.updates_mu >= 6
-        assert abs(est.c - truth.c) < P.ident_adopt_sigmas * est.c_sigma
-        assert abs(est.offset_y) < P.ident_adopt_sigmas * est.offset_sigma
+    ident = PushIdentifier(P)
+    _noisy_slides(ident, truth, (0.015, -0.015, 0.01, -0.01) * 3, (0.01, 0.02), seed=3)
+    est = ident.estimate()
+    assert est.updates_mu >= 6
+    assert (est.c, est.offset_y, est.updates_c) == (P.model().c, 0.0, 0)
 
 
 @pytest.mark.parametrize("seed", range(4))
@@ -288,24 +267,21 @@ def test_mu_p_through_the_tracker_s_noise_is_read_from_every_frame_of_a_push(see
     with the tracker's 1 mm. Scored from the two frames at a window's ends, μ_p read −30 to
     +23 % on the model plant with c × 1.3 and μ_p × 0.8 (disturbance, seeds 0–4); p_y does not
     move while the contact sticks, so the frames around a slide pin its ends, and a filter over
-    every frame reads μ_p within 10 % with c known. The slides also tell c, and through 1 mm
-    on p_y it wanders within its spread (up to 1.1 σ, 10 %): μ_p follows it along the ridge of
-    (c, μ_p) and stays within its own 2 σ and 20 %."""
+    every frame reads μ_p within 10 % (c known here: the turns tell it, the slides do not)."""
     truth = PusherSlider(P.a, P.b, 0.8 * P.mu_p, c=1.3 * P.model().c)
     ident = PushIdentifier(replace(P, c=truth.c))  # the model's c is the truth's
     rng = np.random.default_rng(seed)
     x = np.array([0.0, 0.0, 0.0, 0.0])
-    ident.observe(x, np.zeros(2), in_contact=False)
+    ident.observe(x, np.zeros(2), False, in_contact=False)
     for k in range(48):  # 48 corrections: stick 1 s, slide 0.4 s beyond the cone, each way
         side = 1.0 if k % 2 else -1.0
-        for cmd, n in (((0.005, 0.0), 20), ((0.01, side * 0.006), 8)):
+        for cmd, slide, n in (((0.005, 0.0), False, 20), ((0.01, side * 0.006), True, 8)):
             for _ in range(n):
                 x = truth.integrate(x, rot_WS(float(x[2])) @ np.asarray(cmd), P.Ts, 5, world=True)
                 noisy = x + np.array([0.0, 0.0, 0.0, rng.normal(0.0, 1e-3)])
-                ident.observe(noisy, np.asarray(cmd), in_contact=True)
-    est = ident.estimate()
-    assert est.updates_mu >= 40  # about one posterior with news per slide
-    assert abs(est.mu_p - truth.mu_p) < min(P.ident_adopt_sigmas * est.mu_sigma, 0.2 * truth.mu_p)
+                ident.observe(noisy, np.asarray(cmd), slide, in_contact=True)
+    assert ident.estimate().updates_mu >= 40  # about one posterior with news per slide
+    assert ident.mu_p == pytest.approx(truth.mu_p, rel=0.1)
 
 
 def test_the_contact_filters_batches_are_the_plain_recursion():
@@ -315,14 +291,14 @@ def test_the_contact_filters_batches_are_the_plain_recursion():
     ident = PushIdentifier(P)
     rng = np.random.default_rng(4)
     py = 0.004
-    ident.observe(np.array([0.0, 0.0, 0.0, py]), np.zeros(2), in_contact=False)
+    ident.observe(np.array([0.0, 0.0, 0.0, py]), np.zeros(2), False, in_contact=False)
     periods = []
     for k in range(137):  # sticking, slides each way and a restart
         u = np.array([0.004 + 0.006 * rng.random(), rng.normal(0.0, 0.004)])
         if k == 70:
-            ident.observe(np.array([0.0, 0.0, 0.0, py]), np.zeros(2), in_contact=False)
+            ident.observe(np.array([0.0, 0.0, 0.0, py]), np.zeros(2), False, in_contact=False)
         py = float(np.clip(py + rng.normal(0.0, 0.0004), -0.02, 0.02))
-        ident.observe(np.array([0.0, 0.0, 0.0, py]), u, in_contact=True)
+        ident.observe(np.array([0.0, 0.0, 0.0, py]), u, bool(abs(u[1]) > 0.003), in_contact=True)
         periods.append((py, u))
     tracks = ident._contact
     cost, r0 = tracks.cost(tracks._oy, tracks.r0 + 1)
@@ -370,12 +346,12 @@ def test_the_tracker_s_heading_noise_on_a_straight_push_does_not_collapse_c():
     ident = PushIdentifier(P)
     x = np.zeros(4)
     u = np.array([0.005, 0.0])
-    ident.observe(x, np.zeros(2), in_contact=False)
+    ident.observe(x, np.zeros(2), False, in_contact=False)
     for _ in range(600):
         x = P.model().integrate(x, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
         dth = rng.normal(0.0, math.radians(1.0))
         seen = x + np.array([0.0, 0.0, dth, -P.model().p_x * dth])
-        ident.observe(seen, u, in_contact=True)
+        ident.observe(seen, u, False, in_contact=True)
     est = ident.estimate()
     assert est.updates_c == 0
     # without a commanded turn c may wander within its own spread, but not beyond it (the
@@ -426,7 +402,7 @@ def test_a_large_offset_is_adopted_within_six_seconds_and_a_slow_heading_error_i
         noise = _coloured_heading_noise(rng, 300)
         ident = PushIdentifier(P)
         x = np.zeros(4)
-        ident.observe(x, np.zeros(2), in_contact=False)
+        ident.observe(x, np.zeros(2), False, in_contact=False)
         claimed = []
         for k in range(300):
             xs = x.copy()
@@ -434,7 +410,7 @@ def test_a_large_offset_is_adopted_within_six_seconds_and_a_slow_heading_error_i
             xs = truth.integrate(xs, rot_WS(float(x[2])) @ u, P.Ts, 5, world=True)
             xs[3] += offset
             x = xs
-            ident.observe(x + np.array([0.0, 0.0, noise[k], 0.0]), u, in_contact=True)
+            ident.observe(x + np.array([0.0, 0.0, noise[k], 0.0]), u, False, in_contact=True)
             est = ident.estimate()
             claimed.append(abs(est.offset_y) > max(0.002, P.ident_adopt_sigmas * est.offset_sigma))
         if offset:

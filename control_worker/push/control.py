@@ -20,6 +20,7 @@ Nothing here raises on bad measurements: the step carries a safe-stop command an
 from __future__ import annotations
 
 import math
+from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -101,9 +102,11 @@ class PushController:
         self._model0 = self.model
         self.ident = PushIdentifier(p, self.model) if p.identify else None
         self._offset = 0.0
-        # the world command that ran in each past period: a stamped measurement is carried to
-        # the present through them, and the identifier reads the capture with the command that
-        # ran before it; the period count places the captures
+        self._slide_fifo: deque[bool] = deque([False] * p.d)
+        self._executing_slide = False
+        # what ran in each past period (world command, commanded slide): a stamped measurement
+        # is carried to the present through it, and the identifier reads the capture with the
+        # command that ran before it; the period count places the captures
         self.age = MeasurementAge(self.model, 0, p.Ts, p.predictor_substeps)
         self._k = 0
         self._ident_capture: int | None = None  # the period of the last frame identified on
@@ -133,6 +136,8 @@ class PushController:
         self._x_est = None
         self._jumped = False
         self._executing = np.zeros(2)  # world command running during the current period
+        self._slide_fifo = deque([False] * p.d)
+        self._executing_slide = False
         self.age.reset()
         self._k = 0
         self._ident_capture = None
@@ -163,14 +168,15 @@ class PushController:
         0–2, and +7.8 to +10.2 % from the captures). A frame seen again is not used twice,
         and a frame skipped breaks the tracks."""
         assert self.ident is not None
-        capture, v_WP = self._k - age_periods, self.age.ran(age_periods)
-        if v_WP is None or capture == self._ident_capture:
+        capture, before = self._k - age_periods, self.age.ran(age_periods)
+        if before is None or capture == self._ident_capture:
             return
         if self._ident_capture is not None and capture != self._ident_capture + 1:
             self.ident.restart()
         self._ident_capture = capture
+        v_WP, slide = before
         u_S = rot_WS(float(z[2])).T @ v_WP
-        if self.ident.observe(z, u_S, in_contact=True):
+        if self.ident.observe(z, u_S, slide, in_contact=True):
             self._adopt()
 
     def _adopt(self) -> None:
@@ -263,7 +269,7 @@ class PushController:
         dx0 = traj.error(self._shift(x_hat, -1.0), t_pred, p.max_lead)
         sol = self.mpc.solve(dx0, traj.horizon_velocities(t_pred, p.H, p.Ts), self._offset)
         if not sol.feasible:
-            self._executing = self._push_command(np.zeros(2))
+            self._executing = self._push_command(np.zeros(2), False)
             return self._make(
                 x,
                 t,
@@ -279,7 +285,7 @@ class PushController:
                 sol.reason,
             )
         v_WP = rot_WS(float(x_hat[2])) @ sol.u  # executed d periods from now, at θ̂
-        self._executing = self._push_command(v_WP)
+        self._executing = self._push_command(v_WP, sol.mode in ("SL", "SR"))
         status = "tracking"
         reason = event.reason if event.status == "tracking" else f"{event.status}: {event.reason}"
         return self._make(
@@ -326,14 +332,17 @@ class PushController:
             reason=reason,
         )
 
-    def _push_command(self, v_WP: Array) -> Array:
-        """Queue a command in the delay line; returns the one executed in the next period."""
+    def _push_command(self, v_WP: Array, slide: bool) -> Array:
+        """Queue a command in the delay line; returns the one executed in the next period
+        (and notes whether that one was a commanded slide, for the identifier)."""
+        self._slide_fifo.append(slide)
+        self._executing_slide = self._slide_fifo.popleft()
         executed = self.delay.push(v_WP)
-        self.age.record(executed)
+        self.age.record(executed, self._executing_slide)
         return executed
 
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:
-        self._executing = self._push_command(np.zeros(2))
+        self._executing = self._push_command(np.zeros(2), False)
         self.mpc.reset()
         xs = x if x.shape == (4,) else np.full(4, np.nan)
         return self._make(

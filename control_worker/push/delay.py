@@ -82,18 +82,19 @@ class DelayCompensator:
 class MeasurementAge:
     """The commands that ran in past periods, to carry a stamped measurement to the present.
 
-    ``record(v)`` is called once per period with the command just issued; with an actuation
-    delay of d periods the command that runs during that period is the one issued d periods
-    earlier (zero before the first). ``advance(x, age_s)`` integrates the model from the state
-    measured ``age_s`` ago through the ``round(age_s / Ts)`` commands that ran since; ``ran(n)``
-    is the command that ran in the period ending n periods ago."""
+    ``record(v, slide)`` is called once per period with the command just issued (and whether
+    it is a commanded slide); with an actuation delay of d periods the command that runs during
+    that period is the one issued d periods earlier (zero before the first). ``advance(x,
+    age_s)`` integrates the model from the state measured ``age_s`` ago through the
+    ``round(age_s / Ts)`` commands that ran since; ``ran(n)`` is the command (and its slide
+    flag) that ran in the period ending n periods ago."""
 
     def __init__(
         self, model: PusherSlider, d: int, Ts: float, substeps: int = 5, keep: int = 40
     ) -> None:
         self.model, self.d, self.Ts, self.substeps = model, int(d), float(Ts), int(substeps)
-        self._issued: deque[Array] = deque(maxlen=keep + self.d + 1)
-        self._ran: deque[Array] = deque(maxlen=keep)
+        self._issued: deque[tuple[Array, bool]] = deque(maxlen=keep + self.d + 1)
+        self._ran: deque[tuple[Array, bool]] = deque(maxlen=keep)
         self.last_age_periods = 0
 
     def reset(self) -> None:
@@ -109,15 +110,15 @@ class MeasurementAge:
         n = min(self.periods(age_s), len(self._ran))
         self.last_age_periods = n
         x = np.asarray(x, float).copy()
-        for v in list(self._ran)[len(self._ran) - n :]:
+        for v, _ in list(self._ran)[len(self._ran) - n :]:
             x = self.model.integrate(x, v, self.Ts, self.substeps, world=True)
         return x
 
-    def ran(self, n: int) -> Array | None:
-        """The command of the period ending n periods ago (None if not kept)."""
+    def ran(self, n: int) -> tuple[Array, bool] | None:
+        """The command and slide flag of the period ending n periods ago (None if not kept)."""
         return self._ran[-1 - n] if 0 <= n < len(self._ran) else None
 
-    def record(self, v_WP: Array) -> None:
-        self._issued.append(np.asarray(v_WP, float).copy())
+    def record(self, v_WP: Array, slide: bool = False) -> None:
+        self._issued.append((np.asarray(v_WP, float).copy(), bool(slide)))
         k = len(self._issued) - 1 - self.d
-        self._ran.append(self._issued[k] if k >= 0 else np.zeros(2))
+        self._ran.append(self._issued[k] if k >= 0 else (np.zeros(2), False))

@@ -9,19 +9,17 @@ Three parameters of the quasi-static model (``pusher_slider``) are estimated dur
   the model it linearises is centred on the centre of friction (the bias term);
 * the pusher–slider friction **μ_p**.
 
-c and o_y — every tracked heading of each unbroken push (a *heading track*). While the
-contact sticks, the turn rate is θ̇ = (p_x v_t − p'_y v_n) / (c² + p_x² + p'_y²) with
-p_x = −a/2, p'_y = p_y − o_y and (v_n, v_t) the pusher's velocity in S; a command outside a
-candidate's motion cone slides, and that candidate's slider turns by the cone's edge. For
-every candidate (c, o_y) on a grid (log-spaced c within ``ident_c_bounds`` × the
-uniform-pressure value, |o_y| ≤ b/4) the heading that map predicts from the track's first one
-is accumulated from the executed commands and the measured p_y, and each candidate's residual
-against the tracked heading is run through one Kalman filter whose state is the track's
-unknown start heading and the tracker's slow heading error (its covariance does not depend on
-the data, so it is the same for all candidates); the candidate's cost is the sum of its
-normalised innovations, its −2 log likelihood. The posterior (a log-normal prior on c around
-the model's, ±50 %, and ±1 cm on o_y) gives the estimates (each parameter's marginal maximum)
-and their spread.
+c and o_y — every tracked heading of each unbroken sticking push (a *heading track*). While
+the contact sticks, the turn rate is θ̇ = (p_x v_t − p'_y v_n) / (c² + p_x² + p'_y²) with
+p_x = −a/2, p'_y = p_y − o_y and (v_n, v_t) the pusher's velocity in S. For every candidate
+(c, o_y) on a grid (log-spaced c within ``ident_c_bounds`` × the uniform-pressure value,
+|o_y| ≤ b/4) the heading that map predicts from the track's first one is accumulated from the
+executed commands and the measured p_y, and each candidate's residual against the tracked
+heading is run through one Kalman filter whose state is the track's unknown start heading
+and the tracker's slow heading error (its covariance does not depend on the data, so it is
+the same for all candidates); the candidate's cost is the sum of its normalised innovations,
+its −2 log likelihood. The posterior (a log-normal prior on c around the model's, ±50 %, and
+±1 cm on o_y) gives the estimates (each parameter's marginal maximum) and their spread.
 
 Why every frame and not a difference of two headings: the offset shows only as a slow turn
 (1 mm of it turns the brick about 0.1° over a 2.5 mm push, a fifth of the tracker's heading
@@ -41,7 +39,7 @@ of its normalised innovations (``_ContactTracks``). With a log-normal prior on t
 μ_p (±50 %), the posterior at the heading tracks' c (between the two rows around it) gives
 μ_p as its peak; its spread (``mu_sigma``) adds c's along the ridge of (c, μ_p) that a cone
 fixes, so a push that has not measured c does not claim to know μ_p either. Why c from the
-headings and not from the slips too: on MuJoCo the slips alone fit c 25 % below the turns' and
+turns and not from the slides too: on MuJoCo the slides alone fit c 25 % below the turns' and
 μ_p 20 % low with it. Why a filter over every frame and not the slip between two frames: p_y
 does not move while the contact sticks, so the frames before and after a slide pin its ends
 to a fraction of the tracker's 1 mm; two-frame windows read μ_p −30 to +23 % on the model
@@ -49,17 +47,14 @@ plant with c × 1.3 and μ_p × 0.8 (`disturbance`, seeds 0–4), the filter +1.
 
 A contact track, and a heading track, is one unbroken push: it restarts when the contact
 opens, the pusher stops or the slider jumps between two periods by more than ``filter_jump`` (a
-shove: a window across it read a 24 mm "slip" as centre-of-friction offset). A heading track
-runs on through commanded slides, whose turns measure c; a slide's turn counts only to within
-30 % (``_SLIDE_TURN_ERROR``, the edge of a cone whose μ_p is still being estimated), taken up
-by the track's start heading. On the model plant with c × 1.3 and μ_p × 0.8 (`disturbance`,
-tracker, seeds 0–2) c then reads within 1.6 % and μ_p within 3.3 %, where tracks broken at
-each slide read c +4.3 to +7.6 % and μ_p +7.8 to +10.2 % (μ_p follows c along its ridge).
-Updates need excitation by construction — a candidate's cost only separates from another's
-where their predictions differ; μ_p's posterior is recomputed at most once per
-``ident_window`` periods, when a period's slips at the μ grid's ends spread beyond
-``ident_min_slip_spread``, and when c has moved. Estimates stay within their grids' physical
-bounds. Nothing here knows the plant: only what a tracker and the robot report.
+shove: a window across it read a 24 mm "slip" as centre-of-friction offset); a heading track
+also restarts at a commanded slide (the contact moves in a way the sticking map does not
+predict: c and o_y hold through slides). Updates need excitation by construction — a
+candidate's cost only separates from another's where their predictions differ; μ_p's
+posterior is recomputed at most once per ``ident_window`` periods, when a period's slips at
+the μ grid's ends spread beyond ``ident_min_slip_spread``, and when c has moved. Estimates
+stay within their grids' physical bounds. Nothing here knows the plant: only what a tracker
+and the robot report.
 """
 
 from __future__ import annotations
@@ -91,11 +86,6 @@ _MU_BATCH = 40  # periods scored at once at most
 # exactly the quasi-static one (MuJoCo's drive lags, its support is not uniform)
 _CONE_ERROR = 0.1
 _PY_DRIFT = 5e-5  # m, 1σ a period: p_y's own wander while sticking (compliance, drive)
-# a slide's turn, as a fraction, that a heading track does not count on: the edge of a cone
-# at a μ_p still being estimated. At 0.1 a rotation's slides at μ_p read 0.26–0.30 (the
-# plant's 0.24) fitted an offset of 1.8 mm on a symmetric model plant, adopted at 1.4 mm
-# (push-targets, noisy truth, seed 0); 1.0 took c on the c × 1.3 plant to +5.4 %
-_SLIDE_TURN_ERROR = 0.3
 
 
 @dataclass(frozen=True)
@@ -223,10 +213,11 @@ class PushIdentifier:
         )
 
     # ------------------------------------------------------------------ data
-    def observe(self, z: Array, u_S: Array, in_contact: bool) -> bool:
+    def observe(self, z: Array, u_S: Array, commanded_slide: bool, in_contact: bool) -> bool:
         """One period: ``z`` the measured [x, y, θ, p_y] at its end, ``u_S`` the pusher
-        velocity executed during it in the slider frame [v_n, v_t] and whether the contact is
-        believed closed. Returns True when the estimate changed."""
+        velocity executed during it in the slider frame [v_n, v_t], whether that command was
+        a commanded slide and whether the contact is believed closed. Returns True when the
+        estimate changed."""
         z = np.array(z, dtype=float)  # a copy: the last one is kept
         u_S = np.asarray(u_S, dtype=float)
         vn, vt, py = float(u_S[0]), float(u_S[1]), float(z[3])
@@ -237,7 +228,7 @@ class PushIdentifier:
             self.restart()  # a shove: the track's start no longer belongs to this push
         first = self._last_z is None
         self._last_z = z
-        moved = self._track(z, u_S)
+        moved = self._track(z, u_S, bool(commanded_slide))
         if first:
             self._contact.start(py)
             return moved
@@ -267,12 +258,12 @@ class PushIdentifier:
         jump = max(abs(a[0] - b[0]), abs(a[1] - b[1]), abs(a[3] - b[3]))
         return jump > self.p.filter_jump
 
-    def _track(self, z: Array, u_S: Array) -> bool:
+    def _track(self, z: Array, u_S: Array, commanded_slide: bool) -> bool:
         """One period of the heading track (``z`` at its end, ``u_S`` executed during it);
         returns True when the estimate of c or o_y moved."""
         p, px = self.p, self.model0.p_x
         prev = self._track_z
-        if prev is None:
+        if prev is None or commanded_slide:
             # a new track: its start heading is unknown (the tracked one is off by the noise)
             # and its slow heading error at its stationary spread
             self._track_z, self._track_theta0 = z.copy(), float(z[2])
@@ -311,15 +302,6 @@ class PushIdentifier:
         pyc_now = float(prev[3]) - self._oy
         turn_now = p.Ts * (px * vt - pyc_now * vn) / (self._c**2 + px * px + pyc_now**2)
         self._n_c += int(abs(turn_now) > p.ident_min_dtheta / p.ident_window)
-        # a slide turns the slider by its cone's edge, and that edge is known only roughly (μ_p
-        # is still being estimated; a plant's cone is not the quasi-static one): the track's
-        # start heading takes _SLIDE_TURN_ERROR of the estimate's slide turn as process noise
-        g_l, g_r = cone_edges(self._c**2, px, self._mu, pyc_now)
-        edge = min(max(vt, g_r * vn), g_l * vn)
-        q_slide = 0.0
-        if edge != vt:
-            slid = p.Ts * (px * edge - pyc_now * vn) / (self._c**2 + px * px + pyc_now**2)
-            q_slide = (_SLIDE_TURN_ERROR * slid) ** 2
         dth = float(z[2]) - self._track_theta0
         nu, tmp = pyc, pyc2  # reused: each candidate's residual, then its innovation
         np.subtract(math.atan2(math.sin(dth), math.cos(dth)), self._turn, out=nu)
@@ -327,7 +309,7 @@ class PushIdentifier:
         # its covariance (p00, p01, p11) is the same for every candidate
         phi = self._slow_phi
         p00, p01, p11 = self._P
-        p00, p01, p11 = p00 + q_slide, phi * p01, phi * phi * p11 + self._slow_q
+        p01, p11 = phi * p01, phi * phi * p11 + self._slow_q
         S = p00 + 2.0 * p01 + p11 + p.ident_heading_white**2
         k0, k1 = (p00 + p01) / S, (p01 + p11) / S
         x0, x1 = self._x

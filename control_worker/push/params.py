@@ -144,7 +144,9 @@ class PushControlParams:
     ident_heading_slow: float = math.radians(0.35)  # rad, 1σ
     ident_heading_slow_tau: float = 10.0  # s, its correlation time
     ident_offset_memory: float = 20.0  # s: older heading tracks fade with this time constant
-    # periods at a track's start (a push's, or after a shove) that only settle its filter
+    # periods at a track's start that only settle its filter: after a slide the pusher still
+    # moves along the face for a few periods (the delay, the drive), which the commands do not
+    # say; counted, the split table's `proposed` switched 8–15 times after 2 s, 7–9 without
     ident_settle: int = 6
     ident_py_sigma: float = 0.001  # m, the tracker's position noise (1σ)
     # an estimate is adopted when it is clear of the value in use by this many of its own σ…
