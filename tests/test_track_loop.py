@@ -98,14 +98,14 @@ def test_a_stamped_measurement_is_carried_to_the_present_through_the_commands_th
     # Plant with an actuation delay d = 2; the controller measures a state one period old.
     d, Ts = 2, 0.05
     plant = PusherSliderPlant(PlantParams(Ts=Ts, d=d), x0=(0.0, 0.0, 0.0, 0.01))
-    age = MeasurementAge(plant.model, d, Ts, substeps=10)
+    age = MeasurementAge(plant.model, Ts, substeps=10)
     cmds = [np.array([0.01 + 0.002 * k, 0.003 * (-1) ** k]) for k in range(8)]
     before = plant.true_state
     for v in cmds:
         before = plant.true_state  # captured one period before "now"
-        age.record(v)
         plant.apply(v)
         plant.step()
+        age.record(plant.executed)  # what ran: the command issued d periods earlier
     now = plant.true_state
     carried = age.advance(before, Ts)
     assert age.last_age_periods == 1

@@ -20,7 +20,6 @@ Nothing here raises on bad measurements: the step carries a safe-stop command an
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -102,12 +101,10 @@ class PushController:
         self._model0 = self.model
         self.ident = PushIdentifier(p, self.model) if p.identify else None
         self._offset = 0.0
-        self._slide_fifo: deque[bool] = deque([False] * p.d)
-        self._executing_slide = False
-        # what ran in each past period (world command, commanded slide): a stamped measurement
-        # is carried to the present through it, and the identifier reads the capture with the
-        # command that ran before it; the period count places the captures
-        self.age = MeasurementAge(self.model, 0, p.Ts, p.predictor_substeps)
+        # what ran in each past period (the delay line's output and its slide flag): a stamped
+        # measurement is carried to the present through it, and the identifier reads the
+        # capture with the command that ran before it; the period count places the captures
+        self.age = MeasurementAge(self.model, p.Ts, p.predictor_substeps)
         self._k = 0
         self._ident_capture: int | None = None  # the period of the last frame identified on
 
@@ -136,8 +133,6 @@ class PushController:
         self._x_est = None
         self._jumped = False
         self._executing = np.zeros(2)  # world command running during the current period
-        self._slide_fifo = deque([False] * p.d)
-        self._executing_slide = False
         self.age.reset()
         self._k = 0
         self._ident_capture = None
@@ -334,11 +329,9 @@ class PushController:
 
     def _push_command(self, v_WP: Array, slide: bool) -> Array:
         """Queue a command in the delay line; returns the one executed in the next period
-        (and notes whether that one was a commanded slide, for the identifier)."""
-        self._slide_fifo.append(slide)
-        self._executing_slide = self._slide_fifo.popleft()
-        executed = self.delay.push(v_WP)
-        self.age.record(executed, self._executing_slide)
+        (recorded, with whether it was a commanded slide, in what ran)."""
+        executed = self.delay.push(v_WP, slide)
+        self.age.record(executed, self.delay.executing_slide)
         return executed
 
     def _stop(self, x, t, status: str, reason: str, done: bool) -> ControlStep:

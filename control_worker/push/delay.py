@@ -27,7 +27,8 @@ Array = NDArray[np.float64]
 
 
 class DelayCompensator:
-    """FIFO of the d world-frame pusher velocities in flight, and the d-step predictor."""
+    """FIFO of the d world-frame pusher velocities in flight (each with whether it was a
+    commanded slide, for the identifier), and the d-step predictor."""
 
     def __init__(
         self,
@@ -40,22 +41,24 @@ class DelayCompensator:
         if d < 0:
             raise ValueError(f"delay must be >= 0 periods, got {d}")
         self.model, self.d, self.Ts, self.substeps = model, int(d), float(Ts), int(substeps)
-        self.buffer: deque[Array] = deque(maxlen=max(self.d, 1))
+        self.buffer: deque[tuple[Array, bool]] = deque(maxlen=max(self.d, 1))
+        self.executing_slide = False  # whether the command push() returned last is a slide
         self.reset(initial)
 
     def reset(self, initial: Iterable[Iterable[float]] | None = None) -> None:
         """Fill the buffer with `initial` (oldest first) or with zeros (robot at rest)."""
         self.buffer.clear()
+        self.executing_slide = False
         items = [np.asarray(v, dtype=float) for v in initial] if initial is not None else []
         if self.d and items and len(items) != self.d:
             raise ValueError(f"need {self.d} initial commands, got {len(items)}")
         for i in range(self.d):
-            self.buffer.append(items[i] if items else np.zeros(2))
+            self.buffer.append((items[i] if items else np.zeros(2), False))
 
     @property
     def in_flight(self) -> list[Array]:
         """Commands still to be executed, oldest first (length d)."""
-        return list(self.buffer) if self.d else []
+        return [v for v, _ in self.buffer] if self.d else []
 
     def predict(self, x_measured, model: PusherSlider | None = None) -> Array:
         """x̂(k+d | k): the measured world state pushed through the d commands in flight."""
@@ -65,41 +68,38 @@ class DelayCompensator:
             x = m.integrate(x, v_WP, self.Ts, self.substeps, world=True)
         return x
 
-    def push(self, v_WP) -> Array:
-        """Record the command just sent (executed d periods from now).
+    def push(self, v_WP, slide: bool = False) -> Array:
+        """Record the command just sent (executed d periods from now) and whether it is a
+        commanded slide.
 
         Returns the command that runs during the coming period: the oldest one, which
-        leaves the buffer now (the new one itself when d = 0).
+        leaves the buffer now (the new one itself when d = 0); ``executing_slide`` is its flag.
         """
         v = np.asarray(v_WP, dtype=float).copy()
         if not self.d:
+            self.executing_slide = bool(slide)
             return v
-        oldest = self.buffer[0].copy()
-        self.buffer.append(v)  # maxlen drops the oldest
-        return oldest
+        oldest, self.executing_slide = self.buffer[0]
+        self.buffer.append((v, bool(slide)))  # maxlen drops the oldest
+        return oldest.copy()
 
 
 class MeasurementAge:
     """The commands that ran in past periods, to carry a stamped measurement to the present.
 
-    ``record(v, slide)`` is called once per period with the command just issued (and whether
-    it is a commanded slide); with an actuation delay of d periods the command that runs during
-    that period is the one issued d periods earlier (zero before the first). ``advance(x,
-    age_s)`` integrates the model from the state measured ``age_s`` ago through the
-    ``round(age_s / Ts)`` commands that ran since; ``ran(n)`` is the command (and its slide
+    ``record(v, slide)`` is called once per period with the command that runs during it (the
+    delay line's output, ``DelayCompensator.push``) and whether it is a commanded slide.
+    ``advance(x, age_s)`` integrates the model from the state measured ``age_s`` ago through
+    the ``round(age_s / Ts)`` commands that ran since; ``ran(n)`` is the command (and its slide
     flag) that ran in the period ending n periods ago."""
 
-    def __init__(
-        self, model: PusherSlider, d: int, Ts: float, substeps: int = 5, keep: int = 40
-    ) -> None:
-        self.model, self.d, self.Ts, self.substeps = model, int(d), float(Ts), int(substeps)
-        self._issued: deque[tuple[Array, bool]] = deque(maxlen=keep + self.d + 1)
+    def __init__(self, model: PusherSlider, Ts: float, substeps: int = 5, keep: int = 40) -> None:
+        self.model, self.Ts, self.substeps = model, float(Ts), int(substeps)
         self._ran: deque[tuple[Array, bool]] = deque(maxlen=keep)
         self.last_age_periods = 0
 
     def reset(self) -> None:
         """Forget every command (a new push, the robot at rest)."""
-        self._issued.clear()
         self._ran.clear()
         self.last_age_periods = 0
 
@@ -119,6 +119,4 @@ class MeasurementAge:
         return self._ran[-1 - n] if 0 <= n < len(self._ran) else None
 
     def record(self, v_WP: Array, slide: bool = False) -> None:
-        self._issued.append((np.asarray(v_WP, float).copy(), bool(slide)))
-        k = len(self._issued) - 1 - self.d
-        self._ran.append(self._issued[k] if k >= 0 else (np.zeros(2), False))
+        self._ran.append((np.asarray(v_WP, float).copy(), bool(slide)))
